@@ -1,0 +1,403 @@
+"""The versioned state-space file formats: ``hilrt.plant/1`` and ``hilrt.controller/1``.
+
+Both are YAML mappings with matrices as lists of lists (row-major) and named,
+unit-carrying signals. See docs/file-formats.md for the full description.
+
+Controller (discrete, sample time ``sample_time_s``), no hidden sign::
+
+    x[k+1] = A x[k] + B y[k]
+    u[k]   = C x[k] + D y[k]
+
+with y the six leg accelerations in m/s^2 and u the six leg forces in N.
+
+Plant (continuous)::
+
+    dx/dt = A x + B w        y = C x + D w
+
+with the inputs and outputs listed in the file.
+
+Loading validates everything and raises :class:`~hilrt.rt.errors.InputError`
+naming the file and the field. :func:`to_statespace` gives a python-control
+``StateSpace`` in one call.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from hilrt.rt.channels import (
+    CONTROLLER_INPUTS,
+    CONTROLLER_OUTPUTS,
+    PLANT_INPUTS,
+    PLANT_OUTPUTS,
+    Signal,
+)
+from hilrt.rt.errors import InputError
+from hilrt.rt.yamlio import atomic_write_text, load_yaml_mapping
+
+PLANT_FORMAT = "hilrt.plant/1"
+CONTROLLER_FORMAT = "hilrt.controller/1"
+
+MAX_CURRENT_LIMIT_A = 5.0
+"""Largest per-leg current limit a controller file may ask for (amplifier rating)."""
+
+
+@dataclass
+class StateSpaceFile:
+    """Matrices, signals and free-form metadata common to both formats."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    inputs: tuple[Signal, ...]
+    outputs: tuple[Signal, ...]
+    name: str = ""
+    description: str = ""
+    provenance: dict[str, Any] = field(default_factory=dict)
+    source: str | None = None
+    """Path the file was loaded from (for messages)."""
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+
+@dataclass
+class PlantFile(StateSpaceFile):
+    """A continuous-time plant (``hilrt.plant/1``)."""
+
+
+@dataclass
+class Saturation:
+    """Amplifier limits: per-leg current limit in A and VCM force constant in N/A."""
+
+    current_limit_a: float = 0.42
+    force_constant_n_per_a: float = 1.0
+
+
+@dataclass
+class ControllerFile(StateSpaceFile):
+    """A discrete-time controller (``hilrt.controller/1``)."""
+
+    sample_time_s: float = 0.0
+    saturation: Saturation = field(default_factory=Saturation)
+
+
+# ---------------------------------------------------------------- validation
+
+
+def _matrix(data: Mapping[str, Any], key: str, source: str | None) -> np.ndarray:
+    if key not in data:
+        raise InputError(source, key, "missing matrix")
+    value = data[key]
+    if value is None or value == []:
+        return np.zeros((0, 0))
+    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
+        raise InputError(source, key, "must be a list of lists (rows)")
+    widths = {len(r) for r in value}
+    if len(widths) != 1:
+        raise InputError(source, key, f"rows have different lengths {sorted(widths)}")
+    try:
+        m = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(source, key, "entries must be numbers") from None
+    if not np.all(np.isfinite(m)):
+        r, c = np.argwhere(~np.isfinite(m))[0]
+        raise InputError(source, f"{key}[{r}][{c}]", f"non-finite value {m[r, c]}")
+    return m
+
+
+def _signals(data: Mapping[str, Any], key: str, source: str | None) -> tuple[Signal, ...]:
+    value = data.get(key)
+    if not isinstance(value, list) or not value:
+        raise InputError(source, key, "must be a non-empty list of {name, unit}")
+    out = []
+    for i, entry in enumerate(value):
+        if (
+            not isinstance(entry, Mapping)
+            or not isinstance(entry.get("name"), str)
+            or not (isinstance(entry.get("unit"), str))
+        ):
+            raise InputError(source, f"{key}[{i}]", "needs a string 'name' and 'unit'")
+        out.append(Signal(entry["name"], entry["unit"]))
+    return tuple(out)
+
+
+def _check_format(data: Mapping[str, Any], expected: str, source: str | None) -> None:
+    fmt = data.get("format")
+    if fmt != expected:
+        raise InputError(source, "format", f"expected '{expected}', got {fmt!r}")
+
+
+def _check_shapes(A, B, C, D, n_in: int, n_out: int, source: str | None) -> None:
+    n = A.shape[0] if A.size else 0
+    if A.size and A.shape[0] != A.shape[1]:
+        raise InputError(source, "A", f"must be square, is {A.shape[0]}x{A.shape[1]}")
+    for key, m, shape in (
+        ("B", B, (n, n_in)),
+        ("C", C, (n_out, n)),
+        ("D", D, (n_out, n_in)),
+    ):
+        if m.size == 0 and 0 in shape:
+            continue
+        if m.shape != shape:
+            raise InputError(
+                source,
+                key,
+                f"is {m.shape[0]}x{m.shape[1]}, expected {shape[0]}x{shape[1]} "
+                f"({n} states, {n_in} inputs, {n_out} outputs)",
+            )
+
+
+def _check_signals(
+    got: tuple[Signal, ...], expected: tuple[Signal, ...], key: str, source: str | None
+) -> None:
+    if got != expected:
+        for i, (g, e) in enumerate(zip(got, expected, strict=False)):
+            if g != e:
+                raise InputError(
+                    source, f"{key}[{i}]", f"expected {e.name} [{e.unit}], got {g.name} [{g.unit}]"
+                )
+        raise InputError(source, key, f"expected {len(expected)} entries, got {len(got)}")
+
+
+def _positive(value: Any, source: str | None, key: str, upper: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(source, key, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0 or v > upper:
+        bound = "" if upper == math.inf else f" and at most {upper:g}"
+        raise InputError(source, key, f"must be finite, positive{bound}; got {value!r}")
+    return v
+
+
+def _matrices(data, source, n_in, n_out):
+    A, B, C, D = (_matrix(data, k, source) for k in "ABCD")
+    if A.size == 0:
+        A = np.zeros((0, 0))
+        B = np.zeros((0, n_in))
+        C = np.zeros((n_out, 0))
+    _check_shapes(A, B, C, D, n_in, n_out, source)
+    return A, B, C, D
+
+
+def parse_plant(data: Mapping[str, Any], source: str | None = None) -> PlantFile:
+    """Validate a ``hilrt.plant/1`` mapping."""
+    _check_format(data, PLANT_FORMAT, source)
+    inputs = _signals(data, "inputs", source)
+    outputs = _signals(data, "outputs", source)
+    _check_signals(inputs, PLANT_INPUTS, "inputs", source)
+    _check_signals(outputs, PLANT_OUTPUTS, "outputs", source)
+    A, B, C, D = _matrices(data, source, len(inputs), len(outputs))
+    if A.size:
+        worst = float(np.max(np.linalg.eigvals(A).real))
+        if worst >= 0.0:
+            raise InputError(source, "A", f"plant is not stable (max Re(eig) = {worst:.3g} 1/s)")
+    return PlantFile(
+        A,
+        B,
+        C,
+        D,
+        inputs,
+        outputs,
+        name=str(data.get("name", "")),
+        description=str(data.get("description", "")),
+        provenance=dict(data.get("provenance") or {}),
+        source=source,
+    )
+
+
+def parse_controller(data: Mapping[str, Any], source: str | None = None) -> ControllerFile:
+    """Validate a ``hilrt.controller/1`` mapping (dimensions, finiteness, |eig(A)| < 1)."""
+    _check_format(data, CONTROLLER_FORMAT, source)
+    ts = _positive(data.get("sample_time_s"), source, "sample_time_s", upper=1.0)
+    inputs = _signals(data, "inputs", source)
+    outputs = _signals(data, "outputs", source)
+    _check_signals(inputs, CONTROLLER_INPUTS, "inputs", source)
+    _check_signals(outputs, CONTROLLER_OUTPUTS, "outputs", source)
+    A, B, C, D = _matrices(data, source, len(inputs), len(outputs))
+    if A.size:
+        rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+        if rho >= 1.0:
+            raise InputError(source, "A", f"controller is not stable (max |eig(A)| = {rho:.9g})")
+    sat = data.get("saturation")
+    if not isinstance(sat, Mapping):
+        raise InputError(
+            source, "saturation", "missing mapping {current_limit_a, force_constant_n_per_a}"
+        )
+    saturation = Saturation(
+        current_limit_a=_positive(
+            sat.get("current_limit_a"), source, "saturation.current_limit_a", MAX_CURRENT_LIMIT_A
+        ),
+        force_constant_n_per_a=_positive(
+            sat.get("force_constant_n_per_a"), source, "saturation.force_constant_n_per_a"
+        ),
+    )
+    return ControllerFile(
+        A,
+        B,
+        C,
+        D,
+        inputs,
+        outputs,
+        name=str(data.get("name", "")),
+        description=str(data.get("description", "")),
+        provenance=dict(data.get("provenance") or {}),
+        source=source,
+        sample_time_s=ts,
+        saturation=saturation,
+    )
+
+
+def load_plant(path: str | Path) -> PlantFile:
+    """Load and validate a plant file."""
+    return parse_plant(load_yaml_mapping(path), str(path))
+
+
+def load_controller(path: str | Path) -> ControllerFile:
+    """Load and validate a controller file."""
+    return parse_controller(load_yaml_mapping(path), str(path))
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes (used in provenance)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# ---------------------------------------------------------------- writing
+
+_CONTROLLER_HEADER = """\
+# hilrt.controller/1 - discrete state-space controller, run by hilrt's real-time loop.
+# Every tick (sample time sample_time_s), with y the leg accelerations in m/s^2 and
+# u the leg force commands in N, exactly (no hidden sign):
+#     x[k+1] = A x[k] + B y[k]
+#     u[k]   = C x[k] + D y[k]
+# The amplifier current is i = u / force_constant_n_per_a, clipped per leg to
+# +-current_limit_a. Generated by `hilrt synth`; see docs/file-formats.md.
+"""
+
+_PLANT_HEADER = """\
+# hilrt.plant/1 - continuous linear plant, replayed by the simulated DAQ driver.
+#     dx/dt = A x + B w        y = C x + D w
+# with w and y the inputs and outputs listed below (SI units).
+# Generated by `hilrt synth`; see docs/file-formats.md.
+"""
+
+
+def _rows(m: np.ndarray) -> list[list[float]]:
+    return [[float(v) for v in row] for row in np.atleast_2d(m)]
+
+
+def _plain(value: Any) -> Any:
+    """Convert numpy scalars/arrays inside metadata into plain YAML types."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _common(f: StateSpaceFile) -> dict[str, Any]:
+    return {
+        "inputs": [{"name": s.name, "unit": s.unit} for s in f.inputs],
+        "outputs": [{"name": s.name, "unit": s.unit} for s in f.outputs],
+        "A": _rows(f.A),
+        "B": _rows(f.B),
+        "C": _rows(f.C),
+        "D": _rows(f.D),
+        "provenance": _plain(f.provenance),
+    }
+
+
+def dump_controller(c: ControllerFile) -> str:
+    """YAML text of a controller file (floats written with round-trip precision)."""
+    data = {
+        "format": CONTROLLER_FORMAT,
+        "name": c.name,
+        "description": c.description,
+        "equations": ["x[k+1] = A x[k] + B y[k]", "u[k] = C x[k] + D y[k]"],
+        "sample_time_s": float(c.sample_time_s),
+        "saturation": {
+            "current_limit_a": float(c.saturation.current_limit_a),
+            "force_constant_n_per_a": float(c.saturation.force_constant_n_per_a),
+        },
+        **_common(c),
+    }
+    return _CONTROLLER_HEADER + yaml.safe_dump(
+        data, sort_keys=False, default_flow_style=None, width=1 << 16
+    )
+
+
+def dump_plant(p: PlantFile) -> str:
+    """YAML text of a plant file."""
+    data = {
+        "format": PLANT_FORMAT,
+        "name": p.name,
+        "description": p.description,
+        "equations": ["dx/dt = A x + B w", "y = C x + D w"],
+        **_common(p),
+    }
+    return _PLANT_HEADER + yaml.safe_dump(
+        data, sort_keys=False, default_flow_style=None, width=1 << 16
+    )
+
+
+def save_controller(c: ControllerFile, path: str | Path) -> None:
+    """Validate, then write atomically."""
+    text = dump_controller(c)
+    parse_controller(yaml.safe_load(text), str(path))
+    atomic_write_text(path, text)
+
+
+def save_plant(p: PlantFile, path: str | Path) -> None:
+    """Validate, then write atomically."""
+    text = dump_plant(p)
+    parse_plant(yaml.safe_load(text), str(path))
+    atomic_write_text(path, text)
+
+
+# ---------------------------------------------------------------- python-control
+
+
+def to_statespace(f: StateSpaceFile | str | Path):
+    """The file as a python-control ``StateSpace`` (discrete for controllers), named signals.
+
+    ``f`` may be a path: ``to_statespace("config/controllers/hinf_5khz.yaml")``.
+    """
+    import control
+
+    if isinstance(f, str | Path):
+        data = load_yaml_mapping(f)
+        f = (
+            parse_controller(data, str(f))
+            if data.get("format") == CONTROLLER_FORMAT
+            else (parse_plant(data, str(f)))
+        )
+    dt = f.sample_time_s if isinstance(f, ControllerFile) else 0
+    return control.ss(
+        f.A,
+        f.B,
+        f.C,
+        f.D,
+        dt,
+        inputs=[s.name for s in f.inputs],
+        outputs=[s.name for s in f.outputs],
+        name=f.name or None,
+    )
+
+
+def signal_names(signals: Sequence[Signal]) -> list[str]:
+    return [s.name for s in signals]
