@@ -72,8 +72,12 @@ class Reading:
         "values",
     )
 
-    def __init__(self) -> None:
-        self.values = np.zeros(N_READING)
+    def __init__(self, values: np.ndarray | None = None) -> None:
+        """``values``: optional float64 buffer of N_READING to fill (e.g. a view into a
+        log record), so a reading costs no copy."""
+        self.values = np.zeros(N_READING) if values is None else values
+        if self.values.shape != (N_READING,) or self.values.dtype != np.float64:
+            raise ValueError(f"Reading buffer must be float64[{N_READING}]")
         self.valid = np.ones(N_READING, dtype=bool)
         self.leg_accel_mps2 = self.values[LEG_SLICE]
         self.payload_accel_mps2 = self.values[PAYLOAD_SLICE]

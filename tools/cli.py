@@ -12,12 +12,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 
 from hilrt.rt.errors import EXIT_BAD_INPUT, InputError
 
 COMMANDS = (
-    "hilrt.tools.synth_cli",
+    "hilrt.tools.synth_cli",  # hilrt synth
+    "hilrt.rt.run_cli",  # hilrt run
+    "hilrt.tools.analyze_cli",  # hilrt analyze / experiment / compare / export
+    "hilrt.tools.recover_cli",  # hilrt recover
+    "hilrt.rt.doctor_cli",  # hilrt doctor / install-service
 )
 
 
@@ -30,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hilrt", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in COMMANDS:
+        if importlib.util.find_spec(module) is None:  # command not built yet in this checkout
+            continue
         importlib.import_module(module).register(sub)
     return parser
 
