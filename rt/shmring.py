@@ -1,0 +1,254 @@
+"""Single-producer single-consumer ring of fixed-size records in POSIX shared memory.
+
+Layout of the segment (all words little-endian uint64 unless noted)::
+
+    header, 4 cache lines of 8 words (256 B):
+      line 0  constants     magic, layout version, capacity, record_size, n_user
+      line 1  producer      write_index, dropped, heartbeat
+      line 2  consumer      read_index, consumer_state, consumer_pid, max_fill
+      line 3  control       stop_request (owner -> consumer),
+                            loop_stop_request, loop_stop_reason (consumer -> loop)
+    n_user int64 words      free counters (e.g. driver counters for the stats channel)
+    padding to 64 B
+    capacity slots of record_size bytes
+
+``write_index`` and ``read_index`` count records since creation (they never wrap;
+the slot of record k is ``k % capacity``). The ring is full when
+``write_index - read_index == capacity``: :meth:`ShmRing.push` then counts a drop
+and returns False at once: the producer never blocks and never allocates arrays.
+
+Memory ordering: the producer copies the record into its slot, *then* stores the
+new write index (one aligned 8-byte store); the consumer loads the write index,
+*then* copies the slots below it, *then* stores the new read index. This is
+correct where stores become visible in program order and aligned 8-byte stores
+are atomic: x86-64 (TSO), which is what this runs on. Python offers no memory
+barriers, so on weakly ordered CPUs (aarch64) a consumer could in principle see
+the index before the record bytes; there the GIL release/syscalls between a tick's
+push and the logger's read make it very unlikely but not impossible. Only one
+process may push and only one may read; the header words other than the
+indices are advisory counters and flags (single writer each, torn reads impossible
+for aligned words on x86-64).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from multiprocessing import shared_memory
+
+import numpy as np
+
+MAGIC = 0x48494C5254524E47  # "HILRTRNG"
+LAYOUT_VERSION = 1
+HEADER_WORDS = 32
+
+# word indices
+_MAGIC, _VERSION, _CAPACITY, _RECSIZE, _NUSER = 0, 1, 2, 3, 4
+_WRITE, _DROPPED, _HEARTBEAT = 8, 9, 10
+_READ, _CSTATE, _CPID, _MAXFILL = 16, 17, 18, 19
+_STOP, _LOOP_STOP, _LOOP_STOP_REASON = 24, 25, 26
+
+# consumer_state values
+CONSUMER_STARTING = 0
+CONSUMER_RUNNING = 1
+CONSUMER_FINISHED = 2
+CONSUMER_FAILED = 3
+
+LOOP_STOP_DISK_LOW = 1
+"""loop_stop_reason: free disk space on the log filesystem fell below the threshold."""
+
+
+class ShmRing:
+    """An SPSC ring of ``capacity`` records of ``record_size`` bytes in shared memory.
+
+    Create in the producer's process with :meth:`create` (it owns and unlinks the
+    segment), attach in the consumer with :meth:`attach` (by :attr:`name`).
+    """
+
+    def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
+        self._shm = shm
+        self._owner = owner
+        self.header = np.ndarray((HEADER_WORDS,), dtype="<u8", buffer=shm.buf)
+        h = self.header
+        if int(h[_MAGIC]) != MAGIC or int(h[_VERSION]) != LAYOUT_VERSION:
+            raise ValueError(f"shared memory {shm.name!r} is not a hilrt ring v{LAYOUT_VERSION}")
+        self.capacity = int(h[_CAPACITY])
+        self.record_size = int(h[_RECSIZE])
+        n_user = int(h[_NUSER])
+        off = HEADER_WORDS * 8
+        self.user = np.ndarray((n_user,), dtype="<i8", buffer=shm.buf, offset=off)
+        """Free int64 words (counters) shared by both sides."""
+        off = _slots_offset(n_user)
+        self.slots = np.ndarray(
+            (self.capacity, self.record_size), dtype=np.uint8, buffer=shm.buf, offset=off
+        )
+        self._w = int(h[_WRITE])  # producer's own copy of the write index
+        self._r_seen = int(h[_READ])  # producer's last view of the read index
+
+    # ------------------------------------------------------------------ lifecycle
+    @classmethod
+    def create(cls, capacity: int, record_size: int, n_user: int = 0) -> ShmRing:
+        """A new zeroed ring (this process owns it: :meth:`unlink` when done)."""
+        if capacity < 1 or record_size < 1 or n_user < 0:
+            raise ValueError("capacity and record_size must be >= 1, n_user >= 0")
+        size = _slots_offset(n_user) + capacity * record_size
+        shm = shared_memory.SharedMemory(create=True, size=size)
+        h = np.ndarray((HEADER_WORDS,), dtype="<u8", buffer=shm.buf)
+        h[:] = 0
+        h[_CAPACITY] = capacity
+        h[_RECSIZE] = record_size
+        h[_NUSER] = n_user
+        h[_VERSION] = LAYOUT_VERSION
+        h[_MAGIC] = MAGIC
+        return cls(shm, owner=True)
+
+    @classmethod
+    def attach(cls, name: str) -> ShmRing:
+        """Attach to an existing ring by its shared-memory name."""
+        return cls(shared_memory.SharedMemory(name=name), owner=False)
+
+    @property
+    def name(self) -> str:
+        """Shared-memory name to pass to :meth:`attach`."""
+        return self._shm.name
+
+    def close(self) -> None:
+        """Drop this process's mapping (views into it become invalid)."""
+        self.header = self.user = self.slots = None  # type: ignore[assignment]
+        # BufferError: a caller still holds a view; the mapping then dies with the process
+        with contextlib.suppress(BufferError):
+            self._shm.close()
+
+    def unlink(self) -> None:
+        """Remove the segment's name (owner only; existing mappings stay valid)."""
+        with contextlib.suppress(FileNotFoundError):
+            self._shm.unlink()
+
+    # ------------------------------------------------------------------ producer side
+    def push(self, record: np.ndarray) -> bool:
+        """Copy one record (uint8[record_size]) into the ring; False (drop counted) if full.
+
+        Never blocks, allocates no array. Producer process only.
+        """
+        w = self._w
+        if w - self._r_seen >= self.capacity:
+            self._r_seen = int(self.header[_READ])
+            if w - self._r_seen >= self.capacity:
+                self.header[_DROPPED] += 1
+                return False
+        self.slots[w % self.capacity] = record
+        w += 1
+        self._w = w
+        self.header[_WRITE] = w  # publish after the record is written
+        return True
+
+    def beat(self) -> None:
+        """Bump the heartbeat counter (once per tick, whether or not the push succeeded)."""
+        self.header[_HEARTBEAT] += 1
+
+    def request_stop(self) -> None:
+        """Ask the consumer to drain and finish."""
+        self.header[_STOP] = 1
+
+    @property
+    def loop_stop_requested(self) -> bool:
+        """The consumer asks the producer (loop) to stop safely (e.g. disk full)."""
+        return bool(self.header[_LOOP_STOP])
+
+    # ------------------------------------------------------------------ consumer side
+    def pending(self) -> int:
+        """Records waiting to be read."""
+        return int(self.header[_WRITE]) - int(self.header[_READ])
+
+    def peek(self, max_n: int | None = None) -> list[np.ndarray]:
+        """Zero-copy views of up to ``max_n`` waiting records (1 or 2 segments, in order).
+
+        The slots stay owned by the consumer until :meth:`advance` is called.
+        """
+        r = int(self.header[_READ])
+        n = int(self.header[_WRITE]) - r
+        if max_n is not None:
+            n = min(n, max_n)
+        if n <= 0:
+            return []
+        fill = n
+        if fill > int(self.header[_MAXFILL]):
+            self.header[_MAXFILL] = fill
+        s = r % self.capacity
+        first = min(n, self.capacity - s)
+        segs = [self.slots[s : s + first]]
+        if n > first:
+            segs.append(self.slots[: n - first])
+        return segs
+
+    def advance(self, n: int) -> None:
+        """Release ``n`` records read through :meth:`peek` to the producer."""
+        self.header[_READ] = int(self.header[_READ]) + n
+
+    def read_into(self, out: np.ndarray) -> int:
+        """Copy up to ``len(out)`` waiting records into ``out`` (n, record_size); return n."""
+        k = 0
+        for seg in self.peek(len(out)):
+            out[k : k + len(seg)] = seg
+            k += len(seg)
+        if k:
+            self.advance(k)
+        return k
+
+    def read(self, max_n: int | None = None) -> np.ndarray:
+        """A copy of up to ``max_n`` waiting records as an (n, record_size) array."""
+        segs = self.peek(max_n)
+        if not segs:
+            return np.empty((0, self.record_size), dtype=np.uint8)
+        out = np.concatenate(segs) if len(segs) > 1 else segs[0].copy()
+        self.advance(len(out))
+        return out
+
+    def set_consumer_state(self, state: int) -> None:
+        self.header[_CPID] = os.getpid()
+        self.header[_CSTATE] = state
+
+    def request_loop_stop(self, reason: int) -> None:
+        """Consumer asks the loop to stop safely (checked by the loop once per tick)."""
+        self.header[_LOOP_STOP_REASON] = reason
+        self.header[_LOOP_STOP] = 1
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def write_index(self) -> int:
+        return int(self.header[_WRITE])
+
+    @property
+    def read_index(self) -> int:
+        return int(self.header[_READ])
+
+    @property
+    def dropped(self) -> int:
+        """Records refused because the ring was full."""
+        return int(self.header[_DROPPED])
+
+    @property
+    def heartbeat(self) -> int:
+        return int(self.header[_HEARTBEAT])
+
+    @property
+    def stop_requested(self) -> bool:
+        return bool(self.header[_STOP])
+
+    @property
+    def consumer_state(self) -> int:
+        return int(self.header[_CSTATE])
+
+    @property
+    def max_fill(self) -> int:
+        """Most records the consumer found waiting at once."""
+        return int(self.header[_MAXFILL])
+
+    @property
+    def loop_stop_reason(self) -> int:
+        return int(self.header[_LOOP_STOP_REASON])
+
+
+def _slots_offset(n_user: int) -> int:
+    off = HEADER_WORDS * 8 + 8 * n_user
+    return (off + 63) // 64 * 64
