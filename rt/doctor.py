@@ -1,0 +1,346 @@
+"""Real-time readiness checks for ``hilrt doctor``: each a row saying what to fix.
+
+A :class:`Check` has a status: ``ok``, ``fix`` (should be fixed before a real run:
+``hilrt doctor`` exits 1) or ``info`` (advice that does not block). The readers
+take the text of the kernel files as arguments so the decisions are testable on
+real strings; :func:`system_checks` reads the running machine.
+
+Driver self-tests: a DAQ driver class may define ::
+
+    @classmethod
+    def self_test(cls, config: Mapping[str, Any], *, period_ns: int, source: str | None)
+        -> Iterable[Check]
+
+``hilrt doctor --driver NAME [--driver-config FILE]`` calls it and adds its rows
+(tuples ``(name, status, value, fix)`` are accepted too).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import resource
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hilrt.rt.realtime import CAP_IPC_LOCK, CAP_NAMES, CAP_SYS_NICE, capability_mask
+
+OK, FIX, INFO = "ok", "fix", "info"
+STATUSES = (OK, FIX, INFO)
+
+LATENCY_P999_FRACTION = 0.25
+"""Latency verdict: p99.9 must stay below this fraction of the period, and max below
+one period (a wake-up later than a period is a missed deadline)."""
+
+
+@dataclass(frozen=True)
+class Check:
+    """One row of the doctor's table."""
+
+    name: str
+    status: str
+    value: str
+    fix: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"Check status must be one of {STATUSES}, got {self.status!r}")
+
+
+def _read(path: str) -> str | None:
+    try:
+        return Path(path).read_text(encoding="utf-8", errors="replace").strip()
+    except OSError:
+        return None
+
+
+def parse_cpu_list(text: str | None) -> set[int]:
+    """A kernel CPU list ('0-3,8,10-11') as a set; '' or None -> empty set."""
+    cpus: set[int] = set()
+    for part in (text or "").strip().split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            cpus.update(range(int(lo), int(hi.split(":")[0]) + 1))
+        else:
+            cpus.add(int(part))
+    return cpus
+
+
+# --------------------------------------------------------------------------- kernel
+
+
+def preempt_model(
+    realtime_flag: str | None, uname_version: str, debug_preempt: str | None
+) -> tuple[str, bool]:
+    """(model name, is PREEMPT_RT) from /sys/kernel/realtime, ``uname -v`` and
+    /sys/kernel/debug/sched/preempt (dynamic preemption: the current model is in
+    parentheses, e.g. 'none voluntary (full)')."""
+    if (realtime_flag or "").strip() == "1" or "PREEMPT_RT" in uname_version:
+        return "PREEMPT_RT", True
+    if debug_preempt and "(" in debug_preempt:
+        current = debug_preempt.split("(", 1)[1].split(")", 1)[0]
+        return f"PREEMPT_DYNAMIC ({current})", False
+    for tag in ("PREEMPT_DYNAMIC", "PREEMPT_VOLUNTARY", "PREEMPT_NONE", "PREEMPT"):
+        if tag in uname_version.split():
+            return tag, False
+    return "no forced preemption (server kernel)", False
+
+
+def check_kernel() -> Check:
+    model, is_rt = preempt_model(
+        _read("/sys/kernel/realtime"),
+        os.uname().version,
+        _read("/sys/kernel/debug/sched/preempt"),
+    )
+    if is_rt:
+        return Check("kernel preemption", OK, model)
+    return Check(
+        "kernel preemption",
+        FIX,
+        model,
+        "boot a PREEMPT_RT kernel (Debian: apt install linux-image-rt-amd64)",
+    )
+
+
+# --------------------------------------------------------------------------- limits, caps
+
+
+def _lim(v: int) -> str:
+    return "unlimited" if v == resource.RLIM_INFINITY else str(v)
+
+
+def check_rtprio(priority: int, cap_eff: int) -> Check:
+    soft, hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    value = f"soft {_lim(soft)}, hard {_lim(hard)}"
+    if cap_eff >> CAP_SYS_NICE & 1:
+        return Check("RLIMIT_RTPRIO", OK, value + " (CAP_SYS_NICE held)")
+    if soft == resource.RLIM_INFINITY or soft >= priority:
+        return Check("RLIMIT_RTPRIO", OK, value)
+    return Check(
+        "RLIMIT_RTPRIO",
+        FIX,
+        value + f" < priority {priority}",
+        f"run as the service (LimitRTPRIO={priority}, AmbientCapabilities=CAP_SYS_NICE) or add "
+        f"'{_user()} - rtprio {priority}' to /etc/security/limits.d/hilrt.conf",
+    )
+
+
+def check_memlock(cap_eff: int) -> Check:
+    soft, hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    value = f"soft {_lim(soft)}, hard {_lim(hard)}"
+    if cap_eff >> CAP_IPC_LOCK & 1:
+        return Check("RLIMIT_MEMLOCK", OK, value + " (CAP_IPC_LOCK held)")
+    if soft == resource.RLIM_INFINITY:
+        return Check("RLIMIT_MEMLOCK", OK, value)
+    return Check(
+        "RLIMIT_MEMLOCK",
+        FIX,
+        value + " (mlockall needs unlimited)",
+        "run as the service (LimitMEMLOCK=infinity, AmbientCapabilities=CAP_IPC_LOCK) or add "
+        f"'{_user()} - memlock unlimited' to /etc/security/limits.d/hilrt.conf",
+    )
+
+
+def check_capabilities(cap_eff: int) -> Check:
+    if os.geteuid() == 0:
+        return Check("capabilities", INFO, "root", "the service runs as user hilrt with two caps")
+    held = [name for num, name in sorted(CAP_NAMES.items()) if cap_eff >> num & 1]
+    return Check("capabilities", INFO, ", ".join(held) or "none of CAP_SYS_NICE, CAP_IPC_LOCK")
+
+
+def _user() -> str:
+    import pwd
+
+    try:
+        return pwd.getpwuid(os.geteuid()).pw_name
+    except KeyError:
+        return str(os.geteuid())
+
+
+# --------------------------------------------------------------------------- CPUs
+
+
+GOVERNOR_GLOB = "/sys/devices/system/cpu/cpu[0-9]*/cpufreq/scaling_governor"
+
+
+def check_governor(sysfs_glob: str = GOVERNOR_GLOB) -> Check:
+    governors = {}
+    for path in sorted(glob.glob(sysfs_glob)):
+        cpu = path.split("/cpu/")[1].split("/")[0]
+        governors[cpu] = _read(path) or "?"
+    if not governors:
+        return Check("CPU frequency governor", INFO, "no cpufreq (fixed frequency or a VM)")
+    kinds = sorted(set(governors.values()))
+    value = ", ".join(kinds)
+    if kinds == ["performance"]:
+        return Check("CPU frequency governor", OK, value)
+    return Check(
+        "CPU frequency governor",
+        FIX,
+        value,
+        "cpupower frequency-set -g performance (or echo performance > .../scaling_governor)",
+    )
+
+
+def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: str) -> Check:
+    isolated = parse_cpu_list(isolated_text)
+    args = {a.split("=", 1)[0]: a.split("=", 1)[-1] for a in cmdline.split()}
+    extra = [k for k in ("nohz_full", "rcu_nocbs", "irqaffinity") if k in args]
+    value = f"isolated {sorted(isolated) or 'none'}"
+    if extra:
+        value += f"; {', '.join(extra)} set"
+    cpu = loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+    fix = f"boot with isolcpus={cpu} nohz_full={cpu} rcu_nocbs={cpu} and run the loop on CPU {cpu}"
+    if not isolated:
+        return Check("isolated CPUs", FIX, value, fix)
+    if loop_cpu is not None and loop_cpu not in isolated:
+        return Check("isolated CPUs", FIX, value + f"; loop CPU {loop_cpu} not isolated", fix)
+    return Check("isolated CPUs", OK, value)
+
+
+def check_smt(active_text: str | None) -> Check:
+    active = (active_text or "").strip()
+    if active == "1":
+        return Check(
+            "SMT (hyper-threading)",
+            INFO,
+            "on",
+            "nosmt on the kernel command line, or isolate the loop CPU's sibling too",
+        )
+    return Check("SMT (hyper-threading)", OK, "off" if active == "0" else "not supported")
+
+
+def check_rt_throttling(runtime_text: str | None) -> Check:
+    value = (runtime_text or "?").strip()
+    if value == "-1":
+        return Check("RT throttling", INFO, "off", "a runaway SCHED_FIFO loop can hang its CPU")
+    return Check("RT throttling", OK, f"sched_rt_runtime_us {value}")
+
+
+# --------------------------------------------------------------------------- latency
+
+
+def latency_check(name: str, summary: Mapping[str, float], period_ns: int) -> Check:
+    """A latency row: p50/p99/p99.9/max in us; ``fix`` when p99.9 > 25 % of the period
+    or max > one period."""
+    value = "p50 {:.1f}, p99 {:.1f}, p99.9 {:.1f}, max {:.1f} us (n={})".format(
+        summary["p50"] / 1e3,
+        summary["p99"] / 1e3,
+        summary["p99.9"] / 1e3,
+        summary["max"] / 1e3,
+        int(summary["n"]),
+    )
+    bad = summary["p99.9"] > LATENCY_P999_FRACTION * period_ns or summary["max"] > period_ns
+    if summary["n"] == 0 or np.isnan(summary["p99.9"]):
+        return Check(name, FIX, "no samples")
+    if bad:
+        return Check(
+            name,
+            FIX,
+            value,
+            f"p99.9 must be < {LATENCY_P999_FRACTION * period_ns / 1e3:.0f} us and max < "
+            f"{period_ns / 1e3:.0f} us: fix the rows above (RT kernel, isolation, governor)",
+        )
+    return Check(name, OK, value)
+
+
+def latency_checks(period_ns: int, seconds: float, priority: int, cpu: int | None) -> list[Check]:
+    from hilrt.rt.latency import (
+        fifo_permitted,
+        measure_cyclictest,
+        measure_ratekeeper,
+        summarize_ns,
+    )
+
+    prio = priority if fifo_permitted(priority) else None
+    tag = f"{period_ns / 1e3:g} us, " + (f"FIFO {prio}" if prio else "SCHED_OTHER")
+    rows = [
+        latency_check(
+            f"latency RateKeeper ({tag})",
+            summarize_ns(measure_ratekeeper(period_ns, seconds, priority=prio, cpu=cpu)),
+            period_ns,
+        )
+    ]
+    try:
+        cyc = measure_cyclictest(period_ns, seconds, priority=prio, cpu=cpu)
+    except RuntimeError as exc:
+        rows.append(Check(f"latency cyclictest ({tag})", INFO, f"failed: {exc}"))
+        return rows
+    if cyc is None:
+        rows.append(Check("latency cyclictest", INFO, "not installed", "apt-get install rt-tests"))
+    else:
+        row = latency_check(f"latency cyclictest ({tag})", summarize_ns(cyc), period_ns)
+        # cyclictest is the reference for the machine, not an action of its own.
+        rows.append(Check(row.name, INFO if row.status == FIX else row.status, row.value))
+    return rows
+
+
+# --------------------------------------------------------------------------- drivers
+
+
+def driver_checks(
+    cls: type, config: Mapping[str, Any], *, period_ns: int, source: str | None
+) -> list[Check]:
+    """The rows of ``cls.self_test`` (a single info row when the driver has none)."""
+    name = getattr(cls, "name", "") or cls.__name__
+    test = getattr(cls, "self_test", None)
+    if test is None:
+        return [Check(f"driver {name}", INFO, "no self-test")]
+    rows: list[Check] = []
+    try:
+        for item in test(config, period_ns=period_ns, source=source):
+            rows.append(item if isinstance(item, Check) else Check(*item))
+    except Exception as exc:  # a self-test that crashes is a finding, not a doctor crash
+        from hilrt.rt.errors import InputError
+
+        if isinstance(exc, InputError):
+            raise
+        rows.append(Check(f"driver {name}", FIX, f"self-test raised {type(exc).__name__}: {exc}"))
+    return rows or [Check(f"driver {name}", INFO, "self-test returned no rows")]
+
+
+# --------------------------------------------------------------------------- all
+
+
+def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
+    """Every non-measuring check of the running machine and process."""
+    cap_eff = capability_mask("CapEff")
+    return [
+        check_kernel(),
+        check_rtprio(priority, cap_eff),
+        check_memlock(cap_eff),
+        check_capabilities(cap_eff),
+        check_governor(),
+        check_isolation(
+            loop_cpu, _read("/sys/devices/system/cpu/isolated"), _read("/proc/cmdline") or ""
+        ),
+        check_smt(_read("/sys/devices/system/cpu/smt/active")),
+        check_rt_throttling(_read("/proc/sys/kernel/sched_rt_runtime_us")),
+    ]
+
+
+def format_table(rows: Iterable[Check]) -> str:
+    """The rows as an aligned text table (check, status, value, fix)."""
+    rows = list(rows)
+    header = ("check", "status", "value", "fix")
+    cells = [header] + [(r.name, r.status.upper(), r.value, r.fix) for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(3)]
+    lines = []
+    for c in cells:
+        lines.append(
+            f"{c[0]:<{widths[0]}}  {c[1]:<{widths[1]}}  {c[2]:<{widths[2]}}  {c[3]}".rstrip()
+        )
+    lines.insert(1, "-" * min(120, sum(widths) + 4 + len(header[3])))
+    return "\n".join(lines)
+
+
+def exit_status(rows: Iterable[Check]) -> int:
+    """0 when no row needs fixing, else 1."""
+    return 1 if any(r.status == FIX for r in rows) else 0

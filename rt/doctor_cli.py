@@ -1,0 +1,104 @@
+"""``hilrt doctor`` (real-time readiness) and ``hilrt install-service`` (the systemd unit).
+
+doctor: a table of checks with what to fix; exit 0 when ready, 1 when something
+should be fixed, 2 for bad input (``--driver-config``). install-service: see
+:mod:`hilrt.rt.service`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    doc = subparsers.add_parser(
+        "doctor",
+        help="check real-time readiness and say what to fix",
+        description="Check kernel, limits, capabilities, CPUs and wake-up latency; "
+        "exit 0 when ready, 1 when something should be fixed.",
+    )
+    doc.add_argument("--period-us", type=float, default=200.0, help="loop period (default 200)")
+    doc.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (default 80)")
+    doc.add_argument("--cpu", type=int, default=None, help="the loop's CPU (default: the last)")
+    doc.add_argument(
+        "--seconds",
+        type=float,
+        default=3.0,
+        help="latency measurement per tool (default 3; 0 skips it)",
+    )
+    doc.add_argument("--driver", default=None, help="also run this DAQ driver's self-test")
+    doc.add_argument("--driver-config", default=None, help="YAML mapping for the driver")
+    doc.set_defaults(func=_doctor)
+
+    inst = subparsers.add_parser(
+        "install-service",
+        help="install the systemd unit, the hilrt user and the run config",
+        description="Write /etc/systemd/system/hilrt.service (ExecStart = this venv's hilrt), "
+        "create the system user, copy the run config to /etc/hilrt/run.yaml.",
+    )
+    inst.add_argument("--config", default=None, help="run config to copy to /etc/hilrt/run.yaml")
+    inst.add_argument("--root", default="/", help="install under this root (staging; default /)")
+    inst.add_argument("--user", default="hilrt", help="service user (default hilrt)")
+    inst.add_argument("--hilrt", default=None, help="hilrt executable (default: this venv's)")
+    inst.add_argument("--force", action="store_true", help="replace a different run.yaml")
+    inst.add_argument("--dry-run", action="store_true", help="print what would be done")
+    inst.set_defaults(func=_install)
+
+
+def _doctor(args: argparse.Namespace) -> int:
+    from hilrt.rt.doctor import (
+        driver_checks,
+        exit_status,
+        format_table,
+        latency_checks,
+        system_checks,
+    )
+    from hilrt.rt.errors import InputError
+
+    if not 1 <= args.priority <= 99:
+        raise InputError(None, "--priority", f"must be 1..99, got {args.priority}")
+    if args.period_us <= 0:
+        raise InputError(None, "--period-us", f"must be > 0, got {args.period_us}")
+    ncpu = os.cpu_count() or 1
+    if args.cpu is not None and not 0 <= args.cpu < ncpu:
+        raise InputError(None, "--cpu", f"no CPU {args.cpu} (this machine has 0..{ncpu - 1})")
+    period_ns = round(args.period_us * 1000)
+    cpu = args.cpu if args.cpu is not None else ncpu - 1
+    driver_cls = config = None
+    if args.driver is not None:  # resolve before measuring: bad input fails fast
+        from hilrt.drivers.registry import driver_class
+        from hilrt.rt.yamlio import load_yaml_mapping
+
+        driver_cls = driver_class(args.driver, None, "--driver")
+        config = load_yaml_mapping(args.driver_config) if args.driver_config else {}
+
+    rows = system_checks(args.priority, args.cpu)
+    if args.seconds > 0:
+        rows += latency_checks(period_ns, args.seconds, args.priority, cpu)
+    if driver_cls is not None:
+        rows += driver_checks(driver_cls, config, period_ns=period_ns, source=args.driver_config)
+    print(format_table(rows))
+    status = exit_status(rows)
+    print("ready" if status == 0 else "not ready: fix the rows marked FIX")
+    return status
+
+
+def _install(args: argparse.Namespace) -> int:
+    from hilrt.rt.service import install_service
+
+    plan = install_service(
+        root=args.root,
+        run_config=args.config,
+        hilrt_path=args.hilrt,
+        user=args.user,
+        dry_run=args.dry_run,
+        force=args.force,
+    )
+    prefix = "would " if args.dry_run else ""
+    for action in plan.actions:
+        print(f"{prefix}{action}")
+    for warning in plan.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    return 0

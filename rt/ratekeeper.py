@@ -1,0 +1,243 @@
+"""The loop's pacing: absolute deadlines, wake-up latency, overrun counters and policy.
+
+Deadline k is ``t0_ns + k * period_ns`` (CLOCK_MONOTONIC, ns; k = 1 is the first
+``wait``). Absolute deadlines never drift: a late wake-up does not push later ones.
+
+Overruns, dSpace style: when ``wait`` is entered after its deadline the body
+overran, and every deadline that passed meanwhile is *missed*. ``overruns``
+counts missed deadlines (like dSpace's overrun counter counting timer ticks that
+found the task still running); ``overrun_cycles`` counts the waits that found
+themselves late. Policy ``skip`` (default): missed deadlines are skipped — the
+keeper sleeps to the next deadline still in the future, so a 2.5-period body
+costs 2 missed deadlines and the schedule stays aligned to t0. Policy ``stop``:
+as ``skip``, and once ``consecutive_overruns`` (missed deadlines since the last
+met one) reaches ``stop_after``, ``must_stop`` becomes True — the loop then puts
+the amplifiers at 0 A and ends.
+
+Start-up grace: during the first ``grace_cycles`` waits (or ``grace_s`` seconds
+worth of cycles) missed deadlines go to ``grace_overruns`` only; they neither
+count as overruns nor trip ``must_stop``.
+
+Free-running mode (simulation faster than real time): the keeper runs on a
+virtual clock that jumps to each deadline instead of sleeping; the arithmetic is
+the same code, latencies are 0 and nothing overruns.
+
+``wait`` allocates no containers: counters are plain ints, the optional latency
+record is a preallocated int64 ring buffer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from hilrt.rt.realtime import monotonic_ns, sleep_until_ns
+
+POLICIES = ("skip", "stop")
+
+
+class VirtualClock:
+    """A clock that only moves when slept on: ``sleep_until(t)`` jumps to ``t`` (ns)."""
+
+    __slots__ = ("now_ns",)
+
+    def __init__(self, now_ns: int = 0) -> None:
+        self.now_ns = int(now_ns)
+
+    def __call__(self) -> int:
+        return self.now_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        if deadline_ns > self.now_ns:
+            self.now_ns = deadline_ns
+
+
+class RateKeeper:
+    """Paces a loop at ``period_ns`` with absolute deadlines; see the module docstring.
+
+    ``clock`` / ``sleep_until`` default to CLOCK_MONOTONIC and ``clock_nanosleep``
+    (a :class:`VirtualClock` in free-running mode). ``record``: length of the ring
+    buffer ``latencies_ns`` of the most recent wake-up latencies (0 = none).
+    """
+
+    __slots__ = (
+        "_clock",
+        "_grace_left",
+        "_record_n",
+        "_sleep",
+        "consecutive_overruns",
+        "cycles",
+        "deadline_ns",
+        "free_running",
+        "grace_cycles",
+        "grace_overruns",
+        "last_latency_ns",
+        "last_missed",
+        "last_slack_ns",
+        "latencies_ns",
+        "max_consecutive_overruns",
+        "min_slack_ns",
+        "must_stop",
+        "overrun_cycles",
+        "overruns",
+        "period_ns",
+        "policy",
+        "started",
+        "stop_after",
+        "t0_ns",
+        "tick",
+        "worst_latency_ns",
+        "worst_lateness_ns",
+    )
+
+    def __init__(
+        self,
+        period_ns: int,
+        *,
+        policy: str = "skip",
+        stop_after: int | None = None,
+        grace_cycles: int = 0,
+        grace_s: float = 0.0,
+        free_running: bool = False,
+        record: int = 0,
+        clock: Callable[[], int] | None = None,
+        sleep_until: Callable[[int], None] | None = None,
+    ) -> None:
+        if int(period_ns) <= 0:
+            raise ValueError(f"period_ns must be > 0, got {period_ns}")
+        if policy not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+        if policy == "stop" and (stop_after is None or int(stop_after) < 1):
+            raise ValueError("policy 'stop' needs stop_after >= 1 (consecutive missed deadlines)")
+        if grace_cycles < 0 or grace_s < 0:
+            raise ValueError("grace period must be >= 0")
+        self.period_ns = int(period_ns)
+        self.policy = policy
+        self.stop_after = int(stop_after) if policy == "stop" else 0
+        self.grace_cycles = max(int(grace_cycles), math.ceil(grace_s * 1e9 / self.period_ns))
+        self.free_running = bool(free_running)
+        if self.free_running and clock is None and sleep_until is None:
+            virtual = VirtualClock()
+            clock, sleep_until = virtual, virtual.sleep_until
+        self._clock: Callable[[], int] = clock or monotonic_ns
+        self._sleep: Callable[[int], None] = sleep_until or sleep_until_ns
+        self._record_n = int(record)
+        self.latencies_ns = np.zeros(self._record_n, dtype=np.int64)
+        self.started = False
+        self.t0_ns = 0
+        self.reset_counters()
+
+    def reset_counters(self) -> None:
+        """Zero every counter (the schedule is kept)."""
+        self.cycles = 0
+        self.tick = 0
+        self.deadline_ns = self.t0_ns
+        self.overruns = 0
+        self.overrun_cycles = 0
+        self.grace_overruns = 0
+        self.consecutive_overruns = 0
+        self.max_consecutive_overruns = 0
+        self.worst_latency_ns = 0
+        self.worst_lateness_ns = 0
+        self.min_slack_ns = self.period_ns
+        self.last_latency_ns = 0
+        self.last_slack_ns = 0
+        self.last_missed = 0
+        self.must_stop = False
+        self._grace_left = self.grace_cycles
+
+    def start(self, t0_ns: int | None = None) -> None:
+        """Anchor the schedule at ``t0_ns`` (default: now); the first deadline is t0 + period."""
+        self.t0_ns = self._clock() if t0_ns is None else int(t0_ns)
+        self.reset_counters()
+        self.started = True
+
+    def wait(self) -> int:
+        """Sleep to the next deadline; return the wake-up latency (ns, actual - deadline).
+
+        On entry after the deadline, the missed deadlines are counted (see the module
+        docstring) and the keeper sleeps to the next deadline in the future instead.
+        """
+        if not self.started:
+            self.start()
+        period = self.period_ns
+        tick = self.tick + 1
+        deadline = self.t0_ns + tick * period
+        entered = self._clock()
+        slack = deadline - entered
+        missed = 0
+        if slack < 0:
+            # Deadlines tick .. tick+missed-1 have passed: skip to the first future one.
+            missed = (entered - deadline) // period + 1
+            tick += missed
+            deadline += missed * period
+            if self._grace_left > 0:
+                self.grace_overruns += missed
+            else:
+                self.overruns += missed
+                self.overrun_cycles += 1
+                self.consecutive_overruns += missed
+                if self.consecutive_overruns > self.max_consecutive_overruns:
+                    self.max_consecutive_overruns = self.consecutive_overruns
+                if -slack > self.worst_lateness_ns:
+                    self.worst_lateness_ns = -slack
+                if self.stop_after and self.consecutive_overruns >= self.stop_after:
+                    self.must_stop = True
+        elif self._grace_left <= 0:
+            self.consecutive_overruns = 0
+            if slack < self.min_slack_ns:
+                self.min_slack_ns = slack
+        self._sleep(deadline)
+        latency = self._clock() - deadline
+        if self._grace_left > 0:
+            self._grace_left -= 1
+        elif latency > self.worst_latency_ns:
+            self.worst_latency_ns = latency
+        if self._record_n:
+            self.latencies_ns[self.cycles % self._record_n] = latency
+        self.cycles += 1
+        self.tick = tick
+        self.deadline_ns = deadline
+        self.last_latency_ns = latency
+        self.last_slack_ns = slack
+        self.last_missed = missed
+        return latency
+
+    @property
+    def in_grace(self) -> bool:
+        """True while start-up grace cycles remain."""
+        return self._grace_left > 0
+
+    def recorded_latencies_ns(self) -> np.ndarray:
+        """The recorded latencies in wait order (a copy; not for the real-time path)."""
+        n = self._record_n
+        if n == 0:
+            return self.latencies_ns.copy()
+        if self.cycles <= n:
+            return self.latencies_ns[: self.cycles].copy()
+        k = self.cycles % n
+        return np.concatenate((self.latencies_ns[k:], self.latencies_ns[:k]))
+
+    def stats(self) -> dict[str, Any]:
+        """The counters as a dict (for logs and the end-of-run summary; allocates)."""
+        return {
+            "period_ns": self.period_ns,
+            "policy": self.policy,
+            "stop_after": self.stop_after,
+            "free_running": self.free_running,
+            "cycles": self.cycles,
+            "tick": self.tick,
+            "overruns": self.overruns,
+            "overrun_cycles": self.overrun_cycles,
+            "grace_cycles": self.grace_cycles,
+            "grace_overruns": self.grace_overruns,
+            "consecutive_overruns": self.consecutive_overruns,
+            "max_consecutive_overruns": self.max_consecutive_overruns,
+            "worst_latency_ns": self.worst_latency_ns,
+            "worst_lateness_ns": self.worst_lateness_ns,
+            "min_slack_ns": self.min_slack_ns,
+            "must_stop": self.must_stop,
+        }
