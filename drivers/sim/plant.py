@@ -59,6 +59,15 @@ class DiscretePlant:
         self._xnext = np.zeros(n)
         self.outputs = np.zeros(plant.C.shape[0])
         """y[k] after :meth:`sample`, in the plant file's output order."""
+        # Public views for callers that fuse their own products (the sim driver):
+        self.stacked = self._xw
+        """[x; w; u_held], the vector both products multiply (read only)."""
+        self.output_matrix = self._out
+        """[C D], so that y = output_matrix @ stacked (read only)."""
+        self.exogenous = self._w
+        """w (base accel, wrench), writable in place instead of :meth:`sample`."""
+        self.force_n = self._u
+        """Held leg forces u in N, writable in place, then :meth:`step`."""
 
     def reset(self) -> None:
         """Plant at rest, no force held."""
@@ -77,6 +86,10 @@ class DiscretePlant:
     def advance(self, leg_force_n: np.ndarray) -> None:
         """Hold u[k] (leg forces in N) over the period and step the state to k+1."""
         self._u[:] = leg_force_n
+        self.step()
+
+    def step(self) -> None:
+        """Step the state to k+1 with the forces already in :attr:`force_n` (as ``advance``)."""
         np.dot(self._step, self._xw, out=self._xnext)
         self._x[:] = self._xnext
 

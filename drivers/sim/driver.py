@@ -1,0 +1,384 @@
+"""The simulated DAQ driver (``driver: {name: sim}``): a hilrt.plant/1 replayed exactly.
+
+Every tick ``k`` (time ``t = k * period``, counted by the driver, never read from a
+clock):
+
+* ``read``: the excitation's base acceleration ``a[k]`` (x, y, z) goes into
+  :meth:`DiscretePlant.sample` with a zero wrench; ``reading.values`` gets the six
+  leg and three payload accelerations of the plant and the base acceleration
+  ``a[k]`` (+ sensor noise, quantization, injected faults); ``timestamp_ns =
+  t0_ns + k * period_ns``; ``excitation_mps2 = a_z[k]`` (the commanded vertical
+  base acceleration, without sensor noise).
+* ``write``: leg forces ``k_M * current_a`` (0 when ``command.enable`` is False or
+  the driver is not active) are held over the period: :meth:`DiscretePlant.advance`.
+
+So the driver is identical whether the loop paces it in real time or runs it
+free. Excitation and noise are generated ``block_ticks`` at a time into
+preallocated arrays; the per-tick path is a handful of numpy calls into
+preallocated buffers. ``activate`` restarts the run: plant at rest, tick 0, the
+seeded streams from the start - the same config and seed give the same samples.
+
+Config keys (docs/sim-driver.md): ``plant`` (path, relative to the run config's
+folder, given by the loop as ``_base_dir``; or a PlantFile), ``force_constant_n_per_a``,
+``excitation``, ``sensor_noise``, ``seed``, ``faults``, ``block_ticks``, ``t0_ns``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hilrt.drivers.base import (
+    BASE_SLICE,
+    FAULT_NONE,
+    N_READING,
+    Command,
+    DaqDriver,
+    Reading,
+)
+from hilrt.drivers.sim.excitation import Excitation, parse_excitation
+from hilrt.drivers.sim.plant import N_EXOGENOUS, DiscretePlant
+from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
+from hilrt.rt.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
+from hilrt.rt.errors import InputError
+from hilrt.rt.ssfile import PlantFile, dump_plant, file_sha256, load_plant
+
+DEFAULT_BLOCK_TICKS = 1024
+FAULT_KINDS = ("nan", "stale")
+CONFIG_KEYS = (
+    "plant",
+    "force_constant_n_per_a",
+    "excitation",
+    "sensor_noise",
+    "seed",
+    "faults",
+    "block_ticks",
+    "t0_ns",
+)
+_N_MEASURED = BASE_SLICE.start
+"""Reading channels taken from the plant outputs (legs + payload), in plant output order."""
+assert tuple(PLANT_OUTPUTS[:_N_MEASURED]) == tuple(READING_CHANNELS[:_N_MEASURED])
+
+
+class _Fault:
+    """One injected sensor fault: channel ``channel`` is ``kind`` over ticks [start, stop)."""
+
+    __slots__ = ("channel", "kind", "start", "stop")
+
+    def __init__(self, channel: int, kind: str, start: int, stop: int):
+        self.channel, self.kind, self.start, self.stop = channel, kind, start, stop
+
+
+class SimDriver(DaqDriver):
+    """Simulated DAQ: replays a plant file under a shaker-like base excitation."""
+
+    name: ClassVar[str] = "sim"
+    paces_loop: ClassVar[bool] = False
+
+    def __init__(self, config: Mapping[str, Any], *, period_ns: int, source: str | None = None):
+        super().__init__(config, period_ns=period_ns, source=source)
+        cfg = self.config
+        if self.period_ns <= 0:
+            raise InputError(source, "period_ns", f"loop period must be positive, got {period_ns}")
+        self.period_s = self.period_ns * 1e-9
+        for key in cfg:
+            if key != "name" and not str(key).startswith("_") and key not in CONFIG_KEYS:
+                raise InputError(
+                    source, f"driver.{key}", f"unknown key (allowed: {', '.join(CONFIG_KEYS)})"
+                )
+        base_dir = cfg.get("_base_dir")
+        if base_dir is None and source is not None:
+            base_dir = Path(source).parent
+        self.base_dir = None if base_dir is None else Path(base_dir)
+
+        plant = cfg.get("plant")
+        if isinstance(plant, PlantFile):
+            self.plant_path: Path | None = None
+        elif isinstance(plant, str | Path) and str(plant):
+            p = Path(plant)
+            self.plant_path = p if p.is_absolute() or self.base_dir is None else self.base_dir / p
+        else:
+            raise InputError(source, "driver.plant", "missing path of a hilrt.plant/1 file")
+        self._plant_arg = plant
+
+        k_m = cfg.get("force_constant_n_per_a")
+        if isinstance(k_m, bool) or not isinstance(k_m, int | float) or not math.isfinite(k_m):
+            raise InputError(
+                source, "driver.force_constant_n_per_a", f"must be a number (N/A), got {k_m!r}"
+            )
+        if k_m <= 0:
+            raise InputError(
+                source, "driver.force_constant_n_per_a", f"must be positive, got {k_m!r}"
+            )
+        self.force_constant_n_per_a = float(k_m)
+
+        seed = cfg.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise InputError(source, "driver.seed", f"must be an integer >= 0, got {seed!r}")
+        self.seed = seed
+        exc_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
+        self._exc_seed = exc_seed
+
+        block = cfg.get("block_ticks", DEFAULT_BLOCK_TICKS)
+        if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 1 << 20:
+            raise InputError(source, "driver.block_ticks", f"must be an integer 1..2^20: {block!r}")
+        self.block_ticks = block
+
+        t0 = cfg.get("t0_ns")
+        if t0 is not None and (isinstance(t0, bool) or not isinstance(t0, int)):
+            raise InputError(source, "driver.t0_ns", f"must be an integer (ns), got {t0!r}")
+        self._t0_cfg: int | None = t0
+
+        # validate the excitation now (files are read in configure)
+        parse_excitation(
+            cfg.get("excitation"),
+            period_s=self.period_s,
+            source=source,
+            base_dir=self.base_dir,
+            seed=exc_seed,
+            load_files=False,
+        )
+        self.sensors: SensorModel = parse_sensor_noise(
+            cfg.get("sensor_noise"), source=source, seed=noise_seed
+        )
+        self._faults = self._parse_faults(cfg.get("faults"))
+
+        self.excitation: Excitation | None = None
+        self.plant: DiscretePlant | None = None
+        self.plant_file: PlantFile | None = None
+        self.plant_sha256 = ""
+        self.active = False
+        self.tick = 0
+        """Index of the next tick ``read`` will produce."""
+        self.t0_ns = 0
+        self.counters = {"sim_faults_injected": 0}
+        self._force_n = np.zeros(len(LEG_FORCE))
+        """Leg forces in N held over the current period."""
+
+    # ------------------------------------------------------------ config helpers
+
+    def _parse_faults(self, faults: Any) -> list[_Fault]:
+        src, out = self.source, []
+        if faults is None:
+            return out
+        if not isinstance(faults, list):
+            raise InputError(src, "driver.faults", "must be a list of {at_s, channel, kind, ...}")
+        names = [s.name for s in READING_CHANNELS]
+        for i, entry in enumerate(faults):
+            fld = f"driver.faults[{i}]"
+            if not isinstance(entry, Mapping):
+                raise InputError(src, fld, "must be a mapping {at_s, channel, kind, duration_s}")
+            for key in entry:
+                if key not in ("at_s", "channel", "kind", "duration_s"):
+                    raise InputError(src, f"{fld}.{key}", "unknown key")
+            ch = entry.get("channel")
+            if isinstance(ch, str) and ch in names:
+                j = names.index(ch)
+            elif isinstance(ch, int) and not isinstance(ch, bool) and 0 <= ch < N_READING:
+                j = ch
+            else:
+                raise InputError(
+                    src, f"{fld}.channel", f"must be 0..{N_READING - 1} or one of {names}: {ch!r}"
+                )
+            kind = entry.get("kind")
+            if kind not in FAULT_KINDS:
+                raise InputError(src, f"{fld}.kind", f"must be nan or stale, got {kind!r}")
+            times = []
+            for key, default in (("at_s", None), ("duration_s", self.period_s)):
+                v = entry.get(key, default)
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise InputError(src, f"{fld}.{key}", f"must be a number (s), got {v!r}")
+                if v < 0 or (key == "duration_s" and v <= 0):
+                    raise InputError(src, f"{fld}.{key}", f"must be positive, got {v!r}")
+                times.append(float(v))
+            start = round(times[0] / self.period_s)
+            stop = start + max(1, round(times[1] / self.period_s))
+            out.append(_Fault(j, kind, start, stop))
+        return out
+
+    # ------------------------------------------------------------ lifecycle
+
+    def configure(self) -> None:
+        """Load the plant, build the exact discretization, the excitation and buffers."""
+        if isinstance(self._plant_arg, PlantFile):
+            plant = self._plant_arg
+            self.plant_sha256 = hashlib.sha256(dump_plant(plant).encode()).hexdigest()
+        else:
+            assert self.plant_path is not None
+            plant = load_plant(self.plant_path)
+            self.plant_sha256 = file_sha256(self.plant_path)
+        self.plant_file = plant
+        self.plant = DiscretePlant(plant, self.period_s)
+        self.excitation = parse_excitation(
+            self.config.get("excitation"),
+            period_s=self.period_s,
+            source=self.source,
+            base_dir=self.base_dir,
+            seed=self._exc_seed,
+        )
+        b = self.block_ticks
+        self._block = np.zeros((b, N_EXOGENOUS))  # [base xyz, wrench = 0] per tick
+        self._rows = list(self._block)  # row views: indexing a list allocates nothing
+        self._z: list[float] = [0.0] * b
+        self._noise = np.zeros((b, N_READING))
+        self._noise_rows = list(self._noise)
+        self._i = b  # next read refills
+        # reading = M @ [x; w; u_held]: plant rows for legs + payload, then w's base accel,
+        # pre-divided by the ADC step when quantizing (read then only rounds and rescales)
+        P = self.plant
+        M = np.zeros((N_READING, P.stacked.shape[0]))
+        M[:_N_MEASURED] = P.output_matrix[:_N_MEASURED]
+        for j in range(BASE_SLICE.stop - BASE_SLICE.start):
+            M[BASE_SLICE.start + j, P.n_states + j] = 1.0
+        if self.sensors.quantized:
+            M *= 1.0 / self.sensors.quantization_step_mps2
+        self._M = M
+        self._stacked = P.stacked
+        self._w = P.exogenous
+        self._force_n = P.force_n
+        self._y = np.zeros(N_READING)  # used when a reading buffer is not contiguous
+        self._direct = True
+        self._prev = np.zeros(N_READING)
+        self._frozen = np.zeros(N_READING)
+        self._stale: list[int] = []
+        self._nan: list[int] = []
+        self._bound: np.ndarray | None = None
+        self._next_edge = 0
+        self._reset_run()
+
+    def _reset_run(self) -> None:
+        assert self.plant is not None and self.excitation is not None
+        self.plant.reset()
+        self.excitation.reset()
+        self.sensors.reset()
+        self._force_n[:] = 0.0
+        self.tick = 0
+        self._block_start = 0
+        self._i = self.block_ticks
+        self._stale, self._nan = [], []
+        self._prev[:] = 0.0
+        self._next_edge = min((f.start for f in self._faults), default=-1)
+        self._has_faults = bool(self._faults)
+
+    def activate(self) -> None:
+        """Start the run at tick 0 (plant at rest); t0 is CLOCK_MONOTONIC now unless ``t0_ns``."""
+        if self.plant is None:
+            raise RuntimeError("SimDriver.activate() before configure()")
+        self._reset_run()
+        self.t0_ns = time.monotonic_ns() if self._t0_cfg is None else self._t0_cfg
+        self.active = True
+
+    def deactivate(self) -> None:
+        """Leg forces 0 from now on. Never raises."""
+        self.active = False
+        self._force_n[:] = 0.0
+
+    def close(self) -> None:
+        """Release the buffers. Never raises."""
+        self.active = False
+
+    def describe(self) -> dict[str, Any]:
+        exc = self.excitation
+        return {
+            "driver": self.name,
+            "plant_name": self.plant_file.name if self.plant_file else "",
+            "plant_file": str(self.plant_path) if self.plant_path else "",
+            "plant_sha256": self.plant_sha256,
+            "excitation": exc.describe() if exc else "",
+            "excitation_type": exc.kind if exc else "",
+            "sensor_noise": self.sensors.describe(),
+            "seed": self.seed,
+            "force_constant_n_per_a": self.force_constant_n_per_a,
+            "block_ticks": self.block_ticks,
+            "faults": len(self._faults),
+        }
+
+    # ------------------------------------------------------------ real-time path
+
+    def _refill(self) -> None:
+        """Next block of excitation and noise (once per ``block_ticks`` ticks)."""
+        self._block_start = self.tick
+        assert self.excitation is not None
+        self.excitation.fill(self.tick, self._block[:, :3])
+        self._z = self._block[:, 2].tolist()
+        self.sensors.fill(self._noise)
+        if self.sensors.quantized and self.sensors.noisy:
+            self._noise *= 1.0 / self.sensors.quantization_step_mps2
+        self._i = 0
+
+    def _bind(self, reading: Reading) -> None:
+        """Cache views of a new reading buffer (only when the buffer changes)."""
+        self._bound = reading.values
+        self._direct = bool(reading.values.flags.c_contiguous)
+        reading.valid[:] = True
+        reading.valid[self._stale] = False
+
+    def _update_faults(self, reading: Reading, k: int) -> None:
+        """At a fault edge: recompute the active faults and the valid flags."""
+        stale, nan = [], []
+        for f in self._faults:
+            if f.start <= k < f.stop:
+                (stale if f.kind == "stale" else nan).append(f.channel)
+                if f.start == k:
+                    self.counters["sim_faults_injected"] += 1
+                    if f.kind == "stale":
+                        self._frozen[f.channel] = self._prev[f.channel]
+        reading.valid[:] = True
+        reading.valid[stale] = False
+        self._stale, self._nan = stale, nan
+        edges = [e for f in self._faults for e in (f.start, f.stop) if e > k]
+        self._next_edge = min(edges, default=-1)
+
+    def _apply_faults(self, reading: Reading, k: int) -> None:
+        if k == self._next_edge:
+            self._update_faults(reading, k)
+        v = reading.values
+        for j in self._stale:
+            v[j] = self._frozen[j]
+        for j in self._nan:
+            v[j] = math.nan
+        np.copyto(self._prev, v)
+
+    def read(self, reading: Reading) -> None:
+        """Tick k's sample into ``reading`` (see module docstring). Real-time path."""
+        i = self._i
+        if i == self.block_ticks:
+            self._refill()
+            i = 0
+        np.copyto(self._w, self._rows[i])
+        v = reading.values
+        if v is not self._bound:
+            self._bind(reading)
+        if self._direct:
+            np.dot(self._M, self._stacked, out=v)
+        else:
+            np.dot(self._M, self._stacked, out=self._y)
+            np.copyto(v, self._y)
+        sensors = self.sensors
+        if sensors.noisy:
+            np.add(v, self._noise_rows[i], out=v)
+        if sensors.quantized:  # v is in ADC steps here (M and noise pre-divided)
+            np.rint(v, out=v)
+            np.multiply(v, sensors.quantization_step_mps2, out=v)
+        k = self.tick
+        if self._has_faults:
+            self._apply_faults(reading, k)
+        reading.timestamp_ns = self.t0_ns + k * self.period_ns
+        reading.excitation_mps2 = self._z[i]
+        reading.fault = FAULT_NONE
+        self._i = i + 1
+        self.tick = k + 1
+
+    def write(self, command: Command) -> None:
+        """Hold ``k_M * current_a`` (0 unless enabled and active) over the period. Real-time."""
+        if command.enable and self.active:
+            np.multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
+        else:
+            self._force_n.fill(0.0)
+        self.plant.step()  # type: ignore[union-attr]
