@@ -8,8 +8,8 @@ overran, and every deadline that passed meanwhile is *missed*. ``overruns``
 counts missed deadlines (like dSpace's overrun counter counting timer ticks that
 found the task still running); ``overrun_cycles`` counts the waits that found
 themselves late. Policy ``skip`` (default): missed deadlines are skipped — the
-keeper sleeps to the next deadline still in the future, so a 2.5-period body
-costs 2 missed deadlines and the schedule stays aligned to t0. Policy ``stop``:
+keeper sleeps to the first deadline not yet passed (at or after now), so a
+2.5-period body costs 2 missed deadlines and the schedule stays aligned to t0. Policy ``stop``:
 as ``skip``, and once ``consecutive_overruns`` (missed deadlines since the last
 met one) reaches ``stop_after``, ``must_stop`` becomes True — the loop then puts
 the amplifiers at 0 A and ends.
@@ -159,7 +159,7 @@ class RateKeeper:
         """Sleep to the next deadline; return the wake-up latency (ns, actual - deadline).
 
         On entry after the deadline, the missed deadlines are counted (see the module
-        docstring) and the keeper sleeps to the next deadline in the future instead.
+        docstring) and the keeper sleeps to the first deadline not yet passed instead.
         """
         if not self.started:
             self.start()
@@ -170,8 +170,9 @@ class RateKeeper:
         slack = deadline - entered
         missed = 0
         if slack < 0:
-            # Deadlines tick .. tick+missed-1 have passed: skip to the first future one.
-            missed = (entered - deadline) // period + 1
+            # Deadlines tick .. tick+missed-1 have passed: skip to the first one not
+            # yet passed (>= entered), i.e. missed = ceil(lateness / period).
+            missed = -((deadline - entered) // period)
             tick += missed
             deadline += missed * period
             if self._grace_left > 0:
