@@ -92,7 +92,7 @@ def test_too_fast_sweep_through_sharp_resonance_is_rejected():
     x = 0.5 * np.sin(phi)
     _, y, _ = scipy.signal.lsim(sysc, x, t)
     c = an.track_sweep(t, f, x, y, phase_rad=phi, excitation_amplitude_mps2=0.5)
-    with pytest.raises(InputError, match="too (fast|coarse)"):
+    with pytest.raises(InputError, match=r"too (fast|coarse)"):
         an.find_resonance(c, 0, source="run.mcap")
 
 

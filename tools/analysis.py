@@ -327,6 +327,7 @@ def find_resonance(
         bw = math.nan
     notes = []
     if at_edge:
+        bw = math.nan
         notes.append("maximum at the end of the swept range: no resonance inside it")
     if check_resolution and not at_edge and math.isfinite(bw) and bw > 0:
         if span[i] > MAX_WINDOW_SPAN_OF_BANDWIDTH * bw:
@@ -381,7 +382,7 @@ def sine_fit(
     if not (freq_hz > 0 and math.isfinite(freq_hz)):
         raise InputError(source, "freq_hz", f"must be positive, got {freq_hz!r}")
     dt = float(np.median(np.diff(t))) if t.size > 1 else math.inf
-    periods = int(math.floor((t[-1] + dt) * freq_hz + 1e-9)) if t.size > 1 else 0
+    periods = math.floor((t[-1] + dt) * freq_hz + 1e-9) if t.size > 1 else 0
     if periods < 1:
         raise InputError(
             source, field_name, f"shorter than one period of {freq_hz:g} Hz ({t[-1]:.3g} s)"
@@ -408,7 +409,7 @@ def dominant_frequency(t_s: np.ndarray, y: np.ndarray) -> float:
     """Frequency in Hz of the largest spectral line of ``y`` (zero-padded FFT, parabolic peak)."""
     y = np.nan_to_num(np.asarray(y, dtype=float) - np.nanmean(y))
     dt = float(np.median(np.diff(t_s)))
-    nfft = 1 << int(math.ceil(math.log2(max(8 * y.size, 16))))
+    nfft = 1 << math.ceil(math.log2(max(8 * y.size, 16)))
     spec = np.abs(np.fft.rfft(y * np.hanning(y.size), nfft))
     k = int(np.argmax(spec[1:])) + 1
     if 0 < k < spec.size - 1:
@@ -447,7 +448,7 @@ def h1_estimate(
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise InputError(source, "signal", "H1 estimate needs finite samples (no NaN)")
     if nperseg is None:
-        nperseg = min(x.size // 8, 1 << int(round(math.log2(fs_hz))))  # ~1 Hz resolution
+        nperseg = min(x.size // 8, 1 << round(math.log2(fs_hz)))  # ~1 Hz resolution
     if nperseg < 16:
         raise InputError(source, "signal", f"too short for an H1 estimate ({x.size} samples)")
     f, pxx = scipy.signal.welch(x, fs_hz, nperseg=nperseg)

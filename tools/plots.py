@@ -12,10 +12,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from hilrt.tools.analysis import Resonance, SweepCurves  # noqa: E402
+from hilrt.tools.analysis import Resonance, SweepCurves
 
 AXIS_COLOURS = {"x": "tab:blue", "y": "tab:purple", "z": "tab:red"}
 
