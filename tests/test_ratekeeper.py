@@ -133,15 +133,18 @@ def test_free_running_advances_deadlines_without_sleeping():
 
 
 def test_latency_ring_buffer_keeps_the_last_values_in_order():
-    keeper, clock = virtual_keeper(record=4)
-    returned = []
-    for k in range(10):
-        keeper.wait()
-        # Report a late wake-up by moving the clock after the sleep: emulate via the
-        # next deadline's sleep overshooting.
-        returned.append(keeper.last_latency_ns)
-        clock.now_ns += k * 1000
+    clock = VirtualClock(0)
+    overshoot = iter(range(0, 10_000, 1000))
+
+    def late_sleep(deadline_ns: int) -> None:  # wakes 0, 1, 2, ... us late
+        clock.now_ns = deadline_ns + next(overshoot)
+
+    keeper = RateKeeper(P, record=4, clock=clock, sleep_until=late_sleep)
+    keeper.start()
+    returned = [keeper.wait() for _ in range(10)]
+    assert returned == list(range(0, 10_000, 1000))
     assert list(keeper.recorded_latencies_ns()) == returned[-4:]
+    assert keeper.worst_latency_ns == 9000 and keeper.overruns == 0
 
 
 def test_real_sleeps_record_latency_and_keep_the_schedule():
