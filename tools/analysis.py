@@ -448,7 +448,8 @@ def h1_estimate(
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise InputError(source, "signal", "H1 estimate needs finite samples (no NaN)")
     if nperseg is None:
-        nperseg = min(x.size // 8, 1 << round(math.log2(fs_hz)))  # ~1 Hz resolution
+        # 4 s segments (0.25 Hz resolution), at least 8 of them
+        nperseg = min(x.size // 8, 1 << math.ceil(math.log2(4 * fs_hz)))
     if nperseg < 16:
         raise InputError(source, "signal", f"too short for an H1 estimate ({x.size} samples)")
     f, pxx = scipy.signal.welch(x, fs_hz, nperseg=nperseg)
