@@ -1,0 +1,461 @@
+"""The CAN DAQ driver: python-can bus, hilrt.can/1 frame layout from a DBC (cantools).
+
+Run config (``driver:`` section)::
+
+    driver:
+      name: can
+      bus: {interface: socketcan, channel: can0, bitrate: 1000000}   # python-can's keys
+      dbc: ../can/stewart.dbc        # relative to the run config's folder
+      deadline_fraction: 0.6         # read() waits for sensor frames until 0.6 period
+      utilisation_limit: 0.8         # bus budget bound
+      reopen_after_s: 0.2            # bus-off: first re-open attempt, then doubling
+      reopen_max_s: 5.0
+
+The loop adds ``_base_dir`` (folder of the run config) and ``current_limit_a``.
+
+Per tick: :meth:`read` sends SYNC (counter k mod 2^w), then receives sensor frames
+until every one is fresh or the deadline passes; :meth:`write` sends the current
+commands with the same counter. Bad frames are dropped and counted in
+``self.counters``; channels without a fresh frame are ``valid = False``. Error
+frames give FAULT_BUS_ERROR, bus-off FAULT_BUS_OFF (0 A sent, re-open with
+back-off); nothing raises out of read/write. See docs/can-driver.md.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+from hilrt.drivers.base import (
+    FAULT_BUS_ERROR,
+    FAULT_BUS_OFF,
+    FAULT_NONE,
+    Command,
+    DaqDriver,
+    Reading,
+)
+from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
+from hilrt.drivers.can.bus import bus_kwargs, open_bus
+from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
+from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
+from hilrt.rt.errors import InputError
+
+COUNTER_NAMES = (
+    "frames_ok",
+    "missing_frames",
+    "unknown_id",
+    "bad_dlc",
+    "decode_error",
+    "stale_counter",
+    "duplicate",
+    "sensor_saturated",
+    "error_frames",
+    "bus_off",
+    "bus_off_ticks",
+    "restarted",
+    "recoveries",
+    "reopens",
+    "reopen_failures",
+    "send_errors",
+    "recv_errors",
+    "bad_command",
+    "commands_clipped",
+    "fault_ticks",
+)
+"""Keys of CanDriver.counters (all monotonic)."""
+
+SEND_FAILURES_FOR_BUS_OFF = 3
+"""Consecutive ticks whose sends all fail before the driver treats the bus as off."""
+
+
+def _number(config: dict, key: str, default: float, source, lo: float, hi: float) -> float:
+    value = config.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InputError(source, f"driver.{key}", f"must be a number, got {value!r}")
+    if not lo < value <= hi:
+        raise InputError(source, f"driver.{key}", f"must be in ({lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+class CanDriver(DaqDriver):
+    """python-can + DBC driver (see module docstring)."""
+
+    name: ClassVar[str] = "can"
+    paces_loop: ClassVar[bool] = False
+
+    def __init__(self, config, *, period_ns: int, source: str | None = None):
+        super().__init__(config, period_ns=period_ns, source=source)
+        c = self.config
+        self._bus_kwargs = bus_kwargs(c.get("bus"), source)
+        dbc = c.get("dbc")
+        if not isinstance(dbc, str) or not dbc:
+            raise InputError(source, "driver.dbc", "needs the path of the DBC file")
+        base = Path(c.get("_base_dir") or ".")
+        self.dbc_path = Path(dbc) if Path(dbc).is_absolute() else base / dbc
+        self.current_limit_a = _number(c, "current_limit_a", 0.42, source, 0.0, 1e3)
+        self.deadline_fraction = _number(c, "deadline_fraction", 0.6, source, 0.0, 0.95)
+        self.utilisation_limit = _number(
+            c, "utilisation_limit", DEFAULT_UTILISATION_LIMIT, source, 0.0, 1.0
+        )
+        self.reopen_after_s = _number(c, "reopen_after_s", 0.2, source, 0.0, 3600.0)
+        self.reopen_max_s = _number(c, "reopen_max_s", 5.0, source, 0.0, 3600.0)
+        self.send_timeout_s = _number(c, "send_timeout_s", 0.1 * period_ns * 1e-9, source, 0.0, 1.0)
+        self.sync_message = str(c.get("sync_message", "HILRT_SYNC"))
+        bitrate = c.get("budget_bitrate", self._bus_kwargs.get("bitrate"))
+        if isinstance(bitrate, bool) or not isinstance(bitrate, int | float) or bitrate <= 0:
+            raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
+        self.bitrate_bps = float(bitrate)
+        if self.period_ns <= 0:
+            raise InputError(source, "period", "loop period must be positive")
+        self.counters = dict.fromkeys(COUNTER_NAMES, 0)
+        self.layout: CanLayout | None = None
+        self.budget = None
+        self._bus = None
+        self._active = False
+
+    # ------------------------------------------------------------ lifecycle
+
+    def configure(self) -> None:
+        """Load and check the DBC and the bus budget, open the bus. Outputs stay off."""
+        layout = load_layout(
+            self.dbc_path,
+            current_limit_a=self.current_limit_a,
+            sync_message=self.sync_message,
+            source=self.source,
+        )
+        rate_hz = 1e9 / self.period_ns
+        budget = cycle_budget(layout.cycle_frames(), bitrate_bps=self.bitrate_bps, rate_hz=rate_hz)
+        if budget.utilisation > self.utilisation_limit:
+            raise InputError(
+                self.source,
+                "rate",
+                f"{rate_hz:g} Hz loop does not fit the CAN bus ({self.dbc_path.name}): "
+                + budget.explain(self.utilisation_limit),
+            )
+        before = cycle_budget(
+            layout.sensor_frames_before_deadline(), bitrate_bps=self.bitrate_bps, rate_hz=rate_hz
+        )
+        deadline_s = self.deadline_fraction * self.period_ns * 1e-9
+        if before.cycle_time_s > deadline_s:
+            raise InputError(
+                self.source,
+                "driver.deadline_fraction",
+                f"deadline {deadline_s * 1e6:.0f} us is shorter than the "
+                f"{before.cycle_time_s * 1e6:.0f} us the SYNC and sensor frames take "
+                f"({before.bits_per_cycle} bits at {self.bitrate_bps:g} bit/s)",
+            )
+        self.layout = layout
+        self.budget = budget
+        self._preallocate(layout)
+        self._bus = open_bus(self._bus_kwargs, self.source)
+        self._poll_state = self._interface_reports_state(self._bus)
+
+    def _preallocate(self, layout: CanLayout) -> None:
+        import can
+
+        self._can = can
+        self._modulo = layout.counter_modulo
+        self._deadline_ns = int(self.deadline_fraction * self.period_ns)
+        self._sync_def = layout.sync
+        self._sync_values = {SYNC_COUNTER: 0}
+        for s in layout.sync.signals:  # a SYNC may carry other (constant 0) signals
+            self._sync_values.setdefault(s.name, 0)
+        self._sync_msg = can.Message(
+            arbitration_id=layout.sync.frame_id,
+            is_extended_id=False,
+            data=bytearray(layout.sync.length),
+        )
+        self._sensors = layout.sensors
+        self._slot_by_id = {f.frame_id: i for i, f in enumerate(layout.sensors)}
+        self._fresh = [False] * len(layout.sensors)
+        # per sensor frame: tuples (name, reading index, min, max) as Python scalars
+        self._sensor_fields = [
+            tuple(
+                (n, int(j), float(lo), float(hi))
+                for n, j, lo, hi in zip(f.names, f.indices, f.minimum, f.maximum, strict=True)
+            )
+            for f in layout.sensors
+        ]
+        self._commands = layout.commands
+        self._cmd_values = []
+        self._cmd_msgs = []
+        for f in layout.commands:
+            values: dict[str, Any] = dict.fromkeys(f.names, 0.0)
+            values[ENABLE] = 0
+            values[COUNTER] = 0
+            self._cmd_values.append(values)
+            self._cmd_msgs.append(
+                can.Message(
+                    arbitration_id=f.frame_id, is_extended_id=False, data=bytearray(f.length)
+                )
+            )
+        self._cmd_fields = [tuple(zip(f.names, f.legs, strict=True)) for f in layout.commands]
+        self._current_a = [0.0] * 6
+        self._tick = 0
+        self._counter = 0
+        self._tick_fault = FAULT_NONE
+        self._pending_fault = FAULT_NONE
+        self._send_failed_ticks = 0
+        self._send_failed_this_tick = False
+        self._bus_off = False
+        self._reopen_at_ns = 0
+        self._backoff_s = self.reopen_after_s
+
+    @staticmethod
+    def _interface_reports_state(bus) -> bool:
+        import can
+
+        return type(bus).state is not can.BusABC.state
+
+    def activate(self) -> None:
+        """Outputs may be enabled from the next write (enable bit from Command.enable)."""
+        if self.layout is None:
+            raise RuntimeError("activate() before configure()")
+        self._active = True
+
+    def deactivate(self) -> None:
+        """Send 0 A with the amplifiers disabled. Never raises."""
+        self._active = False
+        if self.layout is None or self._bus is None:
+            return
+        with contextlib.suppress(Exception):
+            self._send_commands(zero=True)
+
+    def close(self) -> None:
+        """Shut the bus down. Never raises."""
+        self._active = False
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "driver": self.name,
+            "dbc": str(self.dbc_path),
+            "interface": str(self._bus_kwargs.get("interface")),
+            "channel": str(self._bus_kwargs.get("channel")),
+            "bitrate_bps": self.bitrate_bps,
+            "deadline_fraction": self.deadline_fraction,
+        }
+        if self.layout is not None and self.budget is not None:
+            d["bits_per_cycle"] = self.budget.bits_per_cycle
+            d["bus_utilisation"] = round(self.budget.utilisation, 4)
+            d["accel_step_mps2"] = float(self.layout.accel_step_mps2.max())
+            d["current_step_a"] = float(self.layout.current_step_a.max())
+        return d
+
+    # ------------------------------------------------------------ real-time path
+
+    def _send(self, msg) -> bool:
+        bus = self._bus
+        if bus is None:
+            return False
+        try:
+            bus.send(msg, self.send_timeout_s)
+            return True
+        except Exception:  # CanOperationError, OSError (ENOBUFS, ENETDOWN), ...
+            self.counters["send_errors"] += 1
+            self._send_failed_this_tick = True
+            return False
+
+    def read(self, reading: Reading) -> None:
+        """SYNC, then sensor frames until all are fresh or the deadline (real-time path)."""
+        t0 = time.monotonic_ns()
+        reading.timestamp_ns = t0
+        counter = self._tick % self._modulo
+        self._counter = counter
+        self._tick += 1
+        self._tick_fault = self._pending_fault
+        self._pending_fault = FAULT_NONE
+        if self._bus_off:
+            self._bus_off_tick(t0)
+        if self._poll_state and self._bus is not None:
+            self._check_state()
+        self._sync_values[SYNC_COUNTER] = counter
+        self._sync_msg.data[:] = self._sync_def.encode(self._sync_values, strict=False)
+        self._send(self._sync_msg)
+
+        fresh = self._fresh
+        n_frames = len(fresh)
+        for i in range(n_frames):
+            fresh[i] = False
+        n_fresh = 0
+        deadline = t0 + self._deadline_ns
+        bus = self._bus
+        values = reading.values
+        valid = reading.valid
+        while n_fresh < n_frames and bus is not None:
+            remaining_ns = deadline - time.monotonic_ns()
+            if remaining_ns <= 0:
+                break
+            try:
+                msg = bus.recv(remaining_ns * 1e-9)
+            except Exception:
+                self.counters["recv_errors"] += 1
+                self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
+                break
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                self._on_error_frame(msg.arbitration_id)
+                continue
+            slot = self._slot_by_id.get(msg.arbitration_id)
+            if slot is None or msg.is_extended_id or msg.is_remote_frame:
+                self.counters["unknown_id"] += 1
+                continue
+            frame = self._sensors[slot]
+            if msg.dlc != frame.length or len(msg.data) != frame.length:
+                self.counters["bad_dlc"] += 1
+                continue
+            try:
+                decoded = frame.message.decode(msg.data, decode_choices=False)
+            except Exception:
+                self.counters["decode_error"] += 1
+                continue
+            if decoded[COUNTER] != counter:
+                self.counters["stale_counter"] += 1
+                continue
+            if fresh[slot]:
+                self.counters["duplicate"] += 1
+                continue
+            fields = self._sensor_fields[slot]
+            bad = False
+            for name, _, lo, hi in fields:
+                v = decoded[name]
+                if v < lo or v > hi:
+                    bad = True
+            if bad:
+                self.counters["decode_error"] += 1
+                continue
+            for name, j, lo, hi in fields:
+                v = decoded[name]
+                values[j] = v
+                if v <= lo or v >= hi:  # at the rail: the sensor or its ADC saturated
+                    valid[j] = False
+                    self.counters["sensor_saturated"] += 1
+                else:
+                    valid[j] = True
+            fresh[slot] = True
+            n_fresh += 1
+        self.counters["frames_ok"] += n_fresh
+        if n_fresh < n_frames:
+            self.counters["missing_frames"] += n_frames - n_fresh
+            for i in range(n_frames):
+                if not fresh[i]:
+                    for _, j, _, _ in self._sensor_fields[i]:
+                        valid[j] = False
+
+        if self._send_failed_this_tick:
+            self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
+        if self._bus_off and n_fresh == n_frames and self._tick_fault == FAULT_NONE:
+            self._bus_off = False  # every frame arrived cleanly: the bus is back
+            self._backoff_s = self.reopen_after_s
+            self.counters["recoveries"] += 1
+        if self._bus_off:
+            self._tick_fault = FAULT_BUS_OFF
+            self.counters["bus_off_ticks"] += 1
+        if self._tick_fault != FAULT_NONE:
+            self.counters["fault_ticks"] += 1
+        reading.fault = self._tick_fault
+
+    def write(self, command: Command) -> None:
+        """Send this tick's currents (0 A, disabled, on any fault or when inactive)."""
+        zero = (
+            not self._active
+            or not command.enable
+            or self._bus_off
+            or self._tick_fault != FAULT_NONE
+        )
+        if not zero:
+            lim = self.current_limit_a
+            cur = self._current_a
+            src = command.current_a
+            clipped = False
+            for i in range(len(cur)):
+                v = float(src[i])
+                if not math.isfinite(v):
+                    self.counters["bad_command"] += 1
+                    zero = True
+                    break
+                if v > lim:
+                    v = lim
+                    clipped = True
+                elif v < -lim:
+                    v = -lim
+                    clipped = True
+                cur[i] = v
+            if clipped:
+                self.counters["commands_clipped"] += 1
+        self._send_commands(zero)
+        if self._send_failed_this_tick:
+            self._send_failed_ticks += 1
+            self._pending_fault = FAULT_BUS_ERROR
+            if self._send_failed_ticks >= SEND_FAILURES_FOR_BUS_OFF and not self._bus_off:
+                self._enter_bus_off(time.monotonic_ns())
+        else:
+            self._send_failed_ticks = 0
+        self._send_failed_this_tick = False
+
+    def _send_commands(self, zero: bool) -> None:
+        cur = self._current_a
+        enable = 0 if zero else 1
+        for f, values, msg, fields in zip(
+            self._commands, self._cmd_values, self._cmd_msgs, self._cmd_fields, strict=True
+        ):
+            for name, leg in fields:
+                values[name] = 0.0 if zero else cur[leg]
+            values[ENABLE] = enable
+            values[COUNTER] = self._counter
+            msg.data[:] = f.message.encode(values, strict=False)
+            self._send(msg)
+
+    # ------------------------------------------------------------ faults
+
+    def _on_error_frame(self, arbitration_id: int) -> None:
+        kind = classify_error_frame(arbitration_id)
+        self.counters["error_frames"] += 1
+        if kind == ERROR_BUS_OFF:
+            if not self._bus_off:
+                self._enter_bus_off(time.monotonic_ns())
+        elif kind == ERROR_RESTARTED:
+            self.counters["restarted"] += 1
+            self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
+        else:
+            self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
+
+    def _check_state(self) -> None:
+        try:
+            state = self._bus.state
+        except Exception:
+            return
+        if state is self._can.BusState.ERROR and not self._bus_off:
+            self._enter_bus_off(time.monotonic_ns())
+
+    def _enter_bus_off(self, now_ns: int) -> None:
+        self._bus_off = True
+        self.counters["bus_off"] += 1
+        self._backoff_s = self.reopen_after_s
+        self._reopen_at_ns = now_ns + int(self._backoff_s * 1e9)
+        if self._bus is not None:  # never let queued (non-zero) commands go out later
+            with contextlib.suppress(Exception):
+                self._bus.flush_tx_buffer()
+
+    def _bus_off_tick(self, now_ns: int) -> None:
+        """Back-off re-open while bus-off persists (allocates; only in the fault state)."""
+        if now_ns < self._reopen_at_ns:
+            return
+        self._backoff_s = min(2.0 * self._backoff_s, self.reopen_max_s)
+        self._reopen_at_ns = now_ns + int(self._backoff_s * 1e9)
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+        try:
+            self._bus = self._can.Bus(**self._bus_kwargs)
+            self.counters["reopens"] += 1
+        except Exception:
+            self.counters["reopen_failures"] += 1

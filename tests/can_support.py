@@ -1,0 +1,110 @@
+"""Shared pieces of the CAN driver tests: a small synthetic plant, a rig on a virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hilrt.drivers.can import CanDriver
+from hilrt.drivers.can.bus import open_bus
+from hilrt.drivers.can.dbc import load_layout
+from hilrt.drivers.can.rigsim import RigSimulator
+from hilrt.drivers.sim.excitation import parse_excitation
+from hilrt.rt.channels import PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.ssfile import PlantFile, parse_plant
+
+REPO = Path(__file__).resolve().parents[1]
+DBC = REPO / "config" / "can" / "stewart.dbc"
+K_M = 10.0  # N/A
+PERIOD_NS = 20_000_000
+"""20 ms: the rig runs in a thread of this (shared, 2-core) test process, so the read
+deadline (0.9 period) must be long enough for thread wake-ups under load. The
+timing convention and the exact plant replay do not depend on the rate."""
+EXCITATION = {"type": "sine", "frequency_hz": 3.0, "amplitude_mps2": 0.5, "ramp_s": 0.05}
+_channels = itertools.count()
+
+
+def synthetic_plant(seed: int = 1) -> PlantFile:
+    """Three lightly damped modes (8, 14, 31 Hz), random but fixed couplings, scaled so
+    0.5 m/s^2 base motion and +-3 N leg forces stay well inside the DBC's +-16 m/s^2."""
+    rng = np.random.default_rng(seed)
+    blocks = []
+    for f_hz, zeta in ((8.0, 0.05), (14.0, 0.03), (31.0, 0.08)):
+        w = 2 * math.pi * f_hz
+        blocks.append(np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]]))
+    n = 2 * len(blocks)
+    A = np.zeros((n, n))
+    for i, b in enumerate(blocks):
+        A[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = b
+    B = np.zeros((n, len(PLANT_INPUTS)))
+    B[1::2, :] = rng.normal(0.0, 1.0, (n // 2, len(PLANT_INPUTS)))
+    C = rng.normal(0.0, 1.0, (len(PLANT_OUTPUTS), n)) * np.tile([30.0, 0.3], n // 2)
+    C[9:] *= 1e-4  # strokes in m
+    D = rng.normal(0.0, 0.05, (len(PLANT_OUTPUTS), len(PLANT_INPUTS)))
+    D[9:] = 0.0
+    data = {
+        "format": "hilrt.plant/1",
+        "name": "synthetic-3-mode",
+        "inputs": [{"name": s.name, "unit": s.unit} for s in PLANT_INPUTS],
+        "outputs": [{"name": s.name, "unit": s.unit} for s in PLANT_OUTPUTS],
+        "A": A.tolist(),
+        "B": B.tolist(),
+        "C": C.tolist(),
+        "D": D.tolist(),
+    }
+    return parse_plant(data, "synthetic")
+
+
+def new_channel() -> str:
+    """A fresh virtual-bus channel name (tests never share a bus)."""
+    return f"hilrt-test-{next(_channels)}"
+
+
+def excitation(period_s: float, seed: int = 0):
+    exc_seed, _ = np.random.SeedSequence(seed).spawn(2)  # as SimDriver derives it
+    return parse_excitation(EXCITATION, period_s=period_s, seed=exc_seed)
+
+
+def make_rig(channel: str, plant: PlantFile, *, faults=(), dbc: Path = DBC) -> RigSimulator:
+    bus = open_bus({"interface": "virtual", "channel": channel}, "test")
+    layout = load_layout(dbc, current_limit_a=0.42)
+    rig = RigSimulator(
+        bus,
+        layout,
+        plant,
+        period_s=PERIOD_NS * 1e-9,
+        force_constant_n_per_a=K_M,
+        excitation=excitation(PERIOD_NS * 1e-9),
+        faults=faults,
+    )
+    return rig
+
+
+def driver_config(channel: str, **extra) -> dict:
+    cfg = {
+        "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
+        "dbc": str(DBC),
+        "current_limit_a": 0.42,
+        "deadline_fraction": 0.9,
+    }
+    cfg.update(extra)
+    return cfg
+
+
+def make_driver(channel: str, period_ns: int = PERIOD_NS, **extra) -> CanDriver:
+    d = CanDriver(driver_config(channel, **extra), period_ns=period_ns, source="run.yaml")
+    d.configure()
+    d.activate()
+    return d
+
+
+def current_sequence(n: int, seed: int = 3) -> np.ndarray:
+    """(n, 6) currents in A, exactly representable in the DBC (multiples of 1e-5 A)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)[:, None] * PERIOD_NS * 1e-9
+    i = 0.2 * np.sin(2 * np.pi * np.array([0.5, 0.7, 1.1, 1.3, 1.7, 2.3]) * t)
+    i += rng.normal(0.0, 0.02, i.shape)
+    return np.round(np.clip(i, -0.42, 0.42) / 1e-5) * 1e-5

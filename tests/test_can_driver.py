@@ -1,0 +1,376 @@
+"""CAN driver against the rig simulator over python-can's real virtual bus, real cantools.
+
+The rig runs in a thread of the test process (the virtual bus is in-process only).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from can_support import (
+    K_M,
+    PERIOD_NS,
+    REPO,
+    current_sequence,
+    excitation,
+    make_driver,
+    make_rig,
+    new_channel,
+    synthetic_plant,
+)
+
+from hilrt.drivers.base import FAULT_BUS_ERROR, FAULT_BUS_OFF, FAULT_NONE, Command, Reading
+from hilrt.drivers.can import CanDriver
+from hilrt.drivers.can.faults import RigFault
+from hilrt.drivers.can.harness import run_ticks
+from hilrt.drivers.sim.plant import N_EXOGENOUS, DiscretePlant
+from hilrt.rt.errors import InputError
+from hilrt.rt.ssfile import load_plant
+
+STEP_MPS2 = 0.001  # the shipped DBC's acceleration step (checked in test_can_dbc)
+TOL = STEP_MPS2 / 2 + 1e-9
+
+
+def direct_run(plant, currents: np.ndarray) -> np.ndarray:
+    """Independent reference: DiscretePlant stepped by hand under the same excitation."""
+    period_s = PERIOD_NS * 1e-9
+    dp = DiscretePlant(plant, period_s)
+    base = excitation(period_s).generate(len(currents))
+    w = np.zeros(N_EXOGENOUS)
+    out = np.zeros((len(currents), 12))
+    for k in range(len(currents)):
+        w[:3] = base[k]
+        y = dp.sample(w)
+        out[k, :9] = y[:9]
+        out[k, 9:] = base[k]
+        dp.advance(K_M * currents[k])
+    return out
+
+
+def feed(currents):
+    def fn(k, reading, command):
+        command.current_a[:] = currents[k]
+        command.enable = True
+
+    return fn
+
+
+@pytest.fixture
+def rig_and_driver(request):
+    """(rig, driver) on a fresh virtual channel; ``request.param`` = rig faults."""
+    faults = getattr(request, "param", ())
+    ch = new_channel()
+    rig = make_rig(ch, synthetic_plant(), faults=[RigFault(**f) for f in faults])
+    rig.start_thread()
+    drv = make_driver(ch, reopen_after_s=0.001, reopen_max_s=0.004)
+    yield rig, drv
+    drv.deactivate()
+    drv.close()
+    rig.close()
+
+
+def run_case(plant, n):
+    ch = new_channel()
+    rig = make_rig(ch, plant)
+    rig.start_thread()
+    drv = make_driver(ch)
+    try:
+        currents = current_sequence(n)
+        log = run_ticks(drv, n, feed(currents))
+    finally:
+        drv.deactivate()
+        drv.close()
+        rig.close()
+    return log, currents, drv
+
+
+def test_readings_equal_direct_plant_run_within_quantization():
+    plant = synthetic_plant()
+    log, currents, drv = run_case(plant, 300)
+    ref = direct_run(plant, currents)
+    assert np.abs(ref).max() > 0.2  # the comparison sees real motion...
+    assert np.abs(ref).max() < 10.0  # ...inside the DBC range
+    assert log.valid.all() and (log.fault == FAULT_NONE).all()
+    err = np.abs(log.values - ref)
+    assert err.max() <= TOL, f"worst error {err.max()} m/s^2 at {np.unravel_index(err.argmax(), err.shape)}"
+    # and the quantization is really there (not a float passthrough)
+    assert err.max() > 1e-6
+    assert drv.counters["frames_ok"] == 3 * 300
+    assert drv.counters["missing_frames"] == 0
+
+
+def test_readings_equal_sim_driver():
+    from hilrt.drivers.sim import SimDriver
+
+    plant = synthetic_plant(seed=4)
+    log, currents, _ = run_case(plant, 200)
+    from can_support import EXCITATION
+
+    sim = SimDriver(
+        {"plant": plant, "force_constant_n_per_a": K_M, "excitation": EXCITATION, "seed": 0},
+        period_ns=PERIOD_NS,
+        source="run.yaml",
+    )
+    sim.configure()
+    sim.activate()
+    ref = run_ticks(sim, 200, feed(currents))
+    sim.deactivate()
+    assert np.abs(log.values - ref.values).max() <= TOL
+
+
+@pytest.mark.skipif(
+    not (REPO / "config/plants/stewart_undamped.yaml").is_file(),
+    reason="config/plants/stewart_undamped.yaml not generated in this checkout",
+)
+def test_readings_equal_direct_run_stewart_undamped():
+    plant = load_plant(REPO / "config/plants/stewart_undamped.yaml")
+    log, currents, _ = run_case(plant, 150)
+    ref = direct_run(plant, currents)
+    inside = np.abs(ref) < 16.0
+    assert inside.all(), "reference leaves the DBC range; the comparison would be meaningless"
+    assert np.abs(log.values - ref).max() <= TOL
+
+
+def test_rig_applies_commands_with_enable(rig_and_driver):
+    rig, drv = rig_and_driver
+    reading, command = Reading(), Command()
+    drv.read(reading)
+    command.current_a[:] = [0.1, -0.2, 0.3, -0.4, 0.41, 0.0]
+    command.enable = True
+    drv.write(command)
+    drv.read(reading)  # the rig handles frames in order: commands before this SYNC
+    assert np.allclose(rig.current_a, command.current_a, atol=5e-6)
+    assert rig.enabled.all()
+    command.enable = False
+    drv.write(command)
+    drv.read(reading)
+    assert not rig.enabled.any() and not rig.current_a.any()
+    command.current_a[:] = 3.0  # beyond the 0.42 A limit: clipped, counted
+    command.enable = True
+    drv.write(command)
+    drv.read(reading)
+    assert np.allclose(rig.current_a, 0.42, atol=5e-6)
+    assert drv.counters["commands_clipped"] == 1
+    command.current_a[2] = np.nan
+    drv.write(command)
+    drv.read(reading)
+    assert not rig.enabled.any() and not rig.current_a.any()
+    assert drv.counters["bad_command"] == 1
+    drv.deactivate()
+    drv.read(reading)
+    assert not rig.enabled.any()
+
+
+# ---------------------------------------------------------------- injected faults
+
+N = 12
+AT = 5
+
+
+def _run(drv, n=N):
+    return run_ticks(drv, n, feed(np.full((n, 6), 0.05)))
+
+
+def _frame_channels(frame):
+    return slice(4 * frame, 4 * frame + 4)  # shipped DBC: 4 channels per sensor frame
+
+
+@pytest.mark.parametrize(
+    ("rig_and_driver", "counter", "frame"),
+    [
+        ([{"kind": "drop", "at_tick": AT, "frame": 1}], "missing_frames", 1),
+        ([{"kind": "bad_dlc", "at_tick": AT, "frame": 2}], "bad_dlc", 2),
+        ([{"kind": "bad_payload", "at_tick": AT, "frame": 0}], "decode_error", 0),
+        ([{"kind": "late", "at_tick": AT, "frame": 1}], "stale_counter", 1),
+    ],
+    indirect=["rig_and_driver"],
+)
+def test_bad_frame_is_dropped_counted_and_channels_invalid(rig_and_driver, counter, frame):
+    rig, drv = rig_and_driver
+    log = _run(drv)
+    assert drv.counters[counter] == 1
+    bad = np.zeros_like(log.valid)
+    bad[AT, _frame_channels(frame)] = True
+    assert (log.valid == ~bad).all(), "exactly the frame's channels on that tick are invalid"
+    assert (log.fault == FAULT_NONE).all()  # data faults are validity, not bus faults
+    if counter != "missing_frames":
+        assert drv.counters["missing_frames"] == 1  # the dropped frame left a hole
+    # the good ticks carry the rig's own samples
+    assert np.abs(log.values[-1] - rig.reading).max() <= TOL
+
+
+@pytest.mark.parametrize(
+    "rig_and_driver",
+    [[{"kind": "duplicate", "at_tick": AT, "frame": 0}]],
+    indirect=True,
+)
+def test_duplicate_frame_counted_and_ignored(rig_and_driver):
+    rig, drv = rig_and_driver
+    log = _run(drv, AT + 1)  # stop at the duplicate's tick: it is waiting in the queue
+    drv.read(Reading())  # ... and is read (stale counter) or as duplicate the tick before
+    assert drv.counters["duplicate"] + drv.counters["stale_counter"] == 1
+    assert log.valid.all()
+
+
+@pytest.mark.parametrize(
+    "rig_and_driver",
+    [[{"kind": "out_of_order", "at_tick": AT, "ticks": 3}, {"kind": "unknown_id", "at_tick": AT}]],
+    indirect=True,
+)
+def test_out_of_order_accepted_unknown_id_counted(rig_and_driver):
+    rig, drv = rig_and_driver
+    log = _run(drv)
+    assert log.valid.all()
+    assert drv.counters["unknown_id"] == 1
+    assert drv.counters["missing_frames"] == 0
+
+
+@pytest.mark.parametrize(
+    "rig_and_driver", [[{"kind": "silence", "at_tick": AT, "ticks": 2}]], indirect=True
+)
+def test_silence_marks_everything_invalid(rig_and_driver):
+    rig, drv = rig_and_driver
+    log = _run(drv)
+    assert not log.valid[AT : AT + 2].any()
+    assert log.valid[: AT].all() and log.valid[AT + 2 :].all()
+    assert drv.counters["missing_frames"] == 2 * 3
+
+
+@pytest.mark.parametrize(
+    "rig_and_driver", [[{"kind": "error_frame", "at_tick": AT}]], indirect=True
+)
+def test_error_frame_faults_one_tick_and_commands_zero(rig_and_driver):
+    rig, drv = rig_and_driver
+    seen = []
+
+    def fn(k, reading, command):
+        command.current_a[:] = 0.1
+        command.enable = True
+        seen.append((k, rig.enabled.copy()))  # what the rig applied before this SYNC
+
+    log = run_ticks(drv, N, fn)
+    assert list(np.nonzero(log.fault)[0]) == [AT]
+    assert log.fault[AT] == FAULT_BUS_ERROR
+    assert drv.counters["error_frames"] == 1
+    assert drv.counters["fault_ticks"] == 1
+    # the write of the faulted tick sent 0 A disabled: the rig saw it at SYNC AT+1
+    assert not seen[AT + 1][1].any()
+    assert seen[AT + 2][1].all()
+
+
+@pytest.mark.parametrize(
+    "rig_and_driver", [[{"kind": "bus_off", "at_tick": AT, "ticks": 4}]], indirect=True
+)
+def test_bus_off_faults_zero_amps_and_recovers(rig_and_driver):
+    rig, drv = rig_and_driver
+    applied = []
+
+    def fn(k, reading, command):
+        applied.append((rig.current_a.copy(), rig.enabled.copy()))
+        command.current_a[:] = 0.2
+        command.enable = True
+
+    log = run_ticks(drv, N + 4, fn)
+    off = np.nonzero(log.fault == FAULT_BUS_OFF)[0]
+    assert off[0] == AT and drv.counters["bus_off"] == 1
+    # bus-off until the rig's controller restarts (AT+4) and a clean tick arrives
+    assert list(off) == list(range(AT, AT + 5)), off
+    assert (log.fault[AT + 5 :] == FAULT_NONE).all() and log.valid[AT + 5 :].all()
+    assert drv.counters["recoveries"] == 1
+    assert drv.counters["restarted"] == 1
+    assert drv.counters["bus_off_ticks"] == 5
+    assert drv.counters["reopens"] >= 1  # back-off 1 ms < the 20 ms tick
+    # 0 A at the amplifier while off: the rig applied 0 A, disabled, after the restart
+    cur, en = applied[AT + 5]
+    assert not en.any() and not cur.any()
+    cur, en = applied[-1]
+    assert en.all() and np.allclose(cur, 0.2, atol=5e-6)
+
+
+def test_no_exception_when_bus_dies_under_the_driver(rig_and_driver):
+    rig, drv = rig_and_driver
+    reading, command = Reading(), Command()
+    drv.read(reading)
+    drv._bus.shutdown()  # the adapter vanishes (unplugged USB, interface down)
+    command.enable = True
+    for _ in range(5):
+        drv.read(reading)
+        drv.write(command)
+        assert reading.fault != FAULT_NONE
+    assert drv.counters["send_errors"] > 0
+    assert drv.counters["bus_off"] == 1  # repeated send failures -> bus-off handling
+    assert not reading.valid.any()
+
+
+# ---------------------------------------------------------------- configure errors
+
+
+def test_bus_that_cannot_open_is_one_input_error_line():
+    for bus in (
+        {"interface": "no_such_interface", "channel": "x", "bitrate": 1_000_000},
+        {"interface": "socketcan", "channel": "nosuchcan7", "bitrate": 1_000_000},
+    ):
+        cfg = {"bus": bus, "dbc": str(REPO / "config/can/stewart.dbc")}
+        drv = CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
+        with pytest.raises(InputError) as e:
+            drv.configure()
+        msg = str(e.value)
+        assert msg.startswith("run.yaml: driver.bus: cannot open ") and "\n" not in msg
+
+
+def test_rate_over_budget_refused_with_arithmetic():
+    ch = new_channel()
+    drv = CanDriver(
+        {"bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000}, "dbc": str(REPO / "config/can/stewart.dbc")},
+        period_ns=200_000,  # 5 kHz
+        source="run.yaml",
+    )
+    with pytest.raises(InputError) as e:
+        drv.configure()
+    msg = str(e.value)
+    assert msg.startswith("run.yaml: rate: 5000 Hz loop does not fit the CAN bus")
+    assert "740 bits" in msg and "370.0 %" in msg and "max rate 1081 Hz" in msg
+    assert drv._bus is None  # nothing opened
+    ok = CanDriver(
+        {"bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000}, "dbc": str(REPO / "config/can/stewart.dbc")},
+        period_ns=1_000_000,
+        source="run.yaml",
+    )
+    ok.configure()  # 1 kHz = 74 % fits
+    assert ok.describe()["bits_per_cycle"] == 740
+    ok.close()
+    ok.close()  # never raises
+
+
+@pytest.mark.parametrize(
+    ("cfg", "field"),
+    [
+        ({"bus": {"interface": "virtual", "bitrate": 1e6}}, "driver.dbc"),
+        ({"bus": {"channel": "x", "bitrate": 1e6}, "dbc": "a.dbc"}, "driver.bus.interface"),
+        ({"bus": {"interface": "virtual"}, "dbc": "a.dbc"}, "driver.bus.bitrate"),
+        ({"bus": {"interface": "virtual", "bitrate": 1e6}, "dbc": "a.dbc", "deadline_fraction": 2}, "driver.deadline_fraction"),
+    ],
+)
+def test_bad_driver_config(cfg, field):
+    with pytest.raises(InputError) as e:
+        CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
+    assert str(e.value).startswith(f"run.yaml: {field}: ")
+
+
+def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
+    (tmp_path / "can").mkdir()
+    (tmp_path / "can" / "x.dbc").write_bytes((REPO / "config/can/stewart.dbc").read_bytes())
+    cfg = {
+        "bus": {"interface": "virtual", "channel": new_channel(), "bitrate": 1_000_000},
+        "dbc": "can/x.dbc",
+        "_base_dir": str(tmp_path),
+    }
+    drv = CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
+    drv.configure()
+    assert drv.layout.path == str(tmp_path / "can" / "x.dbc")
+    drv.close()
+    cfg["_base_dir"] = str(tmp_path / "elsewhere")
+    with pytest.raises(InputError, match="driver.dbc: DBC file .* not found"):
+        CanDriver(cfg, period_ns=1_000_000, source="run.yaml").configure()
