@@ -1,0 +1,304 @@
+"""The logging pipeline end to end: a real producer process, the real logger process,
+the files read back with mcap's own reader and mcap_ros2's CDR decoder (independent
+of hilrt's code), and with hilrt's fast reader."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from logproducer import make_records
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from hilrt.rt import logschema as ls
+from hilrt.rt.errors import InputError
+from hilrt.rt.logger import LogConfig, LogHandle
+from hilrt.tools.logread import read_log
+
+PRODUCER = Path(__file__).with_name("logproducer.py")
+
+
+def start_producer(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, str(PRODUCER), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def finish_producer(proc: subprocess.Popen, timeout: float = 120) -> dict:
+    out, err = proc.communicate(timeout=timeout)
+    lines = {}
+    for line in out.splitlines():
+        key, _, rest = line.partition(" ")
+        lines[key] = rest
+    lines["_rc"] = proc.returncode
+    lines["_stderr"] = err
+    return lines
+
+
+def run_producer(*args: str) -> dict:
+    res = finish_producer(start_producer(*args))
+    assert res["_rc"] == 0, res["_stderr"]
+    res["summary"] = json.loads(res["SUMMARY"])
+    return res
+
+
+def wait_gone(pid: int, timeout: float = 30) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"process {pid} still running")
+
+
+def independent_ticks(path: str) -> tuple[np.ndarray, list[int], object]:
+    """Ticks via mcap's reader + mcap_ros2's decoder, one message at a time."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        rows, times = [], []
+        for _schema, _channel, message, msg in reader.iter_decoded_messages(
+            topics=[ls.TICK_TOPIC], log_time_order=False
+        ):
+            row = np.zeros((), dtype=ls.TICK_DTYPE)
+            for fld in ls.TICK_FIELDS:
+                row[fld.name] = getattr(msg, fld.name)
+            rows.append(row)
+            times.append(message.log_time)
+    return np.array(rows, dtype=ls.TICK_DTYPE), times, summary
+
+
+def assert_same_records(a: np.ndarray, b: np.ndarray) -> None:
+    """Equal field by field, NaN == NaN (byte-identical records)."""
+    assert a.shape == b.shape
+    assert np.array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+@pytest.fixture(scope="module")
+def roundtrip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rt") / "run.mcap"
+    n, seed = 12000, 3
+    res = run_producer("--out", str(out), "--n", str(n), "--seed", str(seed), "--signal-logger")
+    return out, n, seed, res
+
+
+def test_round_trip_independent_reader(roundtrip):
+    out, n, seed, res = roundtrip
+    expected = make_records(n, seed)
+    got, times, summary = independent_ticks(str(out))
+    assert summary is not None  # finished file: summary present
+    assert len(got) == n  # one message per pushed tick
+    assert_same_records(got, expected)
+    assert np.all(np.diff(np.array(times, dtype=np.int64)) > 0)
+    s = res["summary"]
+    assert s["finished"] and s["ticks_written"] == n and s["ticks_dropped"] == 0
+    assert s["messages"][ls.TICK_TOPIC] == n
+    assert summary.statistics.channel_message_counts[1] == n
+
+
+def test_round_trip_fast_reader_identical(roundtrip):
+    out, _n, _seed, _res = roundtrip
+    ref, times, _ = independent_ticks(str(out))
+    data = read_log(out)
+    assert data.complete and not data.problems
+    assert_same_records(data.ticks, ref)
+    assert data.log_time_ns.tolist() == times
+
+
+def test_log_describes_itself(roundtrip):
+    out, n, seed, _res = roundtrip
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attach = {a.name: a.data for a in reader.iter_attachments()}
+        summary = reader.get_summary()
+    run = meta[ls.RUN_METADATA_NAME]
+    assert run["schema_version"] == str(ls.SCHEMA_VERSION)
+    assert run["period_ns"] == "200000"
+    assert json.loads(run["driver"]) == {"driver": "sim", "seed": seed}
+    assert attach["run_config.yaml"].startswith(b"driver:")
+    assert attach["controller.yaml"] == b"format: hilrt.controller/1\n"
+    assert "plant.yaml" not in attach
+    tick_ch = next(c for c in summary.channels.values() if c.topic == ls.TICK_TOPIC)
+    assert tick_ch.metadata["hilrt_schema_version"] == str(ls.SCHEMA_VERSION)
+    assert summary.schemas[tick_ch.schema_id].encoding == "ros2msg"
+    # log_time = t_ns + the stored monotonic->realtime offset
+    offset = int(run["mono_to_realtime_offset_ns"])
+    data = read_log(out)
+    assert np.array_equal(data.log_time_ns.astype(np.int64), data.ticks["t_ns"] + offset)
+    assert meta["hilrt.file_summary"]["ticks"] == str(n)
+
+
+def test_events_and_stats(roundtrip):
+    out, n, seed, _res = roundtrip
+    data = read_log(out)
+    events = data.events
+    names = [e["event"] for e in events]
+    assert "run_start" in names and "mode" in names and "logger_stop" in names
+    fault = next(e for e in events if e["event"] == "fault")
+    assert "bus_off" in fault["message"] and fault["level"] == ls.LEVEL_ERROR
+    for e in events:  # foxglove.Log fields
+        assert set(e) >= {"timestamp", "level", "message", "name"}
+        assert e["timestamp"]["sec"] * 10**9 + e["timestamp"]["nsec"] == e["log_time_ns"]
+    stats = data.stats
+    assert stats and sum(s["cycles"] for s in stats) == n
+    last = stats[-1]
+    expected = make_records(n, seed)
+    bits = (expected["saturated_mask"][:, None] >> np.arange(6, dtype=np.uint64)) & np.uint64(1)
+    assert last["saturations_total_per_leg"] == bits.sum(axis=0).tolist()
+    assert last["overruns_total"] == int(expected["overruns"][-1])
+    assert last["cycles_total"] == n and last["last_tick"] == n - 1
+    assert last["worst_wake_latency_ns"] <= int(expected["wake_latency_ns"].max())
+    assert max(s["worst_compute_ns"] for s in stats) == int(expected["compute_ns"].max())
+    assert sum(s["fault_ticks"] for s in stats) == int(np.count_nonzero(expected["fault_code"]))
+    assert last["counters"] == {"rx_frames": 1234, "bus_errors": 7}
+    assert last["drops_total"] == 0
+
+
+def test_drops_are_counted_and_reported(tmp_path):
+    out = tmp_path / "drops.mcap"
+    n = 20000
+    res = run_producer("--out", str(out), "--n", str(n), "--capacity", "64")
+    s = res["summary"]
+    drops = s["producer_dropped"]
+    assert drops > 0  # 64 slots cannot hold a burst of 20000 pushes
+    assert s["ticks_dropped"] == drops and s["ticks_written"] + drops == n
+    assert int(res["PUSHED"]) == s["ticks_written"]
+    data = read_log(out)
+    assert len(data.ticks) == n - drops
+    ticks = data.ticks["tick"].astype(np.int64)
+    assert np.all(np.diff(ticks) >= 1)
+    inner_gaps = int(np.sum(np.diff(ticks) - 1))
+    assert s["tick_gaps"] == inner_gaps  # gaps between logged ticks, seen by the logger
+    assert inner_gaps + int(ticks[0]) + (n - 1 - int(ticks[-1])) == drops
+    ev = [e for e in data.events if e["event"] == "ticks_dropped"]
+    assert ev and sum(e["iarg"] for e in ev) == drops
+    assert data.stats[-1]["drops_total"] == drops
+    assert sum(st["drops"] for st in data.stats) == drops
+    assert data.metadata_named("hilrt.file_summary")["ticks_dropped_total"] == str(drops)
+
+
+def test_parent_death_leaves_finished_file(tmp_path):
+    out = tmp_path / "killed.mcap"
+    n = 8000
+    proc = start_producer("--out", str(out), "--n", str(n), "--kill-self")
+    res = finish_producer(proc)
+    assert res["_rc"] == -signal.SIGKILL
+    wait_gone(int(res["LOGGER"]))
+    got, _times, summary = independent_ticks(str(out))
+    assert summary is not None  # the logger finished the file after its parent died
+    assert_same_records(got, make_records(n, 1))
+    data = read_log(out)
+    assert data.complete
+    assert any(e["event"] == "parent_died" for e in data.events)
+    assert data.metadata_named("hilrt.file_summary")["reason"] == "parent died"
+
+
+def test_file_readable_while_written(tmp_path):
+    """Chunks are closed and fsync-ed every flush interval: a copy of the growing
+    file reads up to its last chunk, which is recent."""
+    out = tmp_path / "live.mcap"
+    flush_s = 0.5
+    proc = start_producer(
+        "--out", str(out), "--n", "25000", "--rate-hz", "5000", "--real-times",
+        "--flush-s", str(flush_s),
+    )  # fmt: skip
+    try:
+        assert proc.stdout.readline().startswith("LOGGER")
+        time.sleep(2.5)
+        snap = tmp_path / "snap.mcap"
+        shutil.copyfile(out, snap)
+        now_ns = time.monotonic_ns()
+        data = read_log(snap)
+        assert not data.complete
+        assert len(data.ticks) > 0 and data.chunks >= 2
+        assert np.array_equal(data.ticks["tick"], np.arange(len(data.ticks), dtype=np.uint64))
+        age_s = (now_ns - int(data.ticks["t_ns"][-1])) / 1e9
+        assert age_s < flush_s + 1.5, age_s  # the chunk size alone would hold ~40 s
+    finally:
+        res = finish_producer(proc)
+    assert res["_rc"] == 0, res["_stderr"]
+    data = read_log(out)
+    assert data.complete and len(data.ticks) == 25000
+    times = np.load(str(out) + ".times.npy")
+    assert np.array_equal(data.ticks["t_ns"], times)
+
+
+@pytest.mark.parametrize("mode", ["time", "bytes"])
+def test_rotation_loses_no_tick(tmp_path, mode):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    n = 10000
+    rot = ["--rotate-s", "0.3"] if mode == "time" else ["--rotate-bytes", "150000"]
+    res = run_producer(
+        "--out", str(folder) + "/", "--n", str(n), "--rate-hz", "5000", "--flush-s", "0.1", *rot
+    )
+    files = res["summary"]["files"]
+    assert len(files) >= 3
+    assert sorted(files) == files == sorted(str(p) for p in folder.glob("hilrt-*.mcap"))
+    for f in files:
+        assert Path(f).name.startswith("hilrt-") and Path(f).name[6:14].isdigit()
+    parts = []
+    for f in files:
+        got, _times, summary = independent_ticks(f)
+        assert summary is not None
+        with open(f, "rb") as fh:
+            reader = make_reader(fh)
+            assert ls.RUN_METADATA_NAME in [m.name for m in reader.iter_metadata()]
+            assert "run_config.yaml" in [a.name for a in reader.iter_attachments()]
+        parts.append(got)
+    ticks = np.concatenate(parts)
+    assert_same_records(ticks, make_records(n, 1))  # contiguous, nothing lost or repeated
+
+
+def test_disk_guard_stop_loop(tmp_path):
+    out = tmp_path / "disk.mcap"
+    res = run_producer(
+        "--out", str(out), "--n", "2000", "--flush-s", "0.1",
+        "--min-free-bytes", str(1 << 62), "--disk-policy", "stop_loop", "--wait-loop-stop",
+    )  # fmt: skip
+    assert res["LOOPSTOP"] == "1 1"  # flag set, reason LOOP_STOP_DISK_LOW
+    data = read_log(out)
+    assert data.complete and len(data.ticks) == 2000  # logging went on
+    assert any(e["event"] == "disk_low" for e in data.events)
+
+
+def test_disk_guard_stop_logging(tmp_path):
+    out = tmp_path / "disk.mcap"
+    n = 10000
+    res = run_producer(
+        "--out", str(out), "--n", str(n), "--rate-hz", "5000", "--flush-s", "0.2",
+        "--min-free-bytes", str(1 << 62), "--disk-policy", "stop_logging",
+    )  # fmt: skip
+    s = res["summary"]
+    assert s["disk_low"] and s["discarded_disk_full"] > 0
+    assert s["ticks_written"] + s["discarded_disk_full"] == n
+    data = read_log(out)
+    assert data.complete and len(data.ticks) == s["ticks_written"]
+    assert any(e["event"] == "disk_low" and e["level"] == ls.LEVEL_FATAL for e in data.events)
+
+
+def test_bad_config_and_existing_output(tmp_path):
+    with pytest.raises(InputError, match="disk_policy"):
+        LogConfig(output=str(tmp_path / "a.mcap"), period_ns=200_000, disk_policy="x").validate()
+    with pytest.raises(InputError, match="directory"):
+        LogConfig(output=str(tmp_path / "a.mcap"), period_ns=200_000, rotate_s=1).validate()
+    existing = tmp_path / "exists.mcap"
+    existing.write_bytes(b"precious")
+    with pytest.raises(InputError, match="exists"):
+        LogHandle(LogConfig(output=str(existing), period_ns=200_000))
+    assert existing.read_bytes() == b"precious"
