@@ -102,9 +102,9 @@ def make_driver(channel: str, period_ns: int = PERIOD_NS, **extra) -> CanDriver:
 
 
 def current_sequence(n: int, seed: int = 3) -> np.ndarray:
-    """(n, 6) currents in A, exactly representable in the DBC (multiples of 1e-5 A)."""
+    """(n, 6) currents in A, exactly representable in the DBC (multiples of 2e-5 A)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n)[:, None] * PERIOD_NS * 1e-9
     i = 0.2 * np.sin(2 * np.pi * np.array([0.5, 0.7, 1.1, 1.3, 1.7, 2.3]) * t)
     i += rng.normal(0.0, 0.02, i.shape)
-    return np.round(np.clip(i, -0.42, 0.42) / 1e-5) * 1e-5
+    return np.round(np.clip(i, -0.42, 0.42) / 2e-5) * 2e-5

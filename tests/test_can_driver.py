@@ -94,7 +94,9 @@ def test_readings_equal_direct_plant_run_within_quantization():
     assert np.abs(ref).max() < 10.0  # ...inside the DBC range
     assert log.valid.all() and (log.fault == FAULT_NONE).all()
     err = np.abs(log.values - ref)
-    assert err.max() <= TOL, f"worst error {err.max()} m/s^2 at {np.unravel_index(err.argmax(), err.shape)}"
+    assert err.max() <= TOL, (
+        f"worst error {err.max()} m/s^2 at {np.unravel_index(err.argmax(), err.shape)}"
+    )
     # and the quantization is really there (not a float passthrough)
     assert err.max() > 1e-6
     assert drv.counters["frames_ok"] == 3 * 300
@@ -141,7 +143,7 @@ def test_rig_applies_commands_with_enable(rig_and_driver):
     command.enable = True
     drv.write(command)
     drv.read(reading)  # the rig handles frames in order: commands before this SYNC
-    assert np.allclose(rig.current_a, command.current_a, atol=5e-6)
+    assert np.allclose(rig.current_a, command.current_a, atol=1e-5)
     assert rig.enabled.all()
     command.enable = False
     drv.write(command)
@@ -151,7 +153,7 @@ def test_rig_applies_commands_with_enable(rig_and_driver):
     command.enable = True
     drv.write(command)
     drv.read(reading)
-    assert np.allclose(rig.current_a, 0.42, atol=5e-6)
+    assert np.allclose(rig.current_a, 0.42, atol=1e-5)
     assert drv.counters["commands_clipped"] == 1
     command.current_a[2] = np.nan
     drv.write(command)
@@ -207,7 +209,7 @@ def test_bad_frame_is_dropped_counted_and_channels_invalid(rig_and_driver, count
     indirect=True,
 )
 def test_duplicate_frame_counted_and_ignored(rig_and_driver):
-    rig, drv = rig_and_driver
+    _rig, drv = rig_and_driver
     log = _run(drv, AT + 1)  # stop at the duplicate's tick: it is waiting in the queue
     drv.read(Reading())  # ... and is read (stale counter) or as duplicate the tick before
     assert drv.counters["duplicate"] + drv.counters["stale_counter"] == 1
@@ -220,7 +222,7 @@ def test_duplicate_frame_counted_and_ignored(rig_and_driver):
     indirect=True,
 )
 def test_out_of_order_accepted_unknown_id_counted(rig_and_driver):
-    rig, drv = rig_and_driver
+    _rig, drv = rig_and_driver
     log = _run(drv)
     assert log.valid.all()
     assert drv.counters["unknown_id"] == 1
@@ -231,10 +233,10 @@ def test_out_of_order_accepted_unknown_id_counted(rig_and_driver):
     "rig_and_driver", [[{"kind": "silence", "at_tick": AT, "ticks": 2}]], indirect=True
 )
 def test_silence_marks_everything_invalid(rig_and_driver):
-    rig, drv = rig_and_driver
+    _rig, drv = rig_and_driver
     log = _run(drv)
     assert not log.valid[AT : AT + 2].any()
-    assert log.valid[: AT].all() and log.valid[AT + 2 :].all()
+    assert log.valid[:AT].all() and log.valid[AT + 2 :].all()
     assert drv.counters["missing_frames"] == 2 * 3
 
 
@@ -286,11 +288,11 @@ def test_bus_off_faults_zero_amps_and_recovers(rig_and_driver):
     cur, en = applied[AT + 5]
     assert not en.any() and not cur.any()
     cur, en = applied[-1]
-    assert en.all() and np.allclose(cur, 0.2, atol=5e-6)
+    assert en.all() and np.allclose(cur, 0.2, atol=1e-5)
 
 
 def test_no_exception_when_bus_dies_under_the_driver(rig_and_driver):
-    rig, drv = rig_and_driver
+    _rig, drv = rig_and_driver
     reading, command = Reading(), Command()
     drv.read(reading)
     drv._bus.shutdown()  # the adapter vanishes (unplugged USB, interface down)
@@ -323,7 +325,10 @@ def test_bus_that_cannot_open_is_one_input_error_line():
 def test_rate_over_budget_refused_with_arithmetic():
     ch = new_channel()
     drv = CanDriver(
-        {"bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000}, "dbc": str(REPO / "config/can/stewart.dbc")},
+        {
+            "bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000},
+            "dbc": str(REPO / "config/can/stewart.dbc"),
+        },
         period_ns=200_000,  # 5 kHz
         source="run.yaml",
     )
@@ -334,7 +339,10 @@ def test_rate_over_budget_refused_with_arithmetic():
     assert "740 bits" in msg and "370.0 %" in msg and "max rate 1081 Hz" in msg
     assert drv._bus is None  # nothing opened
     ok = CanDriver(
-        {"bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000}, "dbc": str(REPO / "config/can/stewart.dbc")},
+        {
+            "bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000},
+            "dbc": str(REPO / "config/can/stewart.dbc"),
+        },
         period_ns=1_000_000,
         source="run.yaml",
     )
@@ -350,7 +358,14 @@ def test_rate_over_budget_refused_with_arithmetic():
         ({"bus": {"interface": "virtual", "bitrate": 1e6}}, "driver.dbc"),
         ({"bus": {"channel": "x", "bitrate": 1e6}, "dbc": "a.dbc"}, "driver.bus.interface"),
         ({"bus": {"interface": "virtual"}, "dbc": "a.dbc"}, "driver.bus.bitrate"),
-        ({"bus": {"interface": "virtual", "bitrate": 1e6}, "dbc": "a.dbc", "deadline_fraction": 2}, "driver.deadline_fraction"),
+        (
+            {
+                "bus": {"interface": "virtual", "bitrate": 1e6},
+                "dbc": "a.dbc",
+                "deadline_fraction": 2,
+            },
+            "driver.deadline_fraction",
+        ),
     ],
 )
 def test_bad_driver_config(cfg, field):
@@ -372,5 +387,5 @@ def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
     assert drv.layout.path == str(tmp_path / "can" / "x.dbc")
     drv.close()
     cfg["_base_dir"] = str(tmp_path / "elsewhere")
-    with pytest.raises(InputError, match="driver.dbc: DBC file .* not found"):
+    with pytest.raises(InputError, match=r"driver\.dbc: DBC file .* not found"):
         CanDriver(cfg, period_ns=1_000_000, source="run.yaml").configure()
