@@ -211,6 +211,10 @@ class SimDriver(DaqDriver):
             self.plant_sha256 = hashlib.sha256(dump_plant(plant).encode()).hexdigest()
         else:
             assert self.plant_path is not None
+            if not self.plant_path.is_file():
+                raise InputError(
+                    self.source, "driver.plant", f"plant file not found: {self.plant_path}"
+                )
             plant = load_plant(self.plant_path)
             self.plant_sha256 = file_sha256(self.plant_path)
         self.plant_file = plant

@@ -1,0 +1,531 @@
+"""The simulated DAQ driver: exact plant replay, lifecycle, noise, faults, bad configs.
+
+The reference numbers come from independent computations: python-control's
+continuous frequency response (with the exact sampled-data aliasing sum for the
+zero-order-held input), scipy's cont2discrete + dlsim, and closed-form statistics.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import sys
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from hilrt.drivers.base import N_READING, Command, Reading
+from hilrt.drivers.registry import driver_class
+from hilrt.drivers.sim import SimDriver
+from hilrt.drivers.sim.plant import DiscretePlant
+from hilrt.rt.channels import PLANT_INPUTS, PLANT_OUTPUTS, READING_CHANNELS
+from hilrt.rt.errors import InputError
+from hilrt.rt.paths import PLANTS_DIR
+from hilrt.rt.ssfile import PlantFile, load_plant, save_plant, to_statespace
+
+PERIOD_NS = 200_000  # 5 kHz
+T = PERIOD_NS * 1e-9
+K_M = 7.5  # N/A
+STEWART = PLANTS_DIR / "stewart_undamped.yaml"
+
+IN = {s.name: i for i, s in enumerate(PLANT_INPUTS)}
+OUT = {s.name: i for i, s in enumerate(PLANT_OUTPUTS)}
+CH = {s.name: i for i, s in enumerate(READING_CHANNELS)}
+
+
+def mass_spring_plant(m=2.0, fn_hz=(8.0, 9.0, 10.0), zeta=0.1) -> PlantFile:
+    """A payload of mass m on springs in x, y, z (natural frequencies fn_hz, damping zeta)
+    above a moving base; six tilted legs push along unit vectors e_i.
+
+    State [r; dr/dt] with r the payload position relative to the base (m).
+    """
+    ang = np.arange(6) * np.pi / 3
+    E = np.array([[0.5 * np.cos(a), 0.5 * np.sin(a), math.sqrt(0.75)] for a in ang]).T  # 3x6
+    w = 2 * np.pi * np.array(fn_hz)
+    K, Cd = np.diag(m * w**2), np.diag(2 * zeta * m * w)
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    A = np.block([[zero, eye], [-K / m, -Cd / m]])
+    B = np.zeros((6, 15))
+    B[3:, 0:3] = -eye  # base acceleration
+    B[3:, 3:6] = eye / m  # wrench forces (moments do nothing here)
+    B[3:, 9:15] = E / m  # leg forces
+    Cp = np.hstack([-K / m, -Cd / m])  # absolute payload acceleration
+    Dp = np.zeros((3, 15))
+    Dp[:, 3:6] = eye / m
+    Dp[:, 9:15] = E / m
+    C = np.vstack([E.T @ Cp, Cp, np.hstack([E.T, np.zeros((6, 3))])])
+    D = np.vstack([E.T @ Dp, Dp, np.zeros((6, 15))])
+    return PlantFile(A, B, C, D, PLANT_INPUTS, PLANT_OUTPUTS, name="mass-spring test plant")
+
+
+PLANT = mass_spring_plant()
+
+
+def plants():
+    out = [pytest.param(PLANT, id="mass_spring")]
+    if STEWART.is_file():
+        out.append(pytest.param(STEWART, id="stewart_undamped"))
+    return out
+
+
+def make_driver(**cfg) -> SimDriver:
+    cfg.setdefault("plant", PLANT)
+    cfg.setdefault("force_constant_n_per_a", K_M)
+    return SimDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+
+
+def run(driver: SimDriver, n: int, currents: np.ndarray | None = None):
+    """Drive ``n`` ticks; returns readings (n, 12), valid (n, 12), excitation, timestamps."""
+    reading, command = Reading(), Command()
+    vals = np.zeros((n, N_READING))
+    valid = np.zeros((n, N_READING), dtype=bool)
+    exc = np.zeros(n)
+    ts = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        driver.read(reading)
+        vals[k], valid[k], exc[k], ts[k] = (
+            reading.values,
+            reading.valid,
+            reading.excitation_mps2,
+            reading.timestamp_ns,
+        )
+        if currents is not None:
+            command.enable = True
+            command.current_a[:] = currents[k]
+        driver.write(command)
+    return vals, valid, exc, ts
+
+
+def sine_fit(y: np.ndarray, omega_t: np.ndarray) -> complex:
+    """Complex amplitude H of y = Im(H e^{j omega t}) (least squares)."""
+    X = np.c_[np.cos(omega_t), np.sin(omega_t)]
+    a, b = np.linalg.lstsq(X, y, rcond=None)[0]
+    return complex(b, a)
+
+
+def sampled_response(sys, omega: float, n_alias: int = 20000) -> np.ndarray:
+    """Exact steady-state phasors y[k]/w[k] of a continuous strictly proper path driven by
+    the zero-order hold of a sampled sine and sampled at the ticks: the aliasing sum
+    (1 - e^{-j w T}) sum_n Hc(j W_n) / (j W_n T), W_n = w + n 2 pi / T. Shape (nout, nin)."""
+    n = np.arange(-n_alias, n_alias + 1)
+    Om = omega + n * 2 * np.pi / T
+    H = np.asarray(sys(1j * Om)).reshape(sys.noutputs, sys.ninputs, len(Om))
+    return (1 - np.exp(-1j * omega * T)) * np.sum(H / (1j * Om * T), axis=-1)
+
+
+# ---------------------------------------------------------------- DiscretePlant exactness
+
+
+def test_one_tick_matches_cont2discrete_and_dlsim():
+    rng = np.random.default_rng(3)
+    n = 300
+    w = rng.normal(size=(n, 9))
+    u = rng.normal(size=(n, 6)) * 3.0
+    dp = DiscretePlant(PLANT, T)
+    y = np.zeros((n, 15))
+    x = np.zeros((n, PLANT.n_states))
+    for k in range(n):
+        x[k] = dp.state
+        y[k] = dp.sample(w[k])
+        dp.advance(u[k])
+    Ad, Bd, C, D, _ = scipy.signal.cont2discrete((PLANT.A, PLANT.B, PLANT.C, PLANT.D), T, "zoh")
+    v = np.hstack([w, u])  # the state sees [w[k]; u[k]] held over [k, k+1)
+    _, _, x_ref = scipy.signal.dlsim((Ad, Bd, C, D, T), v)
+    u_prev = np.vstack([np.zeros(6), u[:-1]])  # the outputs see the force held since k-1
+    y_ref = x_ref @ C.T + np.hstack([w, u_prev]) @ D.T
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-12 * np.max(np.abs(x_ref)))
+    np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-12 * np.max(np.abs(y_ref)))
+
+
+def test_sine_steady_state_equals_continuous_frequency_response():
+    f = 20.0
+    omega = 2 * np.pi * f
+    sys = to_statespace(PLANT)
+    outs = [OUT["payload_accel_z"], OUT["leg1_accel"], OUT["leg4_accel"], OUT["leg6_stroke"]]
+    sub = sys[outs, [IN["base_accel_z"]]]
+    assert np.all(sub.D == 0)  # strictly proper path: the aliasing sum below is exact
+    dp = DiscretePlant(PLANT, T)
+    n = 25000  # 5 s: the transient (tau = 0.16 s) has decayed below 1e-13
+    y = np.zeros((n, len(outs)))
+    w, zero = np.zeros(9), np.zeros(6)
+    for k in range(n):
+        w[2] = math.sin(omega * k * T)
+        y[k] = dp.sample(w)[outs]
+        dp.advance(zero)
+    k = np.arange(n - 2500, n)  # the last 0.5 s: 10 whole periods
+    measured = np.array([sine_fit(y[k, j], omega * k * T) for j in range(len(outs))])
+    exact = sampled_response(sub, omega)[:, 0]
+    np.testing.assert_allclose(measured, exact, rtol=1e-8)
+    # against the continuous response itself: the hold costs sinc(wT/2) and a
+    # half-period delay, and nothing else above the aliasing level
+    hc = np.asarray(sub(1j * omega))[:, 0]
+    zoh = np.sinc(omega * T / 2 / np.pi) * np.exp(-1j * omega * T / 2)
+    np.testing.assert_allclose(measured / (hc * zoh), 1.0, atol=2e-5)
+    assert np.all(np.abs(measured / hc - 1) > 1e-2)  # the half-period delay is real
+
+
+# ---------------------------------------------------------------- the driver
+
+
+def test_registered_as_sim():
+    assert driver_class("sim") is SimDriver
+
+
+def test_fixed_sine_payload_amplitude_from_frequency_response():
+    f, amp = 20.0, 0.5
+    omega = 2 * np.pi * f
+    drv = make_driver(
+        excitation={"type": "sine", "frequency_hz": f, "amplitude_mps2": amp}, t0_ns=10**12
+    )
+    drv.configure()
+    drv.activate()
+    n = 25000
+    vals, valid, exc, ts = run(drv, n)
+    drv.deactivate()
+    drv.close()
+    t = np.arange(n) * T
+    base = amp * np.sin(omega * t)
+    np.testing.assert_allclose(vals[1000:, CH["base_accel_z"]], base[1000:], atol=1e-12)
+    np.testing.assert_allclose(exc, vals[:, CH["base_accel_z"]], atol=0)
+    assert np.all(vals[:, [CH["base_accel_x"], CH["base_accel_y"]]] == 0)
+    assert np.all(valid)
+    np.testing.assert_array_equal(ts, 10**12 + np.arange(n) * PERIOD_NS)
+    k = np.arange(n - 2500, n)
+    z = sine_fit(vals[k, CH["payload_accel_z"]], omega * k * T)
+    sub = to_statespace(PLANT)[[OUT["payload_accel_z"]], [IN["base_accel_z"]]]
+    expected = amp * abs(sampled_response(sub, omega)[0, 0])
+    assert abs(z) == pytest.approx(expected, rel=1e-8)
+    # and within the hold's sinc loss of the continuous transmissibility (D = 0, undamped
+    # textbook formula with zeta: |1 + 2 j zeta r| / |1 - r^2 + 2 j zeta r|)
+    r, zeta = f / 10.0, 0.1
+    trans = abs(1 + 2j * zeta * r) / abs(1 - r**2 + 2j * zeta * r)
+    assert abs(z) == pytest.approx(amp * trans, rel=1e-4)
+    assert max(abs(sine_fit(vals[k, CH[c]], omega * k * T)) for c in ("payload_accel_x",)) < 1e-12
+
+
+@pytest.mark.parametrize("plant", plants())
+def test_driver_matches_independent_simulation(plant, tmp_path):
+    """Sweep excitation plus random enabled currents: every reading equals a dlsim run."""
+    if isinstance(plant, Path):
+        plant_file = load_plant(plant)
+    else:
+        plant_file = plant
+        plant = tmp_path / "plant.yaml"
+        save_plant(plant_file, plant)
+    n = 4000
+    rng = np.random.default_rng(11)
+    currents = rng.normal(scale=0.1, size=(n, 6))
+    drv = SimDriver(
+        {
+            "plant": plant.name,
+            "_base_dir": str(plant.parent),
+            "force_constant_n_per_a": K_M,
+            "excitation": {"type": "sweep", "f0_hz": 5, "f1_hz": 200, "duration_s": 0.8},
+            "block_ticks": 333,
+        },
+        period_ns=PERIOD_NS,
+        source=str(tmp_path / "run.yaml"),
+    )
+    drv.configure()
+    drv.activate()
+    vals, _, exc, _ = run(drv, n, currents)
+    base = drv.excitation.generate(n)
+    Ad, Bd, C, D, _ = scipy.signal.cont2discrete(
+        (plant_file.A, plant_file.B, plant_file.C, plant_file.D), T, "zoh"
+    )
+    w = np.hstack([base, np.zeros((n, 6))])
+    u = currents * K_M
+    _, _, x = scipy.signal.dlsim((Ad, Bd, C, D, T), np.hstack([w, u]))
+    u_prev = np.vstack([np.zeros(6), u[:-1]])
+    y = x @ C.T + np.hstack([w, u_prev]) @ D.T
+    ref = np.hstack([y[:, :9], base])
+    np.testing.assert_allclose(vals, ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
+    np.testing.assert_array_equal(exc, base[:, 2])
+    d = drv.describe()
+    assert d["plant_sha256"] and d["plant_name"] == plant_file.name
+    assert d["excitation_type"] == "sweep" and "sweep log 5-200 Hz" in d["excitation"]
+
+
+def test_disabled_command_and_deactivate_give_zero_force():
+    drv = make_driver(excitation={"type": "none"})
+    drv.configure()
+    drv.activate()
+    r, c = Reading(), Command()
+    c.current_a[:] = 0.3
+    c.enable = False
+    for _ in range(50):
+        drv.read(r)
+        drv.write(c)
+    assert np.all(r.values == 0)  # at rest: no excitation, no force
+    c.enable = True
+    for _ in range(50):
+        drv.read(r)
+        drv.write(c)
+    assert np.max(np.abs(r.payload_accel_mps2)) > 0.1  # the force moved it
+    drv.deactivate()
+    assert np.all(drv.plant.force_n == 0)
+    drv.read(r)
+    drv.write(c)  # enabled command after deactivate: still 0 N
+    assert np.all(drv.plant.force_n == 0)
+    drv.deactivate()  # twice is fine
+    drv.close()
+    SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}, period_ns=PERIOD_NS).deactivate()
+
+
+def test_activate_restarts_the_run_deterministically():
+    cfg = {
+        "excitation": {"type": "random"},
+        "sensor_noise": {"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.001},
+        "seed": 5,
+    }
+    drv = make_driver(**cfg)
+    drv.configure()
+    drv.activate()
+    first = run(drv, 3000)[0]
+    drv.deactivate()
+    drv.activate()
+    again = run(drv, 3000)[0]
+    np.testing.assert_array_equal(first, again)
+    other = make_driver(**cfg)
+    other.configure()
+    other.activate()
+    np.testing.assert_array_equal(run(other, 3000)[0], first)
+    cfg["seed"] = 6
+    diff = make_driver(**cfg)
+    diff.configure()
+    diff.activate()
+    assert np.max(np.abs(run(diff, 3000)[0] - first)) > 0.01
+
+
+def test_sensor_noise_statistics_and_independence_from_excitation():
+    rms = {"legs_rms_mps2": 0.01, "payload_rms_mps2": 0.02, "base_rms_mps2": 0.03}
+    quiet = make_driver(excitation={"type": "none"}, sensor_noise=rms, seed=1)
+    quiet.configure()
+    quiet.activate()
+    noise = run(quiet, 20000)[0]  # plant at rest: the readings are the noise
+    for sl, want in ((slice(0, 6), 0.01), (slice(6, 9), 0.02), (slice(9, 12), 0.03)):
+        got = noise[:, sl]
+        assert np.sqrt(np.mean(got**2, axis=0)) == pytest.approx(np.full(got.shape[1], want), 0.03)
+        assert np.all(np.abs(np.mean(got, axis=0)) < 4 * want / math.sqrt(20000))
+    corr = np.corrcoef(noise.T)
+    assert np.max(np.abs(corr - np.eye(N_READING))) < 0.05  # independent channels
+    # the excitation is the same with and without noise (separate seeded streams)
+    a = make_driver(excitation={"type": "random"}, seed=1)
+    b = make_driver(excitation={"type": "random"}, sensor_noise=rms, seed=1)
+    for d in (a, b):
+        d.configure()
+        d.activate()
+    ra, rb = run(a, 2000), run(b, 2000)
+    np.testing.assert_array_equal(ra[2], rb[2])
+    added = rb[0] - ra[0]  # the noise alone, on top of identical plant readings
+    assert np.std(added) == pytest.approx(
+        math.sqrt((6 * 0.01**2 + 3 * 0.02**2 + 3 * 0.03**2) / 12), rel=0.05
+    )
+
+
+def test_quantization_step_and_error_statistics():
+    q = 0.004
+    noise = {"legs_rms_mps2": 0.05, "payload_rms_mps2": 0.05, "base_rms_mps2": 0.05}
+    raw = make_driver(excitation={"type": "sine", "frequency_hz": 30}, sensor_noise=noise, seed=2)
+    quant = make_driver(
+        excitation={"type": "sine", "frequency_hz": 30},
+        sensor_noise={**noise, "quantization_step_mps2": q},
+        seed=2,
+    )
+    for d in (raw, quant):
+        d.configure()
+        d.activate()
+    vr, vq = run(raw, 10000)[0], run(quant, 10000)[0]
+    steps = vq / q
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    err = vq - vr
+    assert np.max(np.abs(err)) <= q / 2 * (1 + 1e-9)
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(q / math.sqrt(12), rel=0.03)
+    assert abs(np.mean(err)) < 0.02 * q
+
+
+def test_fault_injection_stale_and_nan():
+    faults = [
+        {"at_s": 0.2, "channel": "payload_accel_z", "kind": "nan", "duration_s": 0.01},
+        {"at_s": 0.3, "channel": 0, "kind": "stale", "duration_s": 0.004},
+    ]
+    drv = make_driver(excitation={"type": "sine", "frequency_hz": 20}, faults=faults)
+    ref = make_driver(excitation={"type": "sine", "frequency_hz": 20})
+    for d in (drv, ref):
+        d.configure()
+        d.activate()
+    n = 2000
+    vals, valid, _, _ = run(drv, n)
+    good = run(ref, n)[0]
+    k_nan = np.arange(1000, 1050)
+    k_stale = np.arange(1500, 1520)
+    jz = CH["payload_accel_z"]
+    assert np.all(np.isnan(vals[k_nan, jz])) and np.all(valid[k_nan, jz])
+    assert np.all(vals[k_stale, 0] == good[1499, 0])  # frozen at the last fresh sample
+    assert not np.any(valid[k_stale, 0])
+    bad = np.zeros((n, N_READING), dtype=bool)
+    bad[k_nan, jz] = True
+    bad[k_stale, 0] = True
+    np.testing.assert_array_equal(vals[~bad], good[~bad])  # everything else untouched
+    expected_valid = np.ones((n, N_READING), dtype=bool)
+    expected_valid[k_stale, 0] = False
+    np.testing.assert_array_equal(valid, expected_valid)
+    assert drv.counters["sim_faults_injected"] == 2
+
+
+def test_non_contiguous_reading_buffer():
+    drv = make_driver(excitation={"type": "sine", "frequency_hz": 20})
+    ref = make_driver(excitation={"type": "sine", "frequency_hz": 20})
+    for d in (drv, ref):
+        d.configure()
+        d.activate()
+    record = np.zeros(2 * N_READING)
+    r_strided = Reading.__new__(Reading)
+    Reading.__init__(r_strided)
+    r_strided.values = record[::2]  # a strided view: np.dot cannot write into it
+    r, c = Reading(), Command()
+    for _ in range(600):
+        drv.read(r_strided)
+        drv.write(c)
+        ref.read(r)
+        ref.write(c)
+    np.testing.assert_array_equal(record[::2], r.values)
+
+
+def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
+    drv = make_driver(
+        excitation={"type": "random"},
+        sensor_noise={"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.001},
+        faults=[{"at_s": 100.0, "channel": 0, "kind": "nan"}],
+        block_ticks=4096,
+    )
+    drv.configure()
+    drv.activate()
+    r, c = Reading(), Command()
+    c.enable = True
+    c.current_a[:] = 0.01
+    for _ in range(10):  # first block filled, views bound
+        drv.read(r)
+        drv.write(c)
+    calls = collections.Counter()
+
+    def profile(frame, event, arg):
+        if event == "c_call":  # builtins such as np.zeros, np.asarray, list.append
+            calls["c:" + getattr(arg, "__qualname__", repr(arg))] += 1
+        elif event == "call":
+            calls[frame.f_code.co_qualname] += 1
+
+    sys.setprofile(profile)
+    for _ in range(1500):  # inside one block: no refill
+        drv.read(r)
+        drv.write(c)
+    sys.setprofile(None)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for _ in range(1500):
+        drv.read(r)
+        drv.write(c)
+    current = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    del calls["c:setprofile"]
+    allowed = {"SimDriver.read", "SimDriver.write", "SimDriver._apply_faults"}
+    allowed |= {"DiscretePlant.step", "copyto", "dot"}  # numpy's dispatch wrappers
+    assert set(calls) <= allowed, calls
+    assert calls["dot"] == 2 * 1500 and calls["copyto"] == 2 * 1500  # a handful per tick
+    assert current - before < 256  # nothing retained per tick
+
+
+# ---------------------------------------------------------------- configuration
+
+
+def test_plant_path_resolution(tmp_path):
+    save_plant(PLANT, tmp_path / "p.yaml")
+    # relative to the run config's folder (the loop's _base_dir, else the source's folder)
+    for cfg, source in (
+        ({"plant": "p.yaml", "_base_dir": str(tmp_path)}, None),
+        ({"plant": "p.yaml"}, str(tmp_path / "run.yaml")),
+        ({"plant": tmp_path / "p.yaml"}, None),
+    ):
+        drv = SimDriver({**cfg, "force_constant_n_per_a": 1.0}, period_ns=PERIOD_NS, source=source)
+        drv.configure()
+        assert drv.plant_path == tmp_path / "p.yaml"
+        assert drv.describe()["plant_file"] == str(tmp_path / "p.yaml")
+    drv = SimDriver(
+        {"plant": "missing.yaml", "force_constant_n_per_a": 1.0},
+        period_ns=PERIOD_NS,
+        source=str(tmp_path / "run.yaml"),
+    )
+    with pytest.raises(InputError) as err:
+        drv.configure()
+    assert err.value.field == "driver.plant" and "missing.yaml" in str(err.value)
+    (tmp_path / "bad.yaml").write_text("format: hilrt.plant/1\n")
+    drv = SimDriver(
+        {"plant": "bad.yaml", "force_constant_n_per_a": 1.0, "_base_dir": str(tmp_path)},
+        period_ns=PERIOD_NS,
+    )
+    with pytest.raises(InputError) as err:
+        drv.configure()
+    assert err.value.source == str(tmp_path / "bad.yaml")
+
+
+def test_replay_file_resolved_and_checked_at_configure(tmp_path):
+    (tmp_path / "rec.csv").write_text("t_s,a\n0,0\n1,1\n")
+    drv = make_driver(excitation={"type": "replay", "file": "rec.csv"}, _base_dir=str(tmp_path))
+    drv.configure()
+    assert drv.excitation.kind == "replay"
+    drv = make_driver(excitation={"type": "replay", "file": "no.csv"}, _base_dir=str(tmp_path))
+    with pytest.raises(InputError) as err:
+        drv.configure()
+    assert err.value.field == "driver.excitation.file"
+
+
+@pytest.mark.parametrize(
+    ("cfg", "field"),
+    [
+        ({"plant": None}, "driver.plant"),
+        ({"force_constant_n_per_a": None}, "driver.force_constant_n_per_a"),
+        ({"force_constant_n_per_a": -1.0}, "driver.force_constant_n_per_a"),
+        ({"force_constant_n_per_a": 0}, "driver.force_constant_n_per_a"),
+        ({"force_constant_n_per_a": True}, "driver.force_constant_n_per_a"),
+        ({"force_constant_n_per_a": float("nan")}, "driver.force_constant_n_per_a"),
+        ({"seed": -1}, "driver.seed"),
+        ({"seed": 1.5}, "driver.seed"),
+        ({"block_ticks": 0}, "driver.block_ticks"),
+        ({"t0_ns": 1.5}, "driver.t0_ns"),
+        ({"sampel_rate": 5}, "driver.sampel_rate"),
+        ({"excitation": {"type": "sine", "frequency_hz": -3}}, "driver.excitation.frequency_hz"),
+        ({"excitation": {"type": "sweep", "f1_hz": 3000}}, "driver.excitation.f1_hz"),
+        ({"sensor_noise": {"legs_rms_mps2": -0.1}}, "driver.sensor_noise.legs_rms_mps2"),
+        ({"sensor_noise": {"leg_rms": 0.1}}, "driver.sensor_noise.leg_rms"),
+        ({"sensor_noise": [0.1]}, "driver.sensor_noise"),
+        ({"faults": {"at_s": 1}}, "driver.faults"),
+        (
+            {"faults": [{"at_s": 1, "channel": "leg7_accel", "kind": "nan"}]},
+            "driver.faults[0].channel",
+        ),
+        ({"faults": [{"at_s": 1, "channel": 12, "kind": "nan"}]}, "driver.faults[0].channel"),
+        ({"faults": [{"at_s": 1, "channel": 0, "kind": "spike"}]}, "driver.faults[0].kind"),
+        ({"faults": [{"at_s": -1, "channel": 0, "kind": "nan"}]}, "driver.faults[0].at_s"),
+        ({"faults": [{"channel": 0, "kind": "nan"}]}, "driver.faults[0].at_s"),
+        (
+            {"faults": [{"at_s": 1, "channel": 0, "kind": "nan", "duration_s": 0}]},
+            "driver.faults[0].duration_s",
+        ),
+    ],
+)
+def test_bad_config_names_field(cfg, field):
+    base = {"plant": PLANT, "force_constant_n_per_a": K_M}
+    base.update(cfg)
+    base = {k: v for k, v in base.items() if v is not None}
+    with pytest.raises(InputError) as err:
+        SimDriver(base, period_ns=PERIOD_NS, source="run.yaml")
+    assert err.value.field == field
+    assert str(err.value).startswith(f"run.yaml: {field}: ")
+
+
+def test_bad_period():
+    with pytest.raises(InputError):
+        SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}, period_ns=0)
