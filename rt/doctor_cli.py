@@ -96,9 +96,11 @@ def _install(args: argparse.Namespace) -> int:
         dry_run=args.dry_run,
         force=args.force,
     )
-    prefix = "would " if args.dry_run else ""
     for action in plan.actions:
-        print(f"{prefix}{action}")
+        print(f"would {action}" if args.dry_run else f"{action}: done")
+    for note in plan.notes:
+        print(note)
     for warning in plan.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+    print(f"next: {plan.next_step}")
     return 0

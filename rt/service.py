@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import pwd
+import resource
 import shlex
 import shutil
 import stat
@@ -25,8 +26,10 @@ from pathlib import Path
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.paths import PROJECT_ROOT
+from hilrt.rt.realtime import has_capability
 from hilrt.rt.yamlio import atomic_write_bytes, atomic_write_text, load_yaml_mapping
 
+CAP_SYS_RESOURCE = 24
 UNIT_TEMPLATE = PROJECT_ROOT / "systemd" / "hilrt.service"
 UNIT_NAME = "hilrt.service"
 UNIT_DIR = Path("etc/systemd/system")
@@ -95,8 +98,16 @@ def _caps(value: str) -> list[str]:
     return [c.lower().removeprefix("cap_") for c in value.translate(_CAP_SPLIT).split()]
 
 
-def _limit(value: str) -> str:
-    return "unlimited" if value in ("infinity", "") else value
+def launch_limit(value: str, res: int) -> str:
+    """The unit's ``Limit*=`` value as prlimit takes it; clamped to this process's hard
+    limit when it cannot raise limits (no CAP_SYS_RESOURCE, e.g. root in a container),
+    where systemd itself could."""
+    wanted = resource.RLIM_INFINITY if value in ("infinity", "") else int(value)
+    if not has_capability(CAP_SYS_RESOURCE):
+        hard = resource.getrlimit(res)[1]
+        if hard != resource.RLIM_INFINITY and (wanted == resource.RLIM_INFINITY or wanted > hard):
+            wanted = hard
+    return "unlimited" if wanted == resource.RLIM_INFINITY else str(wanted)
 
 
 def unit_launch_argv(
@@ -105,17 +116,22 @@ def unit_launch_argv(
     """argv that runs ``command`` with the unit's User/Group, ambient and bounding
     capabilities, NoNewPrivileges, LimitRTPRIO/LimitMEMLOCK and CPUAffinity.
 
-    Must be started as root (it drops to the user). Uses util-linux ``prlimit``,
+    Must be started as root (it drops to the user); limits are clamped as in
+    :func:`launch_limit`. Uses util-linux ``prlimit``,
     ``setpriv`` and ``taskset``; every tool execs the next, so the PID is the command's.
     """
     unit = parse_unit(unit_text)
     user = unit_setting(unit, "User") or "root"
     group = unit_setting(unit, "Group") or user
     argv: list[str] = [prlimit]
-    for key, opt in (("LimitRTPRIO", "--rtprio"), ("LimitMEMLOCK", "--memlock")):
+    for key, opt, res in (
+        ("LimitRTPRIO", "--rtprio", resource.RLIMIT_RTPRIO),
+        ("LimitMEMLOCK", "--memlock", resource.RLIMIT_MEMLOCK),
+    ):
         value = unit_setting(unit, key)
         if value:
-            argv.append(f"{opt}={_limit(value)}:{_limit(value)}")
+            limit = launch_limit(value, res)
+            argv.append(f"{opt}={limit}:{limit}")
     argv += [setpriv, f"--reuid={user}", f"--regid={group}", "--init-groups"]
     ambient = _caps(" ".join(unit.get("Service", {}).get("AmbientCapabilities", [])))
     bounding = _caps(" ".join(unit.get("Service", {}).get("CapabilityBoundingSet", [])))
@@ -144,7 +160,11 @@ class InstallPlan:
     """What install_service did (or, dry run, would do): one line per action."""
 
     actions: list[str] = field(default_factory=list)
+    """Changes made (dry run: that would be made), imperative ("write X")."""
+    notes: list[str] = field(default_factory=list)
+    """Facts found that need no change."""
     warnings: list[str] = field(default_factory=list)
+    next_step: str = ENABLE_STEP
     unit_path: Path | None = None
     config_path: Path | None = None
 
@@ -170,6 +190,19 @@ def _world_traversable(path: Path) -> str | None:
         if stat.S_ISDIR(mode) and not mode & stat.S_IXOTH:
             return str(parent)
     return None
+
+
+def _interpreter(script: Path) -> Path | None:
+    """The real path of the interpreter in ``script``'s #! line (symlinks resolved)."""
+    try:
+        with open(script, "rb") as f:
+            first = f.readline(4096)
+    except OSError:
+        return None
+    if not first.startswith(b"#!"):
+        return None
+    words = first[2:].decode(errors="replace").split()
+    return Path(words[0]).resolve() if words else None
 
 
 def _user_exists(root: Path, user: str) -> bool:
@@ -221,13 +254,19 @@ def install_service(
         config_bytes = Path(run_config).read_bytes()
     unit_text = render_unit(Path(template).read_text(encoding="utf-8"), exe, user)
 
-    for hidden in ("/home", "/root", "/run/user"):
-        if str(exe).startswith(hidden + "/"):
-            plan.warnings.append(
-                f"{exe} is under {hidden}, which ProtectHome=yes hides from the service: "
-                "install the venv elsewhere (e.g. /opt/hilrt) or set ProtectHome=read-only"
-            )
-    for path in (exe, PROJECT_ROOT):
+    needed = [exe, PROJECT_ROOT]
+    interpreter = _interpreter(exe)
+    if interpreter is not None:
+        needed.append(interpreter)
+    for path in needed:
+        for hidden in ("/home", "/root", "/run/user"):
+            if str(path).startswith(hidden + "/"):
+                plan.warnings.append(
+                    f"{path} is under {hidden}, which ProtectHome=yes hides from the service: "
+                    "install python and the venv elsewhere (e.g. /opt/hilrt) or set "
+                    "ProtectHome=read-only"
+                )
+    for path in needed:
         blocked = _world_traversable(path)
         if blocked:
             plan.warnings.append(
@@ -241,7 +280,7 @@ def install_service(
         os.chmod(plan.unit_path, 0o644)
 
     if _user_exists(root, user):
-        plan.actions.append(f"user {user} exists")
+        plan.notes.append(f"user {user} exists")
     else:
         argv = _useradd_argv(root, user)
         if argv is None:
@@ -260,12 +299,11 @@ def install_service(
             and plan.config_path.read_bytes() != config_bytes
             and not force
         ):
-            plan.actions.append(f"keep existing {plan.config_path} (differs; --force replaces it)")
+            plan.notes.append(f"kept existing {plan.config_path} (differs; --force replaces it)")
         else:
             plan.actions.append(f"copy {run_config} -> {plan.config_path}")
             if not dry_run:
                 atomic_write_bytes(plan.config_path, config_bytes)
                 os.chmod(plan.config_path, 0o644)
 
-    plan.actions.append(f"then run: {ENABLE_STEP}")
     return plan
