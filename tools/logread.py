@@ -17,7 +17,6 @@ chunk (if its header survived) covered. The format is in docs/log-format.md.
 from __future__ import annotations
 
 import json
-import mmap
 import os
 import struct
 import zlib
@@ -386,15 +385,12 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         size = os.fstat(f.fileno()).st_size
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise InputError(path, None, "not an MCAP file (bad magic)")
-        with mmap.mmap(f.fileno(), size, access=mmap.ACCESS_READ) as mm:
-            buf = memoryview(mm)
-            try:
-                reader = _Reader(path, buf, size)
-                complete, used = reader.run()
-                ticks, lt, pt, seq = reader.tick_arrays()
-                reader.arr = None  # type: ignore[assignment]
-            finally:
-                buf.release()
+        f.seek(0)
+        content = f.read()  # one read; a log being written may grow meanwhile: use what we got
+    size = len(content)
+    reader = _Reader(path, memoryview(content), size)
+    complete, used = reader.run()
+    ticks, lt, pt, seq = reader.tick_arrays()
     return LogData(
         path=str(path),
         ticks=ticks,

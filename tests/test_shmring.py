@@ -1,0 +1,163 @@
+"""The shared-memory ring: order, wrap-around, drops, zero-copy reads, a real
+second process, and no allocation on the producer's path."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hilrt.rt.shmring import ShmRing
+
+
+def record(k: int, size: int) -> np.ndarray:
+    return ((np.arange(size) + k * 7) % 251).astype(np.uint8)
+
+
+@pytest.fixture
+def ring():
+    r = ShmRing.create(capacity=7, record_size=16, n_user=2)
+    yield r
+    r.close()
+    r.unlink()
+
+
+def test_order_and_wraparound(ring):
+    rng = np.random.default_rng(0)
+    k_push = k_read = 0
+    for _ in range(200):
+        for _ in range(int(rng.integers(0, 8))):
+            if ring.push(record(k_push, 16)):
+                k_push += 1
+        batch = ring.read(int(rng.integers(1, 9)))
+        for row in batch:
+            assert np.array_equal(row, record(k_read, 16))
+            k_read += 1
+    rest = ring.read()
+    for row in rest:
+        assert np.array_equal(row, record(k_read, 16))
+        k_read += 1
+    assert k_read == k_push > 300
+    assert ring.write_index == ring.read_index == k_push
+
+
+def test_full_ring_drops_without_overwriting(ring):
+    for k in range(7):
+        assert ring.push(record(k, 16))
+    assert not ring.push(record(99, 16))
+    assert not ring.push(record(100, 16))
+    assert ring.dropped == 2 and ring.pending() == 7
+    got = ring.read()
+    assert [int(r[0]) for r in got] == [int(record(k, 16)[0]) for k in range(7)]
+    assert ring.push(record(7, 16))  # room again
+
+
+def test_peek_is_zero_copy_and_advance_releases(ring):
+    for k in range(5):
+        ring.push(record(k, 16))
+    ring.read(4)
+    for k in range(5, 11):  # wraps: slots 5, 6, 0, 1, 2, 3
+        ring.push(record(k, 16))
+    segs = ring.peek()
+    assert len(segs) == 2 and sum(len(s) for s in segs) == 7
+    assert all(np.shares_memory(s, ring.slots) for s in segs)
+    assert ring.max_fill == 7
+    ring.advance(7)
+    assert ring.pending() == 0
+    out = np.zeros((4, 16), dtype=np.uint8)
+    assert ring.read_into(out) == 0
+
+
+def test_flags_counters_and_attach(ring):
+    other = ShmRing.attach(ring.name)
+    try:
+        assert (other.capacity, other.record_size) == (7, 16)
+        ring.user[1] = -5
+        assert other.user[1] == -5
+        ring.beat()
+        ring.beat()
+        assert other.heartbeat == 2
+        assert not other.stop_requested
+        ring.request_stop()
+        assert other.stop_requested
+        other.request_loop_stop(3)
+        assert ring.loop_stop_requested and ring.loop_stop_reason == 3
+    finally:
+        other.close()
+
+
+def test_attach_rejects_foreign_memory():
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(create=True, size=4096)
+    try:
+        with pytest.raises(ValueError, match="not a hilrt ring"):
+            ShmRing.attach(shm.name)
+    finally:
+        shm.close()
+        shm.unlink()
+
+
+def test_push_allocates_nothing(ring):
+    big = ShmRing.create(capacity=4096, record_size=272)
+    rec = np.zeros(272, dtype=np.uint8)
+    try:
+        big.push(rec)  # warm up
+        tracemalloc.start()
+        base, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        for _ in range(2000):
+            big.push(rec)
+            big.beat()
+        cur, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        assert cur - base < 256  # nothing retained
+        assert peak - base < 256  # and no temporary array (a copy would be > 272 B)
+    finally:
+        big.close()
+        big.unlink()
+
+
+def test_real_second_process_producer():
+    """A separate Python process pushes 50000 numbered records as fast as it can;
+    every record arrives intact and in order, or is counted as dropped."""
+    n, size = 50000, 272
+    cons = ShmRing.create(capacity=1024, record_size=size)
+    code = textwrap.dedent(
+        f"""
+        import numpy as np
+        from hilrt.rt.shmring import ShmRing
+        r = ShmRing.attach({cons.name!r})
+        rec = np.zeros({size}, dtype=np.uint8)
+        words = rec.view("<u8")
+        for k in range({n}):
+            words[:] = k
+            r.push(rec)
+        r.request_stop()
+        r.close()
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        got = []
+        out = np.empty((512, size), dtype=np.uint8)
+        while True:
+            stop = cons.stop_requested
+            k = cons.read_into(out)
+            if k:
+                words = out[:k].view("<u8")
+                assert np.all(words == words[:, :1])  # no torn record
+                got.append(words[:, 0].copy())
+            elif stop:
+                break
+        assert proc.wait(60) == 0
+        seq = np.concatenate(got)
+        assert np.all(np.diff(seq.astype(np.int64)) > 0)
+        assert len(seq) + cons.dropped == n
+    finally:
+        cons.close()
+        cons.unlink()
