@@ -1,0 +1,264 @@
+"""The experiment on the simulated plant against the exact sampled closed loop.
+
+These run the lead's loop (`hilrt run --free-run`) on the shipped plant and
+controller files; they skip, naming what is missing, only while those files are
+not in the checkout.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilrt.rt.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
+from hilrt.rt.errors import InputError
+from hilrt.tools import experiment
+
+AXES = ("x", "y", "z")
+
+
+def _missing() -> str | None:
+    missing = [str(p) for p in experiment.missing_files()]
+    if importlib.util.find_spec("hilrt.rt.run_cli") is None:
+        missing.append("hilrt.rt.run_cli (hilrt run)")
+    return ", ".join(missing) if missing else None
+
+
+needs_loop = pytest.mark.skipif(
+    _missing() is not None, reason=f"experiment prerequisites not built yet: {_missing()}"
+)
+
+
+def _zero_controller(period_s: float):
+    from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+    from hilrt.rt.ssfile import ControllerFile
+
+    return ControllerFile(
+        np.zeros((0, 0)),
+        np.zeros((0, 6)),
+        np.zeros((6, 0)),
+        np.zeros((6, 6)),
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        sample_time_s=period_s,
+    )
+
+
+def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) -> np.ndarray:
+    """|payload accel / base z accel| (len(f), 3) of the sampled closed loop (plant.closed_loop)."""
+    from hilrt.drivers.sim.plant import closed_loop
+    from hilrt.rt.ssfile import load_controller, load_plant
+
+    plant = load_plant(case.plant)
+    ctrl = load_controller(case.controller) if case.controller else _zero_controller(period_s)
+    cl = closed_loop(plant, ctrl)
+    pay = index_of(PLANT_OUTPUTS, PAYLOAD_ACCEL)
+    zin = BASE_ACCEL.index(BASE_ACCEL[2])
+    z = np.exp(2j * np.pi * f_hz * cl.dt)
+    A, B, C, D = (np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
+    n = A.shape[0]
+    out = np.empty((f_hz.size, 3))
+    for k, zk in enumerate(z):
+        x = np.linalg.solve(zk * np.eye(n) - A, B[:, zin])
+        out[k] = np.abs(C[pay] @ x + D[pay, zin])
+    assert len(LEG_FORCE) == 6
+    return out
+
+
+def _period_s() -> float:
+    from hilrt.rt.paths import BENCH_CONFIG
+    from hilrt.rt.yamlio import load_yaml_mapping
+
+    cfg = load_yaml_mapping(BENCH_CONFIG)
+    for key in ("period_ns", "rate_hz"):
+        for where in (cfg, cfg.get("loop") or {}):
+            if key in where:
+                return where[key] * 1e-9 if key == "period_ns" else 1.0 / where[key]
+    return 2e-4
+
+
+def _min_bandwidth_hz(h: np.ndarray, f: np.ndarray) -> float:
+    """Smallest half-power bandwidth among the axes' interior peaks (inf if none)."""
+    best = math.inf
+    for j in range(h.shape[1]):
+        k = int(np.argmax(h[:, j]))
+        if 0 < k < f.size - 1:
+            lo = k
+            while lo > 0 and h[lo, j] >= h[k, j] / math.sqrt(2):
+                lo -= 1
+            hi = k
+            while hi < f.size - 1 and h[hi, j] >= h[k, j] / math.sqrt(2):
+                hi += 1
+            best = min(best, float(f[hi] - f[lo]))
+    return best
+
+
+def _band_and_duration(case: experiment.Case, period_s: float, band=None):
+    """A log sweep band around the undamped z resonance (or ``band``) and a duration that
+    keeps the sweep rate at every peak below 0.25 B^2 (B: exact half-power bandwidth)."""
+    if band is None:
+        f = np.geomspace(5.0, 100.0, 4000)
+        hz = _exact_response(case, period_s, f)[:, 2]
+        fz = float(f[int(np.argmax(hz))])
+        band = (max(5.0, fz - 4.0), min(100.0, fz + 6.0))
+    f0, f1 = band
+    f = np.geomspace(f0, f1, 4000)
+    h = _exact_response(case, period_s, f)
+    bw = _min_bandwidth_hz(h, f)
+    rate_hz_s = 0.25 * bw * bw
+    duration = f1 * math.log(f1 / f0) / rate_hz_s if math.isfinite(bw) else 10.0
+    return f0, f1, max(duration, 10.0)
+
+
+@needs_loop
+def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
+    """H∞ case: the tracked payload amplitudes match |T(e^{jωT})| within 0.5 dB at the peak."""
+    from hilrt.tools import analyze_cli
+    from hilrt.tools.runlog import load_run
+
+    period = _period_s()
+    undamped, _, hinf = experiment.cases()
+    f0, f1, _ = _band_and_duration(undamped, period)
+    # the H∞ loop is better damped: its own bandwidths set the sweep rate
+    f0, f1, duration = _band_and_duration(hinf, period, band=(f0, f1))
+    f = np.geomspace(f0, f1, 3000)
+    h = _exact_response(hinf, period, f)
+    exc = {
+        "type": "sweep",
+        "f0_hz": f0,
+        "f1_hz": f1,
+        "law": "log",
+        "amplitude_mps2": 0.5,
+        "axis": "z",
+        "duration_s": duration,
+    }
+    base = load_yaml_mapping_bench()
+    log_path = tmp_path / "hinf.mcap"
+    experiment.run_loop(experiment.case_config(base, hinf, exc), log_path, duration + 0.5)
+    log = load_run(log_path, progress=False)
+    rep = analyze_cli.analyze_log(log, kind="sweep")
+    for j, axis in enumerate(AXES):
+        exact_peak = 0.5 * h[:, j].max()
+        got = rep.row(axis).amplitude_mps2
+        assert abs(20 * math.log10(got / exact_peak)) < 0.5, (axis, got, exact_peak)
+    # and along the curve (after the start transient), the median error is small
+    c = rep.curves
+    late = c.t_s > 2.0
+    exact = 0.5 * _exact_response(hinf, period, c.freq_hz[late])
+    err_db = 20 * np.log10(c.amplitude_mps2[late] / exact)
+    assert np.all(np.median(np.abs(err_db), axis=0) < 0.2)
+
+
+def load_yaml_mapping_bench():
+    from hilrt.rt.paths import BENCH_CONFIG
+    from hilrt.rt.yamlio import load_yaml_mapping
+
+    return load_yaml_mapping(BENCH_CONFIG)
+
+
+@needs_loop
+def test_experiment_sweep_reductions_and_currents(tmp_path, capsys):
+    """`hilrt experiment sweep`: H∞ reductions at least the paper's in every axis whose
+    undamped response has a resonance above 0 dB; every leg current within 0.42 A."""
+    from hilrt.tools.cli import main
+
+    period = _period_s()
+    undamped = experiment.cases()[0]
+    f0, f1, duration = _band_and_duration(undamped, period)
+    out = tmp_path / "exp"
+    rc = main(
+        [
+            "experiment",
+            "sweep",
+            "--f0",
+            f"{f0:.4f}",
+            "--f1",
+            f"{f1:.4f}",
+            "--sweep-duration",
+            f"{duration:.3f}",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "paper_db" in text and "peak_current_a" in text
+    with open(out / "comparison.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    by = {(r["axis"], r["configuration"]): r for r in rows}
+    checked = 0
+    for j, axis in enumerate(AXES):
+        und = by[(axis, "without damping")]
+        if float(und["run_db"]) <= 0.0:
+            continue
+        hinf = by[(axis, "H∞ control")]
+        assert float(hinf["run_reduction_db"]) >= experiment.PAPER_REDUCTION_DB["hinf"][j], axis
+        # the reduction column is the difference of the magnifications
+        assert float(hinf["run_reduction_db"]) == pytest.approx(
+            float(und["run_db"]) - float(hinf["run_db"]), abs=0.06
+        )
+        checked += 1
+    assert checked >= 1
+    with open(out / "hinf_results.csv", newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 3
+    assert "yes" in text.split("peak_current_a")[1]
+    for line in text.split("peak_current_a")[1].splitlines()[1:4]:
+        assert line.split()[-2] == "yes", line  # every configuration within the limit
+
+
+@needs_loop
+def test_experiment_fixed_15hz_currents_within_limit(tmp_path, capsys):
+    from hilrt.tools.cli import main
+
+    out = tmp_path / "fixed"
+    assert (
+        main(
+            [
+                "experiment",
+                "fixed",
+                "--freq",
+                "15",
+                "--duration",
+                "4",
+                "--out",
+                str(out),
+                "--keep-logs",
+            ]
+        )
+        == 0
+    )
+    from hilrt.tools.logread import read_log
+
+    ticks = read_log(out / "hinf.mcap").ticks
+    assert np.max(np.abs(ticks["current_cmd_a"])) <= 0.42 + 1e-12
+    assert np.any(np.abs(ticks["current_cmd_a"]) > 0)  # the controller did act
+    with open(out / "comparison.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["run_hz"] for r in rows} == {"15.000"}
+
+
+def test_missing_shipped_file_is_bad_input(tmp_path):
+    cs = experiment.cases(plants_dir=tmp_path, controllers_dir=tmp_path)
+    with pytest.raises(InputError, match="not found"):
+        experiment.run_cases("sweep", {"type": "sweep"}, 1.0, tmp_path, cs=cs, base_config={})
+    assert list(Path(tmp_path).iterdir()) == []
+
+
+def test_case_config_replaces_plant_controller_and_excitation(tmp_path):
+    base = {
+        "driver": {"name": "sim", "plant": "plants/x.yaml", "seed": 3},
+        "controller": "controllers/k.yaml",
+        "loop": {"rate_hz": 5000},
+    }
+    und, _, hinf = experiment.cases(plants_dir=tmp_path, controllers_dir=tmp_path)
+    exc = {"type": "sine", "frequency_hz": 15.0}
+    c = experiment.case_config(base, und, exc)
+    assert c["controller"] is None and c["driver"]["seed"] == 3
+    assert Path(c["driver"]["plant"]).is_absolute() and c["driver"]["excitation"] == exc
+    assert experiment.case_config(base, hinf, exc)["controller"].endswith("hinf_5khz.yaml")
+    assert base["driver"]["plant"] == "plants/x.yaml"  # the base is not modified
