@@ -149,10 +149,11 @@ def check_memlock(cap_eff: int) -> Check:
 
 
 def check_capabilities(cap_eff: int) -> Check:
-    if os.geteuid() == 0:
-        return Check("capabilities", INFO, "root", "the service runs as user hilrt with two caps")
     held = [name for num, name in sorted(CAP_NAMES.items()) if cap_eff >> num & 1]
-    return Check("capabilities", INFO, ", ".join(held) or "none of CAP_SYS_NICE, CAP_IPC_LOCK")
+    value = ", ".join(held) or "none of CAP_SYS_NICE, CAP_IPC_LOCK"
+    if os.geteuid() == 0:
+        value = f"root; {value}"
+    return Check("capabilities", INFO, value, "the service runs as user hilrt with these two")
 
 
 def _user() -> str:

@@ -1,0 +1,215 @@
+"""hilrt doctor: the decisions on real kernel strings, the numbers against independent
+computations, and the real CLI (as root and as an unprivileged user) with its exit codes."""
+
+from __future__ import annotations
+
+import os
+import resource
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilrt.rt.doctor import (
+    FIX,
+    INFO,
+    OK,
+    Check,
+    check_isolation,
+    check_memlock,
+    check_rtprio,
+    check_smt,
+    driver_checks,
+    exit_status,
+    format_table,
+    latency_check,
+    parse_cpu_list,
+    preempt_model,
+)
+from hilrt.rt.errors import InputError
+from hilrt.rt.latency import measure_cyclictest, measure_ratekeeper, summarize_ns
+
+IS_ROOT = os.geteuid() == 0
+
+
+def test_preempt_model_from_real_kernel_strings():
+    assert preempt_model("1", "#1 SMP PREEMPT_DYNAMIC", None) == ("PREEMPT_RT", True)
+    rt = "#1 SMP PREEMPT_RT Debian 6.1.119-1 (2024-11-22)"
+    assert preempt_model(None, rt, None) == ("PREEMPT_RT", True)
+    dyn = "#1 SMP PREEMPT_DYNAMIC Debian 6.1.119-1 (2024-11-22)"
+    assert preempt_model(None, dyn, "none voluntary (full) lazy") == (
+        "PREEMPT_DYNAMIC (full)",
+        False,
+    )
+    assert preempt_model(None, dyn, None) == ("PREEMPT_DYNAMIC", False)
+    assert preempt_model(None, "#1 SMP PREEMPT Tue Jan 2", None) == ("PREEMPT", False)
+    assert not preempt_model("0", "#1 SMP Debian 6.1.119-1", None)[1]
+
+
+def test_cpu_list_parser_matches_the_kernel_view():
+    assert parse_cpu_list("0-3,8,10-11") == {0, 1, 2, 3, 8, 10, 11}
+    assert parse_cpu_list("") == set() and parse_cpu_list(None) == set()
+    online = Path("/sys/devices/system/cpu/online").read_text()
+    assert parse_cpu_list(online) == set(range(os.cpu_count()))
+
+
+def test_isolation_check():
+    assert check_isolation(1, "", "quiet").status == FIX
+    assert check_isolation(1, "1", "isolcpus=1 nohz_full=1").status == OK
+    row = check_isolation(0, "1", "isolcpus=1")
+    assert row.status == FIX and "loop CPU 0 not isolated" in row.value
+    assert "isolcpus=0" in row.fix
+
+
+def test_smt_check():
+    assert check_smt("1").status == INFO and check_smt("0").status == OK
+
+
+def test_limit_checks_follow_this_process():
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    row = check_rtprio(80, cap_eff=0)  # judged without capabilities
+    assert row.status == (OK if soft == resource.RLIM_INFINITY or soft >= 80 else FIX)
+    assert check_rtprio(80, cap_eff=1 << 23).status == OK
+    mem_soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    row = check_memlock(cap_eff=0)
+    assert row.status == (OK if mem_soft == resource.RLIM_INFINITY else FIX)
+    assert check_memlock(cap_eff=1 << 14).status == OK
+
+
+def test_summary_matches_a_hand_computed_percentile():
+    rng = np.random.default_rng(7)
+    a = rng.integers(1_000, 90_000, size=1001)
+    s = summarize_ns(a)
+    srt = np.sort(a)
+    for key, q in (("p50", 50), ("p99", 99), ("p99.9", 99.9)):
+        pos = q / 100 * (len(srt) - 1)  # linear interpolation between order statistics
+        lo = int(np.floor(pos))
+        expected = srt[lo] + (pos - lo) * (srt[min(lo + 1, len(srt) - 1)] - srt[lo])
+        assert s[key] == pytest.approx(expected)
+    assert s["max"] == srt[-1] and s["n"] == 1001
+
+
+def test_latency_verdict_thresholds():
+    period = 200_000
+    good = summarize_ns(np.full(1000, 10_000))
+    assert latency_check("x", good, period).status == OK
+    late_tail = summarize_ns(np.r_[np.full(990, 10_000), np.full(10, 60_000)])
+    assert latency_check("x", late_tail, period).status == FIX  # p99.9 > 50 us
+    one_miss = summarize_ns(np.r_[np.full(99_999, 10_000), [250_000]])
+    row = latency_check("x", one_miss, period)
+    assert row.status == FIX and "max 250.0" in row.value
+
+
+def test_measurements_record_one_latency_per_cycle():
+    period = 1_000_000
+    a = measure_ratekeeper(period, 0.2, warmup_s=0.05)
+    assert a.dtype == np.int64 and len(a) == 200 and a.min() >= 0
+    c = measure_cyclictest(period, 0.2, warmup_s=0.05)
+    if c is not None:  # rt-tests installed
+        assert len(c) == 200 and c.min() >= 0
+
+
+class _Driver:
+    name = "fake"
+
+    @classmethod
+    def self_test(cls, config, *, period_ns, source):
+        yield Check("fake link", OK, f"period {period_ns} ns, gain {config['gain']}")
+        yield ("fake amplifier", FIX, "no response", "check the cable")
+
+
+class _Crashing:
+    name = "crash"
+
+    @classmethod
+    def self_test(cls, config, *, period_ns, source):
+        raise RuntimeError("boom")
+
+
+class _BadConfig:
+    name = "badcfg"
+
+    @classmethod
+    def self_test(cls, config, *, period_ns, source):
+        raise InputError(source, "driver.gain", "missing")
+
+
+def test_driver_self_test_hook():
+    rows = driver_checks(_Driver, {"gain": 2}, period_ns=200_000, source=None)
+    assert [r.status for r in rows] == [OK, FIX]
+    assert rows[0].value == "period 200000 ns, gain 2" and rows[1].fix == "check the cable"
+    assert exit_status(rows) == 1
+    crash = driver_checks(_Crashing, {}, period_ns=1, source=None)
+    assert crash[0].status == FIX and "RuntimeError: boom" in crash[0].value
+    assert driver_checks(object, {}, period_ns=1, source=None)[0].status == INFO
+    with pytest.raises(InputError):
+        driver_checks(_BadConfig, {}, period_ns=1, source="d.yaml")
+
+
+def test_table_has_every_row_and_exit_status_follows_fix_rows():
+    rows = [Check("a", OK, "1"), Check("b", INFO, "2", "do x")]
+    assert exit_status(rows) == 0
+    table = format_table(rows).splitlines()
+    assert len(table) == 4 and table[0].split()[:3] == ["check", "status", "value"]
+    assert table[3].split()[:3] == ["b", "INFO", "2"] and table[3].endswith("do x")
+    assert exit_status([*rows, Check("c", FIX, "3")]) == 1
+    with pytest.raises(ValueError):
+        Check("d", "bad", "")
+
+
+def doctor(*args: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*prefix, sys.executable, "-m", "hilrt.tools.cli", "doctor", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+def _status_column(stdout: str) -> dict[str, str]:
+    rows = {}
+    for line in stdout.splitlines()[2:]:
+        for status in (" OK ", " FIX ", " INFO "):
+            if status in line:
+                rows[line.split(status)[0].strip()] = status.strip()
+    return rows
+
+
+def test_doctor_cli_table_and_exit_code():
+    done = doctor("--seconds", "0.3", "--cpu", str(os.cpu_count() - 1))
+    assert done.returncode in (0, 1), done.stderr
+    rows = _status_column(done.stdout)
+    for name in ("kernel preemption", "RLIMIT_RTPRIO", "RLIMIT_MEMLOCK", "isolated CPUs"):
+        assert name in rows
+    assert any(n.startswith("latency RateKeeper") for n in rows)
+    assert any(n.startswith("latency cyclictest") for n in rows)
+    assert done.returncode == (1 if "FIX" in rows.values() else 0)
+    if IS_ROOT:
+        assert rows["RLIMIT_RTPRIO"] == "OK"  # root holds CAP_SYS_NICE
+
+
+@pytest.mark.skipif(
+    not (IS_ROOT and shutil.which("setpriv") and shutil.which("prlimit")),
+    reason="needs root, setpriv and prlimit",
+)
+def test_doctor_without_privileges_says_what_to_fix():
+    # uid 0 with every capability dropped (bounding set empty) and the distribution's
+    # default limits: like a normal user, but able to read a venv under /root.
+    drop = ("prlimit", "--rtprio=0:0", "--memlock=65536:65536", "setpriv")
+    drop += ("--inh-caps=-all", "--bounding-set=-all", "--")
+    done = doctor("--seconds", "0", prefix=drop)
+    assert done.returncode == 1, done.stderr
+    rows = _status_column(done.stdout)
+    assert rows["RLIMIT_RTPRIO"] == "FIX" and rows["RLIMIT_MEMLOCK"] == "FIX"
+    assert "LimitRTPRIO=80" in done.stdout and "memlock unlimited" in done.stdout
+
+
+def test_doctor_bad_input_exits_2():
+    done = doctor("--priority", "120", "--seconds", "0")
+    assert done.returncode == 2 and "--priority" in done.stderr
+    done = doctor("--driver", "no-such-driver", "--seconds", "0")
+    assert done.returncode == 2 and "no-such-driver" in done.stderr
