@@ -287,3 +287,23 @@ def test_not_a_mapping():
     with pytest.raises(InputError) as err:
         make([1, 2])
     assert err.value.field == "driver.excitation"
+
+
+def test_replay_mcap_log(tmp_path):
+    from synthlog import empty_ticks, write_log  # the log helpers' real-mcap writer
+
+    n = 500
+    ticks = empty_ticks(n, period_ns=1_000_000)  # a 1 kHz recording
+    rng = np.random.default_rng(4)
+    ticks["base_accel_mps2"] = rng.normal(size=(n, 3))
+    write_log(tmp_path / "rec.mcap", ticks, None, period_ns=1_000_000)
+    exc = make({"type": "replay", "file": "rec.mcap", "ramp_s": 0}, base_dir=tmp_path)
+    out = exc.generate(2000)  # 0.4 s at 5 kHz
+    t_rec = np.arange(n) * 1e-3
+    expect = scipy.interpolate.interp1d(t_rec, ticks["base_accel_mps2"], axis=0)
+    np.testing.assert_allclose(out, expect(np.arange(2000) * T), atol=1e-12)
+    ticks["base_accel_mps2"][123, 1] = np.nan
+    write_log(tmp_path / "nan.mcap", ticks, None, period_ns=1_000_000)
+    with pytest.raises(InputError) as err:
+        make({"type": "replay", "file": "nan.mcap"}, base_dir=tmp_path)
+    assert err.value.field == "base_accel_mps2" and "record 123" in str(err.value)

@@ -14,8 +14,8 @@ Types (``excitation: {type: ...}`` in the driver config, see docs/sim-driver.md)
 * ``sine``   - fixed frequency;
 * ``random`` - band-limited Gaussian noise (Butterworth band-pass, ``sosfilt`` with
   carried state), seeded, scaled to the requested RMS;
-* ``replay`` - a recorded base acceleration from a CSV file, linearly interpolated
-  at the loop rate;
+* ``replay`` - a recorded base acceleration from a CSV file or a hilrt MCAP log,
+  linearly interpolated at the loop rate;
 * ``none``   - zero.
 
 Scalar types act along ``axis`` (``x``, ``y``, ``z`` or a 3-vector, normalised).
@@ -520,8 +520,16 @@ def _load_replay_mcap(path: Path, field: str) -> tuple[np.ndarray, np.ndarray]:
     reader = getattr(logread, "read_base_accel", None)
     if reader is None:
         raise InputError(None, field, "hilrt.tools.logread has no read_base_accel(path)")
-    t_s, values = reader(path)  # (n,) s, (n, 3) m/s^2
-    return np.asarray(t_s, dtype=float), np.asarray(values, dtype=float)
+    t_s, values = reader(path)  # (n,) s from the first tick, (n, 3) m/s^2; InputError itself
+    t_s, values = np.asarray(t_s, dtype=float), np.asarray(values, dtype=float)
+    if values.shape != (t_s.shape[0], 3):
+        raise InputError(path, "base_accel_mps2", f"expected (n, 3) samples, got {values.shape}")
+    bad = np.nonzero(~np.all(np.isfinite(values), axis=1))[0]
+    if bad.size:
+        raise InputError(
+            path, "base_accel_mps2", f"{bad.size} non-finite samples, first at record {bad[0]}"
+        )
+    return t_s, values
 
 
 def parse_excitation(
