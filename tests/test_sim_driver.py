@@ -244,6 +244,8 @@ def test_driver_matches_independent_simulation(plant, tmp_path):
     ref = np.hstack([y[:, :9], base])
     np.testing.assert_allclose(vals, ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
     np.testing.assert_array_equal(exc, base[:, 2])
+    more = run(drv, 700)[2]  # generate() used a copy: the driver's own stream goes on
+    np.testing.assert_array_equal(more, drv.excitation.generate(n + 700)[n:, 2])
     d = drv.describe()
     assert d["plant_sha256"] and d["plant_name"] == plant_file.name
     assert d["excitation_type"] == "sweep" and "sweep log 5-200 Hz" in d["excitation"]
@@ -260,6 +262,10 @@ def test_disabled_command_and_deactivate_give_zero_force():
         drv.read(r)
         drv.write(c)
     assert np.all(r.values == 0)  # at rest: no excitation, no force
+    r.valid[:] = False  # whatever the loop did with the flags, the driver sets them
+    drv.read(r)
+    drv.write(c)
+    assert np.all(r.valid)
     c.enable = True
     for _ in range(50):
         drv.read(r)
@@ -433,6 +439,7 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
     del calls["c:setprofile"]
     allowed = {"SimDriver.read", "SimDriver.write", "SimDriver._apply_faults"}
     allowed |= {"DiscretePlant.step", "copyto", "dot"}  # numpy's dispatch wrappers
+    allowed |= {"c:ndarray.fill"}  # in place (valid flags)
     assert set(calls) <= allowed, calls
     assert calls["dot"] == 2 * 1500 and calls["copyto"] == 2 * 1500  # a handful per tick
     assert current - before < 256  # nothing retained per tick

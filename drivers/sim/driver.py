@@ -320,8 +320,6 @@ class SimDriver(DaqDriver):
         """Cache views of a new reading buffer (only when the buffer changes)."""
         self._bound = reading.values
         self._direct = bool(reading.values.flags.c_contiguous)
-        reading.valid[:] = True
-        reading.valid[self._stale] = False
 
     def _update_faults(self, reading: Reading, k: int) -> None:
         """At a fault edge: recompute the active faults and the valid flags."""
@@ -333,8 +331,6 @@ class SimDriver(DaqDriver):
                     self.counters["sim_faults_injected"] += 1
                     if f.kind == "stale":
                         self._frozen[f.channel] = self._prev[f.channel]
-        reading.valid[:] = True
-        reading.valid[stale] = False
         self._stale, self._nan = stale, nan
         edges = [e for f in self._faults for e in (f.start, f.stop) if e > k]
         self._next_edge = min(edges, default=-1)
@@ -345,6 +341,7 @@ class SimDriver(DaqDriver):
         v = reading.values
         for j in self._stale:
             v[j] = self._frozen[j]
+            reading.valid[j] = False
         for j in self._nan:
             v[j] = math.nan
         np.copyto(self._prev, v)
@@ -370,6 +367,7 @@ class SimDriver(DaqDriver):
         if sensors.quantized:  # v is in ADC steps here (M and noise pre-divided)
             np.rint(v, out=v)
             np.multiply(v, sensors.quantization_step_mps2, out=v)
+        reading.valid.fill(True)
         k = self.tick
         if self._has_faults:
             self._apply_faults(reading, k)

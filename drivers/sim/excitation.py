@@ -31,6 +31,7 @@ a sweep, ``exc.frequency_hz(t_s)``.
 
 from __future__ import annotations
 
+import copy
 import csv
 import math
 from collections.abc import Mapping, Sequence
@@ -172,12 +173,13 @@ class Excitation:
         self._next_tick = start_tick + n
 
     def generate(self, n_ticks: int, block_ticks: int = 4096) -> np.ndarray:
-        """``n_ticks`` samples (n, 3) from tick 0, filled block by block (resets first)."""
-        self.reset()
+        """``n_ticks`` samples (n, 3) from tick 0, filled block by block, by a copy of this
+        generator (a driver using this one is not disturbed)."""
+        gen = copy.deepcopy(self)
+        gen.reset()
         out = np.zeros((n_ticks, 3))
         for start in range(0, n_ticks, block_ticks):
-            self.fill(start, out[start : start + block_ticks])
-        self.reset()
+            gen.fill(start, out[start : start + block_ticks])
         return out
 
     def frequency_hz(self, t_s: float | np.ndarray) -> np.ndarray:
