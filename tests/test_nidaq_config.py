@@ -1,0 +1,145 @@
+"""NI-DAQmx driver config validation and lazy import (no hardware, no nidaqmx needed)."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import subprocess
+import sys
+
+import pytest
+
+from hilrt.drivers.nidaq import NidaqDriver
+from hilrt.drivers.nidaq.config import parse_config
+from hilrt.rt.channels import LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL
+from hilrt.rt.errors import InputError
+
+PERIOD_NS = 200_000
+
+
+def config() -> dict:
+    ai = {
+        s.name: {"physical": f"Dev1/ai{i}", "sensitivity_mv_per_mps2": 10.2}
+        for i, s in enumerate((*LEG_ACCEL, *PAYLOAD_ACCEL))
+    }
+    ai["base_accel_z"] = {
+        "physical": "Dev1/ai9",
+        "sensitivity_mv_per_mps2": 101.9,
+        "offset_v": 0.01,
+    }
+    ao = {
+        s.name: {"physical": f"Dev1/ao{i}", "transconductance_a_per_v": 0.1}
+        for i, s in enumerate(LEG_CURRENT)
+    }
+    return {
+        "name": "nidaq",
+        "ai": {"range_v": 10.0, "terminal_config": "DIFF", "channels": ai},
+        "ao": {"range_v": 10.0, "channels": ao},
+        "current_limit_a": 0.42,
+    }
+
+
+def test_valid_config_maps_channels():
+    c = parse_config(config(), period_ns=PERIOD_NS, source="run.yaml")
+    assert [ch.index for ch in c.ai] == [0, 1, 2, 3, 4, 5, 6, 7, 8, 11]
+    assert c.device == "Dev1"
+    assert [ch.leg for ch in c.ao] == list(range(6))
+    assert c.read_timeout_s == pytest.approx(10 * PERIOD_NS * 1e-9)
+    drv = NidaqDriver(config(), period_ns=PERIOD_NS, source="run.yaml")
+    assert drv.paces_loop is True
+    assert drv.unmeasured == [9, 10]  # base x, y: NaN and invalid
+    d = drv.describe()
+    assert d["min_accel_range_mps2"] == pytest.approx((10.0 - 0.01) / 0.1019)
+
+
+def _broken(path, value):
+    cfg = copy.deepcopy(config())
+    node = cfg
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return cfg
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "text"),
+    [
+        (("ai", "channels", "leg3_accel"), KeyError, "driver.ai.channels.leg3_accel", "missing"),
+        (
+            ("ai", "channels", "leg2_accel", "sensitivity_mv_per_mps2"),
+            -1.0,
+            "driver.ai.channels.leg2_accel.sensitivity_mv_per_mps2",
+            "positive",
+        ),
+        (
+            ("ai", "channels", "leg2_accel", "physical"),
+            "Dev1/ai0",
+            "driver.ai.channels.leg2_accel.physical",
+            "already used",
+        ),
+        (
+            ("ai", "channels", "base_accel_z", "offset_v"),
+            12.0,
+            "driver.ai.channels.base_accel_z.offset_v",
+            "outside",
+        ),
+        (
+            ("ai", "channels", "legX_accel"),
+            {"physical": "Dev1/ai20"},
+            "driver.ai.channels.legX_accel",
+            "unknown signal",
+        ),
+        (("ai", "terminal_config"), "SINGLE", "driver.ai.terminal_config", "one of"),
+        (
+            ("ao", "channels", "leg6_current"),
+            KeyError,
+            "driver.ao.channels.leg6_current",
+            "missing",
+        ),
+        (("ao_timing",), "fast", "driver.ao_timing", "one of"),
+        (("bogus",), 1, "driver.bogus", "unknown key"),
+    ],
+)
+def test_bad_config_is_one_line_naming_field(path, value, field, text):
+    with pytest.raises(InputError) as e:
+        NidaqDriver(_broken(path, value), period_ns=PERIOD_NS, source="run.yaml")
+    msg = str(e.value)
+    assert msg.startswith(f"run.yaml: {field}: ") and text in msg and "\n" not in msg
+
+
+def test_dac_range_must_carry_the_current_limit():
+    # 0.42 A at 0.04 A/V needs 10.5 V > 10 V
+    cfg = _broken(("ao", "channels", "leg4_current", "transconductance_a_per_v"), 0.04)
+    with pytest.raises(InputError) as e:
+        NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+    msg = str(e.value)
+    assert msg.startswith("run.yaml: driver.ao.channels.leg4_current: ")
+    assert "10.5 V, beyond the +-10 V DAC range" in msg
+    # the same channel fits a lower controller limit, and an offset can push it out again
+    cfg["current_limit_a"] = 0.3
+    NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+    cfg["ao"]["channels"]["leg4_current"]["offset_v"] = 3.0
+    with pytest.raises(InputError, match="leg4_current"):
+        NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+
+
+def test_import_does_not_load_nidaqmx():
+    code = "import sys, hilrt.drivers.nidaq; print('nidaqmx' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("nidaqmx") is not None, reason="nidaqmx installed")
+def test_configure_without_nidaqmx_is_input_error():
+    drv = NidaqDriver(config(), period_ns=PERIOD_NS, source="run.yaml")
+    with pytest.raises(InputError) as e:
+        drv.configure()
+    msg = str(e.value)
+    assert msg.startswith("run.yaml: driver.name: the nidaq driver needs the nidaqmx package")
+    assert "pip install 'hilrt[nidaq]'" in msg
+    rows = list(NidaqDriver.self_test(config(), period_ns=PERIOD_NS, source="run.yaml"))
+    assert rows[0][:2] == ("nidaq config", "ok")
+    assert rows[1][:2] == ("nidaqmx", "fix")
