@@ -82,9 +82,10 @@ def _period_s() -> float:
     return 2e-4
 
 
-def _min_bandwidth_hz(h: np.ndarray, f: np.ndarray) -> float:
-    """Smallest half-power bandwidth among the axes' interior peaks (inf if none)."""
-    best = math.inf
+def _min_bandwidth_hz(h: np.ndarray, f: np.ndarray) -> tuple[float, float]:
+    """Smallest half-power bandwidth among the axes' interior peaks (inf if none), and the
+    highest peak frequency, Hz."""
+    best, f_top = math.inf, float(f[0])
     for j in range(h.shape[1]):
         k = int(np.argmax(h[:, j]))
         if 0 < k < f.size - 1:
@@ -95,12 +96,13 @@ def _min_bandwidth_hz(h: np.ndarray, f: np.ndarray) -> float:
             while hi < f.size - 1 and h[hi, j] >= h[k, j] / math.sqrt(2):
                 hi += 1
             best = min(best, float(f[hi] - f[lo]))
-    return best
+            f_top = max(f_top, float(f[k]))
+    return best, f_top
 
 
 def _band_and_duration(case: experiment.Case, period_s: float, band=None):
     """A log sweep band around the undamped z resonance (or ``band``) and a duration that
-    keeps the sweep rate at every peak below 0.25 B^2 (B: exact half-power bandwidth)."""
+    keeps the sweep rate at every peak below 0.4 B^2 (B: exact half-power bandwidth)."""
     if band is None:
         f = np.geomspace(5.0, 100.0, 4000)
         hz = _exact_response(case, period_s, f)[:, 2]
@@ -109,9 +111,9 @@ def _band_and_duration(case: experiment.Case, period_s: float, band=None):
     f0, f1 = band
     f = np.geomspace(f0, f1, 4000)
     h = _exact_response(case, period_s, f)
-    bw = _min_bandwidth_hz(h, f)
-    rate_hz_s = 0.25 * bw * bw
-    duration = f1 * math.log(f1 / f0) / rate_hz_s if math.isfinite(bw) else 10.0
+    bw, f_top = _min_bandwidth_hz(h, f)
+    rate_hz_s = 0.4 * bw * bw  # tracked peaks then low by about 0.2 dB (docs/analysis.md)
+    duration = f_top * math.log(f1 / f0) / rate_hz_s if math.isfinite(bw) else 10.0
     return f0, f1, max(duration, 10.0)
 
 

@@ -82,10 +82,15 @@ def _reference(log, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Base acceleration along the excitation direction and its validity."""
     base = log.ticks["base_accel_mps2"]
     ref = base @ direction
-    ok = np.ones(ref.size, dtype=bool)
+    ok = np.isfinite(ref)
     for j in range(3):
         if direction[j] != 0:
             ok &= log.valid(BASE_CHANNEL0 + j)
+    if not np.any(ok):  # no base accelerometer: the commanded shaker acceleration (z)
+        exc = log.ticks["excitation_mps2"]
+        if np.any(np.isfinite(exc)):
+            return np.nan_to_num(exc), np.isfinite(exc)
+        raise InputError(log.path, "base_accel_mps2", "no valid base acceleration in the log")
     return ref, ok
 
 
@@ -106,7 +111,7 @@ def analyze_sweep(log, exc, *, cycles: float = 4.0, check_resolution: bool = Tru
     from hilrt.tools import analysis as an
 
     log.require("a sweep analysis")
-    _check_signals(log, "payload_accel_mps2", "base_accel_mps2")
+    _check_signals(log, "payload_accel_mps2")
     t = log.t_s
     direction = np.array([0.0, 0.0, 1.0]) if exc is None else exc.direction
     ref, ref_ok = _reference(log, direction)
@@ -169,7 +174,7 @@ def analyze_sine(log, exc, *, freq_hz: float | None = None, settle_fraction: flo
     from hilrt.tools import analysis as an
 
     log.require("a fixed-sine analysis")
-    _check_signals(log, "payload_accel_mps2", "base_accel_mps2")
+    _check_signals(log, "payload_accel_mps2")
     t = log.t_s
     direction = np.array([0.0, 0.0, 1.0]) if exc is None else exc.direction
     ref, ref_ok = _reference(log, direction)
@@ -217,7 +222,7 @@ def analyze_random(log, exc, *, nperseg: int | None = None) -> RunReport:
     from hilrt.tools import analysis as an
 
     log.require("a random-excitation analysis")
-    _check_signals(log, "payload_accel_mps2", "base_accel_mps2")
+    _check_signals(log, "payload_accel_mps2")
     direction = np.array([0.0, 0.0, 1.0]) if exc is None else exc.direction
     ref, ref_ok = _reference(log, direction)
     y = log.ticks["payload_accel_mps2"]
