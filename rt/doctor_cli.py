@@ -29,7 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="latency measurement per tool (default 3; 0 skips it)",
     )
     doc.add_argument("--driver", default=None, help="also run this DAQ driver's self-test")
-    doc.add_argument("--driver-config", default=None, help="YAML mapping for the driver")
+    doc.add_argument(
+        "--driver-config",
+        default=None,
+        help="the driver's YAML mapping, or a run config (its driver: section is used)",
+    )
     doc.set_defaults(func=_doctor)
 
     inst = subparsers.add_parser(
@@ -73,6 +77,9 @@ def _doctor(args: argparse.Namespace) -> int:
 
         driver_cls = driver_class(args.driver, None, "--driver")
         config = load_yaml_mapping(args.driver_config) if args.driver_config else {}
+        section = config.get("driver")
+        if isinstance(section, dict):  # a whole run config: use its driver section
+            config = {k: v for k, v in section.items() if k != "name"}
 
     rows = system_checks(args.priority, args.cpu)
     if args.seconds > 0:

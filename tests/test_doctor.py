@@ -208,6 +208,12 @@ def test_doctor_without_privileges_says_what_to_fix():
     assert "LimitRTPRIO=80" in done.stdout and "memlock unlimited" in done.stdout
 
 
+def test_doctor_runs_an_installed_drivers_hook():
+    done = doctor("--seconds", "0", "--driver", "sim")
+    assert done.returncode in (0, 1), done.stderr
+    assert "driver sim" in _status_column(done.stdout)
+
+
 def test_doctor_bad_input_exits_2():
     done = doctor("--priority", "120", "--seconds", "0")
     assert done.returncode == 2 and "--priority" in done.stderr
