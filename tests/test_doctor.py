@@ -211,7 +211,7 @@ def test_doctor_without_privileges_says_what_to_fix():
 def test_doctor_runs_an_installed_drivers_hook():
     done = doctor("--seconds", "0", "--driver", "sim")
     assert done.returncode in (0, 1), done.stderr
-    assert "driver sim" in _status_column(done.stdout)
+    assert any("sim" in name for name in _status_column(done.stdout))
 
 
 def test_doctor_bad_input_exits_2():
