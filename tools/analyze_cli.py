@@ -118,6 +118,7 @@ def analyze_sweep(log, exc, *, cycles: float = 4.0, check_resolution: bool = Tru
     y = log.ticks["payload_accel_mps2"]
     if exc is not None and getattr(exc, "kind", "") == "sweep":
         keep = t <= exc.duration_s if exc.end != "repeat" else t < exc.duration_s
+        keep &= t >= exc.ramp_s  # the start ramp is not at the nominal amplitude
         freq = np.where(keep, exc.frequency_hz(t), np.nan)
         phase = exc.phase(t) + exc.phase_rad
         amplitude = exc.amplitude_mps2
