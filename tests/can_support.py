@@ -19,8 +19,8 @@ from hilrt.rt.ssfile import PlantFile, parse_plant
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "config" / "can" / "stewart.dbc"
 K_M = 10.0  # N/A
-PERIOD_NS = 20_000_000
-"""20 ms: the rig runs in a thread of this (shared, 2-core) test process, so the read
+PERIOD_NS = 50_000_000
+"""50 ms: the rig runs in a thread of this (shared, 2-core) test process, so the read
 deadline (0.9 period) must be long enough for thread wake-ups under load. The
 timing convention and the exact plant replay do not depend on the rate."""
 EXCITATION = {"type": "sine", "frequency_hz": 3.0, "amplitude_mps2": 0.5, "ramp_s": 0.05}

@@ -283,7 +283,7 @@ def test_bus_off_faults_zero_amps_and_recovers(rig_and_driver):
     assert drv.counters["recoveries"] == 1
     assert drv.counters["restarted"] == 1
     assert drv.counters["bus_off_ticks"] == 5
-    assert drv.counters["reopens"] >= 1  # back-off 1 ms < the 20 ms tick
+    assert drv.counters["reopens"] >= 1  # back-off 1 ms < the 50 ms tick
     # 0 A at the amplifier while off: the rig applied 0 A, disabled, after the restart
     cur, en = applied[AT + 5]
     assert not en.any() and not cur.any()
@@ -389,3 +389,20 @@ def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
     cfg["_base_dir"] = str(tmp_path / "elsewhere")
     with pytest.raises(InputError, match=r"driver\.dbc: DBC file .* not found"):
         CanDriver(cfg, period_ns=1_000_000, source="run.yaml").configure()
+
+
+def test_self_test_rows_with_and_without_rig():
+    from can_support import driver_config
+
+    ch = new_channel()
+    rows = list(CanDriver.self_test(driver_config(ch), period_ns=PERIOD_NS, source="run.yaml"))
+    assert [r[1] for r in rows] == ["ok", "ok", "fix"]  # nobody answers the SYNC
+    rig = make_rig(ch, synthetic_plant())
+    rig.start_thread()
+    try:
+        rows = list(CanDriver.self_test(driver_config(ch), period_ns=PERIOD_NS, source="run.yaml"))
+    finally:
+        rig.close()
+    assert [r[1] for r in rows] == ["ok", "ok", "ok"]
+    assert "12/12 channels fresh" in rows[2][2]
+    assert not rig.enabled.any()  # the self-test never enables the amplifiers

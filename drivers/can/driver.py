@@ -248,6 +248,43 @@ class CanDriver(DaqDriver):
             d["current_step_a"] = float(self.layout.current_step_a.max())
         return d
 
+    @classmethod
+    def self_test(cls, config, *, period_ns: int, source: str | None):
+        """Rows for ``hilrt doctor --driver can``: DBC layout, bus budget, the bus opens,
+        and whether a SYNC is answered by the rig within the deadline."""
+        drv = cls(config, period_ns=period_ns, source=source)
+        drv.configure()  # InputError for a bad DBC, budget or bus: the doctor reports it
+        try:
+            b = drv.budget
+            yield (
+                "can layout",
+                "ok",
+                f"{drv.dbc_path.name}: {len(drv.layout.sensors)} sensor, "
+                f"{len(drv.layout.commands)} command frames",
+                "",
+            )
+            yield (
+                "can budget",
+                "ok",
+                f"{b.bits_per_cycle} bits/cycle, "
+                f"{100 * b.utilisation:.1f} % at {1e9 / period_ns:g} Hz",
+                "",
+            )
+            reading = Reading()
+            drv.read(reading)  # a SYNC; outputs stay off (never activated)
+            drv.write(Command())
+            got = int(reading.valid.sum())
+            yield (
+                "can rig answers SYNC",
+                "ok" if reading.valid.all() else "fix",
+                f"{got}/{len(reading.valid)} channels fresh, counters {drv.counters['frames_ok']}"
+                f" ok, {drv.counters['missing_frames']} missing",
+                "" if reading.valid.all() else "check the rig node, wiring, termination, bitrate",
+            )
+        finally:
+            drv.deactivate()
+            drv.close()
+
     # ------------------------------------------------------------ real-time path
 
     def _send(self, msg) -> bool:
