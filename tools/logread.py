@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap.records import Attachment, Channel, Metadata, Schema, Statistics
 
 from hilrt.rt import logschema as ls
 from hilrt.rt.errors import InputError
@@ -164,10 +164,13 @@ class LogData:
 
 
 class _Reader:
-    def __init__(self, path: Path, buf: memoryview, size: int) -> None:
+    """One pass over a log file: top-level records read one at a time into a reused
+    buffer, each chunk decompressed once and its tick runs copied straight into the
+    (preallocated, when the summary tells the count) output arrays."""
+
+    def __init__(self, path: Path, f, size: int) -> None:
         self.path = path
-        self.buf = buf
-        self.arr = np.frombuffer(buf, dtype=np.uint8) if size else np.empty(0, np.uint8)
+        self.f = f
         self.size = size
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
@@ -175,11 +178,79 @@ class _Reader:
         self.attachments: list[Attachment] = []
         self.metadata: list[Metadata] = []
         self.messages: list[Message] = []
-        self.tick_blocks: list[np.ndarray] = []
         self.problems: list[str] = []
         self.chunks = 0
         self.partial: PartialChunk | None = None
         self._prefixes: dict[int, np.ndarray] = {}
+        self._rbuf = bytearray(1 << 20)
+        self.n = 0
+        self.bad_cdr = 0
+        self._alloc(self._summary_tick_count() or 4096)
+
+    # --------------------------------------------------------------- output
+    def _alloc(self, cap: int) -> None:
+        old = getattr(self, "ticks", None)
+        ticks = np.empty(cap, dtype=ls.TICK_DTYPE)
+        lt = np.empty(cap, dtype="<u8")
+        pt = np.empty(cap, dtype="<u8")
+        seq = np.empty(cap, dtype="<u4")
+        if old is not None:
+            k = self.n
+            ticks[:k] = old[:k]
+            lt[:k], pt[:k], seq[:k] = self.lt[:k], self.pt[:k], self.seq[:k]
+        self.ticks, self.lt, self.pt, self.seq = ticks, lt, pt, seq
+        self.raw = ticks.view(np.uint8).reshape(cap, ls.RECORD_SIZE)
+
+    def _take(self, data, p: int, m: int) -> None:
+        """Copy m consecutive tick message records at byte p of ``data``."""
+        if self.n + m > len(self.ticks):
+            self._alloc(max(2 * len(self.ticks), self.n + m))
+        k, L = self.n, TICK_MSG_LEN
+        rows = np.frombuffer(data, dtype=np.uint8, count=m * L, offset=p).reshape(m, L)
+        self.raw[k : k + m] = rows[:, 9 + _MSG_HEAD + 4 :]
+
+        def col(dtype: str, off: int) -> np.ndarray:
+            return np.ndarray((m,), dtype=dtype, buffer=data, offset=p + off, strides=(L,))
+
+        self.seq[k : k + m] = col("<u4", 11)
+        self.lt[k : k + m] = col("<u8", 15)
+        self.pt[k : k + m] = col("<u8", 23)
+        self.bad_cdr += int(np.count_nonzero(col("<u4", 31) != _CDR_WORD))
+        self.n = k + m
+
+    def _summary_tick_count(self) -> int | None:
+        """Tick message count from a finished file's Statistics record (None if unknown)."""
+        f, size = self.f, self.size
+        tail = 9 + 20 + len(MAGIC)
+        if size < len(MAGIC) + tail:
+            return None
+        try:
+            f.seek(size - tail)
+            foot = f.read(tail)
+            if foot[-8:] != MAGIC or foot[0] != Opcode.FOOTER:
+                return None
+            (summary_start,) = struct.unpack_from("<Q", foot, 9)
+            if not 0 < summary_start < size - tail:
+                return None
+            f.seek(summary_start)
+            summary = f.read(size - tail - summary_start)
+            p, ids, counts = 0, set(), None
+            while p + 9 <= len(summary):
+                op = summary[p]
+                (length,) = struct.unpack_from("<Q", summary, p + 1)
+                body = BytesIO(summary[p + 9 : p + 9 + length])
+                if op == Opcode.CHANNEL:
+                    c = Channel.read(ReadDataStream(body))
+                    if c.topic == ls.TICK_TOPIC:
+                        ids.add(c.id)
+                elif op == Opcode.STATISTICS:
+                    counts = Statistics.read(ReadDataStream(body)).channel_message_counts
+                p += 9 + length
+            if counts is None:
+                return None
+            return sum(int(counts.get(i, 0)) for i in ids)
+        except Exception:  # a damaged summary only costs speed
+            return None
 
     # --------------------------------------------------------------- records
     def add_schema(self, s: Schema) -> None:
@@ -204,7 +275,7 @@ class _Reader:
         prefix = struct.pack("<BQH", Opcode.MESSAGE, TICK_MSG_LEN - 9, c.id)
         self._prefixes[c.id] = np.frombuffer(prefix, dtype=np.uint8)
 
-    def add_message(self, body: memoryview) -> None:
+    def add_message(self, body) -> None:
         channel_id, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", body, 0)
         ch = self.channels.get(channel_id)
         topic = ch.topic if ch is not None else f"#{channel_id}"
@@ -212,10 +283,7 @@ class _Reader:
             if len(body) != TICK_MSG_LEN - 9:
                 self.problems.append(f"tick message of {len(body)} bytes skipped")
                 return
-            row = np.empty((1, TICK_MSG_LEN), dtype=np.uint8)
-            row[0, :9] = self._prefixes[channel_id][:9]
-            row[0, 9:] = np.frombuffer(body, dtype=np.uint8)
-            self.tick_blocks.append(row)
+            self._take(bytes(self._prefixes[channel_id][:9]) + bytes(body), 0, 1)
             return
         self.messages.append(
             Message(topic, log_time, publish_time, sequence, bytes(body[_MSG_HEAD:]))
@@ -253,8 +321,7 @@ class _Reader:
                 if prefix is not None:
                     run = self._tick_run(arr, p, n_bytes, prefix)
                     if run:
-                        block = arr[p : p + run * TICK_MSG_LEN].reshape(run, TICK_MSG_LEN)
-                        self.tick_blocks.append(block)
+                        self._take(data, p, run)
                         p += run * TICK_MSG_LEN
                         continue
             end = p + 9 + length
@@ -281,9 +348,7 @@ class _Reader:
             return False
         try:
             if compression == "zstd":
-                import zstandard
-
-                data = zstandard.ZstdDecompressor().decompress(cdata, max_output_size=usize)
+                data = _zstd().decompress(cdata, max_output_size=usize)
             elif compression == "lz4":
                 import lz4.frame
 
@@ -304,72 +369,97 @@ class _Reader:
         return True
 
     # --------------------------------------------------------------- file
+    def _read_body(self, length: int) -> memoryview:
+        if length > len(self._rbuf):
+            self._rbuf = bytearray(max(length, 2 * len(self._rbuf)))
+        view = memoryview(self._rbuf)[:length]
+        got = self.f.readinto(view)
+        if got != length:
+            raise EOFError
+        return view
+
     def run(self) -> tuple[bool, int]:
         """Walk the top-level records; (reached the footer, bytes used)."""
-        buf, size = self.buf, self.size
+        f, size = self.f, self.size
         p = len(MAGIC)
+        f.seek(p)
         used = p
+        skip = _SKIP_OPCODES
         while True:
             if p + 9 > size:
                 return False, used
-            op = buf[p]
-            (length,) = struct.unpack_from("<Q", buf, p + 1)
+            head = f.read(9)
+            op = head[0]
+            (length,) = struct.unpack_from("<Q", head, 1)
             end = p + 9 + length
             if op not in _KNOWN_OPCODES and op < 0x80:
                 self.problems.append(f"invalid opcode {op:#x} at byte {p}: stopped")
                 return False, used
             if end > size:
                 if op == Opcode.CHUNK and size - (p + 9) >= 24:
-                    s, e, u = struct.unpack_from("<QQQ", buf, p + 9)
+                    s, e, u = struct.unpack("<QQQ", f.read(24))
                     self.partial = PartialChunk(p, s, e, u)
                 return False, used
-            body = buf[p + 9 : end]
-            if op == Opcode.CHUNK:
-                if not self.read_chunk(body, p):
+            if op in skip or op >= 0x80:  # indexes, summary, data end, header, custom
+                f.seek(length, os.SEEK_CUR)
+            else:
+                try:
+                    body = self._read_body(length)
+                except EOFError:  # the file shrank under us
                     return False, used
-            elif op == Opcode.MESSAGE:
-                self.add_message(body)
-            elif op == Opcode.SCHEMA:
-                self.add_schema(Schema.read(ReadDataStream(BytesIO(body))))
-            elif op == Opcode.CHANNEL:
-                self.add_channel(Channel.read(ReadDataStream(BytesIO(body))))
-            elif op == Opcode.ATTACHMENT:
-                self.attachments.append(Attachment.read(ReadDataStream(BytesIO(body))))
-            elif op == Opcode.METADATA:
-                self.metadata.append(Metadata.read(ReadDataStream(BytesIO(body))))
-            elif op == Opcode.FOOTER:
-                return bytes(buf[end : end + len(MAGIC)]) == MAGIC, end
-            # message indexes, summary records, data end, header: nothing to collect
+                if op == Opcode.CHUNK:
+                    if not self.read_chunk(body, p):
+                        return False, used
+                elif op == Opcode.MESSAGE:
+                    self.add_message(body)
+                elif op == Opcode.SCHEMA:
+                    self.add_schema(Schema.read(ReadDataStream(BytesIO(body))))
+                elif op == Opcode.CHANNEL:
+                    self.add_channel(Channel.read(ReadDataStream(BytesIO(body))))
+                elif op == Opcode.ATTACHMENT:
+                    self.attachments.append(Attachment.read(ReadDataStream(BytesIO(body))))
+                elif op == Opcode.METADATA:
+                    self.metadata.append(Metadata.read(ReadDataStream(BytesIO(body))))
+                elif op == Opcode.FOOTER:
+                    return f.read(len(MAGIC)) == MAGIC, end
             p = end
             used = end
 
     def tick_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        n = sum(len(b) for b in self.tick_blocks)
-        ticks = np.empty(n, dtype=ls.TICK_DTYPE)
-        raw = ticks.view(np.uint8).reshape(n, ls.RECORD_SIZE)
-        log_time = np.empty(n, dtype="<u8")
-        pub_time = np.empty(n, dtype="<u8")
-        seq = np.empty(n, dtype="<u4")
-        lt8 = log_time.view(np.uint8).reshape(n, 8)
-        pt8 = pub_time.view(np.uint8).reshape(n, 8)
-        sq4 = seq.view(np.uint8).reshape(n, 4)
-        k = 0
-        bad = 0
-        for b in self.tick_blocks:
-            m = len(b)
-            raw[k : k + m] = b[:, 35:]
-            sq4[k : k + m] = b[:, 11:15]
-            lt8[k : k + m] = b[:, 15:23]
-            pt8[k : k + m] = b[:, 23:31]
-            bad += int(np.count_nonzero((b[:, 31:35] != _CDR).any(axis=1)))
-            k += m
-        if bad:
-            self.problems.append(f"{bad} tick messages without the CDR little-endian header")
-        self.tick_blocks.clear()
-        return ticks, log_time, pub_time, seq
+        if self.bad_cdr:
+            self.problems.append(f"{self.bad_cdr} tick messages without the CDR LE header")
+        k = self.n
+        if k < len(self.ticks) // 2:  # do not keep a much larger buffer alive
+            return (
+                self.ticks[:k].copy(),
+                self.lt[:k].copy(),
+                self.pt[:k].copy(),
+                self.seq[:k].copy(),
+            )
+        return self.ticks[:k], self.lt[:k], self.pt[:k], self.seq[:k]
 
 
-_CDR = np.frombuffer(ls.CDR_HEADER, dtype=np.uint8)
+_CDR_WORD = np.uint32(int.from_bytes(ls.CDR_HEADER, "little"))
+_SKIP_OPCODES = {
+    Opcode.HEADER,
+    Opcode.MESSAGE_INDEX,
+    Opcode.CHUNK_INDEX,
+    Opcode.ATTACHMENT_INDEX,
+    Opcode.METADATA_INDEX,
+    Opcode.STATISTICS,
+    Opcode.SUMMARY_OFFSET,
+    Opcode.DATA_END,
+}
+_ZSTD = None
+
+
+def _zstd():
+    global _ZSTD
+    if _ZSTD is None:
+        import zstandard
+
+        _ZSTD = zstandard.ZstdDecompressor()
+    return _ZSTD
 
 
 def read_log(path: str | os.PathLike[str]) -> LogData:
@@ -382,15 +472,12 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
     except OSError as exc:
         raise InputError(path, None, f"cannot read: {exc.strerror}") from None
     with f:
-        size = os.fstat(f.fileno()).st_size
+        size = os.fstat(f.fileno()).st_size  # a log being written may grow: use what is there
         if size < len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
             raise InputError(path, None, "not an MCAP file (bad magic)")
-        f.seek(0)
-        content = f.read()  # one read; a log being written may grow meanwhile: use what we got
-    size = len(content)
-    reader = _Reader(path, memoryview(content), size)
-    complete, used = reader.run()
-    ticks, lt, pt, seq = reader.tick_arrays()
+        reader = _Reader(path, f, size)
+        complete, used = reader.run()
+        ticks, lt, pt, seq = reader.tick_arrays()
     return LogData(
         path=str(path),
         ticks=ticks,
