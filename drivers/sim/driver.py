@@ -3,14 +3,16 @@
 Every tick ``k`` (time ``t = k * period``, counted by the driver, never read from a
 clock):
 
-* ``read``: the excitation's base acceleration ``a[k]`` (x, y, z) goes into
-  :meth:`DiscretePlant.sample` with a zero wrench; ``reading.values`` gets the six
-  leg and three payload accelerations of the plant and the base acceleration
+* ``read``: the excitation's base acceleration ``a[k]`` (x, y, z) and a zero wrench
+  become the plant's exogenous input w[k]; ``reading.values`` gets the six leg and
+  three payload accelerations ``y[k]`` exactly as :meth:`DiscretePlant.sample` defines
+  them (one fused product straight into the buffer) and the base acceleration
   ``a[k]`` (+ sensor noise, quantization, injected faults); ``timestamp_ns =
   t0_ns + k * period_ns``; ``excitation_mps2 = a_z[k]`` (the commanded vertical
   base acceleration, without sensor noise).
 * ``write``: leg forces ``k_M * current_a`` (0 when ``command.enable`` is False or
-  the driver is not active) are held over the period: :meth:`DiscretePlant.advance`.
+  the driver is not active) are held over the period: :attr:`DiscretePlant.force_n`,
+  then :meth:`DiscretePlant.step` (the same as ``advance``).
 
 So the driver is identical whether the loop paces it in real time or runs it
 free. Excitation and noise are generated ``block_ticks`` at a time into
@@ -263,7 +265,6 @@ class SimDriver(DaqDriver):
         self.sensors.reset()
         self._force_n[:] = 0.0
         self.tick = 0
-        self._block_start = 0
         self._i = self.block_ticks
         self._stale, self._nan = [], []
         self._prev[:] = 0.0
@@ -284,7 +285,7 @@ class SimDriver(DaqDriver):
         self._force_n[:] = 0.0
 
     def close(self) -> None:
-        """Release the buffers. Never raises."""
+        """Nothing to release (no OS resources); never raises."""
         self.active = False
 
     def describe(self) -> dict[str, Any]:
@@ -307,7 +308,6 @@ class SimDriver(DaqDriver):
 
     def _refill(self) -> None:
         """Next block of excitation and noise (once per ``block_ticks`` ticks)."""
-        self._block_start = self.tick
         assert self.excitation is not None
         self.excitation.fill(self.tick, self._block[:, :3])
         self._z = self._block[:, 2].tolist()
