@@ -97,13 +97,18 @@ def test_too_fast_sweep_through_sharp_resonance_is_rejected():
 
 
 def test_too_coarse_tracking_window_is_rejected():
-    sysc = _second_order_base_excited(14.5, 0.005)
-    t, f, phi = _log_sweep(400.0, 13.0, 16.0)
-    x = 0.5 * np.sin(phi)
-    _, y, _ = scipy.signal.lsim(sysc, x, t)
-    c = an.track_sweep(t, f, x, y, phase_rad=phi, cycles=200, step_cycles=20)
+    # steady-state response of a sharp mode (B = 0.145 Hz), sampled at 500 Hz
+    fs, T = 500.0, 400.0
+    t = np.arange(int(T * fs)) / fs
+    f, phi = sweep_frequency_hz(t, 13.0, 16.0, T), sweep_phase_rad(t, 13.0, 16.0, T)
+    _, h = scipy.signal.freqresp(_second_order_base_excited(14.5, 0.005), w=2 * np.pi * f)
+    y = 0.5 * np.abs(h) * np.sin(phi + np.angle(h))
+    c = an.track_sweep(t, f, 0.5 * np.sin(phi), y, phase_rad=phi, cycles=200, step_cycles=20)
     with pytest.raises(InputError, match="too coarse"):
         an.find_resonance(c, 0)
+    fine = an.track_sweep(t, f, 0.5 * np.sin(phi), y, phase_rad=phi)
+    r = an.find_resonance(fine, 0)  # 4 cycles: resolved, peak within 1 %
+    assert r.peak_mps2 == pytest.approx(0.5 * np.abs(h).max(), rel=0.01)
 
 
 def test_sweep_too_short_is_rejected():

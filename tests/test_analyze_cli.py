@@ -263,31 +263,43 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     }
 
 
-def test_bad_inputs_exit_2_one_line_no_outputs(tmp_path):
+def test_bad_inputs_exit_2_one_line_no_outputs(tmp_path, capsys):
     cases = _bad_inputs(tmp_path)
     for name, (log, message) in cases.items():
         out = tmp_path / f"out-{name.replace(' ', '_').replace('/', '_')}"
-        p = _run_cli("analyze", str(log), "--out", str(out))
-        assert p.returncode == 2, (name, p.stderr)
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and message in lines[0], (name, p.stderr)
-        assert str(log.name) in lines[0]
+        assert main(["analyze", str(log), "--out", str(out)]) == 2, name
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], (name, lines)
+        assert lines[0].startswith("hilrt analyze: error: ") and log.name in lines[0]
         assert not out.exists(), name
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+    # the real command, in its own process: exit status 2 and one line
+    out = tmp_path / "out-proc"
+    p = _run_cli("analyze", str(cases["too short"][0]), "--out", str(out))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "too short" in p.stderr and not out.exists()
     # export: unknown channel, and bad input file
     out = tmp_path / "x.csv"
-    p = _run_cli("export", str(cases["no config"][0]), "--channels", "nonsense", "-o", str(out))
-    assert p.returncode == 2 and "unknown channel" in p.stderr and not out.exists()
-    p = _run_cli("export", str(cases["not mcap"][0]), "--channels", "mode", "-o", str(out))
-    assert p.returncode == 2 and not out.exists()
-    p = _run_cli(
-        "compare",
-        str(cases["not mcap"][0]),
-        str(cases["too short"][0]),
-        "--out",
-        str(tmp_path / "cmp"),
+    assert (
+        main(["export", str(cases["no config"][0]), "--channels", "nonsense", "-o", str(out)]) == 2
     )
-    assert p.returncode == 2 and not (tmp_path / "cmp").exists()
+    assert "unknown channel" in capsys.readouterr().err and not out.exists()
+    assert main(["export", str(cases["not mcap"][0]), "--channels", "mode", "-o", str(out)]) == 2
+    assert not out.exists()
+    assert (
+        main(
+            [
+                "compare",
+                str(cases["not mcap"][0]),
+                str(cases["too short"][0]),
+                "--out",
+                str(tmp_path / "cmp"),
+            ]
+        )
+        == 2
+    )
+    assert not (tmp_path / "cmp").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
 def test_progress_bar_on_request(sweep_log, tmp_path, capsys):
