@@ -359,6 +359,10 @@ def test_rate_over_budget_refused_with_arithmetic():
         ({"bus": {"channel": "x", "bitrate": 1e6}, "dbc": "a.dbc"}, "driver.bus.interface"),
         ({"bus": {"interface": "virtual"}, "dbc": "a.dbc"}, "driver.bus.bitrate"),
         (
+            {"bus": {"interface": "virtual", "bitrate": 1e6}, "dbc": "a.dbc", "dbcc": 1},
+            "driver.dbcc",
+        ),
+        (
             {
                 "bus": {"interface": "virtual", "bitrate": 1e6},
                 "dbc": "a.dbc",

@@ -67,6 +67,22 @@ COUNTER_NAMES = (
 )
 """Keys of CanDriver.counters (all monotonic)."""
 
+CONFIG_KEYS = (
+    "name",
+    "bus",
+    "dbc",
+    "current_limit_a",
+    "deadline_fraction",
+    "utilisation_limit",
+    "reopen_after_s",
+    "reopen_max_s",
+    "send_timeout_s",
+    "sync_message",
+    "budget_bitrate",
+    "rig",
+)
+"""Keys of the driver section (``rig`` is read by the rig simulator only)."""
+
 SEND_FAILURES_FOR_BUS_OFF = 3
 """Consecutive ticks whose sends all fail before the driver treats the bus as off."""
 
@@ -89,6 +105,11 @@ class CanDriver(DaqDriver):
     def __init__(self, config, *, period_ns: int, source: str | None = None):
         super().__init__(config, period_ns=period_ns, source=source)
         c = self.config
+        for key in c:
+            if not str(key).startswith("_") and key not in CONFIG_KEYS:
+                raise InputError(
+                    source, f"driver.{key}", f"unknown key (allowed: {', '.join(CONFIG_KEYS)})"
+                )
         self._bus_kwargs = bus_kwargs(c.get("bus"), source)
         dbc = c.get("dbc")
         if not isinstance(dbc, str) or not dbc:

@@ -31,8 +31,11 @@ from hilrt.drivers.nidaq.config import NidaqConfig, parse_config
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, fit_gain_offset
 from hilrt.rt.errors import InputError
 
-LATE_CODES = frozenset({-209802, 209802, -209803, -201027, 200014})
-"""NI-DAQmx status codes meaning the program missed a hardware-timed sample clock."""
+LATE_CODES = frozenset({-209802, 209802, -209803, -201027})
+"""NI-DAQmx status codes meaning the program missed a hardware-timed sample clock
+(nidaqmx.error_codes: WAIT_FOR_NEXT_SAMP_CLK_DETECTED_MISSED_SAMP_CLK -209802 and its
+warning 209802, WAIT_FOR_NEXT_SAMP_CLK_DETECTED_3_OR_MORE_SAMP_CLKS -209803,
+WAIT_FOR_NEXT_SAMPLE_CLOCK_OR_READ_DETECTED_3_OR_MORE_MISSED_SAMP_CLKS -201027)."""
 
 COUNTER_NAMES = ("late_samples", "daq_errors", "write_errors", "ai_rail", "ticks")
 
