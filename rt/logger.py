@@ -39,6 +39,7 @@ import os
 import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 import weakref
@@ -180,9 +181,12 @@ class LogHandle:
             name="hilrt-logger",
             daemon=False,
         )
-        old = {s: signal.getsignal(s) for s in _SIGNALS}
+        # The child inherits "ignore" across exec, so a Ctrl-C during its start-up
+        # (before logger_main runs) cannot kill it. Only the main thread may do this.
+        main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.getsignal(s) for s in _SIGNALS} if main else {}
         try:
-            for s in _SIGNALS:
+            for s in old:
                 signal.signal(s, signal.SIG_IGN)
             self._proc.start()
         finally:
