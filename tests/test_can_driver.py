@@ -210,9 +210,10 @@ def test_bad_frame_is_dropped_counted_and_channels_invalid(rig_and_driver, count
 )
 def test_duplicate_frame_counted_and_ignored(rig_and_driver):
     _rig, drv = rig_and_driver
-    log = _run(drv, AT + 1)  # stop at the duplicate's tick: it is waiting in the queue
-    drv.read(Reading())  # ... and is read (stale counter) or as duplicate the tick before
-    assert drv.counters["duplicate"] + drv.counters["stale_counter"] == 1
+    log = _run(drv)
+    # the copy follows the original on the bus, before the cycle's other frames
+    assert drv.counters["duplicate"] == 1
+    assert drv.counters["stale_counter"] == 0
     assert log.valid.all()
 
 
