@@ -264,3 +264,62 @@ def test_case_config_replaces_plant_controller_and_excitation(tmp_path):
     assert Path(c["driver"]["plant"]).is_absolute() and c["driver"]["excitation"] == exc
     assert experiment.case_config(base, hinf, exc)["controller"].endswith("hinf_5khz.yaml")
     assert base["driver"]["plant"] == "plants/x.yaml"  # the base is not modified
+
+
+def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
+    """The real sim driver replaying the platform's undamped plant (built from
+    config/platform.yaml), swept through its resonances at 0.4 B^2: the analysed peaks
+    match the exact sampled response within 0.5 dB, the frequencies within B/2."""
+    from synthlog import empty_ticks, write_log
+
+    from hilrt.drivers.base import Command, Reading
+    from hilrt.drivers.sim.driver import SimDriver
+    from hilrt.rt.paths import PLATFORM_FILE
+    from hilrt.rt.ssfile import save_plant
+    from hilrt.tools import analyze_cli
+    from hilrt.tools.platform import load_platform
+    from hilrt.tools.runlog import load_run
+    from hilrt.tools.stewart import build_plant
+
+    plant_path = tmp_path / "stewart_undamped.yaml"
+    save_plant(build_plant(load_platform(PLATFORM_FILE), "undamped"), plant_path)
+    case = experiment.Case("undamped", "without damping", plant_path, None)
+    period_ns = 200_000
+    f0, f1, duration = _band_and_duration(case, period_ns * 1e-9)
+    sweep = {
+        "type": "sweep",
+        "f0_hz": f0,
+        "f1_hz": f1,
+        "duration_s": duration,
+        "amplitude_mps2": 0.5,
+        "axis": "z",
+    }
+    cfg = {"plant": str(plant_path), "excitation": sweep, "force_constant_n_per_a": 1.0}
+    drv = SimDriver(cfg, period_ns=period_ns)
+    drv.configure()
+    drv.activate()
+    n = int((duration + 0.2) / (period_ns * 1e-9))
+    ticks = empty_ticks(n, period_ns)
+    values = np.zeros(12)
+    reading, command = Reading(values), Command()
+    acc = np.empty((n, 12))
+    for k in range(n):
+        drv.read(reading)
+        acc[k] = values
+        drv.write(command)
+    drv.deactivate()
+    ticks["leg_accel_mps2"] = acc[:, :6]
+    ticks["payload_accel_mps2"] = acc[:, 6:9]
+    ticks["base_accel_mps2"] = acc[:, 9:12]
+    log = write_log(
+        tmp_path / "sim.mcap", ticks, {"driver": {"name": "sim", **cfg}}, period_ns=period_ns
+    )
+    rep = analyze_cli.analyze_log(load_run(log, progress=False))
+    f = np.geomspace(f0, f1, 20000)
+    h = 0.5 * _exact_response(case, period_ns * 1e-9, f)
+    for j, axis in enumerate(AXES):
+        k = int(np.argmax(h[:, j]))
+        row = rep.row(axis)
+        assert abs(20 * math.log10(row.amplitude_mps2 / h[k, j])) < 0.5, (axis, row, h[k, j])
+        above = f[h[:, j] >= h[k, j] / math.sqrt(2)]
+        assert abs(row.freq_hz - f[k]) < 0.5 * (above.max() - above.min()), axis
