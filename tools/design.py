@@ -1,0 +1,277 @@
+"""The whole offline design: platform file -> plant files + checked discrete controller.
+
+:func:`design` runs every step and every check and returns the files' contents without
+writing anything; :func:`write_design` then writes them atomically. `hilrt synth` is a thin
+CLI over these two.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from hilrt.drivers.sim.plant import closed_loop
+from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from hilrt.rt.errors import InputError
+from hilrt.rt.paths import hilrt_version
+from hilrt.rt.ssfile import (
+    ControllerFile,
+    PlantFile,
+    Saturation,
+    dump_controller,
+    dump_plant,
+    file_sha256,
+)
+from hilrt.rt.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.tools.platform import Platform, parse_platform
+from hilrt.tools.stewart import build_plant, modal_frequencies_hz
+from hilrt.tools.synthesis import (
+    LoopFigures,
+    Reduction,
+    SynthesisSettings,
+    check_rate,
+    closed_loop_stable,
+    continuous_closed_loop,
+    discretize,
+    generalized_plant,
+    parse_settings,
+    reduce_controller,
+    sampled_figures,
+    synthesize,
+    vertical_figures,
+)
+
+EXCITATION_MPS2 = 0.5
+"""The paper's sweep amplitude (base acceleration, vertical)."""
+MAX_PEAK_DEVIATION_DB = 1.0
+"""Reduced vs full-order controller: peak magnification per axis may differ by at most this."""
+
+# Tables 2-4 of the paper: (resonance Hz, amplitude m/s^2, magnification dB) per axis x, y, z.
+PAPER_TABLES = {
+    "undamped": ((14.524, 2.000, 12.041), (14.524, 2.539, 14.114), (14.562, 10.878, 26.752)),
+    "passive": ((14.117, 0.916, 5.259), (14.905, 0.815, 4.244), (14.905, 3.854, 17.739)),
+    "hinf": ((15.375, 0.253, -5.917), (11.650, 0.442, -1.071), (15.576, 2.502, 13.986)),
+}
+
+
+@dataclass
+class Design:
+    """Everything `hilrt synth` computes, before anything is written."""
+
+    platform: Platform
+    settings: SynthesisSettings
+    plants: dict[str, PlantFile]
+    plant_texts: dict[str, str]
+    controller: ControllerFile
+    controller_text: str
+    gamma: float
+    reduction: Reduction
+    figures: dict[str, LoopFigures]
+    """undamped, passive (open loop), hinf_full, hinf (reduced, continuous), hinf_discrete."""
+    peak_current_a: float
+    vertical_mode_hz: float
+
+
+def _hash_text(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
+    """Checks of one reduced order; (discrete matrices, figures) or a reason string."""
+    Acl = continuous_closed_loop(plant, red.A, red.B, red.C, red.D)[0]
+    if not closed_loop_stable(Acl):
+        return "the reduced continuous loop is unstable"
+    Ad, Bd, Cd, Dd = discretize(
+        red.A, red.B, red.C, red.D, ts, settings.discretization, settings.prewarp_hz
+    )
+    if Ad.size and np.max(np.abs(np.linalg.eigvals(Ad))) >= 1.0:
+        return "the discrete controller is unstable"
+    ctrl = ControllerFile(Ad, Bd, Cd, Dd, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, sample_time_s=ts)
+    sampled = closed_loop(plant, ctrl)
+    if not closed_loop_stable(sampled.A, ts):
+        return "the sampled loop with the plant is unstable"
+    red_fig = vertical_figures(plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
+    disc_fig = sampled_figures(sampled, settings.band_hz, ts)
+    dev = max(
+        abs(a - b) for a, b in zip(red_fig.magnification_db(), full.magnification_db(), strict=True)
+    )
+    if dev > MAX_PEAK_DEVIATION_DB:
+        return f"the reduced controller's peak magnification deviates {dev:.2f} dB from full order"
+    return (Ad, Bd, Cd, Dd), red_fig, disc_fig
+
+
+def design(
+    platform_path: str | Path,
+    rate_hz: float | None = None,
+    order: int | None = None,
+    progress: Callable[[str], None] = lambda s: None,
+) -> Design:
+    """Run model, synthesis, reduction, discretization and checks. Writes nothing."""
+    src = str(platform_path)
+    data = load_yaml_mapping(platform_path)
+    platform = parse_platform(data, src)
+    settings = parse_settings(data, src)
+    if rate_hz is not None:
+        settings = replace(settings, rate_hz=float(rate_hz))
+        check_rate(settings.rate_hz, settings.band_hz, None, "--rate")
+    else:
+        check_rate(settings.rate_hz, settings.band_hz, src, "synthesis.rate_hz")
+    if order is not None:
+        settings = replace(settings, order=order)
+    ts = 1.0 / settings.rate_hz
+    platform_sha = file_sha256(platform_path)
+    prov = {
+        "platform_file": Path(src).name,
+        "platform_sha256": platform_sha,
+        "hilrt_version": hilrt_version(),
+    }
+    plants = {k: build_plant(platform, k, prov) for k in ("undamped", "passive")}
+    plant_texts = {k: dump_plant(p) for k, p in plants.items()}
+    undamped = plants["undamped"]
+
+    t0 = time.monotonic()
+    progress("H-infinity synthesis (python-control hinfsyn) ...")
+    P = generalized_plant(platform, undamped, settings, delay_s=ts)
+    K, gamma = synthesize(P, src)
+    progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
+
+    Acl = continuous_closed_loop(undamped, K.A, K.B, K.C, K.D)[0]
+    if not closed_loop_stable(Acl):
+        raise InputError(src, "synthesis.weights", "the full-order H-infinity loop is unstable")
+    full_fig = vertical_figures(undamped, (K.A, K.B, K.C, K.D), settings.band_hz, True)
+    fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
+
+    probe = reduce_controller(K, 1, fast_limit) if settings.order is None else None
+    max_order = K.nstates - (probe.residualized_fast_modes if probe else 0)
+    if settings.order is not None and settings.order > K.nstates:
+        raise InputError(
+            None,
+            "--order" if order is not None else "synthesis.order",
+            f"order {settings.order} is larger than the full order {K.nstates}",
+        )
+    if settings.order is not None:
+        candidates = [settings.order]
+    else:  # start where the balanced-truncation error bound 2 * sum(tail HSV) is 5 % of HSV 1
+        hsv = probe.hankel_singular_values
+        tail = 2 * (np.sum(hsv) - np.cumsum(hsv))
+        first = int(np.argmax(tail <= 0.05 * hsv[0])) + 1 + probe.unstable_modes
+        candidates = range(min(first, max_order), max_order + 1)
+    t1 = time.monotonic()
+    progress("Order reduction (Hankel singular values, balanced truncation) and checks ...")
+    reasons = {}
+    for r in candidates:
+        try:
+            red = reduce_controller(K, r, fast_limit)
+        except (ValueError, ArithmeticError) as exc:
+            reasons[r] = str(exc)
+            continue
+        result = _check_reduced(undamped, red, ts, settings, full_fig)
+        if isinstance(result, str):
+            reasons[r] = result
+            continue
+        (Ad, Bd, Cd, Dd), red_fig, disc_fig = result
+        break
+    else:
+        last = max(reasons) if reasons else None
+        where = "--order" if order is not None else "synthesis.order"
+        raise InputError(
+            src if order is None else None,
+            where,
+            f"no reduced order passes the checks (order {last}: {reasons.get(last)})",
+        )
+    progress(f"  order {red.order} of {K.nstates} ({time.monotonic() - t1:.1f} s)")
+
+    km = platform.force_constant_n_per_a
+    peak_force = max(p.gain for p in disc_fig.leg_force) * EXCITATION_MPS2
+    peak_current = peak_force / km
+    figures = {}
+    for k, p in plants.items():
+        figures[k] = vertical_figures(p, None, settings.band_hz)
+    figures.update(hinf_full=full_fig, hinf=red_fig, hinf_discrete=disc_fig)
+
+    name = f"hinf_{settings.rate_hz / 1000:g}khz"
+    now = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
+    provenance = {
+        "generated_by": "hilrt synth",
+        "created_utc": now,
+        "hilrt_version": hilrt_version(),
+        "platform_file": Path(src).name,
+        "platform_sha256": platform_sha,
+        "plant_file": "stewart_undamped.yaml",
+        "plant_sha256": _hash_text(plant_texts["undamped"]),
+        "gamma": gamma,
+        "weights": settings.provenance(),
+        "generalized_plant": "eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg "
+        "forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n",
+        "full_order": int(K.nstates),
+        "residualized_fast_modes": int(red.residualized_fast_modes),
+        "unstable_modes_kept": int(red.unstable_modes),
+        "reduced_order": int(red.order),
+        "hankel_singular_values": [float(v) for v in red.hankel_singular_values],
+        "discretization": {
+            "method": settings.discretization,
+            "sample_time_s": ts,
+            **({"prewarp_hz": settings.prewarp_hz} if settings.discretization == "tustin" else {}),
+        },
+        "checks": {
+            "peak_magnification_db_full": full_fig.magnification_db(),
+            "peak_magnification_db_discrete": disc_fig.magnification_db(),
+            "peak_leg_current_a_at_0p5_mps2": peak_current,
+        },
+    }
+    controller = ControllerFile(
+        Ad,
+        Bd,
+        Cd,
+        Dd,
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        name=name,
+        description=f"H-infinity isolation controller for {platform.name}, order {red.order}, "
+        f"{settings.rate_hz:g} Hz, u = leg forces [N] from y = leg accelerations [m/s^2].",
+        provenance=provenance,
+        sample_time_s=ts,
+        saturation=Saturation(platform.current_limit_a, km),
+    )
+    return Design(
+        platform=platform,
+        settings=settings,
+        plants=plants,
+        plant_texts=plant_texts,
+        controller=controller,
+        controller_text=dump_controller(controller),
+        gamma=gamma,
+        reduction=red,
+        figures=figures,
+        peak_current_a=peak_current,
+        vertical_mode_hz=float(_vertical_mode_hz(undamped)),
+    )
+
+
+def _vertical_mode_hz(plant: PlantFile) -> float:
+    """The mode that dominates the payload z response to base z (its peak frequency)."""
+    freqs = modal_frequencies_hz(plant.A)
+    from hilrt.tools.freqresp import peak
+    from hilrt.tools.synthesis import BASE_Z, PAYLOAD
+
+    pk = peak(plant.A, plant.B, plant.C, plant.D, PAYLOAD.start + 2, BASE_Z, 1.0, 200.0)
+    return float(freqs[np.argmin(np.abs(freqs - pk.frequency_hz))])
+
+
+def write_design(d: Design, controller_path: str | Path, plants_dir: str | Path) -> list[Path]:
+    """Write the two plant files and the controller file, each atomically."""
+    written = []
+    for k, text in d.plant_texts.items():
+        path = Path(plants_dir) / f"stewart_{k}.yaml"
+        atomic_write_text(path, text)
+        written.append(path)
+    atomic_write_text(controller_path, d.controller_text)
+    written.append(Path(controller_path))
+    return written

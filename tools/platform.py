@@ -1,0 +1,238 @@
+"""The platform description (``hilrt.platform/1``, config/platform.yaml) and its geometry.
+
+Frames: the base frame has its origin at the centre of the base-joint circle, z up.
+At rest the top-joint plane is ``height_m`` above it. Leg i runs from base joint
+b_i to top joint p_i (p_i measured from the top-joint circle's centre P), with
+unit vector tau_i from base to top. Angles in radians internally, lengths in m.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hilrt.rt.errors import InputError
+from hilrt.rt.yamlio import load_yaml_mapping
+
+PLATFORM_FORMAT = "hilrt.platform/1"
+DAMPING_CONFIGS = ("undamped", "passive")
+
+
+@dataclass(frozen=True)
+class Platform:
+    """Validated platform parameters (SI) plus the derived joint geometry."""
+
+    source: str | None
+    name: str
+    top_joint_radius_m: float
+    base_joint_radius_m: float
+    height_m: float
+    leg_length_m: float
+    top_half_angle_rad: float
+    base_half_angle_rad: float
+    top_mass_kg: float
+    top_inertia_kgm2: np.ndarray
+    top_com_m: np.ndarray
+    payload_mass_kg: float
+    payload_inertia_kgm2: np.ndarray
+    payload_com_m: np.ndarray
+    leg_stiffness_n_per_m: float
+    stroke_limit_m: float
+    upper_mass_kg: float
+    upper_inertia_kgm2: np.ndarray
+    lower_mass_kg: float
+    lower_inertia_kgm2: np.ndarray
+    include_leg_inertia: bool
+    lower_com_m: float
+    upper_com_m: float
+    damping_n_s_per_m: dict[str, float]
+    force_constant_n_per_a: float
+    current_limit_a: float
+    top_joints_m: np.ndarray
+    """p_i, 6x3, from the top-joint circle's centre (rest pose, base-frame axes)."""
+    base_joints_m: np.ndarray
+    """b_i, 6x3, from the base-joint circle's centre."""
+
+    @property
+    def leg_units(self) -> np.ndarray:
+        """tau_i, 6x3 unit vectors from base joint to top joint."""
+        legs = self.top_joints_m + np.array([0.0, 0.0, self.height_m]) - self.base_joints_m
+        return legs / np.linalg.norm(legs, axis=1, keepdims=True)
+
+    @property
+    def moving_mass_kg(self) -> float:
+        return self.top_mass_kg + self.payload_mass_kg
+
+
+def _num(section: Mapping[str, Any], key: str, where: str, src, *, positive=True, allow_zero=False):
+    if key not in section:
+        raise InputError(src, f"{where}.{key}", "missing value")
+    v = _yaml_number(section[key])
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise InputError(src, f"{where}.{key}", f"must be a finite number, got {v!r}")
+    v = float(v)
+    if positive and (v < 0 or (v == 0 and not allow_zero)):
+        what = "non-negative" if allow_zero else "positive"
+        raise InputError(src, f"{where}.{key}", f"must be {what} (non-physical value {v:g})")
+    return v
+
+
+def _yaml_number(v: Any) -> Any:
+    """YAML 1.1 reads ``4.8e4`` (no dot, no exponent sign) as a string: accept it as a number."""
+    if isinstance(v, str):
+        try:
+            return float(v)
+        except ValueError:
+            return v
+    if isinstance(v, list):
+        return [_yaml_number(x) for x in v]
+    return v
+
+
+def _section(data: Mapping[str, Any], key: str, src) -> Mapping[str, Any]:
+    s = data.get(key)
+    if not isinstance(s, Mapping):
+        raise InputError(src, key, "missing section")
+    return s
+
+
+def _vector(section, key, where, src, n=3) -> np.ndarray:
+    v = _yaml_number(section.get(key))
+    try:
+        a = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise InputError(src, f"{where}.{key}", f"must be a list of {n} finite numbers, got {v!r}")
+    return a
+
+
+def _inertia(section, key, where, src) -> np.ndarray:
+    v = _yaml_number(section.get(key))
+    try:
+        a = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        a = np.zeros(0)
+    if a.shape != (3, 3) or not np.all(np.isfinite(a)):
+        raise InputError(src, f"{where}.{key}", "must be a 3x3 matrix of finite numbers")
+    if not np.allclose(a, a.T, rtol=1e-9, atol=1e-12):
+        raise InputError(src, f"{where}.{key}", "inertia matrix is not symmetric")
+    if np.min(np.linalg.eigvalsh(a)) <= 0:
+        raise InputError(src, f"{where}.{key}", "inertia matrix is not positive definite")
+    return a
+
+
+def _joint_ring(radius: float, half_angle: float, centres_deg: tuple[float, ...]) -> np.ndarray:
+    """Joints in pairs at centre -/+ half_angle, ordered leg 1..6 around the circle."""
+    angles = []
+    for c in centres_deg:
+        angles += [math.radians(c) - half_angle, math.radians(c) + half_angle]
+    return np.array([[radius * math.cos(a), radius * math.sin(a), 0.0] for a in angles])
+
+
+def solve_base_half_angle(
+    r_top: float, r_base: float, height: float, length: float, half_top: float
+):
+    """Base-pair half-angle giving legs of ``length``; None when legs can't reach.
+
+    Leg 1 joins the base joint at +beta (pair centred on 0 deg) with the top joint at
+    60 - half_top deg (pair centred on 60 deg): the angular gap is 60 deg - half_top - beta.
+    """
+    if length <= height:
+        return None
+    span2 = length**2 - height**2  # horizontal span squared
+    cos_gap = (r_top**2 + r_base**2 - span2) / (2 * r_top * r_base)
+    if not -1.0 <= cos_gap <= 1.0:
+        return None
+    beta = math.radians(60.0) - half_top - math.acos(cos_gap)
+    if not 0.0 < beta < math.radians(60.0):
+        return None
+    return beta
+
+
+def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platform:
+    """Validate a platform mapping; InputError naming the field for anything non-physical."""
+    src = source
+    if data.get("format") != PLATFORM_FORMAT:
+        raise InputError(src, "format", f"expected '{PLATFORM_FORMAT}', got {data.get('format')!r}")
+    g = _section(data, "geometry", src)
+    tp = _section(data, "top_platform", src)
+    pl = _section(data, "payload", src)
+    lg = _section(data, "legs", src)
+    ac = _section(data, "actuator", src)
+    r_top = _num(g, "top_joint_radius_m", "geometry", src)
+    r_base = _num(g, "base_joint_radius_m", "geometry", src)
+    height = _num(g, "height_m", "geometry", src)
+    length = _num(g, "leg_length_m", "geometry", src)
+    half_top = math.radians(_num(g, "top_joint_half_angle_deg", "geometry", src, allow_zero=True))
+    if half_top >= math.radians(60.0):
+        raise InputError(src, "geometry.top_joint_half_angle_deg", "must be below 60 deg")
+    beta = solve_base_half_angle(r_top, r_base, height, length, half_top)
+    if beta is None:
+        raise InputError(
+            src,
+            "geometry.leg_length_m",
+            f"legs of {length:g} m can't reach from a {r_base:g} m base circle to a {r_top:g} m "
+            f"top circle {height:g} m above it with these joint angles",
+        )
+    if int(lg.get("count", 6)) != 6:
+        raise InputError(src, "legs.count", "a Stewart platform has 6 legs")
+    damping = lg.get("damping_n_s_per_m")
+    if not isinstance(damping, Mapping):
+        raise InputError(src, "legs.damping_n_s_per_m", "missing mapping {undamped, passive}")
+    damp = {
+        k: _num(damping, k, "legs.damping_n_s_per_m", src, allow_zero=True) for k in DAMPING_CONFIGS
+    }
+    include = lg.get("include_leg_inertia", False)
+    if not isinstance(include, bool):
+        raise InputError(src, "legs.include_leg_inertia", "must be true or false")
+    limit = _num(ac, "current_limit_a", "actuator", src)
+    if limit > 5.0:
+        raise InputError(src, "actuator.current_limit_a", f"{limit:g} A is above the 5 A maximum")
+    top = _joint_ring(r_top, half_top, (60.0, 180.0, 300.0))
+    # leg i's top joint: pair (60,180,300) each split; base pairs at (0,120,240). Leg 1 goes from
+    # base +beta (near 0 deg) to top 60-half (near 60 deg); leg 2 from base 120-beta to top 60+half.
+    base_angles = []
+    for c in (0.0, 120.0, 240.0):
+        base_angles += [math.radians(c) + beta, math.radians(c + 120.0) - beta]
+    base = np.array([[r_base * math.cos(a), r_base * math.sin(a), 0.0] for a in base_angles])
+    return Platform(
+        source=src,
+        name=str(data.get("name", "")),
+        top_joint_radius_m=r_top,
+        base_joint_radius_m=r_base,
+        height_m=height,
+        leg_length_m=length,
+        top_half_angle_rad=half_top,
+        base_half_angle_rad=beta,
+        top_mass_kg=_num(tp, "mass_kg", "top_platform", src),
+        top_inertia_kgm2=_inertia(tp, "inertia_kgm2", "top_platform", src),
+        top_com_m=_vector(tp, "com_offset_m", "top_platform", src),
+        payload_mass_kg=_num(pl, "mass_kg", "payload", src),
+        payload_inertia_kgm2=_inertia(pl, "inertia_kgm2", "payload", src),
+        payload_com_m=_vector(pl, "com_offset_m", "payload", src),
+        leg_stiffness_n_per_m=_num(lg, "stiffness_n_per_m", "legs", src),
+        stroke_limit_m=_num(lg, "stroke_limit_m", "legs", src),
+        upper_mass_kg=_num(lg, "upper_mass_kg", "legs", src),
+        upper_inertia_kgm2=_vector(lg, "upper_inertia_kgm2", "legs", src),
+        lower_mass_kg=_num(lg, "lower_mass_kg", "legs", src),
+        lower_inertia_kgm2=_vector(lg, "lower_inertia_kgm2", "legs", src),
+        include_leg_inertia=include,
+        lower_com_m=_num(lg, "lower_com_from_base_joint_m", "legs", src, allow_zero=True),
+        upper_com_m=_num(lg, "upper_com_from_top_joint_m", "legs", src, allow_zero=True),
+        damping_n_s_per_m=damp,
+        force_constant_n_per_a=_num(ac, "force_constant_n_per_a", "actuator", src),
+        current_limit_a=limit,
+        top_joints_m=top,
+        base_joints_m=base,
+    )
+
+
+def load_platform(path: str | Path) -> Platform:
+    """Load and validate config/platform.yaml (or another hilrt.platform/1 file)."""
+    return parse_platform(load_yaml_mapping(path), str(path))

@@ -1,0 +1,90 @@
+"""`hilrt synth`: platform file -> plant files + H-infinity controller file (see tools/design.py)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="synthesize the H-infinity controller and plant files from the platform file",
+        description="Build the linear plant model from the platform file, synthesize the "
+        "H-infinity controller (paper §3), reduce it by Hankel singular values, discretize it "
+        "at the loop rate, check it, and write config/plants/*.yaml and the controller file.",
+    )
+    p.add_argument("platform", nargs="?", default=str(PLATFORM_FILE), help="platform YAML")
+    p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: file's)")
+    p.add_argument("--order", type=int, default=None, help="reduced order (default: auto)")
+    p.add_argument("-o", "--output", default=None, help="controller file to write")
+    p.add_argument("--plants-dir", default=None, help="folder for the plant files")
+    p.set_defaults(func=run)
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hilrt.rt.errors import InputError
+    from hilrt.tools.design import EXCITATION_MPS2, PAPER_TABLES, design, write_design
+
+    if args.order is not None and args.order < 1:
+        raise InputError(None, "--order", f"must be a positive integer, got {args.order}")
+    t0 = time.monotonic()
+    d = design(args.platform, rate_hz=args.rate, order=args.order, progress=_progress)
+    out = Path(args.output) if args.output else CONTROLLERS_DIR / f"{d.controller.name}.yaml"
+    plants_dir = (
+        Path(args.plants_dir)
+        if args.plants_dir
+        else (PLANTS_DIR if args.output is None else out.parent)
+    )
+    red = d.reduction
+    print(f"gamma: {d.gamma:.4f}  (paper: 0.9158; see docs/model.md for why ours differs)")
+    print(f"vertical mode: {d.vertical_mode_hz:.2f} Hz (paper: 14.5 Hz)")
+    hsv = " ".join(f"{v:.3g}" for v in red.hankel_singular_values)
+    print(
+        f"full order {red.full_order}: {red.residualized_fast_modes} modes above the Nyquist rate "
+        f"residualized, {red.unstable_modes} unstable kept"
+    )
+    print(f"Hankel singular values: {hsv}")
+    print(f"chosen order: {red.order}")
+    print(
+        f"\npeak magnification, {EXCITATION_MPS2} m/s^2 vertical base excitation, "
+        f"{d.settings.band_hz[0]:g}-{d.settings.band_hz[1]:g} Hz (model | paper):"
+    )
+    print(f"{'':>14} {'x':>22} {'y':>22} {'z':>22}")
+    rows = (("undamped", "undamped"), ("passive", "passive"), ("H-inf", "hinf_discrete"))
+    for label, key in rows:
+        paper = PAPER_TABLES["hinf" if key.startswith("hinf") else key]
+        cells = []
+        for pk, pp in zip(d.figures[key].payload, paper, strict=True):
+            cells.append(f"{pk.db:6.2f} dB {pk.frequency_hz:5.2f}Hz|{pp[2]:6.2f}")
+        print(f"{label:>14} " + " ".join(f"{c:>22}" for c in cells))
+    red_db = [
+        a - b
+        for a, b in zip(
+            d.figures["undamped"].magnification_db(),
+            d.figures["hinf_discrete"].magnification_db(),
+            strict=True,
+        )
+    ]
+    print(
+        f"{'H-inf reduction':>14} "
+        + " ".join(f"{v:>19.2f} dB" for v in red_db)
+        + "   (paper: 17.9 15.2 12.8 dB)"
+    )
+    limit = d.controller.saturation.current_limit_a
+    print(
+        f"peak leg current: {d.peak_current_a:.3f} A (limit {limit:g} A, "
+        f"k_M = {d.controller.saturation.force_constant_n_per_a:g} N/A)"
+    )
+    for path in write_design(d, out, plants_dir):
+        print(f"wrote {path}")
+    print(f"done in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    return 0

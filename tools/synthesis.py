@@ -1,0 +1,420 @@
+"""H-infinity synthesis of the isolation controller (paper §3), reduction and discretization.
+
+Generalized plant (eq. 31, with the weights placed as in the paper's Figure 4)::
+
+    inputs  w (external wrench on the payload, 6, weighted by Wd = I),
+            n (sensor noise, 6, through Wn),
+            u (leg forces, 6)
+    outputs z1 = W1 a           a = task-space payload acceleration (eq. 26)
+            z2 = Wu u
+            y  = H_p^T a + Wn n  (the leg accelerometers, eq. 27/30)
+
+``control.hinfsyn`` gives K with u = K y (python-control's lft convention), which is
+exactly the sign stored in the controller file. The full-order K is then reduced:
+modes faster than ``fast_limit`` (numerical by-products of the synthesis, far above the
+loop's Nyquist rate) are residualized, any unstable part is kept whole, and the stable
+part is balanced-truncated (Hankel singular values). Tustin (prewarped) or ZOH
+discretization at the loop rate follows, and the checks of :func:`check_controller`
+run before anything is written.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from hilrt.rt.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
+from hilrt.rt.errors import InputError
+from hilrt.rt.ssfile import PlantFile
+from hilrt.tools.freqresp import Peak, peak, peak_of, points, response
+from hilrt.tools.platform import Platform
+from hilrt.tools.stewart import jacobian
+
+WEIGHT_NAMES = ("W1", "Wu", "Wn")
+DISCRETIZATIONS = ("tustin", "zoh")
+BASE_Z = PLANT_INPUTS.index(next(s for s in PLANT_INPUTS if s.name == "base_accel_z"))
+PAYLOAD = index_of(PLANT_OUTPUTS, tuple(s for s in PLANT_OUTPUTS if s.name.startswith("payload")))
+WRENCH = slice(3, 9)
+FORCE = slice(9, 15)
+
+
+@dataclass(frozen=True)
+class Weight:
+    """A SISO weight num(s)/den(s) (coefficients, highest power first), times I6."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    def describe(self) -> str:
+        return f"({_poly(self.num)})/({_poly(self.den)}) * I6"
+
+    def ss(self):
+        import control
+
+        return control.ss(control.tf(list(self.num), list(self.den)))
+
+
+def _poly(c: tuple[float, ...]) -> str:
+    n = len(c) - 1
+    terms = []
+    for i, v in enumerate(c):
+        p = n - i
+        terms.append(f"{v:g}" + ("" if p == 0 else "s" if p == 1 else f"s^{p}"))
+    return " + ".join(terms)
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """The ``synthesis:`` section of the platform file, validated."""
+
+    weights: dict[str, Weight]
+    disturbance_weight: float
+    band_hz: tuple[float, float]
+    rate_hz: float
+    discretization: str
+    prewarp_hz: float
+    order: int | None  # None = auto
+
+    def provenance(self) -> dict[str, Any]:
+        w = {k: v.describe() for k, v in self.weights.items()}
+        w["Wd"] = f"{self.disturbance_weight:g} * I6"
+        return w
+
+
+def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> SynthesisSettings:
+    """Validate the synthesis section (weights, band, rate, discretization, order)."""
+    sec = platform_data.get("synthesis")
+    if not isinstance(sec, Mapping):
+        raise InputError(source, "synthesis", "missing section")
+    wsec = sec.get("weights")
+    if not isinstance(wsec, Mapping):
+        raise InputError(source, "synthesis.weights", "missing mapping of W1, Wu, Wn, Wd")
+    weights = {}
+    for name in WEIGHT_NAMES:
+        where = f"synthesis.weights.{name}"
+        w = wsec.get(name)
+        if not isinstance(w, Mapping):
+            raise InputError(source, where, "needs {num: [...], den: [...]}")
+        try:
+            num = tuple(float(v) for v in w.get("num"))
+            den = tuple(float(v) for v in w.get("den"))
+        except (TypeError, ValueError):
+            raise InputError(source, where, "num and den must be lists of numbers") from None
+        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
+            raise InputError(source, where, "num/den must be finite with a non-zero leading den")
+        if len(num) > len(den):
+            raise InputError(source, where, "must be proper (num degree <= den degree)")
+        if np.any(np.roots(den).real >= 0):
+            raise InputError(source, where, "weight must be stable (den roots in the left half)")
+        if len(num) != len(den) or num[0] == 0:
+            raise InputError(
+                source, where, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
+            )
+        weights[name] = Weight(num, den)
+    wd = wsec.get("Wd", 1.0)
+    if isinstance(wd, bool) or not isinstance(wd, int | float) or not wd > 0:
+        raise InputError(source, "synthesis.weights.Wd", f"must be a positive number, got {wd!r}")
+    band = sec.get("band_hz", [5.0, 100.0])
+    if (
+        not isinstance(band, list)
+        or len(band) != 2
+        or not all(isinstance(b, int | float) for b in band)
+        or not 0 < band[0] < band[1]
+    ):
+        raise InputError(
+            source, "synthesis.band_hz", f"must be [low, high] with 0 < low < high, got {band!r}"
+        )
+    rate = sec.get("rate_hz", 5000.0)
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate):
+        raise InputError(source, "synthesis.rate_hz", f"must be a number, got {rate!r}")
+    method = sec.get("discretization", "tustin")
+    if method not in DISCRETIZATIONS:
+        raise InputError(source, "synthesis.discretization", f"must be one of {DISCRETIZATIONS}")
+    prewarp = sec.get("prewarp_hz", 14.5)
+    if isinstance(prewarp, bool) or not isinstance(prewarp, int | float) or not prewarp > 0:
+        raise InputError(source, "synthesis.prewarp_hz", f"must be positive, got {prewarp!r}")
+    order = sec.get("order", "auto")
+    if order != "auto" and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
+        raise InputError(
+            source, "synthesis.order", f"must be 'auto' or a positive integer, got {order!r}"
+        )
+    return SynthesisSettings(
+        weights=weights,
+        disturbance_weight=float(wd),
+        band_hz=(float(band[0]), float(band[1])),
+        rate_hz=float(rate),
+        discretization=method,
+        prewarp_hz=float(prewarp),
+        order=None if order == "auto" else int(order),
+    )
+
+
+def check_rate(
+    rate_hz: float, band_hz: tuple[float, float], source: str | None, field: str
+) -> None:
+    """The loop rate must be at least twice the band's upper edge."""
+    if not math.isfinite(rate_hz) or rate_hz < 2 * band_hz[1]:
+        raise InputError(
+            source,
+            field,
+            f"rate {rate_hz:g} Hz is below twice the band's upper edge ({2 * band_hz[1]:g} Hz)",
+        )
+
+
+# ---------------------------------------------------------------- generalized plant
+
+
+def _repeat(weight: Weight, scale: float = 1.0):
+    w = weight.ss()
+    eye = np.eye(6)
+    return (
+        np.kron(eye, w.A),
+        np.kron(eye, w.B),
+        np.kron(eye, w.C) * scale,
+        np.kron(eye, w.D) * scale,
+    )
+
+
+def generalized_plant(
+    platform: Platform, plant: PlantFile, settings: SynthesisSettings, delay_s: float = 0.0
+):
+    """G_aug of eq. 31 as a python-control StateSpace (inputs [w, n, u], outputs [z1, z2, y]).
+
+    ``delay_s`` > 0 puts a Pade approximation of the loop's actuation delay between u and
+    the plant (not in z2 = Wu u), so the controller is designed for the sampled loop.
+    """
+    import control
+
+    A, B = plant.A, plant.B
+    n = A.shape[0]
+    Ca, Da = A[n // 2 :], B[n // 2 :]  # task-space acceleration a = q''
+    wd = settings.disturbance_weight
+    Bw, Dw = B[:, WRENCH] * wd, Da[:, WRENCH] * wd
+    Bu, Du = B[:, FORCE], Da[:, FORCE]
+    if delay_s > 0:
+        # The loop's actuation delay as a first-order Pade all-pass on each leg force,
+        # (1 - s T/2) / (1 + s T/2): states xd, ud = Cd xd + Dd u, appended to the plant.
+        ad, bd, cd, dd = -2.0 / delay_s, 1.0, 4.0 / delay_s, -1.0
+        A = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
+        Ca = np.hstack([Ca, Du * cd])
+        Bw = np.vstack([Bw, np.zeros((6, 6))])
+        Bu = np.vstack([Bu * dd, bd * np.eye(6)])
+        Du = Du * dd
+        n = n + 6
+    H = jacobian(platform)
+    A1, B1, C1, D1 = _repeat(settings.weights["W1"])
+    Au, Bu_, Cu, Du_ = _repeat(settings.weights["Wu"])
+    An, Bn, Cn, Dn = _repeat(settings.weights["Wn"])
+    n1, nu = A1.shape[0], Au.shape[0]
+    i1, iu, i_n = n, n + n1, n + n1 + nu
+    AP = scipy.linalg.block_diag(A, A1, Au, An)
+    AP[i1:iu, :n] = B1 @ Ca
+    BP = np.zeros((AP.shape[0], 18))
+    BP[:n, :6], BP[:n, 12:] = Bw, Bu
+    BP[i1:iu, :6], BP[i1:iu, 12:] = B1 @ Dw, B1 @ Du
+    BP[iu:i_n, 12:] = Bu_
+    BP[i_n:, 6:12] = Bn
+    CP = np.zeros((18, AP.shape[0]))
+    DP = np.zeros((18, 18))
+    CP[:6, :n], CP[:6, i1:iu] = D1 @ Ca, C1
+    DP[:6, :6], DP[:6, 12:] = D1 @ Dw, D1 @ Du
+    CP[6:12, iu:i_n], DP[6:12, 12:] = Cu, Du_
+    CP[12:, :n], CP[12:, i_n:] = H.T @ Ca, Cn
+    DP[12:, :6], DP[12:, 6:12], DP[12:, 12:] = H.T @ Dw, Dn, H.T @ Du
+    return control.ss(AP, BP, CP, DP)
+
+
+def synthesize(P, source: str | None = None):
+    """(K, gamma) from control.hinfsyn with 6 measurements and 6 controls."""
+    import control
+
+    try:
+        K, _cl, gamma, _rcond = control.hinfsyn(P, 6, 6)
+    except Exception as exc:  # slycot raises ArithmeticError/ValueError subclasses
+        msg = " ".join(str(exc).split())[:300]
+        raise InputError(
+            source, "synthesis.weights", f"H-infinity synthesis failed: {msg}"
+        ) from None
+    gamma = float(gamma)
+    if not math.isfinite(gamma):
+        raise InputError(source, "synthesis.weights", "H-infinity synthesis gave no finite gamma")
+    return K, gamma
+
+
+# ---------------------------------------------------------------- reduction
+
+
+def split_modes(A, B, C, keep):
+    """Block-diagonalize (A, B, C) into the modes where ``keep(eig)`` and the rest.
+
+    Returns ((A1, B1, C1), (A2, B2, C2)) with A1 holding the kept eigenvalues, via an
+    ordered real Schur form and a Sylvester equation (no eigenvector inversion).
+    """
+    T, Z, k = scipy.linalg.schur(A, output="real", sort=keep)
+    n = A.shape[0]
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    X = scipy.linalg.solve_sylvester(T11, -T22, -T12) if 0 < k < n else np.zeros((k, n - k))
+    # [I X; 0 I]^-1 T [I X; 0 I] = blockdiag(T11, T22)
+    Bz, Cz = Z.T @ B, C @ Z
+    B1 = Bz[:k] - X @ Bz[k:]
+    B2 = Bz[k:]
+    C1 = Cz[:, :k]
+    C2 = Cz[:, :k] @ X + Cz[:, k:]
+    return (T11, B1, C1), (T22, B2, C2)
+
+
+@dataclass
+class Reduction:
+    """Result of :func:`reduce_controller` (continuous, u = K y)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    full_order: int
+    residualized_fast_modes: int
+    unstable_modes: int
+    hankel_singular_values: np.ndarray
+    order: int
+
+
+def reduce_controller(K, order: int, fast_limit_rad_s: float) -> Reduction:
+    """Residualize fast modes, keep unstable modes, balanced-truncate the stable rest to ``order``.
+
+    The stable part goes through SLICOT AB09AD (square-root balanced truncation with
+    scaling, via slycot), which also returns its Hankel singular values, real and
+    non-negative even for badly scaled realizations.
+    """
+    import slycot
+
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (K.A, K.B, K.C, K.D))
+    full = A.shape[0]
+    (As, Bs, Cs), (Af, Bf, Cf) = split_modes(
+        A, B, C, lambda re, im: math.hypot(re, im) < fast_limit_rad_s
+    )
+    D = D - Cf @ np.linalg.solve(Af, Bf) if Af.size else D.copy()
+    (Ast, Bst, Cst), (Au, Bu, Cu) = split_modes(As, Bs, Cs, lambda re, im: re < 0)
+    n_fast, n_unst, n_st = Af.shape[0], Au.shape[0], Ast.shape[0]
+    keep = order - n_unst
+    if keep < 0:
+        raise ValueError(f"order {order} is below the {n_unst} unstable controller modes")
+    keep = min(keep, n_st)
+    m, p = Bst.shape[1], Cst.shape[0]
+    nr, Ar, Br, Cr, hsv = slycot.ab09ad("C", "B", "S", n_st, m, p, Ast, Bst, Cst, nr=keep, tol=0.0)
+    hsv = np.asarray(hsv, dtype=float)
+    if not np.all(np.isfinite(hsv)) or np.any(hsv < 0):
+        raise ArithmeticError("non-finite Hankel singular values")
+    Ar, Br, Cr = Ar[:nr, :nr], Br[:nr], Cr[:, :nr]
+    Ar = scipy.linalg.block_diag(Ar, Au)
+    Br = np.vstack([Br, Bu])
+    Cr = np.hstack([Cr, Cu])
+    return Reduction(Ar, Br, Cr, D, full, n_fast, n_unst, hsv, Ar.shape[0])
+
+
+def discretize(A, B, C, D, ts_s: float, method: str, prewarp_hz: float):
+    """Discrete (A, B, C, D) of a continuous controller: prewarped Tustin or ZOH."""
+    import control
+
+    sys = control.ss(A, B, C, D)
+    if method == "tustin":
+        d = control.sample_system(
+            sys, ts_s, method="bilinear", prewarp_frequency=2 * math.pi * prewarp_hz
+        )
+    else:
+        d = control.sample_system(sys, ts_s, method="zoh")
+    return d.A, d.B, d.C, d.D
+
+
+# ---------------------------------------------------------------- closed-loop analysis
+
+
+def continuous_closed_loop(plant: PlantFile, A, B, C, D):
+    """(Acl, Bcl, Ccl, Dcl) of plant + continuous controller u = K y; in w (9), out [y_all; u]."""
+    Ap, Bp, Cp, Dp = plant.A, plant.B, plant.C, plant.D
+    Cy, Dyw, Dyu = Cp[:6], Dp[:6, :9], Dp[:6, FORCE]
+    E = np.linalg.inv(np.eye(6) - D @ Dyu)
+    Ux, Uk, Uw = E @ D @ Cy, E @ C, E @ D @ Dyw
+    Bw, Bu = Bp[:, :9], Bp[:, FORCE]
+    Acl = np.block([[Ap + Bu @ Ux, Bu @ Uk], [B @ (Cy + Dyu @ Ux), A + B @ Dyu @ Uk]])
+    Bcl = np.vstack([Bw + Bu @ Uw, B @ (Dyw + Dyu @ Uw)])
+    Ccl = np.vstack([np.hstack([Cp + Dp[:, FORCE] @ Ux, Dp[:, FORCE] @ Uk]), np.hstack([Ux, Uk])])
+    Dcl = np.vstack([Dp[:, :9] + Dp[:, FORCE] @ Uw, Uw])
+    return Acl, Bcl, Ccl, Dcl
+
+
+@dataclass
+class LoopFigures:
+    """Peaks under vertical base excitation: per payload axis (m/s^2 per m/s^2) and per leg (N)."""
+
+    payload: list[Peak]
+    leg_force: list[Peak] = field(default_factory=list)
+
+    def magnification_db(self) -> list[float]:
+        return [p.db for p in self.payload]
+
+
+def loop_gain_function(plant: PlantFile, controller=None, dt_s: float = 0.0):
+    """f_hz -> |response| (n_out_plant + 6) x len(f) from base_accel_z, loop closed or open.
+
+    ``controller`` is (A, B, C, D) with u = K y, continuous (dt_s = 0) or a discrete
+    system evaluated with the sampled plant (drivers.sim.plant.closed_loop semantics are
+    used instead when dt_s > 0 — pass the sampled closed loop as ``plant`` then). The
+    continuous loop is formed in the frequency domain, y = G_yw w + G_yu u, u = K y,
+    so a badly scaled controller realization cannot spoil the result.
+    """
+    Ap, Bp, Cp, Dp = plant.A, plant.B, plant.C, plant.D
+    cols = [BASE_Z, *range(FORCE.start, FORCE.stop)]
+
+    def gains(f: np.ndarray) -> np.ndarray:
+        s = points(f, dt_s)
+        G = response(Ap, Bp[:, cols], Cp, Dp[:, cols], s)  # n_out x 7 x F
+        gw, gu = G[:, 0, :], G[:, 1:, :]
+        if controller is None:
+            return np.abs(np.vstack([gw, np.zeros((6, len(f)))]))
+        Kf = response(*controller, s)  # 6 x 6 x F
+        out = np.empty((G.shape[0] + 6, len(f)))
+        eye = np.eye(6)
+        for k in range(len(f)):
+            Gyu, Gyw = gu[:6, :, k], gw[:6, k]
+            u = np.linalg.solve(eye - Kf[:, :, k] @ Gyu, Kf[:, :, k] @ Gyw)
+            out[:-6, k] = np.abs(gw[:, k] + gu[:, :, k] @ u)
+            out[-6:, k] = np.abs(u)
+        return out
+
+    return gains
+
+
+def vertical_figures(
+    plant: PlantFile, controller=None, band_hz=(5.0, 100.0), with_forces: bool = False
+) -> LoopFigures:
+    """Peaks from base_accel_z to payload x, y, z (and leg forces) of the continuous loop."""
+    gains = loop_gain_function(plant, controller)
+    lo, hi = band_hz
+    pay = [peak_of(lambda f, i=i: gains(f)[PAYLOAD.start + i], lo, hi) for i in range(len(AXES))]
+    n_out = len(PLANT_OUTPUTS)
+    forces = (
+        [peak_of(lambda f, i=i: gains(f)[n_out + i], lo, hi) for i in range(len(LEG_FORCE))]
+        if with_forces and controller is not None
+        else []
+    )
+    return LoopFigures(pay, forces)
+
+
+def sampled_figures(sampled, band_hz, dt_s: float) -> LoopFigures:
+    """Peaks of the sampled closed loop (drivers.sim.plant.closed_loop) from base_accel_z."""
+    lo, hi = band_hz
+    A, B, C, D = sampled.A, sampled.B, sampled.C, sampled.D
+    n_out = len(PLANT_OUTPUTS)
+    pay = [peak(A, B, C, D, PAYLOAD.start + i, BASE_Z, lo, hi, dt_s) for i in range(len(AXES))]
+    forces = [peak(A, B, C, D, n_out + i, BASE_Z, lo, hi, dt_s) for i in range(len(LEG_FORCE))]
+    return LoopFigures(pay, forces)
+
+
+def closed_loop_stable(Acl: np.ndarray, dt_s: float = 0.0) -> bool:
+    ev = np.linalg.eigvals(Acl)
+    return bool(np.max(np.abs(ev)) < 1.0) if dt_s else bool(np.max(ev.real) < 0.0)
