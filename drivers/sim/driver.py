@@ -51,7 +51,9 @@ from hilrt.rt.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.errors import InputError
 from hilrt.rt.ssfile import PlantFile, dump_plant, file_sha256, load_plant
 
-DEFAULT_BLOCK_TICKS = 1024
+DEFAULT_BLOCK_TICKS = 128
+"""Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits
+well inside a 200 us period; large enough to amortise numpy overheads (< 0.5 us/tick)."""
 FAULT_KINDS = ("nan", "stale")
 CONFIG_KEYS = (
     "plant",
