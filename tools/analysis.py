@@ -476,6 +476,8 @@ class CurrentSummary:
     limit_a: float
     saturated_ticks: np.ndarray
     """Ticks with the leg's saturation bit set (or |i| >= limit when no mask)."""
+    demand_peak_a: np.ndarray | None = None
+    """max |force command / force constant| per leg before saturation, A (if known)."""
 
     @property
     def within_limit(self) -> bool:
@@ -483,9 +485,14 @@ class CurrentSummary:
 
 
 def current_summary(
-    current_a: np.ndarray, limit_a: float, saturated_mask: np.ndarray | None = None
+    current_a: np.ndarray,
+    limit_a: float,
+    saturated_mask: np.ndarray | None = None,
+    force_n: np.ndarray | None = None,
+    force_constant_n_per_a: float | None = None,
 ) -> CurrentSummary:
-    """Peak and RMS per leg of ``current_a`` (n, legs) in A, and saturation counts."""
+    """Peak and RMS per leg of ``current_a`` (n, legs) in A, saturation counts, and the
+    demanded current ``force_n / force_constant_n_per_a`` before clipping (if given)."""
     i = np.asarray(current_a, dtype=float)
     if saturated_mask is not None:
         m = np.asarray(saturated_mask, dtype=np.uint64)
@@ -494,8 +501,11 @@ def current_summary(
         )
     else:
         sat = np.count_nonzero(np.abs(i) >= limit_a, axis=0)
+    demand = None
+    if force_n is not None and force_constant_n_per_a:
+        demand = np.max(np.abs(np.asarray(force_n, dtype=float)), axis=0) / force_constant_n_per_a
     return CurrentSummary(
-        np.max(np.abs(i), axis=0), np.sqrt(np.mean(i**2, axis=0)), float(limit_a), sat
+        np.max(np.abs(i), axis=0), np.sqrt(np.mean(i**2, axis=0)), float(limit_a), sat, demand
     )
 
 

@@ -263,7 +263,13 @@ def _currents(log, start: int = 0):
     from hilrt.tools.analysis import current_summary
 
     t = log.ticks[start:]
-    return current_summary(t["current_cmd_a"], log.current_limit_a, t["saturated_mask"])
+    return current_summary(
+        t["current_cmd_a"],
+        log.current_limit_a,
+        t["saturated_mask"],
+        t["force_cmd_n"],
+        log.force_constant_n_per_a,
+    )
 
 
 def _timing(log):

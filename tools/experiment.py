@@ -246,11 +246,13 @@ def current_rows(results: list[CaseResult]) -> list[list[str]]:
     for r in results:
         c = r.report.currents
         worst = int(c.peak_a.argmax())
+        demand = math.nan if c.demand_peak_a is None else float(c.demand_peak_a.max())
         rows.append(
             [
                 r.case.label,
                 _f(float(c.peak_a[worst])),
                 str(worst + 1),
+                _f(demand),
                 _f(c.limit_a, ".2f"),
                 "yes" if c.within_limit else "NO",
                 str(int(c.saturated_ticks.sum())),
@@ -259,7 +261,15 @@ def current_rows(results: list[CaseResult]) -> list[list[str]]:
     return rows
 
 
-CURRENT_HEADER = ("configuration", "peak_current_a", "leg", "limit_a", "within", "saturated_ticks")
+CURRENT_HEADER = (
+    "configuration",
+    "peak_current_a",
+    "leg",
+    "peak_demand_a",
+    "limit_a",
+    "within",
+    "saturated_ticks",
+)
 
 
 def report_text(kind: str, results: list[CaseResult], what: str) -> str:

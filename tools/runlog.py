@@ -53,6 +53,14 @@ class RunLog:
         return DEFAULT_CURRENT_LIMIT_A
 
     @property
+    def force_constant_n_per_a(self) -> float | None:
+        """The controller's VCM force constant in N/A (None if not recorded)."""
+        sat = self.controller.get("saturation")
+        if isinstance(sat, Mapping) and isinstance(sat.get("force_constant_n_per_a"), int | float):
+            return float(sat["force_constant_n_per_a"])
+        return None
+
+    @property
     def excitation_config(self) -> Mapping[str, Any] | None:
         """The ``driver.excitation`` mapping of the run config, if any."""
         drv = self.run_config.get("driver")
