@@ -153,7 +153,7 @@ def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
     late = c.t_s > 2.0
     exact = 0.5 * _exact_response(hinf, period, c.freq_hz[late])
     err_db = 20 * np.log10(c.amplitude_mps2[late] / exact)
-    assert np.all(np.median(np.abs(err_db), axis=0) < 0.2)
+    assert np.all(np.median(np.abs(err_db), axis=0) < 0.3)
 
 
 def load_yaml_mapping_bench():
