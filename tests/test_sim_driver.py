@@ -536,3 +536,38 @@ def test_bad_config_names_field(cfg, field):
 def test_bad_period():
     with pytest.raises(InputError):
         SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}, period_ns=0)
+
+
+@pytest.mark.skipif(not STEWART.is_file(), reason="config/plants/stewart_undamped.yaml not built")
+def test_fixed_sine_on_the_stewart_plant():
+    """The shipped plant (slowest mode decays at ~1.9 1/s): 6 s of a 40 Hz sine."""
+    f, amp = 40.0, 0.5
+    omega = 2 * np.pi * f
+    plant = load_plant(STEWART)
+    drv = SimDriver(
+        {
+            "plant": str(STEWART),
+            "force_constant_n_per_a": K_M,
+            "excitation": {"type": "sine", "frequency_hz": f, "amplitude_mps2": amp},
+        },
+        period_ns=PERIOD_NS,
+    )
+    drv.configure()
+    drv.activate()
+    n = 30000
+    vals = run(drv, n)[0]
+    k = np.arange(n - 5000, n)  # the last second: 40 whole periods
+    sys = to_statespace(plant)
+    outs = [OUT["payload_accel_x"], OUT["payload_accel_y"], OUT["payload_accel_z"]]
+    sub = sys[outs, [IN["base_accel_z"]]]
+    assert np.all(sub.D == 0)  # strictly proper: the aliasing sum is exact
+    expected = amp * sampled_response(sub, omega)[:, 0]
+    measured = np.array(
+        [
+            sine_fit(vals[k, CH[c]], omega * k * T)
+            for c in ("payload_accel_x", "payload_accel_y", "payload_accel_z")
+        ]
+    )
+    z = 2  # the vertical response dominates; the others are checked against its size
+    np.testing.assert_allclose(measured, expected, rtol=0, atol=1e-4 * abs(expected[z]))
+    assert abs(measured[z]) == pytest.approx(amp * abs(np.asarray(sub(1j * omega))[z, 0]), rel=1e-3)
