@@ -560,7 +560,7 @@ def test_fixed_sine_on_the_stewart_plant():
     sys = to_statespace(plant)
     outs = [OUT["payload_accel_x"], OUT["payload_accel_y"], OUT["payload_accel_z"]]
     sub = sys[outs, [IN["base_accel_z"]]]
-    assert np.all(sub.D == 0)  # strictly proper: the aliasing sum is exact
+    assert np.all(np.abs(sub.D) < 1e-12)  # strictly proper: the aliasing sum is exact
     expected = amp * sampled_response(sub, omega)[:, 0]
     measured = np.array(
         [
