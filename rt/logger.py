@@ -35,6 +35,7 @@ import atexit
 import contextlib
 import json
 import multiprocessing as mp
+import multiprocessing.util  # its atexit hook must be registered before ours
 import os
 import signal
 import socket
@@ -42,7 +43,6 @@ import sys
 import threading
 import time
 import traceback
-import weakref
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -207,7 +207,7 @@ class LogHandle:
             raise RuntimeError(f"logger process failed to start: {detail}")
         if msg[1] not in self.files:
             self.files.append(msg[1])
-        atexit.register(_stop_at_exit, weakref.ref(self))
+        _ACTIVE.add(self)
 
     # --------------------------------------------------------------- real-time path
     def push_tick(self, record: ls.TickRecord | np.ndarray) -> bool:
@@ -293,6 +293,7 @@ class LogHandle:
             self._proc.join(max(0.0, deadline - time.monotonic()))
         self.summary = summary
         self._release()
+        _ACTIVE.discard(self)
         return summary
 
     def _wait_message(self, timeout: float) -> tuple | None:
@@ -333,9 +334,16 @@ class LogHandle:
         self.stop()
 
 
-def _stop_at_exit(ref: weakref.ref) -> None:
-    handle = ref()
-    if handle is not None and handle.summary is None:
+_ACTIVE: set[LogHandle] = set()
+"""Handles not stopped yet: a strong reference, so a loop that forgets stop() (or
+returns without it) still gets its log finished at interpreter exit."""
+
+
+@atexit.register
+def _stop_at_exit() -> None:
+    # Registered after multiprocessing's own exit hook (imported above), so it runs
+    # before that hook joins the (non-daemon) logger process.
+    for handle in list(_ACTIVE):
         handle.stop(timeout=30.0)
 
 

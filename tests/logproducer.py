@@ -59,6 +59,7 @@ def main() -> int:
     )
     ap.add_argument("--real-times", action="store_true", help="t_ns = CLOCK_MONOTONIC at push")
     ap.add_argument("--kill-self", action="store_true", help="SIGKILL self instead of stop()")
+    ap.add_argument("--no-stop", action="store_true", help="just return (atexit must stop)")
     ap.add_argument("--signal-logger", action="store_true", help="send SIGINT/TERM/HUP to logger")
     ap.add_argument("--rotate-s", type=float, default=None)
     ap.add_argument("--rotate-bytes", type=int, default=None)
@@ -121,6 +122,8 @@ def main() -> int:
         print(f"LOOPSTOP {int(handle.loop_stop_requested)} {handle.loop_stop_reason}", flush=True)
     if args.kill_self:
         os.kill(os.getpid(), signal.SIGKILL)
+    if args.no_stop:
+        return 0
     summary = handle.stop(timeout=60)
     summary["producer_dropped"] = handle.dropped_ticks
     summary["pushed"] = pushed

@@ -208,6 +208,17 @@ def test_parent_death_leaves_finished_file(tmp_path):
     assert data.metadata_named("hilrt.file_summary")["reason"] == "parent died"
 
 
+def test_loop_exit_without_stop_finishes_file(tmp_path):
+    out = tmp_path / "atexit.mcap"
+    res = finish_producer(start_producer("--out", str(out), "--n", "3000", "--no-stop"))
+    assert res["_rc"] == 0, res["_stderr"]
+    assert "SUMMARY" not in res
+    wait_gone(int(res["LOGGER"]))
+    got, _times, summary = independent_ticks(str(out))
+    assert summary is not None and len(got) == 3000
+    assert read_log(out).metadata_named("hilrt.file_summary")["reason"] == "stop requested"
+
+
 def test_file_readable_while_written(tmp_path):
     """Chunks are closed and fsync-ed every flush interval: a copy of the growing
     file reads up to its last chunk, which is recent."""
