@@ -27,12 +27,13 @@ from hilrt.tools.logread import read_log
 PRODUCER = Path(__file__).with_name("logproducer.py")
 
 
-def start_producer(*args: str) -> subprocess.Popen:
+def start_producer(*args: str, new_session: bool = False) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(PRODUCER), *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=new_session,
     )
 
 
@@ -206,6 +207,24 @@ def test_parent_death_leaves_finished_file(tmp_path):
     assert data.complete
     assert any(e["event"] == "parent_died" for e in data.events)
     assert data.metadata_named("hilrt.file_summary")["reason"] == "parent died"
+
+
+def test_ctrl_c_to_the_process_group(tmp_path):
+    """SIGINT to the whole group (as Ctrl-C does): the loop process dies of
+    KeyboardInterrupt, the logger ignores it and finishes the file."""
+    out = tmp_path / "ctrlc.mcap"
+    proc = start_producer(
+        "--out", str(out), "--n", "50000", "--rate-hz", "5000", new_session=True
+    )  # fmt: skip
+    logger_pid = int(proc.stdout.readline().split()[1])
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)
+    res = finish_producer(proc)
+    assert res["_rc"] != 0 and "KeyboardInterrupt" in res["_stderr"]
+    wait_gone(logger_pid)
+    got, _times, summary = independent_ticks(str(out))
+    assert summary is not None and 0 < len(got) < 50000
+    assert_same_records(got, make_records(50000, 1)[: len(got)])
 
 
 def test_loop_exit_without_stop_finishes_file(tmp_path):
