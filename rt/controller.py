@@ -1,0 +1,98 @@
+"""The discrete state-space controller and the amplifier stage, for the real-time path.
+
+Per tick (no allocation, four numpy calls)::
+
+    [x[k+1]; u[k]] = [[A, B], [C, D]] @ [x[k]; y[k]]     (one np.dot into a buffer)
+    i[k] = clip(u[k] / k_M, -limit, +limit)              (per leg, A)
+
+The two state buffers alternate so the next product reads the state it just wrote.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hilrt.rt.errors import InputError
+from hilrt.rt.ssfile import ControllerFile
+
+N_LEGS = 6
+_BITS = (1 << np.arange(N_LEGS)).astype(np.int64)
+
+
+class DiscreteController:
+    """x[k+1] = A x[k] + B y[k], u[k] = C x[k] + D y[k] from a controller file."""
+
+    def __init__(self, cf: ControllerFile, period_ns: int, source: str | None = None):
+        ts_ns = cf.sample_time_s * 1e9
+        if abs(ts_ns - period_ns) > 1e-6 * period_ns:
+            raise InputError(
+                source or cf.source,
+                "sample_time_s",
+                f"controller sample time {cf.sample_time_s:g} s does not match the loop period "
+                f"{period_ns * 1e-9:g} s",
+            )
+        self.file = cf
+        n = cf.n_states
+        self.n_states = n
+        self._M = np.ascontiguousarray(np.block([[cf.A, cf.B], [cf.C, cf.D]]))
+        self._v = np.zeros(n + N_LEGS)
+        self._w = np.zeros(n + N_LEGS)
+        self._flip = False
+
+    @property
+    def state(self) -> np.ndarray:
+        """x[k] (a view; valid until the next step)."""
+        return (self._w if self._flip else self._v)[: self.n_states]
+
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """x = 0 (or ``state``)."""
+        self._v[:] = 0.0
+        self._w[:] = 0.0
+        self._flip = False
+        if state is not None:
+            self._v[: self.n_states] = state
+
+    def step(self, y: np.ndarray, u_out: np.ndarray) -> None:
+        """One tick: y (6 leg accelerations, m/s^2) -> u_out (6 leg forces, N), state advanced."""
+        n = self.n_states
+        if self._flip:
+            src, dst = self._w, self._v
+        else:
+            src, dst = self._v, self._w
+        src[n:] = y
+        np.dot(self._M, src, out=dst)
+        u_out[:] = dst[n:]
+        self._flip = not self._flip
+
+    def bumpless_state(self, y: np.ndarray, u_now: np.ndarray) -> np.ndarray:
+        """A state x0 with C x0 + D y closest to ``u_now`` (least squares), for a switch
+        to this controller without an output jump."""
+        cf = self.file
+        if self.n_states == 0:
+            return np.zeros(0)
+        target = u_now - cf.D @ y
+        x0, *_ = np.linalg.lstsq(cf.C, target, rcond=None)
+        return x0
+
+
+class Amplifier:
+    """Force -> current through k_M, clipped per leg at +-limit; counts saturations."""
+
+    def __init__(self, force_constant_n_per_a: float, current_limit_a: float):
+        self.inv_km = 1.0 / float(force_constant_n_per_a)
+        self.limit_a = float(current_limit_a)
+        self._abs = np.zeros(N_LEGS)
+        self._sat = np.zeros(N_LEGS, dtype=bool)
+        self.saturations = np.zeros(N_LEGS, dtype=np.int64)
+        """Ticks each leg was clipped (cumulative)."""
+
+    def convert(self, force_n: np.ndarray, current_a: np.ndarray) -> int:
+        """current_a = clip(force_n / k_M); returns the bit mask of clipped legs (0 if none)."""
+        np.multiply(force_n, self.inv_km, out=current_a)
+        np.abs(current_a, out=self._abs)
+        np.greater(self._abs, self.limit_a, out=self._sat)
+        if not self._sat.any():
+            return 0
+        np.clip(current_a, -self.limit_a, self.limit_a, out=current_a)
+        self.saturations += self._sat
+        return int(np.dot(self._sat, _BITS))

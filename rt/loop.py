@@ -1,0 +1,354 @@
+"""The fixed-rate loop: read the DAQ, run the controller, saturate, write, hand off to the log.
+
+:func:`prepare` validates everything and builds the parts (nothing activated, no log file);
+:class:`Loop` runs them. The per-tick body (:meth:`Loop._run_ticks`) touches only
+preallocated buffers: the tick record (hilrt.rt.logschema.TickRecord) *is* the reading, the
+controller output and the command, so handing a tick to the logger is one copy into shared
+memory. No logging call, no f-string, no lock, no thread in this process.
+
+Safety: any driver fault, NaN or invalid leg channel gives 0 A on that tick (the controller
+state is held, not fed the bad sample); the transitions are logged as events; after
+``sensor_stop_after`` bad ticks in a row, or when the overrun policy says so, or the logger
+asks (disk low), the loop stops safely: 0 A, amplifiers disabled, log finished.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hilrt.drivers.base import Command, DaqDriver, Reading
+from hilrt.drivers.registry import driver_class
+from hilrt.rt import logschema as ls
+from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.ratekeeper import RateKeeper
+from hilrt.rt.runconfig import RunConfig
+from hilrt.rt.ssfile import ControllerFile, load_controller
+
+# Loop fault codes (above logschema.LOOP_FAULT_BASE) and stop reasons.
+FAULT_SENSOR = ls.LOOP_FAULT_BASE + 1
+"""NaN or invalid leg channel this tick."""
+STOP_DONE = 0
+STOP_SIGNAL = 1
+STOP_OVERRUNS = 2
+STOP_SENSORS = 3
+STOP_LOGGER = 4
+STOP_NAMES = {
+    STOP_DONE: "duration reached",
+    STOP_SIGNAL: "signal",
+    STOP_OVERRUNS: "consecutive overruns",
+    STOP_SENSORS: "sensor faults in a row",
+    STOP_LOGGER: "logger asked to stop (disk low or write failure)",
+}
+SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER)
+COUNTER_NAMES = (
+    "cycles",
+    "overruns",
+    "worst_latency_ns",
+    "sensor_fault_ticks",
+    "driver_fault_ticks",
+    *(f"saturations_leg{i}" for i in range(1, 7)),
+)
+ALL_VALID = (1 << 12) - 1
+_VALID_BITS = (1 << np.arange(12)).astype(np.int64)
+
+
+@dataclass
+class Prepared:
+    """Everything validated and built, nothing activated."""
+
+    config: RunConfig
+    controller_file: ControllerFile | None
+    controller: DiscreteController | None
+    amplifier: Amplifier
+    driver: DaqDriver
+    plant_path: Path | None = None
+
+
+def prepare(cfg: RunConfig) -> Prepared:
+    """Load the controller, build and configure the driver. InputError on any bad input."""
+    period_ns = cfg.period_ns
+    cf = ctrl = None
+    if cfg.controller_path is not None:
+        cf = load_controller(cfg.controller_path)
+        ctrl = DiscreteController(cf, period_ns, str(cfg.controller_path))
+        amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
+    else:
+        amp = Amplifier(1.0, 0.0)  # no controller: every command is 0 A
+    dcfg = {k: v for k, v in cfg.driver.items() if k != "name"}
+    dcfg["_base_dir"] = str(cfg.base_dir)
+    cls = driver_class(cfg.driver["name"], cfg.source)
+    accepted = getattr(sys.modules[cls.__module__], "CONFIG_KEYS", ())
+    # Amplifier facts the driver may need come from the controller file unless the driver
+    # section sets them; with no controller every current is 0 A and k_M does not matter.
+    if "force_constant_n_per_a" in accepted:
+        dcfg.setdefault("force_constant_n_per_a", amp_km(cf))
+    if "current_limit_a" in accepted and cf is not None:
+        dcfg.setdefault("current_limit_a", cf.saturation.current_limit_a)
+    driver = cls(dcfg, period_ns=period_ns, source=cfg.source)
+    driver.configure()
+    plant = cfg.driver.get("plant")
+    plant_path = (cfg.base_dir / plant).resolve() if isinstance(plant, str) else None
+    return Prepared(cfg, cf, ctrl, amp, driver, plant_path)
+
+
+def amp_km(cf: ControllerFile | None) -> float:
+    return 1.0 if cf is None else cf.saturation.force_constant_n_per_a
+
+
+@dataclass
+class LoopResult:
+    """What the run did; printed as the summary and returned by the Python API."""
+
+    ticks: int = 0
+    stop_reason: int = STOP_DONE
+    overruns: int = 0
+    worst_latency_ns: int = 0
+    latency_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    compute_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    saturations: list[int] = field(default_factory=list)
+    sensor_fault_ticks: int = 0
+    driver_fault_ticks: int = 0
+    wall_s: float = 0.0
+    log: dict[str, Any] = field(default_factory=dict)
+    realtime_warnings: list[str] = field(default_factory=list)
+
+    @property
+    def stop_name(self) -> str:
+        return STOP_NAMES.get(self.stop_reason, str(self.stop_reason))
+
+
+class Loop:
+    """The real-time loop over prepared parts; see the module docstring."""
+
+    def __init__(self, parts: Prepared, log=None, status=None):
+        self.parts = parts
+        self.log = log
+        """A hilrt.rt.logger.LogHandle, or None (logging off)."""
+        self.status = status
+        """Called as status(loop) about every status_interval_s, between ticks, or None."""
+        cfg = parts.config
+        self.rec = log.tick_record if log is not None else ls.TickRecord()
+        self.reading = Reading(values=self.rec.reading_values)
+        self.command = Command()
+        self.command.current_a = self.rec.current_cmd_a
+        self.keeper = RateKeeper(
+            cfg.period_ns,
+            policy=cfg.overrun_policy,
+            stop_after=cfg.overrun_stop_after,
+            grace_s=cfg.overrun_grace_s,
+            free_running=cfg.free_run,
+            record=1 << 16,
+        )
+        self.stop_request = 0
+        self.active = cfg.mode == "active" and parts.controller is not None
+        self._finite = np.zeros(6, dtype=bool)
+        self.compute_record = np.zeros(1 << 16, dtype=np.int64)
+        self.sensor_fault_ticks = 0
+        self.driver_fault_ticks = 0
+        self.ticks = 0
+
+    def request_stop(self, reason: int = STOP_SIGNAL) -> None:
+        """Ask the loop to stop after the current tick (signal handlers call this)."""
+        if not self.stop_request:
+            self.stop_request = reason
+
+    # ---------------------------------------------------------------- the hot path
+    def _run_ticks(self, n_ticks: int, status_every: int) -> int:
+        """Run up to n_ticks (-1: until stopped). Returns the stop reason."""
+        rec, reading, command = self.rec, self.reading, self.command
+        driver, keeper, amp = self.parts.driver, self.keeper, self.parts.amplifier
+        ctrl = self.parts.controller
+        log = self.log
+        push_tick = log.push_tick if log is not None else None
+        push_event = log.push_event if log is not None else None
+        counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
+        leg = reading.leg_accel_mps2
+        valid = reading.valid
+        force = rec.force_cmd_n
+        current = rec.current_cmd_a
+        finite = self._finite
+        mono = time.monotonic_ns
+        comp = self.compute_record
+        comp_mask = len(comp) - 1
+        active = self.active
+        sensor_stop_after = self.parts.config.sensor_stop_after
+        r_tick, r_valid, r_sat, r_mode, r_fault = (
+            rec.tick,
+            rec.valid_mask,
+            rec.saturated_mask,
+            rec.mode,
+            rec.fault_code,
+        )
+        r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
+        r_mode[0] = ls.MODE_ACTIVE if active else ls.MODE_OFF
+        bad_run = 0
+        prev_fault = 0
+        prev_sat = 0
+        k = self.ticks
+        end = -1 if n_ticks < 0 else k + n_ticks
+        next_status = k + status_every
+        while k != end:
+            lat = keeper.wait()
+            t_start = mono()
+            driver.read(reading)
+            fault = reading.fault
+            np.isfinite(leg, out=finite)
+            if not (finite.all() and valid[:6].all()):
+                fault = fault or FAULT_SENSOR
+            if fault == 0 and active:
+                ctrl.step(leg, force)
+                sat = amp.convert(force, current)
+                command.enable = True
+            else:
+                force[:] = 0.0
+                current[:] = 0.0
+                sat = 0
+                command.enable = False
+            driver.write(command)
+            # ---- bookkeeping (after the command is out)
+            r_tick[0] = k
+            r_t[0] = reading.timestamp_ns
+            r_valid[0] = ALL_VALID if valid.all() else int(np.dot(valid, _VALID_BITS))
+            r_sat[0] = sat
+            r_fault[0] = fault
+            r_lat[0] = lat
+            r_over[0] = keeper.overruns
+            if fault:
+                bad_run += 1
+                if fault == FAULT_SENSOR:
+                    self.sensor_fault_ticks += 1
+                else:
+                    self.driver_fault_ticks += 1
+            else:
+                bad_run = 0
+            if fault != prev_fault and push_event is not None:
+                if fault:
+                    push_event(reading.timestamp_ns, ls.EV_FAULT, fault, 0.0)
+                    if fault == FAULT_SENSOR:
+                        push_event(
+                            reading.timestamp_ns,
+                            ls.EV_INVALID_CHANNELS,
+                            int(np.dot(~valid | ~np.isfinite(reading.values), _VALID_BITS)),
+                            0.0,
+                        )
+                else:
+                    push_event(reading.timestamp_ns, ls.EV_FAULT_CLEARED, prev_fault, 0.0)
+            prev_fault = fault
+            if sat != prev_sat:
+                if sat and push_event is not None:
+                    push_event(reading.timestamp_ns, ls.EV_SATURATION, sat, 0.0)
+                prev_sat = sat
+            if keeper.last_missed and push_event is not None:
+                push_event(
+                    reading.timestamp_ns,
+                    ls.EV_OVERRUN,
+                    keeper.overruns,
+                    keeper.last_latency_ns * 1e-9,
+                )
+            c = mono() - t_start
+            r_comp[0] = c
+            comp[k & comp_mask] = c
+            if push_tick is not None:
+                push_tick(rec)
+            k += 1
+            if k >= next_status:
+                next_status = k + status_every
+                counters[0] = k
+                counters[1] = keeper.overruns
+                counters[2] = keeper.worst_latency_ns
+                counters[3] = self.sensor_fault_ticks
+                counters[4] = self.driver_fault_ticks
+                counters[5:11] = amp.saturations
+                self.ticks = k
+                if self.status is not None:
+                    self.status(self)
+                if log is not None and log.loop_stop_requested:
+                    self.stop_request = self.stop_request or STOP_LOGGER
+            if self.stop_request:
+                break
+            if keeper.must_stop:
+                self.stop_request = STOP_OVERRUNS
+                break
+            if bad_run >= sensor_stop_after:
+                self.stop_request = STOP_SENSORS
+                break
+        self.ticks = k
+        return self.stop_request
+
+    # ---------------------------------------------------------------- lifecycle
+    def run(self, duration_s: float | None) -> LoopResult:
+        """Activate, run for ``duration_s`` of loop time (None: until stopped), deactivate."""
+        from hilrt.rt.realtime import GcGuard, configure_realtime
+
+        cfg = self.parts.config
+        driver = self.parts.driver
+        n_ticks = -1 if duration_s is None else max(1, round(duration_s * cfg.rate_hz))
+        status_every = max(1, round(cfg.status_interval_s * cfg.rate_hz))
+        result = LoopResult()
+        rt_report = None
+        if not cfg.free_run:
+            rt_report = configure_realtime(cfg.priority, cfg.cpus, cfg.lock_memory)
+            result.realtime_warnings = list(rt_report.warnings)
+        gc_guard = GcGuard()
+        t_wall = time.monotonic()
+        try:
+            if self.parts.controller is not None:
+                self.parts.controller.reset()
+            driver.activate()
+            if self.log is not None:
+                now = time.monotonic_ns()
+                self.log.push_event(now, ls.EV_RUN_START, 0, 0.0)
+                self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if self.active else 0, 0.0)
+            gc_guard.freeze()
+            self.keeper.start()
+            reason = self._run_ticks(n_ticks, status_every)
+        finally:
+            gc_guard.restore()
+            self.command.zero()
+            driver.deactivate()  # 0 A, amplifiers disabled; never raises
+            reason = self.stop_request
+            if self.log is not None:
+                self.log.push_event(time.monotonic_ns(), ls.EV_RUN_STOP, self.ticks, float(reason))
+            if rt_report is not None:
+                rt_report.close()
+        result.wall_s = time.monotonic() - t_wall
+        result.ticks = self.ticks
+        result.stop_reason = reason
+        result.overruns = self.keeper.overruns
+        result.worst_latency_ns = self.keeper.worst_latency_ns
+        n = min(self.ticks, len(self.keeper.latencies_ns))
+        result.latency_ns = self.keeper.recorded_latencies_ns()[-n:] if n else result.latency_ns
+        result.compute_ns = self.compute_record[: min(self.ticks, len(self.compute_record))].copy()
+        result.saturations = [int(v) for v in self.parts.amplifier.saturations]
+        result.sensor_fault_ticks = self.sensor_fault_ticks
+        result.driver_fault_ticks = self.driver_fault_ticks
+        return result
+
+
+def install_stop_signals(loop: Loop) -> dict:
+    """SIGINT/SIGTERM ask the loop to stop after the current tick; returns the old handlers."""
+    old = {}
+    for s in (signal.SIGINT, signal.SIGTERM):
+        old[s] = signal.signal(s, lambda signum, frame: loop.request_stop(STOP_SIGNAL))
+    return old
+
+
+def restore_signals(old: dict) -> None:
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def percentile_us(values_ns: np.ndarray, q: float) -> float:
+    return float(np.percentile(values_ns, q)) / 1e3 if len(values_ns) else math.nan
+
+
+def eprint(*a: Any) -> None:
+    print(*a, file=sys.stderr, flush=True)

@@ -1,0 +1,208 @@
+"""`hilrt run`: the real-time loop on a run config (default: config/bench.yaml, the bench demo)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from hilrt.rt.paths import BENCH_CONFIG, PROJECT_ROOT
+
+EXIT_SAFETY_STOP = 3
+"""The loop stopped on its own for safety (overruns, sensor faults, disk): 0 A, log finished."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run the real-time loop (default: the bench demo on the simulated plant)",
+        description="Run the fixed-rate loop: read the DAQ, run the controller, saturate, "
+        "write the amplifier currents, log every tick to MCAP. Ctrl-C or SIGTERM stops "
+        "cleanly (0 A, log finished).",
+    )
+    p.add_argument("config", nargs="?", default=str(BENCH_CONFIG), help="run config YAML")
+    p.add_argument("--duration", type=float, default=None, help="loop time to run, s")
+    p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (overrides config)")
+    p.add_argument("--log", default=None, help="MCAP file, or folder/ for time-named files")
+    p.add_argument("--log-dir", default=None, help="folder for time-named, rotated files")
+    p.add_argument("--no-log", action="store_true", help="run without logging")
+    p.add_argument("--free-run", action="store_true", help="as fast as possible (simulation)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=run)
+
+
+def _default_log_path() -> str:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return str(PROJECT_ROOT / "logs" / f"hilrt-{stamp}.mcap")
+
+
+def load(args: argparse.Namespace):
+    """The validated RunConfig with the command-line overrides applied."""
+    from hilrt.rt.errors import InputError
+    from hilrt.rt.runconfig import load_run_config
+
+    cfg = load_run_config(args.config)
+    if args.rate is not None:
+        if not args.rate > 0 or args.rate > 100_000:
+            raise InputError(None, "--rate", f"must be in (0, 100000] Hz, got {args.rate:g}")
+        cfg.rate_hz = float(args.rate)
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise InputError(None, "--duration", f"must be positive, got {args.duration:g}")
+        cfg.duration_s = float(args.duration)
+    if args.free_run:
+        cfg.free_run = True
+    if args.no_log:
+        cfg.log_enabled = False
+    if args.log is not None:
+        cfg.log_path = args.log
+    if args.log_dir is not None:
+        cfg.log_path = args.log_dir.rstrip("/") + "/"
+    return cfg
+
+
+def open_log(cfg, parts):
+    """Start the logger process (after all validation). None when logging is off."""
+    from hilrt.rt.logger import LogConfig, LogHandle
+    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR
+
+    if not cfg.log_enabled:
+        return None
+    out = cfg.log_path or _default_log_path()
+    if out.endswith("/"):
+        Path(out).mkdir(parents=True, exist_ok=True)
+    elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
+    plant_text = parts.plant_path.read_text("utf-8") if parts.plant_path else None
+    lc = LogConfig(
+        output=out,
+        period_ns=cfg.period_ns,
+        run_config_yaml=_effective_config_text(cfg),
+        controller_yaml=ctrl_text or "",
+        plant_yaml=plant_text,
+        run_config_path=str(cfg.source or ""),
+        controller_path=str(cfg.controller_path or ""),
+        plant_path=str(parts.plant_path or ""),
+        driver={k: str(v) for k, v in parts.driver.describe().items()},
+        counter_names=COUNTER_NAMES,
+        fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},
+        rotate_s=cfg.log_rotate_s,
+        rotate_bytes=cfg.log_rotate_bytes,
+        min_free_bytes=cfg.log_min_free_bytes,
+        disk_policy=cfg.log_disk_policy,
+        overwrite=True,
+    )
+    return LogHandle(lc)
+
+
+def _effective_config_text(cfg) -> str:
+    """The run config as run: the file's text plus the command-line overrides."""
+    import yaml
+
+    data = yaml.safe_load(cfg.text) or {}
+    loop = dict(data.get("loop") or {})
+    loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
+    data["loop"] = loop
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+class StatusLine:
+    """The live one-line status on an interactive terminal (between ticks, twice a second)."""
+
+    def __init__(self, rate_hz: float, log) -> None:
+        self.rate_hz = rate_hz
+        self.log = log
+        self.enabled = sys.stderr.isatty()
+
+    def __call__(self, loop) -> None:
+        if not self.enabled:
+            return
+        k = loop.keeper
+        drops = self.log.dropped_ticks if self.log is not None else 0
+        sats = int(loop.parts.amplifier.saturations.sum())
+        sys.stderr.write(
+            f"\rt={loop.ticks / self.rate_hz:8.2f} s  {self.rate_hz:g} Hz  worst wake "
+            f"{k.worst_latency_ns / 1e3:7.1f} us  overruns {k.overruns}  saturations {sats}  "
+            f"sensor faults {loop.sensor_fault_ticks}  log drops {drops}   "
+        )
+        sys.stderr.flush()
+
+
+def summary_lines(cfg, result) -> list[str]:
+    from hilrt.rt.loop import percentile_us
+
+    lat, comp = result.latency_ns, result.compute_ns
+    lines = [
+        f"stopped: {result.stop_name} after {result.ticks} ticks "
+        f"({result.ticks / cfg.rate_hz:.2f} s loop time, {result.wall_s:.2f} s wall, "
+        f"{result.ticks / max(result.wall_s, 1e-9):,.0f} ticks/s)",
+    ]
+    if not cfg.free_run:
+        lines.append(
+            f"wake-up latency: p50 {percentile_us(lat, 50):.1f} us, p99 {percentile_us(lat, 99):.1f} "
+            f"us, max {result.worst_latency_ns / 1e3:.1f} us; overruns {result.overruns}"
+        )
+    lines.append(
+        f"loop body: median {percentile_us(comp, 50):.1f} us, p99 {percentile_us(comp, 99):.1f} us"
+    )
+    lines.append(f"saturated ticks per leg: {result.saturations}")
+    lines.append(
+        f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "
+        f"{result.driver_fault_ticks}"
+    )
+    if result.log:
+        s = result.log
+        lines.append(
+            f"log: {', '.join(s.get('files', []))} - {s.get('ticks_written', 0)} ticks written, "
+            f"{s.get('ticks_dropped', 0)} dropped, finished: {s.get('finished')}"
+        )
+    return lines
+
+
+def execute(cfg, status: bool = True) -> Any:
+    """Prepare, open the log, run, finish. Returns the LoopResult (Python API)."""
+    from hilrt.rt.loop import Loop, eprint, install_stop_signals, prepare, restore_signals
+
+    parts = prepare(cfg)  # all validation: nothing activated, no log file yet
+    try:
+        log = open_log(cfg, parts)
+    except BaseException:
+        parts.driver.close()
+        raise
+    loop = Loop(parts, log, StatusLine(cfg.rate_hz, log) if status else None)
+    old = install_stop_signals(loop)
+    try:
+        result = loop.run(cfg.duration_s)
+    finally:
+        restore_signals(old)
+        if log is not None:
+            # Ignore further Ctrl-C while the logger drains and finishes the file.
+            import signal
+
+            prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                summary = log.stop()
+            finally:
+                signal.signal(signal.SIGINT, prev)
+        parts.driver.close()
+    if status and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    for w in result.realtime_warnings:
+        eprint(f"hilrt run: warning: {w}")
+    result.log = summary if log is not None else {}
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    from hilrt.rt.loop import SAFETY_STOPS
+
+    cfg = load(args)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    result = execute(cfg, status=not args.quiet)
+    for line in summary_lines(cfg, result):
+        print(line)
+    return EXIT_SAFETY_STOP if result.stop_reason in SAFETY_STOPS else 0

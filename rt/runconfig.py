@@ -1,0 +1,164 @@
+"""The run configuration (``hilrt.run/1``, e.g. config/bench.yaml), validated.
+
+Paths inside are relative to the run config's folder. See docs/run-config.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hilrt.rt.errors import InputError
+from hilrt.rt.yamlio import load_yaml_mapping
+
+RUN_FORMAT = "hilrt.run/1"
+MODES = ("active", "off")
+OVERRUN_POLICIES = ("skip", "stop")
+DISK_POLICIES = ("stop_logging", "stop_loop")
+
+
+@dataclass
+class RunConfig:
+    """Validated run settings (SI units)."""
+
+    source: str | None
+    base_dir: Path
+    text: str
+    rate_hz: float
+    controller_path: Path | None
+    mode: str
+    driver: dict[str, Any]
+    duration_s: float | None = None
+    free_run: bool = False
+    overrun_policy: str = "skip"
+    overrun_stop_after: int = 10
+    overrun_grace_s: float = 0.5
+    sensor_stop_after: int = 500
+    """Consecutive ticks with invalid/NaN leg channels (or driver faults) before a safe stop."""
+    priority: int | None = 80
+    cpus: list[int] | None = None
+    lock_memory: bool = True
+    log_enabled: bool = True
+    log_path: str | None = None
+    log_rotate_s: float | None = None
+    log_rotate_bytes: int | None = None
+    log_min_free_bytes: int = 0
+    log_disk_policy: str = "stop_loop"
+    status_interval_s: float = 0.5
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+
+def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=False, default=None):
+    v = sec.get(key, default)
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise InputError(src, f"{where}{key}", f"must be a finite number, got {v!r}")
+    if integer and int(v) != v:
+        raise InputError(src, f"{where}{key}", f"must be an integer, got {v!r}")
+    if positive and v <= 0:
+        raise InputError(src, f"{where}{key}", f"must be positive, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _mapping(data, key, src) -> dict[str, Any]:
+    v = data.get(key) or {}
+    if not isinstance(v, Mapping):
+        raise InputError(src, key, "must be a mapping")
+    return dict(v)
+
+
+def parse_run_config(
+    data: Mapping[str, Any], source: str | None, base_dir: Path, text: str = ""
+) -> RunConfig:
+    """Validate a run-config mapping; InputError naming the field."""
+    src = source
+    if data.get("format") != RUN_FORMAT:
+        raise InputError(src, "format", f"expected '{RUN_FORMAT}', got {data.get('format')!r}")
+    loop = _mapping(data, "loop", src)
+    rate = _number(loop, "rate_hz", "loop.", src, default=5000.0)
+    if rate > 100_000:
+        raise InputError(src, "loop.rate_hz", f"{rate:g} Hz is above the 100 kHz maximum")
+    ctrl = data.get("controller")
+    if ctrl is not None and not isinstance(ctrl, str):
+        raise InputError(src, "controller", "must be a path to a hilrt.controller/1 file or null")
+    mode = data.get("mode", "active" if ctrl else "off")
+    if mode not in MODES:
+        raise InputError(src, "mode", f"must be one of {MODES}, got {mode!r}")
+    if mode == "active" and ctrl is None:
+        raise InputError(src, "mode", "mode 'active' needs a controller file")
+    driver = _mapping(data, "driver", src)
+    if not isinstance(driver.get("name"), str):
+        raise InputError(src, "driver.name", "missing driver name")
+    ov = _mapping(loop, "overrun", src)
+    policy = ov.get("policy", "skip")
+    if policy not in OVERRUN_POLICIES:
+        raise InputError(src, "loop.overrun.policy", f"must be one of {OVERRUN_POLICIES}")
+    rt = _mapping(data, "realtime", src)
+    prio = rt.get("priority", 80)
+    if prio is not None and (
+        isinstance(prio, bool) or not isinstance(prio, int) or not 1 <= prio <= 99
+    ):
+        raise InputError(src, "realtime.priority", f"must be 1..99 or null, got {prio!r}")
+    cpus = rt.get("cpus")
+    if cpus is not None and (
+        not isinstance(cpus, list) or not all(isinstance(c, int) and c >= 0 for c in cpus)
+    ):
+        raise InputError(src, "realtime.cpus", f"must be a list of CPU numbers, got {cpus!r}")
+    lg = _mapping(data, "log", src)
+    disk_policy = lg.get("disk_policy", "stop_loop")
+    if disk_policy not in DISK_POLICIES:
+        raise InputError(src, "log.disk_policy", f"must be one of {DISK_POLICIES}")
+    rotate_mb = _number(lg, "rotate_mb", "log.", src, allow_none=True)
+    min_free_mb = _number(lg, "min_free_mb", "log.", src, positive=False, default=0)
+    duration = _number(loop, "duration_s", "loop.", src, allow_none=True)
+    path = lg.get("path")
+    if path is not None and not isinstance(path, str):
+        raise InputError(src, "log.path", "must be a path")
+    enabled = lg.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise InputError(src, "log.enabled", "must be true or false")
+    return RunConfig(
+        source=src,
+        base_dir=base_dir,
+        text=text,
+        rate_hz=rate,
+        controller_path=None if ctrl is None else (base_dir / ctrl).resolve(),
+        mode=mode,
+        driver=driver,
+        duration_s=duration,
+        free_run=bool(loop.get("free_run", False)),
+        overrun_policy=policy,
+        overrun_stop_after=_number(
+            ov, "stop_after", "loop.overrun.", src, integer=True, default=10
+        ),
+        overrun_grace_s=_number(ov, "grace_s", "loop.overrun.", src, positive=False, default=0.5),
+        sensor_stop_after=_number(
+            loop, "sensor_stop_after", "loop.", src, integer=True, default=500
+        ),
+        priority=prio,
+        cpus=cpus,
+        lock_memory=bool(rt.get("lock_memory", True)),
+        log_enabled=enabled,
+        log_path=None
+        if path is None
+        else str((base_dir / path)) + ("/" if path.endswith("/") else ""),
+        log_rotate_s=_number(lg, "rotate_s", "log.", src, allow_none=True),
+        log_rotate_bytes=None if rotate_mb is None else int(rotate_mb * 1e6),
+        log_min_free_bytes=int(min_free_mb * 1e6),
+        log_disk_policy=disk_policy,
+    )
+
+
+def load_run_config(path: str | Path) -> RunConfig:
+    """Load and validate a run config file."""
+    path = Path(path)
+    data = load_yaml_mapping(path)
+    return parse_run_config(data, str(path), path.resolve().parent, path.read_text("utf-8"))
