@@ -108,6 +108,9 @@ class LogConfig:
     poll_interval_s: float = 0.005
     heartbeat_timeout_s: float = 1.0
     node_name: str = "hilrt"
+    systemd_watchdog: bool = True
+    """Pet systemd's watchdog from the logger while the loop's heartbeat advances
+    (``hilrt.rt.sdnotify.HeartbeatWatchdog``; a no-op outside systemd)."""
 
     def validate(self) -> None:
         """InputError for settings that cannot work (before anything starts)."""
@@ -509,6 +512,12 @@ class _Logger:
         self.stats_drops_prev = 0
         self.overruns_prev = 0
         self.sat_total = np.zeros(6, dtype=np.int64)
+        self.watchdog = None
+        if cfg.systemd_watchdog:
+            from hilrt.rt.sdnotify import HeartbeatWatchdog
+
+            wd = HeartbeatWatchdog(lambda: self.ticks_ring.heartbeat)
+            self.watchdog = wd if wd.enabled else None
 
     # ------------------------------------------------------------------ files
     def _attachments(self) -> list[tuple[str, str, bytes]]:
@@ -816,6 +825,8 @@ class _Logger:
                 self.log_event(time.time_ns(), ls.EV_PARENT_DIED, self.ppid, 0.0)
             stopping = stopping or parent_dead
             n = self.drain_ticks() + self.drain_events()
+            if self.watchdog is not None and not parent_dead:
+                self.watchdog.poll(time.monotonic_ns())
             now = time.monotonic()
             if now >= next_stats:
                 self.write_stats()
@@ -856,6 +867,7 @@ class _Logger:
             "disk_low": self.disk_low,
             "files": list(self.files),
             "mono_to_realtime_offset_ns": self.offset_ns,
+            "watchdog_pings": 0 if self.watchdog is None else self.watchdog.pings,
         }
 
 

@@ -4,10 +4,12 @@ of hilrt's code), and with hilrt's fast reader."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -27,13 +29,14 @@ from hilrt.tools.logread import read_log
 PRODUCER = Path(__file__).with_name("logproducer.py")
 
 
-def start_producer(*args: str, new_session: bool = False) -> subprocess.Popen:
+def start_producer(*args: str, new_session: bool = False, env=None) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(PRODUCER), *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=new_session,
+        env=env,
     )
 
 
@@ -332,3 +335,26 @@ def test_bad_config_and_existing_output(tmp_path):
     with pytest.raises(InputError, match="exists"):
         LogHandle(LogConfig(output=str(existing), period_ns=200_000))
     assert existing.read_bytes() == b"precious"
+
+
+def test_logger_pets_systemd_watchdog_while_heartbeat_advances(tmp_path):
+    """A fake NOTIFY_SOCKET: the logger process sends WATCHDOG=1 while the loop ticks."""
+    sock_path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(sock_path)
+    sock.settimeout(0.1)
+    env = {**os.environ, "NOTIFY_SOCKET": sock_path, "WATCHDOG_USEC": "200000"}
+    env.pop("WATCHDOG_PID", None)
+    out = tmp_path / "wd.mcap"
+    proc = start_producer("--out", str(out), "--n", "7500", "--rate-hz", "5000", env=env)
+    msgs = []
+    try:
+        while proc.poll() is None:
+            with contextlib.suppress(TimeoutError):
+                msgs.append(sock.recv(256))
+        res = finish_producer(proc)
+    finally:
+        sock.close()
+    assert res["_rc"] == 0, res["_stderr"]
+    pings = json.loads(res["SUMMARY"])["watchdog_pings"]
+    assert msgs.count(b"WATCHDOG=1") == pings >= 3  # 1.5 s of ticks, a ping due every 0.1 s
