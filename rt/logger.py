@@ -24,7 +24,10 @@ record, bump of the heartbeat, never blocks) and, rarely,
   each flush, so between two ring batches: no tick lost or duplicated);
 - guards free disk space (``min_free_bytes``): policy ``stop_logging`` (finish the
   file, discard and count what follows) or ``stop_loop`` (set the loop-stop flag
-  in the ring header, keep logging until the loop stops).
+  in the ring header, keep logging until the loop stops);
+- pets systemd's watchdog (:class:`hilrt.rt.sdnotify.HeartbeatWatchdog`) only while
+  the loop's heartbeat counter advances, and logs a ``heartbeat_stall`` event when
+  it stops for ``heartbeat_timeout_s``.
 
 The file format is described in docs/log-format.md.
 """
