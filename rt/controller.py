@@ -89,10 +89,9 @@ class Amplifier:
     def convert(self, force_n: np.ndarray, current_a: np.ndarray) -> int:
         """current_a = clip(force_n / k_M); returns the bit mask of clipped legs (0 if none)."""
         np.multiply(force_n, self.inv_km, out=current_a)
-        np.abs(current_a, out=self._abs)
-        np.greater(self._abs, self.limit_a, out=self._sat)
-        if not self._sat.any():
+        if np.abs(current_a, out=self._abs).max() <= self.limit_a:
             return 0
+        np.greater(self._abs, self.limit_a, out=self._sat)
         np.clip(current_a, -self.limit_a, self.limit_a, out=current_a)
         self.saturations += self._sat
         return int(np.dot(self._sat, _BITS))

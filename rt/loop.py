@@ -149,7 +149,6 @@ class Loop:
         )
         self.stop_request = 0
         self.active = cfg.mode == "active" and parts.controller is not None
-        self._finite = np.zeros(6, dtype=bool)
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
         self.sensor_fault_ticks = 0
         self.driver_fault_ticks = 0
@@ -174,7 +173,8 @@ class Loop:
         valid = reading.valid
         force = rec.force_cmd_n
         current = rec.current_cmd_a
-        finite = self._finite
+        zeros6 = np.zeros(6)
+        valid_legs = valid[:6]
         mono = time.monotonic_ns
         comp = self.compute_record
         comp_mask = len(comp) - 1
@@ -200,8 +200,9 @@ class Loop:
             t_start = mono()
             driver.read(reading)
             fault = reading.fault
-            np.isfinite(leg, out=finite)
-            if not (finite.all() and valid[:6].all()):
+            # 0 * x is 0 for every finite x and NaN for NaN/inf: one call checks all six legs.
+            all_valid = valid.all()
+            if np.dot(zeros6, leg) != 0.0 or not (all_valid or valid_legs.all()):
                 fault = fault or FAULT_SENSOR
             if fault == 0 and active:
                 ctrl.step(leg, force)
@@ -216,7 +217,7 @@ class Loop:
             # ---- bookkeeping (after the command is out)
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns
-            r_valid[0] = ALL_VALID if valid.all() else int(np.dot(valid, _VALID_BITS))
+            r_valid[0] = ALL_VALID if all_valid else int(np.dot(valid, _VALID_BITS))
             r_sat[0] = sat
             r_fault[0] = fault
             r_lat[0] = lat
