@@ -120,6 +120,7 @@ def case_config(
     drv["excitation"] = dict(excitation)
     cfg["driver"] = drv
     cfg["controller"] = None if case.controller is None else str(case.controller.resolve())
+    cfg["mode"] = "off" if case.controller is None else "active"
     return cfg
 
 
