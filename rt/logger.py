@@ -516,7 +516,12 @@ class _Logger:
         self.overruns_prev = 0
         self.sat_total = np.zeros(6, dtype=np.int64)
         self.watchdog = None
+        self.notifier = None
         if cfg.systemd_watchdog:
+            from hilrt.rt.sdnotify import SdNotifier
+
+            n = SdNotifier()
+            self.notifier = n if n.enabled else None
             from hilrt.rt.sdnotify import HeartbeatWatchdog
 
             wd = HeartbeatWatchdog(lambda: self.ticks_ring.heartbeat)
@@ -732,6 +737,13 @@ class _Logger:
         if self.file is not None:
             self.file.write_json(self.file.stats_ch, time.time_ns(), obj)
             self.messages[ls.STATS_TOPIC] += 1
+        if self.notifier is not None:  # systemd STATUS=, from this process, not the loop's
+            rate = obj["cycles"] / obj["interval_s"] if obj["interval_s"] > 0 else 0.0
+            self.notifier.status(
+                f"{rate:.0f} ticks/s, worst wake {obj['worst_wake_latency_ns'] / 1e3:.0f} us, "
+                f"overruns {overruns}, saturations {int(self.sat_total.sum())}, "
+                f"log drops {drops}"
+            )
 
     def check_drops(self) -> None:
         now = time.time_ns()

@@ -153,6 +153,11 @@ class Loop:
         self.sensor_fault_ticks = 0
         self.driver_fault_ticks = 0
         self.ticks = 0
+        from hilrt.rt.sdnotify import SdNotifier
+
+        notifier = SdNotifier()
+        self.notifier = notifier if notifier.enabled else None
+        """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
 
     def request_stop(self, reason: int = STOP_SIGNAL) -> None:
         """Ask the loop to stop after the current tick (signal handlers call this)."""
@@ -309,12 +314,16 @@ class Loop:
                 self.log.push_event(now, ls.EV_RUN_START, 0, 0.0)
                 self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if self.active else 0, 0.0)
             gc_guard.freeze()
+            if self.notifier is not None:
+                self.notifier.ready("loop running")
             self.keeper.start()
             reason = self._run_ticks(n_ticks, status_every)
         finally:
             gc_guard.restore()
             self.command.zero()
             driver.deactivate()  # 0 A, amplifiers disabled; never raises
+            if self.notifier is not None:
+                self.notifier.stopping(STOP_NAMES.get(self.stop_request, "stopping"))
             reason = self.stop_request
             if self.log is not None:
                 self.log.push_event(time.monotonic_ns(), ls.EV_RUN_STOP, self.ticks, float(reason))
