@@ -28,6 +28,7 @@ from hilrt.drivers.base import Command, DaqDriver, Reading
 from hilrt.drivers.registry import driver_class
 from hilrt.rt import logschema as ls
 from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.errors import InputError
 from hilrt.rt.ratekeeper import RateKeeper
 from hilrt.rt.runconfig import RunConfig
 from hilrt.rt.ssfile import ControllerFile, load_controller
@@ -56,6 +57,20 @@ COUNTER_NAMES = (
     "driver_fault_ticks",
     *(f"saturations_leg{i}" for i in range(1, 7)),
 )
+EV_CONTROLLER_RELOADED = 200
+EV_CONTROLLER_REJECTED = 201
+LOOP_EVENT_TYPES = {
+    EV_CONTROLLER_RELOADED: ls.EventType(
+        "controller_reloaded",
+        ls.LEVEL_INFO,
+        "controller file reloaded (SIGHUP), bumpless: output jump {f:.3g} N",
+    ),
+    EV_CONTROLLER_REJECTED: ls.EventType(
+        "controller_rejected",
+        ls.LEVEL_ERROR,
+        "controller reload (SIGHUP) rejected, the running controller continues (see stderr)",
+    ),
+}
 ALL_VALID = (1 << 12) - 1
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
 
@@ -148,6 +163,8 @@ class Loop:
             record=1 << 16,
         )
         self.stop_request = 0
+        self.reload_request = False
+        self.last_reload_jump_n: float | None = None
         self.active = cfg.mode == "active" and parts.controller is not None
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
         self.sensor_fault_ticks = 0
@@ -158,6 +175,50 @@ class Loop:
         notifier = SdNotifier()
         self.notifier = notifier if notifier.enabled else None
         """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
+
+    def request_reload(self) -> None:
+        """Reload the controller file after the current tick (SIGHUP)."""
+        self.reload_request = True
+
+    def _reload_controller(self, y: np.ndarray, u_now: np.ndarray, t_ns: int):
+        """Load, validate and switch to the controller file again, bumplessly.
+
+        Runs between two ticks (file I/O: that cycle may overrun, and is counted). The new
+        filter's state is set so C x0 + D y equals the output just written (least squares;
+        exact when C has full row rank), so the command does not jump. A file that fails
+        validation is rejected and the running controller continues. Returns the controller
+        to use from the next tick on.
+        """
+        parts = self.parts
+        old = parts.controller
+        try:
+            cf = load_controller(parts.config.controller_path)
+            new = DiscreteController(cf, parts.config.period_ns, str(parts.config.controller_path))
+            sat = cf.saturation
+            if (
+                sat.force_constant_n_per_a
+                != parts.controller_file.saturation.force_constant_n_per_a
+                or sat.current_limit_a != parts.controller_file.saturation.current_limit_a
+            ):
+                raise InputError(
+                    parts.config.controller_path,
+                    "saturation",
+                    "amplifier limits differ from the running controller's; restart "
+                    "the service to change them",
+                )
+        except InputError as exc:
+            eprint(f"hilrt run: SIGHUP reload rejected, old controller keeps running: {exc}")
+            if self.log is not None:
+                self.log.push_event(t_ns, EV_CONTROLLER_REJECTED, 0, 0.0)
+            return old
+        x0 = new.bumpless_state(y, u_now)
+        new.reset(x0)
+        jump = float(np.max(np.abs(cf.C @ x0 + cf.D @ y - u_now))) if cf.n_states else 0.0
+        parts.controller, parts.controller_file = new, cf
+        self.last_reload_jump_n = jump
+        if self.log is not None:
+            self.log.push_event(t_ns, EV_CONTROLLER_RELOADED, cf.n_states, jump)
+        return new
 
     def request_stop(self, reason: int = STOP_SIGNAL) -> None:
         """Ask the loop to stop after the current tick (signal handlers call this)."""
@@ -278,6 +339,9 @@ class Loop:
                     self.status(self)
                 if log is not None and log.loop_stop_requested:
                     self.stop_request = self.stop_request or STOP_LOGGER
+            if self.reload_request:
+                self.reload_request = False
+                ctrl = self._reload_controller(leg, force, reading.timestamp_ns)
             if self.stop_request:
                 break
             if keeper.must_stop:
@@ -344,10 +408,15 @@ class Loop:
 
 
 def install_stop_signals(loop: Loop) -> dict:
-    """SIGINT/SIGTERM ask the loop to stop after the current tick; returns the old handlers."""
+    """SIGINT/SIGTERM ask the loop to stop after the current tick, SIGHUP to reload the
+    controller file; returns the old handlers."""
     old = {}
     for s in (signal.SIGINT, signal.SIGTERM):
         old[s] = signal.signal(s, lambda signum, frame: loop.request_stop(STOP_SIGNAL))
+    if loop.parts.controller is not None:
+        old[signal.SIGHUP] = signal.signal(
+            signal.SIGHUP, lambda signum, frame: loop.request_reload()
+        )
     return old
 
 

@@ -67,7 +67,7 @@ def load(args: argparse.Namespace):
 def open_log(cfg, parts):
     """Start the logger process (after all validation). None when logging is off."""
     from hilrt.rt.logger import LogConfig, LogHandle
-    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR
+    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
 
     if not cfg.log_enabled:
         return None
@@ -90,6 +90,7 @@ def open_log(cfg, parts):
         driver={k: str(v) for k, v in parts.driver.describe().items()},
         counter_names=COUNTER_NAMES,
         fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},
+        extra_event_types=LOOP_EVENT_TYPES,
         rotate_s=cfg.log_rotate_s,
         rotate_bytes=cfg.log_rotate_bytes,
         min_free_bytes=cfg.log_min_free_bytes,

@@ -1,0 +1,88 @@
+"""SIGHUP reloads the controller file with full validation and a bumpless transfer.
+
+A real `hilrt run` process in real time on the simulated plant: a valid new controller (the
+shipped one with its output matrices scaled by 0.8) is switched in with an output jump below
+1e-6 N at the switch (the bound documented in docs/run-config.md); an invalid one (unstable A)
+is rejected while the running controller keeps going, and the rejection is logged.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from hilrt.tools.logread import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+JUMP_BOUND_N = 1e-6
+
+
+def _write_controller(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    tmp.replace(path)
+
+
+def _wait_for_ready(proc, log: Path, timeout=30.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if log.exists() and log.stat().st_size > 4096:
+            return
+        assert proc.poll() is None, proc.communicate()[1]
+        time.sleep(0.1)
+
+
+def test_sighup_reload_bumpless_and_rejection(tmp_path):
+    shipped = yaml.safe_load((ROOT / "config/controllers/hinf_5khz.yaml").read_text())
+    ctrl = tmp_path / "ctrl.yaml"
+    _write_controller(ctrl, shipped)
+    run = yaml.safe_load((ROOT / "config/bench.yaml").read_text())
+    run["controller"] = str(ctrl)
+    run["driver"]["plant"] = str(ROOT / "config/plants/stewart_undamped.yaml")
+    run["driver"]["excitation"] = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
+    run["loop"]["duration_s"] = None
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(yaml.safe_dump(run, sort_keys=False))
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        _wait_for_ready(proc, log)
+        time.sleep(1.5)
+        scaled = dict(shipped)
+        scaled["C"] = (np.array(shipped["C"]) * 0.8).tolist()
+        scaled["D"] = (np.array(shipped["D"]) * 0.8).tolist()
+        _write_controller(ctrl, scaled)
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(1.5)
+        bad = dict(shipped)
+        bad["A"] = (np.array(shipped["A"]) * 1.5).tolist()
+        _write_controller(ctrl, bad)
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "reload rejected" in err and "not stable" in err
+    data = read_log(log)
+    names = [e.get("event") for e in data.events]
+    assert names.count("controller_reloaded") == 1, names
+    assert names.count("controller_rejected") == 1, names
+    assert names.index("controller_reloaded") < names.index("controller_rejected")
+    reloaded = next(e for e in data.events if e.get("event") == "controller_reloaded")
+    assert abs(reloaded["farg"]) < JUMP_BOUND_N
+    # The controller kept acting after the rejection (currents are not all zero at the end).
+    ticks = data.ticks
+    tail = ticks["current_cmd_a"][-2000:-10]
+    assert np.max(np.abs(tail)) > 1e-4
