@@ -20,7 +20,8 @@ def write_run(tmp_path, channel, **rig_extra):
     rig = {"plant": "plant.yaml", "force_constant_n_per_a": K_M, "excitation": EXCITATION}
     rig.update(rig_extra)
     run = {
-        "period_ns": PERIOD_NS,
+        "format": "hilrt.run/1",
+        "loop": {"rate_hz": 1e9 / PERIOD_NS},
         "driver": {
             "name": "can",
             "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},

@@ -361,14 +361,13 @@ def rig_from_run_config(
     rig = drv.get("rig")
     if not isinstance(rig, Mapping):
         raise InputError(source, "driver.rig", "missing rig section (plant, excitation, ...)")
-    if period_s is None:
-        for key, scale in (("period_ns", 1e-9), ("period_s", 1.0)):
-            if isinstance(run.get(key), int | float):
-                period_s = float(run[key]) * scale
-        if isinstance(run.get("rate_hz"), int | float) and run["rate_hz"] > 0:
-            period_s = 1.0 / float(run["rate_hz"])
+    if period_s is None:  # the run config's loop rate (hilrt.run/1: loop.rate_hz)
+        loop = run.get("loop") if isinstance(run.get("loop"), Mapping) else {}
+        rate = loop.get("rate_hz")
+        if isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0:
+            period_s = 1.0 / float(rate)
     if period_s is None or not period_s > 0:
-        raise InputError(source, "rate_hz", "loop rate unknown: give rate_hz or --rate-hz")
+        raise InputError(source, "loop.rate_hz", "loop rate unknown: give loop.rate_hz or --rate-hz")
     kwargs = bus_kwargs(drv.get("bus"), source)
     kwargs.update(bus_overrides or {})
     dbc = drv.get("dbc")
