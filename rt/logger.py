@@ -37,6 +37,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import json
+import logging
 import multiprocessing as mp
 import multiprocessing.util  # its atexit hook must be registered before ours
 import os
@@ -54,6 +55,8 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt import logschema as ls
+from hilrt.rt.console import FOXGLOVE_TO_LOGGING, RateLimited
+from hilrt.rt.console import logger as console_logger
 from hilrt.rt.errors import InputError
 from hilrt.rt.paths import hilrt_version
 from hilrt.rt.shmring import (
@@ -515,6 +518,7 @@ class _Logger:
         self.stats_drops_prev = 0
         self.overruns_prev = 0
         self.sat_total = np.zeros(6, dtype=np.int64)
+        self.console = RateLimited(console_logger("hilrt run"))
         self.watchdog = None
         self.notifier = None
         if cfg.systemd_watchdog:
@@ -616,6 +620,8 @@ class _Logger:
             fault_names=self.cfg.fault_names,
             text=text,
         )
+        if level >= ls.LEVEL_WARNING:  # faults and warnings for people (journald), rate-limited
+            self.console(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
         if self.file is None:
             return
         obj = {

@@ -27,6 +27,7 @@ import numpy as np
 from hilrt.drivers.base import Command, DaqDriver, Reading
 from hilrt.drivers.registry import driver_class
 from hilrt.rt import logschema as ls
+from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.ratekeeper import RateKeeper
@@ -207,7 +208,9 @@ class Loop:
                     "the service to change them",
                 )
         except InputError as exc:
-            eprint(f"hilrt run: SIGHUP reload rejected, old controller keeps running: {exc}")
+            console_logger("hilrt run").error(
+                "SIGHUP reload rejected, old controller keeps running: %s", exc
+            )
             if self.log is not None:
                 self.log.push_event(t_ns, EV_CONTROLLER_REJECTED, 0, 0.0)
             return old
@@ -313,12 +316,13 @@ class Loop:
                 if sat and push_event is not None:
                     push_event(reading.timestamp_ns, ls.EV_SATURATION, sat, 0.0)
                 prev_sat = sat
-            if keeper.last_missed and push_event is not None:
+            if keeper.last_missed and push_event is not None and not keeper.in_grace:
+                # entered wait() after its deadline: lateness = -slack (s), total overruns
                 push_event(
                     reading.timestamp_ns,
                     ls.EV_OVERRUN,
                     keeper.overruns,
-                    keeper.last_latency_ns * 1e-9,
+                    keeper.last_slack_ns * -1e-9,
                 )
             c = mono() - t_start
             r_comp[0] = c
@@ -367,6 +371,9 @@ class Loop:
         if not cfg.free_run:
             rt_report = configure_realtime(cfg.priority, cfg.cpus, cfg.lock_memory)
             result.realtime_warnings = list(rt_report.warnings)
+            say = console_logger("hilrt run")
+            for line in rt_report.warnings:  # before the first tick, not in the loop
+                say.warning("%s", line)
         gc_guard = GcGuard()
         t_wall = time.monotonic()
         try:

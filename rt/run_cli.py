@@ -166,7 +166,8 @@ def summary_lines(cfg, result) -> list[str]:
 
 def execute(cfg, status: bool = True) -> Any:
     """Prepare, open the log, run, finish. Returns the LoopResult (Python API)."""
-    from hilrt.rt.loop import Loop, eprint, install_stop_signals, prepare, restore_signals
+    from hilrt.rt.console import logger as console_logger
+    from hilrt.rt.loop import Loop, install_stop_signals, prepare, restore_signals
 
     parts = prepare(cfg)  # all validation: nothing activated, no log file yet
     try:
@@ -175,6 +176,15 @@ def execute(cfg, status: bool = True) -> Any:
         parts.driver.close()
         raise
     loop = Loop(parts, log, StatusLine(cfg.rate_hz, log) if status else None)
+    console_logger("hilrt run").info(
+        "%s Hz, driver %s, controller %s (%s), log %s%s",
+        f"{cfg.rate_hz:g}",
+        cfg.driver["name"],
+        cfg.controller_path.name if cfg.controller_path else "none",
+        cfg.mode,
+        ", ".join(log.files) if log is not None else "off",
+        ", free-running" if cfg.free_run else "",
+    )
     old = install_stop_signals(loop)
     try:
         result = loop.run(cfg.duration_s)
@@ -192,8 +202,6 @@ def execute(cfg, status: bool = True) -> Any:
         parts.driver.close()
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
-    for w in result.realtime_warnings:
-        eprint(f"hilrt run: warning: {w}")
     result.log = summary if log is not None else {}
     return result
 

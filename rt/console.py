@@ -1,0 +1,87 @@
+"""Messages for people: start-up, warnings and faults on stderr, with levels.
+
+Under systemd (``JOURNAL_STREAM`` set, stderr connected to the journal) every line starts
+with the sd-daemon priority prefix ``<N>`` so journald records its level; on a terminal a
+line reads ``hilrt run: warning: ...``. Never called from the real-time path: the loop pushes
+event codes, and the logger process reports them here.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+
+_PRIORITY = {
+    logging.DEBUG: 7,
+    logging.INFO: 6,
+    logging.WARNING: 4,
+    logging.ERROR: 3,
+    logging.CRITICAL: 2,
+}
+FOXGLOVE_TO_LOGGING = {
+    1: logging.DEBUG,
+    2: logging.INFO,
+    3: logging.WARNING,
+    4: logging.ERROR,
+    5: logging.CRITICAL,
+}
+"""foxglove.Log levels (as used in /hilrt/events) to logging levels."""
+
+
+class _Formatter(logging.Formatter):
+    def __init__(self, journal: bool):
+        super().__init__()
+        self.journal = journal
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = " ".join(record.getMessage().split())
+        if self.journal:
+            return f"<{_PRIORITY.get(record.levelno, 6)}>{record.name}: {text}"
+        level = record.levelname.lower()
+        return (
+            f"{record.name}: {text}"
+            if record.levelno == logging.INFO
+            else (f"{record.name}: {level}: {text}")
+        )
+
+
+def logger(name: str = "hilrt") -> logging.Logger:
+    """A logger writing one line per message to stderr (configured once per name)."""
+    log = logging.getLogger(name)
+    if not getattr(log, "_hilrt_console", False):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(_Formatter(bool(os.environ.get("JOURNAL_STREAM"))))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
+        log._hilrt_console = True  # type: ignore[attr-defined]
+    return log
+
+
+class RateLimited:
+    """At most ``per_s`` messages per second; the rest are counted and summarized."""
+
+    def __init__(self, log: logging.Logger, per_s: float = 5.0):
+        self.log = log
+        self.per_s = per_s
+        self.window_start = time.monotonic()
+        self.sent = 0
+        self.suppressed = 0
+
+    def __call__(self, level: int, message: str) -> None:
+        now = time.monotonic()
+        if now - self.window_start >= 1.0:
+            if self.suppressed:
+                self.log.warning(
+                    "%d more messages suppressed in the last second "
+                    "(all are in the log's /hilrt/events)",
+                    self.suppressed,
+                )
+            self.window_start, self.sent, self.suppressed = now, 0, 0
+        if self.sent < self.per_s:
+            self.sent += 1
+            self.log.log(level, "%s", message)
+        else:
+            self.suppressed += 1
