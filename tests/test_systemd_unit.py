@@ -284,10 +284,13 @@ def test_launch_as_the_unit_runs_unprivileged_with_only_the_two_caps():
     proc = subprocess.Popen(argv)
     try:
         deadline = time.monotonic() + 20
-        while True:  # until prlimit/setpriv/taskset have exec'd into python
+        while True:  # until prlimit/setpriv/taskset have exec'd into the probe
             assert proc.poll() is None, "the launched command exited"
             st = _status(proc.pid)
-            if st["Name"].startswith("python"):
+            # Between fork and exec the child is still a copy of this python: wait for the
+            # probe's own command line, not just the name.
+            cmdline = Path(f"/proc/{proc.pid}/cmdline").read_bytes().split(b"\0")
+            if st["Name"].startswith("python") and b"import time; time.sleep(60)" in cmdline:
                 break
             assert time.monotonic() < deadline, st["Name"]
             time.sleep(0.02)
