@@ -357,6 +357,17 @@ class Loop:
         self.ticks = k
         return self.stop_request
 
+    def _push_stop_record(self) -> None:
+        """Log the stop record after ``driver.deactivate()``: tick index = ticks run (one
+        past the last computed tick), t_ns = the last sample's + one period (now, when no
+        tick ran), no sample (NaN, valid_mask 0), force and current 0, mode off: the log's
+        last tick record is what the amplifiers hold from then on (docs/run-config.md)."""
+        rec = self.rec
+        period = self.parts.config.period_ns
+        t_ns = int(rec.t_ns[0]) + period if self.ticks else time.monotonic_ns()
+        _stop_record_fields(rec, self.ticks, t_ns, self.keeper.overruns)
+        self.log.push_tick(rec)
+
     # ---------------------------------------------------------------- lifecycle
     def run(self, duration_s: float | None) -> LoopResult:
         """Activate, run for ``duration_s`` of loop time (None: until stopped), deactivate."""
@@ -397,6 +408,7 @@ class Loop:
                 self.notifier.stopping(STOP_NAMES.get(self.stop_request, "stopping"))
             reason = self.stop_request
             if self.log is not None:
+                self._push_stop_record()
                 self.log.push_event(time.monotonic_ns(), ls.EV_RUN_STOP, self.ticks, float(reason))
             if rt_report is not None:
                 rt_report.close()
@@ -412,6 +424,23 @@ class Loop:
         result.sensor_fault_ticks = self.sensor_fault_ticks
         result.driver_fault_ticks = self.driver_fault_ticks
         return result
+
+
+def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int) -> None:
+    """Fill ``rec`` as the stop record: tick ``tick`` at ``t_ns``, no sample, 0 A, mode off."""
+    rec.tick[0] = tick
+    rec.t_ns[0] = t_ns
+    rec.reading_values[:] = math.nan
+    rec.excitation_mps2[0] = math.nan
+    rec.valid_mask[0] = 0
+    rec.force_cmd_n[:] = 0.0
+    rec.current_cmd_a[:] = 0.0
+    rec.saturated_mask[0] = 0
+    rec.mode[0] = ls.MODE_OFF
+    rec.fault_code[0] = 0
+    rec.wake_latency_ns[0] = 0
+    rec.compute_ns[0] = 0
+    rec.overruns[0] = overruns
 
 
 def install_stop_signals(loop: Loop) -> dict:
