@@ -18,6 +18,11 @@ RUN_FORMAT = "hilrt.run/1"
 MODES = ("active", "off")
 OVERRUN_POLICIES = ("skip", "stop")
 DISK_POLICIES = ("stop_logging", "stop_loop")
+TOP_KEYS = ("format", "description", "controller", "mode", "loop", "realtime", "driver", "log")
+LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
+OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
+REALTIME_KEYS = ("priority", "cpus", "lock_memory")
+LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
 @dataclass
@@ -68,11 +73,27 @@ def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=Fa
     return int(v) if integer else float(v)
 
 
-def _mapping(data, key, src) -> dict[str, Any]:
+def _mapping(data, key, src, where: str = "", keys: tuple[str, ...] | None = None):
+    """The sub-mapping ``key`` (empty if absent); with ``keys``, unknown keys are refused."""
     v = data.get(key) or {}
     if not isinstance(v, Mapping):
-        raise InputError(src, key, "must be a mapping")
+        raise InputError(src, f"{where}{key}", "must be a mapping")
+    if keys is not None:
+        _known(v, keys, f"{where}{key}.", src)
     return dict(v)
+
+
+def _known(sec: Mapping[str, Any], keys: tuple[str, ...], where: str, src) -> None:
+    for k in sec:
+        if k not in keys:
+            raise InputError(src, f"{where}{k}", f"unknown key (allowed: {', '.join(keys)})")
+
+
+def _flag(sec: Mapping[str, Any], key: str, where: str, src, default: bool) -> bool:
+    v = sec.get(key, default)
+    if not isinstance(v, bool):
+        raise InputError(src, f"{where}{key}", f"must be true or false, got {v!r}")
+    return v
 
 
 def parse_run_config(
@@ -82,7 +103,8 @@ def parse_run_config(
     src = source
     if data.get("format") != RUN_FORMAT:
         raise InputError(src, "format", f"expected '{RUN_FORMAT}', got {data.get('format')!r}")
-    loop = _mapping(data, "loop", src)
+    _known(data, TOP_KEYS, "", src)
+    loop = _mapping(data, "loop", src, keys=LOOP_KEYS)
     rate = _number(loop, "rate_hz", "loop.", src, default=5000.0)
     if rate > 100_000:
         raise InputError(src, "loop.rate_hz", f"{rate:g} Hz is above the 100 kHz maximum")
@@ -97,11 +119,11 @@ def parse_run_config(
     driver = _mapping(data, "driver", src)
     if not isinstance(driver.get("name"), str):
         raise InputError(src, "driver.name", "missing driver name")
-    ov = _mapping(loop, "overrun", src)
+    ov = _mapping(loop, "overrun", src, "loop.", OVERRUN_KEYS)
     policy = ov.get("policy", "skip")
     if policy not in OVERRUN_POLICIES:
         raise InputError(src, "loop.overrun.policy", f"must be one of {OVERRUN_POLICIES}")
-    rt = _mapping(data, "realtime", src)
+    rt = _mapping(data, "realtime", src, keys=REALTIME_KEYS)
     prio = rt.get("priority", 80)
     if prio is not None and (
         isinstance(prio, bool) or not isinstance(prio, int) or not 1 <= prio <= 99
@@ -109,22 +131,26 @@ def parse_run_config(
         raise InputError(src, "realtime.priority", f"must be 1..99 or null, got {prio!r}")
     cpus = rt.get("cpus")
     if cpus is not None and (
-        not isinstance(cpus, list) or not all(isinstance(c, int) and c >= 0 for c in cpus)
+        not isinstance(cpus, list)
+        or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)
     ):
         raise InputError(src, "realtime.cpus", f"must be a list of CPU numbers, got {cpus!r}")
-    lg = _mapping(data, "log", src)
+    lg = _mapping(data, "log", src, keys=LOG_KEYS)
     disk_policy = lg.get("disk_policy", "stop_loop")
     if disk_policy not in DISK_POLICIES:
         raise InputError(src, "log.disk_policy", f"must be one of {DISK_POLICIES}")
     rotate_mb = _number(lg, "rotate_mb", "log.", src, allow_none=True)
     min_free_mb = _number(lg, "min_free_mb", "log.", src, positive=False, default=0)
     duration = _number(loop, "duration_s", "loop.", src, allow_none=True)
+    grace_s = _number(ov, "grace_s", "loop.overrun.", src, positive=False, default=0.5)
+    if grace_s < 0:
+        raise InputError(src, "loop.overrun.grace_s", f"must be >= 0, got {grace_s:g}")
+    if min_free_mb < 0:
+        raise InputError(src, "log.min_free_mb", f"must be >= 0, got {min_free_mb:g}")
     path = lg.get("path")
     if path is not None and not isinstance(path, str):
         raise InputError(src, "log.path", "must be a path")
-    enabled = lg.get("enabled", True)
-    if not isinstance(enabled, bool):
-        raise InputError(src, "log.enabled", "must be true or false")
+    enabled = _flag(lg, "enabled", "log.", src, True)
     return RunConfig(
         source=src,
         base_dir=base_dir,
@@ -134,22 +160,22 @@ def parse_run_config(
         mode=mode,
         driver=driver,
         duration_s=duration,
-        free_run=bool(loop.get("free_run", False)),
+        free_run=_flag(loop, "free_run", "loop.", src, False),
         overrun_policy=policy,
         overrun_stop_after=_number(
             ov, "stop_after", "loop.overrun.", src, integer=True, default=10
         ),
-        overrun_grace_s=_number(ov, "grace_s", "loop.overrun.", src, positive=False, default=0.5),
+        overrun_grace_s=grace_s,
         sensor_stop_after=_number(
             loop, "sensor_stop_after", "loop.", src, integer=True, default=500
         ),
         priority=prio,
         cpus=cpus,
-        lock_memory=bool(rt.get("lock_memory", True)),
+        lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
         log_enabled=enabled,
         log_path=None
         if path is None
-        else str((base_dir / path)) + ("/" if path.endswith("/") else ""),
+        else str(base_dir / path) + ("/" if path.endswith("/") else ""),
         log_rotate_s=_number(lg, "rotate_s", "log.", src, allow_none=True),
         log_rotate_bytes=None if rotate_mb is None else int(rotate_mb * 1e6),
         log_min_free_bytes=int(min_free_mb * 1e6),
