@@ -17,6 +17,7 @@ from hilrt.rt.ssfile import ControllerFile
 
 N_LEGS = 6
 _BITS = (1 << np.arange(N_LEGS)).astype(np.int64)
+_max = np.maximum.reduce  # the ufunc's own reduce: no Python wrapper on the hot path
 
 
 class DiscreteController:
@@ -89,7 +90,7 @@ class Amplifier:
     def convert(self, force_n: np.ndarray, current_a: np.ndarray) -> int:
         """current_a = clip(force_n / k_M); returns the bit mask of clipped legs (0 if none)."""
         np.multiply(force_n, self.inv_km, out=current_a)
-        if np.abs(current_a, out=self._abs).max() <= self.limit_a:
+        if _max(np.abs(current_a, out=self._abs)) <= self.limit_a:
             return 0
         np.greater(self._abs, self.limit_a, out=self._sat)
         np.clip(current_a, -self.limit_a, self.limit_a, out=current_a)

@@ -171,6 +171,8 @@ class LogHandle:
             tick_capacity, ls.RECORD_SIZE, n_user=len(config.counter_names)
         )
         self._events = ShmRing.create(event_capacity, ls.EVENT_SIZE)
+        self._beat = self._ticks.beat
+        self._push = self._ticks.push
         self.counters: np.ndarray = self._ticks.user
         """int64 counters shared with the logger (names: ``config.counter_names``)."""
         self.tick_record = ls.TickRecord()
@@ -227,6 +229,12 @@ class LogHandle:
         """
         self._ticks.beat()
         return self._ticks.push(record.buf if isinstance(record, ls.TickRecord) else record)
+
+    def push_tick_buffer(self, buf: np.ndarray) -> bool:
+        """:meth:`push_tick` for a record's uint8 buffer (``TickRecord.buf``), the loop's
+        per-tick call: heartbeat and push with no type dispatch."""
+        self._beat()
+        return self._push(buf)
 
     def push_event(self, t_ns: int, code: int, iarg: int = 0, farg: float = 0.0) -> bool:
         """Hand one event (logschema ``EV_*`` code, CLOCK_MONOTONIC ns, int/float args)."""

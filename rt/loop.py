@@ -235,7 +235,8 @@ class Loop:
         driver, keeper, amp = self.parts.driver, self.keeper, self.parts.amplifier
         ctrl = self.parts.controller
         log = self.log
-        push_tick = log.push_tick if log is not None else None
+        push_tick = log.push_tick_buffer if log is not None else None
+        rec_buf = rec.buf
         push_event = log.push_event if log is not None else None
         counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
         leg = reading.leg_accel_mps2
@@ -243,6 +244,7 @@ class Loop:
         force = rec.force_cmd_n
         current = rec.current_cmd_a
         zeros6 = np.zeros(6)
+        all_of = np.logical_and.reduce  # ufunc reduce: no Python wrapper per call
         valid_legs = valid[:6]
         mono = time.monotonic_ns
         comp = self.compute_record
@@ -270,8 +272,8 @@ class Loop:
             driver.read(reading)
             fault = reading.fault
             # 0 * x is 0 for every finite x and NaN for NaN/inf: one call checks all six legs.
-            all_valid = valid.all()
-            if np.dot(zeros6, leg) != 0.0 or not (all_valid or valid_legs.all()):
+            all_valid = all_of(valid)
+            if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
                 fault = fault or FAULT_SENSOR
             if fault == 0 and active:
                 ctrl.step(leg, force)
@@ -328,7 +330,7 @@ class Loop:
             r_comp[0] = c
             comp[k & comp_mask] = c
             if push_tick is not None:
-                push_tick(rec)
+                push_tick(rec_buf)
             k += 1
             if k >= next_status:
                 next_status = k + status_every
@@ -386,7 +388,6 @@ class Loop:
             for line in rt_report.warnings:  # before the first tick, not in the loop
                 say.warning("%s", line)
         gc_guard = GcGuard()
-        t_wall = time.monotonic()
         try:
             if self.parts.controller is not None:
                 self.parts.controller.reset()
@@ -399,7 +400,9 @@ class Loop:
             if self.notifier is not None:
                 self.notifier.ready("loop running")
             self.keeper.start()
+            t_wall = time.monotonic()  # ticks/s counts the ticking only, not start-up
             reason = self._run_ticks(n_ticks, status_every)
+            result.wall_s = time.monotonic() - t_wall
         finally:
             gc_guard.restore()
             self.command.zero()
@@ -412,7 +415,6 @@ class Loop:
                 self.log.push_event(time.monotonic_ns(), ls.EV_RUN_STOP, self.ticks, float(reason))
             if rt_report is not None:
                 rt_report.close()
-        result.wall_s = time.monotonic() - t_wall
         result.ticks = self.ticks
         result.stop_reason = reason
         result.overruns = self.keeper.overruns
