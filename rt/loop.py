@@ -93,6 +93,10 @@ def prepare(cfg: RunConfig) -> Prepared:
     period_ns = cfg.period_ns
     cf = ctrl = None
     if cfg.controller_path is not None:
+        if not cfg.controller_path.is_file():
+            raise InputError(
+                cfg.source, "controller", f"controller file not found: {cfg.controller_path}"
+            )
         cf = load_controller(cfg.controller_path)
         ctrl = DiscreteController(cf, period_ns, str(cfg.controller_path))
         amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)

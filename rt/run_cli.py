@@ -66,16 +66,20 @@ def load(args: argparse.Namespace):
 
 def open_log(cfg, parts):
     """Start the logger process (after all validation). None when logging is off."""
+    from hilrt.rt.errors import InputError
     from hilrt.rt.logger import LogConfig, LogHandle
     from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
 
     if not cfg.log_enabled:
         return None
     out = cfg.log_path or _default_log_path()
-    if out.endswith("/"):
-        Path(out).mkdir(parents=True, exist_ok=True)
-    elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        if out.endswith("/"):
+            Path(out).mkdir(parents=True, exist_ok=True)
+        elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(out, "log.path", f"cannot create the log folder: {exc.strerror}") from None
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
     plant_text = parts.plant_path.read_text("utf-8") if parts.plant_path else None
     lc = LogConfig(
@@ -144,8 +148,9 @@ def summary_lines(cfg, result) -> list[str]:
     ]
     if not cfg.free_run:
         lines.append(
-            f"wake-up latency: p50 {percentile_us(lat, 50):.1f} us, p99 {percentile_us(lat, 99):.1f} "
-            f"us, max {result.worst_latency_ns / 1e3:.1f} us; overruns {result.overruns}"
+            f"wake-up latency: p50 {percentile_us(lat, 50):.1f} us, "
+            f"p99 {percentile_us(lat, 99):.1f} us, max {result.worst_latency_ns / 1e3:.1f} us; "
+            f"overruns {result.overruns}"
         )
     lines.append(
         f"loop body: median {percentile_us(comp, 50):.1f} us, p99 {percentile_us(comp, 99):.1f} us"
