@@ -1,0 +1,244 @@
+"""`hilrt synth` and `hilrt calibrate` as real processes: bad input gives one line on stderr
+naming the file and field, exit status 2 and no file written; calibrate fits and rewrites
+only its values. (The one successful full synthesis runs in test_synthesis.py.)
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
+from hilrt.rt.ssfile import to_statespace
+from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.tools.calibrate import (
+    PARAMETERS,
+    calibrate,
+    cost_of,
+    current_values,
+    match,
+    update_text,
+    with_values,
+    write_values,
+)
+
+
+def hilrt(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hilrt.tools.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=PROJECT_ROOT,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def data() -> dict[str, Any]:
+    return load_yaml_mapping(PLATFORM_FILE)
+
+
+def _edited(data: dict[str, Any], dotted: str, value: Any) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    *path, last = dotted.split(".")
+    node = out
+    for key in path:
+        node = node[key]
+    if value is ...:
+        del node[last]
+    else:
+        node[last] = value
+    return out
+
+
+BAD_PLATFORMS = [
+    ("payload.mass_kg", ..., "payload.mass_kg"),
+    ("top_platform.mass_kg", -3.29, "top_platform.mass_kg"),
+    ("legs.stiffness_n_per_m", 0.0, "legs.stiffness_n_per_m"),
+    ("geometry.leg_length_m", 0.06, "geometry.leg_length_m"),
+    (
+        "payload.inertia_kgm2",
+        [[0.0056, 0.001, 0.0], [0.0, 0.0056, 0.0], [0.0, 0.0, 0.0087]],
+        "payload.inertia_kgm2",
+    ),
+    (
+        "top_platform.inertia_kgm2",
+        [[0.041, 0.0, 0.0], [0.0, 0.044, 0.0], [0.0, 0.0, -0.08]],
+        "top_platform.inertia_kgm2",
+    ),
+    # strictly proper Wu: D12 = 0 breaks hinfsyn's rank condition (refused before synthesis)
+    (
+        "synthesis.weights.Wu",
+        {"num": [80.0, 8.0], "den": [1.0, 500.0, 50.0]},
+        "synthesis.weights.Wu",
+    ),
+    # passes parsing, but Wn(0) = 0 and the accelerations' zeros at s = 0 make
+    # [A - jwI, B1; C2, D21] lose rank at w = 0: hinfsyn itself fails (fast)
+    ("synthesis.weights.Wn", {"num": [1.0, 0.0], "den": [1.0, 3000.0]}, "synthesis.weights"),
+    ("synthesis.order", 100, "synthesis.order"),
+    ("synthesis.rate_hz", 150.0, "synthesis.rate_hz"),
+    ("synthesis.discretization", "euler", "synthesis.discretization"),
+]
+
+
+def _assert_refused(proc: subprocess.CompletedProcess, command: str, *names: str) -> str:
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"hilrt {command}: error: ")
+    for name in names:
+        assert name in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "field"), BAD_PLATFORMS, ids=[b[0] for b in BAD_PLATFORMS]
+)
+def test_synth_refuses_bad_platform(tmp_path, data, key, value, field):
+    platform = tmp_path / "platform.yaml"
+    platform.write_text(yaml.safe_dump(_edited(data, key, value)))
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = hilrt("synth", str(platform), "-o", str(out / "hinf.yaml"))
+    _assert_refused(proc, "synth", f"{platform}: {field}: ")
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("flags", "field"),
+    [(["--order", "100"], "--order"), (["--order", "0"], "--order"), (["--rate", "150"], "--rate")],
+)
+def test_synth_refuses_bad_flags(tmp_path, flags, field):
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = hilrt("synth", str(PLATFORM_FILE), "-o", str(out / "hinf.yaml"), *flags)
+    line = _assert_refused(proc, "synth", f"{field}: ")
+    assert "larger than the full order 48" in line or flags[1] != "100"
+    assert list(out.iterdir()) == []
+
+
+def test_synth_refuses_missing_and_malformed_files(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    missing = tmp_path / "nope.yaml"
+    _assert_refused(hilrt("synth", str(missing), "-o", str(out / "c.yaml")), "synth", str(missing))
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("format: hilrt.platform/1\ngeometry: {height_m: [\n")
+    line = _assert_refused(hilrt("synth", str(broken), "-o", str(out / "c.yaml")), "synth")
+    assert str(broken) in line and "malformed YAML" in line
+    assert list(out.iterdir()) == []
+
+
+# ---------------------------------------------------------------- hilrt calibrate
+
+
+def test_match_agrees_with_python_control(data):
+    """The calibration's model peaks, against a dense python-control grid of the plant file."""
+    rows = {(r.config, r.axis): r for r in match(data, "p.yaml")}
+    P = to_statespace(PLANTS_DIR / "stewart_undamped.yaml")
+    f = np.geomspace(5.0, 100.0, 20000)
+    T = P["payload_accel_z", "base_accel_z"]
+    mag = np.abs(T.frequency_response(2 * np.pi * f).complex).ravel()
+    z = rows[("undamped", "z")]
+    assert z.model_db == pytest.approx(20 * np.log10(mag.max()), abs=0.01)
+    assert z.model_hz == pytest.approx(f[mag.argmax()], abs=0.01)
+    assert z.model_amplitude_mps2 == pytest.approx(0.5 * z.model_gain)
+    assert (z.paper_hz, z.paper_amplitude_mps2, z.paper_db) == (14.562, 10.878, 26.752)
+
+
+def test_calibrate_recovers_from_perturbed_values(data):
+    shipped_cost = cost_of(data, "p.yaml")
+    start = current_values(data, "p.yaml")
+    start[:3] += [-0.003, 0.004, -0.008]  # payload CoM, m
+    start[3] -= 0.01  # base joint radius, m
+    start[4] -= 4.0  # top joint half angle, deg
+    start[5:] *= [0.6, 1.5]  # damping, N*s/m
+    fit = calibrate(data, "p.yaml", start=start, max_nfev=20)
+    assert fit.start_cost > 10 * shipped_cost
+    assert fit.cost <= shipped_cost
+    # the reported cost is that of the returned (rounded) values
+    assert cost_of(with_values(data, fit.values)) == pytest.approx(fit.cost, rel=1e-12)
+    for p, v in zip(PARAMETERS, fit.values, strict=True):
+        assert p.lower <= v <= p.upper
+
+
+def test_update_text_keeps_everything_else():
+    text = PLATFORM_FILE.read_text()
+    data = yaml.safe_load(text)
+    values = [0.0123, -0.0045, 0.0333, 0.2701, 20.5, 18.8, 61.2]
+    new = update_text(text, values)
+    old_lines, new_lines = text.splitlines(), new.splitlines()
+    assert len(old_lines) == len(new_lines)
+    changed = [(a, b) for a, b in zip(old_lines, new_lines, strict=True) if a != b]
+    assert len(changed) == 5  # com list, radius, half angle, two damping lines
+    for a, b in changed:
+        assert a.split(":")[0] == b.split(":")[0]  # same key, same indentation
+        if "#" in a:  # comments kept verbatim
+            assert a[a.index("#") :] == b[b.index("#") :]
+    assert yaml.safe_load(new) == with_values(data, values)
+    assert yaml.safe_load(new)["top_platform"]["com_offset_m"] == [0.0, 0.0, 0.0]
+
+
+def test_calibrate_cli_writes_only_its_values(tmp_path, data):
+    platform = tmp_path / "platform.yaml"
+    original = PLATFORM_FILE.read_text()
+    platform.write_text(original)
+    proc = hilrt("calibrate", str(platform), "--write", "--max-nfev", "3")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    for axis in ("x", "y", "z"):
+        assert re.search(rf"^undamped\s+{axis}\s", proc.stdout, re.MULTILINE)
+        assert re.search(rf"^passive\s+{axis}\s", proc.stdout, re.MULTILINE)
+    assert "26.752" in proc.stdout and "17.739" in proc.stdout  # the paper's z column
+    m = re.search(r"fitted (\S+)$", proc.stdout, re.MULTILINE)
+    written = load_yaml_mapping(platform)
+    assert cost_of(written) == pytest.approx(float(m.group(1)), abs=1e-4)
+    assert float(m.group(1)) <= cost_of(data) + 1e-4
+    # the comments are all still there, nothing else changed
+    comments = [ln for ln in original.splitlines() if ln.lstrip().startswith("#")]
+    assert comments == [
+        ln for ln in platform.read_text().splitlines() if ln.lstrip().startswith("#")
+    ]
+    keep = with_values(written, current_values(data, "p"))
+    assert keep == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["platform.yaml"]
+    # printed fitted values are the written ones
+    for p in PARAMETERS:
+        line = re.search(rf"^{re.escape(p.name)}\s+\S+\s+(\S+)$", proc.stdout, re.MULTILINE)
+        node: Any = written
+        for k in p.path:
+            node = node[k]
+        assert float(line.group(1)) == pytest.approx(node, abs=10.0**-p.decimals)
+
+
+def test_calibrate_cli_refuses_bad_platform(tmp_path, data):
+    platform = tmp_path / "platform.yaml"
+    text = yaml.safe_dump(_edited(data, "payload.mass_kg", -1.0))
+    platform.write_text(text)
+    proc = hilrt("calibrate", str(platform), "--write")
+    _assert_refused(proc, "calibrate", f"{platform}: payload.mass_kg: ")
+    assert platform.read_text() == text
+    # a valid platform whose payload CoM height lies outside the fit's 0..0.08 m bounds
+    platform.write_text(yaml.safe_dump(_edited(data, "payload.com_offset_m", [0.0, 0.0, 0.09])))
+    proc = hilrt("calibrate", str(platform))
+    _assert_refused(proc, "calibrate", f"{platform}: payload.com_offset_m[2]: ", "bounds")
+
+
+def test_write_values_refuses_flow_style_sections(tmp_path, data):
+    """A file whose legs section is a flow mapping can't be edited textually: refused, unchanged."""
+    platform = tmp_path / "platform.yaml"
+    text = yaml.safe_dump(data, default_flow_style=True)
+    platform.write_text(text)
+    from hilrt.rt.errors import InputError
+
+    with pytest.raises(InputError) as info:
+        write_values(platform, current_values(data, "p"))
+    assert info.value.source == str(platform)
+    assert platform.read_text() == text
