@@ -154,8 +154,10 @@ class SweepCurves:
 
     @property
     def transmissibility(self) -> np.ndarray:
-        """Complex response / reference (k, m), dimensionless."""
-        return self.response / self.reference[:, None]
+        """Complex response / reference (k, m), dimensionless; NaN where the reference is 0
+        (windows inside the excitation's start ramp)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.response / self.reference[:, None]
 
     @property
     def magnification_db(self) -> np.ndarray:
