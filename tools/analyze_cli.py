@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.yamlio import atomic_path
 
 AXES = ("x", "y", "z")
 KINDS = ("auto", "sweep", "sine", "random")
@@ -528,11 +529,7 @@ def _columns(ticks: np.ndarray, channels: Sequence[str], source: str) -> dict[st
 def export(log, channels: Sequence[str], fmt: str, path: str | os.PathLike[str]) -> int:
     """Write the chosen tick fields as CSV or Parquet (atomically); returns rows written."""
     cols = _columns(log.ticks, channels, log.path)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         if fmt == "parquet":
             try:
                 import pyarrow as pa
@@ -560,10 +557,6 @@ def export(log, channels: Sequence[str], fmt: str, path: str | os.PathLike[str])
                         ",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in row)
                         + "\n"
                     )
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
     return int(log.ticks.size)
 
 

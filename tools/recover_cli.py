@@ -12,15 +12,14 @@ not MCAP, OUT exists without ``--force``) leaves no output (exit 2).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.yamlio import atomic_path
 
 
 @dataclass
@@ -77,50 +76,41 @@ def recover(source: str | os.PathLike[str], output: str | os.PathLike[str], *, f
     data = read_log(source)
     if not output.parent.is_dir():
         raise InputError(output, None, "output folder does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{output.name}.", suffix=".tmp", dir=output.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
-            w.start(profile="", library="hilrt recover")
-            schema_ids: dict[int, int] = {}
-            for sid, s in data.schemas.items():
-                schema_ids[sid] = w.register_schema(s.name, s.encoding, s.data)
-            chan_ids: dict[int, int] = {}
-            topic_ids: dict[str, int] = {}
-            for cid, c in data.channels.items():
-                new = w.register_channel(
-                    c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
-                )
-                chan_ids[cid] = new
-                topic_ids.setdefault(c.topic, new)
-            for a in data.attachments:
-                w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-            for m in data.metadata:
-                w.add_metadata(m.name, dict(m.metadata))
-            p = data.partial_chunk
-            lost = data.file_size - data.bytes_used if not data.complete else 0
-            w.add_metadata(
-                "hilrt.recovery",
-                {
-                    "source": str(source),
-                    "source_complete": str(data.complete).lower(),
-                    "source_bytes": str(data.file_size),
-                    "bytes_used": str(data.bytes_used),
-                    "lost_bytes": str(lost),
-                    "ticks_recovered": str(len(data.ticks)),
-                    "cut_chunk_seconds": "" if p is None else f"{p.seconds:.6f}",
-                    "cut_chunk_max_ticks": "" if p is None else str(p.max_ticks),
-                },
+    with atomic_path(output) as tmp, open(tmp, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="hilrt recover")
+        schema_ids: dict[int, int] = {}
+        for sid, s in data.schemas.items():
+            schema_ids[sid] = w.register_schema(s.name, s.encoding, s.data)
+        chan_ids: dict[int, int] = {}
+        topic_ids: dict[str, int] = {}
+        for cid, c in data.channels.items():
+            new = w.register_channel(
+                c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
             )
-            _write_messages(w, data, topic_ids, ls)
-            w.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, output)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+            chan_ids[cid] = new
+            topic_ids.setdefault(c.topic, new)
+        for a in data.attachments:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for m in data.metadata:
+            w.add_metadata(m.name, dict(m.metadata))
+        p = data.partial_chunk
+        lost = data.file_size - data.bytes_used if not data.complete else 0
+        w.add_metadata(
+            "hilrt.recovery",
+            {
+                "source": str(source),
+                "source_complete": str(data.complete).lower(),
+                "source_bytes": str(data.file_size),
+                "bytes_used": str(data.bytes_used),
+                "lost_bytes": str(lost),
+                "ticks_recovered": str(len(data.ticks)),
+                "cut_chunk_seconds": "" if p is None else f"{p.seconds:.6f}",
+                "cut_chunk_max_ticks": "" if p is None else str(p.max_ticks),
+            },
+        )
+        _write_messages(w, data, topic_ids, ls)
+        w.finish()
     ticks = data.ticks["tick"].astype(np.int64)
     gaps = int(np.clip(np.diff(ticks) - 1, 0, None).sum()) if len(ticks) > 1 else 0
     return RecoveryReport(
