@@ -5,7 +5,9 @@ Paths inside are relative to the run config's folder. See docs/run-config.md.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,6 +183,21 @@ def parse_run_config(
         log_min_free_bytes=int(min_free_mb * 1e6),
         log_disk_policy=disk_policy,
     )
+
+
+def with_absolute_paths(value: Any, base_dir: Path) -> Any:
+    """Copy of a config tree with relative file paths that exist under ``base_dir`` made
+    absolute, for a run config copied elsewhere (experiments, the installed service)."""
+    if isinstance(value, Mapping):
+        return {k: with_absolute_paths(v, base_dir) for k, v in value.items()}
+    if isinstance(value, list):
+        return [with_absolute_paths(v, base_dir) for v in value]
+    if isinstance(value, str) and value and not os.path.isabs(value) and "\n" not in value:
+        candidate = base_dir / value
+        with contextlib.suppress(OSError):
+            if candidate.exists() and (os.sep in value or "." in value):
+                return str(candidate.resolve())
+    return value
 
 
 def load_run_config(path: str | Path) -> RunConfig:

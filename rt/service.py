@@ -228,6 +228,21 @@ def _useradd_argv(root: Path, user: str) -> list[str] | None:
     return [*base, "--prefix", str(root), user]
 
 
+def _installed_config(run_config: str | os.PathLike[str]) -> bytes:
+    """The run config as installed: fully validated (InputError before anything is written),
+    with relative paths (controller, plant, DBC, ...) made absolute so they still resolve
+    from /etc/hilrt."""
+    import yaml
+
+    from hilrt.rt.runconfig import load_run_config, with_absolute_paths
+
+    src = Path(run_config)
+    load_run_config(src)
+    data = with_absolute_paths(load_yaml_mapping(src), src.resolve().parent)
+    header = f"# Installed by `hilrt install-service` from {src.resolve()}; paths made absolute.\n"
+    return (header + yaml.safe_dump(data, sort_keys=False)).encode("utf-8")
+
+
 def install_service(
     *,
     root: str | os.PathLike[str] = "/",
@@ -250,8 +265,7 @@ def install_service(
         raise InputError(None, "--hilrt", f"{exe} is not an absolute path")
     config_bytes: bytes | None = None
     if run_config is not None:
-        load_yaml_mapping(run_config)  # bad input -> InputError before anything is written
-        config_bytes = Path(run_config).read_bytes()
+        config_bytes = _installed_config(run_config)
     unit_text = render_unit(Path(template).read_text(encoding="utf-8"), exe, user)
 
     needed = [exe, PROJECT_ROOT]

@@ -158,9 +158,28 @@ def tree(path: Path) -> dict[str, bytes]:
 
 @pytest.fixture
 def run_config(tmp_path) -> Path:
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text("format: hilrt.run/1\nperiod_us: 200\n")
+    """A valid run config with paths relative to its own folder (as config/bench.yaml)."""
+    src = tmp_path / "lab"
+    (src / "controllers").mkdir(parents=True)
+    (src / "plants").mkdir()
+    shipped = PROJECT_ROOT / "config"
+    shutil.copy(shipped / "controllers/hinf_5khz.yaml", src / "controllers/k.yaml")
+    shutil.copy(shipped / "plants/stewart_undamped.yaml", src / "plants/p.yaml")
+    cfg = src / "run.yaml"
+    cfg.write_text(
+        "format: hilrt.run/1\ncontroller: controllers/k.yaml\nloop: {rate_hz: 5000}\n"
+        "driver: {name: sim, plant: plants/p.yaml}\n"
+    )
     return cfg
+
+
+def _installed_resolves_to_source(installed: Path, source: Path) -> None:
+    """The installed copy validates where it lies and names the same files, absolutely."""
+    from hilrt.rt.runconfig import load_run_config
+
+    cfg = load_run_config(installed)
+    assert cfg.controller_path == (source.parent / "controllers/k.yaml").resolve()
+    assert Path(cfg.driver["plant"]) == (source.parent / "plants/p.yaml").resolve()
 
 
 def test_install_service_into_a_staging_root(tmp_path, run_config):
@@ -170,7 +189,7 @@ def test_install_service_into_a_staging_root(tmp_path, run_config):
     unit_text = (root / "etc/systemd/system/hilrt.service").read_text()
     svc = read_unit(unit_text)["Service"]
     assert svc["ExecStart"].split()[0] == str(VENV_HILRT)
-    assert (root / "etc/hilrt/run.yaml").read_bytes() == run_config.read_bytes()
+    _installed_resolves_to_source(root / "etc/hilrt/run.yaml", run_config)
     assert ENABLE_STEP in done.stdout
     if IS_ROOT and shutil.which("useradd"):
         users = [line.split(":") for line in (root / "etc/passwd").read_text().splitlines()]
@@ -208,12 +227,13 @@ def test_install_service_keeps_a_different_run_config_unless_forced(tmp_path, ru
     root = staging_root(tmp_path)
     target = root / "etc/hilrt/run.yaml"
     target.parent.mkdir(parents=True)
-    target.write_text("format: hilrt.run/1\nperiod_us: 100\n")
+    target.write_text("format: hilrt.run/1\n# the lab's own\n")
     done = hilrt_cli("install-service", "--root", str(root), "--config", str(run_config))
     assert done.returncode == 0 and "kept existing" in done.stdout
-    assert "period_us: 100" in target.read_text()
+    assert "the lab's own" in target.read_text()
     done = hilrt_cli("install-service", "--root", str(root), "--config", str(run_config), "--force")
-    assert done.returncode == 0 and target.read_bytes() == run_config.read_bytes()
+    assert done.returncode == 0
+    _installed_resolves_to_source(target, run_config)
 
 
 # --------------------------------------------------------------------------- launch as the unit

@@ -16,7 +16,6 @@ The loop is started by :func:`run_loop`, the only place that knows how.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import os
@@ -32,6 +31,7 @@ import yaml
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.paths import BENCH_CONFIG, CONTROLLERS_DIR, PLANTS_DIR
+from hilrt.rt.runconfig import with_absolute_paths
 
 AXES = ("x", "y", "z")
 
@@ -90,21 +90,6 @@ def missing_files(cs: tuple[Case, ...] | None = None) -> list[Path]:
 # ------------------------------------------------------------------ the runner
 
 
-def _absolute_paths(value: Any, base_dir: Path) -> Any:
-    """Copy of a config tree with relative file paths that exist under ``base_dir`` made
-    absolute (the experiment's run config is written elsewhere than config/bench.yaml)."""
-    if isinstance(value, Mapping):
-        return {k: _absolute_paths(v, base_dir) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_absolute_paths(v, base_dir) for v in value]
-    if isinstance(value, str) and value and not os.path.isabs(value) and "\n" not in value:
-        candidate = base_dir / value
-        with contextlib.suppress(OSError):
-            if candidate.exists() and (os.sep in value or "." in value):
-                return str(candidate.resolve())
-    return value
-
-
 def case_config(
     base: Mapping[str, Any],
     case: Case,
@@ -113,7 +98,7 @@ def case_config(
 ) -> dict[str, Any]:
     """The run config of ``case``: ``base`` (config/bench.yaml) with the sim driver's
     plant and excitation and the controller (or none) replaced; absolute paths."""
-    cfg = _absolute_paths(copy.deepcopy(dict(base)), base_dir)
+    cfg = with_absolute_paths(copy.deepcopy(dict(base)), base_dir)
     drv = dict(cfg.get("driver") or {})
     drv["name"] = "sim"
     drv["plant"] = str(case.plant.resolve())
