@@ -164,7 +164,9 @@ class Loop:
             policy=cfg.overrun_policy,
             stop_after=cfg.overrun_stop_after,
             grace_s=cfg.overrun_grace_s,
-            free_running=cfg.free_run,
+            # A hardware-timed driver (paces_loop) blocks in read() on its sample clock: the
+            # keeper then does not sleep, and late samples are the driver's to detect.
+            free_running=cfg.free_run or parts.driver.paces_loop,
             record=1 << 16,
         )
         self.stop_request = 0
