@@ -77,7 +77,8 @@ def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=Fa
 
 def _mapping(data, key, src, where: str = "", keys: tuple[str, ...] | None = None):
     """The sub-mapping ``key`` (empty if absent); with ``keys``, unknown keys are refused."""
-    v = data.get(key) or {}
+    v = data.get(key)
+    v = {} if v is None else v
     if not isinstance(v, Mapping):
         raise InputError(src, f"{where}{key}", "must be a mapping")
     if keys is not None:
