@@ -8,13 +8,14 @@ geometry:
   top_joint_radius_m: 0.165        # Table 1 "Top Platform Radius" (taken as the top joints' circle)
   height_m: 0.079                  # Table 1: base-joint plane to top-joint plane
   leg_length_m: 0.162              # Table 1: joint-to-joint length at rest
-  # ASSUMPTION: base joints on a 0.22 m circle. With Table 1's height and leg length each leg
-  # spans 0.1414 m horizontally; 0.22 m is the larger of the two radii that let a leg reach from
-  # a base joint to a top joint 40 deg around the circle (a classic hexapod with legs leaning in).
+  # ASSUMPTION: the base joints' circle radius, fitted by `hilrt calibrate` (bounds 0.15-0.35 m)
+  # to Tables 2-4. With Table 1's height and leg length each leg spans 0.1414 m horizontally, so
+  # the base radius must lie within 0.1414 m of the top radius (legs leaning in towards the top).
   base_joint_radius_m: 0.2665
-  # ASSUMPTION: top joints in pairs at 60, 180, 300 deg, each pair +-10 deg apart from its centre;
-  # base joints in pairs at 0, 120, 240 deg. The base pairs' half-angle is solved from the radii,
-  # height and leg length (so every leg has exactly the Table 1 length): about 10 deg.
+  # ASSUMPTION: top joints in pairs at 60, 180, 300 deg, each joint this angle from its pair's
+  # centre (fitted by `hilrt calibrate`, bounds 1-45 deg); base joints in pairs at 0, 120, 240 deg.
+  # The base pairs' half-angle is solved from the radii, height and leg length (so every leg has
+  # exactly the Table 1 length): 19.9 deg with the values here.
   top_joint_half_angle_deg: 12.9
 
 top_platform:
@@ -30,7 +31,7 @@ payload:
   inertia_kgm2: [[0.005588, 0, 0], [0, 0.005588, 0], [0, 0, 0.00873]]
   # ASSUMPTION: centre of mass relative to the centre of the top-joint circle. The height is the
   # half cylinder plus a 5 mm plate; the horizontal offset (machining and mounting asymmetry, the
-  # paper's explanation for its unbalanced leg forces) is fitted by `hilrt synth --calibrate` so that
+  # paper's explanation for its unbalanced leg forces) is fitted by `hilrt calibrate` so that
   # the x and y magnifications under vertical excitation match Tables 2-4 (see docs/model.md).
   com_offset_m: [0.0099, 0.0110, 0.0299]
 
@@ -51,7 +52,7 @@ legs:
   lower_com_from_base_joint_m: 0.04   # ASSUMPTION, used only when include_leg_inertia is true
   upper_com_from_top_joint_m: 0.03    # ASSUMPTION, used only when include_leg_inertia is true
   # ASSUMPTION: viscous damping per leg. "Without damping" is the diaphragm's structural damping,
-  # "passive damping" the added passive damper; both fitted by `hilrt synth --calibrate` to the
+  # "passive damping" the added passive damper; both fitted by `hilrt calibrate` to the
   # z magnifications of Table 4 (26.752 dB and 17.739 dB at 0.5 m/s^2 vertical excitation).
   damping_n_s_per_m:
     undamped: 22.3

@@ -242,3 +242,20 @@ def test_write_values_refuses_flow_style_sections(tmp_path, data):
         write_values(platform, current_values(data, "p"))
     assert info.value.source == str(platform)
     assert platform.read_text() == text
+
+
+def test_calibrate_report_prints_the_files_values_and_writes_nothing(tmp_path, data):
+    platform = tmp_path / "platform.yaml"
+    platform.write_text(PLATFORM_FILE.read_text())
+    proc = hilrt("calibrate", str(platform), "--report")
+    assert proc.returncode == 0, proc.stderr
+    assert platform.read_text() == PLATFORM_FILE.read_text()
+    m = re.search(r"of the file's values: (\S+)$", proc.stdout, re.MULTILINE)
+    assert float(m.group(1)) == pytest.approx(cost_of(data), abs=1e-4)
+    for r in match(data):
+        line = re.search(rf"^{r.config}\s+{r.axis}\s+(.+)$", proc.stdout, re.MULTILINE)
+        f_model, f_paper, a_model, a_paper, db_model, db_paper = map(float, line.group(1).split())
+        assert (f_paper, a_paper, db_paper) == (r.paper_hz, r.paper_amplitude_mps2, r.paper_db)
+        assert f_model == pytest.approx(r.model_hz, abs=5e-4)
+        assert db_model == pytest.approx(r.model_db, abs=5e-4)
+        assert a_model == pytest.approx(r.model_amplitude_mps2, abs=5e-4)

@@ -338,11 +338,18 @@ def format_table(rows: Sequence[AxisMatch]) -> list[str]:
 
 
 def run(args) -> int:
-    """`hilrt calibrate [PLATFORM] [--write] [--max-nfev N]`."""
+    """`hilrt calibrate [PLATFORM] [--write] [--max-nfev N] [--report]`."""
     source = str(args.platform)
     data = load_yaml_mapping(args.platform)
     if args.max_nfev is not None and args.max_nfev < 1:
         raise InputError(None, "--max-nfev", f"must be a positive integer, got {args.max_nfev}")
+    if getattr(args, "report", False):  # the file's values as they are, no fit
+        rows = match(data, source)
+        r = residuals_of(rows)
+        print(f"cost 0.5*sum(r^2) of the file's values: {0.5 * r @ r:.4f}")
+        print(f"open-loop peaks, payload / base z over {BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz:")
+        print("\n".join(format_table(rows)))
+        return 0
     fit = calibrate(data, source, max_nfev=args.max_nfev)
     print(f"least_squares: {fit.status} ({fit.nfev} evaluations)")
     print(f"cost 0.5*sum(r^2): start {fit.start_cost:.4f}, fitted {fit.cost:.4f}")

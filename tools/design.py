@@ -136,9 +136,15 @@ def design(
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
 
+    P = generalized_plant(platform, undamped, settings, delay_s=ts)
+    if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
+        raise InputError(
+            None if order is not None else src,
+            "--order" if order is not None else "synthesis.order",
+            f"order {settings.order} is larger than the full order {P.nstates}",
+        )
     t0 = time.monotonic()
     progress("H-infinity synthesis (python-control hinfsyn) ...")
-    P = generalized_plant(platform, undamped, settings, delay_s=ts)
     K, gamma = synthesize(P, src)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
@@ -150,12 +156,6 @@ def design(
 
     probe = reduce_controller(K, 1, fast_limit) if settings.order is None else None
     max_order = K.nstates - (probe.residualized_fast_modes if probe else 0)
-    if settings.order is not None and settings.order > K.nstates:
-        raise InputError(
-            None,
-            "--order" if order is not None else "synthesis.order",
-            f"order {settings.order} is larger than the full order {K.nstates}",
-        )
     if settings.order is not None:
         candidates = [settings.order]
     else:  # start where the balanced-truncation error bound 2 * sum(tail HSV) is 5 % of HSV 1

@@ -1,9 +1,8 @@
-"""`hilrt synth`: platform file -> plant files + H-infinity controller file (see tools/design.py)."""
+"""`hilrt synth` (platform file -> plant + H-infinity controller files) and `hilrt calibrate`."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -25,9 +24,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plants-dir", default=None, help="folder for the plant files")
     p.set_defaults(func=run)
 
+    c = sub.add_parser(
+        "calibrate",
+        help="fit the platform file's assumed values to the paper's Tables 2-4",
+        description="Fit payload.com_offset_m, geometry.base_joint_radius_m, "
+        "geometry.top_joint_half_angle_deg and legs.damping_n_s_per_m {undamped, passive} "
+        "(scipy least_squares, from the file's current values) so that the model's open-loop "
+        "resonance frequencies and peak magnifications under vertical base excitation match "
+        "Tables 2-4 of the paper; print the fitted values and the match table. With --write, "
+        "replace those values in the file's text (comments kept, atomic write).",
+    )
+    c.add_argument("platform", nargs="?", default=str(PLATFORM_FILE), help="platform YAML")
+    c.add_argument("--write", action="store_true", help="update the values in the file")
+    c.add_argument("--max-nfev", type=int, default=None, help="limit on least_squares' evaluations")
+    c.add_argument(
+        "--report", action="store_true", help="only print the match table of the file's values"
+    )
+    c.set_defaults(func=_calibrate)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from hilrt.tools.calibrate import run as run_calibrate
+
+    return run_calibrate(args)
+
 
 def _progress(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+    """Progress goes to stdout with the report: stderr carries only the one-line error."""
+    print(msg, flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,5 +110,5 @@ def run(args: argparse.Namespace) -> int:
     )
     for path in write_design(d, out, plants_dir):
         print(f"wrote {path}")
-    print(f"done in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    print(f"done in {time.monotonic() - t0:.1f} s")
     return 0

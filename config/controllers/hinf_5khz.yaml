@@ -85,12 +85,12 @@ D:
 - [0.24864327308123457, 0.259362448641471, 0.11214985635908588, 0.17267847445084755, -0.4398901681667829, -0.410970456164226]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-13T03:40:08+00:00'
+  created_utc: '2026-12-13T03:53:05+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
-  platform_sha256: 2c33219b52b3cfa0c55af31cf1e27505bb1b0e79ac8d4c7c5d2aa6eadb26eda3
+  platform_sha256: 9563ed2f84d97c78dd4b8b2f53ac39b3f71c3c9ee868e36b71ff80418de75727
   plant_file: stewart_undamped.yaml
-  plant_sha256: 1896a68d0d364cd65ef51a21bf7332c0637b7a072183c6b7b61b7b47dd29c7ca
+  plant_sha256: 482efe486641407efd4ad2be712dbf8c7f409257c302721fc33f6c855538f16d
   gamma: 3.819725214181435
   weights: {W1: (0.11s^2 + 110.011s + 11)/(1s^2 + 101s + 100) * I6, Wu: (0.8s^2 + 80s + 8)/(1s^2 + 500s + 50) * I6, Wn: (1s + 300)/(1s + 3000) * I6, Wd: 1 * I6}
   generalized_plant: 'eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n'

@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: 2c33219b52b3cfa0c55af31cf1e27505bb1b0e79ac8d4c7c5d2aa6eadb26eda3, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
+provenance: {platform_file: platform.yaml, platform_sha256: 9563ed2f84d97c78dd4b8b2f53ac39b3f71c3c9ee868e36b71ff80418de75727, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
