@@ -9,6 +9,7 @@ import math
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import control
@@ -71,7 +72,8 @@ def sampled_loop(plant_path: Path, controller_path: Path) -> control.StateSpace:
     plant = control.ss(
         A, B, C, D, K.dt, inputs=P.input_labels, outputs=P.output_labels, name="plant"
     )
-    with pytest.warns(UserWarning, match="Unused"):  # wrench inputs, strokes unused
+    with warnings.catch_warnings():  # the wrench inputs and the strokes stay unconnected
+        warnings.filterwarnings("ignore", "Unused", UserWarning)
         return control.interconnect(
             [plant, K], inputs=["base_accel_z"], outputs=PAYLOAD + FORCES, name="loop"
         )
