@@ -31,6 +31,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-log", action="store_true", help="run without logging")
     p.add_argument("--free-run", action="store_true", help="as fast as possible (simulation)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument(
+        "--timing-out",
+        default=None,
+        metavar="FILE.npz",
+        help="after the run, save latency_ns, compute_ns (int64, ns; the last 65536 ticks), "
+        "ticks, wall_s, overruns to FILE.npz (benchmarks/bench_loop.py)",
+    )
     p.set_defaults(func=run)
 
 
@@ -211,6 +218,20 @@ def execute(cfg, status: bool = True) -> Any:
     return result
 
 
+def save_timing(path: str, result) -> None:
+    """The run's timing arrays as .npz (after the run; never on the real-time path)."""
+    import numpy as np
+
+    np.savez(
+        path,
+        latency_ns=result.latency_ns,
+        compute_ns=result.compute_ns,
+        ticks=result.ticks,
+        wall_s=result.wall_s,
+        overruns=result.overruns,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from hilrt.rt.loop import SAFETY_STOPS
 
@@ -219,4 +240,6 @@ def run(args: argparse.Namespace) -> int:
     result = execute(cfg, status=not args.quiet)
     for line in summary_lines(cfg, result):
         print(line)
+    if getattr(args, "timing_out", None):
+        save_timing(args.timing_out, result)
     return EXIT_SAFETY_STOP if result.stop_reason in SAFETY_STOPS else 0

@@ -378,3 +378,14 @@ def test_bad_input_never_activates_the_daq(tmp_path, capsys, logdir):
         assert listener.recv(timeout=0.2) is None
     finally:
         listener.shutdown()
+
+
+def test_timing_out_saves_the_loop_result_arrays(tmp_path, capsys):
+    out = tmp_path / "t.npz"
+    argv = ["run", str(BENCH), "--free-run", "--duration", "0.2", "--no-log", "--quiet"]
+    assert main([*argv, "--timing-out", str(out)]) == 0
+    assert "after 1000 ticks" in capsys.readouterr().out
+    d = np.load(out)
+    assert int(d["ticks"]) == 1000 and len(d["compute_ns"]) == 1000 and len(d["latency_ns"]) == 1000
+    assert np.all(d["compute_ns"] > 0) and not d["latency_ns"].any()  # free-running: no waits
+    assert float(d["wall_s"]) > 0 and int(d["overruns"]) == 0
