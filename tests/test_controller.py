@@ -9,6 +9,7 @@ import pytest
 import scipy.signal
 from loop_support import CONTROLLER_5KHZ
 
+import hilrt.rt.controller as controller_module
 from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
@@ -81,7 +82,9 @@ def test_sample_time_must_match_the_loop_period(cf):
     DiscreteController(cf, PERIOD_NS)  # exactly 1/5000 s: accepted
 
 
-def test_step_allocates_nothing(cf):
+def test_steps_keep_no_memory(cf):
+    """2000 steps leave no memory held by rt/controller.py (a leak check; transient
+    views are not measured)."""
     ctrl = DiscreteController(cf, PERIOD_NS)
     amp = Amplifier(4.95, 0.42)
     y, u, i = np.ones(6), np.zeros(6), np.zeros(6)
@@ -95,8 +98,12 @@ def test_step_allocates_nothing(cf):
         amp.convert(u, i)
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
-    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
-    assert grown < 4096, f"{grown} bytes kept by 2000 steps"
+    # memory attributed to rt/controller.py's lines (numpy's C allocations included),
+    # not to whatever else this test process runs meanwhile
+    only = [tracemalloc.Filter(True, controller_module.__file__)]
+    diff = after.filter_traces(only).compare_to(before.filter_traces(only), "lineno")
+    grown = sum(s.size_diff for s in diff if s.size_diff > 0)
+    assert grown == 0, f"{grown} bytes kept by 2000 steps: {diff[:3]}"
 
 
 def test_bumpless_state_reproduces_the_current_output(cf):
