@@ -14,7 +14,9 @@ asks (disk low), the loop stops safely: 0 A, amplifiers disabled, log finished.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import signal
 import sys
 import time
@@ -182,6 +184,15 @@ class Loop:
         notifier = SdNotifier()
         self.notifier = notifier if notifier.enabled else None
         """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
+
+    def _keep_logger_off(self, loop_cpus: list[int] | None) -> None:
+        """Pin the logger process to the CPUs the loop does not use (when it is pinned)."""
+        if not loop_cpus or self.log is None or self.log.pid is None:
+            return
+        others = set(range(os.cpu_count() or 1)) - set(loop_cpus)
+        if others:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(self.log.pid, others)
 
     def request_reload(self) -> None:
         """Reload the controller file after the current tick (SIGHUP)."""
@@ -388,7 +399,10 @@ class Loop:
         result = LoopResult()
         rt_report = None
         if not cfg.free_run:
-            rt_report = configure_realtime(cfg.priority, cfg.cpus, cfg.lock_memory)
+            rt_report = configure_realtime(
+                cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us
+            )
+            self._keep_logger_off(cfg.cpus)
             result.realtime_warnings = list(rt_report.warnings)
             say = console_logger("hilrt run")
             for line in rt_report.warnings:  # before the first tick, not in the loop

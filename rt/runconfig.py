@@ -23,7 +23,7 @@ DISK_POLICIES = ("stop_logging", "stop_loop")
 TOP_KEYS = ("format", "description", "controller", "mode", "loop", "realtime", "driver", "log")
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
-REALTIME_KEYS = ("priority", "cpus", "lock_memory")
+REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us")
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
@@ -48,6 +48,9 @@ class RunConfig:
     priority: int | None = 80
     cpus: list[int] | None = None
     lock_memory: bool = True
+    cpu_dma_latency_us: int | None = 0
+    """PM QoS request held while running (as cyclictest does): 0 keeps CPUs out of deep
+    idle states; null leaves it alone."""
     log_enabled: bool = True
     log_path: str | None = None
     log_rotate_s: float | None = None
@@ -175,6 +178,16 @@ def parse_run_config(
         priority=prio,
         cpus=cpus,
         lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
+        cpu_dma_latency_us=_number(
+            rt,
+            "cpu_dma_latency_us",
+            "realtime.",
+            src,
+            positive=False,
+            integer=True,
+            allow_none=True,
+            default=0,
+        ),
         log_enabled=enabled,
         log_path=None
         if path is None

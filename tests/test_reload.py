@@ -52,7 +52,9 @@ def test_sighup_reload_bumpless_and_rejection(tmp_path):
     log = tmp_path / "run.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         _wait_for_ready(proc, log)
@@ -69,7 +71,7 @@ def test_sighup_reload_bumpless_and_rejection(tmp_path):
         proc.send_signal(signal.SIGHUP)
         time.sleep(1.5)
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -25,9 +25,22 @@ def test_run_sends_ready_watchdog_status_stopping(tmp_path):
     env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC="400000")
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hilrt.tools.cli", "run", str(BENCH), "--duration", "4",
-         "--log", str(tmp_path / "run.mcap"), "--quiet"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "hilrt.tools.cli",
+            "run",
+            str(BENCH),
+            "--duration",
+            "4",
+            "--log",
+            str(tmp_path / "run.mcap"),
+            "--quiet",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     messages: list[tuple[float, str]] = []
     deadline = time.monotonic() + 60
@@ -38,7 +51,7 @@ def test_run_sends_ready_watchdog_status_stopping(tmp_path):
         except TimeoutError:
             if proc.poll() is not None:
                 break
-    out, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=30)
     sock.close()
     assert proc.returncode == 0, err
     kinds = [m.split("=", 1)[0] for _, d in messages for m in d.splitlines()]

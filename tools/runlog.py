@@ -171,6 +171,13 @@ def load_run(path: str | os.PathLike[str], *, progress: Progress | bool | None =
     ticks = data.ticks
     if ticks.size:
         ticks = ticks[np.argsort(ticks["tick"], kind="stable")]
+        last = ticks[-1]
+        if (
+            last["valid_mask"] == 0
+            and last["mode"] == ls.MODE_OFF
+            and np.isnan(last["leg_accel_mps2"]).all()
+        ):
+            ticks = ticks[:-1]  # the loop's stop record (0 A after deactivation), no sample
     run_att = data.attachment("run_config.yaml")
     ctrl_att = data.attachment("controller.yaml")
     run_cfg = _yaml_mapping(run_att, str(path), "run_config.yaml") if run_att else {}

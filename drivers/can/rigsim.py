@@ -367,7 +367,9 @@ def rig_from_run_config(
         if isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0:
             period_s = 1.0 / float(rate)
     if period_s is None or not period_s > 0:
-        raise InputError(source, "loop.rate_hz", "loop rate unknown: give loop.rate_hz or --rate-hz")
+        raise InputError(
+            source, "loop.rate_hz", "loop rate unknown: give loop.rate_hz or --rate-hz"
+        )
     kwargs = bus_kwargs(drv.get("bus"), source)
     kwargs.update(bus_overrides or {})
     dbc = drv.get("dbc")
