@@ -26,18 +26,41 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from hilrt.rt.latency import fifo_permitted, measure_cyclictest, summarize_ns
 from hilrt.rt.paths import BENCH_CONFIG
+from hilrt.rt.runconfig import with_absolute_paths
+from hilrt.rt.yamlio import load_yaml_mapping
 
 KEYS = ("p50", "p99", "p99.9", "max")
+
+
+CPU: int | None = None
+"""--cpu: the CPU the loop (realtime.cpus) and cyclictest (-a) are pinned to."""
+SPIN_US = 0.0
+"""--spin-us: the loop's realtime.spin_us (sleep short of the deadline, then spin)."""
+
+
+def _config(tmp: Path) -> Path:
+    """config/bench.yaml, pinned to CPU when --cpu is given (paths made absolute)."""
+    if CPU is None and not SPIN_US:
+        return BENCH_CONFIG
+    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+    rt = dict(data.get("realtime") or {}, spin_us=SPIN_US)
+    if CPU is not None:
+        rt["cpus"] = [CPU]
+    data["realtime"] = rt
+    path = tmp / "bench.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def hilrt_run(seconds: float, *extra: str) -> dict[str, np.ndarray]:
     """`hilrt run` as a process; its --timing-out arrays and the summary text."""
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-loop-") as tmp:
         npz = Path(tmp) / "t.npz"
-        argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(BENCH_CONFIG), "--quiet"]
+        argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(_config(Path(tmp))), "--quiet"]
         argv += ["--duration", repr(seconds), "--timing-out", str(npz), *extra]
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         done = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
@@ -66,18 +89,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=float, default=0.6, help="seconds dropped at each start")
     p.add_argument("--priority", type=int, default=80)
     p.add_argument("--repeat", type=int, default=1, help="alternate the rows this many times")
+    p.add_argument("--cpu", type=int, default=None, help="pin the loop and cyclictest here")
+    p.add_argument("--spin-us", type=float, default=0.0, help="the loop's realtime.spin_us")
     args = p.parse_args(argv)
+    global CPU, SPIN_US
+    CPU, SPIN_US = args.cpu, args.spin_us
     period_ns = 200_000
     prio = args.priority if fifo_permitted(args.priority) else None
     print(
         f"period {period_ns / 1e3:g} us, {args.seconds:g} s per row (+{args.warmup:g} s warm-up "
         f"dropped), {'SCHED_FIFO ' + str(prio) if prio else 'SCHED_OTHER (FIFO not permitted)'}, "
         f"{os.cpu_count()} CPUs, kernel {os.uname().release}, load {os.getloadavg()[0]:.2f}"
+        + ("" if CPU is None else f", loop and cyclictest on CPU {CPU}")
+        + (f", loop spins the last {SPIN_US:g} us" if SPIN_US else "")
     )
     cyc, on, off, free = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-logs-") as tmp:
         for _ in range(args.repeat):  # alternate so drifting load hits every row alike
-            c = measure_cyclictest(period_ns, args.seconds, priority=prio, warmup_s=args.warmup)
+            c = measure_cyclictest(
+                period_ns, args.seconds, priority=prio, cpu=CPU, warmup_s=args.warmup
+            )
             if c is not None:
                 cyc.append(c)
             on.append(realtime_row(args.seconds, args.warmup, True, Path(tmp)))

@@ -33,6 +33,7 @@ from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.ratekeeper import RateKeeper
+from hilrt.rt.realtime import SpinFinishSleeper
 from hilrt.rt.runconfig import RunConfig
 from hilrt.rt.ssfile import ControllerFile, load_controller
 
@@ -169,6 +170,11 @@ class Loop:
             # A hardware-timed driver (paces_loop) blocks in read() on its sample clock: the
             # keeper then does not sleep, and late samples are the driver's to detect.
             free_running=cfg.free_run or parts.driver.paces_loop,
+            sleep_until=(
+                SpinFinishSleeper(round(cfg.spin_us * 1e3)).sleep_until
+                if cfg.spin_us > 0 and not (cfg.free_run or parts.driver.paces_loop)
+                else None
+            ),
             record=1 << 16,
         )
         self.stop_request = 0

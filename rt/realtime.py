@@ -102,6 +102,28 @@ class AbsoluteSleeper:
             self.interruptions += 1
 
 
+class SpinFinishSleeper:
+    """Sleep to ``spin_ns`` before the deadline, then spin on CLOCK_MONOTONIC up to it.
+
+    The kernel's wake-up (and the cold-cache return into Python) then happens while the
+    deadline is still ahead, so the loop starts within a clock read of it. Costs
+    ``spin_ns`` of CPU per period; for a CPU reserved to the loop (isolcpus).
+    """
+
+    __slots__ = ("_sleep", "spin_ns")
+
+    def __init__(self, spin_ns: int) -> None:
+        self.spin_ns = int(spin_ns)
+        self._sleep = AbsoluteSleeper().sleep_until
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        early = deadline_ns - self.spin_ns
+        if monotonic_ns() < early:
+            self._sleep(early)
+        while monotonic_ns() < deadline_ns:
+            pass
+
+
 _SLEEPER = AbsoluteSleeper()
 sleep_until_ns = _SLEEPER.sleep_until
 """Module-level absolute sleep (for the loop's single thread); see :class:`AbsoluteSleeper`."""

@@ -23,7 +23,7 @@ DISK_POLICIES = ("stop_logging", "stop_loop")
 TOP_KEYS = ("format", "description", "controller", "mode", "loop", "realtime", "driver", "log")
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
-REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us")
+REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us", "spin_us")
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
@@ -49,6 +49,8 @@ class RunConfig:
     cpus: list[int] | None = None
     lock_memory: bool = True
     cpu_dma_latency_us: int | None = 0
+    spin_us: float = 0.0
+    """Sleep to this long before each deadline, then spin (0: plain absolute sleep)."""
     """PM QoS request held while running (as cyclictest does): 0 keeps CPUs out of deep
     idle states; null leaves it alone."""
     log_enabled: bool = True
@@ -76,6 +78,15 @@ def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=Fa
     if positive and v <= 0:
         raise InputError(src, f"{where}{key}", f"must be positive, got {v!r}")
     return int(v) if integer else float(v)
+
+
+def _spin_us(rt: Mapping[str, Any], src: str | None, rate_hz: float) -> float:
+    spin = _number(rt, "spin_us", "realtime.", src, positive=False, default=0.0)
+    if not 0.0 <= spin < 0.5e6 / rate_hz:
+        raise InputError(
+            src, "realtime.spin_us", f"must be in [0, half the period = {0.5e6 / rate_hz:g} us)"
+        )
+    return spin
 
 
 def _mapping(data, key, src, where: str = "", keys: tuple[str, ...] | None = None):
@@ -178,6 +189,7 @@ def parse_run_config(
         priority=prio,
         cpus=cpus,
         lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
+        spin_us=_spin_us(rt, src, rate),
         cpu_dma_latency_us=_number(
             rt,
             "cpu_dma_latency_us",
