@@ -202,3 +202,13 @@ def test_gc_guard_keeps_a_disabled_collector_disabled():
         assert not gc.isenabled() and gc.get_freeze_count() == 0
     finally:
         gc.enable()
+
+
+def test_spin_finish_sleeper_never_returns_before_the_deadline():
+    from hilrt.rt.realtime import SpinFinishSleeper, monotonic_ns
+
+    sleeper = SpinFinishSleeper(50_000)
+    for offset_ns in (-10_000, 0, 20_000, 200_000, 1_000_000):
+        deadline = monotonic_ns() + offset_ns
+        sleeper.sleep_until(deadline)
+        assert monotonic_ns() >= deadline

@@ -72,6 +72,9 @@ def test_paths_are_relative_to_the_config_folder(tmp_path):
         ({"log": {"rotate_mb": -1}}, "log.rotate_mb"),
         ({"log": {"min_free_mb": -5}}, "log.min_free_mb"),
         ({"log": {"keep": 3}}, "log.keep"),
+        ({"realtime": {"spin_us": -1}}, "realtime.spin_us"),
+        ({"realtime": {"spin_us": 100}}, "realtime.spin_us"),  # half the 200 us period
+        ({"realtime": {"cpu_dma_latency_us": 1.5}}, "realtime.cpu_dma_latency_us"),
     ],
 )
 def test_bad_fields_name_the_field(tmp_path, changes, field):
