@@ -62,3 +62,69 @@ def test_run_sends_ready_watchdog_status_stopping(tmp_path):
     assert len(pings) >= 4, messages  # half of 0.4 s over a ~4 s run
     status = [d for _, d in messages if d.startswith("STATUS=") and "ticks/s" in d]
     assert status, messages
+
+
+def test_a_stalled_loop_stops_the_watchdog_pings(tmp_path):
+    """SIGSTOP the loop process (its logger child keeps running): the pings stop while the
+    heartbeat stands still, and resume after SIGCONT."""
+    import signal
+
+    sock_path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.settimeout(0.05)
+    env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC="200000")
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hilrt.tools.cli",
+            "run",
+            str(BENCH),
+            "--duration",
+            "6",
+            "--log",
+            str(tmp_path / "run.mcap"),
+            "--quiet",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    pings: list[float] = []
+    ready_at = stop_at = cont_at = None
+    deadline = time.monotonic() + 90
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            now = time.monotonic()
+            if ready_at is not None and stop_at is None and now > ready_at + 1.0:
+                os.kill(proc.pid, signal.SIGSTOP)
+                stop_at = time.monotonic()
+            if stop_at is not None and cont_at is None and now > stop_at + 2.0:
+                os.kill(proc.pid, signal.SIGCONT)
+                cont_at = time.monotonic()
+            try:
+                data = sock.recv(4096).decode()
+            except TimeoutError:
+                continue
+            t = time.monotonic()
+            if "READY=1" in data and ready_at is None:
+                ready_at = t
+            if "WATCHDOG=1" in data:
+                pings.append(t)
+    finally:
+        if proc.poll() is None and cont_at is None:
+            os.kill(proc.pid, signal.SIGCONT)
+    _, err = proc.communicate(timeout=60)
+    sock.close()
+    assert proc.returncode == 0, err
+    assert ready_at is not None and stop_at is not None and cont_at is not None
+    before = [t for t in pings if ready_at < t < stop_at]
+    # at most one ping (half the watchdog interval) may follow the last heartbeat
+    stalled = [t for t in pings if stop_at + 0.25 < t < cont_at]
+    after = [t for t in pings if t > cont_at + 0.3]
+    assert len(before) >= 3, pings
+    assert stalled == [], (stalled, stop_at, cont_at)
+    assert len(after) >= 3, pings
