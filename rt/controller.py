@@ -82,6 +82,7 @@ class Amplifier:
     def __init__(self, force_constant_n_per_a: float, current_limit_a: float):
         self.inv_km = 1.0 / float(force_constant_n_per_a)
         self.limit_a = float(current_limit_a)
+        self._limit2 = self.limit_a * self.limit_a
         self._abs = np.zeros(N_LEGS)
         self._sat = np.zeros(N_LEGS, dtype=bool)
         self.saturations = np.zeros(N_LEGS, dtype=np.int64)
@@ -90,6 +91,9 @@ class Amplifier:
     def convert(self, force_n: np.ndarray, current_a: np.ndarray) -> int:
         """current_a = clip(force_n / k_M); returns the bit mask of clipped legs (0 if none)."""
         np.multiply(force_n, self.inv_km, out=current_a)
+        # Fast path: sum of squares <= limit^2 implies every |i| <= limit (one call).
+        if np.dot(current_a, current_a) <= self._limit2:
+            return 0
         if _max(np.abs(current_a, out=self._abs)) <= self.limit_a:
             return 0
         np.greater(self._abs, self.limit_a, out=self._sat)
