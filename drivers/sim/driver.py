@@ -322,7 +322,6 @@ class SimDriver(DaqDriver):
         """Cache views of a new reading buffer (only when the buffer changes)."""
         self._bound = reading.values
         self._direct = bool(reading.values.flags.c_contiguous)
-        reading.valid.fill(True)
 
     def _update_faults(self, reading: Reading, k: int) -> None:
         """At a fault edge: recompute the active faults and the valid flags."""
@@ -370,9 +369,9 @@ class SimDriver(DaqDriver):
         if sensors.quantized:  # v is in ADC steps here (M and noise pre-divided)
             np.rint(v, out=v)
             np.multiply(v, sensors.quantization_step_mps2, out=v)
+        reading.valid.fill(True)
         k = self.tick
-        if self._has_faults:  # without faults every channel stays valid (set in _bind)
-            reading.valid.fill(True)
+        if self._has_faults:
             self._apply_faults(reading, k)
         reading.timestamp_ns = self.t0_ns + k * self.period_ns
         reading.excitation_mps2 = self._z[i]
