@@ -49,10 +49,10 @@ class RunConfig:
     cpus: list[int] | None = None
     lock_memory: bool = True
     cpu_dma_latency_us: int | None = 0
-    spin_us: float = 0.0
-    """Sleep to this long before each deadline, then spin (0: plain absolute sleep)."""
     """PM QoS request held while running (as cyclictest does): 0 keeps CPUs out of deep
     idle states; null leaves it alone."""
+    spin_us: float = 0.0
+    """Sleep to this long before each deadline, then spin (0: plain absolute sleep)."""
     log_enabled: bool = True
     log_path: str | None = None
     log_rotate_s: float | None = None
