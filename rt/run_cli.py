@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import math
 import os
 import sys
 from pathlib import Path
@@ -56,9 +57,18 @@ def load(args: argparse.Namespace):
         if not args.rate > 0 or args.rate > 100_000:
             raise InputError(None, "--rate", f"must be in (0, 100000] Hz, got {args.rate:g}")
         cfg.rate_hz = float(args.rate)
+        if cfg.spin_us >= 0.5e6 / cfg.rate_hz:  # realtime.spin_us was checked at the file's rate
+            raise InputError(
+                cfg.source,
+                "realtime.spin_us",
+                f"must be in [0, half the period = {0.5e6 / cfg.rate_hz:g} us) at --rate "
+                f"{cfg.rate_hz:g} Hz",
+            )
     if args.duration is not None:
-        if not args.duration > 0:
-            raise InputError(None, "--duration", f"must be positive, got {args.duration:g}")
+        if not 0 < args.duration < math.inf:
+            raise InputError(
+                None, "--duration", f"must be positive and finite, got {args.duration:g}"
+            )
         cfg.duration_s = float(args.duration)
     if args.free_run:
         cfg.free_run = True

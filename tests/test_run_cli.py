@@ -329,11 +329,19 @@ def test_missing_run_config(tmp_path, capsys, logdir):
         (["--rate", "4000"], "hinf_5khz.yaml: sample_time_s: controller sample time 0.0002 s"),
         (["--rate", "200000"], "--rate: must be in (0, 100000] Hz"),
         (["--duration", "-1"], "--duration: must be positive"),
+        (["--duration", "inf"], "--duration: must be positive and finite, got inf"),
     ],
 )
 def test_bad_command_line(tmp_path, capsys, logdir, args, expected):
     argv = ["run", str(BENCH), "--log", f"{logdir}/x.mcap", *args]
     _check_bad(tmp_path, capsys, argv, expected, logdir)
+
+
+def test_rate_override_rechecks_spin_us(tmp_path, capsys, logdir):
+    """spin_us 60 us fits the file's 5 kHz (half period 100 us), not --rate 10000 (50 us)."""
+    cfg = write_config(tmp_path, {"controller": None, "mode": "off", "realtime": {"spin_us": 60}})
+    argv = ["run", str(cfg), "--log", f"{logdir}/x.mcap", "--rate", "10000"]
+    _check_bad(tmp_path, capsys, argv, "run.yaml: realtime.spin_us: must be in [0, half", logdir)
 
 
 def test_bad_input_real_process_one_line_exit_2(tmp_path, logdir):
