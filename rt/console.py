@@ -61,26 +61,35 @@ def logger(name: str = "hilrt") -> logging.Logger:
 
 
 class RateLimited:
-    """At most ``per_s`` messages per second; the rest are counted and summarized."""
+    """At most ``per_window`` messages per ``window_s``; the rest are counted and summarized."""
 
-    def __init__(self, log: logging.Logger, per_s: float = 5.0):
+    def __init__(
+        self,
+        log: logging.Logger,
+        per_window: int = 5,
+        window_s: float = 1.0,
+        what: str = "messages",
+    ):
         self.log = log
-        self.per_s = per_s
+        self.per_window = per_window
+        self.window_s = window_s
+        self.what = what
         self.window_start = time.monotonic()
         self.sent = 0
         self.suppressed = 0
 
     def __call__(self, level: int, message: str) -> None:
         now = time.monotonic()
-        if now - self.window_start >= 1.0:
+        if now - self.window_start >= self.window_s:
             if self.suppressed:
                 self.log.warning(
-                    "%d more messages suppressed in the last second "
-                    "(all are in the log's /hilrt/events)",
+                    "%d more %s in the last %g s (all are in the log's /hilrt/events)",
                     self.suppressed,
+                    self.what,
+                    self.window_s,
                 )
             self.window_start, self.sent, self.suppressed = now, 0, 0
-        if self.sent < self.per_s:
+        if self.sent < self.per_window:
             self.sent += 1
             self.log.log(level, "%s", message)
         else:

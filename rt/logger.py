@@ -527,6 +527,10 @@ class _Logger:
         self.overruns_prev = 0
         self.sat_total = np.zeros(6, dtype=np.int64)
         self.console = RateLimited(console_logger("hilrt run"))
+        # overruns are routine on a non-RT kernel: one line per 10 s, the rest counted
+        self.console_overruns = RateLimited(
+            console_logger("hilrt run"), per_window=1, window_s=10.0, what="overruns"
+        )
         self.watchdog = None
         self.notifier = None
         if cfg.systemd_watchdog:
@@ -629,7 +633,8 @@ class _Logger:
             text=text,
         )
         if level >= ls.LEVEL_WARNING:  # faults and warnings for people (journald), rate-limited
-            self.console(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
+            say = self.console_overruns if code == ls.EV_OVERRUN else self.console
+            say(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
         if self.file is None:
             return
         obj = {
