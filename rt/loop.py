@@ -32,7 +32,7 @@ from hilrt.rt import logschema as ls
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
-from hilrt.rt.ratekeeper import RateKeeper
+from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
 from hilrt.rt.runconfig import RunConfig
 from hilrt.rt.ssfile import ControllerFile, load_controller
@@ -445,9 +445,8 @@ class Loop:
         result.stop_reason = reason
         result.overruns = self.keeper.overruns
         result.worst_latency_ns = self.keeper.worst_latency_ns
-        n = min(self.ticks, len(self.keeper.latencies_ns))
-        result.latency_ns = self.keeper.recorded_latencies_ns()[-n:] if n else result.latency_ns
-        result.compute_ns = self.compute_record[: min(self.ticks, len(self.compute_record))].copy()
+        result.latency_ns = self.keeper.recorded_latencies_ns()  # one wait per tick
+        result.compute_ns = ring_in_order(self.compute_record, self.ticks)
         result.saturations = [int(v) for v in self.parts.amplifier.saturations]
         result.sensor_fault_ticks = self.sensor_fault_ticks
         result.driver_fault_ticks = self.driver_fault_ticks

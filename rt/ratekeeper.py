@@ -214,13 +214,7 @@ class RateKeeper:
 
     def recorded_latencies_ns(self) -> np.ndarray:
         """The recorded latencies in wait order (a copy; not for the real-time path)."""
-        n = self._record_n
-        if n == 0:
-            return self.latencies_ns.copy()
-        if self.cycles <= n:
-            return self.latencies_ns[: self.cycles].copy()
-        k = self.cycles % n
-        return np.concatenate((self.latencies_ns[k:], self.latencies_ns[:k]))
+        return ring_in_order(self.latencies_ns, self.cycles)
 
     def stats(self) -> dict[str, Any]:
         """The counters as a dict (for logs and the end-of-run summary; allocates)."""
@@ -242,3 +236,13 @@ class RateKeeper:
             "min_slack_ns": self.min_slack_ns,
             "must_stop": self.must_stop,
         }
+
+
+def ring_in_order(ring: np.ndarray, count: int) -> np.ndarray:
+    """The last ``min(count, len(ring))`` values of a ring buffer where value i (0-based,
+    ``count`` written so far) went to ``ring[i % len(ring)]``, oldest first (a copy)."""
+    n = len(ring)
+    if count <= n or n == 0:
+        return ring[:count].copy()
+    k = count % n
+    return np.concatenate((ring[k:], ring[:k]))

@@ -321,3 +321,17 @@ def test_prepare_builds_nothing_active(tmp_path):
     assert parts.plant_path == PLANT_UNDAMPED.resolve()
     # the amplifier facts come from the controller file, also for the sim driver
     assert parts.amplifier.limit_a == 0.42 and parts.driver.force_constant_n_per_a == 4.95
+
+
+def test_timing_arrays_are_the_last_ticks_in_order_past_the_ring(tmp_path):
+    """70 000 ticks (the compute ring holds 65 536): result.compute_ns is the logged
+    compute_ns of the last 65 536 ticks, oldest first, and latency_ns has one per tick."""
+    log = tmp_path / "t.mcap"
+    cfg = _cfg(tmp_path, {"log": {"path": str(log)}})
+    cfg.free_run = True
+    cfg.duration_s = 70_000 / cfg.rate_hz
+    result = execute(cfg, status=False)
+    assert result.ticks == 70_000
+    logged = read_mcap(log)["ticks"]["compute_ns"][: result.ticks]
+    assert np.array_equal(result.compute_ns, logged[-(1 << 16) :])
+    assert len(result.latency_ns) == 1 << 16
