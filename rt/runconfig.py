@@ -89,6 +89,25 @@ def _spin_us(rt: Mapping[str, Any], src: str | None, rate_hz: float) -> float:
     return spin
 
 
+def _dma_latency_us(rt: Mapping[str, Any], src: str | None) -> int | None:
+    """The /dev/cpu_dma_latency request: a 32-bit integer >= 0 in us, or None."""
+    v = _number(
+        rt,
+        "cpu_dma_latency_us",
+        "realtime.",
+        src,
+        positive=False,
+        integer=True,
+        allow_none=True,
+        default=0,
+    )
+    if v is not None and not 0 <= v < 1 << 31:
+        raise InputError(
+            src, "realtime.cpu_dma_latency_us", f"must be in 0..{(1 << 31) - 1} us or null, got {v}"
+        )
+    return v
+
+
 def _mapping(data, key, src, where: str = "", keys: tuple[str, ...] | None = None):
     """The sub-mapping ``key`` (empty if absent); with ``keys``, unknown keys are refused."""
     v = data.get(key)
@@ -190,16 +209,7 @@ def parse_run_config(
         cpus=cpus,
         lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
         spin_us=_spin_us(rt, src, rate),
-        cpu_dma_latency_us=_number(
-            rt,
-            "cpu_dma_latency_us",
-            "realtime.",
-            src,
-            positive=False,
-            integer=True,
-            allow_none=True,
-            default=0,
-        ),
+        cpu_dma_latency_us=_dma_latency_us(rt, src),
         log_enabled=enabled,
         log_path=None
         if path is None

@@ -75,6 +75,8 @@ def test_paths_are_relative_to_the_config_folder(tmp_path):
         ({"realtime": {"spin_us": -1}}, "realtime.spin_us"),
         ({"realtime": {"spin_us": 100}}, "realtime.spin_us"),  # half the 200 us period
         ({"realtime": {"cpu_dma_latency_us": 1.5}}, "realtime.cpu_dma_latency_us"),
+        ({"realtime": {"cpu_dma_latency_us": -1}}, "realtime.cpu_dma_latency_us"),
+        ({"realtime": {"cpu_dma_latency_us": 1 << 31}}, "realtime.cpu_dma_latency_us"),
     ],
 )
 def test_bad_fields_name_the_field(tmp_path, changes, field):
