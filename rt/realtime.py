@@ -271,7 +271,12 @@ def _apply_dma_latency(latency_us: int, report: RealtimeReport) -> None:
             "(add idle=poll or processor.max_cstate=1 to the kernel command line instead)"
         )
         return
-    os.write(fd, struct.pack("i", int(latency_us)))
+    try:
+        os.write(fd, struct.pack("i", int(latency_us)))
+    except OSError as exc:  # the device refused the value: release it, warn, never raise
+        os.close(fd)
+        report.warnings.append(f"/dev/cpu_dma_latency not set ({exc.strerror})")
+        return
     report.cpu_dma_latency_fd = fd
     report.applied.append(f"/dev/cpu_dma_latency {int(latency_us)} us")
 
