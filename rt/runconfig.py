@@ -6,14 +6,13 @@ Paths inside are relative to the run config's folder. See docs/run-config.md.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.yamlio import load_yaml_mapping
 
 RUN_FORMAT = "hilrt.run/1"
@@ -68,16 +67,15 @@ class RunConfig:
 
 
 def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=False, default=None):
-    v = sec.get(key, default)
-    if v is None and allow_none:
+    raw = sec.get(key, default)
+    if raw is None and allow_none:
         return None
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise InputError(src, f"{where}{key}", f"must be a finite number, got {v!r}")
+    v = finite_number(raw, src, f"{where}{key}")
     if integer and int(v) != v:
-        raise InputError(src, f"{where}{key}", f"must be an integer, got {v!r}")
+        raise InputError(src, f"{where}{key}", f"must be an integer, got {raw!r}")
     if positive and v <= 0:
-        raise InputError(src, f"{where}{key}", f"must be positive, got {v!r}")
-    return int(v) if integer else float(v)
+        raise InputError(src, f"{where}{key}", f"must be positive, got {raw!r}")
+    return int(raw) if integer else v
 
 
 def _spin_us(rt: Mapping[str, Any], src: str | None, rate_hz: float) -> float:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.yamlio import load_yaml_mapping
 
 PLATFORM_FORMAT = "hilrt.platform/1"
@@ -72,10 +72,7 @@ class Platform:
 def _num(section: Mapping[str, Any], key: str, where: str, src, *, positive=True, allow_zero=False):
     if key not in section:
         raise InputError(src, f"{where}.{key}", "missing value")
-    v = _yaml_number(section[key])
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise InputError(src, f"{where}.{key}", f"must be a finite number, got {v!r}")
-    v = float(v)
+    v = finite_number(_yaml_number(section[key]), src, f"{where}.{key}")
     if positive and (v < 0 or (v == 0 and not allow_zero)):
         what = "non-negative" if allow_zero else "positive"
         raise InputError(src, f"{where}.{key}", f"must be {what} (non-physical value {v:g})")

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg
 
 from hilrt.rt.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.ssfile import PlantFile
 from hilrt.tools.freqresp import Peak, peak, peak_of, points, response
 from hilrt.tools.platform import Platform
@@ -129,9 +129,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         raise InputError(
             source, "synthesis.band_hz", f"must be [low, high] with 0 < low < high, got {band!r}"
         )
-    rate = sec.get("rate_hz", 5000.0)
-    if isinstance(rate, bool) or not isinstance(rate, int | float) or not math.isfinite(rate):
-        raise InputError(source, "synthesis.rate_hz", f"must be a number, got {rate!r}")
+    rate = finite_number(sec.get("rate_hz", 5000.0), source, "synthesis.rate_hz", "a number")
     method = sec.get("discretization", "tustin")
     if method not in DISCRETIZATIONS:
         raise InputError(source, "synthesis.discretization", f"must be one of {DISCRETIZATIONS}")
@@ -147,7 +145,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         weights=weights,
         disturbance_weight=float(wd),
         band_hz=(float(band[0]), float(band[1])),
-        rate_hz=float(rate),
+        rate_hz=rate,
         discretization=method,
         prewarp_hz=float(prewarp),
         order=None if order == "auto" else int(order),

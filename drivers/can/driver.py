@@ -41,7 +41,7 @@ from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
 from hilrt.drivers.can.bus import bus_kwargs, open_bus
 from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
 from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 
 COUNTER_NAMES = (
     "frames_ok",
@@ -89,11 +89,10 @@ SEND_FAILURES_FOR_BUS_OFF = 3
 
 def _number(config: dict, key: str, default: float, source, lo: float, hi: float) -> float:
     value = config.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InputError(source, f"driver.{key}", f"must be a number, got {value!r}")
-    if not lo < value <= hi:
+    v = finite_number(value, source, f"driver.{key}", "a number")
+    if not lo < v <= hi:
         raise InputError(source, f"driver.{key}", f"must be in ({lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    return v
 
 
 class CanDriver(DaqDriver):

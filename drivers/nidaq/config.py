@@ -31,13 +31,12 @@ reference only); unmeasured reading channels are NaN and ``valid = False``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from hilrt.rt.channels import BASE_ACCEL, LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL, READING_CHANNELS
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
 AO_TIMINGS = ("on_demand", "sample_clock")
@@ -105,11 +104,10 @@ class NidaqConfig:
 def _num(value: Any, src: str | None, fld: str, *, positive: bool = False, default=None) -> float:
     if value is None and default is not None:
         value = default
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InputError(src, fld, f"must be a finite number, got {value!r}")
-    if positive and value <= 0:
+    v = finite_number(value, src, fld)
+    if positive and v <= 0:
         raise InputError(src, fld, f"must be positive, got {value!r}")
-    return float(value)
+    return v
 
 
 def _mapping(value: Any, src: str | None, fld: str) -> Mapping[str, Any]:

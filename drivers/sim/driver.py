@@ -48,7 +48,7 @@ from hilrt.drivers.sim.excitation import Excitation, parse_excitation
 from hilrt.drivers.sim.plant import N_EXOGENOUS, DiscretePlant
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
 from hilrt.rt.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
-from hilrt.rt.errors import InputError
+from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.ssfile import PlantFile, dump_plant, file_sha256, load_plant
 
 DEFAULT_BLOCK_TICKS = 128
@@ -112,15 +112,10 @@ class SimDriver(DaqDriver):
         self._plant_arg = plant
 
         k_m = cfg.get("force_constant_n_per_a")
-        if isinstance(k_m, bool) or not isinstance(k_m, int | float) or not math.isfinite(k_m):
-            raise InputError(
-                source, "driver.force_constant_n_per_a", f"must be a number (N/A), got {k_m!r}"
-            )
+        fld = "driver.force_constant_n_per_a"
+        self.force_constant_n_per_a = finite_number(k_m, source, fld, "a number (N/A)")
         if k_m <= 0:
-            raise InputError(
-                source, "driver.force_constant_n_per_a", f"must be positive, got {k_m!r}"
-            )
-        self.force_constant_n_per_a = float(k_m)
+            raise InputError(source, fld, f"must be positive, got {k_m!r}")
 
         seed = cfg.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -196,11 +191,10 @@ class SimDriver(DaqDriver):
             times = []
             for key, default in (("at_s", None), ("duration_s", self.period_s)):
                 v = entry.get(key, default)
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise InputError(src, f"{fld}.{key}", f"must be a number (s), got {v!r}")
-                if v < 0 or (key == "duration_s" and v <= 0):
+                s = finite_number(v, src, f"{fld}.{key}", "a number (s)")
+                if s < 0 or (key == "duration_s" and s <= 0):
                     raise InputError(src, f"{fld}.{key}", f"must be positive, got {v!r}")
-                times.append(float(v))
+                times.append(s)
             start = round(times[0] / self.period_s)
             stop = start + max(1, round(times[1] / self.period_s))
             out.append(_Fault(j, kind, start, stop))
