@@ -112,7 +112,9 @@ def prepare(cfg: RunConfig) -> Prepared:
     # Amplifier facts the driver may need come from the controller file unless the driver
     # section sets them; with no controller every current is 0 A and k_M does not matter.
     if "force_constant_n_per_a" in accepted:
-        dcfg.setdefault("force_constant_n_per_a", amp_km(cf))
+        dcfg.setdefault(
+            "force_constant_n_per_a", 1.0 if cf is None else cf.saturation.force_constant_n_per_a
+        )
     if "current_limit_a" in accepted and cf is not None:
         dcfg.setdefault("current_limit_a", cf.saturation.current_limit_a)
     driver = cls(dcfg, period_ns=period_ns, source=cfg.source)
@@ -120,10 +122,6 @@ def prepare(cfg: RunConfig) -> Prepared:
     plant = cfg.driver.get("plant")
     plant_path = (cfg.base_dir / plant).resolve() if isinstance(plant, str) else None
     return Prepared(cfg, cf, ctrl, amp, driver, plant_path)
-
-
-def amp_km(cf: ControllerFile | None) -> float:
-    return 1.0 if cf is None else cf.saturation.force_constant_n_per_a
 
 
 @dataclass
@@ -486,11 +484,3 @@ def install_stop_signals(loop: Loop) -> dict:
 def restore_signals(old: dict) -> None:
     for s, h in old.items():
         signal.signal(s, h)
-
-
-def percentile_us(values_ns: np.ndarray, q: float) -> float:
-    return float(np.percentile(values_ns, q)) / 1e3 if len(values_ns) else math.nan
-
-
-def eprint(*a: Any) -> None:
-    print(*a, file=sys.stderr, flush=True)

@@ -63,8 +63,6 @@ _clock_nanosleep.restype = ctypes.c_int
 _mlockall = _libc.mlockall
 _mlockall.argtypes = (ctypes.c_int,)
 _mlockall.restype = ctypes.c_int
-_munlockall = _libc.munlockall
-_munlockall.restype = ctypes.c_int
 _mallopt = _libc.mallopt
 _mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
 _mallopt.restype = ctypes.c_int
@@ -308,13 +306,6 @@ def configure_realtime(
     if priority is not None:
         _apply_fifo(int(priority), report)
     return report
-
-
-def restore_scheduling() -> None:
-    """Back to SCHED_OTHER and unlocked memory (for the loop's shutdown path)."""
-    with contextlib.suppress(OSError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    _munlockall()
 
 
 # --------------------------------------------------------------------------- garbage collector

@@ -155,9 +155,9 @@ class StatusLine:
 
 
 def summary_lines(cfg, result) -> list[str]:
-    from hilrt.rt.loop import percentile_us
+    from hilrt.rt.latency import summarize_ns
 
-    lat, comp = result.latency_ns, result.compute_ns
+    lat, comp = summarize_ns(result.latency_ns), summarize_ns(result.compute_ns)
     lines = [
         f"stopped: {result.stop_name} after {result.ticks} ticks "
         f"({result.ticks / cfg.rate_hz:.2f} s loop time, {result.wall_s:.2f} s wall, "
@@ -165,13 +165,11 @@ def summary_lines(cfg, result) -> list[str]:
     ]
     if not cfg.free_run:
         lines.append(
-            f"wake-up latency: p50 {percentile_us(lat, 50):.1f} us, "
-            f"p99 {percentile_us(lat, 99):.1f} us, max {result.worst_latency_ns / 1e3:.1f} us; "
+            f"wake-up latency: p50 {lat['p50'] / 1e3:.1f} us, "
+            f"p99 {lat['p99'] / 1e3:.1f} us, max {result.worst_latency_ns / 1e3:.1f} us; "
             f"overruns {result.overruns}"
         )
-    lines.append(
-        f"loop body: median {percentile_us(comp, 50):.1f} us, p99 {percentile_us(comp, 99):.1f} us"
-    )
+    lines.append(f"loop body: median {comp['p50'] / 1e3:.1f} us, p99 {comp['p99'] / 1e3:.1f} us")
     lines.append(f"saturated ticks per leg: {result.saturations}")
     lines.append(
         f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "

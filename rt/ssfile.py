@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -397,7 +397,3 @@ def to_statespace(f: StateSpaceFile | str | Path):
         outputs=[s.name for s in f.outputs],
         name=f.name or None,
     )
-
-
-def signal_names(signals: Sequence[Signal]) -> list[str]:
-    return [s.name for s in signals]
