@@ -180,6 +180,15 @@ def _positive(value: Any, source: str | None, key: str, upper: float = math.inf)
     return v
 
 
+def _provenance(data: Mapping[str, Any], source: str | None) -> dict[str, Any]:
+    value = data.get("provenance")
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise InputError(source, "provenance", f"must be a mapping, got {value!r}")
+    return dict(value)
+
+
 def _matrices(data, source, n_in, n_out):
     A, B, C, D = (_matrix(data, k, source) for k in "ABCD")
     if A.size == 0:
@@ -211,7 +220,7 @@ def parse_plant(data: Mapping[str, Any], source: str | None = None) -> PlantFile
         outputs,
         name=str(data.get("name", "")),
         description=str(data.get("description", "")),
-        provenance=dict(data.get("provenance") or {}),
+        provenance=_provenance(data, source),
         source=source,
     )
 
@@ -251,7 +260,7 @@ def parse_controller(data: Mapping[str, Any], source: str | None = None) -> Cont
         outputs,
         name=str(data.get("name", "")),
         description=str(data.get("description", "")),
-        provenance=dict(data.get("provenance") or {}),
+        provenance=_provenance(data, source),
         source=source,
         sample_time_s=ts,
         saturation=saturation,

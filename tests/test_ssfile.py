@@ -208,6 +208,7 @@ CONTROLLER_ERRORS = [
     ("inputs.0", "leg1_accel", "inputs[0]", "name"),
     ("outputs.5.name", "leg6_current", "outputs[5]", "expected leg6_force [N]"),
     ("inputs", ..., "inputs", "non-empty list"),
+    ("provenance", "by hand", "provenance", "must be a mapping"),
 ]
 
 
@@ -254,6 +255,7 @@ PLANT_ERRORS = [
     ("inputs.9.unit", "A", "inputs[9]", "expected leg1_force [N]"),
     ("D", ..., "D", "missing matrix"),
     ("B", [[0.0] * 14] * 12, "B", "expected 12x15"),
+    ("provenance", [1, 2], "provenance", "must be a mapping"),
 ]
 
 
