@@ -170,7 +170,11 @@ class LogHandle:
         self._ticks = ShmRing.create(
             tick_capacity, ls.RECORD_SIZE, n_user=len(config.counter_names)
         )
-        self._events = ShmRing.create(event_capacity, ls.EVENT_SIZE)
+        try:
+            self._events = ShmRing.create(event_capacity, ls.EVENT_SIZE)
+        except BaseException:
+            self._ticks.unlink()
+            raise
         self._beat = self._ticks.beat
         self._push = self._ticks.push
         self.counters: np.ndarray = self._ticks.user
@@ -200,6 +204,10 @@ class LogHandle:
             for s in old:
                 signal.signal(s, signal.SIG_IGN)
             self._proc.start()
+        except BaseException:
+            for ring in (self._ticks, self._events):
+                ring.unlink()
+            raise
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -333,6 +341,9 @@ class LogHandle:
     def _abort(self) -> None:
         self._ticks.request_stop()
         self._proc.join(5.0)
+        if self._proc.is_alive():  # hung in its start-up: it has written nothing worth keeping
+            self._proc.kill()
+            self._proc.join(5.0)
         self.summary = {"finished": False, "files": [], "reason": "start failed"}
         self._release()
 
