@@ -117,25 +117,35 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
             )
         weights[name] = Weight(num, den)
     wd = wsec.get("Wd", 1.0)
-    if isinstance(wd, bool) or not isinstance(wd, int | float) or not wd > 0:
-        raise InputError(source, "synthesis.weights.Wd", f"must be a positive number, got {wd!r}")
+    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
+        raise InputError(
+            source, "synthesis.weights.Wd", f"must be a finite positive number, got {wd!r}"
+        )
     band = sec.get("band_hz", [5.0, 100.0])
     if (
         not isinstance(band, list)
         or len(band) != 2
-        or not all(isinstance(b, int | float) for b in band)
-        or not 0 < band[0] < band[1]
+        or not all(isinstance(b, int | float) and not isinstance(b, bool) for b in band)
+        or not 0 < band[0] < band[1] < math.inf
     ):
         raise InputError(
-            source, "synthesis.band_hz", f"must be [low, high] with 0 < low < high, got {band!r}"
+            source,
+            "synthesis.band_hz",
+            f"must be finite [low, high], 0 < low < high, got {band!r}",
         )
     rate = finite_number(sec.get("rate_hz", 5000.0), source, "synthesis.rate_hz", "a number")
     method = sec.get("discretization", "tustin")
     if method not in DISCRETIZATIONS:
         raise InputError(source, "synthesis.discretization", f"must be one of {DISCRETIZATIONS}")
     prewarp = sec.get("prewarp_hz", 14.5)
-    if isinstance(prewarp, bool) or not isinstance(prewarp, int | float) or not prewarp > 0:
-        raise InputError(source, "synthesis.prewarp_hz", f"must be positive, got {prewarp!r}")
+    if (
+        isinstance(prewarp, bool)
+        or not isinstance(prewarp, int | float)
+        or not (0 < prewarp < math.inf)
+    ):
+        raise InputError(
+            source, "synthesis.prewarp_hz", f"must be finite and positive, got {prewarp!r}"
+        )
     order = sec.get("order", "auto")
     if order != "auto" and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
         raise InputError(

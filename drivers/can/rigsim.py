@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 import threading
 from collections.abc import Iterable, Mapping
@@ -364,7 +365,7 @@ def rig_from_run_config(
     if period_s is None:  # the run config's loop rate (hilrt.run/1: loop.rate_hz)
         loop = run.get("loop") if isinstance(run.get("loop"), Mapping) else {}
         rate = loop.get("rate_hz")
-        if isinstance(rate, int | float) and not isinstance(rate, bool) and rate > 0:
+        if isinstance(rate, int | float) and not isinstance(rate, bool) and 0 < rate < math.inf:
             period_s = 1.0 / float(rate)
     if period_s is None or not period_s > 0:
         raise InputError(

@@ -192,7 +192,9 @@ class SimDriver(DaqDriver):
             for key, default in (("at_s", None), ("duration_s", self.period_s)):
                 v = entry.get(key, default)
                 s = finite_number(v, src, f"{fld}.{key}", "a number (s)")
-                if s < 0 or (key == "duration_s" and s <= 0):
+                if key == "at_s" and s < 0:
+                    raise InputError(src, f"{fld}.{key}", f"must be >= 0, got {v!r}")
+                if key == "duration_s" and s <= 0:
                     raise InputError(src, f"{fld}.{key}", f"must be positive, got {v!r}")
                 times.append(s)
             start = round(times[0] / self.period_s)
