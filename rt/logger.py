@@ -175,7 +175,6 @@ class LogHandle:
         except BaseException:
             self._ticks.unlink()
             raise
-        self._beat = self._ticks.beat
         self._push = self._ticks.push
         self.counters: np.ndarray = self._ticks.user
         """int64 counters shared with the logger (names: ``config.counter_names``)."""
@@ -230,19 +229,17 @@ class LogHandle:
 
     # --------------------------------------------------------------- real-time path
     def push_tick(self, record: ls.TickRecord | np.ndarray) -> bool:
-        """Hand one tick record to the logger and bump the heartbeat.
+        """Hand one tick record to the logger (the push advances the heartbeat).
 
         ``record``: a :class:`~hilrt.rt.logschema.TickRecord` or its uint8 buffer.
         False when the ring was full (the drop is counted and reported by the logger).
         """
-        self._ticks.beat()
         return self._ticks.push(record.buf if isinstance(record, ls.TickRecord) else record)
 
     def push_tick_buffer(self, buf: np.ndarray) -> bool:
         """:meth:`push_tick` for a record's uint8 buffer (``TickRecord.buf``), the loop's
-        per-tick call: heartbeat and push with no type dispatch."""
-        self._beat()
-        return self._push(buf)
+        per-tick call, with no type dispatch."""
+        return self._push(buf)  # a push (written or dropped) advances the heartbeat
 
     def push_event(self, t_ns: int, code: int, iarg: int = 0, farg: float = 0.0) -> bool:
         """Hand one event (logschema ``EV_*`` code, CLOCK_MONOTONIC ns, int/float args)."""

@@ -12,6 +12,9 @@ Layout of the segment (all words little-endian uint64 unless noted)::
     padding to 64 B
     capacity slots of record_size bytes
 
+The heartbeat the watchdog reads is ``beats + write_index + dropped``: every push, written
+or dropped, advances it, so the loop needs no separate per-tick bump.
+
 ``write_index`` and ``read_index`` count records since creation (they never wrap;
 the slot of record k is ``k % capacity``). The ring is full when
 ``write_index - read_index == capacity``: :meth:`ShmRing.push` then counts a drop
@@ -143,7 +146,7 @@ class ShmRing:
         return True
 
     def beat(self) -> None:
-        """Bump the heartbeat counter (once per tick, whether or not the push succeeded)."""
+        """Bump the heartbeat without a push (a push advances it by itself)."""
         self.header[_HEARTBEAT] += 1
 
     def request_stop(self) -> None:
@@ -229,7 +232,9 @@ class ShmRing:
 
     @property
     def heartbeat(self) -> int:
-        return int(self.header[_HEARTBEAT])
+        """Advances with every push (written or dropped) and every :meth:`beat`."""
+        h = self.header
+        return int(h[_HEARTBEAT]) + int(h[_WRITE]) + int(h[_DROPPED])
 
     @property
     def stop_requested(self) -> bool:
