@@ -1,0 +1,31 @@
+"""The shipped run configs validate and their drivers configure (CAN on a virtual bus)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hilrt.drivers.registry import driver_class
+from hilrt.rt.runconfig import load_run_config
+from hilrt.rt.ssfile import load_controller
+
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+
+
+@pytest.mark.parametrize("name", ["bench.yaml", "can.yaml"])
+def test_shipped_run_config_is_valid_and_its_driver_configures(name):
+    cfg = load_run_config(CONFIG / name)
+    ctrl = load_controller(cfg.controller_path)
+    assert abs(ctrl.sample_time_s * cfg.rate_hz - 1.0) < 1e-9  # controller matches the loop rate
+    section = {k: v for k, v in cfg.driver.items() if k != "name"}
+    section["_base_dir"] = str(cfg.base_dir)
+    cls = driver_class(cfg.driver["name"], cfg.source)
+    if cfg.driver["name"] == "can":
+        section["bus"] = {"interface": "virtual", "channel": "shipped-config", "bitrate": 1_000_000}
+        section["current_limit_a"] = ctrl.saturation.current_limit_a
+    else:
+        section["force_constant_n_per_a"] = ctrl.saturation.force_constant_n_per_a
+    driver = cls(section, period_ns=cfg.period_ns, source=cfg.source)
+    driver.configure()
+    driver.close()
