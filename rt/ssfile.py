@@ -92,6 +92,21 @@ class ControllerFile(StateSpaceFile):
     saturation: Saturation = field(default_factory=Saturation)
 
 
+def zero_controller(sample_time_s: float) -> ControllerFile:
+    """The controller that is off: no state, u = 0 (the sampled loop with the controller off)."""
+    n_in, n_out = len(CONTROLLER_INPUTS), len(CONTROLLER_OUTPUTS)
+    return ControllerFile(
+        np.zeros((0, 0)),
+        np.zeros((0, n_in)),
+        np.zeros((n_out, 0)),
+        np.zeros((n_out, n_in)),
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        name="off",
+        sample_time_s=float(sample_time_s),
+    )
+
+
 # ---------------------------------------------------------------- validation
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from hilrt.rt.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
 from hilrt.rt.errors import InputError
+from hilrt.rt.ssfile import zero_controller
 from hilrt.tools import experiment
 
 AXES = ("x", "y", "z")
@@ -34,28 +35,13 @@ needs_loop = pytest.mark.skipif(
 )
 
 
-def _zero_controller(period_s: float):
-    from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
-    from hilrt.rt.ssfile import ControllerFile
-
-    return ControllerFile(
-        np.zeros((0, 0)),
-        np.zeros((0, 6)),
-        np.zeros((6, 0)),
-        np.zeros((6, 6)),
-        CONTROLLER_INPUTS,
-        CONTROLLER_OUTPUTS,
-        sample_time_s=period_s,
-    )
-
-
 def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) -> np.ndarray:
     """|payload accel / base z accel| (len(f), 3) of the sampled closed loop (plant.closed_loop)."""
     from hilrt.drivers.sim.plant import closed_loop
     from hilrt.rt.ssfile import load_controller, load_plant
 
     plant = load_plant(case.plant)
-    ctrl = load_controller(case.controller) if case.controller else _zero_controller(period_s)
+    ctrl = load_controller(case.controller) if case.controller else zero_controller(period_s)
     cl = closed_loop(plant, ctrl)
     pay = index_of(PLANT_OUTPUTS, PAYLOAD_ACCEL)
     zin = BASE_ACCEL.index(BASE_ACCEL[2])

@@ -32,7 +32,7 @@ from hilrt.rt.loop import (
 )
 from hilrt.rt.run_cli import execute
 from hilrt.rt.runconfig import RunConfig, load_run_config
-from hilrt.rt.ssfile import load_controller, load_plant
+from hilrt.rt.ssfile import load_controller, load_plant, zero_controller
 from hilrt.tools.cli import main
 
 PERIOD_S = 2e-4
@@ -50,19 +50,9 @@ def _cfg(folder: Path, changes: dict) -> RunConfig:
 def _exact_z_peak(controller) -> tuple[float, float]:
     """Max over 5-100 Hz of |payload z / base z| of drivers.sim.plant.closed_loop."""
     from hilrt.drivers.sim.plant import closed_loop
-    from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
-    from hilrt.rt.ssfile import ControllerFile
 
     if controller is None:  # controller off: a zero-order controller with D = 0
-        controller = ControllerFile(
-            np.zeros((0, 0)),
-            np.zeros((0, 6)),
-            np.zeros((6, 0)),
-            np.zeros((6, 6)),
-            CONTROLLER_INPUTS,
-            CONTROLLER_OUTPUTS,
-            sample_time_s=PERIOD_S,
-        )
+        controller = zero_controller(PERIOD_S)
     cl = closed_loop(load_plant(PLANT_UNDAMPED), controller)
     A, B, C, D = (np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
     out = list(cl.output_labels).index("payload_accel_z")

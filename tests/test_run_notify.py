@@ -17,31 +17,34 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent.parent / "config" / "bench.yaml"
 
 
-def test_run_sends_ready_watchdog_status_stopping(tmp_path):
+def _start_under_notify(tmp_path, watchdog_usec: int, duration_s: float, timeout_s: float):
+    """A datagram socket playing systemd's NOTIFY_SOCKET, and `hilrt run` started under it."""
     sock_path = tmp_path / "notify.sock"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(sock_path))
-    sock.settimeout(0.2)
-    env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC="400000")
+    sock.settimeout(timeout_s)
+    env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC=str(watchdog_usec))
     env.pop("WATCHDOG_PID", None)
+    argv = [
+        sys.executable,
+        "-m",
+        "hilrt.tools.cli",
+        "run",
+        str(BENCH),
+        "--duration",
+        str(duration_s),
+        "--log",
+        str(tmp_path / "run.mcap"),
+        "--quiet",
+    ]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "hilrt.tools.cli",
-            "run",
-            str(BENCH),
-            "--duration",
-            "4",
-            "--log",
-            str(tmp_path / "run.mcap"),
-            "--quiet",
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
+    return sock, proc
+
+
+def test_run_sends_ready_watchdog_status_stopping(tmp_path):
+    sock, proc = _start_under_notify(tmp_path, watchdog_usec=400_000, duration_s=4, timeout_s=0.2)
     messages: list[tuple[float, str]] = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -69,30 +72,7 @@ def test_a_stalled_loop_stops_the_watchdog_pings(tmp_path):
     heartbeat stands still, and resume after SIGCONT."""
     import signal
 
-    sock_path = tmp_path / "notify.sock"
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(str(sock_path))
-    sock.settimeout(0.05)
-    env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC="200000")
-    env.pop("WATCHDOG_PID", None)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "hilrt.tools.cli",
-            "run",
-            str(BENCH),
-            "--duration",
-            "6",
-            "--log",
-            str(tmp_path / "run.mcap"),
-            "--quiet",
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    sock, proc = _start_under_notify(tmp_path, watchdog_usec=200_000, duration_s=6, timeout_s=0.05)
     pings: list[float] = []
     ready_at = stop_at = cont_at = None
     deadline = time.monotonic() + 90

@@ -5,7 +5,6 @@ only its values. (The one successful full synthesis runs in test_synthesis.py.)
 
 from __future__ import annotations
 
-import copy
 import re
 import subprocess
 import sys
@@ -14,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from test_platform import edited
 
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
 from hilrt.rt.ssfile import to_statespace
@@ -43,19 +43,6 @@ def hilrt(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def data() -> dict[str, Any]:
     return load_yaml_mapping(PLATFORM_FILE)
-
-
-def _edited(data: dict[str, Any], dotted: str, value: Any) -> dict[str, Any]:
-    out = copy.deepcopy(data)
-    *path, last = dotted.split(".")
-    node = out
-    for key in path:
-        node = node[key]
-    if value is ...:
-        del node[last]
-    else:
-        node[last] = value
-    return out
 
 
 BAD_PLATFORMS = [
@@ -103,7 +90,7 @@ def _assert_refused(proc: subprocess.CompletedProcess, command: str, *names: str
 )
 def test_synth_refuses_bad_platform(tmp_path, data, key, value, field):
     platform = tmp_path / "platform.yaml"
-    platform.write_text(yaml.safe_dump(_edited(data, key, value)))
+    platform.write_text(yaml.safe_dump(edited(data, key, value)))
     out = tmp_path / "out"
     out.mkdir()
     proc = hilrt("synth", str(platform), "-o", str(out / "hinf.yaml"))
@@ -220,13 +207,13 @@ def test_calibrate_cli_writes_only_its_values(tmp_path, data):
 
 def test_calibrate_cli_refuses_bad_platform(tmp_path, data):
     platform = tmp_path / "platform.yaml"
-    text = yaml.safe_dump(_edited(data, "payload.mass_kg", -1.0))
+    text = yaml.safe_dump(edited(data, "payload.mass_kg", -1.0))
     platform.write_text(text)
     proc = hilrt("calibrate", str(platform), "--write")
     _assert_refused(proc, "calibrate", f"{platform}: payload.mass_kg: ")
     assert platform.read_text() == text
     # a valid platform whose payload CoM height lies outside the fit's 0..0.08 m bounds
-    platform.write_text(yaml.safe_dump(_edited(data, "payload.com_offset_m", [0.0, 0.0, 0.09])))
+    platform.write_text(yaml.safe_dump(edited(data, "payload.com_offset_m", [0.0, 0.0, 0.09])))
     proc = hilrt("calibrate", str(platform))
     _assert_refused(proc, "calibrate", f"{platform}: payload.com_offset_m[2]: ", "bounds")
 
