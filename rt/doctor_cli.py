@@ -19,8 +19,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Check kernel, limits, capabilities, CPUs and wake-up latency; "
         "exit 0 when ready, 1 when something should be fixed.",
     )
-    doc.add_argument("--period-us", type=float, default=200.0, help="loop period (default 200)")
-    doc.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (default 80)")
+    doc.add_argument(
+        "--config",
+        default=None,
+        help="a run config: its loop rate, realtime.priority and realtime.cpus are the defaults",
+    )
+    doc.add_argument("--period-us", type=float, default=None, help="loop period (default 200)")
+    doc.add_argument("--priority", type=int, default=None, help="SCHED_FIFO priority (default 80)")
     doc.add_argument("--cpu", type=int, default=None, help="the loop's CPU (default: the last)")
     doc.add_argument(
         "--seconds",
@@ -61,6 +66,18 @@ def _doctor(args: argparse.Namespace) -> int:
     )
     from hilrt.rt.errors import InputError
 
+    if args.config is not None:  # the run config's figures, unless given on the command line
+        from hilrt.rt.runconfig import load_run_config
+
+        cfg = load_run_config(args.config)
+        if args.period_us is None:
+            args.period_us = cfg.period_ns / 1e3
+        if args.priority is None and cfg.priority is not None:
+            args.priority = cfg.priority
+        if args.cpu is None and cfg.cpus:
+            args.cpu = cfg.cpus[0]
+    args.period_us = 200.0 if args.period_us is None else args.period_us
+    args.priority = 80 if args.priority is None else args.priority
     if not 1 <= args.priority <= 99:
         raise InputError(None, "--priority", f"must be 1..99, got {args.priority}")
     if args.period_us <= 0:

@@ -211,7 +211,7 @@ def parse_run_config(
         log_enabled=enabled,
         log_path=None
         if path is None
-        else str(base_dir / path) + ("/" if path.endswith("/") else ""),
+        else os.path.normpath(base_dir / path) + ("/" if path.endswith("/") else ""),
         log_rotate_s=_number(lg, "rotate_s", "log.", src, allow_none=True),
         log_rotate_bytes=None if rotate_mb is None else int(rotate_mb * 1e6),
         log_min_free_bytes=int(min_free_mb * 1e6),

@@ -219,3 +219,18 @@ def test_doctor_bad_input_exits_2():
     assert done.returncode == 2 and "--priority" in done.stderr
     done = doctor("--driver", "no-such-driver", "--seconds", "0")
     assert done.returncode == 2 and "no-such-driver" in done.stderr
+
+
+def test_doctor_takes_the_loop_figures_from_a_run_config(tmp_path):
+    from hilrt.rt.paths import CONFIG_DIR
+
+    done = doctor("--config", str(CONFIG_DIR / "can.yaml"), "--seconds", "0.2")
+    assert done.returncode in (0, 1), done.stderr
+    rows = _status_column(done.stdout)
+    # config/can.yaml runs at 1 kHz with FIFO 80: the latency rows measure at that period
+    assert any(n.startswith("latency RateKeeper (1000 us") for n in rows), rows
+    bad = tmp_path / "run.yaml"
+    bad.write_text("format: hilrt.run/1\nloop: {rate_hz: -5}\ndriver: {name: sim}\n")
+    done = doctor("--config", str(bad), "--seconds", "0")
+    assert done.returncode == 2 and "loop.rate_hz" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
