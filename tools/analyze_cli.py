@@ -570,13 +570,15 @@ def _load(path: str, args) -> Any:
 
 
 def _cmd_analyze(args) -> int:
-    log = _load(args.log, args)
+    from hilrt.tools.runlog import load_runs
+
+    log = load_runs(args.log, progress=getattr(args, "progress", None))
     report = (
         analyze_log(log, kind=args.kind, freq_hz=args.freq, cycles=args.cycles)
         if (args.kind in ("auto", "sweep"))
         else analyze_log(log, kind=args.kind, freq_hz=args.freq)
     )
-    out = Path(args.out) if args.out else default_out_dir(args.log)
+    out = Path(args.out) if args.out else default_out_dir(args.log[0])
     with staged_output(out) as tmp:
         write_report(report, log, tmp)
     sys.stdout.write(summary_text(report))
@@ -657,7 +659,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "analyze", help="analyse a run log: tables and plots", description=__doc__.splitlines()[0]
     )
-    p.add_argument("log", metavar="LOG.mcap")
+    p.add_argument(
+        "log", metavar="LOG.mcap", nargs="+", help="a log, or all the files of a rotated run"
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default LOG.analysis/)")
     p.add_argument(
         "--kind",

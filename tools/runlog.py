@@ -186,3 +186,35 @@ def load_run(path: str | os.PathLike[str], *, progress: Progress | bool | None =
     if not data.complete:
         log.notes.append(f"log not finished: {data.report()}")
     return log
+
+
+def load_runs(
+    paths: list[str | os.PathLike[str]], *, progress: Progress | bool | None = None
+) -> RunLog:
+    """One run from the files of a rotated log (``hilrt run --log-dir`` with rotation), in any
+    order: ticks joined in tick order. InputError when the files are not parts of one run
+    (different run config or period) or overlap (a tick in two files)."""
+    logs = [load_run(p, progress=progress) for p in paths]
+    first = logs[0]
+    if len(logs) == 1:
+        return first
+    for other in logs[1:]:
+        if other.period_s != first.period_s:
+            raise InputError(other.path, "period_ns", f"differs from {Path(first.path).name}'s")
+        if other.run_config != first.run_config:
+            raise InputError(
+                other.path, "run_config.yaml", f"not the run of {Path(first.path).name}"
+            )
+    ticks = np.concatenate([lg.ticks for lg in logs])
+    ticks = ticks[np.argsort(ticks["tick"], kind="stable")]
+    dup = np.flatnonzero(np.diff(ticks["tick"].astype(np.int64)) == 0)
+    if dup.size:
+        raise InputError(None, "LOG", f"tick {int(ticks['tick'][dup[0]])} is in two of the files")
+    notes = [n for lg in logs for n in lg.notes]
+    gaps = int(np.count_nonzero(np.diff(ticks["tick"].astype(np.int64)) > 1))
+    if gaps:
+        notes.append(f"{gaps} gaps between the joined files' ticks")
+    joined = ", ".join(Path(lg.path).name for lg in logs)
+    return RunLog(
+        joined, ticks, first.period_s, first.run_config, first.controller, first.metadata, notes
+    )
