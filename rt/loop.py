@@ -177,6 +177,8 @@ class Loop:
         )
         self.stop_request = 0
         self.reload_request = False
+        self.mode_request = 0
+        """MODE_ACTIVE, or -1 for MODE_OFF, requested by a signal handler (0: none)."""
         self.last_reload_jump_n: float | None = None
         self.active = cfg.mode == "active" and parts.controller is not None
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
@@ -197,6 +199,10 @@ class Loop:
         if others:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(self.log.pid, others)
+
+    def request_mode(self, active: bool) -> None:
+        """Switch to active (filter reset) or off (0 A) after the current tick."""
+        self.mode_request = ls.MODE_ACTIVE if active else -1
 
     def request_reload(self) -> None:
         """Reload the controller file after the current tick (SIGHUP)."""
@@ -369,6 +375,16 @@ class Loop:
             if self.reload_request:
                 self.reload_request = False
                 ctrl = self._reload_controller(leg, force, reading.timestamp_ns)
+            if self.mode_request:  # SIGUSR1 / SIGUSR2, applied from the next tick on
+                want = self.mode_request == ls.MODE_ACTIVE and ctrl is not None
+                self.mode_request = 0
+                if want != active:
+                    if want:
+                        ctrl.reset()  # the filter starts from rest on every activation
+                    active = self.active = want
+                    r_mode[0] = ls.MODE_ACTIVE if active else ls.MODE_OFF
+                    if push_event is not None:
+                        push_event(reading.timestamp_ns, ls.EV_MODE, int(r_mode[0]), 0.0)
             if self.stop_request:
                 break
             if keeper.must_stop:
@@ -470,13 +486,19 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
 
 def install_stop_signals(loop: Loop) -> dict:
     """SIGINT/SIGTERM ask the loop to stop after the current tick, SIGHUP to reload the
-    controller file; returns the old handlers."""
+    controller file, SIGUSR1/SIGUSR2 to switch to mode active/off; returns the old handlers."""
     old = {}
     for s in (signal.SIGINT, signal.SIGTERM):
         old[s] = signal.signal(s, lambda signum, frame: loop.request_stop(STOP_SIGNAL))
     if loop.parts.controller is not None:
         old[signal.SIGHUP] = signal.signal(
             signal.SIGHUP, lambda signum, frame: loop.request_reload()
+        )
+        old[signal.SIGUSR1] = signal.signal(
+            signal.SIGUSR1, lambda signum, frame: loop.request_mode(True)
+        )
+        old[signal.SIGUSR2] = signal.signal(
+            signal.SIGUSR2, lambda signum, frame: loop.request_mode(False)
         )
     return old
 

@@ -1,0 +1,68 @@
+"""SIGUSR1 / SIGUSR2 switch a running `hilrt run` to mode active / off.
+
+A real process in real time on the simulated plant, started with mode off: after SIGUSR1 the
+controller drives the legs, starting from rest (its first output is exactly D y, the state
+having been reset); after SIGUSR2 the currents are 0 A again. Each switch is an event.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import yaml
+
+from hilrt.rt.paths import BENCH_CONFIG
+from hilrt.rt.runconfig import with_absolute_paths
+from hilrt.rt.ssfile import load_controller
+from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.tools.logread import read_log
+
+
+def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
+    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+    data["mode"] = "off"
+    data["loop"]["duration_s"] = None
+    data["driver"]["excitation"] = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        t_end = time.monotonic() + 30
+        while not (log.exists() and log.stat().st_size > 4096):
+            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGUSR2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    d = read_log(log)
+    ticks = d.ticks[:-1]  # without the stop record
+    mode = ticks["mode"].astype(int)
+    edges = np.flatnonzero(np.diff(mode)) + 1
+    assert list(mode[edges]) == [1, 0], edges  # off -> active -> off, once each
+    on, off = edges
+    current = ticks["current_cmd_a"]
+    assert np.all(current[:on] == 0) and np.all(current[off:] == 0)
+    assert np.max(np.abs(current[on:off])) > 0.05  # the controller acts at 15 Hz
+    cf = load_controller(data["controller"])
+    first = ticks[on]
+    assert np.allclose(first["force_cmd_n"], cf.D @ first["leg_accel_mps2"], rtol=0, atol=1e-12)
+    modes = [e["iarg"] for e in d.events if e.get("event") == "mode"]
+    assert modes == [0, 1, 0], modes
