@@ -113,6 +113,9 @@ class LogConfig:
     overwrite: bool = False
     poll_interval_s: float = 0.005
     heartbeat_timeout_s: float = 1.0
+    status_line: bool = False
+    """Write the live one-line status (rate, worst latency, overruns, saturations, drops) to
+    stderr once per stats interval — from this process, never from the loop's."""
     node_name: str = "hilrt"
     systemd_watchdog: bool = True
     """Pet systemd's watchdog from the logger while the loop's heartbeat advances
@@ -642,6 +645,8 @@ class _Logger:
         )
         if level >= ls.LEVEL_WARNING:  # faults and warnings for people (journald), rate-limited
             say = self.console_overruns if code == ls.EV_OVERRUN else self.console
+            if self.cfg.status_line:  # a message replaces the status line, which comes back
+                sys.stderr.write("\r\033[K")
             say(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
         if self.file is None:
             return
@@ -764,6 +769,15 @@ class _Logger:
         if self.file is not None:
             self.file.write_json(self.file.stats_ch, time.time_ns(), obj)
             self.messages[ls.STATS_TOPIC] += 1
+        if self.cfg.status_line:
+            sat = int(self.sat_total.sum())
+            sys.stderr.write(
+                f"\rt={obj['last_tick'] * self.cfg.period_ns * 1e-9:8.2f} s  "
+                f"{obj['cycles'] / max(obj['interval_s'], 1e-9):6.0f} ticks/s  worst wake "
+                f"{obj['worst_wake_latency_ns'] / 1e3:7.1f} us  overruns {overruns}  "
+                f"saturations {sat}  faults {obj['fault_ticks']}  log drops {drops}   "
+            )
+            sys.stderr.flush()
         if self.notifier is not None:  # systemd STATUS=, from this process, not the loop's
             rate = obj["cycles"] / obj["interval_s"] if obj["interval_s"] > 0 else 0.0
             self.notifier.status(

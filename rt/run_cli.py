@@ -81,7 +81,7 @@ def load(args: argparse.Namespace):
     return cfg
 
 
-def open_log(cfg, parts):
+def open_log(cfg, parts, status_line: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.logger import LogConfig, LogHandle
@@ -117,6 +117,7 @@ def open_log(cfg, parts):
         min_free_bytes=cfg.log_min_free_bytes,
         disk_policy=cfg.log_disk_policy,
         overwrite=True,
+        status_line=status_line,
     )
     return LogHandle(lc)
 
@@ -130,28 +131,6 @@ def _effective_config_text(cfg) -> str:
     loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
     data["loop"] = loop
     return yaml.safe_dump(data, sort_keys=False)
-
-
-class StatusLine:
-    """The live one-line status on an interactive terminal (between ticks, twice a second)."""
-
-    def __init__(self, rate_hz: float, log) -> None:
-        self.rate_hz = rate_hz
-        self.log = log
-        self.enabled = sys.stderr.isatty()
-
-    def __call__(self, loop) -> None:
-        if not self.enabled:
-            return
-        k = loop.keeper
-        drops = self.log.dropped_ticks if self.log is not None else 0
-        sats = int(loop.parts.amplifier.saturations.sum())
-        sys.stderr.write(
-            f"\rt={loop.ticks / self.rate_hz:8.2f} s  {self.rate_hz:g} Hz  worst wake "
-            f"{k.worst_latency_ns / 1e3:7.1f} us  overruns {k.overruns}  saturations {sats}  "
-            f"sensor faults {loop.sensor_fault_ticks}  log drops {drops}   "
-        )
-        sys.stderr.flush()
 
 
 def summary_lines(cfg, result) -> list[str]:
@@ -191,11 +170,11 @@ def execute(cfg, status: bool = True) -> Any:
 
     parts = prepare(cfg)  # all validation: nothing activated, no log file yet
     try:
-        log = open_log(cfg, parts)
+        log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
     except BaseException:
         parts.driver.close()
         raise
-    loop = Loop(parts, log, StatusLine(cfg.rate_hz, log) if status else None)
+    loop = Loop(parts, log)
     console_logger("hilrt run").info(
         "%s Hz, driver %s, controller %s (%s), log %s%s",
         f"{cfg.rate_hz:g}",
