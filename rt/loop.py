@@ -220,6 +220,8 @@ class Loop:
         parts = self.parts
         old = parts.controller
         try:
+            if parts.config.controller_path is None:
+                raise InputError(parts.config.source, "controller", "no controller file to reload")
             cf = load_controller(parts.config.controller_path)
             new = DiscreteController(cf, parts.config.period_ns, str(parts.config.controller_path))
             sat = cf.saturation
@@ -490,16 +492,14 @@ def install_stop_signals(loop: Loop) -> dict:
     old = {}
     for s in (signal.SIGINT, signal.SIGTERM):
         old[s] = signal.signal(s, lambda signum, frame: loop.request_stop(STOP_SIGNAL))
-    if loop.parts.controller is not None:
-        old[signal.SIGHUP] = signal.signal(
-            signal.SIGHUP, lambda signum, frame: loop.request_reload()
-        )
-        old[signal.SIGUSR1] = signal.signal(
-            signal.SIGUSR1, lambda signum, frame: loop.request_mode(True)
-        )
-        old[signal.SIGUSR2] = signal.signal(
-            signal.SIGUSR2, lambda signum, frame: loop.request_mode(False)
-        )
+    # Always installed: their default action would kill the process without 0 A.
+    old[signal.SIGHUP] = signal.signal(signal.SIGHUP, lambda signum, frame: loop.request_reload())
+    old[signal.SIGUSR1] = signal.signal(
+        signal.SIGUSR1, lambda signum, frame: loop.request_mode(True)
+    )
+    old[signal.SIGUSR2] = signal.signal(
+        signal.SIGUSR2, lambda signum, frame: loop.request_mode(False)
+    )
     return old
 
 

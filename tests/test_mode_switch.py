@@ -66,3 +66,39 @@ def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
     assert np.allclose(first["force_cmd_n"], cf.D @ first["leg_accel_mps2"], rtol=0, atol=1e-12)
     modes = [e["iarg"] for e in d.events if e.get("event") == "mode"]
     assert modes == [0, 1, 0], modes
+
+
+def test_signals_without_a_controller_do_not_kill_the_run(tmp_path):
+    """SIGHUP/SIGUSR1 by default end a process without 0 A: with no controller they are
+    handled too (nothing to reload, nothing to activate) and the run stops only on SIGTERM."""
+    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+    data["controller"] = None
+    data["mode"] = "off"
+    data["loop"]["duration_s"] = None
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        t_end = time.monotonic() + 30
+        while not (log.exists() and log.stat().st_size > 4096):
+            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
+            time.sleep(0.05)
+        for sig in (signal.SIGUSR1, signal.SIGHUP, signal.SIGUSR2):
+            proc.send_signal(sig)
+            time.sleep(0.3)
+            assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "no controller file to reload" in err
+    ticks = read_log(log).ticks
+    assert np.all(ticks["current_cmd_a"] == 0) and np.all(ticks["mode"] == 0)
