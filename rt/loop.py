@@ -50,7 +50,7 @@ STOP_NAMES = {
     STOP_SIGNAL: "signal",
     STOP_OVERRUNS: "consecutive overruns",
     STOP_SENSORS: "sensor faults in a row",
-    STOP_LOGGER: "logger asked to stop (disk low or write failure)",
+    STOP_LOGGER: "logger asked to stop (disk low or write failure) or died",
 }
 SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER)
 COUNTER_NAMES = (
@@ -372,7 +372,9 @@ class Loop:
                 self.ticks = k
                 if self.status is not None:
                     self.status(self)
-                if log is not None and log.loop_stop_requested:
+                # the logger asks (disk low, write failure) or has died: nothing would be
+                # logged any more, so stop safely rather than run unrecorded
+                if log is not None and (log.loop_stop_requested or not log.alive):
                     self.stop_request = self.stop_request or STOP_LOGGER
             if self.reload_request:
                 self.reload_request = False

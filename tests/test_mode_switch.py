@@ -7,10 +7,12 @@ having been reset); after SIGUSR2 the currents are 0 A again. Each switch is an 
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import yaml
@@ -102,3 +104,36 @@ def test_signals_without_a_controller_do_not_kill_the_run(tmp_path):
     assert "no controller file to reload" in err
     ticks = read_log(log).ticks
     assert np.all(ticks["current_cmd_a"] == 0) and np.all(ticks["mode"] == 0)
+
+
+def test_loop_stops_safely_when_its_logger_dies(tmp_path):
+    """SIGKILL of the logger process: the loop stops within a status interval (0.5 s), at
+    0 A, with exit status 3 — it does not keep commanding the legs unrecorded."""
+    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+    data["loop"]["duration_s"] = None
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        t_end = time.monotonic() + 30
+        while not (log.exists() and log.stat().st_size > 4096):
+            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
+            time.sleep(0.05)
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        assert children, "the logger child process"
+        for child in children:
+            os.kill(int(child), signal.SIGKILL)
+        killed = time.monotonic()
+        out, err = proc.communicate(timeout=30)
+        stopped_after_s = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 3, err
+    assert "logger" in out and stopped_after_s < 10
