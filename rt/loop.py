@@ -289,9 +289,14 @@ class Loop:
         )
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
         r_mode[0] = ls.MODE_ACTIVE if active else ls.MODE_OFF
+        # Fields that rarely change are written only when they do: the record keeps them.
+        r_sat[0] = r_fault[0] = 0
+        r_valid[0] = ALL_VALID
+        r_over[0] = keeper.overruns
         bad_run = 0
         prev_fault = 0
         prev_sat = 0
+        prev_all_valid = True
         k = self.ticks
         end = -1 if n_ticks < 0 else k + n_ticks
         next_status = k + status_every
@@ -317,11 +322,12 @@ class Loop:
             # ---- bookkeeping (after the command is out)
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns
-            r_valid[0] = ALL_VALID if all_valid else int(np.dot(valid, _VALID_BITS))
-            r_sat[0] = sat
-            r_fault[0] = fault
             r_lat[0] = lat
-            r_over[0] = keeper.overruns
+            if not all_valid:
+                r_valid[0] = int(np.dot(valid, _VALID_BITS))
+            elif not prev_all_valid:
+                r_valid[0] = ALL_VALID
+            prev_all_valid = all_valid
             if fault:
                 bad_run += 1
                 if fault == FAULT_SENSOR:
@@ -330,6 +336,8 @@ class Loop:
                     self.driver_fault_ticks += 1
             else:
                 bad_run = 0
+            if fault != prev_fault:
+                r_fault[0] = fault
             if fault != prev_fault and push_event is not None:
                 if fault:
                     push_event(reading.timestamp_ns, ls.EV_FAULT, fault, 0.0)
@@ -344,9 +352,12 @@ class Loop:
                     push_event(reading.timestamp_ns, ls.EV_FAULT_CLEARED, prev_fault, 0.0)
             prev_fault = fault
             if sat != prev_sat:
+                r_sat[0] = sat
                 if sat and push_event is not None:
                     push_event(reading.timestamp_ns, ls.EV_SATURATION, sat, 0.0)
                 prev_sat = sat
+            if keeper.last_missed:
+                r_over[0] = keeper.overruns
             if keeper.last_missed and push_event is not None and not keeper.in_grace:
                 # entered wait() after its deadline: lateness = -slack (s), total overruns
                 push_event(
