@@ -44,8 +44,8 @@ legs:
   lower_mass_kg: 1.16              # Table 1 (magnet and iron yoke)
   lower_inertia_kgm2: [9.63e-4, 1.54e-2, 1.54e-2]    # Table 1, leg frame
   # ASSUMPTION: the legs' own inertia is left out of the dynamics (include_leg_inertia: false).
-  # Swinging with the platform, Table 1's leg parts would add about 3.6 kg of effective vertical
-  # mass and put the vertical mode at 11.9 Hz, against the 14.5 Hz natural frequency that Table 1
+  # Swinging with the platform, Table 1's leg parts would add about 3.5 kg of effective vertical
+  # mass and put the vertical mode at 12.3 Hz, against the 14.5 Hz natural frequency that Table 1
   # states and Tables 2-4 measure; 6 k sin^2(theta) over the top platform plus payload gives 14.6 Hz.
   # Set true to study the legs' effect (parts' centres of mass at the distances below).
   include_leg_inertia: false

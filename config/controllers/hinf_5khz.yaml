@@ -85,12 +85,12 @@ D:
 - [0.24864327308123457, 0.259362448641471, 0.11214985635908588, 0.17267847445084755, -0.4398901681667829, -0.410970456164226]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-13T03:53:05+00:00'
+  created_utc: '2026-12-13T04:46:04+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
-  platform_sha256: 9563ed2f84d97c78dd4b8b2f53ac39b3f71c3c9ee868e36b71ff80418de75727
+  platform_sha256: 9c5c227b0dd186461c484a3cf37e386900f011b198357a6ce054c9e50e96b48a
   plant_file: stewart_undamped.yaml
-  plant_sha256: 482efe486641407efd4ad2be712dbf8c7f409257c302721fc33f6c855538f16d
+  plant_sha256: 98d1f8dd3349f2991464213aaa0a691e42d15426075e2215eb8b857c2f3e1757
   gamma: 3.819725214181435
   weights: {W1: (0.11s^2 + 110.011s + 11)/(1s^2 + 101s + 100) * I6, Wu: (0.8s^2 + 80s + 8)/(1s^2 + 500s + 50) * I6, Wn: (1s + 300)/(1s + 3000) * I6, Wd: 1 * I6}
   generalized_plant: 'eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n'

@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: 9563ed2f84d97c78dd4b8b2f53ac39b3f71c3c9ee868e36b71ff80418de75727, hilrt_version: 0.1.0, damping: undamped, leg_damping_n_s_per_m: 22.3}
+provenance: {platform_file: platform.yaml, platform_sha256: 9c5c227b0dd186461c484a3cf37e386900f011b198357a6ce054c9e50e96b48a, hilrt_version: 0.1.0, damping: undamped, leg_damping_n_s_per_m: 22.3}
