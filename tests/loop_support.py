@@ -30,11 +30,9 @@ EVENTS_TOPIC = "/hilrt/events"
 
 def bench_data() -> dict[str, Any]:
     """config/bench.yaml as a mapping with its file paths made absolute."""
-    data = yaml.safe_load(BENCH.read_text())
-    base = BENCH.parent
-    data["controller"] = str((base / data["controller"]).resolve())
-    data["driver"]["plant"] = str((base / data["driver"]["plant"]).resolve())
-    return data
+    from hilrt.rt.runconfig import with_absolute_paths
+
+    return with_absolute_paths(yaml.safe_load(BENCH.read_text()), BENCH.parent)
 
 
 def merge(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
@@ -168,3 +166,28 @@ def rediscretize(cf, sample_time_s: float, name: str):
         sample_time_s=sample_time_s,
         saturation=cf.saturation,
     )
+
+
+def start_logging_run(
+    folder: Path,
+    changes: Mapping[str, Any] | None = None,
+    excitation: Mapping[str, Any] | None = None,
+    timeout_s: float = 30.0,
+) -> tuple[subprocess.Popen, Path, Path]:
+    """`hilrt run` in real time on the bench demo with ``changes`` (and the sim driver's
+    ``excitation`` replaced whole), until stopped by a signal; returns (process, run config,
+    log) once the log holds data (the loop is ticking)."""
+    data = merge(bench_data(), merge({"loop": {"duration_s": None}}, changes or {}))
+    if excitation is not None:
+        data["driver"]["excitation"] = dict(excitation)
+    cfg = folder / "run.yaml"
+    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    log = folder / "run.mcap"
+    proc = popen_hilrt(str(cfg), "--log", str(log), "--quiet")
+    deadline = time.monotonic() + timeout_s
+    while not (log.exists() and log.stat().st_size > 4096):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(f"hilrt run did not start logging: {proc.communicate()[1]}")
+        time.sleep(0.05)
+    return proc, cfg, log

@@ -9,40 +9,21 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import yaml
+from loop_support import start_logging_run
 
-from hilrt.rt.paths import BENCH_CONFIG
-from hilrt.rt.runconfig import with_absolute_paths
+from hilrt.rt.runconfig import load_run_config
 from hilrt.rt.ssfile import load_controller
-from hilrt.rt.yamlio import load_yaml_mapping
 from hilrt.tools.logread import read_log
 
 
 def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
-    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
-    data["mode"] = "off"
-    data["loop"]["duration_s"] = None
-    data["driver"]["excitation"] = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
-    log = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    sine = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
+    proc, cfg, log = start_logging_run(tmp_path, {"mode": "off"}, excitation=sine)
     try:
-        t_end = time.monotonic() + 30
-        while not (log.exists() and log.stat().st_size > 4096):
-            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
-            time.sleep(0.05)
         time.sleep(1.0)
         proc.send_signal(signal.SIGUSR1)
         time.sleep(1.5)
@@ -63,7 +44,7 @@ def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
     current = ticks["current_cmd_a"]
     assert np.all(current[:on] == 0) and np.all(current[off:] == 0)
     assert np.max(np.abs(current[on:off])) > 0.05  # the controller acts at 15 Hz
-    cf = load_controller(data["controller"])
+    cf = load_controller(load_run_config(cfg).controller_path)
     first = ticks[on]
     assert np.allclose(first["force_cmd_n"], cf.D @ first["leg_accel_mps2"], rtol=0, atol=1e-12)
     modes = [e["iarg"] for e in d.events if e.get("event") == "mode"]
@@ -73,24 +54,8 @@ def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
 def test_signals_without_a_controller_do_not_kill_the_run(tmp_path):
     """SIGHUP/SIGUSR1 by default end a process without 0 A: with no controller they are
     handled too (nothing to reload, nothing to activate) and the run stops only on SIGTERM."""
-    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
-    data["controller"] = None
-    data["mode"] = "off"
-    data["loop"]["duration_s"] = None
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
-    log = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc, _, log = start_logging_run(tmp_path, {"controller": None, "mode": "off"})
     try:
-        t_end = time.monotonic() + 30
-        while not (log.exists() and log.stat().st_size > 4096):
-            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
-            time.sleep(0.05)
         for sig in (signal.SIGUSR1, signal.SIGHUP, signal.SIGUSR2):
             proc.send_signal(sig)
             time.sleep(0.3)
@@ -109,22 +74,8 @@ def test_signals_without_a_controller_do_not_kill_the_run(tmp_path):
 def test_loop_stops_safely_when_its_logger_dies(tmp_path):
     """SIGKILL of the logger process: the loop stops within a status interval (0.5 s), at
     0 A, with exit status 3 — it does not keep commanding the legs unrecorded."""
-    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
-    data["loop"]["duration_s"] = None
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
-    log = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc, _, _ = start_logging_run(tmp_path)
     try:
-        t_end = time.monotonic() + 30
-        while not (log.exists() and log.stat().st_size > 4096):
-            assert proc.poll() is None and time.monotonic() < t_end, proc.communicate()[1]
-            time.sleep(0.05)
         children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
         assert children, "the logger child process"
         for child in children:

@@ -9,13 +9,12 @@ is rejected while the running controller keeps going, and the rejection is logge
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
+from loop_support import start_logging_run
 
 from hilrt.tools.logread import read_log
 
@@ -29,35 +28,13 @@ def _write_controller(path: Path, data: dict) -> None:
     tmp.replace(path)
 
 
-def _wait_for_ready(proc, log: Path, timeout=30.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if log.exists() and log.stat().st_size > 4096:
-            return
-        assert proc.poll() is None, proc.communicate()[1]
-        time.sleep(0.1)
-
-
 def test_sighup_reload_bumpless_and_rejection(tmp_path):
     shipped = yaml.safe_load((ROOT / "config/controllers/hinf_5khz.yaml").read_text())
     ctrl = tmp_path / "ctrl.yaml"
     _write_controller(ctrl, shipped)
-    run = yaml.safe_load((ROOT / "config/bench.yaml").read_text())
-    run["controller"] = str(ctrl)
-    run["driver"]["plant"] = str(ROOT / "config/plants/stewart_undamped.yaml")
-    run["driver"]["excitation"] = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
-    run["loop"]["duration_s"] = None
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(yaml.safe_dump(run, sort_keys=False))
-    log = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log), "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    sine = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
+    proc, _, log = start_logging_run(tmp_path, {"controller": str(ctrl)}, excitation=sine)
     try:
-        _wait_for_ready(proc, log)
         time.sleep(1.5)
         scaled = dict(shipped)
         scaled["C"] = (np.array(shipped["C"]) * 0.8).tolist()
