@@ -164,41 +164,51 @@ def summary_lines(cfg, result) -> list[str]:
 
 
 def execute(cfg, status: bool = True) -> Any:
-    """Prepare, open the log, run, finish. Returns the LoopResult (Python API)."""
+    """Prepare, open the log, run, finish. Returns the LoopResult (Python API).
+
+    SIGHUP/SIGUSR1/SIGUSR2 would end the process by default: they are held blocked from
+    the start until the loop's handlers are in place (then delivered), and the handlers stay
+    until the log is finished.
+    """
+    import signal
+
     from hilrt.rt.console import logger as console_logger
     from hilrt.rt.loop import Loop, install_stop_signals, prepare, restore_signals
 
-    parts = prepare(cfg)  # all validation: nothing activated, no log file yet
+    held = {signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2}
+    signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    old = {}
     try:
-        log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
-    except BaseException:
-        parts.driver.close()
-        raise
-    loop = Loop(parts, log)
-    console_logger("hilrt run").info(
-        "%s Hz, driver %s, controller %s (%s), log %s%s",
-        f"{cfg.rate_hz:g}",
-        cfg.driver["name"],
-        cfg.controller_path.name if cfg.controller_path else "none",
-        cfg.mode,
-        ", ".join(log.files) if log is not None else "off",
-        ", free-running" if cfg.free_run else "",
-    )
-    old = install_stop_signals(loop)
-    try:
-        result = loop.run(cfg.duration_s)
+        parts = prepare(cfg)  # all validation: nothing activated, no log file yet
+        try:
+            log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
+        except BaseException:
+            parts.driver.close()
+            raise
+        loop = Loop(parts, log)
+        console_logger("hilrt run").info(
+            "%s Hz, driver %s, controller %s (%s), log %s%s",
+            f"{cfg.rate_hz:g}",
+            cfg.driver["name"],
+            cfg.controller_path.name if cfg.controller_path else "none",
+            cfg.mode,
+            ", ".join(log.files) if log is not None else "off",
+            ", free-running" if cfg.free_run else "",
+        )
+        old = install_stop_signals(loop)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+        try:
+            result = loop.run(cfg.duration_s)
+        finally:
+            # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            if log is not None:
+                summary = log.stop()
+            parts.driver.close()
     finally:
         restore_signals(old)
-        if log is not None:
-            # Ignore further Ctrl-C while the logger drains and finishes the file.
-            import signal
-
-            prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
-                summary = log.stop()
-            finally:
-                signal.signal(signal.SIGINT, prev)
-        parts.driver.close()
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
     result.log = summary if log is not None else {}
