@@ -179,7 +179,6 @@ class Loop:
         self.reload_request = False
         self.mode_request = 0
         """MODE_ACTIVE, or -1 for MODE_OFF, requested by a signal handler (0: none)."""
-        self.last_reload_jump_n: float | None = None
         self.active = cfg.mode == "active" and parts.controller is not None
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
         self.sensor_fault_ticks = 0
@@ -247,7 +246,6 @@ class Loop:
         new.reset(x0)
         jump = float(np.max(np.abs(cf.C @ x0 + cf.D @ y - u_now))) if cf.n_states else 0.0
         parts.controller, parts.controller_file = new, cf
-        self.last_reload_jump_n = jump
         if self.log is not None:
             self.log.push_event(t_ns, EV_CONTROLLER_RELOADED, cf.n_states, jump)
         return new
