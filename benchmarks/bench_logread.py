@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hilrt.rt import logschema as ls
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.logread import read_log
 from hilrt.rt.logger import LogConfig, _McapFile
-from hilrt.tools.logread import read_log
 
 PERIOD_NS = 200_000
 

@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hilrt.rt.formats.runconfig import with_absolute_paths
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.latency import fifo_permitted, measure_cyclictest, summarize_ns
 from hilrt.rt.paths import BENCH_CONFIG
-from hilrt.rt.runconfig import with_absolute_paths
-from hilrt.rt.yamlio import load_yaml_mapping
 
 KEYS = ("p50", "p99", "p99.9", "max")
 

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hilrt.drivers.base import Command, Reading
 from hilrt.drivers.sim import SimDriver
-from hilrt.drivers.sim.excitation import parse_excitation
+from hilrt.rt.driver import Command, Reading
+from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import PLANTS_DIR
-from hilrt.rt.ssfile import load_plant
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
@@ -55,7 +55,7 @@ def plant_file(path: str | None):
     import scipy.linalg
     from test_sim_driver import mass_spring_plant  # 6 states; two make 12
 
-    from hilrt.rt.ssfile import PlantFile
+    from hilrt.rt.formats.ssfile import PlantFile
 
     a, b = mass_spring_plant(), mass_spring_plant(fn_hz=(11.0, 12.0, 13.0))
     A = scipy.linalg.block_diag(a.A, b.A)

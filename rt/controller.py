@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.ssfile import ControllerFile
+from hilrt.rt.formats.ssfile import ControllerFile
 
 N_LEGS = 6
 _BITS = (1 << np.arange(N_LEGS)).astype(np.int64)

@@ -67,7 +67,7 @@ def _doctor(args: argparse.Namespace) -> int:
     from hilrt.rt.errors import InputError
 
     if args.config is not None:  # the run config's figures, unless given on the command line
-        from hilrt.rt.runconfig import load_run_config
+        from hilrt.rt.formats.runconfig import load_run_config
 
         cfg = load_run_config(args.config)
         if args.period_us is None:
@@ -89,8 +89,8 @@ def _doctor(args: argparse.Namespace) -> int:
     cpu = args.cpu if args.cpu is not None else ncpu - 1
     driver_cls = config = None
     if args.driver is not None:  # resolve before measuring: bad input fails fast
-        from hilrt.drivers.registry import driver_class
-        from hilrt.rt.yamlio import load_yaml_mapping
+        from hilrt.rt.driver_registry import driver_class
+        from hilrt.rt.formats.yamlio import load_yaml_mapping
 
         driver_cls = driver_class(args.driver, None, "--driver")
         config = load_yaml_mapping(args.driver_config) if args.driver_config else {}

@@ -54,10 +54,10 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt import logschema as ls
 from hilrt.rt.console import FOXGLOVE_TO_LOGGING, RateLimited
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
 from hilrt.rt.paths import hilrt_version
 from hilrt.rt.shmring import (
     CONSUMER_FAILED,
@@ -234,7 +234,7 @@ class LogHandle:
     def push_tick(self, record: ls.TickRecord | np.ndarray) -> bool:
         """Hand one tick record to the logger (the push advances the heartbeat).
 
-        ``record``: a :class:`~hilrt.rt.logschema.TickRecord` or its uint8 buffer.
+        ``record``: a :class:`~hilrt.rt.formats.logschema.TickRecord` or its uint8 buffer.
         False when the ring was full (the drop is counted and reported by the logger).
         """
         return self._ticks.push(record.buf if isinstance(record, ls.TickRecord) else record)

@@ -2,7 +2,7 @@
 
 :func:`prepare` validates everything and builds the parts (nothing activated, no log file);
 :class:`Loop` runs them. The per-tick body (:meth:`Loop._run_ticks`) touches only
-preallocated buffers: the tick record (hilrt.rt.logschema.TickRecord) *is* the reading, the
+preallocated buffers: the tick record (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the
 controller output and the command, so handing a tick to the logger is one copy into shared
 memory. No logging call, no f-string, no lock, no thread in this process.
 
@@ -26,16 +26,16 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.drivers.base import Command, DaqDriver, Reading
-from hilrt.drivers.registry import driver_class
-from hilrt.rt import logschema as ls
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.driver import Command, DaqDriver, Reading
+from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.runconfig import RunConfig
+from hilrt.rt.formats.ssfile import ControllerFile, load_controller
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
-from hilrt.rt.runconfig import RunConfig
-from hilrt.rt.ssfile import ControllerFile, load_controller
 
 # Loop fault codes (above logschema.LOOP_FAULT_BASE) and stop reasons.
 FAULT_SENSOR = ls.LOOP_FAULT_BASE + 1

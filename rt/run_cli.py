@@ -50,7 +50,7 @@ def _default_log_path() -> str:
 def load(args: argparse.Namespace):
     """The validated RunConfig with the command-line overrides applied."""
     from hilrt.rt.errors import InputError
-    from hilrt.rt.runconfig import load_run_config
+    from hilrt.rt.formats.runconfig import load_run_config
 
     cfg = load_run_config(args.config)
     if args.rate is not None:

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.yamlio import atomic_write_bytes, atomic_write_text, load_yaml_mapping
 from hilrt.rt.paths import PROJECT_ROOT
 from hilrt.rt.realtime import has_capability
-from hilrt.rt.yamlio import atomic_write_bytes, atomic_write_text, load_yaml_mapping
 
 CAP_SYS_RESOURCE = 24
 UNIT_TEMPLATE = PROJECT_ROOT / "systemd" / "hilrt.service"
@@ -234,7 +234,7 @@ def _installed_config(run_config: str | os.PathLike[str]) -> bytes:
     from /etc/hilrt."""
     import yaml
 
-    from hilrt.rt.runconfig import load_run_config, with_absolute_paths
+    from hilrt.rt.formats.runconfig import load_run_config, with_absolute_paths
 
     src = Path(run_config)
     load_run_config(src)

@@ -12,9 +12,9 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
-from hilrt.drivers.sim.excitation import parse_excitation
-from hilrt.rt.channels import PLANT_INPUTS, PLANT_OUTPUTS
-from hilrt.rt.ssfile import PlantFile, parse_plant
+from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.formats.ssfile import PlantFile, parse_plant
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "config" / "can" / "stewart.dbc"

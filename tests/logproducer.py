@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from hilrt.rt import logschema as ls
+from hilrt.rt.formats import logschema as ls
 from hilrt.rt.logger import LogConfig, LogHandle
 
 PERIOD_NS = 200_000

@@ -1,7 +1,7 @@
 """Shared pieces of the loop tests: run configs, the real `hilrt run` process, readers.
 
 The independent reader is the ``mcap`` package's reader with ``mcap_ros2``'s decoder
-(not hilrt.tools.logread); the independent controller reference is scipy.signal.dlsim.
+(not hilrt.rt.formats.logread); the independent controller reference is scipy.signal.dlsim.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ EVENTS_TOPIC = "/hilrt/events"
 
 def bench_data() -> dict[str, Any]:
     """config/bench.yaml as a mapping with its file paths made absolute."""
-    from hilrt.rt.runconfig import with_absolute_paths
+    from hilrt.rt.formats.runconfig import with_absolute_paths
 
     return with_absolute_paths(yaml.safe_load(BENCH.read_text()), BENCH.parent)
 
@@ -146,7 +146,7 @@ def dlsim_forces(cf, leg_accel: np.ndarray) -> np.ndarray:
 def rediscretize(cf, sample_time_s: float, name: str):
     """The controller at another sample time: its continuous ZOH equivalent (matrix
     logarithm of [[A, B], [0, I]]) sampled again with ZOH. C and D are unchanged."""
-    from hilrt.rt.ssfile import ControllerFile
+    from hilrt.rt.formats.ssfile import ControllerFile
 
     n, m = cf.n_states, cf.B.shape[1]
     blk = np.zeros((n + m, n + m))

@@ -3,7 +3,7 @@
 The layout is the logger's (docs/log-format.md): ``/hilrt/tick`` ros2msg/cdr
 ``hilrt_msgs/msg/Tick`` records, the run config and controller YAML as
 attachments and a ``hilrt.run`` metadata record, written with the real ``mcap``
-Writer and :mod:`hilrt.rt.logschema`.
+Writer and :mod:`hilrt.rt.formats.logschema`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from hilrt.rt import logschema as ls
+from hilrt.rt.formats import logschema as ls
 
 PERIOD_NS = 200_000  # 5 kHz
 

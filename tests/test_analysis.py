@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from hilrt.drivers.sim.excitation import sweep_frequency_hz, sweep_phase_rad
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.excitation import sweep_frequency_hz, sweep_phase_rad
 from hilrt.tools import analysis as an
 
 FS = 5000.0

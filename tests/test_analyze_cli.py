@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from synthlog import PERIOD_NS, empty_ticks, write_log
 
-from hilrt.drivers.sim.excitation import parse_excitation
+from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.tools.cli import main
 
 PERIOD_S = PERIOD_NS * 1e-9
@@ -179,7 +179,7 @@ def test_export_csv_reads_back(sweep_log, tmp_path):
     assert header[:2] == ["tick", "t_ns"]
     assert header[2:5] == ["payload_accel_mps2_x", "payload_accel_mps2_y", "payload_accel_mps2_z"]
     assert header[5:] == [f"current_cmd_a_{i}" for i in range(1, 7)]
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats.logread import read_log
 
     ticks = read_log(sweep_log).ticks[:50]
     got = np.array(rows)
@@ -243,7 +243,7 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     no_cfg = write_log(tmp_path / "nocfg.mcap", empty_ticks(100), None)
     # a sharp mode swept far too fast: 0.05 Hz wide at 15 Hz, 5-40 Hz in 20 s
     sharp = _sweep_log(tmp_path / "sharp.mcap")
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats.logread import read_log
 
     t = read_log(sharp).ticks
     gen = parse_excitation(SWEEP, period_s=PERIOD_S)

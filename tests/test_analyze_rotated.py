@@ -11,9 +11,9 @@ import pytest
 import yaml
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.runconfig import with_absolute_paths
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import BENCH_CONFIG
-from hilrt.rt.runconfig import with_absolute_paths
-from hilrt.rt.yamlio import load_yaml_mapping
 from hilrt.tools.analyze_cli import analyze_log
 from hilrt.tools.runlog import load_run, load_runs
 

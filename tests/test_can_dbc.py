@@ -9,8 +9,8 @@ import pytest
 from can_support import DBC
 
 from hilrt.drivers.can.dbc import load_layout, signal_range
-from hilrt.rt.channels import LEG_CURRENT, READING_CHANNELS
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import LEG_CURRENT, READING_CHANNELS
 
 TEXT = DBC.read_text()
 

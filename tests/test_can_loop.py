@@ -31,17 +31,17 @@ import pytest
 import yaml
 from loop_support import CONTROLLER_5KHZ, PLANT_UNDAMPED, REPO, read_mcap, rediscretize
 
-from hilrt.drivers.base import Command, Reading
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim import SimDriver
-from hilrt.drivers.sim.excitation import parse_excitation
-from hilrt.drivers.sim.plant import FORCE_SLICE, zoh
+from hilrt.rt.driver import Command, Reading
+from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.formats.runconfig import load_run_config
+from hilrt.rt.formats.ssfile import load_controller, load_plant, save_controller
 from hilrt.rt.loop import FAULT_SENSOR
 from hilrt.rt.run_cli import execute
-from hilrt.rt.runconfig import load_run_config
-from hilrt.rt.ssfile import load_controller, load_plant, save_controller
+from hilrt.rt.sampled import FORCE_SLICE, zoh
 
 DBC = REPO / "config" / "can" / "stewart.dbc"
 RATE_HZ = 1000

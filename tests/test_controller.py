@@ -10,10 +10,10 @@ import scipy.signal
 from loop_support import CONTROLLER_5KHZ
 
 import hilrt.rt.controller as controller_module
-from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
-from hilrt.rt.ssfile import ControllerFile, load_controller
+from hilrt.rt.formats.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from hilrt.rt.formats.ssfile import ControllerFile, load_controller
 
 PERIOD_NS = 200_000
 

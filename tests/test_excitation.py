@@ -10,13 +10,13 @@ import scipy.integrate
 import scipy.interpolate
 import scipy.signal
 
-from hilrt.drivers.sim.excitation import (
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.excitation import (
     parse_excitation,
     sweep_duration_s,
     sweep_frequency_hz,
     sweep_phase_rad,
 )
-from hilrt.rt.errors import InputError
 
 FS = 5000.0
 T = 1.0 / FS

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hilrt.rt.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
 from hilrt.rt.errors import InputError
-from hilrt.rt.ssfile import zero_controller
+from hilrt.rt.formats.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.ssfile import zero_controller
 from hilrt.tools import experiment
 
 AXES = ("x", "y", "z")
@@ -37,8 +37,8 @@ needs_loop = pytest.mark.skipif(
 
 def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) -> np.ndarray:
     """|payload accel / base z accel| (len(f), 3) of the sampled closed loop (plant.closed_loop)."""
-    from hilrt.drivers.sim.plant import closed_loop
-    from hilrt.rt.ssfile import load_controller, load_plant
+    from hilrt.rt.formats.ssfile import load_controller, load_plant
+    from hilrt.rt.sampled import closed_loop
 
     plant = load_plant(case.plant)
     ctrl = load_controller(case.controller) if case.controller else zero_controller(period_s)
@@ -57,8 +57,8 @@ def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) ->
 
 
 def _period_s() -> float:
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.rt.paths import BENCH_CONFIG
-    from hilrt.rt.yamlio import load_yaml_mapping
 
     cfg = load_yaml_mapping(BENCH_CONFIG)
     for key in ("period_ns", "rate_hz"):
@@ -143,8 +143,8 @@ def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
 
 
 def load_yaml_mapping_bench():
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.rt.paths import BENCH_CONFIG
-    from hilrt.rt.yamlio import load_yaml_mapping
 
     return load_yaml_mapping(BENCH_CONFIG)
 
@@ -220,7 +220,7 @@ def test_experiment_fixed_15hz_currents_within_limit(tmp_path, capsys):
         )
         == 0
     )
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats.logread import read_log
 
     ticks = read_log(out / "hinf.mcap").ticks
     assert np.max(np.abs(ticks["current_cmd_a"])) <= 0.42 + 1e-12
@@ -258,10 +258,10 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
     match the exact sampled response within 0.5 dB, the frequencies within B/2."""
     from synthlog import empty_ticks, write_log
 
-    from hilrt.drivers.base import Command, Reading
     from hilrt.drivers.sim.driver import SimDriver
+    from hilrt.rt.driver import Command, Reading
+    from hilrt.rt.formats.ssfile import save_plant
     from hilrt.rt.paths import PLATFORM_FILE
-    from hilrt.rt.ssfile import save_plant
     from hilrt.tools import analyze_cli
     from hilrt.tools.platform import load_platform
     from hilrt.tools.runlog import load_run

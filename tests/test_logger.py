@@ -21,10 +21,10 @@ from logproducer import make_records
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from hilrt.rt import logschema as ls
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.logread import read_log
 from hilrt.rt.logger import LogConfig, LogHandle
-from hilrt.tools.logread import read_log
 
 PRODUCER = Path(__file__).with_name("logproducer.py")
 

@@ -17,10 +17,10 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
-from hilrt.rt import logschema as ls
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.logread import TICK_MSG_LEN, read_base_accel, read_log, read_logs
 from hilrt.tools import cli
-from hilrt.tools.logread import TICK_MSG_LEN, read_base_accel, read_log, read_logs
 from hilrt.tools.recover_cli import recover
 
 PRODUCER = Path(__file__).with_name("logproducer.py")

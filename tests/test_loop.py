@@ -16,10 +16,12 @@ from loop_support import (
     write_config,
 )
 
-from hilrt.drivers.base import DaqDriver
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt import logschema as ls
 from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.driver import DaqDriver
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.runconfig import RunConfig, load_run_config
+from hilrt.rt.formats.ssfile import load_controller, load_plant, zero_controller
 from hilrt.rt.loop import (
     FAULT_SENSOR,
     STOP_DONE,
@@ -31,8 +33,6 @@ from hilrt.rt.loop import (
     prepare,
 )
 from hilrt.rt.run_cli import execute
-from hilrt.rt.runconfig import RunConfig, load_run_config
-from hilrt.rt.ssfile import load_controller, load_plant, zero_controller
 from hilrt.tools.cli import main
 
 PERIOD_S = 2e-4
@@ -48,8 +48,8 @@ def _cfg(folder: Path, changes: dict) -> RunConfig:
 
 
 def _exact_z_peak(controller) -> tuple[float, float]:
-    """Max over 5-100 Hz of |payload z / base z| of drivers.sim.plant.closed_loop."""
-    from hilrt.drivers.sim.plant import closed_loop
+    """Max over 5-100 Hz of |payload z / base z| of rt.sampled.closed_loop."""
+    from hilrt.rt.sampled import closed_loop
 
     if controller is None:  # controller off: a zero-order controller with D = 0
         controller = zero_controller(PERIOD_S)

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from loop_support import start_logging_run
 
-from hilrt.rt.runconfig import load_run_config
-from hilrt.rt.ssfile import load_controller
-from hilrt.tools.logread import read_log
+from hilrt.rt.formats.logread import read_log
+from hilrt.rt.formats.runconfig import load_run_config
+from hilrt.rt.formats.ssfile import load_controller
 
 
 def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):

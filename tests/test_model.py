@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hilrt.rt.channels import LEG_ACCEL, LEG_FORCE, LEG_STROKE, PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.formats.channels import LEG_ACCEL, LEG_FORCE, LEG_STROKE, PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.formats.ssfile import load_plant, to_statespace
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
-from hilrt.rt.ssfile import load_plant, to_statespace
-from hilrt.rt.yamlio import load_yaml_mapping
 from hilrt.tools.platform import parse_platform
 from hilrt.tools.stewart import build_plant, inertia_matrices, jacobian, plant_matrices
 

@@ -11,8 +11,8 @@ import pytest
 
 from hilrt.drivers.nidaq import NidaqDriver
 from hilrt.drivers.nidaq.config import parse_config
-from hilrt.rt.channels import LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL
 
 PERIOD_NS = 200_000
 

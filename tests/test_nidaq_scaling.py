@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from hilrt.drivers.base import Reading
 from hilrt.drivers.nidaq.driver import loopback_verdict
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, contiguous_runs, fit_gain_offset
+from hilrt.rt.driver import Reading
 
 
 def test_contiguous_runs():

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLATFORM_FILE
-from hilrt.rt.yamlio import load_yaml_mapping
 from hilrt.tools.platform import load_platform, parse_platform
 
 SRC = "my_platform.yaml"

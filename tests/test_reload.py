@@ -16,7 +16,7 @@ import numpy as np
 import yaml
 from loop_support import start_logging_run
 
-from hilrt.tools.logread import read_log
+from hilrt.rt.formats.logread import read_log
 
 ROOT = Path(__file__).resolve().parent.parent
 JUMP_BOUND_N = 1e-6

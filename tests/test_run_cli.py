@@ -24,7 +24,7 @@ from loop_support import (
     write_config,
 )
 
-from hilrt.rt.ssfile import load_controller
+from hilrt.rt.formats.ssfile import load_controller
 from hilrt.tools.cli import main
 
 LIMIT_A = 0.42
@@ -164,7 +164,7 @@ def test_sigkill_of_the_process_group_every_complete_chunk_reads_back(tmp_path):
     from mcap.stream_reader import StreamReader
     from mcap_ros2.decoder import DecoderFactory
 
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats.logread import read_log
 
     proc, out = _rt_run(tmp_path, new_session=True)
     time.sleep(1.0)  # > 2 flushes (1 s each) since the file appeared

@@ -9,8 +9,8 @@ import yaml
 from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
 from hilrt.rt.run_cli import _effective_config_text, load
-from hilrt.rt.runconfig import load_run_config, parse_run_config
 from hilrt.tools.cli import build_parser
 
 MINIMAL = {"format": "hilrt.run/1", "driver": {"name": "sim", "plant": "p.yaml"}}

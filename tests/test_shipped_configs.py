@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from hilrt.drivers.registry import driver_class
-from hilrt.rt.runconfig import load_run_config
-from hilrt.rt.ssfile import load_controller
+from hilrt.rt.driver_registry import driver_class
+from hilrt.rt.formats.runconfig import load_run_config
+from hilrt.rt.formats.ssfile import load_controller
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 

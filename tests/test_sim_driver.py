@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from hilrt.drivers.base import N_READING, Command, Reading
-from hilrt.drivers.registry import driver_class
 from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.plant import DiscretePlant
-from hilrt.rt.channels import PLANT_INPUTS, PLANT_OUTPUTS, READING_CHANNELS
+from hilrt.rt.driver import N_READING, Command, Reading
+from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS, READING_CHANNELS
+from hilrt.rt.formats.ssfile import PlantFile, load_plant, save_plant, to_statespace
 from hilrt.rt.paths import PLANTS_DIR
-from hilrt.rt.ssfile import PlantFile, load_plant, save_plant, to_statespace
 
 PERIOD_NS = 200_000  # 5 kHz
 T = PERIOD_NS * 1e-9

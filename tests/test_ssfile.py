@@ -1,4 +1,4 @@
-"""hilrt.plant/1 and hilrt.controller/1 (rt/ssfile.py): exact round trips, python-control
+"""hilrt.plant/1 and hilrt.controller/1 (rt/formats/ssfile.py): exact round trips, python-control
 conversion, and every validation error naming the file and the field."""
 
 from __future__ import annotations
@@ -12,15 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
-from hilrt.rt.channels import (
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import (
     CONTROLLER_INPUTS,
     CONTROLLER_OUTPUTS,
     PLANT_INPUTS,
     PLANT_OUTPUTS,
 )
-from hilrt.rt.errors import InputError
-from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR
-from hilrt.rt.ssfile import (
+from hilrt.rt.formats.ssfile import (
     ControllerFile,
     PlantFile,
     Saturation,
@@ -34,6 +33,7 @@ from hilrt.rt.ssfile import (
     save_plant,
     to_statespace,
 )
+from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR
 
 CONTROLLER = CONTROLLERS_DIR / "hinf_5khz.yaml"
 PLANTS = [PLANTS_DIR / "stewart_undamped.yaml", PLANTS_DIR / "stewart_passive.yaml"]

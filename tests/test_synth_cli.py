@@ -15,9 +15,9 @@ import pytest
 import yaml
 from test_platform import edited
 
+from hilrt.rt.formats.ssfile import to_statespace
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
-from hilrt.rt.ssfile import to_statespace
-from hilrt.rt.yamlio import load_yaml_mapping
 from hilrt.tools.calibrate import (
     PARAMETERS,
     calibrate,

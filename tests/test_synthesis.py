@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hilrt.drivers.sim.plant import closed_loop
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.ssfile import file_sha256, load_controller, load_plant, to_statespace
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
-from hilrt.rt.ssfile import file_sha256, load_controller, load_plant, to_statespace
-from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.rt.sampled import closed_loop
 from hilrt.tools.platform import parse_platform
 from hilrt.tools.synthesis import (
     check_rate,

@@ -175,7 +175,7 @@ def run_config(tmp_path) -> Path:
 
 def _installed_resolves_to_source(installed: Path, source: Path) -> None:
     """The installed copy validates where it lies and names the same files, absolutely."""
-    from hilrt.rt.runconfig import load_run_config
+    from hilrt.rt.formats.runconfig import load_run_config
 
     cfg = load_run_config(installed)
     assert cfg.controller_path == (source.parent / "controllers/k.yaml").resolve()

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.yamlio import atomic_path
+from hilrt.rt.formats.yamlio import atomic_path
 
 AXES = ("x", "y", "z")
 KINDS = ("auto", "sweep", "sine", "random")
@@ -69,7 +69,7 @@ class RunReport:
 
 def _excitation(log, source: str):
     """The run's excitation generator, rebuilt from the embedded run config (or None)."""
-    from hilrt.drivers.sim.excitation import parse_excitation
+    from hilrt.rt.formats.excitation import parse_excitation
 
     cfg = log.excitation_config
     if cfg is None:
@@ -506,7 +506,7 @@ def default_out_dir(log_path: str | os.PathLike[str]) -> Path:
 
 
 def _columns(ticks: np.ndarray, channels: Sequence[str], source: str) -> dict[str, np.ndarray]:
-    from hilrt.rt.logschema import TICK_FIELDS
+    from hilrt.rt.formats.logschema import TICK_FIELDS
 
     counts = {f.name: f.count for f in TICK_FIELDS}
     out: dict[str, np.ndarray] = {"tick": ticks["tick"], "t_ns": ticks["t_ns"]}

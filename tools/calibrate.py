@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.channels import AXES
 from hilrt.rt.errors import InputError
-from hilrt.rt.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.rt.formats.channels import AXES
+from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 from hilrt.tools.platform import DAMPING_CONFIGS, parse_platform
 from hilrt.tools.stewart import plant_matrices
 

@@ -17,11 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hilrt.drivers.sim.plant import closed_loop
-from hilrt.rt.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from hilrt.rt.errors import InputError
-from hilrt.rt.paths import hilrt_version
-from hilrt.rt.ssfile import (
+from hilrt.rt.formats.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from hilrt.rt.formats.ssfile import (
     ControllerFile,
     PlantFile,
     Saturation,
@@ -29,7 +27,9 @@ from hilrt.rt.ssfile import (
     dump_plant,
     file_sha256,
 )
-from hilrt.rt.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.rt.paths import hilrt_version
+from hilrt.rt.sampled import closed_loop
 from hilrt.tools.platform import Platform, parse_platform
 from hilrt.tools.stewart import build_plant, modal_frequencies_hz
 from hilrt.tools.synthesis import (

@@ -30,8 +30,8 @@ from typing import Any
 import yaml
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.runconfig import with_absolute_paths
 from hilrt.rt.paths import BENCH_CONFIG, CONTROLLERS_DIR, PLANTS_DIR
-from hilrt.rt.runconfig import with_absolute_paths
 
 AXES = ("x", "y", "z")
 
@@ -160,7 +160,7 @@ def run_cases(
     progress: bool = False,
 ) -> list[CaseResult]:
     """Run and analyse every case; logs in ``out_dir/NAME.mcap`` (``out_dir`` exists)."""
-    from hilrt.rt.yamlio import load_yaml_mapping
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.tools import analyze_cli
     from hilrt.tools.runlog import load_run
 
@@ -291,7 +291,7 @@ def sweep_excitation(args) -> dict[str, Any]:
 
 def main(args) -> int:
     """Entry of ``hilrt experiment``."""
-    from hilrt.drivers.sim.excitation import parse_excitation
+    from hilrt.rt.formats.excitation import parse_excitation
     from hilrt.tools import analyze_cli, plots
 
     if args.mode == "sweep":

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.errors import InputError, finite_number
-from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 
 PLATFORM_FORMAT = "hilrt.platform/1"
 DAMPING_CONFIGS = ("undamped", "passive")

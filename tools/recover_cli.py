@@ -1,6 +1,6 @@
 """``hilrt recover IN.mcap -o OUT.mcap``: a finished copy of an unfinished log.
 
-Reads IN up to its last complete chunk (:func:`hilrt.tools.logread.read_log`),
+Reads IN up to its last complete chunk (:func:`hilrt.rt.formats.logread.read_log`),
 writes every message, schema, channel, attachment and metadata record that
 survived into OUT with the ``mcap`` Writer (chunked, indexed, with a summary),
 adds a ``hilrt.recovery`` metadata record, and prints what was lost (bytes, and
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.yamlio import atomic_path
+from hilrt.rt.formats.yamlio import atomic_path
 
 
 @dataclass
@@ -65,8 +65,8 @@ def recover(source: str | os.PathLike[str], output: str | os.PathLike[str], *, f
     """Write a finished copy of ``source`` to ``output``; return a :class:`RecoveryReport`."""
     from mcap.writer import CompressionType, Writer
 
-    from hilrt.rt import logschema as ls
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats import logschema as ls
+    from hilrt.rt.formats.logread import read_log
 
     source, output = Path(source), Path(output)
     if output.exists() and not force:

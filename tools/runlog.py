@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hilrt.rt import logschema as ls
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
 
 DEFAULT_CURRENT_LIMIT_A = 0.42
 PROGRESS_MIN_BYTES = 20 * 1024 * 1024
@@ -129,11 +129,11 @@ def _yaml_mapping(data: bytes, path: str, name: str) -> dict[str, Any]:
 
 
 def load_run(path: str | os.PathLike[str], *, progress: Progress | bool | None = None) -> RunLog:
-    """Read a hilrt MCAP log (through :func:`hilrt.tools.logread.read_log`, which also
+    """Read a hilrt MCAP log (through :func:`hilrt.rt.formats.logread.read_log`, which also
     reads unfinished files up to their last complete chunk). InputError (file, field)
     for anything unusable. ``progress``: a :class:`Progress` to advance, or whether to
     show one (default: :func:`want_progress`)."""
-    from hilrt.tools.logread import read_log
+    from hilrt.rt.formats.logread import read_log
 
     path = Path(path)
     if path.is_dir():

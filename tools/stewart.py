@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hilrt.rt.channels import PLANT_INPUTS, PLANT_OUTPUTS
-from hilrt.rt.ssfile import PlantFile
+from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.tools.platform import DAMPING_CONFIGS, Platform
 
 N_DOF = 6

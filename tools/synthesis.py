@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from hilrt.rt.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
 from hilrt.rt.errors import InputError, finite_number
-from hilrt.rt.ssfile import PlantFile
+from hilrt.rt.formats.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.tools.freqresp import Peak, peak, peak_of, points, response
 from hilrt.tools.platform import Platform
 from hilrt.tools.stewart import jacobian
@@ -370,7 +370,7 @@ def loop_gain_function(plant: PlantFile, controller=None, dt_s: float = 0.0):
     """f_hz -> |response| (n_out_plant + 6) x len(f) from base_accel_z, loop closed or open.
 
     ``controller`` is (A, B, C, D) with u = K y, continuous (dt_s = 0) or a discrete
-    system evaluated with the sampled plant (drivers.sim.plant.closed_loop semantics are
+    system evaluated with the sampled plant (rt.sampled.closed_loop semantics are
     used instead when dt_s > 0 — pass the sampled closed loop as ``plant`` then). The
     continuous loop is formed in the frequency domain, y = G_yw w + G_yu u, u = K y,
     so a badly scaled controller realization cannot spoil the result.
@@ -414,7 +414,7 @@ def vertical_figures(
 
 
 def sampled_figures(sampled, band_hz, dt_s: float) -> LoopFigures:
-    """Peaks of the sampled closed loop (drivers.sim.plant.closed_loop) from base_accel_z."""
+    """Peaks of the sampled closed loop (rt.sampled.closed_loop) from base_accel_z."""
     lo, hi = band_hz
     A, B, C, D = sampled.A, sampled.B, sampled.C, sampled.D
     n_out = len(PLANT_OUTPUTS)

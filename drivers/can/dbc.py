@@ -5,7 +5,7 @@ A layout (see docs/can-driver.md and config/can/stewart.dbc) has:
 * one SYNC message (name configurable, default ``HILRT_SYNC``) with an unsigned
   ``sync_counter`` signal: the controller sends it to start each cycle;
 * sensor messages carrying every reading channel of
-  :data:`hilrt.rt.channels.READING_CHANNELS` by name (unit ``m/s^2``), each with
+  :data:`hilrt.rt.formats.channels.READING_CHANNELS` by name (unit ``m/s^2``), each with
   an unsigned ``counter`` echoing the SYNC counter;
 * command messages carrying every ``legN_current`` (unit ``A``), an ``enable``
   bit and a ``counter`` (the SYNC counter of the cycle the command belongs to).
@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.channels import LEG_CURRENT, READING_CHANNELS
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import LEG_CURRENT, READING_CHANNELS
 
 LAYOUT_FORMAT = "hilrt.can/1"
 COUNTER = "counter"

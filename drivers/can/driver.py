@@ -29,7 +29,11 @@ import time
 from pathlib import Path
 from typing import Any, ClassVar
 
-from hilrt.drivers.base import (
+from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
+from hilrt.drivers.can.bus import bus_kwargs, open_bus
+from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
+from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
+from hilrt.rt.driver import (
     FAULT_BUS_ERROR,
     FAULT_BUS_OFF,
     FAULT_NONE,
@@ -37,10 +41,6 @@ from hilrt.drivers.base import (
     DaqDriver,
     Reading,
 )
-from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
-from hilrt.drivers.can.bus import bus_kwargs, open_bus
-from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
-from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
 from hilrt.rt.errors import InputError, finite_number
 
 COUNTER_NAMES = (

@@ -6,7 +6,7 @@ received current commands like the amplifier, with the timing convention of
 ``k_M * current`` received for tick k-1 (0 when the enable bit is clear), then
 samples ``y[k]`` with the excitation's base acceleration ``a[k]`` and sends the
 sensor frames carrying SYNC k's counter. Same plant file, same excitation
-(:func:`hilrt.drivers.sim.excitation.parse_excitation`, same seed derivation as
+(:func:`hilrt.rt.formats.excitation.parse_excitation`, same seed derivation as
 the sim driver) -> the same readings as the ``sim`` driver, within the DBC
 quantization.
 
@@ -57,12 +57,13 @@ from hilrt.drivers.can.faults import (
     FRAME_FAULTS,
     RigFault,
 )
-from hilrt.drivers.sim.excitation import Excitation, parse_excitation
-from hilrt.drivers.sim.plant import N_EXOGENOUS, DiscretePlant
-from hilrt.rt.channels import N_LEGS, READING_CHANNELS
+from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.rt.errors import InputError
-from hilrt.rt.ssfile import PlantFile, load_plant
-from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.rt.formats.channels import N_LEGS, READING_CHANNELS
+from hilrt.rt.formats.excitation import Excitation, parse_excitation
+from hilrt.rt.formats.ssfile import PlantFile, load_plant
+from hilrt.rt.formats.yamlio import load_yaml_mapping
+from hilrt.rt.sampled import N_EXOGENOUS
 
 N_MEASURED = 9
 """Reading channels that are plant outputs (6 legs + 3 payload), then 3 base channels."""
@@ -75,7 +76,7 @@ class RigSimulator:
 
     ``bus`` is an open python-can bus; ``layout`` the validated DBC layout;
     ``plant`` a PlantFile stepped at ``period_s``; ``excitation`` a generator from
-    :mod:`hilrt.drivers.sim.excitation` (None: no base motion).
+    :mod:`hilrt.rt.formats.excitation` (None: no base motion).
     """
 
     def __init__(

@@ -35,8 +35,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from hilrt.rt.channels import BASE_ACCEL, LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL, READING_CHANNELS
 from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.formats.channels import (
+    BASE_ACCEL,
+    LEG_ACCEL,
+    LEG_CURRENT,
+    PAYLOAD_ACCEL,
+    READING_CHANNELS,
+)
 
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
 AO_TIMINGS = ("on_demand", "sample_clock")

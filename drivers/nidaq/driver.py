@@ -26,9 +26,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hilrt.drivers.base import FAULT_HARDWARE, FAULT_NONE, Command, DaqDriver, Reading
 from hilrt.drivers.nidaq.config import NidaqConfig, parse_config
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, fit_gain_offset
+from hilrt.rt.driver import FAULT_HARDWARE, FAULT_NONE, Command, DaqDriver, Reading
 from hilrt.rt.errors import InputError
 
 LATE_CODES = frozenset({-209802, 209802, -209803, -201027})

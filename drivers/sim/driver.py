@@ -36,7 +36,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hilrt.drivers.base import (
+from hilrt.drivers.sim.plant import DiscretePlant
+from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
+from hilrt.rt.driver import (
     BASE_SLICE,
     FAULT_NONE,
     N_READING,
@@ -44,12 +46,11 @@ from hilrt.drivers.base import (
     DaqDriver,
     Reading,
 )
-from hilrt.drivers.sim.excitation import Excitation, parse_excitation
-from hilrt.drivers.sim.plant import N_EXOGENOUS, DiscretePlant
-from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
-from hilrt.rt.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.errors import InputError, finite_number
-from hilrt.rt.ssfile import PlantFile, dump_plant, file_sha256, load_plant
+from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
+from hilrt.rt.formats.excitation import Excitation, parse_excitation
+from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
+from hilrt.rt.sampled import N_EXOGENOUS
 
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits

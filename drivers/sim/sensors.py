@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.drivers.base import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
+from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
 from hilrt.rt.errors import InputError
 
 NOISE_KEYS = ("legs_rms_mps2", "payload_rms_mps2", "base_rms_mps2", "quantization_step_mps2")

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hilrt.rt.channels import BASE_ACCEL, LEG_ACCEL, N_LEGS, PAYLOAD_ACCEL, READING_CHANNELS
+from hilrt.rt.formats.channels import BASE_ACCEL, LEG_ACCEL, N_LEGS, PAYLOAD_ACCEL, READING_CHANNELS
 
 N_READING = len(READING_CHANNELS)
 LEG_SLICE = slice(0, len(LEG_ACCEL))

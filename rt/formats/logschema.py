@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hilrt.drivers.base import FAULT_NAMES as DRIVER_FAULT_NAMES
-from hilrt.drivers.base import N_READING
+from hilrt.rt.driver import FAULT_NAMES as DRIVER_FAULT_NAMES
+from hilrt.rt.driver import N_READING
 
 
 class Field(NamedTuple):
@@ -107,7 +107,7 @@ class TickRecord:
     their length, scalar fields 1-element arrays (``rec.tick[0] = k``). Writing
     through the views costs no allocation. ``reading_values`` is the float64[12]
     view over leg, payload and base accelerations (the order of
-    :class:`hilrt.drivers.base.Reading`), to pass as ``Reading(values=...)``.
+    :class:`hilrt.rt.driver.Reading`), to pass as ``Reading(values=...)``.
     ``buf`` is what goes into the ring.
     """
 

@@ -512,17 +512,10 @@ def load_replay_csv(path: Path, source_field: str) -> tuple[np.ndarray, np.ndarr
 
 
 def _load_replay_mcap(path: Path, field: str) -> tuple[np.ndarray, np.ndarray]:
-    """Base acceleration of a hilrt MCAP log, through ``hilrt.tools.logread``."""
-    try:
-        from hilrt.tools import logread  # the log reader helper's module
-    except ImportError:
-        raise InputError(
-            None, field, "MCAP replay needs hilrt.tools.logread, not in this checkout"
-        ) from None
-    reader = getattr(logread, "read_base_accel", None)
-    if reader is None:
-        raise InputError(None, field, "hilrt.tools.logread has no read_base_accel(path)")
-    t_s, values = reader(path)  # (n,) s from the first tick, (n, 3) m/s^2; InputError itself
+    """Base acceleration of a hilrt MCAP log, through :mod:`hilrt.rt.formats.logread`."""
+    from hilrt.rt.formats.logread import read_base_accel
+
+    t_s, values = read_base_accel(path)  # (n,) s from the first tick, (n, 3) m/s^2; InputError
     t_s, values = np.asarray(t_s, dtype=float), np.asarray(values, dtype=float)
     if values.shape != (t_s.shape[0], 3):
         raise InputError(path, "base_accel_mps2", f"expected (n, 3) samples, got {values.shape}")

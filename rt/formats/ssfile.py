@@ -33,15 +33,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from hilrt.rt.channels import (
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import (
     CONTROLLER_INPUTS,
     CONTROLLER_OUTPUTS,
     PLANT_INPUTS,
     PLANT_OUTPUTS,
     Signal,
 )
-from hilrt.rt.errors import InputError
-from hilrt.rt.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 
 PLANT_FORMAT = "hilrt.plant/1"
 CONTROLLER_FORMAT = "hilrt.controller/1"

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from importlib.metadata import entry_points
 
-from hilrt.drivers.base import DaqDriver
+from hilrt.rt.driver import DaqDriver
 from hilrt.rt.errors import InputError
 
 GROUP = "hilrt.drivers"

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hilrt.rt.errors import InputError, finite_number
-from hilrt.rt.yamlio import load_yaml_mapping
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 
 RUN_FORMAT = "hilrt.run/1"
 MODES = ("active", "off")

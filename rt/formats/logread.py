@@ -30,8 +30,8 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Metadata, Schema, Statistics
 
-from hilrt.rt import logschema as ls
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
 
 MAGIC = b"\x89MCAP0\r\n"
 _MSG_HEAD = 2 + 4 + 8 + 8  # channel_id, sequence, log_time, publish_time
