@@ -19,6 +19,7 @@ from hilrt.rt.errors import EXIT_BAD_INPUT, InputError
 
 COMMANDS = (
     "hilrt.tools.synth_cli",  # hilrt synth
+    "hilrt.tools.check_cli",  # hilrt check
     "hilrt.rt.run_cli",  # hilrt run
     "hilrt.tools.analyze_cli",  # hilrt analyze / experiment / compare / export
     "hilrt.tools.recover_cli",  # hilrt recover

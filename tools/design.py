@@ -7,6 +7,7 @@ CLI over these two.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import math
@@ -30,6 +31,14 @@ from hilrt.rt.formats.ssfile import (
 from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 from hilrt.rt.paths import hilrt_version
 from hilrt.rt.sampled import closed_loop
+from hilrt.tools.margins import (
+    Margins,
+    Requirements,
+    Tolerances,
+    compute_margins,
+    parse_requirements,
+    parse_tolerances,
+)
 from hilrt.tools.platform import Platform, parse_platform
 from hilrt.tools.stewart import build_plant, modal_frequencies_hz
 from hilrt.tools.synthesis import (
@@ -40,6 +49,7 @@ from hilrt.tools.synthesis import (
     closed_loop_stable,
     continuous_closed_loop,
     discretize,
+    fold_sensor_high_pass,
     generalized_plant,
     parse_settings,
     reduce_controller,
@@ -77,6 +87,9 @@ class Design:
     """undamped, passive (open loop), hinf_full, hinf (reduced, continuous), hinf_discrete."""
     peak_current_a: float
     vertical_mode_hz: float
+    margins: Margins
+    requirements: Requirements
+    tolerances: Tolerances
 
 
 def _hash_text(text: str) -> str:
@@ -93,8 +106,19 @@ def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
     )
     if Ad.size and np.max(np.abs(np.linalg.eigvals(Ad))) >= 1.0:
         return "the discrete controller is unstable"
+    if settings.sensor_high_pass_hz is not None:
+        Ad, Bd, Cd, Dd = fold_sensor_high_pass(
+            Ad,
+            Bd,
+            Cd,
+            Dd,
+            ts,
+            settings.sensor_high_pass_hz,
+            settings.discretization,
+            settings.prewarp_hz,
+        )
     ctrl = ControllerFile(Ad, Bd, Cd, Dd, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, sample_time_s=ts)
-    sampled = closed_loop(plant, ctrl)
+    sampled = closed_loop(plant, ctrl, delay_ticks=settings.latency_ticks)
     if not closed_loop_stable(sampled.A, ts):
         return "the sampled loop with the plant is unstable"
     red_fig = vertical_figures(plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
@@ -112,12 +136,22 @@ def design(
     rate_hz: float | None = None,
     order: int | None = None,
     progress: Callable[[str], None] = lambda s: None,
+    weights: str = "file",
+    robustness: bool = True,
 ) -> Design:
-    """Run model, synthesis, reduction, discretization and checks. Writes nothing."""
+    """Run model, synthesis, reduction, discretization and checks. Writes nothing.
+
+    ``weights``: 'file' (synthesis.weights) or 'paper' (synthesis.paper_weights). The
+    margins (:mod:`hilrt.tools.margins`, with the tolerance sweep unless ``robustness``
+    is False) are computed on the final controller; ``Design.margins.failures`` lists
+    the requirements it misses (the CLI refuses to write it then).
+    """
     src = str(platform_path)
     data = load_yaml_mapping(platform_path)
     platform = parse_platform(data, src)
-    settings = parse_settings(data, src)
+    settings = parse_settings(data, src).with_weights(weights, src)
+    requirements = parse_requirements(data, src)
+    tolerances = parse_tolerances(data, src)
     if rate_hz is not None:
         settings = replace(settings, rate_hz=float(rate_hz))
         check_rate(settings.rate_hz, settings.band_hz, None, "--rate")
@@ -136,7 +170,7 @@ def design(
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
 
-    P = generalized_plant(platform, undamped, settings, delay_s=ts)
+    P = generalized_plant(platform, undamped, settings, delay_s=ts * (1.0 + settings.latency_ticks))
     if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
         raise InputError(
             None if order is not None else src,
@@ -154,7 +188,7 @@ def design(
     full_fig = vertical_figures(undamped, (K.A, K.B, K.C, K.D), settings.band_hz, True)
     fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
 
-    probe = reduce_controller(K, 1, fast_limit) if settings.order is None else None
+    probe = reduce_controller(K, K.nstates, fast_limit) if settings.order is None else None
     max_order = K.nstates - (probe.residualized_fast_modes if probe else 0)
     if settings.order is not None:
         candidates = [settings.order]
@@ -195,8 +229,32 @@ def design(
     for k, p in plants.items():
         figures[k] = vertical_figures(p, None, settings.band_hz)
     figures.update(hinf_full=full_fig, hinf=red_fig, hinf_discrete=disc_fig)
+    t2 = time.monotonic()
+    progress("Margins on the sampled loop" + (" and tolerance sweep ..." if robustness else " ..."))
+    final = ControllerFile(
+        Ad,
+        Bd,
+        Cd,
+        Dd,
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        sample_time_s=ts,
+        saturation=Saturation(platform.current_limit_a, km),
+    )
+    margins = compute_margins(
+        undamped,
+        final,
+        band_hz=settings.band_hz,
+        requirements=requirements,
+        nominal_latency_ticks=settings.latency_ticks,
+        platform=platform if robustness else None,
+        tolerances=tolerances if robustness else None,
+    )
+    progress(f"  ({time.monotonic() - t2:.1f} s)")
 
     name = f"hinf_{settings.rate_hz / 1000:g}khz"
+    if settings.weights_name != "file":
+        name += f"_{settings.weights_name}"
     now = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
     provenance = {
         "generated_by": "hilrt synth",
@@ -220,11 +278,15 @@ def design(
             "sample_time_s": ts,
             **({"prewarp_hz": settings.prewarp_hz} if settings.discretization == "tustin" else {}),
         },
+        "sensor_high_pass_hz": settings.sensor_high_pass_hz,
         "checks": {
             "peak_magnification_db_full": full_fig.magnification_db(),
             "peak_magnification_db_discrete": disc_fig.magnification_db(),
             "peak_leg_current_a_at_0p5_mps2": peak_current,
         },
+        "margins": margins.provenance(),
+        "requirements": dataclasses.asdict(requirements),
+        "tolerances": tolerances.as_dict(),
     }
     controller = ControllerFile(
         Ad,
@@ -234,7 +296,7 @@ def design(
         CONTROLLER_INPUTS,
         CONTROLLER_OUTPUTS,
         name=name,
-        description=f"H-infinity isolation controller for {platform.name}, order {red.order}, "
+        description=f"H-infinity isolation controller for {platform.name}, order {Ad.shape[0]}, "
         f"{settings.rate_hz:g} Hz, u = leg forces [N] from y = leg accelerations [m/s^2].",
         provenance=provenance,
         sample_time_s=ts,
@@ -252,6 +314,9 @@ def design(
         figures=figures,
         peak_current_a=peak_current,
         vertical_mode_hz=float(_vertical_mode_hz(undamped)),
+        margins=margins,
+        requirements=requirements,
+        tolerances=tolerances,
     )
 
 
@@ -265,8 +330,20 @@ def _vertical_mode_hz(plant: PlantFile) -> float:
     return float(freqs[np.argmin(np.abs(freqs - pk.frequency_hz))])
 
 
-def write_design(d: Design, controller_path: str | Path, plants_dir: str | Path) -> list[Path]:
-    """Write the two plant files and the controller file, each atomically."""
+def write_design(
+    d: Design, controller_path: str | Path, plants_dir: str | Path, *, override: bool = False
+) -> list[Path]:
+    """Write the two plant files and the controller file, each atomically.
+
+    A design that misses a requirement (``d.margins.failures``) is written only with
+    ``override``, and then its provenance says so (``requirements_overridden``).
+    """
+    if d.margins.failures and not override:
+        raise ValueError("the design misses requirements: " + "; ".join(d.margins.failures))
+    if d.margins.failures:
+        prov = dict(d.controller.provenance, requirements_overridden=list(d.margins.failures))
+        d.controller = dataclasses.replace(d.controller, provenance=prov)
+        d.controller_text = dump_controller(d.controller)
     written = []
     for k, text in d.plant_texts.items():
         path = Path(plants_dir) / f"stewart_{k}.yaml"

@@ -1,4 +1,9 @@
-"""The platform description (``hilrt.platform/1``, config/platform.yaml) and its geometry.
+"""The platform description (``hilrt.platform/2``, config/platform.yaml) and its geometry.
+
+``hilrt.platform/2`` adds the optional ``requirements:`` and ``tolerances:`` sections
+(read by :mod:`hilrt.tools.margins`) and the synthesis keys ``paper_weights``,
+``sensor_high_pass_hz`` and ``actuation_latency_ticks`` (:mod:`hilrt.tools.synthesis`);
+``hilrt.platform/1`` files are still read, with those at their defaults.
 
 Frames: the base frame has its origin at the centre of the base-joint circle, z up.
 At rest the top-joint plane is ``height_m`` above it. Leg i runs from base joint
@@ -19,7 +24,9 @@ import numpy as np
 from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 
-PLATFORM_FORMAT = "hilrt.platform/1"
+PLATFORM_FORMAT = "hilrt.platform/2"
+PLATFORM_FORMATS = ("hilrt.platform/1", PLATFORM_FORMAT)
+"""Every version this reader accepts (newest last)."""
 DAMPING_CONFIGS = ("undamped", "passive")
 
 
@@ -155,8 +162,10 @@ def solve_base_half_angle(
 def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platform:
     """Validate a platform mapping; InputError naming the field for anything non-physical."""
     src = source
-    if data.get("format") != PLATFORM_FORMAT:
-        raise InputError(src, "format", f"expected '{PLATFORM_FORMAT}', got {data.get('format')!r}")
+    if data.get("format") not in PLATFORM_FORMATS:
+        raise InputError(
+            src, "format", f"expected one of {list(PLATFORM_FORMATS)}, got {data.get('format')!r}"
+        )
     g = _section(data, "geometry", src)
     tp = _section(data, "top_platform", src)
     pl = _section(data, "payload", src)
@@ -231,5 +240,5 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
 
 
 def load_platform(path: str | Path) -> Platform:
-    """Load and validate config/platform.yaml (or another hilrt.platform/1 file)."""
+    """Load and validate config/platform.yaml (or another hilrt.platform/1 or /2 file)."""
     return parse_platform(load_yaml_mapping(path), str(path))

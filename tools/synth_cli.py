@@ -22,6 +22,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--order", type=int, default=None, help="reduced order (default: auto)")
     p.add_argument("-o", "--output", default=None, help="controller file to write")
     p.add_argument("--plants-dir", default=None, help="folder for the plant files")
+    p.add_argument(
+        "--weights",
+        choices=("file", "paper"),
+        default="file",
+        help="weight set: the file's synthesis.weights (default) or synthesis.paper_weights",
+    )
+    p.add_argument("--no-robustness", action="store_true", help="skip the tolerance sweep (faster)")
+    p.add_argument(
+        "--accept-failures",
+        action="store_true",
+        help="write the controller even if it misses a requirement (recorded in its provenance)",
+    )
     p.set_defaults(func=run)
 
     c = sub.add_parser(
@@ -55,13 +67,23 @@ def _progress(msg: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from hilrt.rt.errors import InputError
     from hilrt.tools.design import EXCITATION_MPS2, PAPER_TABLES, design, write_design
+    from hilrt.tools.margins import table
 
     if args.order is not None and args.order < 1:
         raise InputError(None, "--order", f"must be a positive integer, got {args.order}")
     t0 = time.monotonic()
-    d = design(args.platform, rate_hz=args.rate, order=args.order, progress=_progress)
+    d = design(
+        args.platform,
+        rate_hz=args.rate,
+        order=args.order,
+        progress=_progress,
+        weights=args.weights,
+        robustness=not args.no_robustness,
+    )
     out = Path(args.output) if args.output else CONTROLLERS_DIR / f"{d.controller.name}.yaml"
     plants_dir = (
         Path(args.plants_dir)
@@ -82,14 +104,18 @@ def run(args: argparse.Namespace) -> int:
         f"\npeak magnification, {EXCITATION_MPS2} m/s^2 vertical base excitation, "
         f"{d.settings.band_hz[0]:g}-{d.settings.band_hz[1]:g} Hz (model | paper):"
     )
-    print(f"{'':>14} {'x':>22} {'y':>22} {'z':>22}")
-    rows = (("undamped", "undamped"), ("passive", "passive"), ("H-inf", "hinf_discrete"))
+    print(f"{'':>20} {'x*':>22} {'y*':>22} {'z':>22}")
+    rows = (
+        ("undamped (fitted)", "undamped"),
+        ("passive (fitted)", "passive"),
+        ("H-inf (predicted)", "hinf_discrete"),
+    )
     for label, key in rows:
         paper = PAPER_TABLES["hinf" if key.startswith("hinf") else key]
         cells = []
         for pk, pp in zip(d.figures[key].payload, paper, strict=True):
             cells.append(f"{pk.db:6.2f} dB {pk.frequency_hz:5.2f}Hz|{pp[2]:6.2f}")
-        print(f"{label:>14} " + " ".join(f"{c:>22}" for c in cells))
+        print(f"{label:>20} " + " ".join(f"{c:>22}" for c in cells))
     red_db = [
         a - b
         for a, b in zip(
@@ -99,16 +125,36 @@ def run(args: argparse.Namespace) -> int:
         )
     ]
     print(
-        f"{'H-inf reduction':>14} "
+        f"{'H-inf reduction':>20} "
         + " ".join(f"{v:>19.2f} dB" for v in red_db)
         + "   (paper: 17.9 15.2 12.8 dB)"
     )
-    limit = d.controller.saturation.current_limit_a
     print(
-        f"peak leg current: {d.peak_current_a:.3f} A (limit {limit:g} A, "
-        f"k_M = {d.controller.saturation.force_constant_n_per_a:g} N/A)"
+        "fitted: `hilrt calibrate` fits the model to these rows, so they match by construction; "
+        "predicted: the H-inf row follows from the model.\n"
+        "* x/y under vertical excitation are model-internal: they come from the fitted payload "
+        "CoM offset, not comparable with the paper's x/y figures."
     )
-    for path in write_design(d, out, plants_dir):
+    limit = d.controller.saturation.current_limit_a
+    km = d.controller.saturation.force_constant_n_per_a
+    low = 1.0 - d.tolerances.force_constant_rel
+    print(
+        f"peak leg current over the sweep: {d.peak_current_a:.3f} A at the nominal "
+        f"k_M = {km:g} N/A (an ASSUMPTION, not fitted), "
+        f"{d.peak_current_a / low:.3f} A at k_M x{low:g} (limit {limit:g} A)"
+    )
+    print()
+    print("\n".join(table(d.margins, d.requirements)))
+    if d.margins.failures and not args.accept_failures:
+        for f in d.margins.failures:
+            print(f"hilrt synth: requirement missed: {f}", file=sys.stderr)
+        print(
+            f"hilrt synth: refused, nothing written (--accept-failures writes it anyway); "
+            f"{time.monotonic() - t0:.1f} s",
+            file=sys.stderr,
+        )
+        return 1
+    for path in write_design(d, out, plants_dir, override=args.accept_failures):
         print(f"wrote {path}")
     print(f"done in {time.monotonic() - t0:.1f} s")
     return 0

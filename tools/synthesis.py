@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -79,11 +79,71 @@ class SynthesisSettings:
     discretization: str
     prewarp_hz: float
     order: int | None  # None = auto
+    weights_name: str = "file"
+    """Which set ``weights`` is: 'file' (synthesis.weights) or 'paper' (paper_weights)."""
+    paper_weights: tuple[dict[str, Weight], float] | None = None
+    """The paper's set (synthesis.paper_weights: W1, Wu, Wn, Wd), when the file has it."""
+    sensor_high_pass_hz: float | None = None
+    """Corner of the first-order high-pass on each measured acceleration, folded into the
+    controller (None: none). Removes the controller's DC gain from sensor offsets."""
+    actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
+    """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+
+    @property
+    def latency_ticks(self) -> float:
+        """The nominal actuation latency at ``rate_hz`` (0 when not declared)."""
+        return float(self.actuation_latency_ticks.get(float(self.rate_hz), 0.0))
+
+    def with_weights(self, name: str, source: str | None) -> SynthesisSettings:
+        """The settings with weight set ``name`` ('file' or 'paper') selected."""
+        if name == "file":
+            return self
+        if name != "paper":
+            raise InputError(None, "--weights", f"must be 'file' or 'paper', got {name!r}")
+        if self.paper_weights is None:
+            raise InputError(
+                source, "synthesis.paper_weights", "missing (needed by --weights paper)"
+            )
+        w, wd = self.paper_weights
+        return replace(self, weights=w, disturbance_weight=wd, weights_name="paper")
 
     def provenance(self) -> dict[str, Any]:
         w = {k: v.describe() for k, v in self.weights.items()}
         w["Wd"] = f"{self.disturbance_weight:g} * I6"
+        w["set"] = self.weights_name
         return w
+
+
+def _parse_weights(wsec, source: str | None, where: str) -> tuple[dict[str, Weight], float]:
+    """W1, Wu, Wn (SISO rational, times I6) and the scalar Wd of one weight set."""
+    if not isinstance(wsec, Mapping):
+        raise InputError(source, where, "missing mapping of W1, Wu, Wn, Wd")
+    weights = {}
+    for name in WEIGHT_NAMES:
+        at = f"{where}.{name}"
+        w = wsec.get(name)
+        if not isinstance(w, Mapping):
+            raise InputError(source, at, "needs {num: [...], den: [...]}")
+        try:
+            num = tuple(float(v) for v in w.get("num"))
+            den = tuple(float(v) for v in w.get("den"))
+        except (TypeError, ValueError):
+            raise InputError(source, at, "num and den must be lists of numbers") from None
+        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
+            raise InputError(source, at, "num/den must be finite with a non-zero leading den")
+        if len(num) > len(den):
+            raise InputError(source, at, "must be proper (num degree <= den degree)")
+        if np.any(np.roots(den).real >= 0):
+            raise InputError(source, at, "weight must be stable (den roots in the left half)")
+        if len(num) != len(den) or num[0] == 0:
+            raise InputError(
+                source, at, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
+            )
+        weights[name] = Weight(num, den)
+    wd = wsec.get("Wd", 1.0)
+    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
+        raise InputError(source, f"{where}.Wd", f"must be a finite positive number, got {wd!r}")
+    return weights, float(wd)
 
 
 def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> SynthesisSettings:
@@ -91,36 +151,28 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     sec = platform_data.get("synthesis")
     if not isinstance(sec, Mapping):
         raise InputError(source, "synthesis", "missing section")
-    wsec = sec.get("weights")
-    if not isinstance(wsec, Mapping):
-        raise InputError(source, "synthesis.weights", "missing mapping of W1, Wu, Wn, Wd")
-    weights = {}
-    for name in WEIGHT_NAMES:
-        where = f"synthesis.weights.{name}"
-        w = wsec.get(name)
-        if not isinstance(w, Mapping):
-            raise InputError(source, where, "needs {num: [...], den: [...]}")
-        try:
-            num = tuple(float(v) for v in w.get("num"))
-            den = tuple(float(v) for v in w.get("den"))
-        except (TypeError, ValueError):
-            raise InputError(source, where, "num and den must be lists of numbers") from None
-        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
-            raise InputError(source, where, "num/den must be finite with a non-zero leading den")
-        if len(num) > len(den):
-            raise InputError(source, where, "must be proper (num degree <= den degree)")
-        if np.any(np.roots(den).real >= 0):
-            raise InputError(source, where, "weight must be stable (den roots in the left half)")
-        if len(num) != len(den) or num[0] == 0:
-            raise InputError(
-                source, where, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
-            )
-        weights[name] = Weight(num, den)
-    wd = wsec.get("Wd", 1.0)
-    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
-        raise InputError(
-            source, "synthesis.weights.Wd", f"must be a finite positive number, got {wd!r}"
-        )
+    weights, wd = _parse_weights(sec.get("weights"), source, "synthesis.weights")
+    paper = (
+        _parse_weights(sec["paper_weights"], source, "synthesis.paper_weights")
+        if "paper_weights" in sec
+        else None
+    )
+    hp = sec.get("sensor_high_pass_hz")
+    if hp is not None:
+        hp = finite_number(hp, source, "synthesis.sensor_high_pass_hz", "a number or null")
+        if not hp > 0:
+            raise InputError(source, "synthesis.sensor_high_pass_hz", f"must be > 0, got {hp:g}")
+    lat_sec = sec.get("actuation_latency_ticks", {})
+    if not isinstance(lat_sec, Mapping):
+        raise InputError(source, "synthesis.actuation_latency_ticks", "must map rate_hz: ticks")
+    latency = {}
+    for r, d in lat_sec.items():
+        where = f"synthesis.actuation_latency_ticks.{r}"
+        rr = finite_number(r, source, where, "a rate in Hz")
+        dd = finite_number(d, source, where, "a number of ticks")
+        if rr <= 0 or not 0 <= dd <= 10:
+            raise InputError(source, where, "needs rate > 0 and 0 <= ticks <= 10")
+        latency[rr] = dd
     band = sec.get("band_hz", [5.0, 100.0])
     if (
         not isinstance(band, list)
@@ -153,12 +205,15 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         )
     return SynthesisSettings(
         weights=weights,
-        disturbance_weight=float(wd),
+        disturbance_weight=wd,
         band_hz=(float(band[0]), float(band[1])),
         rate_hz=rate,
         discretization=method,
         prewarp_hz=float(prewarp),
         order=None if order == "auto" else int(order),
+        paper_weights=paper,
+        sensor_high_pass_hz=hp,
+        actuation_latency_ticks=latency,
     )
 
 
@@ -336,6 +391,30 @@ def discretize(A, B, C, D, ts_s: float, method: str, prewarp_hz: float):
     else:
         d = control.sample_system(sys, ts_s, method="zoh")
     return d.A, d.B, d.C, d.D
+
+
+def fold_sensor_high_pass(
+    A, B, C, D, ts_s: float, corner_hz: float, method: str, prewarp_hz: float
+):
+    """The discrete controller K(z) HP(z) I6 (the high-pass acts first, on each input y_i).
+
+    HP(s) = s / (s + 2 pi corner_hz), discretized like the controller: its zero stays
+    exactly at z = 1 (both methods), so the folded controller has zero DC gain and a
+    constant sensor offset costs no steady-state current.
+    """
+    wc = 2 * math.pi * corner_hz
+    a, b, c, d = (
+        float(np.asarray(m).item())
+        for m in discretize([[-wc]], [[1.0]], [[-wc]], [[1.0]], ts_s, method, prewarp_hz)
+    )
+    nk, ny = A.shape[0], B.shape[1]
+    eye = np.eye(ny)
+    # xh+ = a xh + b y;  yh = c xh + d y;  xk+ = A xk + B yh;  u = C xk + D yh
+    Af = np.block([[a * eye, np.zeros((ny, nk))], [B * c, A]])
+    Bf = np.vstack([b * eye, B * d])
+    Cf = np.hstack([D * c, C])
+    Df = D * d
+    return Af, Bf, Cf, Df
 
 
 # ---------------------------------------------------------------- closed-loop analysis
