@@ -73,11 +73,32 @@ gravity_mps2: 9.80665              # not used by the linear model (small-motion,
 # H-infinity design (paper §3.2): weights as polynomials in s, coefficients highest power first,
 # each applied to all six channels (times the 6x6 identity).
 synthesis:
-  weights:
+  weights:                       # the shipped design's H-infinity weights: the paper's
     W1: {num: [0.11, 110.011, 11.0], den: [1.0, 101.0, 100.0]}    # 0.11 (s+0.1)(s+1000)/((s+1)(s+100))
     Wu: {num: [0.8, 80.0, 8.0], den: [1.0, 500.0, 50.0]}          # 0.8 (s^2+100s+10)/(s^2+500s+50)
     Wn: {num: [1.0, 300.0], den: [1.0, 3000.0]}                   # (s+300)/(s+3000)
     Wd: 1.0                                                       # I (6x6)
+  # The paper's design exactly (`hilrt synth --weights paper`): these weights, no sensor
+  # high-pass, no gain backoff. Refused by the requirements below (docs/model.md says why).
+  paper_weights:
+    W1: {num: [0.11, 110.011, 11.0], den: [1.0, 101.0, 100.0]}
+    Wu: {num: [0.8, 80.0, 8.0], den: [1.0, 500.0, 50.0]}
+    Wn: {num: [1.0, 300.0], den: [1.0, 3000.0]}
+    Wd: 1.0
+  # First-order high-pass s/(s + 2 pi 1 Hz) on each measured acceleration, folded into the
+  # controller (hilrt.platform/2): zero DC gain, so a static accelerometer offset costs no
+  # current; 4 deg of phase at the 14.5 Hz resonance. Below the 5 Hz band edge.
+  sensor_high_pass_hz: 1.0
+  # Nominal extra actuation latency of the loop by rate (periods, hilrt.platform/2): the DAQ/sim
+  # loop writes right after the sample (0); on CAN at 1 kHz the commands land 0.6-1.0 ms after
+  # SYNC (the driver waits for sensor frames until deadline_fraction 0.6, then computes and
+  # sends 6 command frames; the rig applies them on receipt, or at the next SYNC = 1.0): the
+  # design uses the middle of that window, and the latency requirement covers all of it.
+  actuation_latency_ticks: {5000: 0.0, 1000: 0.8}
+  # Gain backoff by rate (hilrt.platform/2): the final controller's output is divided by this.
+  # The paper's weights give +3.3 dB (5 kHz) / +1.1 dB (1 kHz with the CAN latency) of uniform
+  # gain margin; a uniform backoff buys it back at a known price in z reduction (docs/model.md).
+  gain_backoff: {5000: 1.45, 1000: 2.0}
   band_hz: [5.0, 100.0]          # the isolation band (checks and reported peaks)
   rate_hz: 5000.0                # loop rate of the shipped controller
   discretization: tustin         # tustin (prewarped at prewarp_hz) or zoh
@@ -104,7 +125,11 @@ tolerances:
   force_constant_rel: 0.2         # k_M is an assumption (above); VCM datasheets quote +-10 %,
                                   # amplifier transconductance another few %: +-20 % per leg
   leg_stiffness_rel: 0.15         # diaphragm springs, per leg (issue 11: 15 % softer)
-  damping_factor: [0.5, 2.0]      # structural damping is fitted, poorly known: x0.5 .. x2
+  damping_factor: [0.8, 1.25]     # the leg damping is fitted to Table 4's measured undamped z
+                                  # peak (26.75 dB); the peak goes as 1/damping, so x0.8..x1.25
+                                  # is +-2 dB on that measured peak. (x0.5..x2 would be +-6 dB,
+                                  # a rig the paper did not measure, and the reduction "vs its
+                                  # own undamped plant" then moves with the reference itself.)
   payload_mass_rel: 0.1           # payloads change; +-10 % (inertia scales with it)
   payload_com_m: 0.01             # +-10 mm per axis around the fitted CoM offset
   accel_sensitivity_rel: 0.05     # piezo accelerometer calibration +-5 % per channel

@@ -56,6 +56,7 @@ from hilrt.tools.synthesis import (
     sampled_figures,
     synthesize,
     vertical_figures,
+    with_input_delay,
 )
 
 EXCITATION_MPS2 = 0.5
@@ -96,9 +97,13 @@ def _hash_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
-    """Checks of one reduced order; (discrete matrices, figures) or a reason string."""
-    Acl = continuous_closed_loop(plant, red.A, red.B, red.C, red.D)[0]
+def _check_reduced(plant, design_plant, red: Reduction, ts, settings, full: LoopFigures):
+    """Checks of one reduced order; (discrete matrices, figures) or a reason string.
+
+    The continuous checks use ``design_plant`` (the plant with the synthesis's delay
+    model), the sampled ones the plant itself with the loop's nominal latency.
+    """
+    Acl = continuous_closed_loop(design_plant, red.A, red.B, red.C, red.D)[0]
     if not closed_loop_stable(Acl):
         return "the reduced continuous loop is unstable"
     Ad, Bd, Cd, Dd = discretize(
@@ -117,11 +122,12 @@ def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
             settings.discretization,
             settings.prewarp_hz,
         )
+    Cd, Dd = Cd / settings.backoff, Dd / settings.backoff
     ctrl = ControllerFile(Ad, Bd, Cd, Dd, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, sample_time_s=ts)
     sampled = closed_loop(plant, ctrl, delay_ticks=settings.latency_ticks)
     if not closed_loop_stable(sampled.A, ts):
         return "the sampled loop with the plant is unstable"
-    red_fig = vertical_figures(plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
+    red_fig = vertical_figures(design_plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
     disc_fig = sampled_figures(sampled, settings.band_hz, ts)
     dev = max(
         abs(a - b) for a, b in zip(red_fig.magnification_db(), full.magnification_db(), strict=True)
@@ -170,7 +176,9 @@ def design(
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
 
-    P = generalized_plant(platform, undamped, settings, delay_s=ts * (1.0 + settings.latency_ticks))
+    delay_s = ts * (1.0 + settings.latency_ticks)
+    P = generalized_plant(platform, undamped, settings, delay_s=delay_s)
+    design_plant = with_input_delay(undamped, delay_s)  # the model the synthesis saw
     if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
         raise InputError(
             None if order is not None else src,
@@ -182,10 +190,10 @@ def design(
     K, gamma = synthesize(P, src)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
-    Acl = continuous_closed_loop(undamped, K.A, K.B, K.C, K.D)[0]
+    Acl = continuous_closed_loop(design_plant, K.A, K.B, K.C, K.D)[0]
     if not closed_loop_stable(Acl):
         raise InputError(src, "synthesis.weights", "the full-order H-infinity loop is unstable")
-    full_fig = vertical_figures(undamped, (K.A, K.B, K.C, K.D), settings.band_hz, True)
+    full_fig = vertical_figures(design_plant, (K.A, K.B, K.C, K.D), settings.band_hz, True)
     fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
 
     probe = reduce_controller(K, K.nstates, fast_limit) if settings.order is None else None
@@ -206,7 +214,7 @@ def design(
         except (ValueError, ArithmeticError) as exc:
             reasons[r] = str(exc)
             continue
-        result = _check_reduced(undamped, red, ts, settings, full_fig)
+        result = _check_reduced(undamped, design_plant, red, ts, settings, full_fig)
         if isinstance(result, str):
             reasons[r] = result
             continue
@@ -279,6 +287,8 @@ def design(
             **({"prewarp_hz": settings.prewarp_hz} if settings.discretization == "tustin" else {}),
         },
         "sensor_high_pass_hz": settings.sensor_high_pass_hz,
+        "gain_backoff": settings.backoff,
+        "nominal_latency_ticks": settings.latency_ticks,
         "checks": {
             "peak_magnification_db_full": full_fig.magnification_db(),
             "peak_magnification_db_discrete": disc_fig.magnification_db(),

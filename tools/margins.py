@@ -20,18 +20,20 @@ the CAN loop):
   ``disk_margins``, SLICOT AB13MD's upper bound on mu: alpha is a guaranteed lower bound).
   All six legs may change gain and phase at once, each within the disk: gain in
   [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)] and phase +-2 atan(alpha / 2).
-* **latency**: the largest D such that the loop is stable for every extra actuation
-  latency d in [0, D] ticks on top of the nominal (fractional delay, exact modified-z
-  discretization); scanned in LATENCY_STEP_TICKS, refined by bisection.
+* **latency**: the largest D such that the loop is stable for every actuation latency
+  in [0, nominal + D] ticks (fractional delay, exact modified-z discretization), so the
+  loop must also survive commands landing earlier than nominal; scanned in
+  LATENCY_STEP_TICKS, refined by bisection.
 * **sensor offset**: steady-state leg current (A, worst leg) when one accelerometer
   reads ``offset_mps2`` too much (worst channel), u_ss = (I - K(1) P(1))^-1 K(1) n.
 * **z reduction**: peak |payload z / base z| over the band, open loop minus sampled
   closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction").
 * **robustness sweep** over the platform file's ``tolerances:``: every corner of the
   six grouped tolerances (each group at its two bounds, 64 corners) plus ``samples``
-  seeded Monte Carlo draws (uniform within the bounds, every leg independent); the
-  stable fraction and the z reduction's 5th and 50th percentiles (each sample against
-  its own open-loop plant).
+  seeded Monte Carlo draws (uniform within the bounds, every leg independent): the
+  stable fraction over all of them, the z reduction's 5th and 50th percentiles over the
+  Monte Carlo draws (the corners are extremes, not a distribution) and its minimum over
+  all; each sample's reduction is against its own open-loop plant.
 """
 
 from __future__ import annotations
@@ -359,12 +361,17 @@ def _disk_margin(plant, controller, delay) -> tuple[float, float, float]:
 
 
 def _latency_margin(plant, controller, nominal):
-    def stable(d: float) -> bool:
-        return _rho(closed_loop(plant, controller, delay_ticks=nominal + d).A) < 1.0
+    """Extra latency D beyond ``nominal`` such that every total latency in [0, nominal + D]
+    is stable (so a shorter-than-nominal latency must be stable too); negative if not."""
 
-    grid = np.arange(0.0, LATENCY_SCAN_MAX_TICKS + 1e-9, LATENCY_STEP_TICKS)
+    def stable(d: float) -> bool:
+        return _rho(closed_loop(plant, controller, delay_ticks=d).A) < 1.0
+
+    grid = np.arange(0.0, nominal + LATENCY_SCAN_MAX_TICKS + 1e-9, LATENCY_STEP_TICKS)
+    if nominal not in grid:
+        grid = np.sort(np.append(grid, nominal))
     d = _first_unstable(stable, grid, iters=12)
-    return math.inf if d is None else d
+    return math.inf if d is None else d - nominal
 
 
 def offset_current(plant, controller, delay, offset_mps2: float, k_m: float):
@@ -402,14 +409,16 @@ def robustness(
         red.append(r)
         stable.append(rho < 1.0)
     red_a, st = np.array(red), np.array(stable)
+    nc = len(corners)
+    mc_red = red_a[nc:] if len(mc) else red_a
     return Robustness(
-        corners=len(corners),
+        corners=nc,
         monte_carlo=len(mc),
         stable_fraction=float(np.mean(st)),
-        z_reduction_p5_db=float(np.percentile(red_a, 5, method="inverted_cdf")),
-        z_reduction_p50_db=float(np.percentile(red_a, 50, method="inverted_cdf")),
+        z_reduction_p5_db=float(np.percentile(mc_red, 5, method="inverted_cdf")),
+        z_reduction_p50_db=float(np.percentile(mc_red, 50, method="inverted_cdf")),
         z_reduction_min_db=float(np.min(red_a)),
-        corner_stable_fraction=float(np.mean(st[: len(corners)])),
+        corner_stable_fraction=float(np.mean(st[:nc])),
     )
 
 

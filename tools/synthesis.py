@@ -88,6 +88,14 @@ class SynthesisSettings:
     controller (None: none). Removes the controller's DC gain from sensor offsets."""
     actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
     """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+    gain_backoff: dict[float, float] = field(default_factory=dict)
+    """Divisor of the final controller's output, by loop rate in Hz (1 if absent): trades
+    z reduction for gain, latency and disk margin at a known, uniform rate."""
+
+    @property
+    def backoff(self) -> float:
+        """The gain backoff at ``rate_hz`` (1 when not declared)."""
+        return float(self.gain_backoff.get(float(self.rate_hz), 1.0))
 
     @property
     def latency_ticks(self) -> float:
@@ -105,7 +113,14 @@ class SynthesisSettings:
                 source, "synthesis.paper_weights", "missing (needed by --weights paper)"
             )
         w, wd = self.paper_weights
-        return replace(self, weights=w, disturbance_weight=wd, weights_name="paper")
+        return replace(
+            self,
+            weights=w,
+            disturbance_weight=wd,
+            weights_name="paper",
+            sensor_high_pass_hz=None,
+            gain_backoff={},
+        )
 
     def provenance(self) -> dict[str, Any]:
         w = {k: v.describe() for k, v in self.weights.items()}
@@ -162,17 +177,8 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         hp = finite_number(hp, source, "synthesis.sensor_high_pass_hz", "a number or null")
         if not hp > 0:
             raise InputError(source, "synthesis.sensor_high_pass_hz", f"must be > 0, got {hp:g}")
-    lat_sec = sec.get("actuation_latency_ticks", {})
-    if not isinstance(lat_sec, Mapping):
-        raise InputError(source, "synthesis.actuation_latency_ticks", "must map rate_hz: ticks")
-    latency = {}
-    for r, d in lat_sec.items():
-        where = f"synthesis.actuation_latency_ticks.{r}"
-        rr = finite_number(r, source, where, "a rate in Hz")
-        dd = finite_number(d, source, where, "a number of ticks")
-        if rr <= 0 or not 0 <= dd <= 10:
-            raise InputError(source, where, "needs rate > 0 and 0 <= ticks <= 10")
-        latency[rr] = dd
+    latency = _by_rate(sec, "actuation_latency_ticks", source, 0.0, 10.0)
+    backoff = _by_rate(sec, "gain_backoff", source, 1.0, 100.0)
     band = sec.get("band_hz", [5.0, 100.0])
     if (
         not isinstance(band, list)
@@ -214,7 +220,24 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         paper_weights=paper,
         sensor_high_pass_hz=hp,
         actuation_latency_ticks=latency,
+        gain_backoff=backoff,
     )
+
+
+def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[float, float]:
+    """A ``{rate_hz: value}`` mapping of the synthesis section, each value in [lo, hi]."""
+    raw = sec.get(key, {})
+    if not isinstance(raw, Mapping):
+        raise InputError(source, f"synthesis.{key}", "must map rate_hz: value")
+    out = {}
+    for r, v in raw.items():
+        where = f"synthesis.{key}.{r}"
+        rr = finite_number(r, source, where, "a rate in Hz")
+        vv = finite_number(v, source, where, "a number")
+        if rr <= 0 or not lo <= vv <= hi:
+            raise InputError(source, where, f"needs rate > 0 and {lo:g} <= value <= {hi:g}")
+        out[rr] = vv
+    return out
 
 
 def check_rate(
@@ -243,6 +266,32 @@ def _repeat(weight: Weight, scale: float = 1.0):
     )
 
 
+def pade(delay_s: float) -> tuple[float, float, float, float]:
+    """First-order Pade all-pass (1 - s T/2) / (1 + s T/2) as scalar (a, b, c, d)."""
+    return -2.0 / delay_s, 1.0, 4.0 / delay_s, -1.0
+
+
+def with_input_delay(plant: PlantFile, delay_s: float) -> PlantFile:
+    """``plant`` with :func:`pade` of ``delay_s`` on each leg-force input (6 more states).
+
+    The continuous design model the synthesis sees; the checks that matter run on the
+    exact sampled loop (``rt.sampled``).
+    """
+    if delay_s <= 0:
+        return plant
+    ad, bd, cd, dd = pade(delay_s)
+    A, B, C, D = plant.A, plant.B, plant.C, plant.D
+    n = A.shape[0]
+    Bu, Du = B[:, FORCE], D[:, FORCE]
+    A2 = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
+    B2 = np.vstack([B, np.zeros((6, B.shape[1]))])
+    B2[:n, FORCE], B2[n:, FORCE] = Bu * dd, bd * np.eye(6)
+    C2 = np.hstack([C, Du * cd])
+    D2 = D.copy()
+    D2[:, FORCE] = Du * dd
+    return replace(plant, A=A2, B=B2, C=C2, D=D2)
+
+
 def generalized_plant(
     platform: Platform, plant: PlantFile, settings: SynthesisSettings, delay_s: float = 0.0
 ):
@@ -260,9 +309,8 @@ def generalized_plant(
     Bw, Dw = B[:, WRENCH] * wd, Da[:, WRENCH] * wd
     Bu, Du = B[:, FORCE], Da[:, FORCE]
     if delay_s > 0:
-        # The loop's actuation delay as a first-order Pade all-pass on each leg force,
-        # (1 - s T/2) / (1 + s T/2): states xd, ud = Cd xd + Dd u, appended to the plant.
-        ad, bd, cd, dd = -2.0 / delay_s, 1.0, 4.0 / delay_s, -1.0
+        # The loop's actuation delay on each leg force: states xd, ud = cd xd + dd u.
+        ad, bd, cd, dd = pade(delay_s)
         A = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
         Ca = np.hstack([Ca, Du * cd])
         Bw = np.vstack([Bw, np.zeros((6, 6))])

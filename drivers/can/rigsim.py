@@ -22,6 +22,7 @@ Config: the ``rig:`` mapping inside the CAN driver's section of the run config::
         excitation: {type: sine, frequency_hz: 10, amplitude_mps2: 0.5}
         seed: 0
         faults: [{kind: drop, at_tick: 100, ticks: 3, frame: 0}]
+        realism: {actuation_latency_ticks: 0.8}   # drivers/sim/realism.py; 1.0 = next SYNC
 
 Run it on the other end of a real or virtual CAN bus (a separate process; with
 ``udp_multicast`` or ``socketcan`` on vcan across processes)::
@@ -58,6 +59,7 @@ from hilrt.drivers.can.faults import (
     RigFault,
 )
 from hilrt.drivers.sim.plant import DiscretePlant
+from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS, READING_CHANNELS
 from hilrt.rt.formats.excitation import Excitation, parse_excitation
@@ -91,6 +93,7 @@ class RigSimulator:
         faults: Iterable[RigFault] = (),
         command_timeout_ticks: int = DEFAULT_COMMAND_TIMEOUT_TICKS,
         block_ticks: int = 1024,
+        realism: Realism | None = None,
     ):
         import can
 
@@ -99,6 +102,10 @@ class RigSimulator:
         self.layout = layout
         self.plant = DiscretePlant(plant, period_s)
         self.period_s = float(period_s)
+        self.realism = realism
+        """Sensor errors, k_M spread, command latency (drivers.sim.realism); None: ideal."""
+        if realism is not None:
+            realism.configure(self.plant, self.period_s)
         self.k_m = float(force_constant_n_per_a)
         self.excitation = excitation
         self.faults: list[RigFault] = list(faults)
@@ -240,6 +247,8 @@ class RigSimulator:
         k = self.tick + 1
         if k == 0:
             self.plant.reset()
+            if self.realism is not None:
+                self.realism.reset()
             self._block_start = -self._block.shape[0]
             if self.excitation is not None:
                 self.excitation.reset()
@@ -249,13 +258,19 @@ class RigSimulator:
                     self.counters["command_timeouts"] += 1
                 self.current_a[:] = 0.0  # amplifier timeout: no command -> 0 A
             force = np.where(self.enabled, self.k_m * self.current_a, 0.0)
-            self.plant.advance(force)  # u[k-1] held over [k-1, k)
+            if self.realism is None:
+                self.plant.advance(force)  # u[k-1] held over [k-1, k)
+            else:  # u[k-1] lands realism.latency_ticks late
+                self.plant.force_n[:] = force
+                self.realism.actuate(self.plant.force_n)
         self.tick = k
         a = self._base_accel(k)
         self._w[:3] = a
         y = self.plant.sample(self._w)
         self.reading[:N_MEASURED] = y[:N_MEASURED]
         self.reading[N_MEASURED:] = a
+        if self.realism is not None:
+            self.realism.sense(self.reading)
         self._cmd_counter[:] = -1
         self._respond(k, counter)
 
@@ -398,6 +413,12 @@ def rig_from_run_config(
         seed=exc_seed,
     )
     faults = parse_rig_faults(rig.get("faults"), source, "driver.rig.faults")
+    realism = parse_realism(  # the third child of the seed, as the sim driver derives it
+        rig.get("realism"),
+        source=source,
+        field="driver.rig.realism",
+        seed=np.random.SeedSequence(seed).spawn(3)[2],
+    )
     bus = open_bus(kwargs, source)
     return RigSimulator(
         bus,
@@ -407,6 +428,7 @@ def rig_from_run_config(
         force_constant_n_per_a=float(k_m),
         excitation=excitation,
         faults=faults,
+        realism=realism,
     )
 
 

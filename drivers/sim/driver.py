@@ -22,7 +22,8 @@ seeded streams from the start - the same config and seed give the same samples.
 
 Config keys (docs/sim-driver.md): ``plant`` (path, relative to the run config's
 folder, given by the loop as ``_base_dir``; or a PlantFile), ``force_constant_n_per_a``,
-``excitation``, ``sensor_noise``, ``seed``, ``faults``, ``block_ticks``, ``t0_ns``.
+``excitation``, ``sensor_noise``, ``seed``, ``faults``, ``block_ticks``, ``t0_ns``,
+``realism`` (sensor errors, k_M spread, latency: :mod:`hilrt.drivers.sim.realism`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hilrt.drivers.sim.plant import DiscretePlant
+from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
 from hilrt.rt.driver import (
     BASE_SLICE,
@@ -65,6 +67,7 @@ CONFIG_KEYS = (
     "faults",
     "block_ticks",
     "t0_ns",
+    "realism",
 )
 _N_MEASURED = BASE_SLICE.start
 """Reading channels taken from the plant outputs (legs + payload), in plant output order."""
@@ -148,6 +151,12 @@ class SimDriver(DaqDriver):
             cfg.get("sensor_noise"), source=source, seed=noise_seed
         )
         self._faults = self._parse_faults(cfg.get("faults"))
+        self.realism: Realism | None = parse_realism(  # third child of the seed: see realism.py
+            cfg.get("realism"),
+            source=source,
+            field="driver.realism",
+            seed=np.random.SeedSequence(seed).spawn(3)[2],
+        )
 
         self.excitation: Excitation | None = None
         self.plant: DiscretePlant | None = None
@@ -244,6 +253,11 @@ class SimDriver(DaqDriver):
         if self.sensors.quantized:
             M *= 1.0 / self.sensors.quantization_step_mps2
         self._M = M
+        if self.realism is not None:
+            q = self.sensors.quantization_step_mps2
+            self.realism.configure(
+                self.plant, self.period_s, 1.0 / q if self.sensors.quantized else 1.0
+            )
         self._stacked = P.stacked
         self._w = P.exogenous
         self._force_n = P.force_n
@@ -262,6 +276,8 @@ class SimDriver(DaqDriver):
         self.plant.reset()
         self.excitation.reset()
         self.sensors.reset()
+        if self.realism is not None:
+            self.realism.reset()
         self._force_n[:] = 0.0
         self.tick = 0
         self._i = self.block_ticks
@@ -301,6 +317,7 @@ class SimDriver(DaqDriver):
             "force_constant_n_per_a": self.force_constant_n_per_a,
             "block_ticks": self.block_ticks,
             "faults": len(self._faults),
+            **(self.realism.describe() if self.realism is not None else {}),
         }
 
     # ------------------------------------------------------------ real-time path
@@ -360,6 +377,8 @@ class SimDriver(DaqDriver):
         else:
             np.dot(self._M, self._stacked, out=self._y)
             np.copyto(v, self._y)
+        if self.realism is not None:
+            self.realism.sense(v)
         sensors = self.sensors
         if sensors.noisy:
             np.add(v, self._noise_rows[i], out=v)
@@ -382,4 +401,7 @@ class SimDriver(DaqDriver):
             np.multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
         else:
             self._force_n.fill(0.0)
-        self.plant.step()  # type: ignore[union-attr]
+        if self.realism is None:
+            self.plant.step()  # type: ignore[union-attr]
+        else:
+            self.realism.actuate(self._force_n)

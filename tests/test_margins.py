@@ -1,0 +1,177 @@
+"""Margins on the sampled loop (tools/margins.py, rt/sampled.py's perturbed closed loop).
+
+Independent references: fine-grid integration of the continuous plant (fractional delay),
+python-control's own interconnection of the ZOH plant, a z^-1 delay and the controller
+(poles, DC gain), a plant rebuilt with stiffer springs (per-leg spring perturbation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
+from hilrt.rt.sampled import FORCE_SLICE, closed_loop, delayed_zoh
+from hilrt.tools.margins import (
+    Requirements,
+    Sample,
+    Tolerances,
+    compute_margins,
+    nominal_sample,
+    offset_current,
+    parse_requirements,
+    parse_tolerances,
+    perturbed_plant,
+)
+from hilrt.tools.platform import load_platform
+from hilrt.tools.stewart import build_plant
+
+PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
+C5 = load_controller(CONTROLLERS_DIR / "hinf_5khz.yaml")
+
+
+def _ref_loop(plant, ctrl, gain=1.0, extra_delay_ticks=0):
+    """Closed loop by python-control: ZOH plant (u -> leg accels), z^-1 on the force the
+    sample sees, optional pure delays, controller; positive feedback u = K y."""
+    ts = ctrl.sample_time_s
+    P = control.sample_system(
+        control.ss(plant.A, plant.B[:, FORCE_SLICE], plant.C[:6], np.zeros((6, 6))), ts, "zoh"
+    )
+    # the sample sees the held force u[k-1] through D: y = C x + D u[k-1]
+    z1 = control.ss(np.zeros((6, 6)), np.eye(6), np.eye(6), np.zeros((6, 6)), ts)
+    Dyu = control.ss([], [], [], plant.D[:6, FORCE_SLICE], ts)
+    G = P + Dyu * z1
+    for _ in range(extra_delay_ticks):
+        G = G * z1
+    K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
+    return control.feedback(gain * G, K, sign=+1)
+
+
+def test_delayed_zoh_matches_fine_integration():
+    """B0/B1 of a fractional delay equal integrating the held inputs on a fine grid."""
+    A = np.array([[0.0, 1.0], [-400.0, -3.0]])
+    B = np.array([[0.0], [1.0]])
+    T, d = 1e-3, 1.3
+    Ad, B0, B1, m = delayed_zoh(A, B, T, d)
+    assert m == 1
+    # x[k+1] from x = 0 with u[k-m] = 1 (new) and u[k-m-1] = 0 (old): only B0 contributes
+    n = 20000
+    h = T / n
+    f = d - m
+    x = np.zeros(2)
+    E = scipy.linalg.expm(A * h)
+    G = np.linalg.solve(A, (E - np.eye(2)) @ B)[:, 0]
+    for i in range(n):
+        u = 1.0 if i * h >= f * T - 1e-15 else 0.0
+        x = E @ x + G * u
+    np.testing.assert_allclose(x, B0[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(B0 + B1, np.linalg.solve(A, (Ad - np.eye(2)) @ B), rtol=1e-10)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_closed_loop_poles_match_python_control(delay):
+    ref = _ref_loop(PLANT, C5, extra_delay_ticks=delay)
+    ours = closed_loop(PLANT, C5, delay_ticks=float(delay))
+    a = np.sort(np.abs(np.linalg.eigvals(ours.A)))[-12:]
+    b = np.sort(np.abs(ref.poles()))[-12:]
+    np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_fractional_delay_interpolates_between_integer_delays():
+    """d -> 1 from below approaches d = 1 (the modified-z plant is continuous in d)."""
+    a = np.linalg.eigvals(closed_loop(PLANT, C5, delay_ticks=1.0).A)
+    b = np.linalg.eigvals(closed_loop(PLANT, C5, delay_ticks=1.0 - 1e-9).A)
+    assert abs(np.max(np.abs(a)) - np.max(np.abs(b))) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def margins5():
+    return compute_margins(PLANT, C5, band_hz=(5.0, 100.0), requirements=Requirements())
+
+
+def test_gain_margin_is_where_the_reference_loop_goes_unstable(margins5):
+    gm = 10 ** (margins5.gain_up_db / 20)
+    assert math.isfinite(gm)
+    below = np.max(np.abs(_ref_loop(PLANT, C5, gain=gm * 0.99).poles()))
+    above = np.max(np.abs(_ref_loop(PLANT, C5, gain=gm * 1.01).poles()))
+    assert below < 1.0 < above
+
+
+def test_disk_margin_is_conservative(margins5):
+    """Any uniform gain inside the disk is stable: the disk's gain bound <= the real margin."""
+    a = margins5.disk_margin
+    assert 0 < a < 2
+    assert 20 * math.log10((2 + a) / (2 - a)) <= margins5.gain_up_db + 1e-6
+
+
+def test_offset_current_matches_python_control_dc_gain():
+    """Steady current for a 10 mg offset, against control's DC gain of the loop (no high-pass)."""
+    for ctrl in (C5, load_controller(CONTROLLERS_DIR / "hinf_1khz.yaml")):
+        ts = ctrl.sample_time_s
+        K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
+        P = control.sample_system(
+            control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], PLANT.D[:6, FORCE_SLICE]),
+            ts,
+            "zoh",
+        )
+        # u = K (P u + n)  ->  u = (I - K P)^-1 K n at z = 1
+        T = control.feedback(K, P, sign=+1)
+        k_m = ctrl.saturation.force_constant_n_per_a
+        dc = np.asarray(T.dcgain()).reshape(6, 6) * 0.0980665 / k_m
+        i, ch = offset_current(PLANT, ctrl, 0.0, 0.0980665, k_m)
+        assert i == pytest.approx(np.max(np.abs(dc)), rel=1e-6, abs=1e-9)
+        assert np.max(np.abs(dc[:, ch])) == pytest.approx(i, rel=1e-6, abs=1e-9)
+
+
+def test_per_leg_spring_perturbation_equals_a_rebuilt_plant():
+    platform = load_platform(PLATFORM_FILE)
+    s = dataclasses.replace(nominal_sample(), stiffness=np.full(6, 1.1))
+    ours = perturbed_plant(platform, s)
+    stiffer = dataclasses.replace(
+        platform, leg_stiffness_n_per_m=platform.leg_stiffness_n_per_m * 1.1
+    )
+    ref = build_plant(stiffer, "undamped")
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(ours.A)),
+        np.sort_complex(np.linalg.eigvals(ref.A)),
+        rtol=1e-9,
+    )
+    np.testing.assert_allclose(ours.C, ref.C, rtol=1e-9, atol=1e-9)
+
+
+def test_sample_gains_enter_the_loop():
+    """Actuator x g and sensor x 1/g on every leg cancel exactly (same closed-loop poles)."""
+    g = 1.3
+    a = closed_loop(PLANT, C5, actuator_gain=g, sensor_gain=1 / g).A
+    b = closed_loop(PLANT, C5).A
+    np.testing.assert_allclose(
+        np.sort(np.abs(np.linalg.eigvals(a))), np.sort(np.abs(np.linalg.eigvals(b))), atol=1e-8
+    )
+    assert isinstance(nominal_sample(), Sample)
+
+
+@pytest.mark.parametrize(
+    ("section", "field"),
+    [
+        ({"requirements": {"gain_margin_up_db": "six"}}, "requirements.gain_margin_up_db"),
+        ({"requirements": {"nope": 1}}, "requirements.nope"),
+        ({"tolerances": {"damping_factor": [2.0, 3.0]}}, "tolerances.damping_factor"),
+        ({"tolerances": {"samples": -1}}, "tolerances.samples"),
+    ],
+)
+def test_bad_requirements_and_tolerances_name_the_field(section, field):
+    with pytest.raises(InputError, match=field.replace(".", r"\.")):
+        parse_requirements(section, "p.yaml")
+        parse_tolerances(section, "p.yaml")
+
+
+def test_defaults_for_platform_1_files():
+    assert parse_requirements({}, None) == Requirements()
+    assert parse_tolerances({}, None) == Tolerances()

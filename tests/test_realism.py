@@ -1,0 +1,110 @@
+"""drivers/sim/realism.py: sensor errors, k_M spread and fractional latency in the sim
+driver and the CAN rig simulator, against rt.sampled's delayed plant and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hilrt.drivers.sim import SimDriver
+from hilrt.drivers.sim.realism import N_SENSED, parse_realism
+from hilrt.rt.driver import N_READING, Command, Reading
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.ssfile import load_plant
+from hilrt.rt.paths import PLANTS_DIR
+from hilrt.rt.sampled import sampled_plant
+
+PERIOD_NS = 1_000_000
+T = 1e-3
+K_M = 5.0
+PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
+
+
+def _drive(realism, currents):
+    drv = SimDriver(
+        {"plant": PLANT, "force_constant_n_per_a": K_M, "seed": 4, "realism": realism},
+        period_ns=PERIOD_NS,
+        source="run.yaml",
+    )
+    drv.configure()
+    drv.activate()
+    reading, command = Reading(), Command()
+    command.enable = True
+    out = np.zeros((len(currents), N_READING))
+    for k, i_a in enumerate(currents):
+        drv.read(reading)
+        out[k] = reading.values
+        command.current_a[:] = i_a
+        drv.write(command)
+    return drv, out
+
+
+def _reference(currents, delay_ticks, force_factor):
+    """Leg + payload readings from rt.sampled.sampled_plant's state-space (no excitation)."""
+    Aa, _, Bu, Ca, _ = sampled_plant(PLANT, T, delay_ticks, actuator_gain=force_factor)
+    x = np.zeros(Aa.shape[0])
+    out = np.zeros((len(currents), N_SENSED))
+    for k, i_a in enumerate(currents):
+        out[k] = (Ca @ x)[:N_SENSED]
+        x = Aa @ x + Bu @ (K_M * i_a)
+    return out
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.37, 1.0, 1.6])
+def test_latency_and_km_spread_match_the_sampled_plant(delay):
+    currents = np.random.default_rng(2).uniform(-0.3, 0.3, (400, 6))
+    drv, got = _drive({"actuation_latency_ticks": delay, "force_constant_rel": 0.2}, currents)
+    factor = drv.realism.force_factor
+    assert np.all(np.abs(factor - 1) <= 0.2) and np.ptp(factor) > 0
+    ref = _reference(currents, delay, factor)
+    np.testing.assert_allclose(got[:, :N_SENSED], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+def test_latency_changes_the_response():
+    currents = np.random.default_rng(3).uniform(-0.3, 0.3, (50, 6))
+    _, a = _drive({"actuation_latency_ticks": 0.5}, currents)
+    _, b = _drive(None, currents)
+    assert np.max(np.abs(a - b)) > 1e-3 * np.max(np.abs(b))
+
+
+def test_sensor_errors_are_gain_bias_and_linear_drift():
+    n = 200
+    drv, got = _drive(
+        {"accel_bias_mps2": 0.05, "accel_drift_mps2_per_s": 0.01, "accel_sensitivity_rel": 0.1},
+        np.zeros((n, 6)),
+    )
+    r = drv.realism
+    t = np.arange(n) * T
+    expected = r.bias_mps2[None, :] + r.drift_mps2_per_s[None, :] * t[:, None]
+    np.testing.assert_allclose(got[:, :N_SENSED], expected, atol=1e-12)
+    np.testing.assert_array_equal(got[:, N_SENSED:], 0.0)  # base reference untouched
+    assert np.all(np.abs(r.sensitivity - 1) <= 0.1)
+
+
+def test_same_seed_same_draws_and_activate_restarts():
+    cfg = {"accel_bias_mps2": 0.05, "force_constant_rel": 0.1, "actuation_latency_ticks": 0.3}
+    currents = np.random.default_rng(5).uniform(-0.3, 0.3, (30, 6))
+    d1, a = _drive(cfg, currents)
+    _, b = _drive(cfg, currents)
+    np.testing.assert_array_equal(a, b)
+    d1.activate()
+    reading = Reading()
+    d1.read(reading)
+    np.testing.assert_array_equal(reading.values, a[0])
+    seeded = _drive(dict(cfg, seed=99), currents)[0].realism
+    assert not np.allclose(seeded.bias_mps2, d1.realism.bias_mps2)
+
+
+@pytest.mark.parametrize(
+    ("cfg", "field"),
+    [
+        ({"bogus": 1}, "driver.realism.bogus"),
+        ({"actuation_latency_ticks": -0.1}, "driver.realism.actuation_latency_ticks"),
+        ({"force_constant_rel": 0.9}, "driver.realism.force_constant_rel"),
+        ({"seed": "x"}, "driver.realism.seed"),
+        ([1], "driver.realism"),
+    ],
+)
+def test_bad_realism_names_the_field(cfg, field):
+    with pytest.raises(InputError, match=field.replace(".", r"\.")):
+        parse_realism(cfg, source="run.yaml", field="driver.realism", seed=0)
