@@ -119,7 +119,7 @@ requirements:
   stable_fraction: 1.0            # every member of the tolerance set stable
   disk_margin: 0.0                # reported (alpha); no requirement beyond the above
 
-# Tolerance set of the robustness sweep (hilrt.platform/2): 64 corners (each group at its
+# Tolerance set of the robustness sweep (hilrt.platform/2): 128 corners (each group at its
 # bounds) plus seeded Monte Carlo draws (uniform, every leg independent). Reasoning:
 tolerances:
   force_constant_rel: 0.2         # k_M is an assumption (above); VCM datasheets quote +-10 %,
@@ -133,5 +133,7 @@ tolerances:
   payload_mass_rel: 0.1           # payloads change; +-10 % (inertia scales with it)
   payload_com_m: 0.01             # +-10 mm per axis around the fitted CoM offset
   accel_sensitivity_rel: 0.05     # piezo accelerometer calibration +-5 % per channel
+  latency_spread_ticks: 0.2       # actuation latency nominal +-0.2 periods (total >= 0): the CAN
+                                  # landing window 0.6-1.0 ms at 1 kHz; 0-40 us DAQ at 5 kHz
   samples: 200                    # Monte Carlo draws
   seed: 11

@@ -85,7 +85,7 @@ def test_yaml_11_exponent_strings_are_numbers(data):
 
 
 BAD = [
-    ("format", "hilrt.platform/2", "format", "expected"),
+    ("format", "hilrt.platform/3", "format", "expected"),
     ("top_platform.mass_kg", ..., "top_platform.mass_kg", "missing value"),
     ("payload.mass_kg", -4.85, "payload.mass_kg", "positive"),
     ("legs.stiffness_n_per_m", 0.0, "legs.stiffness_n_per_m", "positive"),
@@ -134,3 +134,12 @@ def test_bad_platform_names_file_and_field(data, key, value, field, words):
 def test_zero_damping_is_allowed(data):
     p = parse_platform(edited(data, "legs.damping_n_s_per_m.undamped", 0), SRC)
     assert p.damping_n_s_per_m["undamped"] == 0.0
+
+
+def test_platform_1_files_still_read(data):
+    """hilrt.platform/1 (no requirements, tolerances or /2 synthesis keys) parses as before."""
+    old = edited(data, "format", "hilrt.platform/1")
+    assert (
+        parse_platform(old, SRC).leg_stiffness_n_per_m
+        == parse_platform(data, SRC).leg_stiffness_n_per_m
+    )

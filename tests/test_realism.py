@@ -108,3 +108,27 @@ def test_same_seed_same_draws_and_activate_restarts():
 def test_bad_realism_names_the_field(cfg, field):
     with pytest.raises(InputError, match=field.replace(".", r"\.")):
         parse_realism(cfg, source="run.yaml", field="driver.realism", seed=0)
+
+
+@pytest.mark.parametrize("name", ["bench-realistic.yaml", "can-realistic.yaml"])
+def test_realistic_configs_configure_with_their_realism(name):
+    from hilrt.drivers.can.rigsim import rig_from_run_config
+    from hilrt.rt.formats.runconfig import load_run_config
+    from hilrt.rt.paths import CONFIG_DIR
+
+    cfg = load_run_config(CONFIG_DIR / name)
+    if cfg.driver["name"] == "sim":
+        section = {k: v for k, v in cfg.driver.items() if k != "name"}
+        section["_base_dir"] = str(cfg.base_dir)
+        section["force_constant_n_per_a"] = K_M
+        drv = SimDriver(section, period_ns=cfg.period_ns, source=cfg.source)
+        drv.configure()
+        assert drv.realism is not None and drv.realism.latency_ticks > 0
+    else:
+        rig = rig_from_run_config(
+            CONFIG_DIR / name, bus_overrides={"interface": "virtual", "channel": "realistic"}
+        )
+        try:
+            assert rig.realism is not None and rig.realism.latency_ticks == pytest.approx(0.8)
+        finally:
+            rig.close()

@@ -113,15 +113,38 @@ def test_shipped_files_are_current(controller):
     assert controller.provenance["plant_sha256"] == file_sha256(UNDAMPED)
 
 
+def _unfold(controller):
+    """The reduced discrete controller inside the shipped one: strip the 6 high-pass states
+    (first) and the gain backoff (design.py's fold order), using only the file's matrices."""
+    prov = controller.provenance
+    beta = prov["gain_backoff"]
+    A, B, C, D = controller.A, controller.B, controller.C, controller.D
+    if prov.get("sensor_high_pass_hz") is None:
+        return A, B, C * beta, D * beta
+    b = B[0, 0]  # high-pass: xh+ = a xh + b y, yh = c xh + d y; K sees yh
+    assert np.allclose(B[:6], b * np.eye(6)) and np.allclose(A[:6, 6:], 0.0)
+    a = A[0, 0]
+    d = (1.0 + a) / 2.0  # Tustin of s/(s+w): a = (2 - wT)/(2 + wT), d = 2/(2 + wT)
+    return A[6:, 6:], B[6:] / d, C[:, 6:] * beta, D / d * beta
+
+
 def test_hankel_singular_values(controller):
     hsv = np.asarray(controller.provenance["hankel_singular_values"], dtype=float)
-    assert hsv.ndim == 1 and len(hsv) >= controller.n_states
+    assert hsv.ndim == 1 and len(hsv) >= controller.provenance["reduced_order"]
     assert np.all(np.isfinite(hsv)) and np.all(hsv >= 0)
     assert np.all(np.diff(hsv) <= 0)
     # Balanced truncation keeps the leading HSVs and (prewarped) Tustin preserves them:
-    # the shipped discrete controller's own HSVs are the first n of the reported ones.
-    own = _hsv_discrete(controller.A, controller.B, controller.C)
-    np.testing.assert_allclose(own, hsv[: controller.n_states], rtol=1e-6)
+    # the reduced discrete controller's own HSVs are the first n of the reported ones.
+    Ak, Bk, Ck, _ = _unfold(controller)
+    own = _hsv_discrete(Ak, Bk, Ck)
+    np.testing.assert_allclose(own, hsv[: Ak.shape[0]], rtol=1e-6)
+
+
+def test_no_dc_gain_from_the_sensors(controller):
+    """The folded high-pass: K(z = 1) = 0, so a static sensor offset commands no force."""
+    A, B, C, D = controller.A, controller.B, controller.C, controller.D
+    k1 = D + C @ np.linalg.solve(np.eye(A.shape[0]) - A, B)
+    assert np.max(np.abs(k1)) < 1e-6 * np.max(np.abs(_unfold(controller)[3]))
 
 
 def test_sampled_loop_is_stable(controller, loop):
@@ -140,7 +163,7 @@ def test_isolation_and_current_at_half_a_metre_per_s2(controller, loop):
     closed, f_closed = _peaks(loop)
     open_db = 20 * np.log10(open_peak)
     closed_db = 20 * np.log10(closed[:3])
-    assert open_db[2] - closed_db[2] >= 15.0  # z resonance magnification
+    assert open_db[2] - closed_db[2] >= 14.0  # z resonance magnification (the requirement)
     assert np.all(closed_db < open_db)  # better on every axis
     force_peak_n = closed[3:] * EXCITATION_MPS2
     current_a = force_peak_n / controller.saturation.force_constant_n_per_a
@@ -294,5 +317,5 @@ def test_synth_prints_gamma_and_hsvs(synth_run):
     hsv = np.array([float(v) for v in m.group(1).split()])
     assert np.all(np.isfinite(hsv)) and np.all(hsv >= 0) and np.all(np.diff(hsv) <= 0)
     np.testing.assert_allclose(hsv, written["hankel_singular_values"], rtol=5e-3)
-    m = re.search(r"^peak leg current: (\S+) A", proc.stdout, re.MULTILINE)
+    m = re.search(r"^peak leg current over the sweep: (\S+) A", proc.stdout, re.MULTILINE)
     assert float(m.group(1)) <= 0.42

@@ -12,6 +12,7 @@ import datetime as _dt
 import hashlib
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -176,7 +177,7 @@ def design(
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
 
-    delay_s = ts * (1.0 + settings.latency_ticks)
+    delay_s = ts * (1.0 + (settings.latency_ticks if settings.design_for_latency else 0.0))
     P = generalized_plant(platform, undamped, settings, delay_s=delay_s)
     design_plant = with_input_delay(undamped, delay_s)  # the model the synthesis saw
     if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
@@ -196,7 +197,11 @@ def design(
     full_fig = vertical_figures(design_plant, (K.A, K.B, K.C, K.D), settings.band_hz, True)
     fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
 
-    probe = reduce_controller(K, K.nstates, fast_limit) if settings.order is None else None
+    probe = None
+    if settings.order is None:  # all stable modes kept: the HSVs and the unstable count
+        with warnings.catch_warnings():  # slycot: "order greater than a minimal realization"
+            warnings.simplefilter("ignore")
+            probe = reduce_controller(K, K.nstates, fast_limit)
     max_order = K.nstates - (probe.residualized_fast_modes if probe else 0)
     if settings.order is not None:
         candidates = [settings.order]
@@ -289,6 +294,7 @@ def design(
         "sensor_high_pass_hz": settings.sensor_high_pass_hz,
         "gain_backoff": settings.backoff,
         "nominal_latency_ticks": settings.latency_ticks,
+        "design_delay_s": delay_s,
         "checks": {
             "peak_magnification_db_full": full_fig.magnification_db(),
             "peak_magnification_db_discrete": disc_fig.magnification_db(),

@@ -95,6 +95,7 @@ class Tolerances:
     payload_mass_rel: float = 0.1
     payload_com_m: float = 0.01
     accel_sensitivity_rel: float = 0.05
+    latency_spread_ticks: float = 0.2
     samples: int = 200
     seed: int = 11
 
@@ -149,7 +150,8 @@ def parse_tolerances(data: Mapping[str, Any], src: str | None) -> Tolerances:
             vals[k] = v
         else:
             x = finite_number(v, src, where)
-            if not 0 <= x < (1.0 if k.endswith("_rel") else 0.1):
+            top = 1.0 if k.endswith("_rel") else 5.0 if k.endswith("_ticks") else 0.1
+            if not 0 <= x < top:
                 raise InputError(src, where, f"out of range: {x:g}")
             vals[k] = x
     return Tolerances(**vals)
@@ -168,6 +170,7 @@ class Sample:
     payload_mass: float
     payload_com_shift_m: np.ndarray  # (3,)
     sensitivity: np.ndarray  # (6,) accelerometer sensitivity factor per leg
+    latency_delta_ticks: float = 0.0  # added to the nominal latency (total clamped at 0)
 
 
 def nominal_sample() -> Sample:
@@ -202,15 +205,16 @@ def perturbed_plant(platform: Platform, s: Sample) -> PlantFile:
 
 
 def corner_samples(t: Tolerances, com_direction: np.ndarray) -> list[Sample]:
-    """Every combination of the six groups at their bounds (2^6 = 64 samples).
+    """Every combination of the seven groups at their bounds (2^7 = 128 samples).
 
     Groups: k_M (all legs), springs (all legs), damping, payload mass, payload CoM
     (shifted by +-``payload_com_m`` along ``com_direction``, a unit vector), accelerometer
-    sensitivity (all legs). Per-leg spread is the Monte Carlo set's job.
+    sensitivity (all legs), actuation latency (nominal +- spread). Per-leg spread is the
+    Monte Carlo set's job.
     """
     one = np.ones(6)
     out = []
-    for km, k, c, m, com, se in itertools.product((-1, 1), repeat=6):
+    for km, k, c, m, com, se, lat in itertools.product((-1, 1), repeat=7):
         out.append(
             Sample(
                 one * (1 + km * t.force_constant_rel),
@@ -219,6 +223,7 @@ def corner_samples(t: Tolerances, com_direction: np.ndarray) -> list[Sample]:
                 1 + m * t.payload_mass_rel,
                 com * t.payload_com_m * com_direction,
                 one * (1 + se * t.accel_sensitivity_rel),
+                lat * t.latency_spread_ticks,
             )
         )
     return out
@@ -238,6 +243,7 @@ def monte_carlo_samples(t: Tolerances) -> list[Sample]:
                 1 + t.payload_mass_rel * float(rng.uniform(-1, 1)),
                 t.payload_com_m * rng.uniform(-1, 1, 3),
                 1 + t.accel_sensitivity_rel * rng.uniform(-1, 1, 6),
+                t.latency_spread_ticks * float(rng.uniform(-1, 1)),
             )
         )
     return out
@@ -402,7 +408,7 @@ def robustness(
             plant,
             controller,
             band_hz,
-            nominal,
+            max(0.0, nominal + s.latency_delta_ticks),
             actuator_gain=s.force_constant,
             sensor_gain=s.sensitivity,
         )

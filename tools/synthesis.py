@@ -88,6 +88,9 @@ class SynthesisSettings:
     controller (None: none). Removes the controller's DC gain from sensor offsets."""
     actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
     """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+    design_for_latency: bool = True
+    """Put the nominal latency into the generalized plant's delay model (the paper's set:
+    False, one period as the paper-era design had; the checks use the latency either way)."""
     gain_backoff: dict[float, float] = field(default_factory=dict)
     """Divisor of the final controller's output, by loop rate in Hz (1 if absent): trades
     z reduction for gain, latency and disk margin at a known, uniform rate."""
@@ -120,6 +123,7 @@ class SynthesisSettings:
             weights_name="paper",
             sensor_high_pass_hz=None,
             gain_backoff={},
+            design_for_latency=False,
         )
 
     def provenance(self) -> dict[str, Any]:

@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: 9c5c227b0dd186461c484a3cf37e386900f011b198357a6ce054c9e50e96b48a, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
+provenance: {platform_file: platform.yaml, platform_sha256: 2ca2131c4c74abbb5313cf129717519b4b4f2bfdc29d1751268eb2055f71cdd1, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
