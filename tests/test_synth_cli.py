@@ -5,6 +5,7 @@ only its values. (The one successful full synthesis runs in test_synthesis.py.)
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -246,3 +247,41 @@ def test_calibrate_report_prints_the_files_values_and_writes_nothing(tmp_path, d
         assert f_model == pytest.approx(r.model_hz, abs=5e-4)
         assert db_model == pytest.approx(r.model_db, abs=5e-4)
         assert a_model == pytest.approx(r.model_amplitude_mps2, abs=5e-4)
+
+
+# ---------------------------------------------------------------- requirements (issue 11)
+
+
+def test_synth_paper_weights_at_1khz_is_refused_naming_the_margin(tmp_path):
+    """The paper-era design misses the requirements: exit 1, each named, nothing written."""
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = hilrt(
+        "synth", "--weights", "paper", "--rate", "1000", "--no-robustness",
+        "-o", str(out / "k.yaml"), timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert "requirement missed: gain margin up: 0.4" in proc.stderr
+    assert "requirement missed: latency" in proc.stderr
+    assert "requirement missed: sensor offset" in proc.stderr
+    assert "refused, nothing written" in proc.stderr
+    assert list(out.iterdir()) == []
+    assert "uniform gain margin up" in proc.stdout  # the table is printed
+
+
+def test_check_passes_the_shipped_1khz_and_fails_a_hand_edited_one(tmp_path):
+    from hilrt.rt.formats.ssfile import load_controller, save_controller
+    from hilrt.rt.paths import CONTROLLERS_DIR
+
+    shipped = CONTROLLERS_DIR / "hinf_1khz.yaml"
+    ok = hilrt("check", str(shipped), "--no-robustness")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "nominal latency 0.8 ticks" in ok.stdout
+    c = load_controller(shipped)  # three times the gain: beyond its +7 dB margin
+    hot = tmp_path / "hot.yaml"
+    save_controller(dataclasses.replace(c, C=c.C * 3.0, D=c.D * 3.0), hot)
+    bad = hilrt("check", str(hot), "--no-robustness")
+    assert bad.returncode == 1
+    assert "requirement missed: " in bad.stderr
+    missing = hilrt("check", str(tmp_path / "nope.yaml"))
+    assert missing.returncode == 2 and "nope.yaml" in missing.stderr

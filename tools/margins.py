@@ -91,7 +91,7 @@ class Tolerances:
 
     force_constant_rel: float = 0.2
     leg_stiffness_rel: float = 0.15
-    damping_factor: tuple[float, float] = (0.5, 2.0)
+    damping_factor: tuple[float, float] = (0.8, 1.25)
     payload_mass_rel: float = 0.1
     payload_com_m: float = 0.01
     accel_sensitivity_rel: float = 0.05
@@ -520,7 +520,9 @@ def table(m: Margins, r: Requirements) -> list[str]:
         row("stable", f"rho {m.spectral_radius:.6f}", "rho < 1", m.stable),
         row(
             "uniform gain margin up",
-            fmt(m.gain_up_db, " dB"),
+            f"> {GAIN_SCAN_MAX_DB:g} dB (scan)"
+            if math.isinf(m.gain_up_db)
+            else fmt(m.gain_up_db, " dB"),
             f">= {r.gain_margin_up_db:g} dB",
             m.gain_up_db >= r.gain_margin_up_db,
         ),
@@ -544,7 +546,9 @@ def table(m: Margins, r: Requirements) -> list[str]:
         ),
         row(
             "extra actuation latency",
-            fmt(m.latency_ticks, " ticks"),
+            f"> {LATENCY_SCAN_MAX_TICKS:g} ticks (scan)"
+            if math.isinf(m.latency_ticks)
+            else fmt(m.latency_ticks, " ticks"),
             f">= {r.latency_ticks:g} ticks",
             m.latency_ticks >= r.latency_ticks,
         ),

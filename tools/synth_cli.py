@@ -154,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
+    for f in d.margins.failures:  # only reached with --accept-failures
+        print(f"requirement overridden (recorded in the provenance): {f}")
     for path in write_design(d, out, plants_dir, override=args.accept_failures):
         print(f"wrote {path}")
     print(f"done in {time.monotonic() - t0:.1f} s")
