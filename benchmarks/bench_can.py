@@ -32,7 +32,7 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
-from hilrt.rt.driver import Command, Reading
+from hilrt.rt.driver import Command, DriverContext, Reading
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
 from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.ssfile import load_plant, parse_plant
@@ -88,21 +88,20 @@ def setup(channel: str):
             "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
             "dbc": str(DBC),
             "deadline_fraction": 0.9,
-        },
-        period_ns=PERIOD_NS,
-        source="bench",
+        }
     )
-    drv.configure()
+    drv.configure(DriverContext(period_ns=PERIOD_NS, source="bench"))
     drv.activate()
     return rig, drv
 
 
 def tick_loop(drv, n, reading, command):
     for k in range(n):
-        drv.read(reading)
+        t_ns = time.monotonic_ns()
+        drv.read(reading, k, t_ns)
         command.current_a[:] = 0.1 * math.sin(k * 0.01)
         command.enable = True
-        drv.write(command)
+        drv.write(command, k, t_ns)
 
 
 def group(stats: pstats.Stats) -> dict[str, float]:

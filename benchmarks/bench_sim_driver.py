@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.driver import Command, Reading
+from hilrt.rt.driver import Command, DriverContext, Reading
 from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import PLANTS_DIR
@@ -79,8 +79,8 @@ def per_tick_us(driver: SimDriver, n: int) -> float:
     c.current_a[:] = 0.01
 
     def tick():
-        driver.read(r)
-        driver.write(c)
+        driver.read(r, 0, 0)  # the sim counts its own ticks
+        driver.write(c, 0, 0)
 
     tick()
     return min(timeit.repeat(tick, number=n, repeat=3)) / n * 1e6
@@ -93,8 +93,9 @@ def main() -> int:
     args = ap.parse_args()
     plant, what = plant_file(args.plant)
     print(f"plant: {what} ({plant.n_states} states), period {PERIOD_NS} ns")
-    probe = SimDriver({"plant": plant, "force_constant_n_per_a": 1.0}, period_ns=PERIOD_NS)
-    probe.configure()
+    context = DriverContext(period_ns=PERIOD_NS, source="bench")
+    probe = SimDriver({"plant": plant, "force_constant_n_per_a": 1.0})
+    probe.configure(context)
     M, x = probe.plant.output_matrix, probe.plant.stacked
     y = np.zeros(M.shape[0])
     ref = min(timeit.repeat(lambda: np.dot(M, x, out=y), number=args.ticks, repeat=3))
@@ -107,8 +108,8 @@ def main() -> int:
             cfg = {"plant": plant, "force_constant_n_per_a": 1.0, "excitation": exc}
             if noisy:
                 cfg["sensor_noise"] = NOISE
-            drv = SimDriver(cfg, period_ns=PERIOD_NS)
-            drv.configure()
+            drv = SimDriver(cfg)
+            drv.configure(context)
             drv.activate()
             us = per_tick_us(drv, args.ticks)
             gen = parse_excitation(exc, period_s=PERIOD_NS * 1e-9)

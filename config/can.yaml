@@ -7,7 +7,7 @@
 # On the bench without the rig, the CAN rig simulator plays the platform on the other end
 # of the same bus (`driver.rig` below is read only by it), e.g. on a virtual SocketCAN:
 #     sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0
-#     python -m hilrt.drivers.can.rigsim config/can.yaml --bus-channel vcan0 &
+#     python -m hilrt.drivers.can.rigsim_cli config/can.yaml --bus-channel vcan0 &
 #     hilrt run config/can.yaml
 format: hilrt.run/1
 controller: controllers/hinf_1khz.yaml

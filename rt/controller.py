@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import N_LEGS
 from hilrt.rt.formats.ssfile import ControllerFile
 
-N_LEGS = 6
 _BITS = (1 << np.arange(N_LEGS)).astype(np.int64)
 _max = np.maximum.reduce  # the ufunc's own reduce: no Python wrapper on the hot path
 

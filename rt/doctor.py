@@ -5,14 +5,10 @@ A :class:`Check` has a status: ``ok``, ``fix`` (should be fixed before a real ru
 take the text of the kernel files as arguments so the decisions are testable on
 real strings; :func:`system_checks` reads the running machine.
 
-Driver self-tests: a DAQ driver class may define ::
-
-    @classmethod
-    def self_test(cls, config: Mapping[str, Any], *, period_ns: int, source: str | None)
-        -> Iterable[Check]
-
-``hilrt doctor --driver NAME [--driver-config FILE]`` calls it and adds its rows
-(tuples ``(name, status, value, fix)`` are accepted too).
+Driver self-tests: ``hilrt doctor --driver NAME [--driver-config FILE]`` calls the
+driver's :meth:`~hilrt.rt.driver.DaqDriver.self_test` classmethod (the interface's
+default configures the driver) and adds its rows (:class:`Check` or
+``(name, status, value, fix)`` tuples).
 """
 
 from __future__ import annotations
@@ -27,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt.driver import DaqDriver, DriverContext
+from hilrt.rt.errors import InputError
 from hilrt.rt.realtime import CAP_IPC_LOCK, CAP_NAMES, CAP_SYS_NICE, capability_mask
 
 OK, FIX, INFO = "ok", "fix", "info"
@@ -287,22 +285,20 @@ def latency_checks(period_ns: int, seconds: float, priority: int, cpu: int | Non
 
 
 def driver_checks(
-    cls: type, config: Mapping[str, Any], *, period_ns: int, source: str | None
+    cls: type[DaqDriver], config: Mapping[str, Any], context: DriverContext
 ) -> list[Check]:
-    """The rows of ``cls.self_test`` (a single info row when the driver has none)."""
-    name = getattr(cls, "name", "") or cls.__name__
-    test = getattr(cls, "self_test", None)
-    if test is None:
-        return [Check(f"driver {name}", INFO, "no self-test")]
+    """The rows of ``cls.self_test`` (the interface's default: the driver configures).
+
+    A self-test that raises InputError is bad input (exit 2); any other exception is a
+    finding (a FIX row), not a doctor crash."""
+    name = cls.name or cls.__name__
     rows: list[Check] = []
     try:
-        for item in test(config, period_ns=period_ns, source=source):
+        for item in cls.self_test(config, context):
             rows.append(item if isinstance(item, Check) else Check(*item))
-    except Exception as exc:  # a self-test that crashes is a finding, not a doctor crash
-        from hilrt.rt.errors import InputError
-
-        if isinstance(exc, InputError):
-            raise
+    except InputError:
+        raise
+    except Exception as exc:
         rows.append(Check(f"driver {name}", FIX, f"self-test raised {type(exc).__name__}: {exc}"))
     return rows or [Check(f"driver {name}", INFO, "self-test returned no rows")]
 

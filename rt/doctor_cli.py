@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -102,7 +103,13 @@ def _doctor(args: argparse.Namespace) -> int:
     if args.seconds > 0:
         rows += latency_checks(period_ns, args.seconds, args.priority, cpu)
     if driver_cls is not None:
-        rows += driver_checks(driver_cls, config, period_ns=period_ns, source=args.driver_config)
+        from hilrt.rt.driver import DriverContext
+
+        src = args.driver_config
+        context = DriverContext(
+            period_ns=period_ns, source=src, base_dir=Path(src).parent if src else None
+        )
+        rows += driver_checks(driver_cls, config, context)
     print(format_table(rows))
     status = exit_status(rows)
     print("ready" if status == 0 else "not ready: fix the rows marked FIX")

@@ -8,9 +8,7 @@ is activated, commanded or written.
 
 from __future__ import annotations
 
-import math
 from os import PathLike
-from typing import Any
 
 EXIT_BAD_INPUT = 2
 
@@ -27,13 +25,3 @@ class InputError(Exception):
     def __str__(self) -> str:
         parts = [p for p in (self.source, self.field) if p]
         return ": ".join([*parts, self.message])
-
-
-def finite_number(
-    value: Any, source: str | PathLike[str] | None, field: str, what: str = "a finite number"
-) -> float:
-    """``value`` as a float when it is a finite int or float (not a bool: YAML's true and
-    false are ints to Python); else ``InputError(source, field, "must be WHAT, got VALUE")``."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InputError(source, field, f"must be {what}, got {value!r}")
-    return float(value)

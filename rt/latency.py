@@ -5,14 +5,11 @@ its own child process, one after the other (never concurrently), under the same
 period, priority, CPU and PM-QoS setting (cyclictest holds /dev/cpu_dma_latency at
 0 us; the RateKeeper child does the same), and drops the same warm-up.
 
-Run as a module for the RateKeeper child:
-``python -m hilrt.rt.latency --period-ns N --cycles N [--priority P] [--cpu C] --out F.npy``.
+The RateKeeper child runs as ``python -m hilrt.rt.latency_probe_cli`` (its own module).
 """
 
 from __future__ import annotations
 
-import argparse
-import os
 import resource
 import shutil
 import subprocess
@@ -71,7 +68,7 @@ def measure_ratekeeper(
     skip = warmup_cycles(period_ns, warmup_s)
     with tempfile.TemporaryDirectory(prefix="hilrt-lat-") as tmp:
         out = Path(tmp) / "lat.npy"
-        argv = [sys.executable, "-m", "hilrt.rt.latency", "--period-ns", str(period_ns)]
+        argv = [sys.executable, "-m", "hilrt.rt.latency_probe_cli", "--period-ns", str(period_ns)]
         argv += ["--cycles", str(cycles + skip), "--out", str(out)]
         if priority is not None:
             argv += ["--priority", str(priority)]
@@ -122,37 +119,3 @@ def measure_cyclictest(
         if len(parts) == 3 and parts[0].strip().isdigit():
             values.append(int(parts[2]))
     return np.asarray(values[skip:], dtype=np.int64)
-
-
-def _child(argv: list[str] | None = None) -> int:
-    from hilrt.rt.ratekeeper import RateKeeper
-    from hilrt.rt.realtime import configure_realtime, gc_frozen
-
-    p = argparse.ArgumentParser(prog="python -m hilrt.rt.latency")
-    p.add_argument("--period-ns", type=int, required=True)
-    p.add_argument("--cycles", type=int, required=True)
-    p.add_argument("--priority", type=int)
-    p.add_argument("--cpu", type=int)
-    p.add_argument("--out", required=True)
-    args = p.parse_args(argv)
-    report = configure_realtime(
-        args.priority,
-        None if args.cpu is None else [args.cpu],
-        lock_memory=mlock_permitted(),
-        cpu_dma_latency_us=0 if os.access("/dev/cpu_dma_latency", os.W_OK) else None,
-    )
-    for line in report.warnings:
-        print(f"warning: {line}", file=sys.stderr)
-    keeper = RateKeeper(args.period_ns, record=args.cycles)
-    wait = keeper.wait
-    with gc_frozen():
-        keeper.start()
-        for _ in range(args.cycles):
-            wait()
-    report.close()
-    np.save(args.out, keeper.recorded_latencies_ns())
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_child())

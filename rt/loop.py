@@ -18,22 +18,20 @@ import contextlib
 import math
 import os
 import signal
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import Command, DaqDriver, Reading
+from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
 from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.runconfig import RunConfig
-from hilrt.rt.formats.ssfile import ControllerFile, load_controller
+from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
 
@@ -88,7 +86,6 @@ class Prepared:
     controller: DiscreteController | None
     amplifier: Amplifier
     driver: DaqDriver
-    plant_path: Path | None = None
 
 
 def prepare(cfg: RunConfig) -> Prepared:
@@ -105,23 +102,20 @@ def prepare(cfg: RunConfig) -> Prepared:
         amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
     else:
         amp = Amplifier(1.0, 0.0)  # no controller: every command is 0 A
-    dcfg = {k: v for k, v in cfg.driver.items() if k != "name"}
-    dcfg["_base_dir"] = str(cfg.base_dir)
     cls = driver_class(cfg.driver["name"], cfg.source)
-    accepted = getattr(sys.modules[cls.__module__], "CONFIG_KEYS", ())
-    # Amplifier facts the driver may need come from the controller file unless the driver
-    # section sets them; with no controller every current is 0 A and k_M does not matter.
-    if "force_constant_n_per_a" in accepted:
-        dcfg.setdefault(
-            "force_constant_n_per_a", 1.0 if cf is None else cf.saturation.force_constant_n_per_a
-        )
-    if "current_limit_a" in accepted and cf is not None:
-        dcfg.setdefault("current_limit_a", cf.saturation.current_limit_a)
-    driver = cls(dcfg, period_ns=period_ns, source=cfg.source)
-    driver.configure()
-    plant = cfg.driver.get("plant")
-    plant_path = (cfg.base_dir / plant).resolve() if isinstance(plant, str) else None
-    return Prepared(cfg, cf, ctrl, amp, driver, plant_path)
+    # The amplifier facts come from the controller file; with no controller every command
+    # is 0 A, and the driver keeps the default clip.
+    sat = cf.saturation if cf is not None else Saturation(force_constant_n_per_a=1.0)
+    context = DriverContext(
+        period_ns=period_ns,
+        source=cfg.source,
+        base_dir=cfg.base_dir,
+        current_limit_a=sat.current_limit_a,
+        force_constant_n_per_a=sat.force_constant_n_per_a,
+    )
+    driver = cls(cfg.driver)
+    driver.configure(context)
+    return Prepared(cfg, cf, ctrl, amp, driver)
 
 
 @dataclass
@@ -301,7 +295,7 @@ class Loop:
         while k != end:
             lat = keeper.wait()
             t_start = mono()
-            driver.read(reading)
+            driver.read(reading, k, t_start)
             fault = reading.fault
             # 0 * x is 0 for every finite x and NaN for NaN/inf: one call checks all six legs.
             all_valid = all_of(valid)
@@ -316,7 +310,7 @@ class Loop:
                 current[:] = 0.0
                 sat = 0
                 command.enable = False
-            driver.write(command)
+            driver.write(command, k, t_start)
             # ---- bookkeeping (after the command is out)
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns

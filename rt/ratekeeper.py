@@ -34,9 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt.formats.runconfig import OVERRUN_POLICIES
 from hilrt.rt.realtime import monotonic_ns, sleep_until_ns
-
-POLICIES = ("skip", "stop")
 
 
 class VirtualClock:
@@ -108,8 +107,8 @@ class RateKeeper:
     ) -> None:
         if int(period_ns) <= 0:
             raise ValueError(f"period_ns must be > 0, got {period_ns}")
-        if policy not in POLICIES:
-            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+        if policy not in OVERRUN_POLICIES:
+            raise ValueError(f"policy must be one of {OVERRUN_POLICIES}, got {policy!r}")
         if policy == "stop" and (stop_after is None or int(stop_after) < 1):
             raise ValueError("policy 'stop' needs stop_after >= 1 (consecutive missed deadlines)")
         if grace_cycles < 0 or grace_s < 0:

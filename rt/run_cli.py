@@ -50,13 +50,12 @@ def _default_log_path() -> str:
 def load(args: argparse.Namespace):
     """The validated RunConfig with the command-line overrides applied."""
     from hilrt.rt.errors import InputError
-    from hilrt.rt.formats.runconfig import load_run_config
+    from hilrt.rt.formats.runconfig import MAX_RATE_HZ, MIN_RATE_HZ, load_run_config
+    from hilrt.rt.validate import number
 
     cfg = load_run_config(args.config)
     if args.rate is not None:
-        if not args.rate > 0 or args.rate > 100_000:
-            raise InputError(None, "--rate", f"must be in (0, 100000] Hz, got {args.rate:g}")
-        cfg.rate_hz = float(args.rate)
+        cfg.rate_hz = number(args.rate, None, "--rate", lo=MIN_RATE_HZ, hi=MAX_RATE_HZ)
         if cfg.spin_us >= 0.5e6 / cfg.rate_hz:  # realtime.spin_us was checked at the file's rate
             raise InputError(
                 cfg.source,
@@ -98,7 +97,8 @@ def open_log(cfg, parts, status_line: bool = False):
     except OSError as exc:
         raise InputError(out, "log.path", f"cannot create the log folder: {exc.strerror}") from None
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
-    plant_text = parts.plant_path.read_text("utf-8") if parts.plant_path else None
+    plant_path = parts.driver.attachments().get("plant.yaml")
+    plant_text = plant_path.read_text("utf-8") if plant_path else None
     lc = LogConfig(
         output=out,
         period_ns=cfg.period_ns,
@@ -107,7 +107,7 @@ def open_log(cfg, parts, status_line: bool = False):
         plant_yaml=plant_text,
         run_config_path=str(cfg.source or ""),
         controller_path=str(cfg.controller_path or ""),
-        plant_path=str(parts.plant_path or ""),
+        plant_path=str(plant_path or ""),
         driver={k: str(v) for k, v in parts.driver.describe().items()},
         counter_names=COUNTER_NAMES,
         fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},

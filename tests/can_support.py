@@ -12,6 +12,7 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
+from hilrt.rt.driver import DriverContext
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
 from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.ssfile import PlantFile, parse_plant
@@ -94,9 +95,15 @@ def driver_config(channel: str, **extra) -> dict:
     return cfg
 
 
+def context(period_ns: int = PERIOD_NS, **kw) -> DriverContext:
+    """The loop's context for a driver of the run config "run.yaml" (0.42 A clip)."""
+    return DriverContext(period_ns=period_ns, source="run.yaml", **kw)
+
+
 def make_driver(channel: str, period_ns: int = PERIOD_NS, **extra) -> CanDriver:
-    d = CanDriver(driver_config(channel, **extra), period_ns=period_ns, source="run.yaml")
-    d.configure()
+    """A configured, active driver on the virtual ``channel``."""
+    d = CanDriver(driver_config(channel, **extra))
+    d.configure(context(period_ns))
     d.activate()
     return d
 

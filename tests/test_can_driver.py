@@ -13,6 +13,7 @@ from can_support import (
     K_M,
     PERIOD_NS,
     REPO,
+    context,
     current_sequence,
     excitation,
     make_driver,
@@ -25,7 +26,15 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
 from hilrt.drivers.sim.plant import DiscretePlant
-from hilrt.rt.driver import FAULT_BUS_ERROR, FAULT_BUS_OFF, FAULT_NONE, Command, Reading
+from hilrt.rt.driver import (
+    FAULT_BUS_ERROR,
+    FAULT_BUS_OFF,
+    FAULT_NONE,
+    Command,
+    DriverContext,
+    LifecycleError,
+    Reading,
+)
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.sampled import N_EXOGENOUS
@@ -112,11 +121,9 @@ def test_readings_equal_sim_driver():
     from can_support import EXCITATION
 
     sim = SimDriver(
-        {"plant": plant, "force_constant_n_per_a": K_M, "excitation": EXCITATION, "seed": 0},
-        period_ns=PERIOD_NS,
-        source="run.yaml",
+        {"plant": plant, "force_constant_n_per_a": K_M, "excitation": EXCITATION, "seed": 0}
     )
-    sim.configure()
+    sim.configure(context())
     sim.activate()
     ref = run_ticks(sim, 200, feed(currents))
     sim.deactivate()
@@ -139,31 +146,87 @@ def test_readings_equal_direct_run_stewart_undamped():
 def test_rig_applies_commands_with_enable(rig_and_driver):
     rig, drv = rig_and_driver
     reading, command = Reading(), Command()
-    drv.read(reading)
+    k = 0
+
+    def read():
+        nonlocal k
+        drv.read(reading, k, drv.context.clock_ns())
+        k += 1
+
+    def write():
+        drv.write(command, k - 1, drv.context.clock_ns())
+
+    read()
     command.current_a[:] = [0.1, -0.2, 0.3, -0.4, 0.41, 0.0]
     command.enable = True
-    drv.write(command)
-    drv.read(reading)  # the rig handles frames in order: commands before this SYNC
+    write()
+    read()  # the rig handles frames in order: commands before this SYNC
     assert np.allclose(rig.current_a, command.current_a, atol=1e-5)
     assert rig.enabled.all()
     command.enable = False
-    drv.write(command)
-    drv.read(reading)
+    write()
+    read()
     assert not rig.enabled.any() and not rig.current_a.any()
     command.current_a[:] = 3.0  # beyond the 0.42 A limit: clipped, counted
     command.enable = True
-    drv.write(command)
-    drv.read(reading)
+    write()
+    read()
     assert np.allclose(rig.current_a, 0.42, atol=1e-5)
     assert drv.counters["commands_clipped"] == 1
     command.current_a[2] = np.nan
-    drv.write(command)
-    drv.read(reading)
+    write()
+    read()
     assert not rig.enabled.any() and not rig.current_a.any()
     assert drv.counters["bad_command"] == 1
-    drv.deactivate()
-    drv.read(reading)
+    command.current_a[:] = 0.1
+    write()
+    read()
+    assert rig.enabled.all()
+    drv.deactivate()  # sends 0 A, disabled
+    read()  # reading stays allowed while inactive
+    assert not rig.enabled.any() and not rig.current_a.any()
+    with pytest.raises(LifecycleError):
+        write()  # an enabled command after deactivate is refused
+    read()
     assert not rig.enabled.any()
+
+
+@pytest.mark.parametrize(
+    ("context_limit_a", "section_limit_a", "clip_a"),
+    [(0.3, 0.42, 0.3), (0.42, 0.25, 0.25), (0.3, None, 0.3)],
+)
+def test_clip_is_the_lower_of_controller_and_section_limits(
+    context_limit_a, section_limit_a, clip_a
+):
+    """The controller file's limit (the context's) clips; the section may only lower it."""
+    from can_support import driver_config
+
+    ch = new_channel()
+    rig = make_rig(ch, synthetic_plant())
+    rig.start_thread()
+    cfg = driver_config(ch)
+    if section_limit_a is None:
+        del cfg["current_limit_a"]
+    else:
+        cfg["current_limit_a"] = section_limit_a
+    drv = CanDriver(cfg)
+    try:
+        drv.configure(DriverContext(period_ns=PERIOD_NS, current_limit_a=context_limit_a))
+        assert drv.current_limit_a == clip_a
+        drv.activate()
+        reading, command = Reading(), Command()
+        command.enable = True
+        command.current_a[:] = [3.0, -3.0, 0.1, -0.1, clip_a, 0.0]
+        for k in range(2):
+            t_ns = drv.context.clock_ns()
+            drv.read(reading, k, t_ns)  # the second SYNC follows the first tick's commands
+            drv.write(command, k, t_ns)
+        want = np.clip(command.current_a, -clip_a, clip_a)
+        np.testing.assert_allclose(rig.current_a, want, atol=1e-5)
+        assert drv.counters["commands_clipped"] == 2  # two ticks with a clipped leg
+    finally:
+        drv.close()
+        rig.close()
 
 
 # ---------------------------------------------------------------- injected faults
@@ -296,12 +359,13 @@ def test_bus_off_faults_zero_amps_and_recovers(rig_and_driver):
 def test_no_exception_when_bus_dies_under_the_driver(rig_and_driver):
     _rig, drv = rig_and_driver
     reading, command = Reading(), Command()
-    drv.read(reading)
+    drv.read(reading, 0, drv.context.clock_ns())
     drv._bus.shutdown()  # the adapter vanishes (unplugged USB, interface down)
     command.enable = True
-    for _ in range(5):
-        drv.read(reading)
-        drv.write(command)
+    for k in range(1, 6):
+        t_ns = drv.context.clock_ns()
+        drv.read(reading, k, t_ns)
+        drv.write(command, k, t_ns)
         assert reading.fault != FAULT_NONE
     assert drv.counters["send_errors"] > 0
     assert drv.counters["bus_off"] == 1  # repeated send failures -> bus-off handling
@@ -317,9 +381,9 @@ def test_bus_that_cannot_open_is_one_input_error_line():
         {"interface": "socketcan", "channel": "nosuchcan7", "bitrate": 1_000_000},
     ):
         cfg = {"bus": bus, "dbc": str(REPO / "config/can/stewart.dbc")}
-        drv = CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
+        drv = CanDriver(cfg)
         with pytest.raises(InputError) as e:
-            drv.configure()
+            drv.configure(context(1_000_000))
         msg = str(e.value)
         assert msg.startswith("run.yaml: driver.bus: cannot open ") and "\n" not in msg
 
@@ -330,12 +394,10 @@ def test_rate_over_budget_refused_with_arithmetic():
         {
             "bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000},
             "dbc": str(REPO / "config/can/stewart.dbc"),
-        },
-        period_ns=200_000,  # 5 kHz
-        source="run.yaml",
+        }
     )
     with pytest.raises(InputError) as e:
-        drv.configure()
+        drv.configure(context(200_000))  # 5 kHz
     msg = str(e.value)
     assert msg.startswith("run.yaml: rate: 5000 Hz loop does not fit the CAN bus")
     assert "740 bits" in msg and "370.0 %" in msg and "max rate 1081 Hz" in msg
@@ -344,11 +406,9 @@ def test_rate_over_budget_refused_with_arithmetic():
         {
             "bus": {"interface": "virtual", "channel": ch, "bitrate": 1_000_000},
             "dbc": str(REPO / "config/can/stewart.dbc"),
-        },
-        period_ns=1_000_000,
-        source="run.yaml",
+        }
     )
-    ok.configure()  # 1 kHz = 74 % fits
+    ok.configure(context(1_000_000))  # 1 kHz = 74 % fits
     assert ok.describe()["bits_per_cycle"] == 740
     ok.close()
     ok.close()  # never raises
@@ -375,9 +435,11 @@ def test_rate_over_budget_refused_with_arithmetic():
     ],
 )
 def test_bad_driver_config(cfg, field):
+    drv = CanDriver(cfg)
     with pytest.raises(InputError) as e:
-        CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
+        drv.configure(context(1_000_000))
     assert str(e.value).startswith(f"run.yaml: {field}: ")
+    assert drv._bus is None  # nothing opened
 
 
 def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
@@ -386,27 +448,25 @@ def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
     cfg = {
         "bus": {"interface": "virtual", "channel": new_channel(), "bitrate": 1_000_000},
         "dbc": "can/x.dbc",
-        "_base_dir": str(tmp_path),
     }
-    drv = CanDriver(cfg, period_ns=1_000_000, source="run.yaml")
-    drv.configure()
+    drv = CanDriver(cfg)
+    drv.configure(context(1_000_000, base_dir=tmp_path))
     assert drv.layout.path == str(tmp_path / "can" / "x.dbc")
     drv.close()
-    cfg["_base_dir"] = str(tmp_path / "elsewhere")
     with pytest.raises(InputError, match=r"driver\.dbc: DBC file .* not found"):
-        CanDriver(cfg, period_ns=1_000_000, source="run.yaml").configure()
+        CanDriver(cfg).configure(context(1_000_000, base_dir=tmp_path / "elsewhere"))
 
 
 def test_self_test_rows_with_and_without_rig():
     from can_support import driver_config
 
     ch = new_channel()
-    rows = list(CanDriver.self_test(driver_config(ch), period_ns=PERIOD_NS, source="run.yaml"))
+    rows = list(CanDriver.self_test(driver_config(ch), context()))
     assert [r[1] for r in rows] == ["ok", "ok", "fix"]  # nobody answers the SYNC
     rig = make_rig(ch, synthetic_plant())
     rig.start_thread()
     try:
-        rows = list(CanDriver.self_test(driver_config(ch), period_ns=PERIOD_NS, source="run.yaml"))
+        rows = list(CanDriver.self_test(driver_config(ch), context()))
     finally:
         rig.close()
     assert [r[1] for r in rows] == ["ok", "ok", "ok"]

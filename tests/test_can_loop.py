@@ -35,7 +35,7 @@ from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.driver import Command, Reading
+from hilrt.rt.driver import Command, DriverContext, Reading
 from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, save_controller
@@ -176,19 +176,19 @@ def test_can_readings_are_the_sim_plant_under_the_same_currents(runs):
             "force_constant_n_per_a": k_m,
             "excitation": SWEEP,
             "seed": SEED,
-        },
-        period_ns=round(PERIOD_S * 1e9),
+        }
     )
-    sim.configure()
+    period_ns = round(PERIOD_S * 1e9)
+    sim.configure(DriverContext(period_ns=period_ns))
     sim.activate()
     reading, command = Reading(), Command()
     ref = np.zeros((N, 12))
     for k in range(N):
-        sim.read(reading)
+        sim.read(reading, k, k * period_ns)
         ref[k] = reading.values
         command.current_a[:] = applied[k]
         command.enable = bool(enabled[k])
-        sim.write(command)
+        sim.write(command, k, k * period_ns)
     sim.deactivate()
     got = np.column_stack(
         [t["leg_accel_mps2"][:N], t["payload_accel_mps2"][:N], t["base_accel_mps2"][:N]]

@@ -11,7 +11,8 @@ from can_support import DBC, EXCITATION, K_M, PERIOD_NS, new_channel, synthetic_
 
 from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.harness import run_ticks
-from hilrt.drivers.can.rigsim import rig_from_run_config
+from hilrt.drivers.can.rigsim_cli import rig_from_run_config
+from hilrt.rt.driver import DriverContext
 from hilrt.rt.formats.ssfile import save_plant
 
 
@@ -40,10 +41,8 @@ def test_rig_from_run_config_serves_the_driver(tmp_path):
     path, run = write_run(tmp_path, ch, faults=[{"kind": "drop", "at_tick": 3, "frame": 2}])
     rig = rig_from_run_config(path)
     rig.start_thread()
-    cfg = dict(run["driver"], _base_dir=str(tmp_path))
-    cfg.pop("name")
-    drv = CanDriver(cfg, period_ns=PERIOD_NS, source=str(path))
-    drv.configure()
+    drv = CanDriver(run["driver"])  # the base class drops the registry's "name"
+    drv.configure(DriverContext(period_ns=PERIOD_NS, source=str(path), base_dir=tmp_path))
     drv.activate()
     try:
         log = run_ticks(drv, 8)
@@ -61,7 +60,7 @@ def test_cli_bad_config_exits_2_with_one_line(tmp_path):
     del run["driver"]["rig"]
     path.write_text(yaml.safe_dump(run))
     p = subprocess.run(
-        [sys.executable, "-m", "hilrt.drivers.can.rigsim", str(path)],
+        [sys.executable, "-m", "hilrt.drivers.can.rigsim_cli", str(path)],
         capture_output=True,
         text=True,
         timeout=60,

@@ -29,6 +29,7 @@ from hilrt.rt.doctor import (
     parse_cpu_list,
     preempt_model,
 )
+from hilrt.rt.driver import DaqDriver, DriverContext
 from hilrt.rt.errors import InputError
 from hilrt.rt.latency import measure_cyclictest, measure_ratekeeper, summarize_ns
 
@@ -112,41 +113,82 @@ def test_measurements_record_one_latency_per_cycle():
         assert len(c) == 200 and c.min() >= 0
 
 
-class _Driver:
-    name = "fake"
+class _Driver(DaqDriver):
+    """A driver whose self-test reports what it was given; the hooks do nothing."""
 
+    name = "fake"
+    CONFIG_KEYS = ("gain",)
+    configured = 0
+
+    def on_configure(self):
+        type(self).configured += 1
+
+    def on_activate(self):
+        pass
+
+    def on_deactivate(self):
+        pass
+
+    def read(self, reading, tick, t_ns):
+        pass
+
+    def write(self, command, tick, t_ns):
+        pass
+
+
+class _Reporting(_Driver):
     @classmethod
-    def self_test(cls, config, *, period_ns, source):
-        yield Check("fake link", OK, f"period {period_ns} ns, gain {config['gain']}")
+    def self_test(cls, config, context):
+        yield Check("fake link", OK, f"period {context.period_ns} ns, gain {config['gain']}")
         yield ("fake amplifier", FIX, "no response", "check the cable")
 
 
-class _Crashing:
+class _Crashing(_Driver):
     name = "crash"
 
     @classmethod
-    def self_test(cls, config, *, period_ns, source):
+    def self_test(cls, config, context):
         raise RuntimeError("boom")
 
 
-class _BadConfig:
+class _BadConfig(_Driver):
     name = "badcfg"
 
     @classmethod
-    def self_test(cls, config, *, period_ns, source):
-        raise InputError(source, "driver.gain", "missing")
+    def self_test(cls, config, context):
+        raise InputError(context.source, "driver.gain", "missing")
+
+
+class _Silent(_Driver):
+    name = "silent"
+
+    @classmethod
+    def self_test(cls, config, context):
+        return iter(())
 
 
 def test_driver_self_test_hook():
-    rows = driver_checks(_Driver, {"gain": 2}, period_ns=200_000, source=None)
+    rows = driver_checks(_Reporting, {"gain": 2}, DriverContext(period_ns=200_000))
     assert [r.status for r in rows] == [OK, FIX]
     assert rows[0].value == "period 200000 ns, gain 2" and rows[1].fix == "check the cable"
     assert exit_status(rows) == 1
-    crash = driver_checks(_Crashing, {}, period_ns=1, source=None)
+    crash = driver_checks(_Crashing, {}, DriverContext(period_ns=1))
     assert crash[0].status == FIX and "RuntimeError: boom" in crash[0].value
-    assert driver_checks(object, {}, period_ns=1, source=None)[0].status == INFO
-    with pytest.raises(InputError):
-        driver_checks(_BadConfig, {}, period_ns=1, source="d.yaml")
+    assert driver_checks(_Silent, {}, DriverContext(period_ns=1))[0].status == INFO
+    with pytest.raises(InputError) as err:
+        driver_checks(_BadConfig, {}, DriverContext(period_ns=1, source="d.yaml"))
+    assert str(err.value).startswith("d.yaml: driver.gain: ")
+
+
+def test_default_self_test_configures_and_releases_the_driver():
+    before = _Driver.configured
+    rows = driver_checks(_Driver, {"name": "fake", "gain": 2}, DriverContext(period_ns=1))
+    assert [(r.name, r.status) for r in rows] == [("driver fake", OK)]
+    assert _Driver.configured == before + 1
+    with pytest.raises(InputError) as err:  # bad input is exit 2, not a FIX row
+        driver_checks(_Driver, {"gian": 2}, DriverContext(period_ns=1, source="d.yaml"))
+    assert str(err.value).startswith("d.yaml: driver.gian: unknown key")
+    assert _Driver.configured == before + 1  # refused before on_configure
 
 
 def test_table_has_every_row_and_exit_status_follows_fix_rows():
@@ -209,9 +251,18 @@ def test_doctor_without_privileges_says_what_to_fix():
 
 
 def test_doctor_runs_an_installed_drivers_hook():
-    done = doctor("--seconds", "0", "--driver", "sim")
+    from hilrt.rt.paths import CONFIG_DIR
+
+    # the sim driver has no self-test of its own: the interface's default configures it
+    done = doctor(
+        "--seconds", "0", "--driver", "sim", "--driver-config", str(CONFIG_DIR / "bench.yaml")
+    )
     assert done.returncode in (0, 1), done.stderr
-    assert any("sim" in name for name in _status_column(done.stdout))
+    assert _status_column(done.stdout).get("driver sim") == "OK", done.stdout
+    # with no section the sim driver lacks its plant: bad input, exit 2, one line
+    done = doctor("--seconds", "0", "--driver", "sim")
+    assert done.returncode == 2 and "driver.plant" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
 
 
 def test_doctor_bad_input_exits_2():

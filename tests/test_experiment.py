@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hilrt.rt.driver import DriverContext
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
 from hilrt.rt.formats.ssfile import zero_controller
@@ -281,8 +282,8 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
         "axis": "z",
     }
     cfg = {"plant": str(plant_path), "excitation": sweep, "force_constant_n_per_a": 1.0}
-    drv = SimDriver(cfg, period_ns=period_ns)
-    drv.configure()
+    drv = SimDriver(cfg)
+    drv.configure(DriverContext(period_ns=period_ns))
     drv.activate()
     n = int((duration + 0.2) / (period_ns * 1e-9))
     ticks = empty_ticks(n, period_ns)
@@ -290,9 +291,9 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
     reading, command = Reading(values), Command()
     acc = np.empty((n, 12))
     for k in range(n):
-        drv.read(reading)
+        drv.read(reading, k, k * period_ns)
         acc[k] = values
-        drv.write(command)
+        drv.write(command, k, k * period_ns)
     drv.deactivate()
     ticks["leg_accel_mps2"] = acc[:, :6]
     ticks["payload_accel_mps2"] = acc[:, 6:9]

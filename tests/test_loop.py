@@ -18,7 +18,7 @@ from loop_support import (
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import DaqDriver
+from hilrt.rt.driver import DaqDriver, DriverContext, DriverState
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.runconfig import RunConfig, load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, zero_controller
@@ -205,28 +205,31 @@ class SlowSim(DaqDriver):
     name = "slow-sim"
 
     def __init__(self, inner: SimDriver, sleep_s: float):
-        super().__init__({}, period_ns=inner.period_ns)
+        super().__init__({})
         self.inner, self.sleep_s = inner, sleep_s
         self.writes = 0
         self.deactivated = False
 
-    def configure(self):
-        self.inner.configure()
+    def on_configure(self):
+        self.inner.configure(self.context)
 
-    def activate(self):
+    def on_activate(self):
         self.inner.activate()
 
-    def read(self, reading):
+    def read(self, reading, tick, t_ns):
         time.sleep(self.sleep_s)
-        self.inner.read(reading)
+        self.inner.read(reading, tick, t_ns)
 
-    def write(self, command):
+    def write(self, command, tick, t_ns):
         self.writes += 1
-        self.inner.write(command)
+        self.inner.write(command, tick, t_ns)
 
-    def deactivate(self):
+    def on_deactivate(self):
         self.deactivated = True
         self.inner.deactivate()
+
+    def on_close(self):
+        self.inner.close()
 
 
 def _prepared(tmp_path, driver: DaqDriver, **cfg_fields) -> Prepared:
@@ -248,21 +251,22 @@ def _prepared(tmp_path, driver: DaqDriver, **cfg_fields) -> Prepared:
     return Prepared(cfg, cf, ctrl, amp, driver)
 
 
-def _sim(period_ns: int = 200_000) -> SimDriver:
-    sim = SimDriver(
+SLOW_CONTEXT = DriverContext(period_ns=200_000)
+
+
+def _sim() -> SimDriver:
+    return SimDriver(
         {
             "plant": str(PLANT_UNDAMPED),
             "force_constant_n_per_a": 4.95,
             "excitation": {"type": "sine", "frequency_hz": 14.0, "amplitude_mps2": 0.5},
-        },
-        period_ns=period_ns,
+        }
     )
-    return sim
 
 
 def test_overrun_policy_stop_ends_the_run_at_zero_amps(tmp_path):
     drv = SlowSim(_sim(), sleep_s=0.001)
-    drv.configure()
+    drv.configure(SLOW_CONTEXT)
     parts = _prepared(
         tmp_path, drv, overrun_policy="stop", overrun_stop_after=3, overrun_grace_s=0.0
     )
@@ -270,13 +274,13 @@ def test_overrun_policy_stop_ends_the_run_at_zero_amps(tmp_path):
     assert result.stop_reason == STOP_OVERRUNS
     assert result.overruns >= 3
     assert result.ticks == drv.writes and result.ticks < 10
-    assert drv.deactivated and not drv.inner.active
+    assert drv.deactivated and drv.inner.state is DriverState.INACTIVE
     assert not drv.inner.plant.force_n.any()  # 0 A held by the plant from now on
 
 
 def test_overrun_policy_skip_counts_and_keeps_going(tmp_path):
     drv = SlowSim(_sim(), sleep_s=0.001)
-    drv.configure()
+    drv.configure(SLOW_CONTEXT)
     parts = _prepared(tmp_path, drv, overrun_policy="skip", overrun_grace_s=0.0)
     result = Loop(parts).run(0.02)  # 100 ticks of 200 us, each 1 ms long
     assert result.stop_reason == STOP_DONE and result.ticks == 100
@@ -301,16 +305,18 @@ def test_request_stop_from_status_ends_at_the_next_check(tmp_path):
     assert result.stop_reason == STOP_SIGNAL
     assert result.ticks == 5000  # status runs every 0.5 s = 2500 ticks
     assert len(result.compute_ns) == 5000 and np.all(result.compute_ns > 0)
-    assert not parts.driver.active
+    assert parts.driver.state is DriverState.INACTIVE  # deactivated, not yet closed
 
 
 def test_prepare_builds_nothing_active(tmp_path):
     cfg = _cfg(tmp_path, {"log": {"enabled": False}})
     parts = prepare(cfg)
-    assert parts.controller is not None and not parts.driver.active
-    assert parts.plant_path == PLANT_UNDAMPED.resolve()
+    assert parts.controller is not None and parts.driver.state is DriverState.INACTIVE
+    assert parts.driver.attachments() == {"plant.yaml": PLANT_UNDAMPED.resolve()}
     # the amplifier facts come from the controller file, also for the sim driver
     assert parts.amplifier.limit_a == 0.42 and parts.driver.force_constant_n_per_a == 4.95
+    assert parts.driver.context.current_limit_a == 0.42
+    assert parts.driver.context.base_dir == cfg.base_dir and parts.driver.source == cfg.source
 
 
 def test_timing_arrays_are_the_last_ticks_in_order_past_the_ring(tmp_path):

@@ -11,10 +11,17 @@ import pytest
 
 from hilrt.drivers.nidaq import NidaqDriver
 from hilrt.drivers.nidaq.config import parse_config
+from hilrt.rt.driver import DriverContext, DriverState
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL
 
 PERIOD_NS = 200_000
+CONTEXT = DriverContext(period_ns=PERIOD_NS, source="run.yaml")
+
+
+def section(cfg: dict) -> dict:
+    """The driver section as the driver sees it (without the registry's ``name``)."""
+    return {k: v for k, v in cfg.items() if k != "name"}
 
 
 def config() -> dict:
@@ -40,13 +47,15 @@ def config() -> dict:
 
 
 def test_valid_config_maps_channels():
-    c = parse_config(config(), period_ns=PERIOD_NS, source="run.yaml")
+    c = parse_config(section(config()), CONTEXT)
     assert [ch.index for ch in c.ai] == [0, 1, 2, 3, 4, 5, 6, 7, 8, 11]
     assert c.device == "Dev1"
     assert [ch.leg for ch in c.ao] == list(range(6))
     assert c.read_timeout_s == pytest.approx(10 * PERIOD_NS * 1e-9)
-    drv = NidaqDriver(config(), period_ns=PERIOD_NS, source="run.yaml")
+    drv = NidaqDriver(config())
     assert drv.paces_loop is True
+    drv._context = CONTEXT  # the validation half of configure, without NI-DAQmx
+    drv._parse()
     assert drv.unmeasured == [9, 10]  # base x, y: NaN and invalid
     d = drv.describe()
     assert d["min_accel_range_mps2"] == pytest.approx((10.0 - 0.01) / 0.1019)
@@ -104,8 +113,10 @@ def _broken(path, value):
     ],
 )
 def test_bad_config_is_one_line_naming_field(path, value, field, text):
+    drv = NidaqDriver(_broken(path, value))
     with pytest.raises(InputError) as e:
-        NidaqDriver(_broken(path, value), period_ns=PERIOD_NS, source="run.yaml")
+        drv.configure(CONTEXT)
+    assert drv.state is DriverState.UNCONFIGURED
     msg = str(e.value)
     assert msg.startswith(f"run.yaml: {field}: ") and text in msg and "\n" not in msg
 
@@ -114,16 +125,20 @@ def test_dac_range_must_carry_the_current_limit():
     # 0.42 A at 0.04 A/V needs 10.5 V > 10 V
     cfg = _broken(("ao", "channels", "leg4_current", "transconductance_a_per_v"), 0.04)
     with pytest.raises(InputError) as e:
-        NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+        NidaqDriver(cfg).configure(CONTEXT)
     msg = str(e.value)
     assert msg.startswith("run.yaml: driver.ao.channels.leg4_current: ")
     assert "10.5 V, beyond the +-10 V DAC range" in msg
-    # the same channel fits a lower controller limit, and an offset can push it out again
+    # the same channel fits a lower limit (the section's or the controller file's), and
+    # an offset can push it out again
+    cfg = section(cfg)
+    lower = DriverContext(period_ns=PERIOD_NS, source="run.yaml", current_limit_a=0.3)
+    assert parse_config(cfg, lower).current_limit_a == 0.3
     cfg["current_limit_a"] = 0.3
-    NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+    assert parse_config(cfg, CONTEXT).current_limit_a == 0.3
     cfg["ao"]["channels"]["leg4_current"]["offset_v"] = 3.0
     with pytest.raises(InputError, match="leg4_current"):
-        NidaqDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+        parse_config(cfg, CONTEXT)
 
 
 def test_import_does_not_load_nidaqmx():
@@ -134,12 +149,13 @@ def test_import_does_not_load_nidaqmx():
 
 @pytest.mark.skipif(importlib.util.find_spec("nidaqmx") is not None, reason="nidaqmx installed")
 def test_configure_without_nidaqmx_is_input_error():
-    drv = NidaqDriver(config(), period_ns=PERIOD_NS, source="run.yaml")
+    drv = NidaqDriver(config())
     with pytest.raises(InputError) as e:
-        drv.configure()
+        drv.configure(CONTEXT)
+    assert drv.state is DriverState.UNCONFIGURED
     msg = str(e.value)
     assert msg.startswith("run.yaml: driver.name: the nidaq driver needs the nidaqmx package")
     assert "pip install 'hilrt[nidaq]'" in msg
-    rows = list(NidaqDriver.self_test(config(), period_ns=PERIOD_NS, source="run.yaml"))
+    rows = list(NidaqDriver.self_test(config(), CONTEXT))
     assert rows[0][:2] == ("nidaq config", "ok")
     assert rows[1][:2] == ("nidaqmx", "fix")

@@ -250,14 +250,23 @@ CONTROLLER_CASES = [
     ("wrong_dims", _drop_b_column, "ctrl.yaml: B: is 21x5, expected 21x6"),
     ("unstable", _unstable, "ctrl.yaml: A: controller is not stable"),
     ("non_finite", _nan_d, "ctrl.yaml: D[0][0]: non-finite value nan"),
-    ("limit_10", _limit_10, "ctrl.yaml: saturation.current_limit_a: must be finite, positive"),
+    (
+        "limit_10",
+        _limit_10,
+        "ctrl.yaml: saturation.current_limit_a: must be positive and at most 5, got 10",
+    ),
 ]
 
 RUN_CASES = [
     ("unknown_driver", {"driver": {"name": "nosuch"}}, "run.yaml: driver.name: unknown driver"),
     ("missing_controller", {"controller": "nope.yaml"}, "run.yaml: controller: controller file"),
     ("missing_plant", {"driver": {"plant": "nope.yaml"}}, "run.yaml: driver.plant: plant file"),
-    ("rate_negative", {"loop": {"rate_hz": -5}}, "run.yaml: loop.rate_hz: must be positive"),
+    ("rate_negative", {"loop": {"rate_hz": -5}}, "loop.rate_hz: must be in [1, 100000], got -5"),
+    (
+        "rate_tiny",
+        {"loop": {"rate_hz": 1e-300}},
+        "loop.rate_hz: must be in [1, 100000], got 1e-300",
+    ),
     ("rate_inf", {"loop": {"rate_hz": float("inf")}}, "run.yaml: loop.rate_hz: must be a finite"),
     ("loop_typo", {"loop": {"rate": 5000}}, "run.yaml: loop.rate: unknown key"),
     ("policy", {"loop": {"overrun": {"policy": "hope"}}}, "run.yaml: loop.overrun.policy: must"),
@@ -265,7 +274,11 @@ RUN_CASES = [
     ("grace_neg", {"loop": {"overrun": {"grace_s": -1}}}, "run.yaml: loop.overrun.grace_s: must"),
     ("sensor_stop", {"loop": {"sensor_stop_after": 2.5}}, "loop.sensor_stop_after: must be an"),
     ("free_run_str", {"loop": {"free_run": "no"}}, "run.yaml: loop.free_run: must be true or"),
-    ("priority_100", {"realtime": {"priority": 100}}, "run.yaml: realtime.priority: must be 1..99"),
+    (
+        "priority_100",
+        {"realtime": {"priority": 100}},
+        "run.yaml: realtime.priority: must be in [1, 99]",
+    ),
     ("cpus", {"realtime": {"cpus": "1"}}, "run.yaml: realtime.cpus: must be a list"),
     ("lock_str", {"realtime": {"lock_memory": "yes"}}, "run.yaml: realtime.lock_memory: must be"),
     ("mode", {"mode": "on"}, "run.yaml: mode: must be one of"),
@@ -327,7 +340,8 @@ def test_missing_run_config(tmp_path, capsys, logdir):
     ("args", "expected"),
     [
         (["--rate", "4000"], "hinf_5khz.yaml: sample_time_s: controller sample time 0.0002 s"),
-        (["--rate", "200000"], "--rate: must be in (0, 100000] Hz"),
+        (["--rate", "200000"], "--rate: must be in [1, 100000], got 200000"),
+        (["--rate", "1e-300"], "--rate: must be in [1, 100000], got 1e-300"),
         (["--duration", "-1"], "--duration: must be positive"),
         (["--duration", "inf"], "--duration: must be positive and finite, got inf"),
     ],

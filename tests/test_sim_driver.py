@@ -19,7 +19,14 @@ import scipy.signal
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.plant import DiscretePlant
-from hilrt.rt.driver import N_READING, Command, Reading
+from hilrt.rt.driver import (
+    N_READING,
+    Command,
+    DriverContext,
+    DriverState,
+    LifecycleError,
+    Reading,
+)
 from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS, READING_CHANNELS
@@ -34,6 +41,9 @@ STEWART = PLANTS_DIR / "stewart_undamped.yaml"
 IN = {s.name: i for i, s in enumerate(PLANT_INPUTS)}
 OUT = {s.name: i for i, s in enumerate(PLANT_OUTPUTS)}
 CH = {s.name: i for i, s in enumerate(READING_CHANNELS)}
+CONTEXT = DriverContext(period_ns=PERIOD_NS, source="run.yaml")
+MISSING = object()
+"""A config value meaning: leave the key out."""
 
 
 def mass_spring_plant(m=2.0, fn_hz=(8.0, 9.0, 10.0), zeta=0.1) -> PlantFile:
@@ -72,9 +82,17 @@ def plants():
 
 
 def make_driver(**cfg) -> SimDriver:
+    """An unconfigured driver on the mass-spring plant; ``configure(CONTEXT)`` next."""
     cfg.setdefault("plant", PLANT)
     cfg.setdefault("force_constant_n_per_a", K_M)
-    return SimDriver(cfg, period_ns=PERIOD_NS, source="run.yaml")
+    return SimDriver(cfg)
+
+
+def step(driver: SimDriver, reading: Reading, command: Command) -> None:
+    """One tick: read then write, with the driver's own tick index and the tick clock."""
+    k, t_ns = driver.tick, driver.context.clock_ns()
+    driver.read(reading, k, t_ns)
+    driver.write(command, k, t_ns)
 
 
 def run(driver: SimDriver, n: int, currents: np.ndarray | None = None):
@@ -85,7 +103,8 @@ def run(driver: SimDriver, n: int, currents: np.ndarray | None = None):
     exc = np.zeros(n)
     ts = np.zeros(n, dtype=np.int64)
     for k in range(n):
-        driver.read(reading)
+        t_ns = driver.context.clock_ns()
+        driver.read(reading, k, t_ns)
         vals[k], valid[k], exc[k], ts[k] = (
             reading.values,
             reading.valid,
@@ -95,7 +114,7 @@ def run(driver: SimDriver, n: int, currents: np.ndarray | None = None):
         if currents is not None:
             command.enable = True
             command.current_a[:] = currents[k]
-        driver.write(command)
+        driver.write(command, k, t_ns)
     return vals, valid, exc, ts
 
 
@@ -180,7 +199,7 @@ def test_fixed_sine_payload_amplitude_from_frequency_response():
     drv = make_driver(
         excitation={"type": "sine", "frequency_hz": f, "amplitude_mps2": amp}, t0_ns=10**12
     )
-    drv.configure()
+    drv.configure(CONTEXT)
     drv.activate()
     n = 25000
     vals, valid, exc, ts = run(drv, n)
@@ -221,15 +240,14 @@ def test_driver_matches_independent_simulation(plant, tmp_path):
     drv = SimDriver(
         {
             "plant": plant.name,
-            "_base_dir": str(plant.parent),
             "force_constant_n_per_a": K_M,
             "excitation": {"type": "sweep", "f0_hz": 5, "f1_hz": 200, "duration_s": 0.8},
             "block_ticks": 333,
-        },
-        period_ns=PERIOD_NS,
-        source=str(tmp_path / "run.yaml"),
+        }
     )
-    drv.configure()
+    drv.configure(
+        DriverContext(period_ns=PERIOD_NS, source=str(tmp_path / "run.yaml"), base_dir=plant.parent)
+    )
     drv.activate()
     vals, _, exc, _ = run(drv, n, currents)
     base = drv.excitation.generate(n)
@@ -253,32 +271,32 @@ def test_driver_matches_independent_simulation(plant, tmp_path):
 
 def test_disabled_command_and_deactivate_give_zero_force():
     drv = make_driver(excitation={"type": "none"})
-    drv.configure()
+    drv.configure(CONTEXT)
     drv.activate()
     r, c = Reading(), Command()
     c.current_a[:] = 0.3
     c.enable = False
     for _ in range(50):
-        drv.read(r)
-        drv.write(c)
+        step(drv, r, c)
     assert np.all(r.values == 0)  # at rest: no excitation, no force
     r.valid[:] = False  # whatever the loop did with the flags, the driver sets them
-    drv.read(r)
-    drv.write(c)
+    step(drv, r, c)
     assert np.all(r.valid)
     c.enable = True
     for _ in range(50):
-        drv.read(r)
-        drv.write(c)
+        step(drv, r, c)
     assert np.max(np.abs(r.payload_accel_mps2)) > 0.1  # the force moved it
     drv.deactivate()
     assert np.all(drv.plant.force_n == 0)
-    drv.read(r)
-    drv.write(c)  # enabled command after deactivate: still 0 N
+    drv.read(r, drv.tick, 0)  # reading stays allowed while inactive
+    with pytest.raises(LifecycleError):
+        drv.write(c, drv.tick, 0)  # an enabled command after deactivate is refused
+    assert np.all(drv.plant.force_n == 0)  # and the plant still holds 0 N
+    drv.read(r, drv.tick, 0)
     assert np.all(drv.plant.force_n == 0)
     drv.deactivate()  # twice is fine
     drv.close()
-    SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}, period_ns=PERIOD_NS).deactivate()
+    SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}).deactivate()  # never configured
 
 
 def test_activate_restarts_the_run_deterministically():
@@ -288,7 +306,7 @@ def test_activate_restarts_the_run_deterministically():
         "seed": 5,
     }
     drv = make_driver(**cfg)
-    drv.configure()
+    drv.configure(CONTEXT)
     drv.activate()
     first = run(drv, 3000)[0]
     drv.deactivate()
@@ -296,12 +314,12 @@ def test_activate_restarts_the_run_deterministically():
     again = run(drv, 3000)[0]
     np.testing.assert_array_equal(first, again)
     other = make_driver(**cfg)
-    other.configure()
+    other.configure(CONTEXT)
     other.activate()
     np.testing.assert_array_equal(run(other, 3000)[0], first)
     cfg["seed"] = 6
     diff = make_driver(**cfg)
-    diff.configure()
+    diff.configure(CONTEXT)
     diff.activate()
     assert np.max(np.abs(run(diff, 3000)[0] - first)) > 0.01
 
@@ -309,7 +327,7 @@ def test_activate_restarts_the_run_deterministically():
 def test_sensor_noise_statistics_and_independence_from_excitation():
     rms = {"legs_rms_mps2": 0.01, "payload_rms_mps2": 0.02, "base_rms_mps2": 0.03}
     quiet = make_driver(excitation={"type": "none"}, sensor_noise=rms, seed=1)
-    quiet.configure()
+    quiet.configure(CONTEXT)
     quiet.activate()
     noise = run(quiet, 20000)[0]  # plant at rest: the readings are the noise
     for sl, want in ((slice(0, 6), 0.01), (slice(6, 9), 0.02), (slice(9, 12), 0.03)):
@@ -322,7 +340,7 @@ def test_sensor_noise_statistics_and_independence_from_excitation():
     a = make_driver(excitation={"type": "random"}, seed=1)
     b = make_driver(excitation={"type": "random"}, sensor_noise=rms, seed=1)
     for d in (a, b):
-        d.configure()
+        d.configure(CONTEXT)
         d.activate()
     ra, rb = run(a, 2000), run(b, 2000)
     np.testing.assert_array_equal(ra[2], rb[2])
@@ -342,7 +360,7 @@ def test_quantization_step_and_error_statistics():
         seed=2,
     )
     for d in (raw, quant):
-        d.configure()
+        d.configure(CONTEXT)
         d.activate()
     vr, vq = run(raw, 10000)[0], run(quant, 10000)[0]
     steps = vq / q
@@ -361,7 +379,7 @@ def test_fault_injection_stale_and_nan():
     drv = make_driver(excitation={"type": "sine", "frequency_hz": 20}, faults=faults)
     ref = make_driver(excitation={"type": "sine", "frequency_hz": 20})
     for d in (drv, ref):
-        d.configure()
+        d.configure(CONTEXT)
         d.activate()
     n = 2000
     vals, valid, _, _ = run(drv, n)
@@ -386,7 +404,7 @@ def test_non_contiguous_reading_buffer():
     drv = make_driver(excitation={"type": "sine", "frequency_hz": 20})
     ref = make_driver(excitation={"type": "sine", "frequency_hz": 20})
     for d in (drv, ref):
-        d.configure()
+        d.configure(CONTEXT)
         d.activate()
     record = np.zeros(2 * N_READING)
     r_strided = Reading.__new__(Reading)
@@ -394,10 +412,8 @@ def test_non_contiguous_reading_buffer():
     r_strided.values = record[::2]  # a strided view: np.dot cannot write into it
     r, c = Reading(), Command()
     for _ in range(600):
-        drv.read(r_strided)
-        drv.write(c)
-        ref.read(r)
-        ref.write(c)
+        step(drv, r_strided, c)
+        step(ref, r, c)
     np.testing.assert_array_equal(record[::2], r.values)
 
 
@@ -408,14 +424,13 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
         faults=[{"at_s": 100.0, "channel": 0, "kind": "nan"}],
         block_ticks=4096,
     )
-    drv.configure()
+    drv.configure(CONTEXT)
     drv.activate()
     r, c = Reading(), Command()
     c.enable = True
     c.current_a[:] = 0.01
     for _ in range(10):  # first block filled, views bound
-        drv.read(r)
-        drv.write(c)
+        step(drv, r, c)
     calls = collections.Counter()
 
     def profile(frame, event, arg):
@@ -425,15 +440,15 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
             calls[frame.f_code.co_qualname] += 1
 
     sys.setprofile(profile)
-    for _ in range(1500):  # inside one block: no refill
-        drv.read(r)
-        drv.write(c)
+    for k in range(10, 1510):  # inside one block: no refill
+        drv.read(r, k, k * PERIOD_NS)
+        drv.write(c, k, k * PERIOD_NS)
     sys.setprofile(None)
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
-    for _ in range(1500):
-        drv.read(r)
-        drv.write(c)
+    for k in range(1510, 3010):
+        drv.read(r, k, k * PERIOD_NS)
+        drv.write(c, k, k * PERIOD_NS)
     current = tracemalloc.get_traced_memory()[0]
     tracemalloc.stop()
     del calls["c:setprofile"]
@@ -448,50 +463,56 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
 # ---------------------------------------------------------------- configuration
 
 
-def test_plant_path_resolution(tmp_path):
+def test_plant_path_resolution(tmp_path, monkeypatch):
     save_plant(PLANT, tmp_path / "p.yaml")
-    # relative to the run config's folder (the loop's _base_dir, else the source's folder)
-    for cfg, source in (
-        ({"plant": "p.yaml", "_base_dir": str(tmp_path)}, None),
-        ({"plant": "p.yaml"}, str(tmp_path / "run.yaml")),
-        ({"plant": tmp_path / "p.yaml"}, None),
+    here = DriverContext(period_ns=PERIOD_NS, source=str(tmp_path / "run.yaml"), base_dir=tmp_path)
+    elsewhere = DriverContext(period_ns=PERIOD_NS, base_dir=tmp_path / "elsewhere")
+    # relative to the run config's folder (context.base_dir); absolute paths as given
+    for plant, context in (
+        ("p.yaml", here),
+        (tmp_path / "p.yaml", elsewhere),
+        (str(tmp_path / "p.yaml"), CONTEXT),
     ):
-        drv = SimDriver({**cfg, "force_constant_n_per_a": 1.0}, period_ns=PERIOD_NS, source=source)
-        drv.configure()
+        drv = SimDriver({"plant": plant, "force_constant_n_per_a": 1.0})
+        drv.configure(context)
         assert drv.plant_path == tmp_path / "p.yaml"
         assert drv.describe()["plant_file"] == str(tmp_path / "p.yaml")
-    drv = SimDriver(
-        {"plant": "missing.yaml", "force_constant_n_per_a": 1.0},
-        period_ns=PERIOD_NS,
-        source=str(tmp_path / "run.yaml"),
-    )
+    monkeypatch.chdir(tmp_path)  # no base_dir: the working directory
+    drv = SimDriver({"plant": "p.yaml", "force_constant_n_per_a": 1.0})
+    drv.configure(CONTEXT)
+    assert drv.plant_path.resolve() == (tmp_path / "p.yaml").resolve()
+    drv = SimDriver({"plant": "p.yaml", "force_constant_n_per_a": 1.0})
     with pytest.raises(InputError) as err:
-        drv.configure()
+        drv.configure(elsewhere)  # relative to base_dir, not to the working directory
+    assert err.value.field == "driver.plant" and "elsewhere" in str(err.value)
+    drv = SimDriver({"plant": "missing.yaml", "force_constant_n_per_a": 1.0})
+    with pytest.raises(InputError) as err:
+        drv.configure(here)
     assert err.value.field == "driver.plant" and "missing.yaml" in str(err.value)
+    assert err.value.source == str(tmp_path / "run.yaml")
     (tmp_path / "bad.yaml").write_text("format: hilrt.plant/1\n")
-    drv = SimDriver(
-        {"plant": "bad.yaml", "force_constant_n_per_a": 1.0, "_base_dir": str(tmp_path)},
-        period_ns=PERIOD_NS,
-    )
+    drv = SimDriver({"plant": "bad.yaml", "force_constant_n_per_a": 1.0})
     with pytest.raises(InputError) as err:
-        drv.configure()
+        drv.configure(here)
     assert err.value.source == str(tmp_path / "bad.yaml")
 
 
 def test_replay_file_resolved_and_checked_at_configure(tmp_path):
     (tmp_path / "rec.csv").write_text("t_s,a\n0,0\n1,1\n")
-    drv = make_driver(excitation={"type": "replay", "file": "rec.csv"}, _base_dir=str(tmp_path))
-    drv.configure()
+    context = DriverContext(period_ns=PERIOD_NS, source="run.yaml", base_dir=tmp_path)
+    drv = make_driver(excitation={"type": "replay", "file": "rec.csv"})
+    drv.configure(context)
     assert drv.excitation.kind == "replay"
-    drv = make_driver(excitation={"type": "replay", "file": "no.csv"}, _base_dir=str(tmp_path))
+    drv = make_driver(excitation={"type": "replay", "file": "no.csv"})
     with pytest.raises(InputError) as err:
-        drv.configure()
+        drv.configure(context)
     assert err.value.field == "driver.excitation.file"
 
 
 @pytest.mark.parametrize(
     ("cfg", "field"),
     [
+        ({"plant": MISSING}, "driver.plant"),
         ({"plant": None}, "driver.plant"),
         ({"force_constant_n_per_a": None}, "driver.force_constant_n_per_a"),
         ({"force_constant_n_per_a": -1.0}, "driver.force_constant_n_per_a"),
@@ -526,16 +547,36 @@ def test_replay_file_resolved_and_checked_at_configure(tmp_path):
 def test_bad_config_names_field(cfg, field):
     base = {"plant": PLANT, "force_constant_n_per_a": K_M}
     base.update(cfg)
-    base = {k: v for k, v in base.items() if v is not None}
+    base = {k: v for k, v in base.items() if v is not MISSING}
+    drv = SimDriver(base)  # the constructor only stores the section
     with pytest.raises(InputError) as err:
-        SimDriver(base, period_ns=PERIOD_NS, source="run.yaml")
+        drv.configure(CONTEXT)
     assert err.value.field == field
     assert str(err.value).startswith(f"run.yaml: {field}: ")
+    assert drv.state is DriverState.UNCONFIGURED  # nothing half-configured
+
+
+def test_force_constant_defaults_to_the_context():
+    drv = SimDriver({"plant": PLANT})
+    drv.configure(DriverContext(period_ns=PERIOD_NS, force_constant_n_per_a=K_M))
+    assert drv.force_constant_n_per_a == K_M
+    own = SimDriver({"plant": PLANT, "force_constant_n_per_a": 2.5})  # the section wins
+    own.configure(DriverContext(period_ns=PERIOD_NS, force_constant_n_per_a=K_M))
+    assert own.force_constant_n_per_a == 2.5
+    for d, k_m in ((drv, K_M), (own, 2.5)):  # and it is the gain the plant sees
+        d.activate()
+        r, c = Reading(), Command()
+        c.enable, c.current_a[:] = True, 0.1
+        step(d, r, c)
+        np.testing.assert_array_equal(d.plant.force_n, np.full(6, 0.1 * k_m))
 
 
 def test_bad_period():
-    with pytest.raises(InputError):
-        SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}, period_ns=0)
+    with pytest.raises(InputError) as err:
+        SimDriver({"plant": PLANT, "force_constant_n_per_a": 1.0}).configure(
+            DriverContext(period_ns=0, source="run.yaml")
+        )
+    assert err.value.field == "period"
 
 
 @pytest.mark.skipif(not STEWART.is_file(), reason="config/plants/stewart_undamped.yaml not built")
@@ -549,10 +590,9 @@ def test_fixed_sine_on_the_stewart_plant():
             "plant": str(STEWART),
             "force_constant_n_per_a": K_M,
             "excitation": {"type": "sine", "frequency_hz": f, "amplitude_mps2": amp},
-        },
-        period_ns=PERIOD_NS,
+        }
     )
-    drv.configure()
+    drv.configure(CONTEXT)
     drv.activate()
     n = 30000
     vals = run(drv, n)[0]

@@ -310,3 +310,15 @@ def test_save_refuses_invalid_and_writes_nothing(tmp_path):
         save_controller(c, out)
     assert info.value.source == str(out) and info.value.field == "A"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_typo_in_the_saturation_keys_is_refused(tmp_path):
+    """A misspelt amplifier key must not silently fall back to nothing (issue: typos)."""
+    text = (CONTROLLERS_DIR / "hinf_5khz.yaml").read_text("utf-8")
+    assert "{current_limit_a:" in text
+    bad = tmp_path / "ctrl.yaml"
+    bad.write_text(text.replace("{current_limit_a:", "{current_limt_a:"), "utf-8")
+    with pytest.raises(InputError) as err:
+        load_controller(bad)
+    assert err.value.field == "saturation.current_limt_a"
+    assert "unknown key" in err.value.message

@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import load_yaml_mapping
+from hilrt.rt.validate import finite_number
 
 PLATFORM_FORMAT = "hilrt.platform/1"
 DAMPING_CONFIGS = ("undamped", "passive")

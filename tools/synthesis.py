@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
 from hilrt.rt.formats.ssfile import PlantFile
+from hilrt.rt.validate import finite_number
 from hilrt.tools.freqresp import Peak, peak, peak_of, points, response
 from hilrt.tools.platform import Platform
 from hilrt.tools.stewart import jacobian

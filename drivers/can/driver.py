@@ -11,7 +11,9 @@ Run config (``driver:`` section)::
       reopen_after_s: 0.2            # bus-off: first re-open attempt, then doubling
       reopen_max_s: 5.0
 
-The loop adds ``_base_dir`` (folder of the run config) and ``current_limit_a``.
+Relative paths resolve against the run config's folder and the per-leg current clip is the
+controller file's (both from :class:`~hilrt.rt.driver.DriverContext`); a ``current_limit_a``
+in the driver section may only lower it (an amplifier rated below the controller's limit).
 
 Per tick: :meth:`read` sends SYNC (counter k mod 2^w), then receives sensor frames
 until every one is fresh or the deadline passes; :meth:`write` sends the current
@@ -26,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from pathlib import Path
 from typing import Any, ClassVar
 
 from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
@@ -39,9 +40,12 @@ from hilrt.rt.driver import (
     FAULT_NONE,
     Command,
     DaqDriver,
+    DriverContext,
     Reading,
 )
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.ssfile import MAX_CURRENT_LIMIT_A
+from hilrt.rt.validate import Fields, number
 
 COUNTER_NAMES = (
     "frames_ok",
@@ -67,32 +71,8 @@ COUNTER_NAMES = (
 )
 """Keys of CanDriver.counters (all monotonic)."""
 
-CONFIG_KEYS = (
-    "name",
-    "bus",
-    "dbc",
-    "current_limit_a",
-    "deadline_fraction",
-    "utilisation_limit",
-    "reopen_after_s",
-    "reopen_max_s",
-    "send_timeout_s",
-    "sync_message",
-    "budget_bitrate",
-    "rig",
-)
-"""Keys of the driver section (``rig`` is read by the rig simulator only)."""
-
 SEND_FAILURES_FOR_BUS_OFF = 3
 """Consecutive ticks whose sends all fail before the driver treats the bus as off."""
-
-
-def _number(config: dict, key: str, default: float, source, lo: float, hi: float) -> float:
-    value = config.get(key, default)
-    v = finite_number(value, source, f"driver.{key}", "a number")
-    if not lo < v <= hi:
-        raise InputError(source, f"driver.{key}", f"must be in ({lo:g}, {hi:g}], got {value!r}")
-    return v
 
 
 class CanDriver(DaqDriver):
@@ -101,45 +81,67 @@ class CanDriver(DaqDriver):
     name: ClassVar[str] = "can"
     paces_loop: ClassVar[bool] = False
 
-    def __init__(self, config, *, period_ns: int, source: str | None = None):
-        super().__init__(config, period_ns=period_ns, source=source)
-        c = self.config
-        for key in c:
-            if not str(key).startswith("_") and key not in CONFIG_KEYS:
-                raise InputError(
-                    source, f"driver.{key}", f"unknown key (allowed: {', '.join(CONFIG_KEYS)})"
-                )
-        self._bus_kwargs = bus_kwargs(c.get("bus"), source)
-        dbc = c.get("dbc")
-        if not isinstance(dbc, str) or not dbc:
-            raise InputError(source, "driver.dbc", "needs the path of the DBC file")
-        base = Path(c.get("_base_dir") or ".")
-        self.dbc_path = Path(dbc) if Path(dbc).is_absolute() else base / dbc
-        self.current_limit_a = _number(c, "current_limit_a", 0.42, source, 0.0, 1e3)
-        self.deadline_fraction = _number(c, "deadline_fraction", 0.6, source, 0.0, 0.95)
-        self.utilisation_limit = _number(
-            c, "utilisation_limit", DEFAULT_UTILISATION_LIMIT, source, 0.0, 1.0
-        )
-        self.reopen_after_s = _number(c, "reopen_after_s", 0.2, source, 0.0, 3600.0)
-        self.reopen_max_s = _number(c, "reopen_max_s", 5.0, source, 0.0, 3600.0)
-        self.send_timeout_s = _number(c, "send_timeout_s", 0.1 * period_ns * 1e-9, source, 0.0, 1.0)
-        self.sync_message = str(c.get("sync_message", "HILRT_SYNC"))
-        bitrate = c.get("budget_bitrate", self._bus_kwargs.get("bitrate"))
-        if isinstance(bitrate, bool) or not isinstance(bitrate, int | float) or bitrate <= 0:
-            raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
-        self.bitrate_bps = float(bitrate)
-        if self.period_ns <= 0:
-            raise InputError(source, "period", "loop period must be positive")
+    CONFIG_KEYS: ClassVar[tuple[str, ...]] = (
+        "bus",
+        "dbc",
+        "current_limit_a",
+        "deadline_fraction",
+        "utilisation_limit",
+        "reopen_after_s",
+        "reopen_max_s",
+        "send_timeout_s",
+        "sync_message",
+        "budget_bitrate",
+        "rig",
+    )
+    """Keys of the driver section (``rig`` is read by the rig simulator only)."""
+
+    def __init__(self, config):
+        super().__init__(config)
         self.counters = dict.fromkeys(COUNTER_NAMES, 0)
         self.layout: CanLayout | None = None
         self.budget = None
         self._bus = None
-        self._active = False
+
+    def _parse(self) -> None:
+        """Validate the driver section against the context (nothing opened)."""
+        c, source, period_ns = self.config, self.source, self.period_ns
+        f = Fields(c, source, "driver")
+
+        def in_range(key: str, default: float, hi: float) -> float:
+            return f.number(key, default, lo=0.0, lo_open=True, hi=hi)
+
+        self._bus_kwargs = bus_kwargs(c.get("bus"), source)
+        dbc = c.get("dbc")
+        if not isinstance(dbc, str) or not dbc:
+            raise InputError(source, "driver.dbc", "needs the path of the DBC file")
+        self.dbc_path = self.context.resolve(dbc)
+        ctx_limit = self.context.current_limit_a
+        self._current_limit_a = min(
+            ctx_limit, in_range("current_limit_a", ctx_limit, MAX_CURRENT_LIMIT_A)
+        )
+        self.deadline_fraction = in_range("deadline_fraction", 0.6, 0.95)
+        self.utilisation_limit = in_range("utilisation_limit", DEFAULT_UTILISATION_LIMIT, 1.0)
+        self.reopen_after_s = in_range("reopen_after_s", 0.2, 3600.0)
+        self.reopen_max_s = in_range("reopen_max_s", 5.0, 3600.0)
+        self.send_timeout_s = in_range("send_timeout_s", 0.1 * period_ns * 1e-9, 1.0)
+        self.sync_message = str(c.get("sync_message", "HILRT_SYNC"))
+        bitrate = c.get("budget_bitrate", self._bus_kwargs.get("bitrate"))
+        if bitrate is None:
+            raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
+        self.bitrate_bps = number(bitrate, source, "driver.bus.bitrate", lo=0.0, lo_open=True)
+
+    @property
+    def current_limit_a(self) -> float:
+        """The clip this driver enforces, A: the controller file's, or the driver section's
+        when lower."""
+        return self._current_limit_a
 
     # ------------------------------------------------------------ lifecycle
 
-    def configure(self) -> None:
-        """Load and check the DBC and the bus budget, open the bus. Outputs stay off."""
+    def on_configure(self) -> None:
+        """Validate, load and check the DBC and the bus budget, open the bus. Outputs off."""
+        self._parse()
         layout = load_layout(
             self.dbc_path,
             current_limit_a=self.current_limit_a,
@@ -230,23 +232,18 @@ class CanDriver(DaqDriver):
 
         return type(bus).state is not can.BusABC.state
 
-    def activate(self) -> None:
+    def on_activate(self) -> None:
         """Outputs may be enabled from the next write (enable bit from Command.enable)."""
-        if self.layout is None:
-            raise RuntimeError("activate() before configure()")
-        self._active = True
 
-    def deactivate(self) -> None:
-        """Send 0 A with the amplifiers disabled. Never raises."""
-        self._active = False
+    def on_deactivate(self) -> None:
+        """Send 0 A with the amplifiers disabled."""
         if self.layout is None or self._bus is None:
             return
         with contextlib.suppress(Exception):
             self._send_commands(zero=True)
 
-    def close(self) -> None:
-        """Shut the bus down. Never raises."""
-        self._active = False
+    def on_close(self) -> None:
+        """Shut the bus down."""
         bus, self._bus = self._bus, None
         if bus is not None:
             with contextlib.suppress(Exception):
@@ -269,12 +266,12 @@ class CanDriver(DaqDriver):
         return d
 
     @classmethod
-    def self_test(cls, config, *, period_ns: int, source: str | None):
+    def self_test(cls, config, context: DriverContext):
         """Rows for ``hilrt doctor --driver can``: DBC layout, bus budget, the bus opens,
         and whether a SYNC is answered by the rig within the deadline."""
-        drv = cls(config, period_ns=period_ns, source=source)
-        drv.configure()  # InputError for a bad DBC, budget or bus: the doctor reports it
-        try:
+        period_ns = context.period_ns
+        with cls(config) as drv:
+            drv.configure(context)  # InputError for a bad DBC, budget or bus: the doctor says so
             b = drv.budget
             yield (
                 "can layout",
@@ -291,8 +288,8 @@ class CanDriver(DaqDriver):
                 "",
             )
             reading = Reading()
-            drv.read(reading)  # a SYNC; outputs stay off (never activated)
-            drv.write(Command())
+            drv.read(reading, 0, context.clock_ns())  # a SYNC; outputs stay off (inactive)
+            drv._send_commands(zero=True)  # 0 A, amplifiers disabled
             got = int(reading.valid.sum())
             yield (
                 "can rig answers SYNC",
@@ -301,9 +298,6 @@ class CanDriver(DaqDriver):
                 f" ok, {drv.counters['missing_frames']} missing",
                 "" if reading.valid.all() else "check the rig node, wiring, termination, bitrate",
             )
-        finally:
-            drv.deactivate()
-            drv.close()
 
     # ------------------------------------------------------------ real-time path
 
@@ -319,7 +313,7 @@ class CanDriver(DaqDriver):
             self._send_failed_this_tick = True
             return False
 
-    def read(self, reading: Reading) -> None:
+    def read(self, reading: Reading, tick: int, t_ns: int) -> None:
         """SYNC, then sensor frames until all are fresh or the deadline (real-time path)."""
         t0 = time.monotonic_ns()
         reading.timestamp_ns = t0
@@ -419,16 +413,11 @@ class CanDriver(DaqDriver):
             self.counters["fault_ticks"] += 1
         reading.fault = self._tick_fault
 
-    def write(self, command: Command) -> None:
-        """Send this tick's currents (0 A, disabled, on any fault or when inactive)."""
-        zero = (
-            not self._active
-            or not command.enable
-            or self._bus_off
-            or self._tick_fault != FAULT_NONE
-        )
+    def write(self, command: Command, tick: int, t_ns: int) -> None:
+        """Send this tick's currents (0 A, disabled, on any fault)."""
+        zero = not command.enable or self._bus_off or self._tick_fault != FAULT_NONE
         if not zero:
-            lim = self.current_limit_a
+            lim = self._current_limit_a
             cur = self._current_a
             src = command.current_a
             clipped = False

@@ -47,7 +47,8 @@ def run_ticks(driver: DaqDriver, n_ticks: int, command_fn: CommandFn | None = No
     reading = Reading()
     command = Command()
     for k in range(n_ticks):
-        driver.read(reading)
+        t_ns = driver.context.clock_ns()
+        driver.read(reading, k, t_ns)
         log.values[k] = reading.values
         log.valid[k] = reading.valid
         log.fault[k] = reading.fault
@@ -58,5 +59,5 @@ def run_ticks(driver: DaqDriver, n_ticks: int, command_fn: CommandFn | None = No
             command_fn(k, reading, command)
         log.current_a[k] = command.current_a
         log.enable[k] = command.enable
-        driver.write(command)
+        driver.write(command, k, t_ns)
     return log

@@ -26,7 +26,7 @@ Config: the ``rig:`` mapping inside the CAN driver's section of the run config::
 Run it on the other end of a real or virtual CAN bus (a separate process; with
 ``udp_multicast`` or ``socketcan`` on vcan across processes)::
 
-    python -m hilrt.drivers.can.rigsim RUN_CONFIG [--rate-hz 1000] [--bus-channel vcan0]
+    python -m hilrt.drivers.can.rigsim_cli RUN_CONFIG [--rate-hz 1000] [--bus-channel vcan0]
 
 python-can's ``virtual`` interface only connects Bus objects of one process, so
 tests run :class:`RigSimulator` in a thread (:meth:`RigSimulator.start_thread`) -
@@ -35,10 +35,8 @@ a test fixture, never in the loop process in production.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import math
-import sys
 import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -61,9 +59,10 @@ from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS, READING_CHANNELS
 from hilrt.rt.formats.excitation import Excitation, parse_excitation
-from hilrt.rt.formats.ssfile import PlantFile, load_plant
+from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A, PlantFile, load_plant
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.sampled import N_EXOGENOUS
+from hilrt.rt.validate import positive
 
 N_MEASURED = 9
 """Reading channels that are plant outputs (6 legs + 3 payload), then 3 base channels."""
@@ -378,15 +377,13 @@ def rig_from_run_config(
     if not isinstance(dbc, str):
         raise InputError(source, "driver.dbc", "needs the path of the DBC file")
     dbc_path = Path(dbc) if Path(dbc).is_absolute() else base / dbc
-    limit = float(drv.get("current_limit_a", 0.42))
+    limit = float(drv.get("current_limit_a", DEFAULT_CURRENT_LIMIT_A))
     layout = load_layout(dbc_path, current_limit_a=limit, source=source)
     plant_rel = rig.get("plant")
     if not isinstance(plant_rel, str):
         raise InputError(source, "driver.rig.plant", "missing path of a hilrt.plant/1 file")
     plant = load_plant(Path(plant_rel) if Path(plant_rel).is_absolute() else base / plant_rel)
-    k_m = rig.get("force_constant_n_per_a")
-    if isinstance(k_m, bool) or not isinstance(k_m, int | float) or not k_m > 0:
-        raise InputError(source, "driver.rig.force_constant_n_per_a", f"must be > 0: {k_m!r}")
+    k_m = positive(rig.get("force_constant_n_per_a"), source, "driver.rig.force_constant_n_per_a")
     seed = rig.get("seed", 0)
     exc_seed, _ = np.random.SeedSequence(seed).spawn(2)  # as the sim driver derives it
     excitation = parse_excitation(
@@ -410,42 +407,4 @@ def rig_from_run_config(
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m hilrt.drivers.can.rigsim", description=__doc__.splitlines()[0]
-    )
-    parser.add_argument("run_config")
-    parser.add_argument("--rate-hz", type=float, help="loop rate (default: from the run config)")
-    parser.add_argument("--bus-channel", help="override driver.bus.channel")
-    parser.add_argument("--bus-interface", help="override driver.bus.interface")
-    args = parser.parse_args(argv)
-    overrides = {}
-    if args.bus_channel:
-        overrides["channel"] = args.bus_channel
-    if args.bus_interface:
-        overrides["interface"] = args.bus_interface
-    try:
-        rig = rig_from_run_config(
-            args.run_config,
-            period_s=None if args.rate_hz is None else 1.0 / args.rate_hz,
-            bus_overrides=overrides,
-        )
-    except InputError as exc:
-        print(f"rigsim: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"rigsim: serving {rig.bus.channel_info} ({rig.layout.path})", file=sys.stderr)
-    try:
-        rig.serve()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        rig.close()
-        print(f"rigsim: {rig.counters}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
-
-
-__all__ = ["RigSimulator", "main", "parse_rig_faults", "rig_from_run_config"]
+__all__ = ["RigSimulator", "parse_rig_faults", "rig_from_run_config"]

@@ -35,7 +35,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.driver import DriverContext
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import (
     BASE_ACCEL,
     LEG_ACCEL,
@@ -43,13 +44,13 @@ from hilrt.rt.formats.channels import (
     PAYLOAD_ACCEL,
     READING_CHANNELS,
 )
+from hilrt.rt.validate import number
 
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
 AO_TIMINGS = ("on_demand", "sample_clock")
 REQUIRED_AI = (*LEG_ACCEL, *PAYLOAD_ACCEL, BASE_ACCEL[2])
 OPTIONAL_AI = BASE_ACCEL[:2]
-KEYS = (
-    "name",
+CONFIG_KEYS = (
     "sample_clock_source",
     "ao_timing",
     "read_timeout_s",
@@ -108,12 +109,10 @@ class NidaqConfig:
 
 
 def _num(value: Any, src: str | None, fld: str, *, positive: bool = False, default=None) -> float:
+    """A finite number (> 0 when ``positive``); ``default`` when the value is absent."""
     if value is None and default is not None:
         value = default
-    v = finite_number(value, src, fld)
-    if positive and v <= 0:
-        raise InputError(src, fld, f"must be positive, got {value!r}")
-    return v
+    return number(value, src, fld, lo=0.0, lo_open=True) if positive else number(value, src, fld)
 
 
 def _mapping(value: Any, src: str | None, fld: str) -> Mapping[str, Any]:
@@ -132,16 +131,24 @@ def _physical(entry: Mapping, src: str | None, fld: str, seen: dict[str, str]) -
     return phys
 
 
-def parse_config(
-    cfg: Mapping[str, Any], *, period_ns: int, source: str | None = None
-) -> NidaqConfig:
-    """Validate the ``driver:`` mapping; InputError naming ``driver.<field>``."""
-    src = source
+def parse_config(cfg: Mapping[str, Any], context: DriverContext) -> NidaqConfig:
+    """Validate the ``driver:`` mapping (without ``name``) against the loop's context;
+    InputError naming ``driver.<field>``. The current limit is the controller file's
+    (``context.current_limit_a``), or the section's ``current_limit_a`` when lower."""
+    src, period_ns = context.source, context.period_ns
     for key in cfg:
-        if not str(key).startswith("_") and key not in KEYS:
-            raise InputError(src, f"driver.{key}", f"unknown key (allowed: {', '.join(KEYS)})")
-    limit = _num(
-        cfg.get("current_limit_a"), src, "driver.current_limit_a", positive=True, default=0.42
+        if key not in CONFIG_KEYS:
+            allowed = ", ".join(CONFIG_KEYS)
+            raise InputError(src, f"driver.{key}", f"unknown key (allowed: {allowed})")
+    limit = min(
+        context.current_limit_a,
+        _num(
+            cfg.get("current_limit_a"),
+            src,
+            "driver.current_limit_a",
+            positive=True,
+            default=context.current_limit_a,
+        ),
     )
     ai_cfg = _mapping(cfg.get("ai"), src, "driver.ai")
     ao_cfg = _mapping(cfg.get("ao"), src, "driver.ao")
@@ -255,9 +262,7 @@ def _self_test(cfg: Any, src: str | None, ai_range: float, ao_range: float) -> S
     lv = [_num(v, src, f"driver.self_test.levels_v[{i}]") for i, v in enumerate(levels)]
     if max(abs(v) for v in lv) > min(ai_range, ao_range):
         raise InputError(src, "driver.self_test.levels_v", "levels beyond the AI or AO range")
-    samples = cfg.get("samples", 100)
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise InputError(src, "driver.self_test.samples", "must be an integer >= 1")
+    samples = number(cfg.get("samples", 100), src, "driver.self_test.samples", lo=1, integer=True)
     return SelfTestConfig(
         pairs=tuple(out),
         levels_v=tuple(lv),

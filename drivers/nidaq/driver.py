@@ -26,9 +26,17 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hilrt.drivers.nidaq.config import NidaqConfig, parse_config
+from hilrt.drivers.nidaq.config import CONFIG_KEYS, NidaqConfig, parse_config
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, fit_gain_offset
-from hilrt.rt.driver import FAULT_HARDWARE, FAULT_NONE, Command, DaqDriver, Reading
+from hilrt.rt.driver import (
+    FAULT_HARDWARE,
+    FAULT_NONE,
+    Command,
+    DaqDriver,
+    DriverContext,
+    Reading,
+    SelfTestRow,
+)
 from hilrt.rt.errors import InputError
 
 LATE_CODES = frozenset({-209802, 209802, -209803, -201027})
@@ -69,11 +77,18 @@ class NidaqDriver(DaqDriver):
     name: ClassVar[str] = "nidaq"
     paces_loop: ClassVar[bool] = True
 
-    def __init__(self, config: Mapping[str, Any], *, period_ns: int, source: str | None = None):
-        super().__init__(config, period_ns=period_ns, source=source)
-        if self.period_ns <= 0:
-            raise InputError(source, "period", "loop period must be positive")
-        self.cfg: NidaqConfig = parse_config(self.config, period_ns=self.period_ns, source=source)
+    CONFIG_KEYS: ClassVar[tuple[str, ...]] = CONFIG_KEYS
+
+    def __init__(self, config: Mapping[str, Any]):
+        super().__init__(config)
+        self.counters = dict.fromkeys(COUNTER_NAMES, 0)
+        self._ai_task = None
+        self._ao_task = None
+        self._pending_fault = FAULT_NONE
+
+    def _parse(self) -> None:
+        """Validate the driver section against the context and build the scalings."""
+        self.cfg: NidaqConfig = parse_config(self.config, self.context)
         c = self.cfg
         self.ai_scaling = AiScaling(
             [ch.index for ch in c.ai],
@@ -88,18 +103,21 @@ class NidaqDriver(DaqDriver):
         )
         measured = {ch.index for ch in c.ai}
         self.unmeasured = [j for j in range(12) if j not in measured]
-        self.counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._ai_v = np.zeros(len(c.ai))
         self._ao_v = np.zeros(len(c.ao))
-        self._ai_task = None
-        self._ao_task = None
-        self._active = False
-        self._pending_fault = FAULT_NONE
+
+    @property
+    def current_limit_a(self) -> float:
+        """The clip the AO scaling enforces, A: the controller file's, or the driver
+        section's when lower."""
+        return self.cfg.current_limit_a
 
     # ------------------------------------------------------------ lifecycle
 
-    def configure(self) -> None:
-        """Create the AI/AO tasks (not started); AO at 0 A. InputError on DAQmx errors."""
+    def on_configure(self) -> None:
+        """Validate, create the AI/AO tasks (not started); AO at 0 A. InputError on DAQmx
+        errors (the tasks made so far are closed by the base class)."""
+        self._parse()
         nidaqmx = import_nidaqmx(self.source)
         const = nidaqmx.constants
         c = self.cfg
@@ -142,26 +160,21 @@ class NidaqDriver(DaqDriver):
                 self.ao_scaling.zero(self._ao_v)
                 self._writer.write_one_sample(self._ao_v, timeout=c.read_timeout_s)
         except Exception as exc:
-            self.close()
             text = " ".join(str(exc).split())
             raise InputError(self.source, "driver", f"NI-DAQmx configure failed: {text}") from None
         self._wait = getattr(ai, "wait_for_next_sample_clock", None)
         self._t_last_ns = 0
 
-    def activate(self) -> None:
+    def on_activate(self) -> None:
         """Start AO (0 A) then AI (the clock)."""
-        if self._ai_task is None or self._ao_task is None:
-            raise RuntimeError("activate() before configure()")
         if self.cfg.ao_timing == "sample_clock":
             self._ao_task.start()
         self.ao_scaling.zero(self._ao_v)
         self._writer.write_one_sample(self._ao_v, timeout=self.cfg.read_timeout_s)
         self._ai_task.start()
-        self._active = True
 
-    def deactivate(self) -> None:
-        """0 A on every leg, stop the clock. Never raises."""
-        self._active = False
+    def on_deactivate(self) -> None:
+        """0 A on every leg, stop the clock."""
         if self._ao_task is not None:
             with contextlib.suppress(Exception):
                 self.ao_scaling.zero(self._ao_v)
@@ -171,7 +184,8 @@ class NidaqDriver(DaqDriver):
                 with contextlib.suppress(Exception):
                     task.stop()
 
-    def close(self) -> None:
+    def on_close(self) -> None:
+        """Close the tasks."""
         for attr in ("_ai_task", "_ao_task"):
             task = getattr(self, attr)
             setattr(self, attr, None)
@@ -196,7 +210,7 @@ class NidaqDriver(DaqDriver):
 
     # ------------------------------------------------------------ real-time path
 
-    def read(self, reading: Reading) -> None:
+    def read(self, reading: Reading, tick: int, t_ns: int) -> None:
         """Block until the next hardware sample clock; scale volts to m/s^2."""
         fault = self._pending_fault
         self._pending_fault = FAULT_NONE
@@ -229,9 +243,9 @@ class NidaqDriver(DaqDriver):
             reading.valid[:] = False
         reading.fault = fault
 
-    def write(self, command: Command) -> None:
-        """Write the six amplifier voltages (0 A when disabled or not active)."""
-        self.ao_scaling.apply(command.current_a, command.enable and self._active, self._ao_v)
+    def write(self, command: Command, tick: int, t_ns: int) -> None:
+        """Write the six amplifier voltages (0 A when disabled)."""
+        self.ao_scaling.apply(command.current_a, command.enable, self._ao_v)
         try:
             self._writer.write_one_sample(self._ao_v, timeout=self.cfg.read_timeout_s)
         except Exception:
@@ -241,12 +255,11 @@ class NidaqDriver(DaqDriver):
     # ------------------------------------------------------------ doctor
 
     @classmethod
-    def self_test(
-        cls, config: Mapping[str, Any], *, period_ns: int, source: str | None
-    ) -> Iterator[tuple[str, str, str, str]]:
+    def self_test(cls, config: Mapping[str, Any], context: DriverContext) -> Iterator[SelfTestRow]:
         """Rows for ``hilrt doctor --driver nidaq``: config, nidaqmx, devices, and a wired
         AO -> AI loopback per ``self_test.pairs`` (gain and offset within tolerance)."""
-        cfg = parse_config(config, period_ns=period_ns, source=source)
+        source = context.source
+        cfg = parse_config({k: v for k, v in config.items() if k != "name"}, context)
         yield ("nidaq config", "ok", f"{len(cfg.ai)} AI, {len(cfg.ao)} AO channels", "")
         try:
             nidaqmx = import_nidaqmx(source)

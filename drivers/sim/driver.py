@@ -21,15 +21,15 @@ preallocated buffers. ``activate`` restarts the run: plant at rest, tick 0, the
 seeded streams from the start - the same config and seed give the same samples.
 
 Config keys (docs/sim-driver.md): ``plant`` (path, relative to the run config's
-folder, given by the loop as ``_base_dir``; or a PlantFile), ``force_constant_n_per_a``,
-``excitation``, ``sensor_noise``, ``seed``, ``faults``, ``block_ticks``, ``t0_ns``.
+folder, :attr:`DriverContext.base_dir`; or a PlantFile), ``force_constant_n_per_a`` (the
+simulated VCMs' k_M; default: the controller file's, from the context), ``excitation``,
+``sensor_noise``, ``seed``, ``faults``, ``block_ticks``, ``t0_ns``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
@@ -46,26 +46,17 @@ from hilrt.rt.driver import (
     DaqDriver,
     Reading,
 )
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.formats.excitation import Excitation, parse_excitation
 from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
 from hilrt.rt.sampled import N_EXOGENOUS
+from hilrt.rt.validate import Fields, finite_number
 
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits
 well inside a 200 us period; large enough to amortise numpy overheads (< 0.5 us/tick)."""
 FAULT_KINDS = ("nan", "stale")
-CONFIG_KEYS = (
-    "plant",
-    "force_constant_n_per_a",
-    "excitation",
-    "sensor_noise",
-    "seed",
-    "faults",
-    "block_ticks",
-    "t0_ns",
-)
 _N_MEASURED = BASE_SLICE.start
 """Reading channels taken from the plant outputs (legs + payload), in plant output order."""
 assert tuple(PLANT_OUTPUTS[:_N_MEASURED]) == tuple(READING_CHANNELS[:_N_MEASURED])
@@ -86,56 +77,61 @@ class SimDriver(DaqDriver):
     name: ClassVar[str] = "sim"
     paces_loop: ClassVar[bool] = False
 
-    def __init__(self, config: Mapping[str, Any], *, period_ns: int, source: str | None = None):
-        super().__init__(config, period_ns=period_ns, source=source)
-        cfg = self.config
-        if self.period_ns <= 0:
-            raise InputError(source, "period_ns", f"loop period must be positive, got {period_ns}")
-        self.period_s = self.period_ns * 1e-9
-        for key in cfg:
-            if key != "name" and not str(key).startswith("_") and key not in CONFIG_KEYS:
-                raise InputError(
-                    source, f"driver.{key}", f"unknown key (allowed: {', '.join(CONFIG_KEYS)})"
-                )
-        base_dir = cfg.get("_base_dir")
-        if base_dir is None and source is not None:
-            base_dir = Path(source).parent
-        self.base_dir = None if base_dir is None else Path(base_dir)
+    CONFIG_KEYS: ClassVar[tuple[str, ...]] = (
+        "plant",
+        "force_constant_n_per_a",
+        "excitation",
+        "sensor_noise",
+        "seed",
+        "faults",
+        "block_ticks",
+        "t0_ns",
+    )
 
+    def __init__(self, config: Mapping[str, Any]):
+        super().__init__(config)
+        self.excitation: Excitation | None = None
+        self.plant: DiscretePlant | None = None
+        self.plant_file: PlantFile | None = None
+        self.plant_path: Path | None = None
+        self.plant_sha256 = ""
+        self.tick = 0
+        """Index of the next tick ``read`` will produce."""
+        self.t0_ns = 0
+        self.counters = {"sim_faults_injected": 0}
+        self._force_n = np.zeros(len(LEG_FORCE))
+        """Leg forces in N held over the current period."""
+
+    def _parse(self) -> None:
+        """Validate the driver section against the context (no file is read here)."""
+        cfg, ctx, source = self.config, self.context, self.source
+        self.period_s = ctx.period_s
+        self._period_ns = ctx.period_ns
+        """The context's period, ns, as a plain attribute: ``read`` must not pay for the
+        base class's property chain every tick."""
+        self.base_dir = ctx.base_dir
         plant = cfg.get("plant")
         if isinstance(plant, PlantFile):
-            self.plant_path: Path | None = None
+            self.plant_path = None
         elif isinstance(plant, str | Path) and str(plant):
-            p = Path(plant)
-            self.plant_path = p if p.is_absolute() or self.base_dir is None else self.base_dir / p
+            self.plant_path = ctx.resolve(plant)
         else:
             raise InputError(source, "driver.plant", "missing path of a hilrt.plant/1 file")
         self._plant_arg = plant
 
-        k_m = cfg.get("force_constant_n_per_a")
-        fld = "driver.force_constant_n_per_a"
-        self.force_constant_n_per_a = finite_number(k_m, source, fld, "a number (N/A)")
-        if k_m <= 0:
-            raise InputError(source, fld, f"must be positive, got {k_m!r}")
-
-        seed = cfg.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise InputError(source, "driver.seed", f"must be an integer >= 0, got {seed!r}")
-        self.seed = seed
-        exc_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
+        f = Fields(cfg, source, "driver")
+        self.force_constant_n_per_a = f.positive(
+            "force_constant_n_per_a", ctx.force_constant_n_per_a
+        )
+        self.seed = f.number("seed", 0, lo=0, integer=True)
+        exc_seed, noise_seed = np.random.SeedSequence(self.seed).spawn(2)
         self._exc_seed = exc_seed
+        self.block_ticks = f.number(
+            "block_ticks", DEFAULT_BLOCK_TICKS, lo=1, hi=1 << 20, integer=True
+        )
+        self._t0_cfg: int | None = f.number("t0_ns", None, integer=True)
 
-        block = cfg.get("block_ticks", DEFAULT_BLOCK_TICKS)
-        if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 1 << 20:
-            raise InputError(source, "driver.block_ticks", f"must be an integer 1..2^20: {block!r}")
-        self.block_ticks = block
-
-        t0 = cfg.get("t0_ns")
-        if t0 is not None and (isinstance(t0, bool) or not isinstance(t0, int)):
-            raise InputError(source, "driver.t0_ns", f"must be an integer (ns), got {t0!r}")
-        self._t0_cfg: int | None = t0
-
-        # validate the excitation now (files are read in configure)
+        # validate the excitation before any file is read
         parse_excitation(
             cfg.get("excitation"),
             period_s=self.period_s,
@@ -148,18 +144,6 @@ class SimDriver(DaqDriver):
             cfg.get("sensor_noise"), source=source, seed=noise_seed
         )
         self._faults = self._parse_faults(cfg.get("faults"))
-
-        self.excitation: Excitation | None = None
-        self.plant: DiscretePlant | None = None
-        self.plant_file: PlantFile | None = None
-        self.plant_sha256 = ""
-        self.active = False
-        self.tick = 0
-        """Index of the next tick ``read`` will produce."""
-        self.t0_ns = 0
-        self.counters = {"sim_faults_injected": 0}
-        self._force_n = np.zeros(len(LEG_FORCE))
-        """Leg forces in N held over the current period."""
 
     # ------------------------------------------------------------ config helpers
 
@@ -205,8 +189,9 @@ class SimDriver(DaqDriver):
 
     # ------------------------------------------------------------ lifecycle
 
-    def configure(self) -> None:
-        """Load the plant, build the exact discretization, the excitation and buffers."""
+    def on_configure(self) -> None:
+        """Validate, load the plant, build the exact discretization, excitation and buffers."""
+        self._parse()
         if isinstance(self._plant_arg, PlantFile):
             plant = self._plant_arg
             self.plant_sha256 = hashlib.sha256(dump_plant(plant).encode()).hexdigest()
@@ -270,22 +255,17 @@ class SimDriver(DaqDriver):
         self._next_edge = min((f.start for f in self._faults), default=-1)
         self._has_faults = bool(self._faults)
 
-    def activate(self) -> None:
-        """Start the run at tick 0 (plant at rest); t0 is CLOCK_MONOTONIC now unless ``t0_ns``."""
-        if self.plant is None:
-            raise RuntimeError("SimDriver.activate() before configure()")
+    def on_activate(self) -> None:
+        """Start the run at tick 0 (plant at rest); t0 is the tick clock now unless ``t0_ns``."""
         self._reset_run()
-        self.t0_ns = time.monotonic_ns() if self._t0_cfg is None else self._t0_cfg
-        self.active = True
+        self.t0_ns = self.context.clock_ns() if self._t0_cfg is None else self._t0_cfg
 
-    def deactivate(self) -> None:
-        """Leg forces 0 from now on. Never raises."""
-        self.active = False
+    def on_deactivate(self) -> None:
+        """Leg forces 0 from now on."""
         self._force_n[:] = 0.0
 
-    def close(self) -> None:
-        """Nothing to release (no OS resources); never raises."""
-        self.active = False
+    def attachments(self) -> dict[str, Path]:
+        return {} if self.plant_path is None else {"plant.yaml": self.plant_path.resolve()}
 
     def describe(self) -> dict[str, Any]:
         exc = self.excitation
@@ -345,8 +325,9 @@ class SimDriver(DaqDriver):
             v[j] = math.nan
         np.copyto(self._prev, v)
 
-    def read(self, reading: Reading) -> None:
-        """Tick k's sample into ``reading`` (see module docstring). Real-time path."""
+    def read(self, reading: Reading, tick: int, t_ns: int) -> None:
+        """The driver's next tick's sample into ``reading`` (see module docstring; the sim
+        counts its own ticks, so a free run and a paced run are identical). Real-time path."""
         i = self._i
         if i == self.block_ticks:
             self._refill()
@@ -370,15 +351,15 @@ class SimDriver(DaqDriver):
         k = self.tick
         if self._has_faults:
             self._apply_faults(reading, k)
-        reading.timestamp_ns = self.t0_ns + k * self.period_ns
+        reading.timestamp_ns = self.t0_ns + k * self._period_ns
         reading.excitation_mps2 = self._z[i]
         reading.fault = FAULT_NONE
         self._i = i + 1
         self.tick = k + 1
 
-    def write(self, command: Command) -> None:
-        """Hold ``k_M * current_a`` (0 unless enabled and active) over the period. Real-time."""
-        if command.enable and self.active:
+    def write(self, command: Command, tick: int, t_ns: int) -> None:
+        """Hold ``k_M * current_a`` (0 unless enabled) over the period. Real-time path."""
+        if command.enable:
             np.multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
         else:
             self._force_n.fill(0.0)

@@ -42,6 +42,7 @@ import numpy as np
 import scipy.signal
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.validate import Fields
 
 EXCITATION_TYPES = ("sweep", "sine", "random", "replay", "none")
 SWEEP_LAWS = ("log", "linear")
@@ -382,51 +383,6 @@ class ReplayExcitation(Excitation):
 # ---------------------------------------------------------------- config parsing
 
 
-class _Fields:
-    """Reads typed values from an excitation mapping, InputError naming ``prefix.key``."""
-
-    def __init__(self, cfg: Mapping[str, Any], source: str | None, prefix: str):
-        self.cfg, self.source, self.prefix = cfg, source, prefix
-
-    def error(self, key: str, message: str) -> InputError:
-        return InputError(self.source, f"{self.prefix}.{key}" if key else self.prefix, message)
-
-    def number(
-        self,
-        key: str,
-        default: float | None = None,
-        *,
-        minimum: float = -math.inf,
-        exclusive: bool = False,
-        maximum: float = math.inf,
-    ) -> float:
-        value = self.cfg.get(key, default)
-        if value is None:
-            raise self.error(key, "missing (a number is required)")
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(key, f"must be a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise self.error(key, f"must be finite, got {value!r}")
-        if v < minimum or (exclusive and v == minimum):
-            rel = ">" if exclusive else ">="
-            raise self.error(key, f"must be {rel} {minimum:g}, got {value!r}")
-        if v > maximum:
-            raise self.error(key, f"must be <= {maximum:g}, got {value!r}")
-        return v
-
-    def choice(self, key: str, choices: Sequence[str], default: str) -> str:
-        value = self.cfg.get(key, default)
-        if value not in choices:
-            raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}")
-        return value
-
-    def only(self, allowed: Sequence[str]) -> None:
-        for key in self.cfg:
-            if key not in allowed:
-                raise self.error(str(key), f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
 _COMMON_KEYS = ("type", "axis", "ramp_s")
 _KEYS = {
     "none": (),
@@ -437,7 +393,7 @@ _KEYS = {
 }
 
 
-def parse_axis(value: Any, f: _Fields) -> np.ndarray:
+def parse_axis(value: Any, f: Fields) -> np.ndarray:
     """``x``/``y``/``z`` or a non-zero 3-vector -> unit vector."""
     if isinstance(value, str):
         if value not in _AXES:
@@ -548,7 +504,7 @@ def parse_excitation(
         cfg = {"type": "none"}
     if not isinstance(cfg, Mapping):
         raise InputError(source, field, f"must be a mapping with a 'type'; got {cfg!r}")
-    f = _Fields(cfg, source, field)
+    f = Fields(cfg, source, field)
     kind = f.choice("type", EXCITATION_TYPES, "") if "type" in cfg else None
     if kind is None:
         raise f.error("type", f"missing (one of {', '.join(EXCITATION_TYPES)})")
@@ -557,23 +513,23 @@ def parse_excitation(
     kw: dict[str, Any] = {
         "period_s": period_s,
         "direction": parse_axis(cfg.get("axis", "z"), f),
-        "ramp_s": f.number("ramp_s", DEFAULT_RAMP_S, minimum=0.0),
+        "ramp_s": f.number("ramp_s", DEFAULT_RAMP_S, lo=0.0),
     }
     if kind == "none":
         return NoExcitation(**kw)
     if kind == "sine":
-        freq = f.number("frequency_hz", minimum=0.0, exclusive=True)
+        freq = f.number("frequency_hz", lo=0.0, lo_open=True)
         if freq >= nyquist:
             raise f.error("frequency_hz", f"must be below the Nyquist frequency {nyquist:g} Hz")
         return SineExcitation(
             frequency_hz=freq,
-            amplitude_mps2=f.number("amplitude_mps2", DEFAULT_AMPLITUDE_MPS2, minimum=0.0),
+            amplitude_mps2=f.number("amplitude_mps2", DEFAULT_AMPLITUDE_MPS2, lo=0.0),
             phase_rad=f.number("phase_rad", 0.0),
             **kw,
         )
     if kind in ("sweep", "random"):
-        f0 = f.number("f0_hz", DEFAULT_F0_HZ, minimum=0.0, exclusive=True)
-        f1 = f.number("f1_hz", DEFAULT_F1_HZ, minimum=0.0, exclusive=True)
+        f0 = f.number("f0_hz", DEFAULT_F0_HZ, lo=0.0, lo_open=True)
+        f1 = f.number("f1_hz", DEFAULT_F1_HZ, lo=0.0, lo_open=True)
         if f1 <= f0:
             raise f.error("f1_hz", f"must be above f0_hz = {f0:g} Hz; got {f1:g}")
         if f1 >= nyquist:
@@ -583,15 +539,15 @@ def parse_excitation(
         if "rate" in cfg and "duration_s" in cfg:
             raise f.error("rate", "give either rate or duration_s, not both")
         if "duration_s" in cfg:
-            duration = f.number("duration_s", minimum=0.0, exclusive=True)
+            duration = f.number("duration_s", lo=0.0, lo_open=True)
         else:
             default = DEFAULT_LOG_RATE_OCT_PER_MIN if law == "log" else DEFAULT_LINEAR_RATE_HZ_PER_S
-            rate = f.number("rate", default, minimum=0.0, exclusive=True)
+            rate = f.number("rate", default, lo=0.0, lo_open=True)
             duration = sweep_duration_s(f0, f1, law, rate)
         return SweepExcitation(
             f0_hz=f0,
             f1_hz=f1,
-            amplitude_mps2=f.number("amplitude_mps2", DEFAULT_AMPLITUDE_MPS2, minimum=0.0),
+            amplitude_mps2=f.number("amplitude_mps2", DEFAULT_AMPLITUDE_MPS2, lo=0.0),
             law=law,
             duration_s=duration,
             end=f.choice("end", SWEEP_ENDS, "hold"),
@@ -599,13 +555,11 @@ def parse_excitation(
             **kw,
         )
     if kind == "random":
-        order = cfg.get("order", 4)
-        if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= 10:
-            raise f.error("order", f"must be an integer 1..10; got {order!r}")
+        order = f.number("order", 4, lo=1, hi=10, integer=True)
         return RandomExcitation(
             f0_hz=f0,
             f1_hz=f1,
-            rms_mps2=f.number("rms_mps2", DEFAULT_AMPLITUDE_MPS2, minimum=0.0),
+            rms_mps2=f.number("rms_mps2", DEFAULT_AMPLITUDE_MPS2, lo=0.0),
             order=order,
             seed=seed,
             **kw,

@@ -12,10 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt.errors import InputError, finite_number
 from hilrt.rt.formats.yamlio import load_yaml_mapping
+from hilrt.rt.validate import Fields, number
 
 RUN_FORMAT = "hilrt.run/1"
+MIN_RATE_HZ = 1.0
+MAX_RATE_HZ = 100_000.0
+"""Loop rates a run may ask for, Hz (inclusive)."""
 MODES = ("active", "off")
 OVERRUN_POLICIES = ("skip", "stop")
 DISK_POLICIES = ("stop_logging", "stop_loop")
@@ -66,156 +69,74 @@ class RunConfig:
         return round(1e9 / self.rate_hz)
 
 
-def _number(sec, key, where, src, *, positive=True, integer=False, allow_none=False, default=None):
-    raw = sec.get(key, default)
-    if raw is None and allow_none:
-        return None
-    v = finite_number(raw, src, f"{where}{key}")
-    if integer and int(v) != v:
-        raise InputError(src, f"{where}{key}", f"must be an integer, got {raw!r}")
-    if positive and v <= 0:
-        raise InputError(src, f"{where}{key}", f"must be positive, got {raw!r}")
-    return int(raw) if integer else v
-
-
-def _spin_us(rt: Mapping[str, Any], src: str | None, rate_hz: float) -> float:
-    spin = _number(rt, "spin_us", "realtime.", src, positive=False, default=0.0)
-    if not 0.0 <= spin < 0.5e6 / rate_hz:
-        raise InputError(
-            src, "realtime.spin_us", f"must be in [0, half the period = {0.5e6 / rate_hz:g} us)"
-        )
-    return spin
-
-
-def _dma_latency_us(rt: Mapping[str, Any], src: str | None) -> int | None:
-    """The /dev/cpu_dma_latency request: a 32-bit integer >= 0 in us, or None."""
-    v = _number(
-        rt,
-        "cpu_dma_latency_us",
-        "realtime.",
-        src,
-        positive=False,
-        integer=True,
-        allow_none=True,
-        default=0,
-    )
-    if v is not None and not 0 <= v < 1 << 31:
-        raise InputError(
-            src, "realtime.cpu_dma_latency_us", f"must be in 0..{(1 << 31) - 1} us or null, got {v}"
-        )
-    return v
-
-
-def _mapping(data, key, src, where: str = "", keys: tuple[str, ...] | None = None):
-    """The sub-mapping ``key`` (empty if absent); with ``keys``, unknown keys are refused."""
-    v = data.get(key)
-    v = {} if v is None else v
-    if not isinstance(v, Mapping):
-        raise InputError(src, f"{where}{key}", "must be a mapping")
-    if keys is not None:
-        _known(v, keys, f"{where}{key}.", src)
-    return dict(v)
-
-
-def _known(sec: Mapping[str, Any], keys: tuple[str, ...], where: str, src) -> None:
-    for k in sec:
-        if k not in keys:
-            raise InputError(src, f"{where}{k}", f"unknown key (allowed: {', '.join(keys)})")
-
-
-def _flag(sec: Mapping[str, Any], key: str, where: str, src, default: bool) -> bool:
-    v = sec.get(key, default)
-    if not isinstance(v, bool):
-        raise InputError(src, f"{where}{key}", f"must be true or false, got {v!r}")
-    return v
+def _nullable_number(f: Fields, key: str, default: Any, **bounds: Any) -> Any:
+    """A number, or None when the key is given as null (absent: ``default``)."""
+    value = f.raw(key, default)
+    return None if value is None else number(value, f.source, f.field(key), **bounds)
 
 
 def parse_run_config(
     data: Mapping[str, Any], source: str | None, base_dir: Path, text: str = ""
 ) -> RunConfig:
     """Validate a run-config mapping; InputError naming the field."""
-    src = source
+    top = Fields(data, source)
     if data.get("format") != RUN_FORMAT:
-        raise InputError(src, "format", f"expected '{RUN_FORMAT}', got {data.get('format')!r}")
-    _known(data, TOP_KEYS, "", src)
-    loop = _mapping(data, "loop", src, keys=LOOP_KEYS)
-    rate = _number(loop, "rate_hz", "loop.", src, default=5000.0)
-    if rate > 100_000:
-        raise InputError(src, "loop.rate_hz", f"{rate:g} Hz is above the 100 kHz maximum")
+        raise top.error("format", f"expected '{RUN_FORMAT}', got {data.get('format')!r}")
+    top.only(TOP_KEYS)
+    loop = top.sub("loop", LOOP_KEYS)
+    rate = loop.number("rate_hz", 5000.0, lo=MIN_RATE_HZ, hi=MAX_RATE_HZ)
     ctrl = data.get("controller")
     if ctrl is not None and not isinstance(ctrl, str):
-        raise InputError(src, "controller", "must be a path to a hilrt.controller/1 file or null")
-    mode = data.get("mode", "active" if ctrl else "off")
-    if mode not in MODES:
-        raise InputError(src, "mode", f"must be one of {MODES}, got {mode!r}")
+        raise top.error("controller", "must be a path to a hilrt.controller/1 file or null")
+    mode = top.choice("mode", MODES, "active" if ctrl else "off")
     if mode == "active" and ctrl is None:
-        raise InputError(src, "mode", "mode 'active' needs a controller file")
-    driver = _mapping(data, "driver", src)
+        raise top.error("mode", "mode 'active' needs a controller file")
+    driver = dict(top.sub("driver").section)
     if not isinstance(driver.get("name"), str):
-        raise InputError(src, "driver.name", "missing driver name")
-    ov = _mapping(loop, "overrun", src, "loop.", OVERRUN_KEYS)
-    policy = ov.get("policy", "skip")
-    if policy not in OVERRUN_POLICIES:
-        raise InputError(src, "loop.overrun.policy", f"must be one of {OVERRUN_POLICIES}")
-    rt = _mapping(data, "realtime", src, keys=REALTIME_KEYS)
-    prio = rt.get("priority", 80)
-    if prio is not None and (
-        isinstance(prio, bool) or not isinstance(prio, int) or not 1 <= prio <= 99
-    ):
-        raise InputError(src, "realtime.priority", f"must be 1..99 or null, got {prio!r}")
-    cpus = rt.get("cpus")
+        raise top.error("driver.name", "missing driver name")
+    ov = loop.sub("overrun", OVERRUN_KEYS)
+    rt = top.sub("realtime", REALTIME_KEYS)
+    cpus = rt.raw("cpus", None)
     if cpus is not None and (
         not isinstance(cpus, list)
         or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)
     ):
-        raise InputError(src, "realtime.cpus", f"must be a list of CPU numbers, got {cpus!r}")
-    lg = _mapping(data, "log", src, keys=LOG_KEYS)
-    disk_policy = lg.get("disk_policy", "stop_loop")
-    if disk_policy not in DISK_POLICIES:
-        raise InputError(src, "log.disk_policy", f"must be one of {DISK_POLICIES}")
-    rotate_mb = _number(lg, "rotate_mb", "log.", src, allow_none=True)
-    min_free_mb = _number(lg, "min_free_mb", "log.", src, positive=False, default=0)
-    duration = _number(loop, "duration_s", "loop.", src, allow_none=True)
-    grace_s = _number(ov, "grace_s", "loop.overrun.", src, positive=False, default=0.5)
-    if grace_s < 0:
-        raise InputError(src, "loop.overrun.grace_s", f"must be >= 0, got {grace_s:g}")
-    if min_free_mb < 0:
-        raise InputError(src, "log.min_free_mb", f"must be >= 0, got {min_free_mb:g}")
-    path = lg.get("path")
+        raise rt.error("cpus", f"must be a list of CPU numbers, got {cpus!r}")
+    spin_us = rt.number("spin_us", 0.0, lo=0.0, hi=0.5e6 / rate, hi_open=True)
+    lg = top.sub("log", LOG_KEYS)
+    rotate_mb = lg.positive("rotate_mb", None)
+    path = lg.raw("path", None)
     if path is not None and not isinstance(path, str):
-        raise InputError(src, "log.path", "must be a path")
-    enabled = _flag(lg, "enabled", "log.", src, True)
+        raise lg.error("path", "must be a path")
     return RunConfig(
-        source=src,
+        source=source,
         base_dir=base_dir,
         text=text,
         rate_hz=rate,
         controller_path=None if ctrl is None else (base_dir / ctrl).resolve(),
         mode=mode,
         driver=driver,
-        duration_s=duration,
-        free_run=_flag(loop, "free_run", "loop.", src, False),
-        overrun_policy=policy,
-        overrun_stop_after=_number(
-            ov, "stop_after", "loop.overrun.", src, integer=True, default=10
-        ),
-        overrun_grace_s=grace_s,
-        sensor_stop_after=_number(
-            loop, "sensor_stop_after", "loop.", src, integer=True, default=500
-        ),
-        priority=prio,
+        duration_s=loop.positive("duration_s", None),
+        free_run=loop.flag("free_run", False),
+        overrun_policy=ov.choice("policy", OVERRUN_POLICIES, "skip"),
+        overrun_stop_after=ov.number("stop_after", 10, lo=0, lo_open=True, integer=True),
+        overrun_grace_s=ov.number("grace_s", 0.5, lo=0.0),
+        sensor_stop_after=loop.number("sensor_stop_after", 500, lo=0, lo_open=True, integer=True),
+        priority=_nullable_number(rt, "priority", 80, lo=1, hi=99, integer=True),
         cpus=cpus,
-        lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
-        spin_us=_spin_us(rt, src, rate),
-        cpu_dma_latency_us=_dma_latency_us(rt, src),
-        log_enabled=enabled,
+        lock_memory=rt.flag("lock_memory", True),
+        spin_us=spin_us,
+        cpu_dma_latency_us=_nullable_number(
+            rt, "cpu_dma_latency_us", 0, lo=0, hi=(1 << 31) - 1, integer=True
+        ),
+        log_enabled=lg.flag("enabled", True),
         log_path=None
         if path is None
         else os.path.normpath(base_dir / path) + ("/" if path.endswith("/") else ""),
-        log_rotate_s=_number(lg, "rotate_s", "log.", src, allow_none=True),
+        log_rotate_s=lg.positive("rotate_s", None),
         log_rotate_bytes=None if rotate_mb is None else int(rotate_mb * 1e6),
-        log_min_free_bytes=int(min_free_mb * 1e6),
-        log_disk_policy=disk_policy,
+        log_min_free_bytes=int(lg.number("min_free_mb", 0, lo=0.0) * 1e6),
+        log_disk_policy=lg.choice("disk_policy", DISK_POLICIES, "stop_loop"),
     )
 
 

@@ -24,7 +24,6 @@ naming the file and the field. :func:`to_statespace` gives a python-control
 from __future__ import annotations
 
 import hashlib
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,12 +41,16 @@ from hilrt.rt.formats.channels import (
     Signal,
 )
 from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
+from hilrt.rt.validate import known_keys, positive
 
 PLANT_FORMAT = "hilrt.plant/1"
 CONTROLLER_FORMAT = "hilrt.controller/1"
 
 MAX_CURRENT_LIMIT_A = 5.0
 """Largest per-leg current limit a controller file may ask for (amplifier rating)."""
+DEFAULT_CURRENT_LIMIT_A = 0.42
+"""The rig's per-leg amplifier saturation (the paper's 0.42 A): the default wherever no
+controller file states one (a controller-off run, a log that does not record it)."""
 
 
 @dataclass
@@ -76,11 +79,14 @@ class PlantFile(StateSpaceFile):
     """A continuous-time plant (``hilrt.plant/1``)."""
 
 
+SATURATION_KEYS = ("current_limit_a", "force_constant_n_per_a")
+
+
 @dataclass
 class Saturation:
     """Amplifier limits: per-leg current limit in A and VCM force constant in N/A."""
 
-    current_limit_a: float = 0.42
+    current_limit_a: float = DEFAULT_CURRENT_LIMIT_A
     force_constant_n_per_a: float = 1.0
 
 
@@ -185,16 +191,6 @@ def _check_signals(
         raise InputError(source, key, f"expected {len(expected)} entries, got {len(got)}")
 
 
-def _positive(value: Any, source: str | None, key: str, upper: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(source, key, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0 or v > upper:
-        bound = "" if upper == math.inf else f" and at most {upper:g}"
-        raise InputError(source, key, f"must be finite, positive{bound}; got {value!r}")
-    return v
-
-
 def _provenance(data: Mapping[str, Any], source: str | None) -> dict[str, Any]:
     value = data.get("provenance")
     if value is None:
@@ -243,7 +239,7 @@ def parse_plant(data: Mapping[str, Any], source: str | None = None) -> PlantFile
 def parse_controller(data: Mapping[str, Any], source: str | None = None) -> ControllerFile:
     """Validate a ``hilrt.controller/1`` mapping (dimensions, finiteness, |eig(A)| < 1)."""
     _check_format(data, CONTROLLER_FORMAT, source)
-    ts = _positive(data.get("sample_time_s"), source, "sample_time_s", upper=1.0)
+    ts = positive(data.get("sample_time_s"), source, "sample_time_s", hi=1.0)
     inputs = _signals(data, "inputs", source)
     outputs = _signals(data, "outputs", source)
     _check_signals(inputs, CONTROLLER_INPUTS, "inputs", source)
@@ -258,11 +254,12 @@ def parse_controller(data: Mapping[str, Any], source: str | None = None) -> Cont
         raise InputError(
             source, "saturation", "missing mapping {current_limit_a, force_constant_n_per_a}"
         )
+    known_keys(sat, SATURATION_KEYS, source, "saturation.")
     saturation = Saturation(
-        current_limit_a=_positive(
+        current_limit_a=positive(
             sat.get("current_limit_a"), source, "saturation.current_limit_a", MAX_CURRENT_LIMIT_A
         ),
-        force_constant_n_per_a=_positive(
+        force_constant_n_per_a=positive(
             sat.get("force_constant_n_per_a"), source, "saturation.force_constant_n_per_a"
         ),
     )

@@ -1,0 +1,65 @@
+"""The layering contracts (pyproject's [tool.importlinter]) hold, and they would catch a
+backward import: import-linter run on the real tree, then on a staged copy with one
+deliberate upward import added."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
+LAYERS = ("rt", "drivers", "tools")
+
+pytestmark = pytest.mark.skipif(not LINT_IMPORTS.exists(), reason="import-linter not installed")
+
+
+def _lint(cwd: Path, pythonpath: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
+    return subprocess.run(
+        [str(LINT_IMPORTS)], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+def _stage(tmp_path: Path) -> Path:
+    """A copy of the three layers as the package ``hilrt`` under tmp/src, first on the path."""
+    pkg = tmp_path / "src" / "hilrt"
+    for layer in LAYERS:
+        shutil.copytree(ROOT / layer, pkg / layer, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    return pkg
+
+
+def test_the_tree_keeps_every_contract():
+    done = _lint(ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "BROKEN" not in done.stdout
+    assert "Contracts: 3 kept, 0 broken" in done.stdout
+
+
+@pytest.mark.parametrize(
+    ("module", "line", "contract"),
+    [
+        ("rt/controller.py", "import hilrt.tools.cli", "Layers"),
+        ("rt/loop.py", "from hilrt.drivers.sim import SimDriver", "Layers"),
+        ("drivers/sim/plant.py", "from hilrt.tools import design", "Layers"),
+        ("rt/formats/ssfile.py", "import hilrt.rt.loop", "File formats"),
+        ("rt/controller.py", "import argparse", "argparse only in CLI modules"),
+    ],
+)
+def test_a_backward_import_breaks_its_contract(tmp_path, module, line, contract):
+    pkg = _stage(tmp_path)
+    with open(pkg / module, "a", encoding="utf-8") as f:
+        f.write(f"\n{line}  # noqa: E402, F401 - deliberately against the layering\n")
+    done = _lint(tmp_path, tmp_path / "src")
+    assert done.returncode == 1, done.stdout + done.stderr
+    broken = [ln for ln in done.stdout.splitlines() if " BROKEN" in ln]
+    assert len(broken) == 1 and broken[0].startswith(contract), done.stdout
+    assert f"hilrt.{module[:-3].replace('/', '.')} ->" in done.stdout
