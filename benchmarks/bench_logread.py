@@ -24,7 +24,8 @@ import numpy as np
 
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
-from hilrt.rt.logger import LogConfig, _McapFile
+from hilrt.rt.log.config import LogConfig
+from hilrt.rt.log.mcapfile import McapLogFile as _McapFile
 
 PERIOD_NS = 200_000
 

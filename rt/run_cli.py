@@ -84,7 +84,8 @@ def load(args: argparse.Namespace):
 def open_log(cfg, parts, status_line: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
     from hilrt.rt.errors import InputError
-    from hilrt.rt.logger import LogConfig, LogHandle
+    from hilrt.rt.log.config import LogConfig
+    from hilrt.rt.log.handle import LogHandle
     from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
 
     if not cfg.log_enabled:

@@ -20,7 +20,8 @@ import time
 import numpy as np
 
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.logger import LogConfig, LogHandle
+from hilrt.rt.log.config import LogConfig
+from hilrt.rt.log.handle import LogHandle
 
 PERIOD_NS = 200_000
 T0_NS = 1_000_000_000

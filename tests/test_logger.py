@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -24,7 +25,10 @@ from mcap_ros2.decoder import DecoderFactory
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
-from hilrt.rt.logger import LogConfig, LogHandle
+from hilrt.rt.log.config import LogConfig
+from hilrt.rt.log.handle import LogHandle
+from hilrt.rt.log.mcapfile import McapLogFile
+from hilrt.rt.log.stats import StatsWindow
 
 PRODUCER = Path(__file__).with_name("logproducer.py")
 
@@ -335,6 +339,72 @@ def test_bad_config_and_existing_output(tmp_path):
     with pytest.raises(InputError, match="exists"):
         LogHandle(LogConfig(output=str(existing), period_ns=200_000))
     assert existing.read_bytes() == b"precious"
+
+
+def test_missing_codec_is_loud(tmp_path, monkeypatch):
+    """A compression whose codec cannot be imported is an InputError before anything starts
+    (no silent fallback to another codec), from the config and from the file writer."""
+    monkeypatch.setitem(sys.modules, "zstandard", None)  # "import zstandard" now fails
+    out = tmp_path / "z.mcap"
+    cfg = LogConfig(output=str(out), period_ns=200_000, compression="zstd")
+    with pytest.raises(InputError, match=r"compression: zstd needs .*'zstandard'"):
+        LogHandle(cfg)
+    with pytest.raises(InputError, match="compression"):
+        McapLogFile(out, cfg, {}, [], time.time_ns())
+    assert not out.exists()
+    # lz4 needs only lz4: the file says so in every chunk (mcap's own reader)
+    cfg.compression = "lz4"
+    f = McapLogFile(out, cfg, {}, [], time.time_ns())
+    rec = make_records(10, seed=1)
+    f.write_ticks(rec.view(np.uint8).reshape(10, -1), rec["t_ns"].astype(np.uint64), rec["tick"])
+    f.close({})
+    with open(out, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.chunk_indexes
+    assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
+
+
+def test_one_stats_value_feeds_every_sink():
+    """StatsWindow against plain-Python counts of the same records; the MCAP message, the
+    console line and systemd's STATUS show the figures of that one value."""
+    rec = make_records(400, seed=5)
+    rec["tick"][150:] += 3  # a gap of 3 inside the first batch
+    rec["tick"][300:] += 2  # and one of 2 between the batches
+    a, b = rec[:300], rec[300:]
+    w = StatsWindow()
+    w.observe(a)
+    w.observe(b)
+    s = w.take(drops_total=7, cycles_total=400, event_drops_total=1, ring_fill_max=9, counters={})
+    ticks = [int(t) for t in rec["tick"]]
+    masks = [int(m) for m in rec["saturated_mask"]]
+    sat = [sum((m >> leg) & 1 for m in masks) for leg in range(6)]
+    msg = json.loads(json.dumps(s.message()))
+    assert list(msg) == list(ls.STATS_SCHEMA["properties"])
+    assert msg["tick_gaps_total"] == (ticks[-1] - ticks[0] + 1) - len(ticks) == 5
+    assert msg["last_tick"] == ticks[-1] and msg["cycles"] == 400
+    assert msg["saturations_per_leg"] == sat == msg["saturations_total_per_leg"]
+    assert msg["overruns"] == msg["overruns_total"] == int(rec["overruns"][-1])
+    assert msg["worst_wake_latency_ns"] == max(int(x) for x in rec["wake_latency_ns"])
+    assert msg["fault_ticks"] == sum(1 for x in rec["fault_code"] if x)
+    assert msg["invalid_channel_ticks"] == sum(1 for x in rec["valid_mask"] if x != 0xFFF)
+    assert msg["mode"] == int(rec["mode"][-1]) and msg["drops"] == 7
+
+    def figure(text: str, label: str) -> int:
+        return int(re.search(rf"{label} (\d+)", text).group(1))
+
+    line, status = s.status_line(200_000), s.systemd_status()
+    for text in (line, status):
+        assert figure(text, "overruns") == msg["overruns_total"]
+        assert figure(text, "saturations") == sum(sat)
+        assert figure(text, "log drops") == 7
+    assert figure(line, "faults") == msg["fault_ticks"]
+    t_s = float(re.search(r"t=\s*([-\d.]+) s", line).group(1))
+    assert t_s == pytest.approx(ticks[-1] * 200e-6, abs=0.005)  # last tick's time, 0.01 s shown
+    # the next interval starts empty; totals carry over
+    s2 = w.take(drops_total=10, cycles_total=400, event_drops_total=1, ring_fill_max=9, counters={})
+    assert (s2.cycles, s2.overruns, s2.drops, s2.drops_total) == (0, 0, 3, 10)
+    assert s2.saturations_per_leg == [0] * 6 and s2.saturations_total_per_leg == sat
+    assert s2.tick_gaps_total == 5 and s2.overruns_total == msg["overruns_total"]
 
 
 def test_logger_pets_systemd_watchdog_while_heartbeat_advances(tmp_path):

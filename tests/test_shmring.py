@@ -11,7 +11,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from hilrt.rt.shmring import ShmRing
+from hilrt.rt.log.ring import ShmRing
 
 
 def record(k: int, size: int) -> np.ndarray:
@@ -130,7 +130,7 @@ def test_real_second_process_producer():
     code = textwrap.dedent(
         f"""
         import numpy as np
-        from hilrt.rt.shmring import ShmRing
+        from hilrt.rt.log.ring import ShmRing
         r = ShmRing.attach({cons.name!r})
         rec = np.zeros({size}, dtype=np.uint8)
         words = rec.view("<u8")

@@ -59,6 +59,8 @@ CONSUMER_FAILED = 3
 
 LOOP_STOP_DISK_LOW = 1
 """loop_stop_reason: free disk space on the log filesystem fell below the threshold."""
+LOOP_STOP_LOGGER_FAILED = 2
+"""loop_stop_reason: the logger could not write (I/O error); the loop should stop."""
 
 
 class ShmRing:

@@ -1,0 +1,247 @@
+"""One hilrt MCAP log file: encodes records into it, one job (like mcap's ``Writer``).
+
+:class:`McapLogFile` opens the file, writes the header, the three schemas and channels
+(``/hilrt/tick``, ``/hilrt/events``, ``/hilrt/stats``), the attachments and the
+``hilrt.run`` metadata, then takes tick batches and JSON messages; the ``mcap`` Writer
+chunks and compresses them. :meth:`McapLogFile.flush` closes the current chunk and
+``fsync``-s (durable up to there); :meth:`McapLogFile.close` writes the
+``hilrt.file_summary`` metadata, the summary section and the footer.
+
+No policy lives here: when to flush, rotate or stop (disk guard), naming files, and the
+process, console and systemd side are :mod:`hilrt.rt.log.process`'s. A compression whose
+codec package cannot be imported is an :class:`~hilrt.rt.errors.InputError`, never a
+silent fallback to another codec. The format is described in docs/log-format.md.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
+
+if TYPE_CHECKING:
+    from hilrt.rt.log.config import LogConfig
+
+CODEC_PACKAGES: dict[str, str | None] = {"zstd": "zstandard", "lz4": "lz4", "none": None}
+"""Chunk compression name (``LogConfig.compression``) -> the Python package its codec needs."""
+COMPRESSIONS = tuple(CODEC_PACKAGES)
+
+
+def require_codec(compression: str) -> None:
+    """InputError when ``compression`` is unknown or its codec package cannot be imported."""
+    if compression not in CODEC_PACKAGES:
+        raise InputError("log config", "compression", f"must be one of {COMPRESSIONS}")
+    package = CODEC_PACKAGES[compression]
+    if package is None:
+        return
+    try:
+        importlib.import_module(package)
+    except ImportError:
+        raise InputError(
+            "log config",
+            "compression",
+            f"{compression} needs the Python package {package!r}, which cannot be imported "
+            f"(pip install {package}, or choose another compression)",
+        ) from None
+
+
+def file_attachments(cfg: LogConfig) -> list[tuple[str, str, bytes]]:
+    """The YAML texts the run used, as ``(name, media_type, data)`` attachments."""
+    out = []
+    for name, text in (
+        ("run_config.yaml", cfg.run_config_yaml),
+        ("controller.yaml", cfg.controller_yaml),
+        ("plant.yaml", cfg.plant_yaml),
+    ):
+        if text:
+            out.append((name, "application/yaml", text.encode("utf-8")))
+    return out
+
+
+def run_metadata(
+    cfg: LogConfig,
+    *,
+    wall_ns: int,
+    offset_ns: int,
+    offset_unc_ns: int,
+    file_index: int,
+    previous_file: str,
+) -> dict[str, str]:
+    """The ``hilrt.run`` metadata record of one file (docs/log-format.md): ``wall_ns`` its
+    CLOCK_REALTIME start, ``offset_ns``/``offset_unc_ns`` CLOCK_REALTIME - CLOCK_MONOTONIC
+    and its uncertainty, ``previous_file`` the previous file's name ("" for the first)."""
+    meta = {
+        "hilrt_version": cfg.hilrt_version,
+        "host": cfg.host,
+        "period_ns": str(cfg.period_ns),
+        "rate_hz": f"{1e9 / cfg.period_ns:.6g}",
+        "schema_name": ls.SCHEMA_NAME,
+        "schema_version": str(ls.SCHEMA_VERSION),
+        "record_size": str(ls.RECORD_SIZE),
+        "mono_to_realtime_offset_ns": str(offset_ns),
+        "offset_uncertainty_ns": str(offset_unc_ns),
+        "file_index": str(file_index),
+        "file_start_utc": datetime.fromtimestamp(wall_ns / 1e9, tz=UTC).isoformat(),
+        "previous_file": previous_file,
+        "driver": json.dumps(cfg.driver, sort_keys=True, default=str),
+        "counter_names": json.dumps(list(cfg.counter_names)),
+        "run_config_path": cfg.run_config_path,
+        "controller_path": cfg.controller_path,
+        "plant_path": cfg.plant_path,
+        "logger_pid": str(os.getpid()),
+        "python": sys.version.split()[0],
+    }
+    meta.update({str(k): str(v) for k, v in cfg.extra_metadata.items()})
+    return meta
+
+
+class McapLogFile:
+    """One open MCAP log file with the three channels, attachments and run metadata.
+
+    ``cfg`` gives the encoding only (``period_ns``, ``compression``, ``chunk_bytes``,
+    ``overwrite``, ``hilrt_version``); ``run_meta`` is the ``hilrt.run`` record,
+    ``attachments`` ``(name, media_type, data)`` triples, ``wall_ns`` their CLOCK_REALTIME
+    time. The file exists and is fsync-ed (directory too) when the constructor returns.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        cfg: LogConfig,
+        run_meta: dict[str, str],
+        attachments: list[tuple[str, str, bytes]],
+        wall_ns: int,
+    ) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        require_codec(cfg.compression)
+        comp = CompressionType[cfg.compression.upper()]
+        self.compression = cfg.compression
+        self.path = path
+        self.file = open(path, "wb" if cfg.overwrite else "xb")  # noqa: SIM115
+        self.writer = Writer(self.file, chunk_size=cfg.chunk_bytes, compression=comp)
+        w = self.writer
+        w.start(profile="", library=f"hilrt/{cfg.hilrt_version}")
+        tick_schema = w.register_schema(ls.SCHEMA_NAME, "ros2msg", ls.ros2msg_text().encode())
+        log_schema = w.register_schema(
+            "foxglove.Log", "jsonschema", ls.schema_bytes(ls.FOXGLOVE_LOG_SCHEMA)
+        )
+        stats_schema = w.register_schema(
+            ls.STATS_SCHEMA_NAME, "jsonschema", ls.schema_bytes(ls.STATS_SCHEMA)
+        )
+        version = str(ls.SCHEMA_VERSION)
+        self.tick_ch = w.register_channel(
+            ls.TICK_TOPIC,
+            "cdr",
+            tick_schema,
+            {
+                "hilrt_schema_version": version,
+                "record_size": str(ls.RECORD_SIZE),
+                "period_ns": str(cfg.period_ns),
+            },
+        )
+        self.event_ch = w.register_channel(
+            ls.EVENTS_TOPIC, "json", log_schema, {"hilrt_schema_version": version}
+        )
+        self.stats_ch = w.register_channel(
+            ls.STATS_TOPIC, "json", stats_schema, {"hilrt_schema_version": version}
+        )
+        for name, media, data in attachments:
+            w.add_attachment(
+                create_time=wall_ns, log_time=wall_ns, name=name, media_type=media, data=data
+            )
+        w.add_metadata(ls.RUN_METADATA_NAME, run_meta)
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        _fsync_dir(path.parent)
+        self.ticks = 0
+        """Tick messages written to this file."""
+        self.first_tick: int | None = None
+        self.last_tick: int | None = None
+
+    def write_ticks(self, raw: np.ndarray, log_times: np.ndarray, ticks: np.ndarray) -> None:
+        """One message per record: ``raw`` (n, RECORD_SIZE) uint8, ``log_times`` (n,) uint64
+        UTC ns (log and publish time), ``ticks`` (n,) uint64 (sequence = tick mod 2^32)."""
+        add = self.writer.add_message
+        ch = self.tick_ch
+        data = raw.tobytes()
+        size = ls.RECORD_SIZE
+        hdr = ls.CDR_HEADER
+        seqs = (ticks & np.uint64(0xFFFFFFFF)).tolist()
+        for i, lt in enumerate(log_times.tolist()):
+            add(ch, lt, hdr + data[i * size : (i + 1) * size], lt, seqs[i])
+        if self.first_tick is None:
+            self.first_tick = int(ticks[0])
+        self.last_tick = int(ticks[-1])
+        self.ticks += len(ticks)
+
+    def write_json(self, channel: int, log_time: int, obj: dict) -> None:
+        """One JSON message on ``channel`` (``event_ch`` or ``stats_ch``), times UTC ns."""
+        self.writer.add_message(channel, log_time, json.dumps(obj).encode(), log_time)
+
+    def write_event(
+        self,
+        log_time: int,
+        *,
+        level: int,
+        message: str,
+        name: str,
+        event: str,
+        code: int,
+        iarg: int,
+        farg: float,
+    ) -> None:
+        """One ``foxglove.Log`` message on ``/hilrt/events`` (``log_time`` UTC ns) carrying
+        the raw event record (``farg`` null when not finite)."""
+        obj = {
+            "timestamp": {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000},
+            "level": level,
+            "message": message,
+            "name": name,
+            "file": "",
+            "line": 0,
+            "event": event,
+            "code": int(code),
+            "iarg": int(iarg),
+            "farg": float(farg) if np.isfinite(farg) else None,
+        }
+        self.write_json(self.event_ch, log_time, obj)
+
+    def flush(self) -> None:
+        """Close the current chunk, write it out and fsync: durable up to here."""
+        self.writer.flush()
+        os.fsync(self.file.fileno())
+
+    def size(self) -> int:
+        """Bytes written so far."""
+        return self.file.tell()
+
+    def close(self, summary_meta: dict[str, str]) -> None:
+        """Write the ``hilrt.file_summary`` metadata, summary and footer; fsync; close."""
+        self.writer.add_metadata("hilrt.file_summary", summary_meta)
+        self.writer.finish()
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
