@@ -34,7 +34,8 @@ driver:
     axis: z
 log:
   enabled: true
-  path: ../logs/              # a folder: files named hilrt-<UTC start>.mcap; or a .mcap file
+  # path: omitted: ./logs/hilrt-<UTC start>.mcap in the current directory ($LOGS_DIRECTORY
+  # under systemd); a folder/ for time-named files, or a .mcap file, relative to this file
   rotate_s: null              # new file every N s (folder only)
   rotate_mb: null             # new file every M MB (folder only)
   min_free_mb: 200            # disk guard threshold

@@ -31,7 +31,6 @@ driver:
     force_constant_n_per_a: 4.95
     excitation: {type: sweep, f0_hz: 5.0, f1_hz: 100.0, amplitude_mps2: 0.5, law: log}
     seed: 1
-log:
-  path: ../logs/
+log:                           # no path: ./logs/ in the current directory
   min_free_mb: 200
   disk_policy: stop_loop

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt.paths import BENCH_CONFIG, PROJECT_ROOT
+from hilrt.rt.paths import BENCH_CONFIG, default_log_dir
 
 EXIT_SAFETY_STOP = 3
 """The loop stopped on its own for safety (overruns, sensor faults, disk): 0 A, log finished."""
@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _default_log_path() -> str:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    return str(PROJECT_ROOT / "logs" / f"hilrt-{stamp}.mcap")
+    return str(default_log_dir() / f"hilrt-{stamp}.mcap")
 
 
 def load(args: argparse.Namespace):
