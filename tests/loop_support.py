@@ -126,6 +126,14 @@ def read_mcap(path: Path) -> dict[str, Any]:
     }
 
 
+def run_metadata(path: Path) -> dict[str, str]:
+    """The log's ``hilrt.run`` metadata record (run config, controller, plant paths), by mcap."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "hilrt.run")
+
+
 def event_names(events: list[dict]) -> list[str]:
     return [e.get("event") for e in events]
 

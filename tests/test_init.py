@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from loop_support import read_mcap
+from loop_support import read_mcap, run_metadata
 
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.paths import CONFIG_DIR
@@ -81,17 +81,10 @@ def test_the_printed_next_command_runs_and_logs_under_the_current_directory(tmp_
     assert len(logs) == 1
     log = read_mcap(logs[0])
     assert len(log["ticks"]["tick"]) == round(0.2 * 5000) + 1  # computed ticks + stop record
-    meta = _run_metadata(logs[0])
+    meta = run_metadata(logs[0])
     ws = (tmp_path / "ws").resolve()  # paths as given: relative to the run's directory
     assert (tmp_path / meta["run_config_path"]).resolve() == ws / "bench.yaml"
     assert (tmp_path / meta["controller_path"]).resolve() == ws / "controllers" / "hinf_5khz.yaml"
-
-
-def _run_metadata(path: Path) -> dict[str, str]:
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        return next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "hilrt.run")
 
 
 def test_logs_directory_from_systemd_is_the_default(tmp_path):
