@@ -26,8 +26,7 @@ def test_bench_config_values():
     assert (cfg.priority, cfg.cpus, cfg.lock_memory) == (80, None, True)
     assert cfg.driver["name"] == "sim" and cfg.driver["plant"] == "plants/stewart_undamped.yaml"
     assert (BENCH.parent / cfg.driver["plant"]).resolve() == PLANT_UNDAMPED.resolve()
-    assert cfg.log_enabled and cfg.log_path.endswith("/")
-    assert Path(cfg.log_path).resolve() == (BENCH.parent.parent / "logs").resolve()
+    assert cfg.log_enabled and cfg.log_path is None  # default: ./logs (paths.default_log_dir)
     assert cfg.log_min_free_bytes == 200_000_000 and cfg.log_disk_policy == "stop_loop"
     assert cfg.text == BENCH.read_text()
 
