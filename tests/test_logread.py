@@ -21,7 +21,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import TICK_MSG_LEN, read_base_accel, read_log, read_logs
 from hilrt.tools import cli
-from hilrt.tools.recover_cli import recover
+from hilrt.tools.recover import recover
 
 PRODUCER = Path(__file__).with_name("logproducer.py")
 

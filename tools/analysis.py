@@ -1,7 +1,8 @@
 """Signal analysis of logged runs: swept-sine tracking, fixed-sine fits, H1 estimates.
 
 Pure functions on numpy arrays, everything in SI (s, Hz, m/s^2, A). No file or
-plotting code here (see :mod:`hilrt.tools.analyze_cli` and :mod:`hilrt.tools.plots`).
+plotting code here (see :mod:`hilrt.tools.report`, :mod:`hilrt.tools.results` and
+:mod:`hilrt.tools.plots`).
 
 Swept sine (the paper's section 4.2.1): every signal is fitted, over short windows of
 ``cycles`` whole periods of the excitation, by least squares to
@@ -25,8 +26,7 @@ import numpy as np
 import scipy.signal
 
 from hilrt.rt.errors import InputError
-
-AXES = ("x", "y", "z")
+from hilrt.rt.formats.channels import AXES
 
 MAX_WINDOW_SPAN_OF_BANDWIDTH = 0.5
 """A resonance is resolved only if one tracking window spans at most this fraction

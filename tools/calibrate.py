@@ -337,20 +337,28 @@ def format_table(rows: Sequence[AxisMatch]) -> list[str]:
     return out
 
 
-def run(args) -> int:
-    """`hilrt calibrate [PLATFORM] [--write] [--max-nfev N] [--report]`."""
-    source = str(args.platform)
-    data = load_yaml_mapping(args.platform)
-    if args.max_nfev is not None and args.max_nfev < 1:
-        raise InputError(None, "--max-nfev", f"must be a positive integer, got {args.max_nfev}")
-    if getattr(args, "report", False):  # the file's values as they are, no fit
+def run(
+    platform: str | Path,
+    *,
+    write: bool = False,
+    max_nfev: int | None = None,
+    report_only: bool = False,
+) -> int:
+    """`hilrt calibrate [PLATFORM] [--write] [--max-nfev N] [--report]`: fit (at most
+    ``max_nfev`` evaluations), print the fitted values and the match table, and with
+    ``write`` replace the values in the file; ``report_only``: the file's match table."""
+    source = str(platform)
+    data = load_yaml_mapping(platform)
+    if max_nfev is not None and max_nfev < 1:
+        raise InputError(None, "--max-nfev", f"must be a positive integer, got {max_nfev}")
+    if report_only:  # the file's values as they are, no fit
         rows = match(data, source)
         r = residuals_of(rows)
         print(f"cost 0.5*sum(r^2) of the file's values: {0.5 * r @ r:.4f}")
         print(f"open-loop peaks, payload / base z over {BAND_HZ[0]:g}-{BAND_HZ[1]:g} Hz:")
         print("\n".join(format_table(rows)))
         return 0
-    fit = calibrate(data, source, max_nfev=args.max_nfev)
+    fit = calibrate(data, source, max_nfev=max_nfev)
     print(f"least_squares: {fit.status} ({fit.nfev} evaluations)")
     print(f"cost 0.5*sum(r^2): start {fit.start_cost:.4f}, fitted {fit.cost:.4f}")
     print("\n".join(format_values(fit)))
@@ -359,7 +367,7 @@ def run(args) -> int:
         f"at {EXCITATION_MPS2} m/s^2 vertical excitation (paper: Tables 2-4):"
     )
     print("\n".join(format_table(fit.rows)))
-    if args.write:
-        write_values(args.platform, fit.values)
+    if write:
+        write_values(platform, fit.values)
         print(f"wrote {source} (re-run `hilrt synth` to regenerate the plant and controller files)")
     return 0

@@ -1,12 +1,12 @@
-"""The ``hilrt`` command: one sub-command per module, registered in COMMANDS.
+"""hilrt runs an H-infinity vibration-isolation controller on a VCM Stewart platform in a
+fixed-rate real-time loop, with the tools to design it, simulate it and analyse the logs."""
 
-Each command module defines ``register(subparsers)`` which adds its parser and
-sets ``func`` (called with the parsed args, returning the exit status). Command
-modules import their heavy dependencies inside ``func`` so ``hilrt --help`` is fast.
-
-Bad input anywhere surfaces as :class:`~hilrt.rt.errors.InputError`: printed as
-one line on stderr, exit status 2.
-"""
+# How it works: one sub-command per module in COMMANDS. Each defines
+# ``register(subparsers)``, which adds its parser and sets ``func`` (called with the parsed
+# args, returning the exit status). Command modules import nothing heavy (no numpy) at
+# import time, so ``hilrt --help`` is fast and ``hilrt run`` can pin the math libraries'
+# threads before numpy loads. Bad input anywhere surfaces as InputError: one line on
+# stderr, exit status 2.
 
 from __future__ import annotations
 
@@ -19,8 +19,10 @@ from hilrt.rt.errors import EXIT_BAD_INPUT, InputError
 
 COMMANDS = (
     "hilrt.tools.synth_cli",  # hilrt synth
+    "hilrt.tools.calibrate_cli",  # hilrt calibrate
     "hilrt.rt.run_cli",  # hilrt run
-    "hilrt.tools.analyze_cli",  # hilrt analyze / experiment / compare / export
+    "hilrt.tools.analyze_cli",  # hilrt analyze / compare / export
+    "hilrt.tools.experiment_cli",  # hilrt experiment
     "hilrt.tools.recover_cli",  # hilrt recover
     "hilrt.rt.doctor_cli",  # hilrt doctor / install-service
 )
@@ -31,8 +33,21 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from hilrt.rt.paths import hilrt_version
+
+        parser.exit(0, f"hilrt {hilrt_version()}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="hilrt", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="hilrt", description=__doc__.replace("\n", " ").strip())
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in COMMANDS:
         if importlib.util.find_spec(module) is None:  # command not built yet in this checkout

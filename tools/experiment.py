@@ -6,7 +6,7 @@ Runs, free-running (as fast as the CPU allows, simulated time), the loop on:
 * ``passive``  - plant ``stewart_passive``, controller off;
 * ``hinf``     - plant ``stewart_undamped`` with the ``hinf_5khz`` controller;
 
-then analyses the logs (:mod:`hilrt.tools.analyze_cli`) and prints the results beside
+then analyses the logs (:mod:`hilrt.tools.report`) and prints the results beside
 the paper's Tables 2-4: per axis resonance frequency, amplitude, magnification and
 the reduction relative to the undamped case; and the peak leg current against the
 amplifier limit (0.42 A, the paper's Figure 12 test at 15 Hz).
@@ -30,10 +30,9 @@ from typing import Any
 import yaml
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import AXES
 from hilrt.rt.formats.runconfig import with_absolute_paths
 from hilrt.rt.paths import BENCH_CONFIG, CONTROLLERS_DIR, PLANTS_DIR
-
-AXES = ("x", "y", "z")
 
 # The paper's Tables 2-4: (resonance Hz, amplitude m/s^2, magnification dB) per axis.
 PAPER = {
@@ -146,7 +145,7 @@ def run_loop(config: Mapping[str, Any], log_path: Path, duration_s: float) -> No
 class CaseResult:
     case: Case
     log_path: Path
-    report: Any  # analyze_cli.RunReport
+    report: Any  # hilrt.tools.report.RunReport
 
 
 def run_cases(
@@ -161,7 +160,7 @@ def run_cases(
 ) -> list[CaseResult]:
     """Run and analyse every case; logs in ``out_dir/NAME.mcap`` (``out_dir`` exists)."""
     from hilrt.rt.formats.yamlio import load_yaml_mapping
-    from hilrt.tools import analyze_cli
+    from hilrt.tools.report import analyze_log
     from hilrt.tools.runlog import load_run
 
     cs = cs or cases()
@@ -176,7 +175,7 @@ def run_cases(
         log_path = out_dir / f"{case.name}.mcap"
         run_loop(case_config(base, case, excitation), log_path, duration_s)
         log = load_run(log_path, progress=False)
-        results.append(CaseResult(case, log_path, analyze_cli.analyze_log(log, kind=kind)))
+        results.append(CaseResult(case, log_path, analyze_log(log, kind=kind)))
     return results
 
 
@@ -259,7 +258,7 @@ CURRENT_HEADER = (
 
 
 def report_text(kind: str, results: list[CaseResult], what: str) -> str:
-    from hilrt.tools.analyze_cli import text_table
+    from hilrt.tools.tables import text_table
 
     lines = [f"experiment {kind}: {what}", ""]
     if kind == "sweep":
@@ -272,62 +271,106 @@ def report_text(kind: str, results: list[CaseResult], what: str) -> str:
     return "\n".join(lines)
 
 
-def sweep_excitation(args) -> dict[str, Any]:
+def sweep_excitation(
+    f0_hz: float,
+    f1_hz: float,
+    law: str,
+    amplitude_mps2: float,
+    rate: float | None = None,
+    duration_s: float | None = None,
+) -> dict[str, Any]:
+    """The sim driver's vertical sweep (``rate``: octaves/min (log) or Hz/s (linear);
+    ``duration_s`` instead of ``rate``; neither: the excitation's default rate)."""
     exc: dict[str, Any] = {
         "type": "sweep",
-        "law": args.law,
-        "f0_hz": args.f0,
-        "f1_hz": args.f1,
-        "amplitude_mps2": args.amplitude,
+        "law": law,
+        "f0_hz": f0_hz,
+        "f1_hz": f1_hz,
+        "amplitude_mps2": amplitude_mps2,
         "axis": "z",
         "end": "hold",
     }
-    if args.sweep_duration is not None:
-        exc["duration_s"] = args.sweep_duration
-    elif args.rate is not None:
-        exc["rate"] = args.rate
+    if duration_s is not None:
+        exc["duration_s"] = duration_s
+    elif rate is not None:
+        exc["rate"] = rate
     return exc
 
 
-def main(args) -> int:
-    """Entry of ``hilrt experiment``."""
+def sweep(
+    *,
+    f0_hz: float = 5.0,
+    f1_hz: float = 100.0,
+    law: str = "log",
+    rate: float | None = None,
+    sweep_duration_s: float | None = None,
+    tail_s: float = 0.5,
+    amplitude_mps2: float = PAPER_EXCITATION_MPS2,
+    out: str | os.PathLike[str] | None = None,
+    keep_logs: bool = False,
+) -> str:
+    """``hilrt experiment sweep`` (paper §4.2.1, Tables 2-4): the three cases under a
+    vertical sweep, run for the sweep plus ``tail_s``; returns the printed report."""
     from hilrt.rt.formats.excitation import parse_excitation
-    from hilrt.tools import analyze_cli, plots
 
-    if args.mode == "sweep":
-        exc = sweep_excitation(args)
-        gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="sweep")
-        duration = gen.duration_s + args.tail
-        kind = "sweep"
-    else:
-        exc = {
-            "type": "sine",
-            "frequency_hz": args.freq,
-            "amplitude_mps2": args.amplitude,
-            "axis": "z",
-        }
-        gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="--freq")
-        duration = args.duration
-        kind = "sine"
-    out = Path(args.out or f"experiment-{args.mode}")
-    with analyze_cli.staged_output(out) as tmp:
-        results = run_cases(kind, exc, duration, tmp, progress=True)
-        text = report_text(args.mode, results, gen.describe())
+    exc = sweep_excitation(f0_hz, f1_hz, law, amplitude_mps2, rate, sweep_duration_s)
+    gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="sweep")
+    return run_experiment(
+        "sweep", exc, gen.duration_s + tail_s, gen.describe(), out, keep_logs=keep_logs
+    )
+
+
+def fixed(
+    *,
+    freq_hz: float = 15.0,
+    duration_s: float = 10.0,
+    amplitude_mps2: float = PAPER_EXCITATION_MPS2,
+    out: str | os.PathLike[str] | None = None,
+    keep_logs: bool = False,
+) -> str:
+    """``hilrt experiment fixed`` (paper §4.2.2, Figure 12): the three cases under a
+    vertical sine of ``freq_hz`` for ``duration_s``; returns the printed report."""
+    from hilrt.rt.formats.excitation import parse_excitation
+
+    exc = {"type": "sine", "frequency_hz": freq_hz, "amplitude_mps2": amplitude_mps2, "axis": "z"}
+    gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="--freq")
+    return run_experiment("fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs)
+
+
+def run_experiment(
+    mode: str,
+    exc: Mapping[str, Any],
+    duration_s: float,
+    what: str,
+    out: str | os.PathLike[str] | None = None,
+    *,
+    keep_logs: bool = False,
+) -> str:
+    """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed);
+    write comparison.txt/.csv/.md, every case's results and plots into ``out`` (default
+    ``./experiment-MODE``, all or nothing); returns the comparison text and where."""
+    from hilrt.tools import plots
+    from hilrt.tools.results import write_report
+    from hilrt.tools.runlog import load_run
+    from hilrt.tools.staging import staged_output
+    from hilrt.tools.tables import csv_text, markdown_table
+
+    kind = "sweep" if mode == "sweep" else "sine"
+    folder = Path(out or f"experiment-{mode}")
+    with staged_output(folder) as tmp:
+        results = run_cases(kind, exc, duration_s, tmp, progress=True)
+        text = report_text(mode, results, what)
         (tmp / "comparison.txt").write_text(text)
-        (tmp / "comparison.csv").write_text(
-            analyze_cli.csv_text(COMPARISON_HEADER, comparison_rows(results))
-        )
+        (tmp / "comparison.csv").write_text(csv_text(COMPARISON_HEADER, comparison_rows(results)))
         (tmp / "comparison.md").write_text(
-            analyze_cli.markdown_table(COMPARISON_HEADER, comparison_rows(results))
+            markdown_table(COMPARISON_HEADER, comparison_rows(results))
             + "\n"
-            + analyze_cli.markdown_table(CURRENT_HEADER, current_rows(results))
+            + markdown_table(CURRENT_HEADER, current_rows(results))
         )
-        from hilrt.tools.runlog import load_run
-
         for r in results:
             log = load_run(r.log_path, progress=False)
-            analyze_cli.write_report(r.report, log, tmp, stem=r.case.name)
-            if not args.keep_logs:
+            write_report(r.report, log, tmp, stem=r.case.name)
+            if not keep_logs:
                 r.log_path.unlink()
         if kind == "sweep":
             plots.overlay_curves(
@@ -335,46 +378,4 @@ def main(args) -> int:
                 tmp / "compare.png",
                 title="payload amplitude, three configurations",
             )
-    sys.stdout.write(text)
-    sys.stdout.write(f"wrote {out}/\n")
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "experiment",
-        help="run the paper's three configurations on the simulated plant",
-        description=__doc__.splitlines()[0],
-    )
-    sub = p.add_subparsers(dest="mode", required=True, parser_class=type(p))
-    s = sub.add_parser("sweep", help="sinusoidal sweep (paper §4.2.1, Tables 2-4)")
-    s.add_argument("--f0", type=float, default=5.0, help="start frequency, Hz (default 5)")
-    s.add_argument("--f1", type=float, default=100.0, help="stop frequency, Hz (default 100)")
-    s.add_argument("--law", choices=("log", "linear"), default="log")
-    s.add_argument(
-        "--rate",
-        type=float,
-        default=None,
-        help="octaves/min (log) or Hz/s (linear); default 1 octave/min",
-    )
-    s.add_argument(
-        "--sweep-duration",
-        type=float,
-        default=None,
-        metavar="S",
-        help="sweep duration in s (instead of --rate)",
-    )
-    s.add_argument("--tail", type=float, default=0.5, help="seconds run after the sweep")
-    f = sub.add_parser("fixed", help="fixed-frequency test (paper §4.2.2, Figure 12)")
-    f.add_argument("--freq", type=float, default=15.0, help="frequency, Hz (default 15)")
-    f.add_argument("--duration", type=float, default=10.0, help="run length, s (default 10)")
-    for q in (s, f):
-        q.add_argument(
-            "--amplitude",
-            type=float,
-            default=PAPER_EXCITATION_MPS2,
-            help="excitation amplitude, m/s^2 (default 0.5)",
-        )
-        q.add_argument("--out", metavar="DIR", help="output folder (default ./experiment-MODE)")
-        q.add_argument("--keep-logs", action="store_true", help="keep the three MCAP logs")
-    p.set_defaults(func=main)
+    return text + f"wrote {folder}/\n"

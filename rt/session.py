@@ -1,0 +1,257 @@
+"""The run session, ``hilrt run``'s Python API: load a run config with overrides, prepare
+(all validation: nothing activated, no log file yet), start the logger, run the loop,
+finish the log and report.
+
+:func:`execute` runs a loaded :class:`~hilrt.rt.formats.runconfig.RunConfig` and returns
+the ``LoopResult``; :func:`run` is the whole ``hilrt run`` (threads pinned, config loaded,
+run, summary printed, exit status). This module imports nothing heavy at import time:
+:func:`run` pins the math libraries' thread pools before numpy is first imported.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from hilrt.rt.paths import BENCH_CONFIG, PROJECT_ROOT
+
+EXIT_SAFETY_STOP = 3
+"""The loop stopped on its own for safety (overruns, sensor faults, disk): 0 A, log finished."""
+
+MATH_THREADS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""Thread-pool sizes of the BLAS/OpenMP libraries; :func:`pin_math_threads` sets each to 1
+(unless already set) so no worker threads compete with the loop (as the systemd unit does)."""
+
+
+def pin_math_threads() -> None:
+    """One BLAS/OpenMP thread (unless set). Effective only before numpy is first imported:
+    the libraries read these variables when they load."""
+    for name in MATH_THREADS_ENV:
+        os.environ.setdefault(name, "1")
+
+
+def _default_log_path() -> str:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return str(PROJECT_ROOT / "logs" / f"hilrt-{stamp}.mcap")
+
+
+def load_config(
+    path: str | os.PathLike[str] = BENCH_CONFIG,
+    *,
+    rate_hz: float | None = None,
+    duration_s: float | None = None,
+    free_run: bool = False,
+    log_enabled: bool = True,
+    log_path: str | None = None,
+    log_dir: str | None = None,
+):
+    """The validated RunConfig of ``path`` with ``hilrt run``'s overrides applied: loop rate
+    (Hz), duration (s, loop time), free-running, logging off, log file (or ``folder/``),
+    folder for time-named rotated files. Errors name the command-line option."""
+    from hilrt.rt.errors import InputError
+    from hilrt.rt.formats.runconfig import load_run_config
+
+    cfg = load_run_config(path)
+    if rate_hz is not None:
+        if not rate_hz > 0 or rate_hz > 100_000:
+            raise InputError(None, "--rate", f"must be in (0, 100000] Hz, got {rate_hz:g}")
+        cfg.rate_hz = float(rate_hz)
+        if cfg.spin_us >= 0.5e6 / cfg.rate_hz:  # realtime.spin_us was checked at the file's rate
+            raise InputError(
+                cfg.source,
+                "realtime.spin_us",
+                f"must be in [0, half the period = {0.5e6 / cfg.rate_hz:g} us) at --rate "
+                f"{cfg.rate_hz:g} Hz",
+            )
+    if duration_s is not None:
+        if not 0 < duration_s < math.inf:
+            raise InputError(None, "--duration", f"must be positive and finite, got {duration_s:g}")
+        cfg.duration_s = float(duration_s)
+    if free_run:
+        cfg.free_run = True
+    if not log_enabled:
+        cfg.log_enabled = False
+    if log_path is not None:
+        cfg.log_path = log_path
+    if log_dir is not None:
+        cfg.log_path = log_dir.rstrip("/") + "/"
+    return cfg
+
+
+def open_log(cfg, parts, status_line: bool = False):
+    """Start the logger process (after all validation). None when logging is off."""
+    from hilrt.rt.errors import InputError
+    from hilrt.rt.logger import LogConfig, LogHandle
+    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
+
+    if not cfg.log_enabled:
+        return None
+    out = cfg.log_path or _default_log_path()
+    try:
+        if out.endswith("/"):
+            Path(out).mkdir(parents=True, exist_ok=True)
+        elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(out, "log.path", f"cannot create the log folder: {exc.strerror}") from None
+    ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
+    plant_text = parts.plant_path.read_text("utf-8") if parts.plant_path else None
+    lc = LogConfig(
+        output=out,
+        period_ns=cfg.period_ns,
+        run_config_yaml=effective_config_text(cfg),
+        controller_yaml=ctrl_text or "",
+        plant_yaml=plant_text,
+        run_config_path=str(cfg.source or ""),
+        controller_path=str(cfg.controller_path or ""),
+        plant_path=str(parts.plant_path or ""),
+        driver={k: str(v) for k, v in parts.driver.describe().items()},
+        counter_names=COUNTER_NAMES,
+        fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},
+        extra_event_types=LOOP_EVENT_TYPES,
+        rotate_s=cfg.log_rotate_s,
+        rotate_bytes=cfg.log_rotate_bytes,
+        min_free_bytes=cfg.log_min_free_bytes,
+        disk_policy=cfg.log_disk_policy,
+        overwrite=True,
+        status_line=status_line,
+    )
+    return LogHandle(lc)
+
+
+def effective_config_text(cfg) -> str:
+    """The run config as run: the file's text plus the command-line overrides."""
+    import yaml
+
+    data = yaml.safe_load(cfg.text) or {}
+    loop = dict(data.get("loop") or {})
+    loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
+    data["loop"] = loop
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+def summary_lines(cfg, result) -> list[str]:
+    from hilrt.rt.latency import summarize_ns
+
+    lat, comp = summarize_ns(result.latency_ns), summarize_ns(result.compute_ns)
+    lines = [
+        f"stopped: {result.stop_name} after {result.ticks} ticks "
+        f"({result.ticks / cfg.rate_hz:.2f} s loop time, {result.wall_s:.2f} s wall, "
+        f"{result.ticks / max(result.wall_s, 1e-9):,.0f} ticks/s)",
+    ]
+    if not cfg.free_run:
+        lines.append(
+            f"wake-up latency: p50 {lat['p50'] / 1e3:.1f} us, "
+            f"p99 {lat['p99'] / 1e3:.1f} us, max {result.worst_latency_ns / 1e3:.1f} us; "
+            f"overruns {result.overruns}"
+        )
+    lines.append(f"loop body: median {comp['p50'] / 1e3:.1f} us, p99 {comp['p99'] / 1e3:.1f} us")
+    lines.append(f"saturated ticks per leg: {result.saturations}")
+    lines.append(
+        f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "
+        f"{result.driver_fault_ticks}"
+    )
+    if result.log:
+        s = result.log
+        lines.append(
+            f"log: {', '.join(s.get('files', []))} - {s.get('ticks_written', 0)} ticks written, "
+            f"{s.get('ticks_dropped', 0)} dropped, finished: {s.get('finished')}"
+        )
+    return lines
+
+
+def execute(cfg, status: bool = True) -> Any:
+    """Prepare, open the log, run, finish. Returns the LoopResult (Python API).
+
+    SIGHUP/SIGUSR1/SIGUSR2 would end the process by default: they are held blocked from
+    the start until the loop's handlers are in place (then delivered), and the handlers stay
+    until the log is finished.
+    """
+    import signal
+
+    from hilrt.rt.console import logger as console_logger
+    from hilrt.rt.loop import Loop, install_stop_signals, prepare, restore_signals
+
+    held = {signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2}
+    signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    old = {}
+    try:
+        parts = prepare(cfg)  # all validation: nothing activated, no log file yet
+        try:
+            log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
+        except BaseException:
+            parts.driver.close()
+            raise
+        loop = Loop(parts, log)
+        console_logger("hilrt run").info(
+            "%s Hz, driver %s, controller %s (%s), log %s%s",
+            f"{cfg.rate_hz:g}",
+            cfg.driver["name"],
+            cfg.controller_path.name if cfg.controller_path else "none",
+            cfg.mode,
+            ", ".join(log.files) if log is not None else "off",
+            ", free-running" if cfg.free_run else "",
+        )
+        old = install_stop_signals(loop)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+        try:
+            result = loop.run(cfg.duration_s)
+        finally:
+            # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            if log is not None:
+                summary = log.stop()
+            parts.driver.close()
+    finally:
+        restore_signals(old)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+    if status and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    result.log = summary if log is not None else {}
+    return result
+
+
+def save_timing(path: str, result) -> None:
+    """The run's timing arrays as .npz (after the run; never on the real-time path)."""
+    import numpy as np
+
+    np.savez(
+        path,
+        latency_ns=result.latency_ns,
+        compute_ns=result.compute_ns,
+        ticks=result.ticks,
+        wall_s=result.wall_s,
+        overruns=result.overruns,
+    )
+
+
+def exit_status(result) -> int:
+    """``hilrt run``'s exit status: :data:`EXIT_SAFETY_STOP` after a safety stop, else 0."""
+    from hilrt.rt.loop import SAFETY_STOPS
+
+    return EXIT_SAFETY_STOP if result.stop_reason in SAFETY_STOPS else 0
+
+
+def run(
+    config: str | os.PathLike[str] = BENCH_CONFIG,
+    *,
+    quiet: bool = False,
+    timing_out: str | None = None,
+    **overrides: Any,
+) -> int:
+    """``hilrt run``: pin the math threads, load ``config`` with ``overrides`` (the keyword
+    arguments of :func:`load_config`), run, print the summary, save the timing arrays to
+    ``timing_out`` (.npz) if given; returns the exit status."""
+    pin_math_threads()  # first: before anything imports numpy
+    cfg = load_config(config, **overrides)
+    result = execute(cfg, status=not quiet)
+    for line in summary_lines(cfg, result):
+        print(line)
+    if timing_out:
+        save_timing(timing_out, result)
+    return exit_status(result)
