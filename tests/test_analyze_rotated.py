@@ -14,7 +14,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import with_absolute_paths
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import BENCH_CONFIG
-from hilrt.tools.analyze_cli import analyze_log
+from hilrt.tools.report import analyze_log
 from hilrt.tools.runlog import load_run, load_runs
 
 

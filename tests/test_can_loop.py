@@ -1,4 +1,4 @@
-"""The full loop over CAN (issue 5): `hilrt run`'s execute() with the CAN driver on
+"""The full loop over CAN (issue 5): `hilrt.rt.session.execute()` with the CAN driver on
 python-can's real virtual bus against the rig simulator (a thread of this process, as
 the virtual bus is in-process only), compared tick for tick with the same run on the
 simulated driver.
@@ -40,8 +40,8 @@ from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, save_controller
 from hilrt.rt.loop import FAULT_SENSOR
-from hilrt.rt.run_cli import execute
 from hilrt.rt.sampled import FORCE_SLICE, zoh
+from hilrt.rt.session import execute
 
 DBC = REPO / "config" / "can" / "stewart.dbc"
 RATE_HZ = 1000

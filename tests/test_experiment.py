@@ -16,11 +16,16 @@ import numpy as np
 import pytest
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import BASE_ACCEL, LEG_FORCE, PAYLOAD_ACCEL, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.channels import (
+    AXES,
+    BASE_ACCEL,
+    LEG_FORCE,
+    PAYLOAD_ACCEL,
+    PLANT_OUTPUTS,
+    index_of,
+)
 from hilrt.rt.formats.ssfile import zero_controller
 from hilrt.tools import experiment
-
-AXES = ("x", "y", "z")
 
 
 def _missing() -> str | None:
@@ -106,7 +111,7 @@ def _band_and_duration(case: experiment.Case, period_s: float, band=None):
 @needs_loop
 def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
     """H∞ case: the tracked payload amplitudes match |T(e^{jωT})| within 0.5 dB at the peak."""
-    from hilrt.tools import analyze_cli
+    from hilrt.tools.report import analyze_log
     from hilrt.tools.runlog import load_run
 
     period = _period_s()
@@ -129,7 +134,7 @@ def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
     log_path = tmp_path / "hinf.mcap"
     experiment.run_loop(experiment.case_config(base, hinf, exc), log_path, duration + 0.5)
     log = load_run(log_path, progress=False)
-    rep = analyze_cli.analyze_log(log, kind="sweep")
+    rep = analyze_log(log, kind="sweep")
     for j, axis in enumerate(AXES):
         exact_peak = 0.5 * h[:, j].max()
         got = rep.row(axis).amplitude_mps2
@@ -262,8 +267,8 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
     from hilrt.rt.driver import Command, Reading
     from hilrt.rt.formats.ssfile import save_plant
     from hilrt.rt.paths import PLATFORM_FILE
-    from hilrt.tools import analyze_cli
     from hilrt.tools.platform import load_platform
+    from hilrt.tools.report import analyze_log
     from hilrt.tools.runlog import load_run
     from hilrt.tools.stewart import build_plant
 
@@ -300,7 +305,7 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
     log = write_log(
         tmp_path / "sim.mcap", ticks, {"driver": {"name": "sim", **cfg}}, period_ns=period_ns
     )
-    rep = analyze_cli.analyze_log(load_run(log, progress=False))
+    rep = analyze_log(load_run(log, progress=False))
     f = np.geomspace(f0, f1, 20000)
     h = 0.5 * _exact_response(case, period_ns * 1e-9, f)
     for j, axis in enumerate(AXES):

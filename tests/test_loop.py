@@ -32,7 +32,7 @@ from hilrt.rt.loop import (
     Prepared,
     prepare,
 )
-from hilrt.rt.run_cli import execute
+from hilrt.rt.session import execute
 from hilrt.tools.cli import main
 
 PERIOD_S = 2e-4
@@ -74,7 +74,7 @@ def _exact_z_peak(controller) -> tuple[float, float]:
 def test_hinf_reduces_the_z_resonance_by_15_db(tmp_path):
     """Log sweep 11-18 Hz over 35 s (0.2 Hz/s at the 14.3 Hz mode, below the 0.6 B^2 of
     docs/analysis.md) at 0.5 m/s^2, on the undamped plant: mode off vs the H-inf loop."""
-    from hilrt.tools import analyze_cli
+    from hilrt.tools.report import analyze_log
     from hilrt.tools.runlog import load_run
 
     sweep = {
@@ -103,7 +103,7 @@ def test_hinf_reduces_the_z_resonance_by_15_db(tmp_path):
             assert np.all(t["mode"] == 0)
         else:
             assert max(result.saturations) == 0  # linear: the exact closed loop applies
-        rep = analyze_cli.analyze_log(run, kind="sweep")
+        rep = analyze_log(run, kind="sweep")
         peaks[mode] = rep.row("z").amplitude_mps2
     exact_off, f_off = _exact_z_peak(None)
     exact_on, _ = _exact_z_peak(load_controller(CONTROLLER_5KHZ))

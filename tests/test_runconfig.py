@@ -10,7 +10,7 @@ from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
-from hilrt.rt.run_cli import _effective_config_text, load
+from hilrt.rt.session import effective_config_text, load_config
 from hilrt.tools.cli import build_parser
 
 MINIMAL = {"format": "hilrt.run/1", "driver": {"name": "sim", "plant": "p.yaml"}}
@@ -93,15 +93,27 @@ def _args(*argv: str):
 
 
 def test_command_line_overrides(tmp_path):
-    cfg = load(_args(str(BENCH), "--rate", "4000", "--duration", "2.5", "--free-run", "--no-log"))
+    def load(*argv: str):  # as `hilrt run` does: the parsed options into load_config
+        a = _args(str(BENCH), *argv)
+        return load_config(
+            a.config,
+            rate_hz=a.rate,
+            duration_s=a.duration,
+            free_run=a.free_run,
+            log_enabled=not a.no_log,
+            log_path=a.log,
+            log_dir=a.log_dir,
+        )
+
+    cfg = load("--rate", "4000", "--duration", "2.5", "--free-run", "--no-log")
     assert cfg.rate_hz == 4000.0 and cfg.period_ns == 250_000
     assert cfg.duration_s == 2.5 and cfg.free_run and not cfg.log_enabled
-    cfg = load(_args(str(BENCH), "--log", str(tmp_path / "a.mcap")))
+    cfg = load("--log", str(tmp_path / "a.mcap"))
     assert cfg.log_path == str(tmp_path / "a.mcap")
-    cfg = load(_args(str(BENCH), "--log-dir", str(tmp_path / "d")))
+    cfg = load("--log-dir", str(tmp_path / "d"))
     assert cfg.log_path == str(tmp_path / "d") + "/"
     # the embedded run config is the one that ran: file plus overrides
-    text = _effective_config_text(load(_args(str(BENCH), "--rate", "4000", "--duration", "3")))
+    text = effective_config_text(load("--rate", "4000", "--duration", "3"))
     loop = yaml.safe_load(text)["loop"]
     assert loop["rate_hz"] == 4000.0 and loop["duration_s"] == 3.0
     assert loop["overrun"]["stop_after"] == 10  # the rest as in the file

@@ -42,7 +42,8 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         from hilrt.rt.paths import hilrt_version
 
-        parser.exit(0, f"hilrt {hilrt_version()}\n")
+        sys.stdout.write(f"hilrt {hilrt_version()}\n")
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
