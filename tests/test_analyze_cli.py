@@ -302,6 +302,16 @@ def test_bad_inputs_exit_2_one_line_no_outputs(tmp_path, capsys):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
+def test_unknown_kind_is_refused_before_the_log_is_read(sweep_log, tmp_path, capsys):
+    out = tmp_path / "o"
+    for log in (sweep_log, tmp_path / "missing.mcap"):  # the log is not looked at
+        assert main(["analyze", str(log), "--kind", "step", "--out", str(out)]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "--kind" in lines[0] and "'step'" in lines[0], lines
+        assert "missing.mcap" not in lines[0]
+    assert not out.exists()
+
+
 def test_progress_bar_on_request(sweep_log, tmp_path, capsys):
     assert main(["analyze", str(sweep_log), "--out", str(tmp_path / "o"), "--progress"]) == 0
     err = capsys.readouterr().err
