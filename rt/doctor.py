@@ -345,3 +345,63 @@ def format_table(rows: Iterable[Check]) -> str:
 def exit_status(rows: Iterable[Check]) -> int:
     """0 when no row needs fixing, else 1."""
     return 1 if any(r.status == FIX for r in rows) else 0
+
+
+def doctor(
+    *,
+    config: str | None = None,
+    period_us: float | None = None,
+    priority: int | None = None,
+    cpu: int | None = None,
+    seconds: float = 3.0,
+    driver: str | None = None,
+    driver_config: str | None = None,
+) -> int:
+    """``hilrt doctor``: print the table of checks and the verdict; returns the exit status
+    (0 ready, 1 something to fix). The loop's period (us, default 200), SCHED_FIFO
+    priority (default 80) and CPU (default the last) come from the arguments, else from
+    the run config ``config``; ``seconds`` of latency measurement per tool (0 skips it);
+    ``driver``'s self-test with its YAML ``driver_config`` (or a run config's driver:)."""
+    from hilrt.rt.errors import InputError
+
+    if config is not None:  # the run config's figures, unless given on the command line
+        from hilrt.rt.formats.runconfig import load_run_config
+
+        cfg = load_run_config(config)
+        if period_us is None:
+            period_us = cfg.period_ns / 1e3
+        if priority is None and cfg.priority is not None:
+            priority = cfg.priority
+        if cpu is None and cfg.cpus:
+            cpu = cfg.cpus[0]
+    period_us = 200.0 if period_us is None else period_us
+    priority = 80 if priority is None else priority
+    if not 1 <= priority <= 99:
+        raise InputError(None, "--priority", f"must be 1..99, got {priority}")
+    if period_us <= 0:
+        raise InputError(None, "--period-us", f"must be > 0, got {period_us}")
+    ncpu = os.cpu_count() or 1
+    if cpu is not None and not 0 <= cpu < ncpu:
+        raise InputError(None, "--cpu", f"no CPU {cpu} (this machine has 0..{ncpu - 1})")
+    period_ns = round(period_us * 1000)
+    measure_cpu = cpu if cpu is not None else ncpu - 1
+    driver_cls = driver_cfg = None
+    if driver is not None:  # resolve before measuring: bad input fails fast
+        from hilrt.rt.driver_registry import driver_class
+        from hilrt.rt.formats.yamlio import load_yaml_mapping
+
+        driver_cls = driver_class(driver, None, "--driver")
+        driver_cfg = load_yaml_mapping(driver_config) if driver_config else {}
+        section = driver_cfg.get("driver")
+        if isinstance(section, dict):  # a whole run config: use its driver section
+            driver_cfg = {k: v for k, v in section.items() if k != "name"}
+
+    rows = system_checks(priority, cpu)
+    if seconds > 0:
+        rows += latency_checks(period_ns, seconds, priority, measure_cpu)
+    if driver_cls is not None:
+        rows += driver_checks(driver_cls, driver_cfg, period_ns=period_ns, source=driver_config)
+    print(format_table(rows))
+    status = exit_status(rows)
+    print("ready" if status == 0 else "not ready: fix the rows marked FIX")
+    return status

@@ -8,7 +8,6 @@ should be fixed, 2 for bad input (``--driver-config``). install-service: see
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 
@@ -57,56 +56,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _doctor(args: argparse.Namespace) -> int:
-    from hilrt.rt.doctor import (
-        driver_checks,
-        exit_status,
-        format_table,
-        latency_checks,
-        system_checks,
+    from hilrt.rt.doctor import doctor
+
+    return doctor(
+        config=args.config,
+        period_us=args.period_us,
+        priority=args.priority,
+        cpu=args.cpu,
+        seconds=args.seconds,
+        driver=args.driver,
+        driver_config=args.driver_config,
     )
-    from hilrt.rt.errors import InputError
-
-    if args.config is not None:  # the run config's figures, unless given on the command line
-        from hilrt.rt.formats.runconfig import load_run_config
-
-        cfg = load_run_config(args.config)
-        if args.period_us is None:
-            args.period_us = cfg.period_ns / 1e3
-        if args.priority is None and cfg.priority is not None:
-            args.priority = cfg.priority
-        if args.cpu is None and cfg.cpus:
-            args.cpu = cfg.cpus[0]
-    args.period_us = 200.0 if args.period_us is None else args.period_us
-    args.priority = 80 if args.priority is None else args.priority
-    if not 1 <= args.priority <= 99:
-        raise InputError(None, "--priority", f"must be 1..99, got {args.priority}")
-    if args.period_us <= 0:
-        raise InputError(None, "--period-us", f"must be > 0, got {args.period_us}")
-    ncpu = os.cpu_count() or 1
-    if args.cpu is not None and not 0 <= args.cpu < ncpu:
-        raise InputError(None, "--cpu", f"no CPU {args.cpu} (this machine has 0..{ncpu - 1})")
-    period_ns = round(args.period_us * 1000)
-    cpu = args.cpu if args.cpu is not None else ncpu - 1
-    driver_cls = config = None
-    if args.driver is not None:  # resolve before measuring: bad input fails fast
-        from hilrt.rt.driver_registry import driver_class
-        from hilrt.rt.formats.yamlio import load_yaml_mapping
-
-        driver_cls = driver_class(args.driver, None, "--driver")
-        config = load_yaml_mapping(args.driver_config) if args.driver_config else {}
-        section = config.get("driver")
-        if isinstance(section, dict):  # a whole run config: use its driver section
-            config = {k: v for k, v in section.items() if k != "name"}
-
-    rows = system_checks(args.priority, args.cpu)
-    if args.seconds > 0:
-        rows += latency_checks(period_ns, args.seconds, args.priority, cpu)
-    if driver_cls is not None:
-        rows += driver_checks(driver_cls, config, period_ns=period_ns, source=args.driver_config)
-    print(format_table(rows))
-    status = exit_status(rows)
-    print("ready" if status == 0 else "not ready: fix the rows marked FIX")
-    return status
 
 
 def _install(args: argparse.Namespace) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from hilrt.rt.paths import BENCH_CONFIG
 
@@ -33,17 +34,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The options as keyword arguments of :func:`hilrt.rt.session.load_config`."""
+    return {
+        "rate_hz": args.rate,
+        "duration_s": args.duration,
+        "free_run": args.free_run,
+        "log_enabled": not args.no_log,
+        "log_path": args.log,
+        "log_dir": args.log_dir,
+    }
+
+
 def _run(args: argparse.Namespace) -> int:
     from hilrt.rt.session import run
 
-    return run(
-        args.config,
-        quiet=args.quiet,
-        timing_out=args.timing_out,
-        rate_hz=args.rate,
-        duration_s=args.duration,
-        free_run=args.free_run,
-        log_enabled=not args.no_log,
-        log_path=args.log,
-        log_dir=args.log_dir,
-    )
+    return run(args.config, quiet=args.quiet, timing_out=args.timing_out, **overrides(args))

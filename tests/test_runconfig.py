@@ -10,6 +10,7 @@ from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
+from hilrt.rt.run_cli import overrides
 from hilrt.rt.session import effective_config_text, load_config
 from hilrt.tools.cli import build_parser
 
@@ -95,15 +96,7 @@ def _args(*argv: str):
 def test_command_line_overrides(tmp_path):
     def load(*argv: str):  # as `hilrt run` does: the parsed options into load_config
         a = _args(str(BENCH), *argv)
-        return load_config(
-            a.config,
-            rate_hz=a.rate,
-            duration_s=a.duration,
-            free_run=a.free_run,
-            log_enabled=not a.no_log,
-            log_path=a.log,
-            log_dir=a.log_dir,
-        )
+        return load_config(a.config, **overrides(a))
 
     cfg = load("--rate", "4000", "--duration", "2.5", "--free-run", "--no-log")
     assert cfg.rate_hz == 4000.0 and cfg.period_ns == 250_000
