@@ -5,13 +5,12 @@ its own child process, one after the other (never concurrently), under the same
 period, priority, CPU and PM-QoS setting (cyclictest holds /dev/cpu_dma_latency at
 0 us; the RateKeeper child does the same), and drops the same warm-up.
 
-Run as a module for the RateKeeper child:
-``python -m hilrt.rt.latency --period-ns N --cycles N [--priority P] [--cpu C] --out F.npy``.
+The RateKeeper child is :func:`ratekeeper_child`, run as
+``python -m hilrt.rt.latency_cli --period-ns N --cycles N [--priority P] [--cpu C] --out F.npy``.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import resource
 import shutil
@@ -71,7 +70,7 @@ def measure_ratekeeper(
     skip = warmup_cycles(period_ns, warmup_s)
     with tempfile.TemporaryDirectory(prefix="hilrt-lat-") as tmp:
         out = Path(tmp) / "lat.npy"
-        argv = [sys.executable, "-m", "hilrt.rt.latency", "--period-ns", str(period_ns)]
+        argv = [sys.executable, "-m", "hilrt.rt.latency_cli", "--period-ns", str(period_ns)]
         argv += ["--cycles", str(cycles + skip), "--out", str(out)]
         if priority is not None:
             argv += ["--priority", str(priority)]
@@ -124,35 +123,29 @@ def measure_cyclictest(
     return np.asarray(values[skip:], dtype=np.int64)
 
 
-def _child(argv: list[str] | None = None) -> int:
+def ratekeeper_child(
+    period_ns: int, cycles: int, out: str, *, priority: int | None = None, cpu: int | None = None
+) -> int:
+    """The RateKeeper child of :func:`measure_ratekeeper` (``python -m hilrt.rt.latency_cli``):
+    ``cycles`` wake-ups at ``period_ns`` under ``priority`` on ``cpu``, latencies (ns) to
+    ``out`` (.npy)."""
     from hilrt.rt.ratekeeper import RateKeeper
     from hilrt.rt.realtime import configure_realtime, gc_frozen
 
-    p = argparse.ArgumentParser(prog="python -m hilrt.rt.latency")
-    p.add_argument("--period-ns", type=int, required=True)
-    p.add_argument("--cycles", type=int, required=True)
-    p.add_argument("--priority", type=int)
-    p.add_argument("--cpu", type=int)
-    p.add_argument("--out", required=True)
-    args = p.parse_args(argv)
     report = configure_realtime(
-        args.priority,
-        None if args.cpu is None else [args.cpu],
+        priority,
+        None if cpu is None else [cpu],
         lock_memory=mlock_permitted(),
         cpu_dma_latency_us=0 if os.access("/dev/cpu_dma_latency", os.W_OK) else None,
     )
     for line in report.warnings:
         print(f"warning: {line}", file=sys.stderr)
-    keeper = RateKeeper(args.period_ns, record=args.cycles)
+    keeper = RateKeeper(period_ns, record=cycles)
     wait = keeper.wait
     with gc_frozen():
         keeper.start()
-        for _ in range(args.cycles):
+        for _ in range(cycles):
             wait()
     report.close()
-    np.save(args.out, keeper.recorded_latencies_ns())
+    np.save(out, keeper.recorded_latencies_ns())
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_child())
