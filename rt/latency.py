@@ -5,11 +5,13 @@ its own child process, one after the other (never concurrently), under the same
 period, priority, CPU and PM-QoS setting (cyclictest holds /dev/cpu_dma_latency at
 0 us; the RateKeeper child does the same), and drops the same warm-up.
 
-The RateKeeper child runs as ``python -m hilrt.rt.latency_probe_cli`` (its own module).
+The RateKeeper child is :func:`ratekeeper_child`, run as
+``python -m hilrt.rt.latency_cli --period-ns N --cycles N [--priority P] [--cpu C] --out F.npy``.
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import shutil
 import subprocess
@@ -68,7 +70,7 @@ def measure_ratekeeper(
     skip = warmup_cycles(period_ns, warmup_s)
     with tempfile.TemporaryDirectory(prefix="hilrt-lat-") as tmp:
         out = Path(tmp) / "lat.npy"
-        argv = [sys.executable, "-m", "hilrt.rt.latency_probe_cli", "--period-ns", str(period_ns)]
+        argv = [sys.executable, "-m", "hilrt.rt.latency_cli", "--period-ns", str(period_ns)]
         argv += ["--cycles", str(cycles + skip), "--out", str(out)]
         if priority is not None:
             argv += ["--priority", str(priority)]
@@ -119,3 +121,31 @@ def measure_cyclictest(
         if len(parts) == 3 and parts[0].strip().isdigit():
             values.append(int(parts[2]))
     return np.asarray(values[skip:], dtype=np.int64)
+
+
+def ratekeeper_child(
+    period_ns: int, cycles: int, out: str, *, priority: int | None = None, cpu: int | None = None
+) -> int:
+    """The RateKeeper child of :func:`measure_ratekeeper` (``python -m hilrt.rt.latency_cli``):
+    ``cycles`` wake-ups at ``period_ns`` under ``priority`` on ``cpu``, latencies (ns) to
+    ``out`` (.npy)."""
+    from hilrt.rt.ratekeeper import RateKeeper
+    from hilrt.rt.realtime import configure_realtime, gc_frozen
+
+    report = configure_realtime(
+        priority,
+        None if cpu is None else [cpu],
+        lock_memory=mlock_permitted(),
+        cpu_dma_latency_us=0 if os.access("/dev/cpu_dma_latency", os.W_OK) else None,
+    )
+    for line in report.warnings:
+        print(f"warning: {line}", file=sys.stderr)
+    keeper = RateKeeper(period_ns, record=cycles)
+    wait = keeper.wait
+    with gc_frozen():
+        keeper.start()
+        for _ in range(cycles):
+            wait()
+    report.close()
+    np.save(out, keeper.recorded_latencies_ns())
+    return 0

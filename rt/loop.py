@@ -146,7 +146,7 @@ class Loop:
     def __init__(self, parts: Prepared, log=None, status=None):
         self.parts = parts
         self.log = log
-        """A hilrt.rt.logger.LogHandle, or None (logging off)."""
+        """A hilrt.rt.log.handle.LogHandle, or None (logging off)."""
         self.status = status
         """Called as status(loop) about every status_interval_s, between ticks, or None."""
         cfg = parts.config

@@ -63,3 +63,21 @@ def test_a_backward_import_breaks_its_contract(tmp_path, module, line, contract)
     broken = [ln for ln in done.stdout.splitlines() if " BROKEN" in ln]
     assert len(broken) == 1 and broken[0].startswith(contract), done.stdout
     assert f"hilrt.{module[:-3].replace('/', '.')} ->" in done.stdout
+
+
+def test_the_argparse_allowlist_is_exactly_the_cli_modules():
+    """The argparse contract's ignore list names every CLI module and nothing else, so a new
+    CLI module is added there on purpose and a logic module cannot hide in it."""
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text("utf-8"))["tool"]["importlinter"][
+        "contracts"
+    ]
+    (argparse_contract,) = [c for c in contracts if "argparse" in c.get("forbidden_modules", ())]
+    allowed = {line.split(" -> ")[0] for line in argparse_contract["ignore_imports"]}
+    cli_files = {
+        "hilrt." + ".".join(p.relative_to(ROOT).with_suffix("").parts)
+        for layer in LAYERS
+        for p in (ROOT / layer).rglob("*_cli.py")
+    }
+    assert allowed == cli_files | {"hilrt.tools.cli"}
