@@ -193,7 +193,15 @@ def start_logging_run(
     log = folder / "run.mcap"
     proc = popen_hilrt(str(cfg), "--log", str(log), "--quiet")
     deadline = time.monotonic() + timeout_s
-    while not (log.exists() and log.stat().st_size > 4096):
+    # The header and attachments are written during the logger's start-up; a file that grows
+    # past them has a chunk of ticks: the logger is running and the loop is ticking.
+    first_size = None
+    while True:
+        size = log.stat().st_size if log.exists() else 0
+        if first_size is None and size > 4096:
+            first_size = size
+        elif first_size is not None and size > first_size:
+            break
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             raise AssertionError(f"hilrt run did not start logging: {proc.communicate()[1]}")
