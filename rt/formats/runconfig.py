@@ -19,11 +19,109 @@ RUN_FORMAT = "hilrt.run/1"
 MODES = ("active", "off")
 OVERRUN_POLICIES = ("skip", "stop")
 DISK_POLICIES = ("stop_logging", "stop_loop")
-TOP_KEYS = ("format", "description", "controller", "mode", "loop", "realtime", "driver", "log")
+TOP_KEYS = (
+    "format",
+    "description",
+    "controller",
+    "mode",
+    "loop",
+    "realtime",
+    "driver",
+    "log",
+    "supervisor",
+)
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
 REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us", "spin_us")
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
+
+
+SUPERVISOR_KEYS = ("start", "ramp_s", "stop_ramp_s", "calibrate_s", "on_fault", "limits")
+SUPERVISOR_LIMIT_KEYS = (
+    "sensor_loss_s",
+    "saturation_s",
+    "state_norm_max",
+    "slew_a_per_ms",
+    "rms_limit_a",
+    "rms_window_s",
+)
+SUPERVISOR_STARTS = ("disarmed", "armed")
+ON_FAULT = ("latch", "stop")
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """The ``supervisor:`` section (docs/supervisor.md), SI units; None disables a limit."""
+
+    start: str = "disarmed"
+    ramp_s: float = 1.0
+    """Soft start: ARMING ramps the output scale 0 -> 1 over this time."""
+    stop_ramp_s: float = 0.5
+    """Category-1 stop: STOPPING ramps the output scale to 0 within this time."""
+    calibrate_s: float = 0.0
+    """CALIBRATING window at 0 A before ARMING (0: none)."""
+    on_fault: str = "latch"
+    """latch: stay in FAULT at 0 A until reset; stop: end the run (exit as today)."""
+    sensor_loss_s: float = 0.1
+    saturation_s: float | None = 0.5
+    state_norm_max: float | None = None
+    slew_a_per_ms: float | None = None
+    rms_limit_a: float | None = None
+    rms_window_s: float = 10.0
+    from_section: bool = True
+    """False when mapped from a run config without the section (today's behaviour)."""
+
+
+def parse_supervisor(
+    data: Mapping[str, Any], source: str | None, *, rate_hz: float, sensor_stop_after: int
+) -> SupervisorConfig:
+    """The ``supervisor:`` section of a run-config mapping, validated.
+
+    Without the section, the file keeps its meaning: ``mode: active`` starts armed
+    with no ramps, ``off`` disarmed; ``loop.sensor_stop_after`` bad ticks end the run
+    (on_fault: stop); no saturation or state-norm watchdog. With it, a top-level
+    ``mode`` must agree with ``start``.
+    """
+    from hilrt.rt.validate import Fields
+
+    top = Fields(data, source)
+    ctrl = data.get("controller")
+    mode = data.get("mode", "active" if ctrl else "off")
+    loss_s = sensor_stop_after / rate_hz
+    if data.get("supervisor") is None:
+        return SupervisorConfig(
+            start="armed" if mode == "active" else "disarmed",
+            ramp_s=0.0,
+            stop_ramp_s=0.0,
+            on_fault="stop",
+            sensor_loss_s=loss_s,
+            saturation_s=None,
+            from_section=False,
+        )
+    sec = top.sub("supervisor", SUPERVISOR_KEYS)
+    lim = sec.sub("limits", SUPERVISOR_LIMIT_KEYS)
+    start = sec.choice("start", SUPERVISOR_STARTS, "disarmed")
+    if start == "armed" and ctrl is None:
+        raise sec.error("start", "start 'armed' needs a controller file")
+    if "mode" in data and (mode == "active") != (start == "armed"):
+        raise sec.error("start", f"{start!r} contradicts mode {mode!r}; give one of them")
+    nonneg = {"lo": 0.0}
+    rms = lim.number("rms_limit_a", None, lo=0.0, lo_open=True)
+    return SupervisorConfig(
+        start=start,
+        ramp_s=sec.number("ramp_s", 1.0, **nonneg),
+        stop_ramp_s=sec.number("stop_ramp_s", 0.5, **nonneg),
+        calibrate_s=sec.number("calibrate_s", 0.0, **nonneg),
+        on_fault=sec.choice("on_fault", ON_FAULT, "latch"),
+        sensor_loss_s=lim.number("sensor_loss_s", loss_s, lo=1.0 / rate_hz),
+        saturation_s=lim.number("saturation_s", 0.5, lo=0.0, lo_open=True)
+        if "saturation_s" not in lim.section or lim.section["saturation_s"] is not None
+        else None,
+        state_norm_max=lim.number("state_norm_max", None, lo=0.0, lo_open=True),
+        slew_a_per_ms=lim.number("slew_a_per_ms", None, lo=0.0, lo_open=True),
+        rms_limit_a=rms,
+        rms_window_s=lim.number("rms_window_s", 10.0, lo=0.0, lo_open=True),
+    )
 
 
 @dataclass
@@ -59,6 +157,7 @@ class RunConfig:
     log_min_free_bytes: int = 0
     log_disk_policy: str = "stop_loop"
     status_interval_s: float = 0.5
+    supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -185,6 +284,7 @@ def parse_run_config(
     if path is not None and not isinstance(path, str):
         raise InputError(src, "log.path", "must be a path")
     enabled = _flag(lg, "enabled", "log.", src, True)
+    sensor_stop_after = _number(loop, "sensor_stop_after", "loop.", src, integer=True, default=500)
     return RunConfig(
         source=src,
         base_dir=base_dir,
@@ -200,9 +300,7 @@ def parse_run_config(
             ov, "stop_after", "loop.overrun.", src, integer=True, default=10
         ),
         overrun_grace_s=grace_s,
-        sensor_stop_after=_number(
-            loop, "sensor_stop_after", "loop.", src, integer=True, default=500
-        ),
+        sensor_stop_after=sensor_stop_after,
         priority=prio,
         cpus=cpus,
         lock_memory=_flag(rt, "lock_memory", "realtime.", src, True),
@@ -216,6 +314,9 @@ def parse_run_config(
         log_rotate_bytes=None if rotate_mb is None else int(rotate_mb * 1e6),
         log_min_free_bytes=int(min_free_mb * 1e6),
         log_disk_policy=disk_policy,
+        supervisor=parse_supervisor(
+            data, src, rate_hz=rate, sensor_stop_after=int(sensor_stop_after)
+        ),
     )
 
 
