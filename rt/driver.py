@@ -65,6 +65,7 @@ class Reading:
         "base_accel_mps2",
         "excitation_mps2",
         "fault",
+        "interlock_closed",
         "leg_accel_mps2",
         "payload_accel_mps2",
         "timestamp_ns",
@@ -85,6 +86,9 @@ class Reading:
         self.timestamp_ns = 0
         self.excitation_mps2 = float("nan")
         self.fault = FAULT_NONE
+        self.interlock_closed = True
+        """The interlock (emergency stop, door) input: False while open. Drivers without
+        one leave it True; the supervisor faults within the tick it opens."""
 
 
 class Command:

@@ -6,10 +6,14 @@ preallocated buffers: the tick record (hilrt.rt.formats.logschema.TickRecord) *i
 controller output and the command, so handing a tick to the logger is one copy into shared
 memory. No logging call, no f-string, no lock, no thread in this process.
 
-Safety: any driver fault, NaN or invalid leg channel gives 0 A on that tick (the controller
-state is held, not fed the bad sample); the transitions are logged as events; after
-``sensor_stop_after`` bad ticks in a row, or when the overrun policy says so, or the logger
-asks (disk low), the loop stops safely: 0 A, amplifiers disabled, log finished.
+Safety: the supervisor (hilrt.rt.supervisor, docs/supervisor.md) decides each tick's output
+scale: DISARMED/CALIBRATING/FAULT 0 A, ARMING a soft-start ramp, STOPPING a controlled stop.
+Any driver fault, NaN or invalid leg channel gives 0 A on that tick (the controller state is
+held, not fed the bad sample); the transitions are logged as events; sensor loss for
+``limits.sensor_loss_s``, an open interlock, saturation held too long, a diverging state
+latch FAULT (0 A in that tick); with ``on_fault: stop``, or when the overrun policy says
+so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifiers
+disabled, log finished.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt import supervisor as sv
+from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import Amplifier, DiscreteController
 from hilrt.rt.driver import Command, DaqDriver, Reading
@@ -45,14 +51,23 @@ STOP_SIGNAL = 1
 STOP_OVERRUNS = 2
 STOP_SENSORS = 3
 STOP_LOGGER = 4
+STOP_FAULT = 5
 STOP_NAMES = {
     STOP_DONE: "duration reached",
     STOP_SIGNAL: "signal",
     STOP_OVERRUNS: "consecutive overruns",
     STOP_SENSORS: "sensor faults in a row",
     STOP_LOGGER: "logger asked to stop (disk low or write failure) or died",
+    STOP_FAULT: "supervisor fault (on_fault: stop)",
 }
-SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER)
+SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER, STOP_FAULT)
+_FAULT_STOPS = {
+    sv.SENSOR_LOSS: STOP_SENSORS,
+    sv.OVERRUNS: STOP_OVERRUNS,
+    sv.LOGGER_DEAD: STOP_LOGGER,
+    sv.DISK_LOW: STOP_LOGGER,
+}
+"""The stop reason of a fault with ``on_fault: stop`` (others: STOP_FAULT)."""
 COUNTER_NAMES = (
     "cycles",
     "overruns",
@@ -140,6 +155,13 @@ class LoopResult:
     wall_s: float = 0.0
     log: dict[str, Any] = field(default_factory=dict)
     realtime_warnings: list[str] = field(default_factory=list)
+    state_ticks: dict[str, int] = field(default_factory=dict)
+    """Ticks spent in each supervisor state."""
+    supervisor_records: list = field(default_factory=list)
+    """The supervisor's records (hilrt.rt.supervisor.Record), in order."""
+    final_state: str = "DISARMED"
+    fault_cause: str | None = None
+    """The event that latched FAULT, if the run ended in FAULT."""
 
     @property
     def stop_name(self) -> str:
@@ -177,9 +199,29 @@ class Loop:
         )
         self.stop_request = 0
         self.reload_request = False
-        self.mode_request = 0
-        """MODE_ACTIVE, or -1 for MODE_OFF, requested by a signal handler (0: none)."""
-        self.active = cfg.mode == "active" and parts.controller is not None
+        self.arm_request = -1
+        """sv.ARM / sv.DISARM / sv.RESET asked for by a signal handler or the control
+        channel (-1: none); the loop hands it to the supervisor between two ticks."""
+        sc = cfg.supervisor
+        self.supervisor = sv.Supervisor(
+            cfg.period_ns,
+            ramp_s=sc.ramp_s,
+            stop_ramp_s=sc.stop_ramp_s,
+            calibrate_s=sc.calibrate_s,
+            sensor_loss_s=sc.sensor_loss_s,
+            saturation_s=sc.saturation_s,
+            on_start=self._on_start,
+            notify=self._on_supervisor,
+        )
+        self.state_norm_max = sc.state_norm_max
+        self.slew = None if sc.slew_a_per_ms is None else SlewLimit(sc.slew_a_per_ms, cfg.period_ns)
+        self.thermal = (
+            None
+            if sc.rms_limit_a is None
+            else ThermalLimit(sc.rms_limit_a, sc.rms_window_s, cfg.period_ns)
+        )
+        self.supervisor_records: list[sv.Record] = []
+        """Every supervisor record of the run (transitions, notes, refusals)."""
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
         self.sensor_fault_ticks = 0
         self.driver_fault_ticks = 0
@@ -200,8 +242,36 @@ class Loop:
                 os.sched_setaffinity(self.log.pid, others)
 
     def request_mode(self, active: bool) -> None:
-        """Switch to active (filter reset) or off (0 A) after the current tick."""
-        self.mode_request = ls.MODE_ACTIVE if active else -1
+        """Arm (soft start, filter from rest) or disarm (controlled stop) after the
+        current tick (SIGUSR1 / SIGUSR2)."""
+        self.arm_request = sv.ARM if active else sv.DISARM
+
+    def request(self, event: int) -> None:
+        """Hand ``sv.ARM``, ``sv.DISARM`` or ``sv.RESET`` to the supervisor after the
+        current tick."""
+        self.arm_request = event
+
+    @property
+    def active(self) -> bool:
+        """True while the controller drives the legs (ARMING, ACTIVE, STOPPING)."""
+        return self.supervisor.running
+
+    def _on_start(self) -> None:
+        """Every entry to ARMING: the filter starts from rest, the limits from 0 A."""
+        if self.parts.controller is not None:
+            self.parts.controller.reset()
+        if self.slew is not None:
+            self.slew.reset()
+
+    def _on_supervisor(self, k: int, code: int, value: float) -> None:
+        """A supervisor record (rare path): log it; a fault ends the run when asked to."""
+        rec = sv.Record(k, *sv.unpack(code), value)
+        self.supervisor_records.append(rec)
+        if self.log is not None:
+            t_ns = int(self.reading.timestamp_ns) or time.monotonic_ns()
+            self.log.push_event(t_ns, ls.EV_SUPERVISOR, code, value)
+        if rec.new == sv.FAULT and self.parts.config.supervisor.on_fault == "stop":
+            self.request_stop(_FAULT_STOPS.get(rec.event, STOP_FAULT))
 
     def request_reload(self) -> None:
         """Reload the controller file after the current tick (SIGHUP)."""
@@ -276,8 +346,13 @@ class Loop:
         mono = time.monotonic_ns
         comp = self.compute_record
         comp_mask = len(comp) - 1
-        active = self.active
-        sensor_stop_after = self.parts.config.sensor_stop_after
+        sup = self.supervisor
+        sup_step = sup.step
+        slew, thermal = self.slew, self.thermal
+        limits = slew is not None or thermal is not None
+        norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
+        next_norm = -1 if norm2_max < 0 else self.ticks
+        r_sup, r_scale = rec.supervisor_state, rec.output_scale
         r_tick, r_valid, r_sat, r_mode, r_fault = (
             rec.tick,
             rec.valid_mask,
@@ -286,12 +361,13 @@ class Loop:
             rec.fault_code,
         )
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
-        r_mode[0] = ls.MODE_ACTIVE if active else ls.MODE_OFF
         # Fields that rarely change are written only when they do: the record keeps them.
+        prev_state = r_sup[0] = sup.state
+        prev_scale = r_scale[0] = sup.scale
+        r_mode[0] = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
         r_sat[0] = r_fault[0] = 0
         r_valid[0] = ALL_VALID
         r_over[0] = keeper.overruns
-        bad_run = 0
         prev_fault = 0
         prev_sat = 0
         prev_all_valid = True
@@ -307,9 +383,17 @@ class Loop:
             all_valid = all_of(valid)
             if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
                 fault = fault or FAULT_SENSOR
-            if fault == 0 and active:
+            scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
+            if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
                 ctrl.step(leg, force)
+                if scale != 1.0:
+                    np.multiply(force, scale, out=force)
                 sat = amp.convert(force, current)
+                if limits:
+                    if thermal is not None:
+                        thermal.apply(current)
+                    if slew is not None:
+                        slew.apply(current)
                 command.enable = True
             else:
                 force[:] = 0.0
@@ -321,19 +405,25 @@ class Loop:
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns
             r_lat[0] = lat
+            if scale != prev_scale:
+                r_scale[0] = prev_scale = scale
+            if sup.state != prev_state:
+                r_sup[0] = prev_state = sup.state
+                mode = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
+                if mode != r_mode[0]:
+                    r_mode[0] = mode
+                    if push_event is not None:
+                        push_event(reading.timestamp_ns, ls.EV_MODE, mode, 0.0)
             if not all_valid:
                 r_valid[0] = int(np.dot(valid, _VALID_BITS))
             elif not prev_all_valid:
                 r_valid[0] = ALL_VALID
             prev_all_valid = all_valid
             if fault:
-                bad_run += 1
                 if fault == FAULT_SENSOR:
                     self.sensor_fault_ticks += 1
                 else:
                     self.driver_fault_ticks += 1
-            else:
-                bad_run = 0
             if fault != prev_fault:
                 r_fault[0] = fault
             if fault != prev_fault and push_event is not None:
@@ -384,27 +474,26 @@ class Loop:
                 # the logger asks (disk low, write failure) or has died: nothing would be
                 # logged any more, so stop safely rather than run unrecorded
                 if log is not None and (log.loop_stop_requested or not log.alive):
+                    sup.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
                     self.stop_request = self.stop_request or STOP_LOGGER
+            if k == next_norm:  # the divergence watchdog, every 16 ticks
+                next_norm = k + 16
+                x = ctrl.state
+                if sup.running and np.dot(x, x) > norm2_max:
+                    sup.event(k, sv.STATE_NORM, float(np.sqrt(np.dot(x, x))))
             if self.reload_request:
                 self.reload_request = False
                 ctrl = self._reload_controller(leg, force, reading.timestamp_ns)
-            if self.mode_request:  # SIGUSR1 / SIGUSR2, applied from the next tick on
-                want = self.mode_request == ls.MODE_ACTIVE and ctrl is not None
-                self.mode_request = 0
-                if want != active:
-                    if want:
-                        ctrl.reset()  # the filter starts from rest on every activation
-                    active = self.active = want
-                    r_mode[0] = ls.MODE_ACTIVE if active else ls.MODE_OFF
-                    if push_event is not None:
-                        push_event(reading.timestamp_ns, ls.EV_MODE, int(r_mode[0]), 0.0)
-            if self.stop_request:
-                break
+            if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
+                ev, self.arm_request = self.arm_request, -1
+                if ev == sv.ARM and ctrl is None:
+                    console_logger("hilrt run").warning("arm refused: no controller file")
+                else:
+                    sup.event(k, ev)
             if keeper.must_stop:
-                self.stop_request = STOP_OVERRUNS
-                break
-            if bad_run >= sensor_stop_after:
-                self.stop_request = STOP_SENSORS
+                sup.event(k, sv.OVERRUNS, float(keeper.overruns))
+                self.stop_request = self.stop_request or STOP_OVERRUNS
+            if self.stop_request:
                 break
         self.ticks = k
         return self.stop_request
@@ -448,7 +537,11 @@ class Loop:
             if self.log is not None:
                 now = time.monotonic_ns()
                 self.log.push_event(now, ls.EV_RUN_START, 0, 0.0)
-                self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if self.active else 0, 0.0)
+            armed = cfg.supervisor.start == "armed" and self.parts.controller is not None
+            if armed:
+                self.supervisor.event(0, sv.ARM)  # soft start from the first tick
+            if self.log is not None:
+                self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if armed else 0, 0.0)
             gc_guard.freeze()
             if self.notifier is not None:
                 self.notifier.ready("loop running")
@@ -477,6 +570,11 @@ class Loop:
         result.saturations = [int(v) for v in self.parts.amplifier.saturations]
         result.sensor_fault_ticks = self.sensor_fault_ticks
         result.driver_fault_ticks = self.driver_fault_ticks
+        sup = self.supervisor
+        result.state_ticks = dict(zip(sv.STATE_NAMES, sup.ticks_in(self.ticks), strict=True))
+        result.supervisor_records = list(self.supervisor_records)
+        result.final_state = sv.STATE_NAMES[sup.state]
+        result.fault_cause = sv.EVENT_NAMES[sup.cause] if sup.state == sv.FAULT else None
         return result
 
 
@@ -491,6 +589,7 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
     rec.current_cmd_a[:] = 0.0
     rec.saturated_mask[0] = 0
     rec.mode[0] = ls.MODE_OFF
+    rec.output_scale[0] = 0.0
     rec.fault_code[0] = 0
     rec.wake_latency_ns[0] = 0
     rec.compute_ns[0] = 0
@@ -499,7 +598,8 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
 
 def install_stop_signals(loop: Loop) -> dict:
     """SIGINT/SIGTERM ask the loop to stop after the current tick, SIGHUP to reload the
-    controller file, SIGUSR1/SIGUSR2 to switch to mode active/off; returns the old handlers."""
+    controller file, SIGUSR1/SIGUSR2 to arm / disarm (the supervisor: soft start, controlled
+    stop); returns the old handlers."""
     old = {}
     for s in (signal.SIGINT, signal.SIGTERM):
         old[s] = signal.signal(s, lambda signum, frame: loop.request_stop(STOP_SIGNAL))

@@ -150,6 +150,10 @@ def summary_lines(cfg, result) -> list[str]:
         )
     lines.append(f"loop body: median {comp['p50'] / 1e3:.1f} us, p99 {comp['p99'] / 1e3:.1f} us")
     lines.append(f"saturated ticks per leg: {result.saturations}")
+    if result.state_ticks:
+        ticks = ", ".join(f"{name} {n}" for name, n in result.state_ticks.items() if n)
+        cause = f" (latched: {result.fault_cause})" if result.fault_cause else ""
+        lines.append(f"supervisor ticks: {ticks}; final state {result.final_state}{cause}")
     lines.append(
         f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "
         f"{result.driver_fault_ticks}"

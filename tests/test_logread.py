@@ -39,7 +39,9 @@ def write_mixed_log(path: Path, n: int, *, compression, chunking=True, chunk_siz
         s_tick = w.register_schema(ls.SCHEMA_NAME, "ros2msg", ls.ros2msg_text().encode())
         s_log = w.register_schema("foxglove.Log", "jsonschema", b"{}")
         c_log = w.register_channel(ls.EVENTS_TOPIC, "json", s_log)
-        c_tick = w.register_channel(ls.TICK_TOPIC, "cdr", s_tick, {"hilrt_schema_version": "1"})
+        c_tick = w.register_channel(
+            ls.TICK_TOPIC, "cdr", s_tick, {"hilrt_schema_version": str(ls.SCHEMA_VERSION)}
+        )
         c_same = w.register_channel("/same_size", "cdr", s_tick)
         for k in range(n):
             lt = 10**18 + k * 200_000
@@ -97,10 +99,10 @@ def test_rejects_bad_input_and_other_schema_version(tmp_path):
         w = Writer(f)
         w.start()
         s = w.register_schema(ls.SCHEMA_NAME, "ros2msg", b"")
-        c = w.register_channel(ls.TICK_TOPIC, "cdr", s, {"hilrt_schema_version": "2"})
+        c = w.register_channel(ls.TICK_TOPIC, "cdr", s, {"hilrt_schema_version": "99"})
         w.add_message(c, 1, ls.CDR_HEADER + bytes(ls.RECORD_SIZE), 1)
         w.finish()
-    with pytest.raises(InputError, match="version 2"):
+    with pytest.raises(InputError, match="version 99"):
         read_log(path)
 
 

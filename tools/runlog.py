@@ -154,11 +154,11 @@ def load_run(path: str | os.PathLike[str], *, progress: Progress | bool | None =
         if ch.topic == ls.TICK_TOPIC:
             tick_meta = dict(ch.metadata)
     version = tick_meta.get("hilrt_schema_version")
-    if version is not None and version != str(ls.SCHEMA_VERSION):
+    if version is not None and version not in [str(v) for v in ls.READABLE_VERSIONS]:
         raise InputError(
             path,
             ls.TICK_TOPIC,
-            f"tick schema version {version}, this hilrt reads {ls.SCHEMA_VERSION}",
+            f"tick schema version {version}, this hilrt reads {ls.READABLE_VERSIONS}",
         )
     run_meta = data.run or {}
     period_ns = tick_meta.get("period_ns") or run_meta.get("period_ns")

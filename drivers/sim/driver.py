@@ -55,7 +55,9 @@ from hilrt.rt.sampled import N_EXOGENOUS
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits
 well inside a 200 us period; large enough to amortise numpy overheads (< 0.5 us/tick)."""
-FAULT_KINDS = ("nan", "stale")
+FAULT_KINDS = ("nan", "stale", "interlock_open")
+INTERLOCK = -1
+"""The channel of an ``interlock_open`` schedule entry (the interlock input, no sensor)."""
 CONFIG_KEYS = (
     "plant",
     "force_constant_n_per_a",
@@ -178,7 +180,12 @@ class SimDriver(DaqDriver):
                 if key not in ("at_s", "channel", "kind", "duration_s"):
                     raise InputError(src, f"{fld}.{key}", "unknown key")
             ch = entry.get("channel")
-            if isinstance(ch, str) and ch in names:
+            kind = entry.get("kind")
+            if kind == "interlock_open":
+                if ch is not None:
+                    raise InputError(src, f"{fld}.channel", "interlock_open takes no channel")
+                j = INTERLOCK
+            elif isinstance(ch, str) and ch in names:
                 j = names.index(ch)
             elif isinstance(ch, int) and not isinstance(ch, bool) and 0 <= ch < N_READING:
                 j = ch
@@ -186,11 +193,14 @@ class SimDriver(DaqDriver):
                 raise InputError(
                     src, f"{fld}.channel", f"must be 0..{N_READING - 1} or one of {names}: {ch!r}"
                 )
-            kind = entry.get("kind")
             if kind not in FAULT_KINDS:
-                raise InputError(src, f"{fld}.kind", f"must be nan or stale, got {kind!r}")
+                raise InputError(
+                    src, f"{fld}.kind", f"must be one of {', '.join(FAULT_KINDS)}, got {kind!r}"
+                )
             times = []
-            for key, default in (("at_s", None), ("duration_s", self.period_s)):
+            # an open interlock stays open to the end of the run unless a duration is given
+            lasting = 1e12 if kind == "interlock_open" else self.period_s
+            for key, default in (("at_s", None), ("duration_s", lasting)):
                 v = entry.get(key, default)
                 s = finite_number(v, src, f"{fld}.{key}", "a number (s)")
                 if key == "at_s" and s < 0:
@@ -323,14 +333,19 @@ class SimDriver(DaqDriver):
     def _update_faults(self, reading: Reading, k: int) -> None:
         """At a fault edge: recompute the active faults and the valid flags."""
         stale, nan = [], []
+        closed = True
         for f in self._faults:
             if f.start <= k < f.stop:
-                (stale if f.kind == "stale" else nan).append(f.channel)
+                if f.kind == "interlock_open":
+                    closed = False
+                else:
+                    (stale if f.kind == "stale" else nan).append(f.channel)
                 if f.start == k:
                     self.counters["sim_faults_injected"] += 1
                     if f.kind == "stale":
                         self._frozen[f.channel] = self._prev[f.channel]
         self._stale, self._nan = stale, nan
+        reading.interlock_closed = closed
         edges = [e for f in self._faults for e in (f.start, f.stop) if e > k]
         self._next_edge = min(edges, default=-1)
 

@@ -185,6 +185,9 @@ class _Reader:
         self._rbuf = bytearray(1 << 20)
         self.n = 0
         self.bad_cdr = 0
+        self.msg_len = TICK_MSG_LEN
+        """Bytes of one tick Message record of this file's schema version."""
+        self.version = ls.SCHEMA_VERSION
         self._alloc(self._summary_tick_count() or 4096)
 
     # --------------------------------------------------------------- output
@@ -205,9 +208,11 @@ class _Reader:
         """Copy m consecutive tick message records at byte p of ``data``."""
         if self.n + m > len(self.ticks):
             self._alloc(max(2 * len(self.ticks), self.n + m))
-        k, L = self.n, TICK_MSG_LEN
+        k, L = self.n, self.msg_len
         rows = np.frombuffer(data, dtype=np.uint8, count=m * L, offset=p).reshape(m, L)
-        self.raw[k : k + m] = rows[:, 9 + _MSG_HEAD + 4 :]
+        self.raw[k : k + m, : L - (9 + _MSG_HEAD + 4)] = rows[:, 9 + _MSG_HEAD + 4 :]
+        if self.version == 1:
+            ls.complete_v1(self.ticks[k : k + m])
 
         def col(dtype: str, off: int) -> np.ndarray:
             return np.ndarray((m,), dtype=dtype, buffer=data, offset=p + off, strides=(L,))
@@ -265,14 +270,17 @@ class _Reader:
             self.problems.append(f"channel {c.topic} has schema {schema.name!r}; not read as ticks")
             return
         version = c.metadata.get("hilrt_schema_version", str(ls.SCHEMA_VERSION))
-        if version != str(ls.SCHEMA_VERSION):
+        known = [str(v) for v in ls.READABLE_VERSIONS]
+        if version not in known:
             raise InputError(
                 self.path,
                 "hilrt_schema_version",
-                f"tick schema version {version} not supported (reader knows {ls.SCHEMA_VERSION})",
+                f"tick schema version {version} not supported (reader knows {', '.join(known)})",
             )
+        self.version = int(version)
+        self.msg_len = TICK_MSG_LEN - ls.RECORD_SIZE + ls.record_size(self.version)
         self.tick_ids.add(c.id)
-        prefix = struct.pack("<BQH", Opcode.MESSAGE, TICK_MSG_LEN - 9, c.id)
+        prefix = struct.pack("<BQH", Opcode.MESSAGE, self.msg_len - 9, c.id)
         self._prefixes[c.id] = np.frombuffer(prefix, dtype=np.uint8)
 
     def add_message(self, body) -> None:
@@ -280,7 +288,7 @@ class _Reader:
         ch = self.channels.get(channel_id)
         topic = ch.topic if ch is not None else f"#{channel_id}"
         if channel_id in self.tick_ids:  # unchunked file: one tick record at a time
-            if len(body) != TICK_MSG_LEN - 9:
+            if len(body) != self.msg_len - 9:
                 self.problems.append(f"tick message of {len(body)} bytes skipped")
                 return
             self._take(bytes(self._prefixes[channel_id][:9]) + bytes(body), 0, 1)
@@ -295,11 +303,12 @@ class _Reader:
         total = 0
         block = 256
         while True:
-            start = p + total * TICK_MSG_LEN
-            m = min(block, (n_bytes - start) // TICK_MSG_LEN)
+            L = self.msg_len
+            start = p + total * L
+            m = min(block, (n_bytes - start) // L)
             if m <= 0:
                 return total
-            rows = arr[start : start + m * TICK_MSG_LEN].reshape(m, TICK_MSG_LEN)
+            rows = arr[start : start + m * L].reshape(m, L)
             ok = (rows[:, :11] == prefix).all(axis=1)
             if ok.all():
                 total += m
@@ -315,14 +324,14 @@ class _Reader:
         while p + 9 <= n_bytes:
             op = data[p]
             length = int.from_bytes(data[p + 1 : p + 9], "little")
-            if op == Opcode.MESSAGE and length == TICK_MSG_LEN - 9 and p + 11 <= n_bytes:
+            if op == Opcode.MESSAGE and length == self.msg_len - 9 and p + 11 <= n_bytes:
                 cid = data[p + 9] | (data[p + 10] << 8)
                 prefix = self._prefixes.get(cid)
                 if prefix is not None:
                     run = self._tick_run(arr, p, n_bytes, prefix)
                     if run:
                         self._take(data, p, run)
-                        p += run * TICK_MSG_LEN
+                        p += run * self.msg_len
                         continue
             end = p + 9 + length
             if end > n_bytes:

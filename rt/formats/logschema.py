@@ -48,11 +48,18 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("wake_latency_ns", "int64", 1, "actual wake-up minus deadline, ns"),
     Field("compute_ns", "int64", 1, "read -> write -> hand-off duration, ns"),
     Field("overruns", "uint64", 1, "cumulative overrun count"),
+    Field("supervisor_state", "uint64", 1, "hilrt.rt.supervisor state (0 DISARMED .. 5 FAULT)"),
+    Field("output_scale", "float64", 1, "supervisor output scale applied to the force, 0..1"),
 )
+V1_FIELDS = 15
+"""Schema version 1 had the first 15 fields (no supervisor_state, output_scale)."""
 
 SCHEMA_NAME = "hilrt_msgs/msg/Tick"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version of the Tick field table (and of this log format); bump on any change."""
+READABLE_VERSIONS = (1, 2)
+"""Tick schema versions the readers accept (v1 records are read as v2, see
+:func:`upgrade_v1`)."""
 TICK_TOPIC = "/hilrt/tick"
 EVENTS_TOPIC = "/hilrt/events"
 STATS_TOPIC = "/hilrt/stats"
@@ -127,6 +134,23 @@ class TickRecord:
         return self.buf.view(TICK_DTYPE)[0].copy()
 
 
+def record_size(version: int) -> int:
+    """Bytes of one tick record of schema ``version`` (1 or 2)."""
+    fields = TICK_FIELDS[:V1_FIELDS] if version == 1 else TICK_FIELDS
+    return sum(8 * f.count for f in fields)
+
+
+def complete_v1(ticks: np.ndarray) -> None:
+    """Fill the fields version 1 did not have, in place, from what it recorded: mode
+    active -> ACTIVE with scale 1, off -> DISARMED with scale 0 (the v1 loop knew only
+    these two)."""
+    from hilrt.rt.supervisor import ACTIVE, DISARMED
+
+    active = ticks["mode"] == MODE_ACTIVE
+    ticks["supervisor_state"] = np.where(active, ACTIVE, DISARMED)
+    ticks["output_scale"] = active.astype(np.float64)
+
+
 def decode_ticks(payloads: bytes | bytearray | memoryview | list | tuple) -> np.ndarray:
     """Decode one MCAP message payload (CDR header + record) or a sequence of them.
 
@@ -195,6 +219,8 @@ EV_WARNING = 7
 EV_SATURATION = 8
 EV_INVALID_CHANNELS = 9
 EV_INFO = 10
+EV_SUPERVISOR = 11
+"""A supervisor record: int arg hilrt.rt.supervisor.pack(...), float arg its value."""
 # Logger events (made by the logger process itself).
 EV_TICKS_DROPPED = 100
 EV_EVENTS_DROPPED = 101
@@ -218,6 +244,7 @@ EVENT_TYPES: dict[int, EventType] = {
         "invalid_channels", LEVEL_WARNING, "invalid sensor channels, mask {i:#x}"
     ),
     EV_INFO: EventType("info", LEVEL_INFO, "info code {i} (value {f:g})"),
+    EV_SUPERVISOR: EventType("supervisor", LEVEL_INFO, "supervisor {i:#x} ({f:g})"),
     EV_TICKS_DROPPED: EventType(
         "ticks_dropped", LEVEL_ERROR, "{i} tick records dropped (ring full), total {f:.0f}"
     ),
@@ -262,6 +289,12 @@ def format_event(
     et = (extra_types or {}).get(code) or EVENT_TYPES.get(code)
     if et is None:
         return LEVEL_WARNING, f"event code {code} (int {iarg}, float {farg:g})", "unknown"
+    if code == EV_SUPERVISOR:
+        from hilrt.rt.supervisor import FAULT, REFUSED, describe, unpack
+
+        _old, new, _ev, outcome, _reason = unpack(iarg)
+        level = LEVEL_ERROR if new == FAULT else LEVEL_WARNING if outcome == REFUSED else LEVEL_INFO
+        return level, describe(iarg, farg), et.name
     faults = {**FAULT_NAMES, **(fault_names or {})}
     mode = text if text is not None else MODE_NAMES.get(iarg, str(iarg))
     try:

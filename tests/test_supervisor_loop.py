@@ -1,0 +1,82 @@
+"""The supervisor in a real `hilrt run` (sim driver): the interlock opening mid-run per the
+fault schedule, read back from the log by an independent MCAP reader; and a v1 log still
+reads."""
+
+from __future__ import annotations
+
+import numpy as np
+from loop_support import read_mcap, run_hilrt, write_config
+
+from hilrt.rt import supervisor as sv
+from hilrt.rt.formats import logschema as ls
+
+RATE = 5000
+
+
+def test_interlock_opening_mid_run_latches_fault_at_that_tick(tmp_path):
+    at_s = 0.3
+    cfg = write_config(
+        tmp_path,
+        {
+            "mode": "<delete>",
+            "loop": {"duration_s": 0.8, "free_run": True},
+            "supervisor": {"start": "armed", "ramp_s": 0.05, "stop_ramp_s": 0.05},
+            "driver": {"faults": [{"kind": "interlock_open", "at_s": at_s, "duration_s": 0.1}]},
+        },
+    )
+    log = tmp_path / "run.mcap"
+    done = run_hilrt(str(cfg), "--log", str(log), "--quiet")
+    assert done.returncode == 0, done.stderr
+    t = read_mcap(log)["ticks"]
+    k_open = round(at_s * RATE)
+    state, scale, cur = t["supervisor_state"], t["output_scale"], t["current_cmd_a"]
+    run = t["tick"] < round(0.8 * RATE)  # the stop record is the last one
+    assert state[k_open - 1] == sv.ACTIVE and np.abs(cur[k_open - 1]).max() > 0.0
+    assert np.all(state[k_open:][run[k_open:]] == sv.FAULT)  # latched after it closes
+    assert np.all(cur[k_open:] == 0.0) and np.all(scale[k_open:] == 0.0)
+    # the soft start: the scale rose over ramp_s from the first tick
+    n_ramp = round(0.05 * RATE)
+    assert np.allclose(scale[:n_ramp], np.arange(1, n_ramp + 1) / n_ramp)
+    events = read_mcap(log)["events"]
+    sup_msgs = [e["message"] for e in events if e.get("event") == "supervisor"]
+    assert "ACTIVE -> FAULT: interlock_open" in sup_msgs
+    assert sup_msgs[:3] == [
+        "DISARMED -> CALIBRATING: arm",
+        "CALIBRATING -> ARMING: calibration_ok",
+        "ARMING -> ACTIVE: ramp_done",
+    ]
+    assert "DISARMED" in done.stdout and "FAULT" in done.stdout  # per-state tick counts
+
+
+def test_a_version_1_log_still_reads(tmp_path):
+    """A v1 file (the 15-field record) written with mcap's own writer reads as v2, with
+    the supervisor fields derived from the mode."""
+    from mcap.writer import Writer
+
+    from hilrt.rt.formats.logread import read_log
+
+    n = 50
+    v1_size = ls.record_size(1)
+    assert v1_size == ls.RECORD_SIZE - 16
+    rng = np.random.default_rng(4)
+    full = np.zeros(n, dtype=ls.TICK_DTYPE)
+    full["tick"] = np.arange(n)
+    full["t_ns"] = np.arange(n) * 200_000
+    full["leg_accel_mps2"] = rng.normal(size=(n, 6))
+    full["mode"] = (np.arange(n) >= 20).astype(np.uint64)
+    raw = full.view(np.uint8).reshape(n, ls.RECORD_SIZE)[:, :v1_size]
+    path = tmp_path / "v1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(ls.SCHEMA_NAME, "ros2msg", b"")
+        cid = w.register_channel(ls.TICK_TOPIC, "cdr", sid, {"hilrt_schema_version": "1"})
+        for i in range(n):
+            w.add_message(cid, int(full["t_ns"][i]), ls.CDR_HEADER + raw[i].tobytes(), 0)
+        w.finish()
+    got = read_log(path).ticks
+    assert len(got) == n
+    for name in ("tick", "t_ns", "leg_accel_mps2", "mode"):
+        assert np.array_equal(got[name], full[name]), name
+    assert np.array_equal(got["supervisor_state"], np.where(full["mode"] == 1, 3, 0))
+    assert np.array_equal(got["output_scale"], full["mode"].astype(float))
