@@ -268,8 +268,7 @@ class Loop:
         rec = sv.Record(k, *sv.unpack(code), value)
         self.supervisor_records.append(rec)
         if self.log is not None:
-            t_ns = int(self.reading.timestamp_ns) or time.monotonic_ns()
-            self.log.push_event(t_ns, ls.EV_SUPERVISOR, code, value)
+            self.log.push_event(int(self.reading.timestamp_ns), ls.EV_SUPERVISOR, code, value)
         if rec.new == sv.FAULT and self.parts.config.supervisor.on_fault == "stop":
             self.request_stop(_FAULT_STOPS.get(rec.event, STOP_FAULT))
 
@@ -534,14 +533,15 @@ class Loop:
             if self.parts.controller is not None:
                 self.parts.controller.reset()
             driver.activate()
+            now = time.monotonic_ns()
             if self.log is not None:
-                now = time.monotonic_ns()
                 self.log.push_event(now, ls.EV_RUN_START, 0, 0.0)
             armed = cfg.supervisor.start == "armed" and self.parts.controller is not None
-            if armed:
-                self.supervisor.event(0, sv.ARM)  # soft start from the first tick
             if self.log is not None:
                 self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if armed else 0, 0.0)
+            if armed:
+                self.reading.timestamp_ns = now  # the records' time until the first sample
+                self.supervisor.event(0, sv.ARM)  # soft start from the first tick
             gc_guard.freeze()
             if self.notifier is not None:
                 self.notifier.ready("loop running")

@@ -45,7 +45,10 @@ def test_interlock_opening_mid_run_latches_fault_at_that_tick(tmp_path):
         "CALIBRATING -> ARMING: calibration_ok",
         "ARMING -> ACTIVE: ramp_done",
     ]
-    assert "DISARMED" in done.stdout and "FAULT" in done.stdout  # per-state tick counts
+    line = next(x for x in done.stdout.splitlines() if x.startswith("supervisor ticks:"))
+    n_fault = round(0.8 * RATE) - k_open
+    assert f"ARMING {n_ramp - 1}, ACTIVE {k_open - n_ramp + 1}, FAULT {n_fault}" in line
+    assert line.endswith("final state FAULT (latched: interlock_open)")
 
 
 def test_a_version_1_log_still_reads(tmp_path):
