@@ -61,6 +61,7 @@ def test_free_run_logs_one_record_per_tick_and_a_stop_record(free_run_log):
     assert t["mode"][n] == 0 and not t["current_cmd_a"][n].any() and not t["force_cmd_n"][n].any()
     assert t["valid_mask"][n] == 0 and np.isnan(t["leg_accel_mps2"][n]).all()
     names = event_names(log["events"])
+    names = [n for n in names if n != "supervisor"]  # stamped with the sample times
     assert names[:2] == ["run_start", "mode"] and "run_stop" in names
 
 
