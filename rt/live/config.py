@@ -1,0 +1,55 @@
+"""What the live server needs (picklable: it crosses to the live process)."""
+
+from __future__ import annotations
+
+import ipaddress
+from dataclasses import dataclass, field
+
+from hilrt.rt.live import decimate
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``; False for anything else (0.0.0.0 too)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass
+class LiveConfig:
+    """Live server settings. ``port`` 0 picks a free port (tests)."""
+
+    period_ns: int
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_PORT
+    rate_hz: int = decimate.RATE_DEFAULT_HZ
+    allow_remote: bool = False
+    """binding to a non-loopback address must be asked for explicitly"""
+    remote_control: bool = False
+    """on a non-loopback bind: clients may set parameters and call services"""
+    hold_to_run: bool = False
+    """arming from a client needs its ``heartbeat`` calls; > heartbeat_timeout_s without: disarm"""
+    heartbeat_timeout_s: float = 0.5
+    signals: tuple[str, ...] = decimate.DEFAULT_SIGNALS
+    name: str = "hilrt"
+    message_backlog: int = 1024
+    """outgoing messages buffered per client; the oldest data message is dropped past it"""
+    ack_timeout_s: float = 1.0
+    """how long a set or call waits for the loop's acknowledgement"""
+    client_rate_hz: float = 50.0
+    """sets + calls per second one client may make (more are refused as too fast)"""
+    tls_cert: bytes | None = None
+    tls_key: bytes | None = None
+    info: dict[str, str] = field(default_factory=dict)
+    """read-only facts to publish: controller.name, controller.margins, driver"""
+
+    @property
+    def read_only(self) -> bool:
+        """Clients may only watch (a non-loopback bind without remote_control)."""
+        return not is_loopback(self.host) and not self.remote_control

@@ -1,0 +1,161 @@
+"""Per-signal min/max envelope of the tick stream over fixed time intervals.
+
+Interval ``j`` holds the ticks with ``floor(tick * period_ns * rate_hz / 1e9) == j``,
+so the mean output rate is exactly ``rate_hz`` for any loop period (no rounding of
+a decimation factor) and a tick gap only shortens its interval. Every output row
+has, per signal column, the minimum and the maximum over its interval (NaN
+samples ignored; NaN when all are NaN) and the last value: a 1-tick spike shows
+in the max even at 50 Hz. Vectorised over a ring batch (``np.fmin.reduceat``);
+the only per-batch allocations are the few output arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hilrt.rt.formats import logschema as ls
+
+DEFAULT_SIGNALS: tuple[str, ...] = (
+    "leg_accel_mps2",
+    "payload_accel_mps2",
+    "base_accel_mps2",
+    "excitation_mps2",
+    "force_cmd_n",
+    "current_cmd_a",
+    "wake_latency_ns",
+    "compute_ns",
+)
+"""Tick fields enveloped on the live channel (float64 or int64 fields, scalar or array)."""
+RATE_MIN_HZ = 50
+RATE_MAX_HZ = 1000
+RATE_DEFAULT_HZ = 500
+
+
+def signal_columns(fields: tuple[str, ...]) -> list[tuple[str, int]]:
+    """(field, count) for each field; ValueError naming an unknown or non-numeric one."""
+    out = []
+    for f in fields:
+        if f not in ls.TICK_DTYPE.names:
+            raise ValueError(f"unknown tick field {f!r}")
+        dt = ls.TICK_DTYPE.fields[f][0]
+        count = int(np.prod(dt.shape)) if dt.shape else 1
+        out.append((f, count))
+    return out
+
+
+@dataclass
+class Envelope:
+    """k completed intervals: last tick and its time, and (k, S) min / max / last values."""
+
+    tick: np.ndarray
+    t_ns: np.ndarray
+    n: np.ndarray
+    """ticks in each interval"""
+    lo: np.ndarray
+    hi: np.ndarray
+    last: np.ndarray
+    mode: np.ndarray
+    overruns: np.ndarray
+    fault_code: np.ndarray
+    """largest fault code in the interval"""
+    saturated_mask: np.ndarray
+    """OR of the interval's masks"""
+
+    def __len__(self) -> int:
+        return len(self.tick)
+
+
+class EnvelopeDecimator:
+    """Feed structured tick batches (TICK_DTYPE, in tick order); get completed intervals."""
+
+    def __init__(
+        self,
+        period_ns: int,
+        rate_hz: int = RATE_DEFAULT_HZ,
+        fields: tuple[str, ...] = DEFAULT_SIGNALS,
+        max_batch: int = 65536,
+    ) -> None:
+        if period_ns <= 0:
+            raise ValueError("period_ns must be > 0")
+        self.period_ns = int(period_ns)
+        self.columns = signal_columns(fields)
+        self.width = sum(c for _, c in self.columns)
+        self.rate_hz = 0
+        self.set_rate(rate_hz)
+        cap = max_batch + self.max_interval_ticks + 1
+        self._x = np.empty((cap, self.width), dtype=np.float64)
+        self._carry = np.empty(0, dtype=ls.TICK_DTYPE)
+
+    @property
+    def max_interval_ticks(self) -> int:
+        return -(-1_000_000_000 // (self.period_ns * RATE_MIN_HZ)) + 1
+
+    def set_rate(self, rate_hz: int) -> None:
+        """Output rate, Hz (RATE_MIN_HZ..RATE_MAX_HZ, at most the loop rate); takes effect
+        at the next interval boundary of the new grid (the carried partial interval is kept)."""
+        if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | np.integer):
+            raise ValueError(f"rate must be an integer number of Hz, got {rate_hz!r}")
+        loop_hz = 1e9 / self.period_ns
+        if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ or rate_hz > loop_hz:
+            raise ValueError(
+                f"rate must be {RATE_MIN_HZ}..{min(RATE_MAX_HZ, int(loop_hz))} Hz, got {rate_hz}"
+            )
+        self.rate_hz = int(rate_hz)
+
+    def _interval(self, ticks: np.ndarray) -> np.ndarray:
+        return (ticks.astype(np.int64) * (self.period_ns * self.rate_hz)) // 1_000_000_000
+
+    def feed(self, st: np.ndarray) -> Envelope | None:
+        """Add a batch; the intervals it completes (None when none did).
+
+        The last interval stays open (carried) until a tick of a later interval arrives.
+        """
+        if len(self._carry):
+            st = np.concatenate((self._carry, st))
+        n = len(st)
+        if n == 0:
+            return None
+        if n > len(self._x):
+            self._x = np.empty((n, self.width), dtype=np.float64)
+        idx = self._interval(st["tick"])
+        starts = np.flatnonzero(np.diff(idx)) + 1  # first row of each new interval
+        if len(starts) == 0:
+            self._carry = st.copy()
+            return None
+        end = int(starts[-1])  # rows [end:] are the open interval
+        self._carry = st[end:].copy()
+        seg = np.concatenate(([0], starts[:-1]))
+        x = self._x[:end]
+        c = 0
+        for f, count in self.columns:
+            x[:, c : c + count] = st[f][:end].reshape(end, count)
+            c += count
+        lo = np.fmin.reduceat(x, seg, axis=0)
+        hi = np.fmax.reduceat(x, seg, axis=0)
+        lastrow = np.append(seg[1:], end) - 1
+        head = st[:end]
+        return Envelope(
+            tick=head["tick"][lastrow],
+            t_ns=head["t_ns"][lastrow],
+            n=np.diff(np.append(seg, end)),
+            lo=lo,
+            hi=hi,
+            last=x[lastrow].copy(),
+            mode=head["mode"][lastrow],
+            overruns=head["overruns"][lastrow],
+            fault_code=np.maximum.reduceat(head["fault_code"], seg),
+            saturated_mask=np.bitwise_or.reduceat(head["saturated_mask"], seg),
+        )
+
+    def split(self, row: np.ndarray) -> dict[str, list[float | None]]:
+        """One (S,) row as {field: [values]} (NaN as None, for JSON)."""
+        out: dict[str, list[float | None]] = {}
+        c = 0
+        vals = row.tolist()
+        for f, count in self.columns:
+            v = vals[c : c + count]
+            out[f] = [None if x != x else x for x in v]
+            c += count
+        return out

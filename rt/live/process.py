@@ -1,0 +1,194 @@
+"""The live process: a spawned, non-real-time process that serves the live view.
+
+:class:`LiveHandle` (created in the loop's process, after the logger's rings
+exist) creates the command mailbox and spawns :func:`live_main`, which taps the
+tick and event rings read-only (:class:`~hilrt.rt.live.tap.RingTap`: the logger
+stays their only consumer), feeds a :class:`~hilrt.rt.live.server.LiveServer`
+and serves the Foxglove WebSocket protocol. It ignores SIGINT/SIGTERM/SIGHUP
+(the loop's Ctrl-C handling stops it), ends when asked (:meth:`LiveHandle.stop`)
+or when its parent dies. If it dies, the loop and the log go on unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+import traceback
+from typing import Any
+
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.live import mailbox as mb
+from hilrt.rt.live.config import LiveConfig
+from hilrt.rt.live.server import LiveServer, Sink
+from hilrt.rt.live.tap import RingTap
+from hilrt.rt.shmring import ShmRing
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class QueueSink(Sink):
+    """Hands events and scope frames to the host through a pipe-like ``send`` callable."""
+
+    def __init__(self, send) -> None:
+        self._send = send
+
+    def event(self, log_time_ns: int, level: int, text: str, name: str) -> None:
+        with contextlib.suppress(Exception):
+            self._send(("event", log_time_ns, level, text, name))
+
+    def scope(self, log_time_ns: int, frame: dict) -> None:
+        with contextlib.suppress(Exception):
+            self._send(("scope", log_time_ns, frame))
+
+
+def live_main(
+    tick_ring: str,
+    event_ring: str | None,
+    mailbox_name: str | None,
+    cfg: LiveConfig,
+    ppid: int,
+    conn,
+    out_queue=None,
+    poll_interval_s: float = 0.002,
+) -> None:
+    """Entry point of the spawned live process (see the module docstring)."""
+    for s in _SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    ticks = ShmRing.attach(tick_ring)
+    events = ShmRing.attach(event_ring) if event_ring else None
+    box = mb.Mailbox.attach(mailbox_name) if mailbox_name else None
+    sink = QueueSink(out_queue.put) if out_queue is not None else Sink()
+    server = LiveServer(cfg, box, sink)
+    try:
+        port = server.start()
+    except Exception as exc:
+        conn.send(("error", f"live server could not start on {cfg.host}:{cfg.port}: {exc}"))
+        return
+    conn.send(("ready", port))
+    tap = RingTap(ticks)
+    etap = RingTap(events) if events is not None else None
+    try:
+        while True:
+            if conn.poll(0) or os.getppid() != ppid:
+                break
+            raw = tap.read()
+            n = len(raw)
+            if n:
+                server.feed_ticks(ls.records_to_struct(raw))
+            if etap is not None:
+                er = etap.read()
+                if len(er):
+                    for e in er.view(ls.EVENT_DTYPE).reshape(-1):
+                        level, msg, ev_name = ls.format_event(
+                            int(e["code"]), int(e["iarg"]), float(e["farg"])
+                        )
+                        t = int(e["t_ns"]) + server.offset_ns
+                        server.feed_event(
+                            t,
+                            {
+                                "timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
+                                "level": level,
+                                "message": msg,
+                                "name": "hilrt.loop",
+                                "file": "",
+                                "line": 0,
+                                "event": ev_name,
+                            },
+                        )
+            server.registry.values["counters.live_drops"] = tap.lost
+            server.poll()
+            if n < tap.max_batch:
+                time.sleep(poll_interval_s)
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        report = server.client_report()
+        report["tap_lost"] = tap.lost
+        report["ticks_seen"] = server.ticks_seen
+        server.stop()
+        with contextlib.suppress(OSError):
+            conn.send(("summary", report))
+
+
+class LiveHandle:
+    """The loop process's side: the mailbox and the spawned live process."""
+
+    def __init__(
+        self,
+        cfg: LiveConfig,
+        tick_ring: str,
+        event_ring: str | None = None,
+        *,
+        mailbox_capacity: int = 16,
+        start_timeout_s: float = 30.0,
+        forward: bool = False,
+    ) -> None:
+        """``forward``: events and scope frames come back on :attr:`outbox` (a queue)."""
+        self.cfg = cfg
+        self.mailbox = mb.Mailbox.create(mailbox_capacity)
+        ctx = mp.get_context("spawn")
+        self.outbox = ctx.Queue() if forward else None
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=live_main,
+            args=(tick_ring, event_ring, self.mailbox.name, cfg, os.getpid(), child, self.outbox),
+            name="hilrt-live",
+            daemon=False,
+        )
+        main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.getsignal(s) for s in _SIGNALS} if main else {}
+        try:
+            for s in old:
+                signal.signal(s, signal.SIG_IGN)
+            self._proc.start()
+        except BaseException:
+            self.mailbox.unlink()
+            raise
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        child.close()
+        self.summary: dict[str, Any] | None = None
+        self.port = 0
+        msg = self._conn.recv() if self._conn.poll(start_timeout_s) else ("error", "no answer")
+        if msg[0] != "ready":
+            self.stop(5.0)
+            raise RuntimeError(str(msg[1]))
+        self.port = int(msg[1])
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def stop(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Stop the server (clients are disconnected); its client report."""
+        if self.summary is not None:
+            return self.summary
+        with contextlib.suppress(OSError):
+            self._conn.send(("stop",))
+        summary: dict[str, Any] = {"finished": False}
+        deadline = time.monotonic() + timeout
+        with contextlib.suppress(EOFError, OSError):
+            while time.monotonic() < deadline:
+                if self._conn.poll(0.05):
+                    msg = self._conn.recv()
+                    if msg[0] == "summary":
+                        summary = {"finished": True, **msg[1]}
+                        break
+                elif not self._proc.is_alive():
+                    break
+        self._proc.join(max(0.1, deadline - time.monotonic()))
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(5.0)
+        self.mailbox.unlink()
+        self.summary = summary
+        return summary

@@ -1,0 +1,192 @@
+"""A Foxglove WebSocket protocol client (from the protocol spec, on ``websockets``).
+
+Used by ``hilrt ctl`` and by the tests. Speaks subprotocol ``foxglove.sdk.v1``
+(offers ``foxglove.websocket.v1`` too; the same protocol under its old name).
+One reader thread dispatches what the server sends: JSON ``serverInfo``,
+``advertise``, ``unadvertise``, ``advertiseServices``, ``parameterValues``,
+``status``, ``serviceCallFailure``; binary ``messageData`` (opcode 1: u8, u32
+subscription id, u64 log time ns, payload) and ``serviceCallResponse`` (opcode 3:
+u8, u32 service id, u32 call id, u32 encoding length, encoding, payload).
+Requests: ``subscribe``, ``unsubscribe``, ``getParameters``, ``setParameters``,
+and binary service calls (opcode 2, same layout as the response).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import struct
+import threading
+import time
+from typing import Any
+
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+
+
+class CallFailedError(Exception):
+    """The server refused a service call; ``str()`` is its reason."""
+
+
+class LiveClient:
+    """A connection to a live server (``ws://HOST:PORT``)."""
+
+    def __init__(self, url: str, timeout_s: float = 5.0, read: bool = True) -> None:
+        from websockets.sync.client import connect
+
+        self.url = url
+        self.timeout_s = timeout_s
+        self.ws = connect(
+            url, subprotocols=list(SUBPROTOCOLS), open_timeout=timeout_s, max_size=None
+        )
+        self.server_info: dict = {}
+        self.channels: dict[str, dict] = {}  # topic -> channel
+        self.services: dict[str, dict] = {}  # name -> service
+        self.params: dict[str, Any] = {}
+        self.statuses: list[dict] = []
+        self._subs: dict[int, str] = {}
+        self.queues: dict[str, queue.Queue] = {}
+        self._calls: dict[int, queue.Queue] = {}
+        self._param_waits: dict[str, queue.Queue] = {}
+        self._next_id = 1
+        self._lock = threading.Lock()
+        self.paused = threading.Event()  # set: stop reading the socket (a stalled client)
+        self.closed = False
+        self.received: dict[str, int] = {}
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._reader, daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise TimeoutError(f"{url}: no serverInfo within {timeout_s:g} s")
+
+    # ------------------------------------------------------------ reading
+    def _reader(self) -> None:
+        try:
+            while True:
+                while self.paused.is_set() and not self.closed:
+                    time.sleep(0.01)
+                msg = self.ws.recv()
+                if isinstance(msg, bytes):
+                    self._binary(msg)
+                else:
+                    self._json(json.loads(msg))
+        except Exception:
+            self.closed = True
+            for q in self._calls.values():
+                q.put(CallFailedError("connection closed"))
+
+    def _json(self, m: dict) -> None:
+        op = m.get("op")
+        if op == "serverInfo":
+            self.server_info = m
+            self._ready.set()
+        elif op == "advertise":
+            for ch in m["channels"]:
+                self.channels[ch["topic"]] = ch
+        elif op == "unadvertise":
+            ids = set(m["channelIds"])
+            self.channels = {t: c for t, c in self.channels.items() if c["id"] not in ids}
+        elif op == "advertiseServices":
+            for s in m["services"]:
+                self.services[s["name"]] = s
+        elif op == "parameterValues":
+            for p in m["parameters"]:
+                self.params[p["name"]] = p.get("value")
+            q = self._param_waits.pop(m.get("id") or "", None)
+            if q is not None:
+                q.put(m["parameters"])
+        elif op == "status":
+            self.statuses.append(m)
+        elif op == "serviceCallFailure":
+            q = self._calls.get(m["callId"])
+            if q is not None:
+                msg = m.get("message", "failed")
+                q.put(CallFailedError(msg.removeprefix("ValueError: ")))
+
+    def _binary(self, b: bytes) -> None:
+        if b[0] == 1:
+            sub, ts = struct.unpack_from("<IQ", b, 1)
+            topic = self._subs.get(sub)
+            if topic is not None:
+                self.received[topic] = self.received.get(topic, 0) + 1
+                self.queues[topic].put((ts, b[13:]))
+        elif b[0] == 3:
+            _sid, call, n = struct.unpack_from("<III", b, 1)
+            q = self._calls.get(call)
+            if q is not None:
+                q.put(b[13 + n :])
+
+    # ------------------------------------------------------------ requests
+    def _id(self) -> int:
+        with self._lock:
+            self._next_id += 1
+            return self._next_id
+
+    def wait_for(self, what: str, name: str, timeout_s: float | None = None) -> dict:
+        """Wait until channel or service ``name`` is advertised."""
+        table = self.channels if what == "channel" else self.services
+        deadline = time.monotonic() + (timeout_s or self.timeout_s)
+        while name not in table:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{what} {name} not advertised")
+            time.sleep(0.01)
+        return table[name]
+
+    def subscribe(self, topic: str) -> queue.Queue:
+        """Subscribe; a queue of (log_time_ns, payload bytes)."""
+        ch = self.wait_for("channel", topic)
+        sid = self._id()
+        self._subs[sid] = topic
+        self.queues.setdefault(topic, queue.Queue())
+        self.ws.send(
+            json.dumps({"op": "subscribe", "subscriptions": [{"id": sid, "channelId": ch["id"]}]})
+        )
+        return self.queues[topic]
+
+    def next_json(self, topic: str, timeout_s: float | None = None) -> dict:
+        """The next message on a subscribed JSON topic."""
+        _ts, payload = self.queues[topic].get(timeout=timeout_s or self.timeout_s)
+        return json.loads(payload)
+
+    def call(self, service: str, request: Any = None, timeout_s: float | None = None) -> dict:
+        """Call a service with a JSON request; its JSON response. CallFailedError if refused."""
+        raw = request if isinstance(request, bytes) else json.dumps(request or {}).encode()
+        svc = self.wait_for("service", service)
+        cid = self._id()
+        q: queue.Queue = queue.Queue()
+        self._calls[cid] = q
+        enc = b"json"
+        try:
+            self.ws.send(struct.pack("<BIII", 2, svc["id"], cid, len(enc)) + enc + raw)
+            r = q.get(timeout=timeout_s or self.timeout_s)
+        finally:
+            self._calls.pop(cid, None)
+        if isinstance(r, Exception):
+            raise r
+        return json.loads(r)
+
+    def get_parameters(self, names: list[str] | None = None) -> dict[str, Any]:
+        rid = f"get{self._id()}"
+        q: queue.Queue = queue.Queue()
+        self._param_waits[rid] = q
+        self.ws.send(json.dumps({"op": "getParameters", "parameterNames": names or [], "id": rid}))
+        return {p["name"]: p.get("value") for p in q.get(timeout=self.timeout_s)}
+
+    def set_parameters(self, values: dict[str, Any]) -> dict[str, Any]:
+        """The Parameters panel's way: ``setParameters``; the values the server reports back."""
+        rid = f"set{self._id()}"
+        q: queue.Queue = queue.Queue()
+        self._param_waits[rid] = q
+        params = [{"name": k, "value": v} for k, v in values.items()]
+        self.ws.send(json.dumps({"op": "setParameters", "parameters": params, "id": rid}))
+        return {p["name"]: p.get("value") for p in q.get(timeout=self.timeout_s)}
+
+    def set(self, name: str, value: Any) -> Any:
+        """Set one parameter through the ``set`` service: the value applied (or CallFailedError
+        with the reason)."""
+        return self.call("set", {"name": name, "value": value})["applied"]
+
+    def close(self) -> None:
+        self.closed = True
+        self.paused.clear()
+        self.ws.close()
+        self._thread.join(2.0)
