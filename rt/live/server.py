@@ -100,6 +100,7 @@ _OPS = {
     "reset_fault": mb.OP_RESET_FAULT,
     "reload_controller": mb.OP_RELOAD,
 }
+_LOSSY_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 _ADDR = re.compile(r"client (\S+)")
 
 
@@ -206,7 +207,9 @@ class LiveServer:
             )
             for name, schema in SERVICES.items()
         ]
-        logging.getLogger("foxglove.websocket.connected_client").addHandler(self.drops)
+        lossy = logging.getLogger(_LOSSY_LOGGER)
+        lossy.setLevel(logging.INFO)  # its 'outbox full' reports are INFO
+        lossy.addHandler(self.drops)
         self.server = foxglove.start_server(
             name=self.cfg.name,
             host=self.cfg.host,
@@ -226,7 +229,7 @@ class LiveServer:
         if self.server is not None:
             self.server.stop()
             self.server = None
-        logging.getLogger("foxglove.websocket.connected_client").removeHandler(self.drops)
+        logging.getLogger(_LOSSY_LOGGER).removeHandler(self.drops)
 
     # ------------------------------------------------------------ data path
     def _log(self, topic: str, obj: dict, log_time_ns: int) -> None:
