@@ -23,6 +23,7 @@ COMMANDS = (
     "hilrt.tools.analyze_cli",  # hilrt analyze / experiment / compare / export
     "hilrt.tools.recover_cli",  # hilrt recover
     "hilrt.rt.doctor_cli",  # hilrt doctor / install-service
+    "hilrt.tools.ctl_cli",  # hilrt ctl
 )
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import queue
 import struct
+import sys
 import threading
 import time
 from typing import Any
@@ -190,3 +191,103 @@ class LiveClient:
         self.paused.clear()
         self.ws.close()
         self._thread.join(2.0)
+
+
+# ------------------------------------------------------------------ hilrt ctl
+EXIT_REFUSED = 1
+EXIT_NO_SERVER = 3
+
+
+def _value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def _field(name: str) -> tuple[str, int | None]:
+    base, _, rest = name.partition("[")
+    return base, int(rest.rstrip("]")) if rest else None
+
+
+def run_command(url: str, command: str, a: dict, timeout_s: float = 5.0, out=None) -> int:
+    """One ``hilrt ctl`` command; its exit status. Prints to ``out`` (stdout)."""
+    out = out or sys.stdout
+    try:
+        c = LiveClient(url, timeout_s=timeout_s)
+    except (OSError, TimeoutError) as exc:
+        print(f"hilrt ctl: no live server at {url}: {exc}", file=sys.stderr)
+        return EXIT_NO_SERVER
+    except Exception as exc:  # websockets' handshake errors (e.g. HTTP 400)
+        print(f"hilrt ctl: cannot talk to {url}: {exc}", file=sys.stderr)
+        return EXIT_NO_SERVER
+    try:
+        return _command(c, command, a, out)
+    except CallFailedError as exc:
+        print(f"hilrt ctl: refused: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    finally:
+        c.close()
+
+
+def _command(c: LiveClient, command: str, a: dict, out) -> int:
+    if command == "status":
+        for k, v in sorted(c.get_parameters().items()):
+            print(f"{k} = {json.dumps(v)}", file=out)
+    elif command in ("arm", "disarm", "reset"):
+        r = c.call("reset_fault" if command == "reset" else command)
+        print(f"{command}: ok (applied {r.get('applied')})", file=out)
+    elif command == "get":
+        vals = c.get_parameters(a.get("names") or None)
+        for name in a.get("names") or sorted(vals):
+            if name not in vals:
+                print(f"hilrt ctl: unknown parameter {name}", file=sys.stderr)
+                return EXIT_REFUSED
+            print(f"{name} = {json.dumps(vals[name])}", file=out)
+    elif command == "set":
+        applied = c.set(a["name"], _value(a["value"]))
+        print(f"{a['name']} = {json.dumps(applied)}", file=out)
+    elif command == "mark":
+        c.call("mark", {"text": a["text"]})
+        print("marked", file=out)
+    elif command == "capture":
+        keys = ("field", "level", "edge", "event", "pre_fraction", "length_s", "mode")
+        req: dict[str, Any] = {k: a[k] for k in keys if a.get(k) is not None}
+        if a.get("field") or a.get("level") is not None:
+            req.setdefault("source", "level")
+        if a.get("event"):
+            req["source"] = "event"
+        if a.get("now"):
+            req["force"] = True
+        q = c.subscribe("/hilrt/scope")
+        time.sleep(0.1)
+        r = c.call("capture", req)
+        print(f"capture armed: {json.dumps(r['settings'])}", file=out)
+        _ts, payload = q.get(timeout=a.get("wait") or 30.0)
+        frame = json.loads(payload)
+        if a.get("out"):
+            with open(a["out"], "w") as f:
+                f.write(payload.decode())
+        print(
+            f"frame: {frame['n']} ticks from {frame['first_tick']}, trigger tick "
+            f"{frame['trigger_tick']} ({frame['reason']})",
+            file=out,
+        )
+    elif command == "watch":
+        base, idx = _field(a["field"])
+        c.subscribe("/hilrt/live/tick")
+        n = 0
+        while not a.get("count") or n < a["count"]:
+            m = c.next_json("/hilrt/live/tick", 10.0)
+            if base not in m["last"]:
+                print(f"hilrt ctl: {base} is not on the live channel", file=sys.stderr)
+                return EXIT_REFUSED
+            i = idx or 0
+            print(
+                f"{m['tick']} {m['last'][base][i]!r} min {m['min'][base][i]!r} "
+                f"max {m['max'][base][i]!r}",
+                file=out,
+                flush=True,
+            )
+            n += 1
+    return 0
