@@ -30,7 +30,8 @@ from hilrt.rt.live import params as pr
 from hilrt.rt.live.config import LiveConfig
 from hilrt.rt.live.loopside import LoopCommands, LoopRefusedError, OutputScale
 from hilrt.rt.live.process import LiveHandle
-from hilrt.rt.logger import LogConfig, LogHandle
+from hilrt.rt.log.config import LogConfig
+from hilrt.rt.log.handle import LogHandle
 
 PERIOD_NS = 200_000
 

@@ -1,4 +1,4 @@
-"""The full loop over CAN (issue 5): `hilrt run`'s execute() with the CAN driver on
+"""The full loop over CAN (issue 5): `hilrt.rt.session.execute()` with the CAN driver on
 python-can's real virtual bus against the rig simulator (a thread of this process, as
 the virtual bus is in-process only), compared tick for tick with the same run on the
 simulated driver.
@@ -35,13 +35,13 @@ from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.driver import Command, Reading
+from hilrt.rt.driver import Command, DriverContext, Reading
 from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, save_controller
 from hilrt.rt.loop import FAULT_SENSOR
-from hilrt.rt.run_cli import execute
 from hilrt.rt.sampled import FORCE_SLICE, zoh
+from hilrt.rt.session import execute
 
 DBC = REPO / "config" / "can" / "stewart.dbc"
 RATE_HZ = 1000
@@ -176,19 +176,19 @@ def test_can_readings_are_the_sim_plant_under_the_same_currents(runs):
             "force_constant_n_per_a": k_m,
             "excitation": SWEEP,
             "seed": SEED,
-        },
-        period_ns=round(PERIOD_S * 1e9),
+        }
     )
-    sim.configure()
+    period_ns = round(PERIOD_S * 1e9)
+    sim.configure(DriverContext(period_ns=period_ns))
     sim.activate()
     reading, command = Reading(), Command()
     ref = np.zeros((N, 12))
     for k in range(N):
-        sim.read(reading)
+        sim.read(reading, k, k * period_ns)
         ref[k] = reading.values
         command.current_a[:] = applied[k]
         command.enable = bool(enabled[k])
-        sim.write(command)
+        sim.write(command, k, k * period_ns)
     sim.deactivate()
     got = np.column_stack(
         [t["leg_accel_mps2"][:N], t["payload_accel_mps2"][:N], t["base_accel_mps2"][:N]]

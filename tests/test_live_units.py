@@ -17,7 +17,7 @@ from hilrt.rt.live import scope as sc
 from hilrt.rt.live.decimate import EnvelopeDecimator
 from hilrt.rt.live.loopside import LoopCommands, LoopRefusedError, OutputScale
 from hilrt.rt.live.tap import RingTap
-from hilrt.rt.shmring import ShmRing
+from hilrt.rt.log.ring import ShmRing
 
 PERIOD_NS = 200_000
 

@@ -10,7 +10,8 @@ from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
-from hilrt.rt.run_cli import _effective_config_text, load
+from hilrt.rt.run_cli import overrides
+from hilrt.rt.session import effective_config_text, load_config
 from hilrt.tools.cli import build_parser
 
 MINIMAL = {"format": "hilrt.run/1", "driver": {"name": "sim", "plant": "p.yaml"}}
@@ -26,8 +27,7 @@ def test_bench_config_values():
     assert (cfg.priority, cfg.cpus, cfg.lock_memory) == (80, None, True)
     assert cfg.driver["name"] == "sim" and cfg.driver["plant"] == "plants/stewart_undamped.yaml"
     assert (BENCH.parent / cfg.driver["plant"]).resolve() == PLANT_UNDAMPED.resolve()
-    assert cfg.log_enabled and cfg.log_path.endswith("/")
-    assert Path(cfg.log_path).resolve() == (BENCH.parent.parent / "logs").resolve()
+    assert cfg.log_enabled and cfg.log_path is None  # default: ./logs (paths.default_log_dir)
     assert cfg.log_min_free_bytes == 200_000_000 and cfg.log_disk_policy == "stop_loop"
     assert cfg.text == BENCH.read_text()
 
@@ -93,15 +93,19 @@ def _args(*argv: str):
 
 
 def test_command_line_overrides(tmp_path):
-    cfg = load(_args(str(BENCH), "--rate", "4000", "--duration", "2.5", "--free-run", "--no-log"))
+    def load(*argv: str):  # as `hilrt run` does: the parsed options into load_config
+        a = _args(str(BENCH), *argv)
+        return load_config(a.config, **overrides(a))
+
+    cfg = load("--rate", "4000", "--duration", "2.5", "--free-run", "--no-log")
     assert cfg.rate_hz == 4000.0 and cfg.period_ns == 250_000
     assert cfg.duration_s == 2.5 and cfg.free_run and not cfg.log_enabled
-    cfg = load(_args(str(BENCH), "--log", str(tmp_path / "a.mcap")))
+    cfg = load("--log", str(tmp_path / "a.mcap"))
     assert cfg.log_path == str(tmp_path / "a.mcap")
-    cfg = load(_args(str(BENCH), "--log-dir", str(tmp_path / "d")))
+    cfg = load("--log-dir", str(tmp_path / "d"))
     assert cfg.log_path == str(tmp_path / "d") + "/"
     # the embedded run config is the one that ran: file plus overrides
-    text = _effective_config_text(load(_args(str(BENCH), "--rate", "4000", "--duration", "3")))
+    text = effective_config_text(load("--rate", "4000", "--duration", "3"))
     loop = yaml.safe_load(text)["loop"]
     assert loop["rate_hz"] == 4000.0 and loop["duration_s"] == 3.0
     assert loop["overrun"]["stop_after"] == 10  # the rest as in the file

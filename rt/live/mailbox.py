@@ -9,7 +9,7 @@ Layout (little-endian)::
 
 Both directions are single-producer single-consumer rings of fixed-size slots
 (the server process writes requests and reads acks; the loop reads requests and
-writes acks), with the same memory-ordering argument as :mod:`hilrt.rt.shmring`:
+writes acks), with the same memory-ordering argument as :mod:`hilrt.rt.log.ring`:
 the slot is written first, then the index (one aligned 8-byte store, x86-64 TSO).
 Every request carries a sequence number (> 0, increasing); its ack carries the
 same number, a status, a reason code and the value actually applied.

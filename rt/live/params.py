@@ -16,8 +16,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.live import decimate, scope
+from hilrt.rt.validate import choice, finite_number, flag
 
 KINDS = ("float", "int", "bool", "enum", "str")
 
@@ -189,14 +190,15 @@ def typed(spec: ParamSpec, value: Any) -> Any:
         if not ok:
             raise RefusedError(f"{name}: must be an integer, got {value!r}")
         return int(value)
-    if spec.kind == "bool":
-        if not isinstance(value, bool):
-            raise RefusedError(f"{name}: must be true or false, got {value!r}")
-        return value
-    if spec.kind == "enum":
-        if not isinstance(value, str) or value not in spec.choices:
-            raise RefusedError(f"{name}: must be one of {', '.join(spec.choices)}, got {value!r}")
-        return value
+    try:
+        if spec.kind == "bool":
+            return flag(value, None, name)
+        if spec.kind == "enum":
+            if not isinstance(value, str):  # unhashable values cannot be looked up
+                raise InputError(None, name, f"must be one of {', '.join(spec.choices)}")
+            return choice(value, spec.choices, None, name)
+    except InputError as exc:
+        raise RefusedError(str(exc)) from None
     if not isinstance(value, str):
         raise RefusedError(f"{name}: must be a string, got {value!r}")
     return value

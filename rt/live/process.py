@@ -25,7 +25,7 @@ from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live.config import LiveConfig
 from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
-from hilrt.rt.shmring import ShmRing
+from hilrt.rt.log.ring import ShmRing
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 

@@ -1,4 +1,4 @@
-"""A read-only second reader of a :class:`~hilrt.rt.shmring.ShmRing` (the live view's feed).
+"""A read-only second reader of a :class:`~hilrt.rt.log.ring.ShmRing` (the live view's feed).
 
 The tap copies records the producer has published without touching the ring's
 read index: the logger stays the only consumer, the producer's back-pressure and
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hilrt.rt.shmring import ShmRing
+from hilrt.rt.log.ring import ShmRing
 
 
 class RingTap:
