@@ -19,6 +19,13 @@ def _ctl(url, *args):
     return p.returncode, p.stdout, p.stderr
 
 
+def test_default_url_is_the_servers_default_bind():
+    from hilrt.rt.live.config import DEFAULT_HOST, DEFAULT_PORT
+    from hilrt.tools.ctl import DEFAULT_URL
+
+    assert f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}" == DEFAULT_URL
+
+
 def test_ctl_commands(tmp_path):
     with producer(tmp_path) as run:
         url = f"ws://127.0.0.1:{run['port']}"

@@ -22,6 +22,8 @@ import time
 from typing import Any
 
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+DEFAULT_URL = "ws://127.0.0.1:8765"
+"""The live server's default bind (rt/live/config.py), literal: ``hilrt --help`` loads no numpy."""
 
 
 class CallFailedError(Exception):

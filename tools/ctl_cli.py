@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import argparse
 
-from hilrt.rt.live.config import DEFAULT_HOST, DEFAULT_PORT
+from hilrt.tools.ctl import DEFAULT_URL
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ctl", help="control a running loop over its live server", description=__doc__
     )
-    p.add_argument("--url", default=f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}", help="live server URL")
+    p.add_argument("--url", default=DEFAULT_URL, help="live server URL")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
     cmds = p.add_subparsers(dest="ctl_command", required=True)
     cmds.add_parser("status", help="state, counters and parameters")
