@@ -25,6 +25,7 @@ COMMANDS = (
     "hilrt.tools.experiment_cli",  # hilrt experiment
     "hilrt.tools.recover_cli",  # hilrt recover
     "hilrt.rt.doctor_cli",  # hilrt doctor / install-service
+    "hilrt.tools.ctl_cli",  # hilrt ctl
     "hilrt.tools.init_cli",  # hilrt init
 )
 
