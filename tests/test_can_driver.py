@@ -68,10 +68,10 @@ def feed(currents):
 
 
 @pytest.fixture
-def rig_and_driver(request):
+def rig_and_driver(request, can_channel):
     """(rig, driver) on a fresh virtual channel; ``request.param`` = rig faults."""
     faults = getattr(request, "param", ())
-    ch = new_channel()
+    ch = can_channel
     rig = make_rig(ch, synthetic_plant(), faults=[RigFault(**f) for f in faults])
     rig.start_thread()
     drv = make_driver(ch, reopen_after_s=0.001, reopen_max_s=0.004)

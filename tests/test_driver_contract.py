@@ -306,3 +306,26 @@ def test_unknown_driver_is_input_error_listing_the_available(monkeypatch):
     assert str(err.value) == (
         "run.yaml: driver.name: unknown driver 'simm' (available: can, nidaq, sim)"
     )
+
+
+def test_a_real_driver_refuses_write_until_active_and_after_deactivate(sim_driver):
+    """The lifecycle guard on a shipped driver, not only on a test subclass: the sim plant
+    holds 0 N whenever write is refused."""
+    from hilrt.rt.driver import Command, DriverState, LifecycleError, Reading
+    from hilrt.rt.paths import PLANTS_DIR
+
+    drv = sim_driver({"plant": str(PLANTS_DIR / "stewart_undamped.yaml")}, 200_000)
+    assert drv.state is DriverState.INACTIVE
+    reading, command = Reading(), Command()
+    command.current_a[:] = 0.1
+    command.enable = True
+    drv.read(reading, 0, 0)  # sampling with the outputs off is allowed
+    with pytest.raises(LifecycleError):
+        drv.write(command, 0, 0)
+    drv.activate()
+    drv.write(command, 0, 0)
+    assert drv.plant.force_n.tolist() == pytest.approx([0.1 * drv.force_constant_n_per_a] * 6)
+    drv.deactivate()
+    assert not drv.plant.force_n.any()
+    with pytest.raises(LifecycleError):
+        drv.write(command, 1, 0)

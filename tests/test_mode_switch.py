@@ -13,11 +13,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from loop_support import start_logging_run
 
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller
+
+pytestmark = pytest.mark.realtime
 
 
 def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):

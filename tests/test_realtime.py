@@ -26,6 +26,8 @@ from hilrt.rt.realtime import (
     sleep_until_ns,
 )
 
+pytestmark = pytest.mark.realtime
+
 IS_ROOT = os.geteuid() == 0
 SETPRIV = shutil.which("setpriv")
 PRLIMIT = shutil.which("prlimit")

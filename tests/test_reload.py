@@ -13,10 +13,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from loop_support import start_logging_run
 
 from hilrt.rt.formats.logread import read_log
+
+pytestmark = pytest.mark.realtime
 
 ROOT = Path(__file__).resolve().parent.parent
 JUMP_BOUND_N = 1e-6

@@ -14,6 +14,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.realtime
+
 BENCH = Path(__file__).resolve().parent.parent / "config" / "bench.yaml"
 
 

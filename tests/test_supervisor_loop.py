@@ -5,10 +5,13 @@ reads."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from loop_support import read_mcap, run_hilrt, write_config
 
 from hilrt.rt import supervisor as sv
 from hilrt.rt.formats import logschema as ls
+
+pytestmark = pytest.mark.realtime
 
 RATE = 5000
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from loop_support import CONTROLLER_5KHZ, bench_data, hilrt_run_argv, merge, read_mcap
+from loop_support import CONTROLLER_5KHZ, bench_data, hilrt_run_argv, merge
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "writing-a-driver.md"
 MASS_KG, TAU_S, OFFSET_MPS2, RATE_HZ = 2.0, 0.004, 1e-3, 5000.0
@@ -41,7 +41,7 @@ def _install(site: Path) -> None:
     )
 
 
-def test_the_documented_driver_runs_in_the_loop(tmp_path):
+def test_the_documented_driver_runs_in_the_loop(tmp_path, read_log):
     site = tmp_path / "site"
     _install(site)
     data = merge(
@@ -67,7 +67,7 @@ def test_the_documented_driver_runs_in_the_loop(tmp_path):
     )
     assert done.returncode == 0, done.stderr
 
-    ticks = read_mcap(tmp_path / "run.mcap")["ticks"]
+    ticks = read_log(tmp_path / "run.mcap")["ticks"]
     accel, current = ticks["leg_accel_mps2"], ticks["current_cmd_a"]
     n = len(ticks["tick"]) - 1  # the last record is the stop record (0 A)
     assert n == round(0.2 * RATE_HZ)
