@@ -15,6 +15,9 @@ paper's *magnification* ``20 log10(peak / excitation)`` (Tables 2-4).
 
 All window sums come from cumulative sums, so the tracking costs O(samples) for any
 number of windows. Invalid samples (NaN, or masked) get weight 0.
+
+Size: the three estimators share the sweep law, windowing and the amplitude conventions;
+kept in one module so one definition of each serves all three.
 """
 
 from __future__ import annotations

@@ -21,6 +21,10 @@ commands with the same counter. Bad frames are dropped and counted in
 ``self.counters``; channels without a fresh frame are ``valid = False``. Error
 frames give FAULT_BUS_ERROR, bus-off FAULT_BUS_OFF (0 A sent, re-open with
 back-off); nothing raises out of read/write. See docs/can-driver.md.
+
+Size: the per-tick protocol (SYNC, receive until deadline, decode, stale/duplicate checks,
+error frames, bus-off and re-open) is one state machine over shared per-tick state; it is
+kept in one class on purpose (the layout, budget, faults and bus helpers are separate).
 """
 
 from __future__ import annotations

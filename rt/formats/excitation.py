@@ -27,6 +27,9 @@ for ``t < ramp_s``, so the shaker never starts with a step.
 The run config stored in a log is enough to rebuild the exact excitation:
 ``parse_excitation(run["driver"]["excitation"], period_s=..., seed=...)`` and, for
 a sweep, ``exc.frequency_hz(t_s)``.
+
+Size: five generators and their one parser share the closed-form sweep laws that analysis
+also uses; one module keeps a single definition of each law next to its validation.
 """
 
 from __future__ import annotations

@@ -12,6 +12,10 @@ A file that was never finished (crash, power cut, copy of a file being written)
 is read up to its last complete chunk, without an exception: :class:`LogData`
 says whether the file was complete, how many bytes were used and what the cut
 chunk (if its header survived) covered. The format is in docs/log-format.md.
+
+Size: one reader of one format (record framing, chunk decoding, vectorised tick parsing,
+the partial-file walk and the summary) — split, each part would need the others' private
+state; it is kept whole on purpose.
 """
 
 from __future__ import annotations
