@@ -42,30 +42,23 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import BASE_ACCEL, LEG_ACCEL, N_LEGS, PAYLOAD_ACCEL, READING_CHANNELS
+from hilrt.rt.formats.channels import (
+    BASE_SLICE,
+    LEG_SLICE,
+    N_LEGS,
+    N_READING,
+    PAYLOAD_SLICE,
+)
+from hilrt.rt.formats.logschema import (  # the fault codes a driver sets in Reading.fault
+    DRIVER_FAULT_NAMES as FAULT_NAMES,
+)
+from hilrt.rt.formats.logschema import (
+    FAULT_BUS_ERROR,
+    FAULT_BUS_OFF,
+    FAULT_HARDWARE,
+    FAULT_NONE,
+)
 from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A
-
-N_READING = len(READING_CHANNELS)
-LEG_SLICE = slice(0, len(LEG_ACCEL))
-PAYLOAD_SLICE = slice(LEG_SLICE.stop, LEG_SLICE.stop + len(PAYLOAD_ACCEL))
-BASE_SLICE = slice(PAYLOAD_SLICE.stop, PAYLOAD_SLICE.stop + len(BASE_ACCEL))
-
-# Fault codes a driver may set in Reading.fault (0 = none). Any non-zero fault
-# puts the amplifiers at 0 A for that tick; the loop logs it as an event.
-FAULT_NONE = 0
-FAULT_BUS_ERROR = 1
-"""Error frames or a transient bus error."""
-FAULT_BUS_OFF = 2
-"""The bus controller went bus-off."""
-FAULT_HARDWARE = 3
-"""Any other hardware-reported fault (DAQ error, late hardware sample)."""
-
-FAULT_NAMES = {
-    FAULT_NONE: "none",
-    FAULT_BUS_ERROR: "bus_error",
-    FAULT_BUS_OFF: "bus_off",
-    FAULT_HARDWARE: "hardware",
-}
 
 
 class Reading:
@@ -123,6 +116,26 @@ class Command:
         """0 A on every leg, amplifiers disabled."""
         self.current_a[:] = 0.0
         self.enable = False
+
+
+__all__ = [
+    "BASE_SLICE",
+    "FAULT_BUS_ERROR",
+    "FAULT_BUS_OFF",
+    "FAULT_HARDWARE",
+    "FAULT_NAMES",
+    "FAULT_NONE",
+    "LEG_SLICE",
+    "N_READING",
+    "PAYLOAD_SLICE",
+    "Command",
+    "DaqDriver",
+    "DriverContext",
+    "DriverState",
+    "LifecycleError",
+    "Reading",
+    "SelfTestRow",
+]
 
 
 class LifecycleError(RuntimeError):

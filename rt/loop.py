@@ -88,7 +88,7 @@ LOOP_EVENT_TYPES = {
         "controller reload (SIGHUP) rejected, the running controller continues (see stderr)",
     ),
 }
-ALL_VALID = (1 << 12) - 1
+ALL_VALID = ls.ALL_VALID_MASK
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
 
 

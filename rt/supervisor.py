@@ -35,78 +35,50 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-# ----------------------------------------------------------------------------- states
-DISARMED, CALIBRATING, ARMING, ACTIVE, STOPPING, FAULT = range(6)
-STATE_NAMES = ("DISARMED", "CALIBRATING", "ARMING", "ACTIVE", "STOPPING", "FAULT")
-N_STATES = len(STATE_NAMES)
-RUNNING_STATES = (ARMING, ACTIVE, STOPPING)
-_QUIET_STATES = (DISARMED, ACTIVE, FAULT)
-"""States in which the controller runs and its (scaled) output reaches the amplifiers."""
-
-# ----------------------------------------------------------------------------- events
-(
+from hilrt.rt.formats.supervisor_codes import (  # the log's code space, re-exported
+    _QUIET_STATES,
+    ACTIVE,
     ARM,
-    DISARM,
-    RESET,
-    INTERLOCK_OPEN,
-    INTERLOCK_CLOSED,
-    CALIBRATION_OK,
+    ARMING,
+    CALIBRATING,
     CALIBRATION_BAD,
-    RAMP_DONE,
-    STOP_DONE,
-    SENSOR_LOSS,
-    SATURATION_HELD,
-    STATE_NORM,
-    OVERRUNS,
-    LOGGER_DEAD,
+    CALIBRATION_OK,
+    DISARM,
+    DISARMED,
     DISK_LOW,
-) = range(15)
-EVENT_NAMES = (
-    "arm",
-    "disarm",
-    "reset",
-    "interlock_open",
-    "interlock_closed",
-    "calibration_ok",
-    "calibration_bad",
-    "ramp_done",
-    "stop_done",
-    "sensor_loss",
-    "saturation_held",
-    "state_norm",
-    "overruns",
-    "logger_dead",
-    "disk_low",
-)
-N_EVENTS = len(EVENT_NAMES)
-REQUESTS = (ARM, DISARM, RESET)
-"""Events a person (signal, CLI, live view) asks for; the others the loop detects."""
-FAULT_EVENTS = (
+    EVENT_NAMES,
+    FAULT,
+    FAULT_EVENTS,
+    IGNORED,
+    INTERLOCK_CLOSED,
     INTERLOCK_OPEN,
-    SENSOR_LOSS,
-    SATURATION_HELD,
-    STATE_NORM,
-    OVERRUNS,
     LOGGER_DEAD,
-    DISK_LOW,
-)
-"""Events that latch FAULT from every state in which they can occur."""
-
-# ----------------------------------------------------------------------------- outcomes
-TRANSITION, NOTED, REFUSED, IGNORED = range(4)
-OUTCOME_NAMES = ("transition", "noted", "refused", "ignored")
-
-REASON_NONE = 0
-REASON_INTERLOCK_OPEN = 1
-REASON_FAULT_LATCHED = 2
-REASON_STOPPING = 3
-REASON_CALIBRATION = 4
-REASON_TEXT = (
-    "",
-    "interlock open: close it, then arm",
-    "fault latched: reset first, then arm",
-    "stopping: arm again once DISARMED",
-    "calibration out of bounds: arming refused",
+    N_EVENTS,
+    N_STATES,
+    NOTED,
+    OUTCOME_NAMES,
+    OVERRUNS,
+    RAMP_DONE,
+    REASON_CALIBRATION,
+    REASON_FAULT_LATCHED,
+    REASON_INTERLOCK_OPEN,
+    REASON_NONE,
+    REASON_STOPPING,
+    REASON_TEXT,
+    REFUSED,
+    REQUESTS,
+    RESET,
+    RUNNING_STATES,
+    SATURATION_HELD,
+    SENSOR_LOSS,
+    STATE_NAMES,
+    STATE_NORM,
+    STOP_DONE,
+    STOPPING,
+    TRANSITION,
+    describe,
+    pack,
+    unpack,
 )
 
 # ----------------------------------------------------------------------------- the table
@@ -173,30 +145,6 @@ class Record(NamedTuple):
     reason: int
     value: float
     """The event's detail: fault code, saturated leg mask, state norm, ... (0 if none)."""
-
-
-def pack(old: int, new: int, event: int, outcome: int, reason: int) -> int:
-    """One int carrying a record's codes (the log event's int argument)."""
-    return old | new << 4 | event << 8 | outcome << 16 | reason << 20
-
-
-def unpack(code: int) -> tuple[int, int, int, int, int]:
-    """(old, new, event, outcome, reason) of :func:`pack`."""
-    return code & 15, code >> 4 & 15, code >> 8 & 255, code >> 16 & 15, code >> 20 & 255
-
-
-def describe(code: int, value: float = 0.0) -> str:
-    """One line for a packed record, e.g. ``ACTIVE -> FAULT: interlock_open``."""
-    old, new, ev, outcome, reason = unpack(code)
-    so, sn = STATE_NAMES[old], STATE_NAMES[new]
-    name = EVENT_NAMES[ev] if ev < N_EVENTS else f"event_{ev}"
-    detail = f" (value {value:g})" if value else ""
-    if outcome == TRANSITION:
-        why = f"; {REASON_TEXT[reason]}" if reason else ""
-        return f"{so} -> {sn}: {name}{detail}{why}"
-    if outcome == REFUSED:
-        return f"{name} refused in {so}: {REASON_TEXT[reason]}"
-    return f"{so}: {name}{detail}"
 
 
 # ----------------------------------------------------------------------------- machine
@@ -410,3 +358,52 @@ class Supervisor:
     def running(self) -> bool:
         """True in ARMING, ACTIVE and STOPPING (the controller runs)."""
         return self.state in RUNNING_STATES
+
+
+__all__ = [
+    "ACTIVE",
+    "ARM",
+    "ARMING",
+    "CALIBRATING",
+    "CALIBRATION_BAD",
+    "CALIBRATION_OK",
+    "DISARM",
+    "DISARMED",
+    "DISK_LOW",
+    "EVENT_NAMES",
+    "FAULT",
+    "FAULT_EVENTS",
+    "IGNORED",
+    "INTERLOCK_CLOSED",
+    "INTERLOCK_OPEN",
+    "LOGGER_DEAD",
+    "NOTED",
+    "N_EVENTS",
+    "N_STATES",
+    "OUTCOME_NAMES",
+    "OVERRUNS",
+    "RAMP_DONE",
+    "REASON_CALIBRATION",
+    "REASON_FAULT_LATCHED",
+    "REASON_INTERLOCK_OPEN",
+    "REASON_NONE",
+    "REASON_STOPPING",
+    "REASON_TEXT",
+    "REFUSED",
+    "REQUESTS",
+    "RESET",
+    "RUNNING_STATES",
+    "SATURATION_HELD",
+    "SENSOR_LOSS",
+    "STATE_NAMES",
+    "STATE_NORM",
+    "STOPPING",
+    "STOP_DONE",
+    "TABLE",
+    "TRANSITION",
+    "Record",
+    "Supervisor",
+    "describe",
+    "pack",
+    "unpack",
+]

@@ -51,6 +51,7 @@ def test_the_tree_keeps_every_contract():
         ("rt/loop.py", "from hilrt.drivers.sim import SimDriver", "Layers"),
         ("drivers/sim/plant.py", "from hilrt.tools import design", "Layers"),
         ("rt/formats/ssfile.py", "import hilrt.rt.loop", "File formats"),
+        ("rt/formats/logschema.py", "import hilrt.rt.driver", "File formats"),
         ("rt/controller.py", "import argparse", "argparse only in CLI modules"),
     ],
 )
@@ -81,3 +82,18 @@ def test_the_argparse_allowlist_is_exactly_the_cli_modules():
         for p in (ROOT / layer).rglob("*_cli.py")
     }
     assert allowed == cli_files | {"hilrt.tools.cli"}
+
+
+def test_the_formats_contract_forbids_every_other_rt_module():
+    """The formats may use rt.errors and rt.validate only: the contract's forbidden list is
+    every other module of rt, so a new rt module cannot be imported by a format unnoticed."""
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text("utf-8"))["tool"]["importlinter"][
+        "contracts"
+    ]
+    (formats,) = [c for c in contracts if c.get("source_modules") == ["hilrt.rt.formats"]]
+    allowed = {"formats", "errors", "validate", "__init__"}
+    rt_modules = {p.stem for p in (ROOT / "rt").iterdir() if p.suffix == ".py" or p.is_dir()}
+    rt_modules -= {"__pycache__"}
+    assert set(formats["forbidden_modules"]) == {f"hilrt.rt.{m}" for m in rt_modules - allowed}

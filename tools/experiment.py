@@ -32,6 +32,7 @@ import yaml
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import AXES
 from hilrt.rt.formats.runconfig import with_absolute_paths
+from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A
 from hilrt.rt.paths import BENCH_CONFIG, CONTROLLERS_DIR, PLANTS_DIR
 
 # The paper's Tables 2-4: (resonance Hz, amplitude m/s^2, magnification dB) per axis.
@@ -54,7 +55,8 @@ PAPER = {
 }
 PAPER_REDUCTION_DB = {"passive": (6.8, 9.8, 9.0), "hinf": (17.9, 15.2, 12.8)}
 """Reductions at the first resonance relative to the undamped case, as stated in §4.2.1."""
-PAPER_CURRENT_LIMIT_A = 0.42
+PAPER_CURRENT_LIMIT_A = DEFAULT_CURRENT_LIMIT_A
+"""The paper's amplifier saturation, which the shipped controllers and hilrt's default share."""
 PAPER_EXCITATION_MPS2 = 0.5
 
 

@@ -21,8 +21,8 @@ import yaml
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A
 
-DEFAULT_CURRENT_LIMIT_A = 0.42
 PROGRESS_MIN_BYTES = 20 * 1024 * 1024
 """Files at least this large get a progress bar even when stderr is not a TTY."""
 

@@ -50,3 +50,10 @@ def index_of(signals: tuple[Signal, ...], group: tuple[Signal, ...]) -> slice:
     """Slice of ``group`` (contiguous) inside ``signals``."""
     start = signals.index(group[0])
     return slice(start, start + len(group))
+
+
+N_READING = len(READING_CHANNELS)
+LEG_SLICE = slice(0, len(LEG_ACCEL))
+PAYLOAD_SLICE = slice(LEG_SLICE.stop, LEG_SLICE.stop + len(PAYLOAD_ACCEL))
+BASE_SLICE = slice(PAYLOAD_SLICE.stop, PAYLOAD_SLICE.stop + len(BASE_ACCEL))
+"""Slices of a reading (``READING_CHANNELS`` order): legs, payload, base."""

@@ -19,8 +19,26 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hilrt.rt.driver import FAULT_NAMES as DRIVER_FAULT_NAMES
-from hilrt.rt.driver import N_READING
+from hilrt.rt.formats.channels import N_READING
+
+# Fault codes a driver may set in Reading.fault (0 = none). Any non-zero fault
+# puts the amplifiers at 0 A for that tick; the loop logs it as an event.
+FAULT_NONE = 0
+FAULT_BUS_ERROR = 1
+"""Error frames or a transient bus error."""
+FAULT_BUS_OFF = 2
+"""The bus controller went bus-off."""
+FAULT_HARDWARE = 3
+"""Any other hardware-reported fault (DAQ error, late hardware sample)."""
+
+DRIVER_FAULT_NAMES = {
+    FAULT_NONE: "none",
+    FAULT_BUS_ERROR: "bus_error",
+    FAULT_BUS_OFF: "bus_off",
+    FAULT_HARDWARE: "hardware",
+}
+ALL_VALID_MASK = (1 << N_READING) - 1
+"""``valid_mask`` of a tick whose every reading channel was valid."""
 
 
 class Field(NamedTuple):
@@ -144,7 +162,7 @@ def complete_v1(ticks: np.ndarray) -> None:
     """Fill the fields version 1 did not have, in place, from what it recorded: mode
     active -> ACTIVE with scale 1, off -> DISARMED with scale 0 (the v1 loop knew only
     these two)."""
-    from hilrt.rt.supervisor import ACTIVE, DISARMED
+    from hilrt.rt.formats.supervisor_codes import ACTIVE, DISARMED
 
     active = ticks["mode"] == MODE_ACTIVE
     ticks["supervisor_state"] = np.where(active, ACTIVE, DISARMED)
@@ -290,7 +308,7 @@ def format_event(
     if et is None:
         return LEVEL_WARNING, f"event code {code} (int {iarg}, float {farg:g})", "unknown"
     if code == EV_SUPERVISOR:
-        from hilrt.rt.supervisor import FAULT, REFUSED, describe, unpack
+        from hilrt.rt.formats.supervisor_codes import FAULT, REFUSED, describe, unpack
 
         _old, new, _ev, outcome, _reason = unpack(iarg)
         level = LEVEL_ERROR if new == FAULT else LEVEL_WARNING if outcome == REFUSED else LEVEL_INFO

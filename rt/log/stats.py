@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.channels import N_LEGS
 
 
@@ -116,7 +117,7 @@ class StatsWindow:
         bits = (st["saturated_mask"][:, None] >> np.arange(N_LEGS, dtype=np.uint64)) & np.uint64(1)
         self.sat += bits.sum(axis=0).astype(np.int64)
         self.fault += int(np.count_nonzero(st["fault_code"]))
-        self.invalid += int(np.count_nonzero(st["valid_mask"] != np.uint64(0xFFF)))
+        self.invalid += int(np.count_nonzero(st["valid_mask"] != np.uint64(ls.ALL_VALID_MASK)))
         self.mode = int(st["mode"][-1])
         self.overruns_last = int(st["overruns"][-1])
 
