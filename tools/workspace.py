@@ -18,7 +18,7 @@ from hilrt.rt.formats.yamlio import atomic_write_bytes
 from hilrt.rt.paths import CONFIG_DIR
 
 README_NAME = "README.md"
-SHIPPED_SUFFIXES = (".yaml", ".dbc")
+SHIPPED_SUFFIXES = (".yaml", ".dbc", ".json")
 """What CONFIG_DIR ships (pyproject.toml's package-data for hilrt.config)."""
 
 
@@ -48,6 +48,7 @@ run from (set `log.path` to change that).
 | `plants/*.yaml` | plant models (hilrt.plant/1) the simulated driver plays |
 | `controllers/*.yaml` | discrete controllers (hilrt.controller/1) the loop runs |
 | `can/stewart.dbc` | the CAN frame layout of the rig |
+| `foxglove/hilrt-layout.json` | a Foxglove layout for the live view and the logs (Import layout) |
 
 Run the bench demo (60 s real time; `--duration 2 --free-run` for a quick check):
 
