@@ -34,7 +34,6 @@ driver:
       accel_sensitivity_rel: 0.03
       force_constant_rel: 0.1
       actuation_latency_ticks: 0.8
-log:
-  path: ../logs/
+log:                           # no path: ./logs/ in the current directory
   min_free_mb: 200
   disk_policy: stop_loop

@@ -8,7 +8,7 @@ import pytest
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.realism import N_SENSED, parse_realism
-from hilrt.rt.driver import N_READING, Command, Reading
+from hilrt.rt.driver import N_READING, Command, DriverContext, Reading
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import PLANTS_DIR
@@ -20,22 +20,22 @@ K_M = 5.0
 PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
 
 
-def _drive(realism, currents):
-    drv = SimDriver(
-        {"plant": PLANT, "force_constant_n_per_a": K_M, "seed": 4, "realism": realism},
-        period_ns=PERIOD_NS,
-        source="run.yaml",
-    )
-    drv.configure()
+def _drive(realism, currents, drv=None):
+    if drv is None:
+        drv = SimDriver(
+            {"plant": PLANT, "force_constant_n_per_a": K_M, "seed": 4, "realism": realism}
+        )
+        drv.configure(DriverContext(period_ns=PERIOD_NS, source="run.yaml", current_limit_a=5.0))
     drv.activate()
     reading, command = Reading(), Command()
     command.enable = True
     out = np.zeros((len(currents), N_READING))
     for k, i_a in enumerate(currents):
-        drv.read(reading)
+        drv.read(reading, k, k * PERIOD_NS)
         out[k] = reading.values
         command.current_a[:] = i_a
-        drv.write(command)
+        drv.write(command, k, k * PERIOD_NS)
+    drv.deactivate()
     return drv, out
 
 
@@ -87,10 +87,8 @@ def test_same_seed_same_draws_and_activate_restarts():
     d1, a = _drive(cfg, currents)
     _, b = _drive(cfg, currents)
     np.testing.assert_array_equal(a, b)
-    d1.activate()
-    reading = Reading()
-    d1.read(reading)
-    np.testing.assert_array_equal(reading.values, a[0])
+    _, again = _drive(cfg, currents, drv=d1)  # activate restarts the run
+    np.testing.assert_array_equal(again, a)
     seeded = _drive(dict(cfg, seed=99), currents)[0].realism
     assert not np.allclose(seeded.bias_mps2, d1.realism.bias_mps2)
 
@@ -118,12 +116,12 @@ def test_realistic_configs_configure_with_their_realism(name):
 
     cfg = load_run_config(CONFIG_DIR / name)
     if cfg.driver["name"] == "sim":
-        section = {k: v for k, v in cfg.driver.items() if k != "name"}
-        section["_base_dir"] = str(cfg.base_dir)
-        section["force_constant_n_per_a"] = K_M
-        drv = SimDriver(section, period_ns=cfg.period_ns, source=cfg.source)
-        drv.configure()
+        drv = SimDriver(dict(cfg.driver))
+        drv.configure(
+            DriverContext(period_ns=cfg.period_ns, source=cfg.source, base_dir=cfg.base_dir)
+        )
         assert drv.realism is not None and drv.realism.latency_ticks > 0
+        drv.close()
     else:
         rig = rig_from_run_config(
             CONFIG_DIR / name, bus_overrides={"interface": "virtual", "channel": "realistic"}

@@ -304,19 +304,12 @@ def design(
         "requirements": dataclasses.asdict(requirements),
         "tolerances": tolerances.as_dict(),
     }
-    controller = ControllerFile(
-        Ad,
-        Bd,
-        Cd,
-        Dd,
-        CONTROLLER_INPUTS,
-        CONTROLLER_OUTPUTS,
+    controller = dataclasses.replace(
+        final,
         name=name,
         description=f"H-infinity isolation controller for {platform.name}, order {Ad.shape[0]}, "
         f"{settings.rate_hz:g} Hz, u = leg forces [N] from y = leg accelerations [m/s^2].",
         provenance=provenance,
-        sample_time_s=ts,
-        saturation=Saturation(platform.current_limit_a, km),
     )
     return Design(
         platform=platform,

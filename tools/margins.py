@@ -47,10 +47,11 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, LEG_STROKE, PLANT_OUTPUTS, index_of
 from hilrt.rt.formats.ssfile import ControllerFile, PlantFile
 from hilrt.rt.sampled import FORCE_SLICE, closed_loop, loop_at_plant_input, sampled_plant
+from hilrt.rt.validate import finite_number
 from hilrt.tools.freqresp import peak, peak_of, points
 from hilrt.tools.platform import Platform
 

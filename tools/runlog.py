@@ -21,8 +21,8 @@ import yaml
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A
 
-DEFAULT_CURRENT_LIMIT_A = 0.42
 PROGRESS_MIN_BYTES = 20 * 1024 * 1024
 """Files at least this large get a progress bar even when stderr is not a TTY."""
 
@@ -154,11 +154,11 @@ def load_run(path: str | os.PathLike[str], *, progress: Progress | bool | None =
         if ch.topic == ls.TICK_TOPIC:
             tick_meta = dict(ch.metadata)
     version = tick_meta.get("hilrt_schema_version")
-    if version is not None and version != str(ls.SCHEMA_VERSION):
+    if version is not None and version not in [str(v) for v in ls.READABLE_VERSIONS]:
         raise InputError(
             path,
             ls.TICK_TOPIC,
-            f"tick schema version {version}, this hilrt reads {ls.SCHEMA_VERSION}",
+            f"tick schema version {version}, this hilrt reads {ls.READABLE_VERSIONS}",
         )
     run_meta = data.run or {}
     period_ns = tick_meta.get("period_ns") or run_meta.get("period_ns")

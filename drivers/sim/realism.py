@@ -31,9 +31,10 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.driver import N_READING
-from hilrt.rt.errors import InputError, finite_number
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS
 from hilrt.rt.sampled import FORCE_SLICE, delayed_zoh
+from hilrt.rt.validate import finite_number
 
 REALISM_KEYS = (
     "seed",
