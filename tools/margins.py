@@ -29,11 +29,15 @@ the CAN loop):
 * **z reduction**: peak |payload z / base z| over the band, open loop minus sampled
   closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction").
 * **robustness sweep** over the platform file's ``tolerances:``: every corner of the
-  six grouped tolerances (each group at its two bounds, 64 corners) plus ``samples``
+  seven grouped tolerances (each group at its two bounds, 128 corners) plus ``samples``
   seeded Monte Carlo draws (uniform within the bounds, every leg independent): the
   stable fraction over all of them, the z reduction's 5th and 50th percentiles over the
   Monte Carlo draws (the corners are extremes, not a distribution) and its minimum over
   all; each sample's reduction is against its own open-loop plant.
+
+Size: the requirements, the tolerance set, the perturbed plants and the margins share
+one loop (``rt.sampled.closed_loop``) and one table; split, each part would re-import
+the others' types.
 """
 
 from __future__ import annotations

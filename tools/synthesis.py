@@ -16,6 +16,9 @@ loop's Nyquist rate) are residualized, any unstable part is kept whole, and the 
 part is balanced-truncated (Hankel singular values). Tustin (prewarped) or ZOH
 discretization at the loop rate follows, and the checks of :func:`check_controller`
 run before anything is written.
+
+Size: the settings, the generalized plant, the reduction and the closed-loop figures are
+one pipeline over the same matrices and weight types.
 """
 
 from __future__ import annotations
