@@ -247,8 +247,9 @@ def _limit_10(d):
     d["saturation"]["current_limit_a"] = 10
 
 
+_N = len(yaml.safe_load(CONTROLLER_5KHZ.read_text())["A"])  # the shipped controller's order
 CONTROLLER_CASES = [
-    ("wrong_dims", _drop_b_column, "ctrl.yaml: B: is 21x5, expected 21x6"),
+    ("wrong_dims", _drop_b_column, f"ctrl.yaml: B: is {_N}x5, expected {_N}x6"),
     ("unstable", _unstable, "ctrl.yaml: A: controller is not stable"),
     ("non_finite", _nan_d, "ctrl.yaml: D[0][0]: non-finite value nan"),
     (

@@ -338,6 +338,7 @@ class Margins:
     def provenance(self) -> dict[str, Any]:
         """Plain values for the controller file's provenance and the log's metadata."""
         d = dataclasses.asdict(self)
+        del d["current_limit_a"]  # the file's saturation section has it (one place)
         for k, v in list(d.items()):
             if isinstance(v, float) and not math.isfinite(v):
                 d[k] = "inf" if v > 0 else "-inf"

@@ -133,7 +133,6 @@ provenance:
     latency_ticks: inf
     offset_current_a: 4.406166029678791e-14
     offset_channel: 0
-    current_limit_a: 0.42
     z_reduction_db: 26.219398267800766
     robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 19.50093795230395, z_reduction_p50_db: 26.77634656797467, z_reduction_min_db: 8.513768328191876, corner_stable_fraction: 1.0}
     failures: []

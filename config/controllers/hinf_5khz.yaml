@@ -131,7 +131,6 @@ provenance:
     latency_ticks: inf
     offset_current_a: 7.106393023980633e-14
     offset_channel: 5
-    current_limit_a: 0.42
     z_reduction_db: 14.626331311420108
     robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 12.074111035628665, z_reduction_p50_db: 14.475219248895243, z_reduction_min_db: 10.141529704888281, corner_stable_fraction: 1.0}
     failures: ['robustness: z reduction p5 12.07 dB < 12.8 dB']
