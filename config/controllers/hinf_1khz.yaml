@@ -117,6 +117,7 @@ provenance:
   sensor_high_pass_hz: 1.0
   gain_backoff: 2.0
   nominal_latency_ticks: 0.8
+  design_delay_s: 0.0018000000000000002
   checks:
     peak_magnification_db_full: [-22.205972973149073, -1.4235511797132547, 9.273734240635545]
     peak_magnification_db_discrete: [-26.6665154701875, -18.01404953422978, -0.07242632459493897]

@@ -97,7 +97,7 @@ D:
 - [0.17137044116333394, 0.17875833395408236, 0.07729616056969278, 0.11901382241049085, -0.3031820296120614, -0.28324992470216687]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-15T18:36:16+00:00'
+  created_utc: '2026-12-15T19:06:25+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
   platform_sha256: 2ca2131c4c74abbb5313cf129717519b4b4f2bfdc29d1751268eb2055f71cdd1
@@ -115,6 +115,7 @@ provenance:
   sensor_high_pass_hz: 1.0
   gain_backoff: 1.45
   nominal_latency_ticks: 0.0
+  design_delay_s: 0.0002
   checks:
     peak_magnification_db_full: [-21.366057119513215, -22.68046165568723, 8.862137336196373]
     peak_magnification_db_discrete: [-17.06803142869844, -19.016873172082494, 11.52064063178562]
