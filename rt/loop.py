@@ -44,12 +44,22 @@ from hilrt.rt.realtime import SpinFinishSleeper
 # Loop fault codes (above logschema.LOOP_FAULT_BASE) and stop reasons.
 FAULT_SENSOR = ls.LOOP_FAULT_BASE + 1
 """NaN or invalid leg channel this tick."""
+FAULT_OUTPUT = ls.LOOP_FAULT_BASE + 2
+"""The controller's force is not finite (NaN or inf): 0 A, the supervisor latches FAULT."""
+FAULT_DRIVER_EXCEPTION = ls.LOOP_FAULT_BASE + 3
+"""The driver's read or write raised: 0 A, amplifiers disabled, the run stops (exit 3)."""
+LOOP_FAULT_NAMES = {
+    FAULT_SENSOR: "sensor (NaN or invalid leg channel)",
+    FAULT_OUTPUT: "controller output not finite",
+    FAULT_DRIVER_EXCEPTION: "driver raised an exception (see stderr)",
+}
 STOP_DONE = 0
 STOP_SIGNAL = 1
 STOP_OVERRUNS = 2
 STOP_SENSORS = 3
 STOP_LOGGER = 4
 STOP_FAULT = 5
+STOP_EXCEPTION = 6
 STOP_NAMES = {
     STOP_DONE: "duration reached",
     STOP_SIGNAL: "signal",
@@ -57,8 +67,9 @@ STOP_NAMES = {
     STOP_SENSORS: "sensor faults in a row",
     STOP_LOGGER: "logger asked to stop (disk low or write failure) or died",
     STOP_FAULT: "supervisor fault (on_fault: stop)",
+    STOP_EXCEPTION: "driver fault: an exception in the driver or the loop (see stderr)",
 }
-SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER, STOP_FAULT)
+SAFETY_STOPS = (STOP_OVERRUNS, STOP_SENSORS, STOP_LOGGER, STOP_FAULT, STOP_EXCEPTION)
 _FAULT_STOPS = {
     sv.SENSOR_LOSS: STOP_SENSORS,
     sv.OVERRUNS: STOP_OVERRUNS,
@@ -76,11 +87,22 @@ COUNTER_NAMES = (
 )
 EV_CONTROLLER_RELOADED = 200
 EV_CONTROLLER_REJECTED = 201
+EV_CONTROLLER_JUMPED = 202
+JUMP_TOLERANCE_N = 1e-9
+"""A reload whose best starting state leaves an output mismatch above this (N, per leg)
+cannot be bumpless (a static gain, or C without full row rank): logged as
+``controller_reloaded_jump``, a warning."""
 LOOP_EVENT_TYPES = {
     EV_CONTROLLER_RELOADED: ls.EventType(
         "controller_reloaded",
         ls.LEVEL_INFO,
-        "controller file reloaded (SIGHUP), bumpless: output jump {f:.3g} N",
+        "controller file reloaded (SIGHUP), bumpless: measured output jump {f:.3g} N",
+    ),
+    EV_CONTROLLER_JUMPED: ls.EventType(
+        "controller_reloaded_jump",
+        ls.LEVEL_WARNING,
+        "controller file reloaded (SIGHUP), NOT bumpless (static gain or C rank-deficient): "
+        "measured output jump {f:.3g} N",
     ),
     EV_CONTROLLER_REJECTED: ls.EventType(
         "controller_rejected",
@@ -88,6 +110,8 @@ LOOP_EVENT_TYPES = {
         "controller reload (SIGHUP) rejected, the running controller continues (see stderr)",
     ),
 }
+_NO_TICK = int(np.iinfo(np.uint64).max)
+"""The tick record's index before the first tick completes."""
 ALL_VALID = (1 << 12) - 1
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
 
@@ -146,6 +170,8 @@ class LoopResult:
     saturations: list[int] = field(default_factory=list)
     sensor_fault_ticks: int = 0
     driver_fault_ticks: int = 0
+    output_fault_ticks: int = 0
+    """Ticks whose controller force was not finite (0 A that tick, FAULT latched)."""
     wall_s: float = 0.0
     log: dict[str, Any] = field(default_factory=dict)
     realtime_warnings: list[str] = field(default_factory=list)
@@ -219,6 +245,8 @@ class Loop:
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
         self.sensor_fault_ticks = 0
         self.driver_fault_ticks = 0
+        self.output_fault_ticks = 0
+        """Ticks whose controller force was not finite (0 A; FAULT latched)."""
         self.ticks = 0
         from hilrt.rt.sdnotify import SdNotifier
 
@@ -271,13 +299,17 @@ class Loop:
         self.reload_request = True
 
     def _reload_controller(self, y: np.ndarray, u_now: np.ndarray, t_ns: int):
-        """Load, validate and switch to the controller file again, bumplessly.
+        """Load, validate and switch to the controller file again, bumplessly if it can.
 
         Runs between two ticks (file I/O: that cycle may overrun, and is counted). The new
-        filter's state is set so C x0 + D y equals the output just written (least squares;
-        exact when C has full row rank), so the command does not jump. A file that fails
-        validation is rejected and the running controller continues. Returns the controller
-        to use from the next tick on.
+        filter's state is set so C x0 + D y equals the old filter's next output with the
+        input held (least squares; exact when C has full row rank), so the command does not
+        jump: what remains is (D_new - D_old) times the input's change over one tick, and is
+        measured and logged on the next tick (:meth:`_report_reload_jump`). A reload is only ever
+        applied or rejected: any error (bad file, undecodable text, a failing solve) rejects
+        it and the running controller continues. Returns ``(controller, event)``: the
+        controller to use from the next tick on, and the event to log with the output step
+        measured on that tick (None when rejected).
         """
         parts = self.parts
         old = parts.controller
@@ -298,20 +330,61 @@ class Loop:
                     "amplifier limits differ from the running controller's; restart "
                     "the service to change them",
                 )
-        except InputError as exc:
+            # the old filter's next output with the input held: the new one continues it
+            target = u_now if old is None else old.file.C @ old.state + old.file.D @ y
+            x0 = new.bumpless_state(y, target)
+            mismatch = float(np.max(np.abs(cf.C @ x0 + cf.D @ y - target)))
+            if not math.isfinite(mismatch):
+                raise InputError(parts.config.controller_path, None, "no finite starting state")
+        except Exception as exc:  # a reload must never end the loop
             console_logger("hilrt run").error(
                 "SIGHUP reload rejected, old controller keeps running: %s", exc
             )
             if self.log is not None:
                 self.log.push_event(t_ns, EV_CONTROLLER_REJECTED, 0, 0.0)
-            return old
-        x0 = new.bumpless_state(y, u_now)
+            return old, None
         new.reset(x0)
-        jump = float(np.max(np.abs(cf.C @ x0 + cf.D @ y - u_now))) if cf.n_states else 0.0
         parts.controller, parts.controller_file = new, cf
+        if mismatch > JUMP_TOLERANCE_N:
+            console_logger("hilrt run").warning(
+                "SIGHUP reload cannot be bumpless (%d states): the output may step by %.3g N",
+                cf.n_states,
+                mismatch,
+            )
+            return new, EV_CONTROLLER_JUMPED
+        return new, EV_CONTROLLER_RELOADED
+
+    def _on_exception(self, exc: Exception) -> None:
+        """An exception escaped a tick (a driver's read or write, in practice): report it
+        on stderr and in the log as a driver fault, and stop (0 A, amplifiers disabled by
+        ``run``'s deactivate; exit 3)."""
+        self.driver_fault_ticks += 1
+        console_logger("hilrt run").error(
+            "driver fault at tick %d: %s: %s; stopping at 0 A",
+            self.ticks,
+            type(exc).__name__,
+            exc,
+            exc_info=exc,
+        )
         if self.log is not None:
-            self.log.push_event(t_ns, EV_CONTROLLER_RELOADED, cf.n_states, jump)
-        return new
+            self.log.push_event(
+                int(self.reading.timestamp_ns), ls.EV_FAULT, FAULT_DRIVER_EXCEPTION, 0.0
+            )
+        self.stop_request = STOP_EXCEPTION
+
+    def _report_reload_jump(self, old, event: int, off: bool, scale: float) -> None:
+        """Log the output jump a reload caused, measured on the tick after it (rare path):
+        max over legs of |new controller's force - the old controller's on the same
+        sample| (N, both scaled alike); 0 when the output was off that tick."""
+        if self.log is None:
+            return
+        jump = 0.0
+        if not off:
+            u_old = np.zeros(6)
+            old.step(self.reading.leg_accel_mps2, u_old)
+            jump = float(np.max(np.abs(self.rec.force_cmd_n - scale * u_old)))
+        n = self.parts.controller.n_states
+        self.log.push_event(int(self.reading.timestamp_ns), event, n, jump)
 
     def request_stop(self, reason: int = STOP_SIGNAL) -> None:
         """Ask the loop to stop after the current tick (signal handlers call this)."""
@@ -364,6 +437,7 @@ class Loop:
         prev_fault = 0
         prev_sat = 0
         prev_all_valid = True
+        old_ctrl = reload_event = None
         k = self.ticks
         end = -1 if n_ticks < 0 else k + n_ticks
         next_status = k + status_every
@@ -379,6 +453,10 @@ class Loop:
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
                 ctrl.step(leg, force)
+                if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
+                    fault = FAULT_OUTPUT
+                    scale = 0.0
+            if fault == 0 and scale != 0.0:
                 if scale != 1.0:
                     np.multiply(force, scale, out=force)
                 sat = amp.convert(force, current)
@@ -395,6 +473,9 @@ class Loop:
                 command.enable = False
             driver.write(command, k, t_start)
             # ---- bookkeeping (after the command is out)
+            if old_ctrl is not None:  # the tick after a reload: the jump it caused
+                self._report_reload_jump(old_ctrl, reload_event, fault or scale == 0.0, scale)
+                old_ctrl = None
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns
             r_lat[0] = lat
@@ -415,6 +496,9 @@ class Loop:
             if fault:
                 if fault == FAULT_SENSOR:
                     self.sensor_fault_ticks += 1
+                elif fault == FAULT_OUTPUT:
+                    self.output_fault_ticks += 1
+                    sup.event(k, sv.STATE_NORM, math.inf)  # the controller diverged: latch FAULT
                 else:
                     self.driver_fault_ticks += 1
             if fault != prev_fault:
@@ -476,7 +560,10 @@ class Loop:
                     sup.event(k, sv.STATE_NORM, float(np.sqrt(np.dot(x, x))))
             if self.reload_request:
                 self.reload_request = False
-                ctrl = self._reload_controller(leg, force, reading.timestamp_ns)
+                old_ctrl = ctrl
+                ctrl, reload_event = self._reload_controller(leg, force, reading.timestamp_ns)
+                if reload_event is None:
+                    old_ctrl = None
             if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
                 ev, self.arm_request = self.arm_request, -1
                 if ev == sv.ARM and ctrl is None:
@@ -541,7 +628,14 @@ class Loop:
                 self.notifier.ready("loop running")
             self.keeper.start()
             t_wall = time.monotonic()  # ticks/s counts the ticking only, not start-up
-            reason = self._run_ticks(n_ticks, status_every)
+            start_tick = self.ticks
+            self.rec.tick[0] = _NO_TICK  # then the last completed tick (see _on_exception)
+            try:
+                reason = self._run_ticks(n_ticks, status_every)
+            except Exception as exc:  # a driver fault: stop safely, exit 3
+                last = int(self.rec.tick[0])
+                self.ticks = start_tick if last == _NO_TICK else last + 1
+                self._on_exception(exc)
             result.wall_s = time.monotonic() - t_wall
         finally:
             gc_guard.restore()
@@ -564,6 +658,7 @@ class Loop:
         result.saturations = [int(v) for v in self.parts.amplifier.saturations]
         result.sensor_fault_ticks = self.sensor_fault_ticks
         result.driver_fault_ticks = self.driver_fault_ticks
+        result.output_fault_ticks = self.output_fault_ticks
         sup = self.supervisor
         result.state_ticks = dict(zip(sv.STATE_NAMES, sup.ticks_in(self.ticks), strict=True))
         result.supervisor_records = list(self.supervisor_records)

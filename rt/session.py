@@ -86,7 +86,7 @@ def open_log(cfg, parts, status_line: bool = False):
     from hilrt.rt.errors import InputError
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
-    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
+    from hilrt.rt.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
 
     if not cfg.log_enabled:
         return None
@@ -112,7 +112,7 @@ def open_log(cfg, parts, status_line: bool = False):
         plant_path=str(plant_path or ""),
         driver={k: str(v) for k, v in parts.driver.describe().items()},
         counter_names=COUNTER_NAMES,
-        fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},
+        fault_names=LOOP_FAULT_NAMES,
         extra_event_types=LOOP_EVENT_TYPES,
         rotate_s=cfg.log_rotate_s,
         rotate_bytes=cfg.log_rotate_bytes,
@@ -158,7 +158,7 @@ def summary_lines(cfg, result) -> list[str]:
         lines.append(f"supervisor ticks: {ticks}; final state {result.final_state}{cause}")
     lines.append(
         f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "
-        f"{result.driver_fault_ticks}"
+        f"{result.driver_fault_ticks}, non-finite output ticks: {result.output_fault_ticks}"
     )
     if result.log:
         s = result.log

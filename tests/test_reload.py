@@ -1,8 +1,9 @@
 """SIGHUP reloads the controller file with full validation and a bumpless transfer.
 
 A real `hilrt run` process in real time on the simulated plant: a valid new controller (the
-shipped one with its output matrices scaled by 0.8) is switched in with an output jump below
-1e-6 N at the switch (the bound documented in docs/run-config.md); an invalid one (unstable A)
+shipped one with its output matrices scaled by 0.8) is switched in with a measured output jump
+no larger than its feedthrough change makes of the input's one-tick change (plus 1e-6 N, the
+bound documented in docs/run-config.md); an invalid one (unstable A)
 is rejected while the running controller keeps going, and the rejection is logged.
 """
 
@@ -60,8 +61,16 @@ def test_sighup_reload_bumpless_and_rejection(tmp_path):
     assert names.count("controller_rejected") == 1, names
     assert names.index("controller_reloaded") < names.index("controller_rejected")
     reloaded = next(e for e in data.events if e.get("event") == "controller_reloaded")
-    assert abs(reloaded["farg"]) < JUMP_BOUND_N
-    # The controller kept acting after the rejection (currents are not all zero at the end).
+    # The jump measured on the tick after the switch (new output - the old controller's on
+    # the same sample) is what the feedthrough change makes of the input's one-tick change:
+    # |(D_new - D_old) (y[k+1] - y[k])|, k the last tick of the old controller.
     ticks = data.ticks
+    k1 = int(np.searchsorted(data.log_time_ns, reloaded["log_time_ns"]))
+    assert data.log_time_ns[k1] == reloaded["log_time_ns"]
+    dy = ticks["leg_accel_mps2"][k1] - ticks["leg_accel_mps2"][k1 - 1]
+    d_new, d_old = 0.8 * np.array(shipped["D"]), np.array(shipped["D"])
+    feedthrough = float(np.max(np.abs((d_new - d_old) @ dy)))
+    assert abs(reloaded["farg"]) <= feedthrough + JUMP_BOUND_N, (reloaded["farg"], feedthrough)
+    # The controller kept acting after the rejection (currents are not all zero at the end).
     tail = ticks["current_cmd_a"][-2000:-10]
     assert np.max(np.abs(tail)) > 1e-4

@@ -41,8 +41,10 @@ SRC = "ctrl.yaml"
 
 
 def _awkward(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    """Floats that a lossy writer would get wrong: 1/3, wide exponents, -0.0, subnormals."""
-    m = rng.normal(size=shape) * 10.0 ** rng.integers(-300, 300, size=shape)
+    """Floats that a lossy writer would get wrong: 1/3, wide exponents, -0.0, subnormals.
+    (Exponents up to 1e60 only: larger gains overflow a float and the validator refuses
+    them, see test_safety_faults.)"""
+    m = rng.normal(size=shape) * 10.0 ** rng.integers(-300, 60, size=shape)
     m.flat[0] = 1.0 / 3.0
     if m.size > 2:
         m.flat[1] = -0.0

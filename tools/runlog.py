@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.yamlio import decode_input, parse_yaml
 
 DEFAULT_CURRENT_LIMIT_A = 0.42
 PROGRESS_MIN_BYTES = 20 * 1024 * 1024
@@ -122,8 +122,8 @@ def want_progress(path: str | os.PathLike[str], force: bool | None = None) -> bo
 
 def _yaml_mapping(data: bytes, path: str, name: str) -> dict[str, Any]:
     try:
-        value = yaml.safe_load(data.decode("utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError):
+        value = parse_yaml(decode_input(data, path), path)
+    except InputError:
         raise InputError(path, f"attachment {name}", "malformed YAML") from None
     return dict(value) if isinstance(value, Mapping) else {}
 

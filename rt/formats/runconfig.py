@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt.formats.yamlio import load_yaml_mapping
+from hilrt.rt.formats.yamlio import load_yaml_document
 from hilrt.rt.validate import Fields, number
 
 RUN_FORMAT = "hilrt.run/1"
@@ -261,5 +261,5 @@ def with_absolute_paths(value: Any, base_dir: Path) -> Any:
 def load_run_config(path: str | Path) -> RunConfig:
     """Load and validate a run config file."""
     path = Path(path)
-    data = load_yaml_mapping(path)
-    return parse_run_config(data, str(path), path.resolve().parent, path.read_text("utf-8"))
+    data, text = load_yaml_document(path)
+    return parse_run_config(data, str(path), path.resolve().parent, text)

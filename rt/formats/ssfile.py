@@ -24,6 +24,7 @@ naming the file and the field. :func:`to_statespace` gives a python-control
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -236,6 +237,48 @@ def parse_plant(data: Mapping[str, Any], source: str | None = None) -> PlantFile
     )
 
 
+INPUT_BOUND_MPS2 = 1e4
+"""The largest leg acceleration (m/s^2, about 1000 g) a controller must handle without
+overflowing a float: beyond any accelerometer's range."""
+OVERFLOW_MARGIN = 1e300
+"""A state or output magnitude (SI) above which the next product may overflow float64."""
+_GAIN_HORIZON = 4096
+"""Ticks of the impulse response summed for the peak-gain bound."""
+
+
+def _check_no_overflow(A, B, C, D, source: str | None) -> None:
+    """Refuse gains that overflow a float for inputs bounded by INPUT_BOUND_MPS2.
+
+    Bounds the peak (l1) gain of the state and of the output, sum_k |A^k B| and
+    |D| + sum_k |C A^k B| (row sums, first :data:`_GAIN_HORIZON` ticks): with every
+    |y| <= INPUT_BOUND_MPS2 no state or output may exceed OVERFLOW_MARGIN. A truncated sum
+    is a lower bound for a slowly decaying A; the loop's non-finite output check catches
+    the rest at run time (docs/run-config.md).
+    """
+    with np.errstate(all="ignore"):
+        y = INPUT_BOUND_MPS2
+        state_gain = np.zeros(A.shape[0])
+        out_gain = np.abs(D).sum(axis=1)
+        P = B.astype(float)
+        for _ in range(_GAIN_HORIZON if A.size else 0):
+            state_gain = state_gain + np.abs(P).sum(axis=1)
+            out_gain = out_gain + np.abs(C @ P).sum(axis=1)
+            if not (np.all(np.isfinite(state_gain)) and np.all(np.isfinite(out_gain))):
+                break
+            P = A @ P
+            if not np.any(P):
+                break
+        for key, what, g in (("B", "x", state_gain), ("C", "u", out_gain)):
+            worst = float(np.max(g, initial=0.0)) * y if np.all(np.isfinite(g)) else math.inf
+            if not worst < OVERFLOW_MARGIN:
+                raise InputError(
+                    source,
+                    key,
+                    f"gains overflow a float: |{what}| can reach {worst:.3g} for inputs "
+                    f"bounded by {INPUT_BOUND_MPS2:g} m/s^2",
+                )
+
+
 def parse_controller(data: Mapping[str, Any], source: str | None = None) -> ControllerFile:
     """Validate a ``hilrt.controller/1`` mapping (dimensions, finiteness, |eig(A)| < 1)."""
     _check_format(data, CONTROLLER_FORMAT, source)
@@ -249,6 +292,7 @@ def parse_controller(data: Mapping[str, Any], source: str | None = None) -> Cont
         rho = float(np.max(np.abs(np.linalg.eigvals(A))))
         if rho >= 1.0:
             raise InputError(source, "A", f"controller is not stable (max |eig(A)| = {rho:.9g})")
+    _check_no_overflow(A, B, C, D, source)
     sat = data.get("saturation")
     if not isinstance(sat, Mapping):
         raise InputError(
