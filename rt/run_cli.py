@@ -22,6 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", default=None, help="MCAP file, or folder/ for time-named files")
     p.add_argument("--log-dir", default=None, help="folder for time-named, rotated files")
     p.add_argument("--no-log", action="store_true", help="run without logging")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing log file (never a file the run reads)",
+    )
     p.add_argument("--free-run", action="store_true", help="as fast as possible (simulation)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument(
@@ -43,6 +48,7 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
         "log_enabled": not args.no_log,
         "log_path": args.log,
         "log_dir": args.log_dir,
+        "overwrite": args.overwrite,
     }
 
 

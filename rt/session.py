@@ -48,10 +48,12 @@ def load_config(
     log_enabled: bool = True,
     log_path: str | None = None,
     log_dir: str | None = None,
+    overwrite: bool = False,
 ):
     """The validated RunConfig of ``path`` with ``hilrt run``'s overrides applied: loop rate
     (Hz), duration (s, loop time), free-running, logging off, log file (or ``folder/``),
-    folder for time-named rotated files. Errors name the command-line option."""
+    folder for time-named rotated files, replace an existing log file. Errors name the
+    command-line option."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.formats.runconfig import MAX_RATE_HZ, MIN_RATE_HZ, load_run_config
     from hilrt.rt.validate import number
@@ -78,28 +80,28 @@ def load_config(
         cfg.log_path = log_path
     if log_dir is not None:
         cfg.log_path = log_dir.rstrip("/") + "/"
+    cfg.log_overwrite = bool(overwrite)
     return cfg
 
 
 def open_log(cfg, parts, status_line: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
-    from hilrt.rt.errors import InputError
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
+    from hilrt.rt.log.output import check_output_file, check_writable_folder
     from hilrt.rt.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
 
     if not cfg.log_enabled:
         return None
     out = cfg.log_path or _default_log_path()
-    try:
-        if out.endswith("/"):
-            Path(out).mkdir(parents=True, exist_ok=True)
-        elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(out, "log.path", f"cannot create the log folder: {exc.strerror}") from None
+    attachments = parts.driver.attachments()
+    plant_path = attachments.get("plant.yaml")
+    inputs = [p for p in (cfg.source, cfg.controller_path, *attachments.values()) if p]
+    if out.endswith("/") or cfg.log_rotate_s or cfg.log_rotate_bytes:
+        check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
+    else:
+        check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
-    plant_path = parts.driver.attachments().get("plant.yaml")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
     lc = LogConfig(
         output=out,
@@ -118,20 +120,24 @@ def open_log(cfg, parts, status_line: bool = False):
         rotate_bytes=cfg.log_rotate_bytes,
         min_free_bytes=cfg.log_min_free_bytes,
         disk_policy=cfg.log_disk_policy,
-        overwrite=True,
+        overwrite=cfg.log_overwrite,
         status_line=status_line,
     )
     return LogHandle(lc)
 
 
 def effective_config_text(cfg) -> str:
-    """The run config as run: the file's text plus the command-line overrides."""
+    """The run config as run (the effective config): the file's values with the
+    command-line overrides applied (loop rate, duration, free-run, log enabled and path)."""
     import yaml
 
     data = yaml.safe_load(cfg.text) or {}
     loop = dict(data.get("loop") or {})
     loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
     data["loop"] = loop
+    log = dict(data.get("log") or {})
+    log.update(enabled=cfg.log_enabled, path=cfg.log_path)  # --log / --log-dir / --no-log
+    data["log"] = log
     return yaml.safe_dump(data, sort_keys=False)
 
 
@@ -221,6 +227,10 @@ def execute(cfg, status: bool = True) -> Any:
     return result
 
 
+def _inputs(cfg) -> list[Path]:
+    return [Path(p) for p in (cfg.source, cfg.controller_path) if p]
+
+
 def save_timing(path: str, result) -> None:
     """The run's timing arrays as .npz (after the run; never on the real-time path)."""
     import numpy as np
@@ -254,6 +264,10 @@ def run(
     ``timing_out`` (.npz) if given; returns the exit status."""
     pin_math_threads()  # first: before anything imports numpy
     cfg = load_config(config, **overrides)
+    if timing_out:  # checked now, not after the whole run
+        from hilrt.rt.log.output import check_output_file
+
+        check_output_file(Path(timing_out), "--timing-out", overwrite=True, inputs=_inputs(cfg))
     result = execute(cfg, status=not quiet)
     for line in summary_lines(cfg, result):
         print(line)

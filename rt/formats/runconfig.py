@@ -159,6 +159,8 @@ class RunConfig:
     log_rotate_bytes: int | None = None
     log_min_free_bytes: int = 0
     log_disk_policy: str = "stop_loop"
+    log_overwrite: bool = False
+    """Replace an existing log file (``hilrt run --overwrite``; never a file the run reads)."""
     status_interval_s: float = 0.5
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
     extra: dict[str, Any] = field(default_factory=dict)
