@@ -427,6 +427,7 @@ class Loop:
             rec.fault_code,
         )
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
+        r_exc = rec.excitation_mps2
         # Fields that rarely change are written only when they do: the record keeps them.
         prev_state = r_sup[0] = sup.state
         prev_scale = r_scale[0] = sup.scale
@@ -478,6 +479,7 @@ class Loop:
                 old_ctrl = None
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns
+            r_exc[0] = reading.excitation_mps2
             r_lat[0] = lat
             if scale != prev_scale:
                 r_scale[0] = prev_scale = scale
@@ -645,8 +647,9 @@ class Loop:
                 self.notifier.stopping(STOP_NAMES.get(self.stop_request, "stopping"))
             reason = self.stop_request
             if self.log is not None:
-                self._push_stop_record()
-                self.log.push_event(time.monotonic_ns(), ls.EV_RUN_STOP, self.ticks, float(reason))
+                self._push_stop_record()  # run_stop on the stop record's time (the ticks' base)
+                t_stop = int(self.rec.t_ns[0])
+                self.log.push_event(t_stop, ls.EV_RUN_STOP, self.ticks, float(reason))
             if rt_report is not None:
                 rt_report.close()
         result.ticks = self.ticks

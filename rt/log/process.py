@@ -93,6 +93,8 @@ class LoggerProcess:
         self.ppid = ppid
         self.conn = conn
         self.offset_ns, self.offset_unc_ns = mono_to_realtime_offset_ns()
+        self.last_tick_log_time = 0
+        """Log time of the last tick written (UTC ns; 0: none yet)."""
         self.buf = np.empty((self.BATCH, ls.RECORD_SIZE), dtype=np.uint8)
         self.ev_buf = np.empty((1024, ls.EVENT_SIZE), dtype=np.uint8)
         self.file: McapLogFile | None = None
@@ -239,9 +241,16 @@ class LoggerProcess:
         log_times = st["t_ns"] + np.int64(self.offset_ns)
         np.maximum(log_times, 0, out=log_times)
         self.file.write_ticks(raw, log_times.astype(np.uint64), ticks)
+        self.last_tick_log_time = int(log_times[-1])
         self.messages[ls.TICK_TOPIC] += n
         self.ticks_written += n
         return n
+
+    def log_now(self) -> int:
+        """The log time (UTC ns) of the logger's own events and stats: the last written
+        tick's, so every message lies on the ticks' time base (sample time + the fixed
+        offset) and within their range; the wall clock before the first tick."""
+        return self.last_tick_log_time or time.time_ns()
 
     # ------------------------------------------------------------------ periodic
     def write_stats(self) -> None:
@@ -255,7 +264,7 @@ class LoggerProcess:
             counters={n: int(v) for n, v in zip(self.cfg.counter_names, ring.user, strict=False)},
         )
         if self.file is not None:
-            self.file.write_json(self.file.stats_ch, time.time_ns(), stats.message())
+            self.file.write_json(self.file.stats_ch, self.log_now(), stats.message())
             self.messages[ls.STATS_TOPIC] += 1
         if self.cfg.status_line:
             sys.stderr.write("\r" + stats.status_line(self.cfg.period_ns))
@@ -264,7 +273,7 @@ class LoggerProcess:
             self.notifier.status(stats.systemd_status())
 
     def check_drops(self) -> None:
-        now = time.time_ns()
+        now = self.log_now()
         d = self.ticks_ring.dropped
         if d > self.drops_reported:
             self.log_event(now, ls.EV_TICKS_DROPPED, d - self.drops_reported, float(d))
@@ -294,7 +303,7 @@ class LoggerProcess:
             and now - self.hb_mono > self.cfg.heartbeat_timeout_s
         ):
             self.hb_stalled = True
-            self.log_event(time.time_ns(), ls.EV_HEARTBEAT_STALL, 0, now - self.hb_mono)
+            self.log_event(self.log_now(), ls.EV_HEARTBEAT_STALL, 0, now - self.hb_mono)
 
     def check_disk(self) -> None:
         if self.cfg.min_free_bytes <= 0 or self.disk_low or self.file is None:
@@ -309,12 +318,12 @@ class LoggerProcess:
         self.disk_low = True
         if self.cfg.disk_policy == "stop_loop":
             self.log_event(
-                time.time_ns(), ls.EV_DISK_LOW, 0, float(free), text="asking the loop to stop"
+                self.log_now(), ls.EV_DISK_LOW, 0, float(free), text="asking the loop to stop"
             )
             self.ticks_ring.request_loop_stop(LOOP_STOP_DISK_LOW)
         else:
             self.log_event(
-                time.time_ns(),
+                self.log_now(),
                 ls.EV_DISK_LOW,
                 0,
                 float(free),
@@ -340,7 +349,7 @@ class LoggerProcess:
         self.reason = ""
         self.open_file()
         nxt = -1 if self.stats.last_tick is None else self.stats.last_tick + 1
-        self.log_event(time.time_ns(), ls.EV_ROTATED, self.file_index - 1, float(nxt))
+        self.log_event(self.log_now(), ls.EV_ROTATED, self.file_index - 1, float(nxt))
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> dict[str, Any]:
@@ -355,7 +364,7 @@ class LoggerProcess:
             stopping = self.ticks_ring.stop_requested
             if not stopping and not parent_dead and os.getppid() != self.ppid:
                 parent_dead = True
-                self.log_event(time.time_ns(), ls.EV_PARENT_DIED, self.ppid, 0.0)
+                self.log_event(self.log_now(), ls.EV_PARENT_DIED, self.ppid, 0.0)
             stopping = stopping or parent_dead
             n = self.drain_ticks() + self.drain_events()
             if self.watchdog is not None and not parent_dead:
@@ -381,7 +390,7 @@ class LoggerProcess:
                 time.sleep(c.poll_interval_s)
         self.reason = "parent died" if parent_dead else "stop requested"
         self.check_drops()
-        self.log_event(time.time_ns(), ls.EV_LOGGER_STOP, 0, 0.0, text=self.reason)
+        self.log_event(self.log_now(), ls.EV_LOGGER_STOP, 0, 0.0, text=self.reason)
         self.write_stats()
         self.close_file()
         return self.summary(finished=True)
