@@ -3,6 +3,7 @@ the ticks' time base (issue 10, items 14, 15): a 3 s sim run, read back."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -55,3 +56,40 @@ def test_excitation_in_ticks_and_messages_within_the_ticks_time_range(tmp_path):
                 assert lo <= m["log_time_ns"] <= hi, (mode, topic, m, lo, hi)
         stop = [m for m in data.json_messages(ls.EVENTS_TOPIC) if m.get("event") == "run_stop"]
         assert stop[0]["log_time_ns"] == hi  # the stop record's time
+
+
+def _undeclared(obj: dict, schema: dict, path: str = "") -> list[str]:
+    """Keys of ``obj`` (recursively into objects) that ``schema`` does not declare."""
+    props = schema.get("properties", {})
+    out = []
+    for key, value in obj.items():
+        if key == "log_time_ns":  # added by the reader
+            continue
+        if key not in props:
+            out.append(path + key)
+        elif isinstance(value, dict):
+            out += _undeclared(value, props[key], f"{path}{key}.")
+    return out
+
+
+def test_every_stats_and_event_field_is_declared_in_its_schema(tmp_path):
+    log = tmp_path / "run.mcap"
+    done = run_hilrt(
+        str(write_config(tmp_path)), "--duration", "1.2", "--free-run", "--log", str(log), "--quiet"
+    )
+    assert done.returncode == 0, done.stderr
+    data = read_log(log)
+    by_topic = {
+        c.topic: json.loads(data.schemas[c.schema_id].data)
+        for c in data.channels.values()
+        if c.topic in (ls.EVENTS_TOPIC, ls.STATS_TOPIC)
+    }
+    for topic in (ls.EVENTS_TOPIC, ls.STATS_TOPIC):
+        msgs = data.json_messages(topic)
+        assert msgs
+        for m in msgs:
+            assert _undeclared(m, by_topic[topic]) == [], (topic, m)
+    stats = data.json_messages(ls.STATS_TOPIC)[-1]
+    assert stats["counters"] and set(stats["counters"]) == set(
+        by_topic[ls.STATS_TOPIC]["properties"]["counters"]["properties"]
+    )

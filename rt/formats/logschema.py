@@ -336,6 +336,15 @@ FOXGLOVE_LOG_SCHEMA = {
         "name": {"type": "string", "description": "Process or node name"},
         "file": {"type": "string", "description": "Filename"},
         "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+        # hilrt's raw event record, beside foxglove.Log's fields (declared, so viewers
+        # offer them as plot/filter paths)
+        "event": {"type": "string", "description": "hilrt event type name"},
+        "code": {"type": "integer", "description": "hilrt event code (logschema.EV_*)"},
+        "iarg": {"type": "integer", "description": "event integer argument"},
+        "farg": {
+            "type": ["number", "null"],
+            "description": "event float argument (null: not finite)",
+        },
     },
 }
 
@@ -367,6 +376,15 @@ STATS_SCHEMA = {
         "counters": {"type": "object", "description": "loop/driver counters (name -> value)"},
     },
 }
+
+
+def stats_schema(counter_names: tuple[str, ...] | list[str]) -> dict:
+    """:data:`STATS_SCHEMA` with ``counters`` declaring each counter (an integer): viewers
+    that need declared fields (Foxglove Studio <= 1.76 drops a topic with an undeclared
+    object) then show ``counters.<name>``."""
+    props = {str(n): {**_INT, "description": f"loop counter {n}"} for n in counter_names}
+    counters = {**STATS_SCHEMA["properties"]["counters"], "properties": props}
+    return {**STATS_SCHEMA, "properties": {**STATS_SCHEMA["properties"], "counters": counters}}
 
 
 def schema_bytes(schema: dict) -> bytes:

@@ -136,7 +136,9 @@ class McapLogFile:
             "foxglove.Log", "jsonschema", ls.schema_bytes(ls.FOXGLOVE_LOG_SCHEMA)
         )
         stats_schema = w.register_schema(
-            ls.STATS_SCHEMA_NAME, "jsonschema", ls.schema_bytes(ls.STATS_SCHEMA)
+            ls.STATS_SCHEMA_NAME,
+            "jsonschema",
+            ls.schema_bytes(ls.stats_schema(cfg.counter_names)),
         )
         version = str(ls.SCHEMA_VERSION)
         self.tick_ch = w.register_channel(
