@@ -320,7 +320,18 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
         ),
         check_smt(_read("/sys/devices/system/cpu/smt/active")),
         check_rt_throttling(_read("/proc/sys/kernel/sched_rt_runtime_us")),
+        check_stale_shm(),
     ]
+
+
+def check_stale_shm() -> Check:
+    """Shared memory left by killed runs (owner dead): removed, and said so."""
+    from hilrt.rt.shmnames import remove_stale
+
+    names, freed = remove_stale()
+    if not names:
+        return Check("stale shared memory", OK, "none")
+    return Check("stale shared memory", INFO, f"removed {len(names)} ({freed / 1e6:.1f} MB)")
 
 
 def format_table(rows: Iterable[Check]) -> str:

@@ -93,6 +93,7 @@ def open_log(cfg, parts, status_line: bool = False):
 
     if not cfg.log_enabled:
         return None
+    _remove_stale_segments()
     out = cfg.log_path or _default_log_path()
     attachments = parts.driver.attachments()
     plant_path = attachments.get("plant.yaml")
@@ -124,6 +125,20 @@ def open_log(cfg, parts, status_line: bool = False):
         status_line=status_line,
     )
     return LogHandle(lc)
+
+
+def _remove_stale_segments() -> None:
+    """Shared memory a SIGKILLed earlier run left behind (its owner is dead): removed."""
+    from hilrt.rt.console import logger as console_logger
+    from hilrt.rt.shmnames import remove_stale
+
+    names, freed = remove_stale()
+    if names:
+        console_logger("hilrt run").warning(
+            "removed %d stale shared-memory segment(s) of dead runs (%.1f MB)",
+            len(names),
+            freed / 1e6,
+        )
 
 
 def effective_config_text(cfg) -> str:
@@ -172,6 +187,13 @@ def summary_lines(cfg, result) -> list[str]:
             f"log: {', '.join(s.get('files', []))} - {s.get('ticks_written', 0)} ticks written, "
             f"{s.get('ticks_dropped', 0)} dropped, finished: {s.get('finished')}"
         )
+        if s.get("discarded_disk_full"):
+            lines.append(
+                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk ran low "
+                "(disk_policy stop_logging)"
+            )
+        if not s.get("finished"):
+            lines.append(f"log: NOT finished: {s.get('reason', '?')}; run hilrt recover on it")
     return lines
 
 
@@ -223,6 +245,8 @@ def execute(cfg, status: bool = True) -> Any:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
+    if log is not None and not summary.get("finished"):
+        console_logger("hilrt run").error("log not finished: %s", summary.get("reason", "?"))
     result.log = summary if log is not None else {}
     return result
 

@@ -6,9 +6,13 @@ import argparse
 
 
 def _recover(args: argparse.Namespace) -> int:
+    from hilrt.rt.shmnames import remove_stale
     from hilrt.tools.recover import recover
 
     print("\n".join(recover(args.input, args.output, force=args.force).lines()))
+    names, freed = remove_stale()  # what the crash left in /dev/shm, owner dead
+    if names:
+        print(f"removed {len(names)} stale shared-memory segment(s) ({freed / 1e6:.1f} MB)")
     return 0
 
 

@@ -52,10 +52,10 @@ class LogHandle:
         if tick_capacity is None:
             tick_capacity = max(1024, int(5e9 // config.period_ns))
         self._ticks = ShmRing.create(
-            tick_capacity, ls.RECORD_SIZE, n_user=len(config.counter_names)
+            tick_capacity, ls.RECORD_SIZE, n_user=len(config.counter_names), role="ticks"
         )
         try:
-            self._events = ShmRing.create(event_capacity, ls.EVENT_SIZE)
+            self._events = ShmRing.create(event_capacity, ls.EVENT_SIZE, role="events")
         except BaseException:
             self._ticks.unlink()
             raise
@@ -188,12 +188,16 @@ class LogHandle:
             elif msg[0] == "file":
                 self.files.append(msg[1])
         if summary is None:
+            code = self._proc.exitcode
             summary = {
                 "finished": False,
                 "files": list(self.files),
+                "ticks_written": _ticks_on_disk(self.files),
                 "ticks_dropped": self._ticks.dropped,
                 "events_dropped": self._events.dropped,
-                "reason": "logger did not answer in time",
+                "reason": "logger did not answer in time"
+                if code is None
+                else f"logger process died (exit code {code})",
             }
         else:
             self._proc.join(max(0.0, deadline - time.monotonic()))
@@ -241,6 +245,18 @@ class LogHandle:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _ticks_on_disk(files: list[str]) -> int:
+    """Tick records readable from ``files`` (complete chunks of unfinished ones): what a
+    dead logger left, counted by the reader (0 for a file it cannot read)."""
+    from hilrt.rt.formats.logread import read_log
+
+    n = 0
+    for f in files:
+        with contextlib.suppress(Exception):
+            n += len(read_log(f).ticks)
+    return n
 
 
 _ACTIVE: set[LogHandle] = set()

@@ -41,6 +41,8 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from hilrt.rt.shmnames import segment_name
+
 MAGIC = 0x48494C5254524E47  # "HILRTRNG"
 LAYOUT_VERSION = 1
 HEADER_WORDS = 32
@@ -92,12 +94,15 @@ class ShmRing:
 
     # ------------------------------------------------------------------ lifecycle
     @classmethod
-    def create(cls, capacity: int, record_size: int, n_user: int = 0) -> ShmRing:
-        """A new zeroed ring (this process owns it: :meth:`unlink` when done)."""
+    def create(
+        cls, capacity: int, record_size: int, n_user: int = 0, role: str = "ring"
+    ) -> ShmRing:
+        """A new zeroed ring (this process owns it: :meth:`unlink` when done), named
+        ``hilrt-<pid>-<role>-<random>`` (hilrt.rt.shmnames)."""
         if capacity < 1 or record_size < 1 or n_user < 0:
             raise ValueError("capacity and record_size must be >= 1, n_user >= 0")
         size = _slots_offset(n_user) + capacity * record_size
-        shm = shared_memory.SharedMemory(create=True, size=size)
+        shm = shared_memory.SharedMemory(name=segment_name(role), create=True, size=size)
         h = np.ndarray((HEADER_WORDS,), dtype="<u8", buffer=shm.buf)
         h[:] = 0
         h[_CAPACITY] = capacity
@@ -172,13 +177,12 @@ class ShmRing:
         """
         r = int(self.header[_READ])
         n = int(self.header[_WRITE]) - r
+        if n > int(self.header[_MAXFILL]):  # all waiting, not just what this read takes
+            self.header[_MAXFILL] = n
         if max_n is not None:
             n = min(n, max_n)
         if n <= 0:
             return []
-        fill = n
-        if fill > int(self.header[_MAXFILL]):
-            self.header[_MAXFILL] = fill
         s = r % self.capacity
         first = min(n, self.capacity - s)
         segs = [self.slots[s : s + first]]
