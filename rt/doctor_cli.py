@@ -50,7 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     inst.add_argument("--root", default="/", help="install under this root (staging; default /)")
     inst.add_argument("--user", default="hilrt", help="service user (default hilrt)")
     inst.add_argument("--hilrt", default=None, help="hilrt executable (default: this venv's)")
-    inst.add_argument("--force", action="store_true", help="replace a different run.yaml")
+    inst.add_argument(
+        "--force", action="store_true", help="replace a different run.yaml; allow --user root"
+    )
     inst.add_argument("--dry-run", action="store_true", help="print what would be done")
     inst.set_defaults(func=_install)
 

@@ -256,8 +256,16 @@ def install_service(
     """Install the unit, the user and the run config under ``root``; see the module docstring.
 
     The run config is checked to be a YAML mapping first (InputError, nothing written).
-    An existing, different /etc/hilrt/run.yaml is kept unless ``force``.
+    An existing, different /etc/hilrt/run.yaml is kept unless ``force``; ``user`` root
+    is refused unless ``force``.
     """
+    if user == "root" and not force:
+        raise InputError(
+            None,
+            "--user",
+            "root: the service would run as root (any bug then owns the machine); use a "
+            f"dedicated user (default {DEFAULT_USER}) or pass --force",
+        )
     root = Path(root)
     plan = InstallPlan()
     exe = Path(hilrt_path) if hilrt_path is not None else venv_hilrt()

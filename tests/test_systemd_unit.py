@@ -383,3 +383,17 @@ def test_the_units_caps_and_limits_suffice_for_configure_realtime():
     )
     out = json.loads(done.stdout)
     assert out["fifo"] is None and not out["locked"] and len(out["warnings"]) == 2
+
+
+def test_install_service_refuses_user_root_unless_forced(tmp_path, run_config):
+    root = staging_root(tmp_path)
+    before = tree(root)
+    args = ("install-service", "--root", str(root), "--config", str(run_config), "--user", "root")
+    done = hilrt_cli(*args)
+    assert done.returncode == 2, done.stdout
+    assert "--user: root" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert tree(root) == before
+    forced = hilrt_cli(*args, "--force")
+    assert forced.returncode == 0, forced.stderr
+    svc = read_unit((root / "etc/systemd/system/hilrt.service").read_text())["Service"]
+    assert svc["User"] == "root"

@@ -18,7 +18,7 @@ import numpy as np
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import load_yaml_mapping
-from hilrt.rt.validate import finite_number
+from hilrt.rt.validate import finite_number, known_keys, number
 
 PLATFORM_FORMAT = "hilrt.platform/1"
 DAMPING_CONFIGS = ("undamped", "passive")
@@ -153,6 +153,35 @@ def solve_base_half_angle(
     return beta
 
 
+_SECTION_KEYS = {
+    "": (
+        "format", "name", "description", "geometry", "top_platform", "payload", "legs",
+        "actuator", "gravity_mps2", "synthesis", "provenance", "calibration",
+    ),
+    "geometry": (
+        "top_joint_radius_m", "base_joint_radius_m", "height_m", "leg_length_m",
+        "top_joint_half_angle_deg",
+    ),
+    "top_platform": ("mass_kg", "inertia_kgm2", "com_offset_m"),
+    "payload": ("mass_kg", "inertia_kgm2", "com_offset_m"),
+    "legs": (
+        "count", "stiffness_n_per_m", "stroke_limit_m", "upper_mass_kg", "upper_inertia_kgm2",
+        "lower_mass_kg", "lower_inertia_kgm2", "include_leg_inertia",
+        "lower_com_from_base_joint_m", "upper_com_from_top_joint_m", "damping_n_s_per_m",
+    ),
+    "actuator": ("force_constant_n_per_a", "current_limit_a"),
+}  # fmt: skip
+"""The keys each platform section may have (a typo is an InputError, as in the run config)."""
+
+
+def _refuse_unknown_keys(data, g, tp, pl, lg, ac, src) -> None:
+    for where, section in (
+        ("", data), ("geometry", g), ("top_platform", tp), ("payload", pl), ("legs", lg),
+        ("actuator", ac),
+    ):  # fmt: skip
+        known_keys(section, _SECTION_KEYS[where], src, f"{where}." if where else "")
+
+
 def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platform:
     """Validate a platform mapping; InputError naming the field for anything non-physical."""
     src = source
@@ -178,7 +207,8 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
             f"legs of {length:g} m can't reach from a {r_base:g} m base circle to a {r_top:g} m "
             f"top circle {height:g} m above it with these joint angles",
         )
-    if int(lg.get("count", 6)) != 6:
+    _refuse_unknown_keys(data, g, tp, pl, lg, ac, src)
+    if number(lg.get("count", 6), src, "legs.count", integer=True, what="the integer 6") != 6:
         raise InputError(src, "legs.count", "a Stewart platform has 6 legs")
     damping = lg.get("damping_n_s_per_m")
     if not isinstance(damping, Mapping):
