@@ -73,6 +73,10 @@ def recover(source: str | os.PathLike[str], output: str | os.PathLike[str], *, f
     if output.exists() and output.resolve() == source.resolve():
         raise InputError(output, None, "output must differ from the input")
     data = read_log(source)
+    if data.run is None:
+        what = "no hilrt.run metadata" if data.metadata or data.messages else "nothing readable"
+        detail = f" ({data.problems[0]})" if data.problems else ""
+        raise InputError(source, None, f"not a hilrt log: {what}{detail}; nothing written")
     if not output.parent.is_dir():
         raise InputError(output, None, "output folder does not exist")
     with atomic_path(output) as tmp, open(tmp, "wb") as f:

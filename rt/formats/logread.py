@@ -416,23 +416,40 @@ class _Reader:
                     body = self._read_body(length)
                 except EOFError:  # the file shrank under us
                     return False, used
-                if op == Opcode.CHUNK:
-                    if not self.read_chunk(body, p):
-                        return False, used
-                elif op == Opcode.MESSAGE:
-                    self.add_message(body)
-                elif op == Opcode.SCHEMA:
-                    self.add_schema(Schema.read(ReadDataStream(BytesIO(body))))
-                elif op == Opcode.CHANNEL:
-                    self.add_channel(Channel.read(ReadDataStream(BytesIO(body))))
-                elif op == Opcode.ATTACHMENT:
-                    self.attachments.append(Attachment.read(ReadDataStream(BytesIO(body))))
-                elif op == Opcode.METADATA:
-                    self.metadata.append(Metadata.read(ReadDataStream(BytesIO(body))))
-                elif op == Opcode.FOOTER:
-                    return f.read(len(MAGIC)) == MAGIC, end
+                try:
+                    done = self._record(op, body, p, end)
+                except InputError:  # e.g. an unknown schema version: refused, not skipped
+                    raise
+                except Exception as exc:  # a crafted or corrupt record: the data stops here
+                    self.problems.append(
+                        f"malformed record (opcode {op:#x}) at byte {p}: "
+                        f"{type(exc).__name__}; stopped"
+                    )
+                    return False, used
+                if done is not None:
+                    return done
             p = end
             used = end
+
+    def _record(self, op: int, body: memoryview, p: int, end: int) -> tuple[bool, int] | None:
+        """Take one top-level record; the result of :meth:`run` when it ends the walk."""
+        f = self.f
+        if op == Opcode.CHUNK:
+            if not self.read_chunk(body, p):
+                return False, p
+        elif op == Opcode.MESSAGE:
+            self.add_message(body)
+        elif op == Opcode.SCHEMA:
+            self.add_schema(Schema.read(ReadDataStream(BytesIO(body))))
+        elif op == Opcode.CHANNEL:
+            self.add_channel(Channel.read(ReadDataStream(BytesIO(body))))
+        elif op == Opcode.ATTACHMENT:
+            self.attachments.append(Attachment.read(ReadDataStream(BytesIO(body))))
+        elif op == Opcode.METADATA:
+            self.metadata.append(Metadata.read(ReadDataStream(BytesIO(body))))
+        elif op == Opcode.FOOTER:
+            return f.read(len(MAGIC)) == MAGIC, end
+        return None
 
     def tick_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self.bad_cdr:
