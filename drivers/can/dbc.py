@@ -135,9 +135,13 @@ def load_database(path: str | Path, source: str | None = None, field: str = "dri
     """Parse a DBC file with cantools; InputError naming the file if it is missing or bad."""
     import cantools
 
+    from hilrt.rt.formats import yamlio
+
     p = Path(path)
     if not p.is_file():
         raise InputError(source, field, f"DBC file {str(p)!r} not found")
+    if p.stat().st_size > yamlio.MAX_INPUT_BYTES:  # the one input size cap
+        raise InputError(p, None, f"file larger than {yamlio.MAX_INPUT_BYTES >> 20} MiB: refused")
     try:
         return cantools.database.load_file(str(p), database_format="dbc", strict=True)
     except Exception as exc:  # cantools raises several types (ParseError, Error, ...)
