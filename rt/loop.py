@@ -112,7 +112,7 @@ LOOP_EVENT_TYPES = {
 }
 _NO_TICK = int(np.iinfo(np.uint64).max)
 """The tick record's index before the first tick completes."""
-ALL_VALID = (1 << 12) - 1
+ALL_VALID = ls.ALL_VALID_MASK
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
 
 

@@ -20,9 +20,9 @@ import numpy as np
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A
 from hilrt.rt.formats.yamlio import decode_input, parse_yaml
 
-DEFAULT_CURRENT_LIMIT_A = 0.42
 PROGRESS_MIN_BYTES = 20 * 1024 * 1024
 """Files at least this large get a progress bar even when stderr is not a TTY."""
 
