@@ -35,8 +35,15 @@ def pin_math_threads() -> None:
 
 
 def _default_log_path() -> str:
+    """logs/hilrt-<UTC start>.mcap, with _01, _02 ... when a run in the same second has it
+    (an existing log is never replaced)."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    return str(default_log_dir() / f"hilrt-{stamp}.mcap")
+    path = default_log_dir() / f"hilrt-{stamp}.mcap"
+    k = 0
+    while path.exists():
+        k += 1
+        path = path.with_name(f"hilrt-{stamp}_{k:02d}.mcap")
+    return str(path)
 
 
 def load_config(

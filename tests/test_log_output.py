@@ -4,6 +4,8 @@ is refused unless --overwrite, a file the run reads always; an unwritable log fo
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import yaml
 from loop_support import CONTROLLER_5KHZ, run_hilrt, write_config
 
@@ -70,3 +72,27 @@ def test_embedded_run_config_is_the_effective_one(tmp_path):
     assert embedded["log"]["path"] == str(log)
     assert embedded["loop"]["duration_s"] == 0.05 and embedded["loop"]["free_run"] is True
     assert not (tmp_path / "somewhere").exists()
+
+
+def test_default_log_names_never_collide(tmp_path, monkeypatch):
+    import datetime as dt
+
+    from hilrt.rt import session
+
+    fixed = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
+
+    class Clock:
+        UTC = dt.UTC
+
+        class datetime:
+            @staticmethod
+            def now(tz):
+                return fixed
+
+    monkeypatch.setattr(session, "default_log_dir", lambda: tmp_path)
+    monkeypatch.setattr(session, "_dt", Clock)
+    first = Path(session._default_log_path())
+    assert first == tmp_path / "hilrt-20260102T030405Z.mcap"
+    first.write_bytes(b"a run")
+    second = Path(session._default_log_path())
+    assert second == tmp_path / "hilrt-20260102T030405Z_01.mcap"
