@@ -5,6 +5,7 @@ is refused unless --overwrite, a file the run reads always; an unwritable log fo
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import yaml
 from loop_support import CONTROLLER_5KHZ, run_hilrt, write_config
@@ -81,16 +82,15 @@ def test_default_log_names_never_collide(tmp_path, monkeypatch):
 
     fixed = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
 
-    class Clock:
-        UTC = dt.UTC
+    class FixedNow:
+        @staticmethod
+        def now(tz):
+            return fixed
 
-        class datetime:
-            @staticmethod
-            def now(tz):
-                return fixed
+    clock = SimpleNamespace(UTC=dt.UTC, datetime=FixedNow)
 
     monkeypatch.setattr(session, "default_log_dir", lambda: tmp_path)
-    monkeypatch.setattr(session, "_dt", Clock)
+    monkeypatch.setattr(session, "_dt", clock)
     first = Path(session._default_log_path())
     assert first == tmp_path / "hilrt-20260102T030405Z.mcap"
     first.write_bytes(b"a run")
