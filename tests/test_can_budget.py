@@ -50,3 +50,19 @@ def test_shipped_layout_budget():
     assert b.max_rate_hz(0.8) == pytest.approx(0.8e6 / 740)
     text = b.explain(0.8)
     assert "740 bits" in text and "74.0 %" in text and "max rate 1081 Hz" in text
+    # the rig's status frame: 1 byte (65 bits) every GenMsgCycleTime = 10 ms
+    assert layout.periodic_frames() == [("HILRT_STATUS", 1, 0.010)]
+    p = cycle_budget(
+        layout.cycle_frames(),
+        bitrate_bps=1e6,
+        rate_hz=1000.0,
+        periodic=layout.periodic_frames(),
+    )
+    assert p.bits_per_cycle == 740
+    assert p.worst_cycle_bits == 740 + worst_case_by_fields(1)
+    assert p.utilisation == pytest.approx((740 * 1000 + 65 * 100) / 1e6)  # 74.65 %
+    assert p.utilisation < 0.8  # still fits at 1 kHz
+    assert p.max_rate_hz(0.8) == pytest.approx((0.8e6 - 6500) / 740)
+    assert "74.7 %" in p.explain(0.8) and "HILRT_STATUS 65 bits every 10 ms" in p.explain(0.8)
+    before = cycle_budget(layout.sensor_frames_before_deadline(), bitrate_bps=1e6, rate_hz=1e3)
+    assert before.bits_per_cycle == 65 + 3 * 135 + 65  # SYNC, ACCEL_1..3, STATUS

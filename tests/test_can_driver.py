@@ -400,7 +400,11 @@ def test_rate_over_budget_refused_with_arithmetic():
         drv.configure(context(200_000))  # 5 kHz
     msg = str(e.value)
     assert msg.startswith("run.yaml: rate: 5000 Hz loop does not fit the CAN bus")
-    assert "740 bits" in msg and "370.0 %" in msg and "max rate 1081 Hz" in msg
+    # 740 bits every cycle + the 65-bit status frame every 10 ms (GenMsgCycleTime)
+    load = (740 * 5000 + 65 / 0.010) / 1e6
+    max_rate = (0.8e6 - 65 / 0.010) / 740
+    assert "740 bits" in msg and f"{100 * load:.1f} %" in msg
+    assert f"max rate {max_rate:.0f} Hz" in msg
     assert drv._bus is None  # nothing opened
     ok = CanDriver(
         {

@@ -8,7 +8,11 @@ A layout (see docs/can-driver.md and config/can/stewart.dbc) has:
   :data:`hilrt.rt.formats.channels.READING_CHANNELS` by name (unit ``m/s^2``), each with
   an unsigned ``counter`` echoing the SYNC counter;
 * command messages carrying every ``legN_current`` (unit ``A``), an ``enable``
-  bit and a ``counter`` (the SYNC counter of the cycle the command belongs to).
+  bit and a ``counter`` (the SYNC counter of the cycle the command belongs to);
+* optionally a status message from the rig (name configurable, default
+  ``HILRT_STATUS``) with a 1-bit ``interlock_closed`` signal, its own unsigned
+  ``status_counter`` and a cycle time (the DBC attribute ``GenMsgCycleTime``, ms): the
+  interlock input. A layout without it has no interlock (the reading stays closed).
 
 Everything is classic CAN: standard 11-bit IDs, at most 8 data bytes, no
 multiplexing. The signal ranges come from the DBC: the representable range of
@@ -35,6 +39,9 @@ ENABLE = "enable"
 ACCEL_UNIT = "m/s^2"
 CURRENT_UNIT = "A"
 DEFAULT_SYNC_MESSAGE = "HILRT_SYNC"
+DEFAULT_STATUS_MESSAGE = "HILRT_STATUS"
+INTERLOCK_CLOSED = "interlock_closed"
+STATUS_COUNTER = "status_counter"
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,18 @@ class CommandFrame:
 
 
 @dataclass
+class StatusFrame:
+    """The rig's status message: the interlock level and its own rolling counter."""
+
+    message: Any
+    frame_id: int
+    length: int
+    counter_modulo: int
+    cycle_time_s: float
+    """The longest the rig waits between two status frames (GenMsgCycleTime), s."""
+
+
+@dataclass
 class CanLayout:
     """A validated layout, ready for the driver and the rig simulator."""
 
@@ -84,6 +103,7 @@ class CanLayout:
     counter_modulo: int
     sensors: tuple[SensorFrame, ...]
     commands: tuple[CommandFrame, ...]
+    status: StatusFrame | None = None
 
     @property
     def accel_step_mps2(self) -> np.ndarray:
@@ -110,9 +130,16 @@ class CanLayout:
             *((f.message.name, f.length) for f in self.commands),
         ]
 
+    def periodic_frames(self) -> list[tuple[str, int, float]]:
+        """(name, data bytes, cycle time s) of the frames not sent every cycle (status)."""
+        s = self.status
+        return [] if s is None else [(s.message.name, s.length, s.cycle_time_s)]
+
     def sensor_frames_before_deadline(self) -> list[tuple[str, int]]:
-        """The frames that must be on the bus before read()'s deadline (SYNC + sensors)."""
-        return self.cycle_frames()[: 1 + len(self.sensors)]
+        """The frames that may have to be on the bus before read()'s deadline: SYNC,
+        sensors and (worst case, it answers that SYNC) the status frame."""
+        extra = [] if self.status is None else [(self.status.message.name, self.status.length)]
+        return self.cycle_frames()[: 1 + len(self.sensors)] + extra
 
 
 def signal_range(signal: Any) -> SignalRange:
@@ -191,6 +218,7 @@ def load_layout(
     *,
     current_limit_a: float,
     sync_message: str = DEFAULT_SYNC_MESSAGE,
+    status_message: str = DEFAULT_STATUS_MESSAGE,
     source: str | None = None,
 ) -> CanLayout:
     """Load and validate a hilrt.can/1 DBC (see module docstring). InputError names the
@@ -204,8 +232,9 @@ def load_layout(
     _check_message_frame(path, sync)
     modulo = _counter(path, sync, SYNC_COUNTER)
 
+    status = _status(path, db, status_message)
     # sensors, grouped by message in DBC order
-    exclude = {sync.name}
+    exclude = {sync.name} | ({status.message.name} if status else set())
     by_msg: dict[str, list[tuple[int, Any]]] = {}
     msgs: dict[str, Any] = {}
     for j, ch in enumerate(READING_CHANNELS):
@@ -278,7 +307,32 @@ def load_layout(
                 ranges=ranges,
             )
         )
-    ids = [m.frame_id for m in (sync, *msgs.values())]
+    ids = [m.frame_id for m in (sync, *msgs.values(), *([status.message] if status else []))]
     if len(set(ids)) != len(ids):
         raise InputError(path, None, "layout messages must have distinct frame IDs")
-    return CanLayout(path, db, sync, modulo, tuple(sensors), tuple(commands))
+    return CanLayout(path, db, sync, modulo, tuple(sensors), tuple(commands), status)
+
+
+def _status(path: str, db: Any, name: str) -> StatusFrame | None:
+    """The status message ``name`` checked (None when the DBC has none)."""
+    try:
+        msg = db.get_message_by_name(name)
+    except KeyError:
+        return None
+    _check_message_frame(path, msg)
+    try:
+        sig = msg.get_signal_by_name(INTERLOCK_CLOSED)
+    except KeyError:
+        raise InputError(path, f"message {name}", f"missing {INTERLOCK_CLOSED!r} bit") from None
+    if sig.length != 1 or sig.scale != 1 or sig.offset != 0 or sig.is_signed:
+        raise InputError(path, f"{name}.{INTERLOCK_CLOSED}", "must be a 1-bit flag")
+    modulo = _counter(path, msg, STATUS_COUNTER)
+    cycle_ms = msg.cycle_time
+    if not cycle_ms or cycle_ms <= 0:
+        raise InputError(
+            path,
+            f"message {name}",
+            "needs its cycle time (BA_ \"GenMsgCycleTime\" BO_ <id> <ms>): the driver's "
+            "interlock timeout and the bus budget depend on it",
+        )
+    return StatusFrame(msg, msg.frame_id, msg.length, modulo, cycle_ms * 1e-3)

@@ -10,6 +10,7 @@ Run config (``driver:`` section)::
       utilisation_limit: 0.8         # bus budget bound
       reopen_after_s: 0.2            # bus-off: first re-open attempt, then doubling
       reopen_max_s: 5.0
+      interlock_timeout_s: 0.03      # status frame older than this: interlock open
 
 Relative paths resolve against the run config's folder and the per-leg current clip is the
 controller file's (both from :class:`~hilrt.rt.driver.DriverContext`); a ``current_limit_a``
@@ -17,7 +18,10 @@ in the driver section may only lower it (an amplifier rated below the controller
 
 Per tick: :meth:`read` sends SYNC (counter k mod 2^w), then receives sensor frames
 until every one is fresh or the deadline passes; :meth:`write` sends the current
-commands with the same counter. Bad frames are dropped and counted in
+commands with the same counter. The rig's status frame (when the DBC has one) sets
+``reading.interlock_closed``: open when the frame says so, and also before the first
+frame, and when no frame with a new ``status_counter`` arrived for
+``interlock_timeout_s`` (fail-safe). Bad frames are dropped and counted in
 ``self.counters``; channels without a fresh frame are ``valid = False``. Error
 frames give FAULT_BUS_ERROR, bus-off FAULT_BUS_OFF (0 A sent, re-open with
 back-off); nothing raises out of read/write. See docs/can-driver.md.
@@ -32,7 +36,16 @@ from typing import Any, ClassVar
 
 from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
 from hilrt.drivers.can.bus import bus_kwargs, open_bus
-from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
+from hilrt.drivers.can.dbc import (
+    COUNTER,
+    DEFAULT_STATUS_MESSAGE,
+    ENABLE,
+    INTERLOCK_CLOSED,
+    STATUS_COUNTER,
+    SYNC_COUNTER,
+    CanLayout,
+    load_layout,
+)
 from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
 from hilrt.rt.driver import (
     FAULT_BUS_ERROR,
@@ -68,6 +81,10 @@ COUNTER_NAMES = (
     "bad_command",
     "commands_clipped",
     "fault_ticks",
+    "status_frames",
+    "status_stale",
+    "status_bad",
+    "status_timeouts",
 )
 """Keys of CanDriver.counters (all monotonic)."""
 
@@ -92,6 +109,8 @@ class CanDriver(DaqDriver):
         "send_timeout_s",
         "sync_message",
         "budget_bitrate",
+        "status_message",
+        "interlock_timeout_s",
         "rig",
     )
     """Keys of the driver section (``rig`` is read by the rig simulator only)."""
@@ -126,6 +145,10 @@ class CanDriver(DaqDriver):
         self.reopen_max_s = in_range("reopen_max_s", 5.0, 3600.0)
         self.send_timeout_s = in_range("send_timeout_s", 0.1 * period_ns * 1e-9, 1.0)
         self.sync_message = str(c.get("sync_message", "HILRT_SYNC"))
+        self.status_message = f.text("status_message", DEFAULT_STATUS_MESSAGE)
+        self._interlock_timeout = c.get("interlock_timeout_s")
+        if self._interlock_timeout is not None:
+            self._interlock_timeout = in_range("interlock_timeout_s", 0.0, 60.0)
         bitrate = c.get("budget_bitrate", self._bus_kwargs.get("bitrate"))
         if bitrate is None:
             raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
@@ -146,10 +169,17 @@ class CanDriver(DaqDriver):
             self.dbc_path,
             current_limit_a=self.current_limit_a,
             sync_message=self.sync_message,
+            status_message=self.status_message,
             source=self.source,
         )
+        self.interlock_timeout_s = self._status_timeout(layout)
         rate_hz = 1e9 / self.period_ns
-        budget = cycle_budget(layout.cycle_frames(), bitrate_bps=self.bitrate_bps, rate_hz=rate_hz)
+        budget = cycle_budget(
+            layout.cycle_frames(),
+            bitrate_bps=self.bitrate_bps,
+            rate_hz=rate_hz,
+            periodic=layout.periodic_frames(),
+        )
         if budget.utilisation > self.utilisation_limit:
             raise InputError(
                 self.source,
@@ -174,6 +204,25 @@ class CanDriver(DaqDriver):
         self._preallocate(layout)
         self._bus = open_bus(self._bus_kwargs, self.source)
         self._poll_state = self._interface_reports_state(self._bus)
+
+    def _status_timeout(self, layout: CanLayout) -> float | None:
+        """The interlock timeout, s (None: the layout has no status frame). Default: three
+        status cycles or three loop periods, whichever is longer; never shorter than one
+        status cycle plus one period (a frame is only seen at a tick)."""
+        if layout.status is None:
+            return None
+        cycle_s, period_s = layout.status.cycle_time_s, self.period_ns * 1e-9
+        if self._interlock_timeout is None:
+            return 3.0 * max(cycle_s, period_s)
+        if self._interlock_timeout < cycle_s + period_s:
+            raise InputError(
+                self.source,
+                "driver.interlock_timeout_s",
+                f"{self._interlock_timeout:g} s is shorter than the status frame's cycle "
+                f"({cycle_s:g} s, {layout.status.message.name}) plus one period "
+                f"({period_s:g} s): the interlock would open between two frames",
+            )
+        return self._interlock_timeout
 
     def _preallocate(self, layout: CanLayout) -> None:
         import can
@@ -216,6 +265,17 @@ class CanDriver(DaqDriver):
             )
         self._cmd_fields = [tuple(zip(f.names, f.legs, strict=True)) for f in layout.commands]
         self._current_a = [0.0] * 6
+        st = layout.status
+        self._status_def = None if st is None else st.message
+        self._status_id = -1 if st is None else st.frame_id
+        self._status_len = 0 if st is None else st.length
+        self._status_timeout_ns = int((self.interlock_timeout_s or 0.0) * 1e9)
+        self._status_counter = -1
+        self._status_t_ns = 0
+        self._status_closed = False
+        self._status_wait = st is not None
+        """True until the first status frame: read() waits for it as for a sensor frame."""
+        self._status_timed_out = False
         self._tick = 0
         self._counter = 0
         self._tick_fault = FAULT_NONE
@@ -257,6 +317,7 @@ class CanDriver(DaqDriver):
             "channel": str(self._bus_kwargs.get("channel")),
             "bitrate_bps": self.bitrate_bps,
             "deadline_fraction": self.deadline_fraction,
+            "interlock": "none" if self.interlock_timeout_s is None else self.status_message,
         }
         if self.layout is not None and self.budget is not None:
             d["bits_per_cycle"] = self.budget.bits_per_cycle
@@ -339,7 +400,7 @@ class CanDriver(DaqDriver):
         bus = self._bus
         values = reading.values
         valid = reading.valid
-        while n_fresh < n_frames and bus is not None:
+        while (n_fresh < n_frames or self._status_wait) and bus is not None:
             remaining_ns = deadline - time.monotonic_ns()
             if remaining_ns <= 0:
                 break
@@ -353,6 +414,9 @@ class CanDriver(DaqDriver):
                 break
             if msg.is_error_frame:
                 self._on_error_frame(msg.arbitration_id)
+                continue
+            if msg.arbitration_id == self._status_id and not msg.is_extended_id:
+                self._on_status(msg)
                 continue
             slot = self._slot_by_id.get(msg.arbitration_id)
             if slot is None or msg.is_extended_id or msg.is_remote_frame:
@@ -412,6 +476,40 @@ class CanDriver(DaqDriver):
         if self._tick_fault != FAULT_NONE:
             self.counters["fault_ticks"] += 1
         reading.fault = self._tick_fault
+        if self._status_def is not None:
+            reading.interlock_closed = self._interlock_closed(time.monotonic_ns())
+
+    def _on_status(self, msg) -> None:
+        """A status frame: a new counter refreshes the interlock level and its timer."""
+        if msg.dlc != self._status_len or msg.is_remote_frame:
+            self.counters["status_bad"] += 1
+            return
+        try:
+            d = self._status_def.decode(msg.data, decode_choices=False)
+        except Exception:
+            self.counters["status_bad"] += 1
+            return
+        if d[STATUS_COUNTER] == self._status_counter:  # repeated: the sender is stuck
+            self.counters["status_stale"] += 1
+            return
+        self._status_counter = d[STATUS_COUNTER]
+        self._status_t_ns = time.monotonic_ns()
+        self._status_closed = d[INTERLOCK_CLOSED] == 1
+        self._status_wait = False
+        self._status_timed_out = False
+        self.counters["status_frames"] += 1
+
+    def _interlock_closed(self, now_ns: int) -> bool:
+        """The interlock level for this tick: closed only while the last fresh status
+        frame said so and is younger than the timeout."""
+        if self._status_counter < 0:
+            return False
+        if now_ns - self._status_t_ns > self._status_timeout_ns:
+            if not self._status_timed_out:
+                self._status_timed_out = True
+                self.counters["status_timeouts"] += 1
+            return False
+        return self._status_closed
 
     def write(self, command: Command, tick: int, t_ns: int) -> None:
         """Send this tick's currents (0 A, disabled, on any fault)."""

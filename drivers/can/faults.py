@@ -54,9 +54,14 @@ FAULT_KINDS = (
     "silence",  # no sensor frame at all
     "error_frame",  # a bus-error error frame (CAN_ERR_PROT | CAN_ERR_BUSERROR)
     "bus_off",  # bus-off error frame, silence for `ticks` cycles, then restarted
+    "interlock_open",  # the interlock input opens (status frame says 0); to the end by default
+    "status_silence",  # no status frame
+    "status_stale",  # status frames repeat the last status_counter (a stuck sender)
 )
 """Faults the rig simulator injects, per cycle (see :class:`RigFault`)."""
 
+FOREVER_TICKS = 1 << 62
+"""``ticks`` of a fault that lasts to the end of the run."""
 FRAME_FAULTS = frozenset({"drop", "bad_dlc", "bad_payload", "late", "duplicate"})
 
 
@@ -64,16 +69,20 @@ FRAME_FAULTS = frozenset({"drop", "bad_dlc", "bad_payload", "late", "duplicate"}
 class RigFault:
     """One injected fault: ``kind`` on ``ticks`` consecutive cycles from cycle ``at_tick``
     (rig cycle = number of SYNCs received before), on sensor frame index ``frame``
-    (0-based, DBC order) for the per-frame kinds."""
+    (0-based, DBC order) for the per-frame kinds. ``ticks`` defaults to 1, except for
+    ``interlock_open``: an opened interlock stays open to the end unless ``ticks`` is
+    given (as in the sim driver's schedule)."""
 
     kind: str
     at_tick: int = 0
-    ticks: int = 1
+    ticks: int | None = None
     frame: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"unknown fault kind {self.kind!r} (known: {', '.join(FAULT_KINDS)})")
+        if self.ticks is None:
+            self.ticks = FOREVER_TICKS if self.kind == "interlock_open" else 1
         if self.ticks < 1 or self.at_tick < 0 or self.frame < 0:
             raise ValueError("at_tick and frame must be >= 0, ticks >= 1")
 

@@ -5,7 +5,10 @@ received current commands like the amplifier, with the timing convention of
 :mod:`hilrt.drivers.sim.plant`: on SYNC k it advances the plant with the forces
 ``k_M * current`` received for tick k-1 (0 when the enable bit is clear), then
 samples ``y[k]`` with the excitation's base acceleration ``a[k]`` and sends the
-sensor frames carrying SYNC k's counter. Same plant file, same excitation
+sensor frames carrying SYNC k's counter. When the layout has a status frame, the rig
+sends it first in its answer to a SYNC: at the first SYNC, whenever its cycle time has
+passed since the last one (in SYNCs of ``period_s``), and at once when the interlock
+changes (``interlock_open`` in the fault schedule, or :attr:`interlock_closed`). Same plant file, same excitation
 (:func:`hilrt.rt.formats.excitation.parse_excitation`, same seed derivation as
 the sim driver) -> the same readings as the ``sim`` driver, within the DBC
 quantization.
@@ -45,7 +48,15 @@ from typing import Any
 import numpy as np
 
 from hilrt.drivers.can.bus import bus_kwargs, open_bus
-from hilrt.drivers.can.dbc import COUNTER, ENABLE, SYNC_COUNTER, CanLayout, load_layout
+from hilrt.drivers.can.dbc import (
+    COUNTER,
+    ENABLE,
+    INTERLOCK_CLOSED,
+    STATUS_COUNTER,
+    SYNC_COUNTER,
+    CanLayout,
+    load_layout,
+)
 from hilrt.drivers.can.faults import (
     CAN_ERR_BUSERROR,
     CAN_ERR_BUSOFF,
@@ -117,6 +128,15 @@ class RigSimulator:
         self._sync_counter = -1
         self._held: list[Any] = []
         self._bus_off_until = -1
+        self.interlock_closed = True
+        """The rig's interlock input (a test may set it; the schedule's interlock_open wins)."""
+        self._status_counter = 0
+        self._status_last_k = -(1 << 62)
+        self._status_last_closed: bool | None = None
+        st = layout.status
+        self._status_every = (
+            0 if st is None else max(1, math.floor(st.cycle_time_s / self.period_s + 1e-9))
+        )
         self.counters: dict[str, int] = dict.fromkeys(
             (
                 "syncs",
@@ -128,6 +148,7 @@ class RigSimulator:
                 "ignored_while_bus_off",
                 "faults_injected",
                 "frames_sent",
+                "status_sent",
             ),
             0,
         )
@@ -285,6 +306,25 @@ class RigSimulator:
         except Exception:
             pass
 
+    def _send_status(self, k: int, kinds: set[str]) -> None:
+        """The status frame, when due (first SYNC, cycle time passed, level changed)."""
+        st = self.layout.status
+        if st is None or "status_silence" in kinds:
+            return
+        closed = self.interlock_closed and "interlock_open" not in kinds
+        due = k - self._status_last_k >= self._status_every
+        if not due and closed == self._status_last_closed:
+            return
+        if "status_stale" not in kinds or self._status_last_closed is None:
+            self._status_counter = (self._status_counter + 1) % st.counter_modulo
+        data = st.message.encode(
+            {INTERLOCK_CLOSED: int(closed), STATUS_COUNTER: self._status_counter}, strict=False
+        )
+        self._send(self._frame(st.frame_id, data))
+        self._status_last_k = k
+        self._status_last_closed = closed
+        self.counters["status_sent"] += 1
+
     def _respond(self, k: int, counter: int) -> None:
         active = [f for f in self.faults if f.active(k)]
         if active:
@@ -300,6 +340,7 @@ class RigSimulator:
             self._send(self._error_frame(CAN_ERR_RESTARTED))  # auto-restart (restart-ms)
         if "silence" in kinds:
             return
+        self._send_status(k, kinds)
         if "error_frame" in kinds:
             self._send(self._error_frame(CAN_ERR_PROT | CAN_ERR_BUSERROR))
         per_frame: dict[int, set[str]] = {}

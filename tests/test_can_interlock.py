@@ -1,0 +1,255 @@
+"""The CAN interlock (issue 12): the rig's HILRT_STATUS frame on python-can's virtual bus,
+decoded into ``Reading.interlock_closed``; its counter and timeout fail safe; in a full
+`hilrt run` the rig opening the interlock faults the supervisor in the tick of the frame,
+0 A reaches the rig from that tick on, and the fault stays latched."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from can_support import (
+    DBC,
+    PERIOD_NS,
+    context,
+    driver_config,
+    make_driver,
+    make_rig,
+    new_channel,
+    synthetic_plant,
+)
+from loop_support import PLANT_UNDAMPED, REPO, read_mcap
+
+from hilrt.drivers.can import CanDriver
+from hilrt.drivers.can.bus import open_bus
+from hilrt.drivers.can.dbc import load_layout
+from hilrt.drivers.can.faults import RigFault
+from hilrt.drivers.can.harness import run_ticks
+from hilrt.drivers.can.rigsim import RigSimulator
+from hilrt.rt import supervisor as sv
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.formats.runconfig import load_run_config
+from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.session import execute
+
+_channels = itertools.count()
+
+
+def _rig_and_driver(faults, **extra):
+    ch = new_channel()
+    rig = make_rig(ch, synthetic_plant(), faults=faults)
+    rig.start_thread()
+    return rig, make_driver(ch, **extra)
+
+
+def _levels(drv: CanDriver, n: int, pace_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Interlock level and read-start time (ns) of n ticks."""
+    closed = np.zeros(n, dtype=bool)
+    t = np.zeros(n, dtype=np.int64)
+
+    def cmd(k, reading, command):
+        closed[k] = reading.interlock_closed
+        command.zero()
+        if pace_s:
+            time.sleep(pace_s)
+
+    t[:] = run_ticks(drv, n, cmd).timestamp_ns
+    return closed, t
+
+
+def test_interlock_opens_in_the_tick_of_the_frame_and_closes_again():
+    rig, drv = _rig_and_driver([RigFault("interlock_open", at_tick=6, ticks=4)])
+    try:
+        closed, _ = _levels(drv, 16)
+    finally:
+        drv.close()
+        rig.close()
+    want = np.ones(16, dtype=bool)
+    want[6:10] = False
+    assert closed.tolist() == want.tolist()
+    # the rig's status period (10 ms) is shorter than the tests' 50 ms SYNC: one per SYNC
+    assert drv.counters["status_frames"] == 16
+    assert drv.counters["status_stale"] == drv.counters["status_timeouts"] == 0
+
+
+def test_interlock_open_from_the_schedule_lasts_to_the_end_by_default():
+    assert RigFault("interlock_open", at_tick=3).active(10**9)
+    assert not RigFault("drop", at_tick=3).active(4)  # other kinds: one tick
+
+
+@pytest.mark.parametrize("kind", ["status_silence", "status_stale"])
+def test_missing_or_repeated_status_opens_after_the_timeout(kind):
+    """Frames stop (or repeat their counter) from tick 3: the level stays as last seen
+    until the timeout, then open. Bounds from the read-start times: the frame of tick 2
+    arrived after t[2] and the one of tick 3 (if any) before t[4]."""
+    timeout_s = 0.2
+    rig, drv = _rig_and_driver([RigFault(kind, at_tick=3, ticks=10**6)], interlock_timeout_s=0.2)
+    try:
+        closed, t = _levels(drv, 14, pace_s=0.03)
+    finally:
+        drv.close()
+        rig.close()
+    assert closed[:3].all()
+    first_open = int(np.argmin(closed))
+    assert not closed[first_open:].any()  # open to the end
+    assert first_open < 13
+    last_seen = 2  # a stale frame repeats the counter of tick 2's: that was the last fresh
+    assert t[first_open + 1] - t[last_seen] > timeout_s * 1e9
+    assert t[first_open - 1] - t[last_seen + 1] <= timeout_s * 1e9
+    assert drv.counters["status_timeouts"] == 1
+    if kind == "status_stale":
+        assert drv.counters["status_stale"] >= first_open - 3
+    else:
+        assert drv.counters["status_stale"] == 0
+
+
+def test_no_status_frame_yet_means_open():
+    rig, drv = _rig_and_driver([RigFault("status_silence", at_tick=0, ticks=10**6)])
+    try:
+        closed, _ = _levels(drv, 3)
+    finally:
+        drv.close()
+        rig.close()
+    assert not closed.any()
+    assert drv.counters["status_frames"] == 0
+
+
+def _dbc_without_status(tmp_path: Path) -> Path:
+    text = DBC.read_text()
+    keep = [
+        line
+        for line in text.splitlines()
+        if "HILRT_STATUS" not in line
+        and " 400 " not in line
+        and not line.startswith(" SG_ interlock_closed")
+        and not line.startswith(" SG_ status_counter")
+    ]
+    p = tmp_path / "nostatus.dbc"
+    p.write_text("\n".join(keep) + "\n")
+    return p
+
+
+def test_a_layout_without_status_frame_has_no_interlock(tmp_path):
+    dbc = _dbc_without_status(tmp_path)
+    assert load_layout(dbc, current_limit_a=0.42).status is None
+    ch = new_channel()
+    rig = make_rig(ch, synthetic_plant(), dbc=dbc)
+    rig.start_thread()
+    drv = make_driver(ch, dbc=str(dbc))
+    try:
+        closed, _ = _levels(drv, 3)
+        assert drv.describe()["interlock"] == "none"
+        assert drv.budget.periodic == ()
+    finally:
+        drv.close()
+        rig.close()
+    assert closed.all()
+
+
+def test_status_frame_without_cycle_time_refused(tmp_path):
+    text = DBC.read_text().replace('BA_ "GenMsgCycleTime" BO_ 400 10;\n', "")
+    p = tmp_path / "nocycle.dbc"
+    p.write_text(text)
+    with pytest.raises(InputError) as e:
+        load_layout(p, current_limit_a=0.42)
+    assert str(e.value).startswith(f"{p}: message HILRT_STATUS: needs its cycle time")
+
+
+def test_interlock_timeout_shorter_than_a_status_cycle_refused():
+    d = CanDriver(driver_config(new_channel(), interlock_timeout_s=0.05))
+    with pytest.raises(InputError) as e:
+        d.configure(context(PERIOD_NS))  # 10 ms status cycle + 50 ms period > 0.05 s
+    assert str(e.value).startswith("run.yaml: driver.interlock_timeout_s: 0.05 s is shorter")
+    assert d._bus is None
+
+
+# ---------------------------------------------------------------- the full loop
+
+RATE_HZ = 1000
+K_OPEN = 300
+N = 600
+
+
+class RecordingRig(RigSimulator):
+    """The rig simulator, keeping every accepted command as (rig tick, currents, enable)."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.received: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def handle(self, msg) -> None:
+        n = self.counters["commands"]
+        super().handle(msg)
+        if self.counters["commands"] != n:
+            self.received.append((self.tick, self.current_a.copy(), self.enabled.copy()))
+
+
+def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_path):
+    ctrl = REPO / "config" / "controllers" / "hinf_1khz.yaml"
+    k_m = load_controller(ctrl).saturation.force_constant_n_per_a
+    channel = f"hilrt-interlock-{os.getpid()}-{next(_channels)}"
+    rig = RecordingRig(
+        open_bus({"interface": "virtual", "channel": channel}, "rig"),
+        load_layout(DBC, current_limit_a=0.42),
+        load_plant(PLANT_UNDAMPED),
+        period_s=1.0 / RATE_HZ,
+        force_constant_n_per_a=k_m,
+        excitation=parse_excitation(
+            {"type": "sine", "frequency_hz": 10.0, "amplitude_mps2": 0.3}, period_s=1.0 / RATE_HZ
+        ),
+        faults=[RigFault("interlock_open", at_tick=K_OPEN)],
+    )
+    log = tmp_path / "run.mcap"
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "format": "hilrt.run/1",
+                "controller": str(ctrl),
+                "loop": {"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ, "free_run": True},
+                "supervisor": {"start": "armed", "ramp_s": 0.05, "stop_ramp_s": 0.05},
+                "driver": {
+                    "name": "can",
+                    "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
+                    "dbc": str(DBC),
+                    "deadline_fraction": 0.95,
+                    "interlock_timeout_s": 1.0,  # the rig thread may starve on a loaded box
+                },
+                "log": {"path": str(log)},
+            }
+        )
+    )
+    rig.start_thread()
+    try:
+        execute(load_run_config(cfg), False)
+    finally:
+        rig.close()
+    t = read_mcap(log)["ticks"]
+    run = t["tick"] < N
+    state, cur, fault = t["supervisor_state"][run], t["current_cmd_a"][run], t["fault_code"][run]
+    # The rig thread shares a loaded machine: single ticks may miss the frame deadline
+    # (fault_code set, 0 A that tick; far fewer in a row than sensor_loss_s). The status
+    # frame goes out first in the rig's answer to SYNC K_OPEN, so it is read in tick
+    # K_OPEN - or, if the rig was late with that whole answer, in the next tick.
+    k_f = K_OPEN + int(np.argmax(state[K_OPEN:] == sv.FAULT))
+    assert not (state[:K_OPEN] == sv.FAULT).any()
+    assert state[K_OPEN - 1] == sv.ACTIVE
+    assert k_f == K_OPEN if fault[K_OPEN] == 0 else k_f <= K_OPEN + 1
+    assert np.all(state[k_f:] == sv.FAULT)  # latched to the end
+    assert np.all(cur[k_f:] == 0.0)
+    assert np.abs(cur[:K_OPEN]).max() > 0.0
+    events = read_mcap(log)["events"]
+    msgs = [e["message"] for e in events if e.get("event") == "supervisor"]
+    assert "ACTIVE -> FAULT: interlock_open" in msgs
+    # what the amplifier received: currents before, 0 A and enable off from K_OPEN on
+    got = {k: (c, en) for k, c, en in rig.received}
+    assert any(en.all() and np.abs(c).max() > 0.0 for k, (c, en) in got.items() if k < K_OPEN)
+    after = [got[k] for k in range(k_f, N) if k in got]
+    assert len(after) > 0.5 * (N - k_f)
+    assert all(not en.any() and not c.any() for c, en in after)
