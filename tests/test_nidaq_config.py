@@ -159,3 +159,65 @@ def test_configure_without_nidaqmx_is_input_error():
     rows = list(NidaqDriver.self_test(config(), CONTEXT))
     assert rows[0][:2] == ("nidaq config", "ok")
     assert rows[1][:2] == ("nidaqmx", "fix")
+
+
+# ---------------------------------------------------------------- the interlock DI line
+
+
+def test_interlock_line_is_optional_and_parsed():
+    assert parse_config(section(config()), CONTEXT).interlock is None
+    cfg = config()
+    cfg["interlock"] = {"line": "Dev1/port0/line3", "closed_level": "low"}
+    il = parse_config(section(cfg), CONTEXT).interlock
+    assert il.line == "Dev1/port0/line3" and il.closed_high is False
+    cfg["interlock"] = {"line": "Dev1/port0/line3"}
+    assert parse_config(section(cfg), CONTEXT).interlock.closed_high is True  # fail-safe
+    drv = NidaqDriver(cfg)
+    drv._context = CONTEXT
+    drv._parse()
+    assert drv.describe()["interlock"] == "Dev1/port0/line3"
+
+
+@pytest.mark.parametrize(
+    ("value", "field", "text"),
+    [
+        ({"line": "Dev1/ai3"}, "driver.interlock.line", "DI line"),
+        ({"line": ""}, "driver.interlock.line", "non-empty string"),
+        ({}, "driver.interlock.line", "missing"),
+        ({"line": "Dev1/port0/line0", "closed_level": 1}, "driver.interlock.closed_level", ""),
+        ({"line": "Dev1/port0/line0", "pull": "up"}, "driver.interlock", "unknown key"),
+        ("Dev1/port0/line0", "driver.interlock", "mapping"),
+    ],
+)
+def test_bad_interlock_is_one_line_naming_field(value, field, text):
+    cfg = config()
+    cfg["interlock"] = value
+    drv = NidaqDriver(cfg)
+    with pytest.raises(InputError) as e:
+        drv.configure(CONTEXT)
+    assert drv.state is DriverState.UNCONFIGURED
+    msg = str(e.value)
+    assert msg.startswith(f"run.yaml: {field}") and text in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("closed_level", ["high", "low"])
+def test_interlock_reading_logic(closed_level):
+    """The per-tick level from a DI read function (the DAQmx reader on hardware): the
+    closed level reads closed, the other open, a failing read open; all counted."""
+    from hilrt.drivers.nidaq.interlock import InterlockInput, parse_interlock
+
+    cfg = parse_interlock({"line": "Dev1/port0/line0", "closed_level": closed_level}, "run.yaml")
+    levels = [True, False, RuntimeError("DAQmx -200279"), True, True, False]
+
+    def read_line():
+        v = levels.pop(0)
+        if isinstance(v, Exception):
+            raise v
+        return v
+
+    il = InterlockInput(cfg, read_line)
+    got = [il.closed() for _ in range(6)]
+    high = closed_level == "high"
+    assert got == [high, not high, False, high, high, not high]
+    assert il.reads == 6 and il.read_errors == 1
+    assert il.open_ticks == got.count(False)

@@ -332,7 +332,7 @@ def _status(path: str, db: Any, name: str) -> StatusFrame | None:
         raise InputError(
             path,
             f"message {name}",
-            "needs its cycle time (BA_ \"GenMsgCycleTime\" BO_ <id> <ms>): the driver's "
+            'needs its cycle time (BA_ "GenMsgCycleTime" BO_ <id> <ms>): the driver\'s '
             "interlock timeout and the bus budget depend on it",
         )
     return StatusFrame(msg, msg.frame_id, msg.length, modulo, cycle_ms * 1e-3)

@@ -8,7 +8,8 @@ samples ``y[k]`` with the excitation's base acceleration ``a[k]`` and sends the
 sensor frames carrying SYNC k's counter. When the layout has a status frame, the rig
 sends it first in its answer to a SYNC: at the first SYNC, whenever its cycle time has
 passed since the last one (in SYNCs of ``period_s``), and at once when the interlock
-changes (``interlock_open`` in the fault schedule, or :attr:`interlock_closed`). Same plant file, same excitation
+changes (``interlock_open`` in the fault schedule, or :attr:`interlock_closed`).
+Same plant file, same excitation
 (:func:`hilrt.rt.formats.excitation.parse_excitation`, same seed derivation as
 the sim driver) -> the same readings as the ``sim`` driver, within the DBC
 quantization.

@@ -18,6 +18,9 @@
         channels:
           leg1_current: {physical: Dev1/ao0, transconductance_a_per_v: 0.1, offset_v: 0.0}
           ...                            # leg1..6_current
+      interlock:                         # optional: the interlock (e-stop) DI line
+        line: Dev1/port0/line0
+        closed_level: high               # high | low
       self_test:                         # wired loopback for `hilrt doctor --driver nidaq`
         pairs: [{ao: Dev1/ao0, ai: Dev1/ai0}]
         levels_v: [-2.0, -1.0, 0.0, 1.0, 2.0]
@@ -35,6 +38,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from hilrt.drivers.nidaq.interlock import InterlockConfig, parse_interlock
 from hilrt.rt.driver import DriverContext
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import (
@@ -58,6 +62,7 @@ CONFIG_KEYS = (
     "ao",
     "self_test",
     "current_limit_a",
+    "interlock",
 )
 
 
@@ -101,6 +106,7 @@ class NidaqConfig:
     read_timeout_s: float
     current_limit_a: float
     self_test: SelfTestConfig = field(default_factory=SelfTestConfig)
+    interlock: InterlockConfig | None = None
 
     @property
     def device(self) -> str:
@@ -241,7 +247,15 @@ def parse_config(cfg: Mapping[str, Any], context: DriverContext) -> NidaqConfig:
         read_timeout_s=timeout,
         current_limit_a=limit,
         self_test=_self_test(cfg.get("self_test"), src, ai_range, ao_range),
+        interlock=_interlock(cfg.get("interlock"), src, seen),
     )
+
+
+def _interlock(cfg: Any, src: str | None, seen: dict[str, str]) -> InterlockConfig | None:
+    il = parse_interlock(cfg, src)
+    if il is not None and il.line in seen:
+        raise InputError(src, "driver.interlock.line", f"{il.line} already used by {seen[il.line]}")
+    return il
 
 
 def _self_test(cfg: Any, src: str | None, ai_range: float, ao_range: float) -> SelfTestConfig:

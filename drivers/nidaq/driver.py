@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hilrt.drivers.nidaq.config import CONFIG_KEYS, NidaqConfig, parse_config
+from hilrt.drivers.nidaq.interlock import InterlockInput
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, fit_gain_offset
 from hilrt.rt.driver import (
     FAULT_HARDWARE,
@@ -84,6 +85,9 @@ class NidaqDriver(DaqDriver):
         self.counters = dict.fromkeys(COUNTER_NAMES, 0)
         self._ai_task = None
         self._ao_task = None
+        self._di_task = None
+        self.interlock: InterlockInput | None = None
+        """The interlock DI line (None: not configured; the reading stays closed)."""
         self._pending_fault = FAULT_NONE
 
     def _parse(self) -> None:
@@ -154,6 +158,17 @@ class NidaqDriver(DaqDriver):
                     source=f"/{c.device}/ai/SampleClock",
                     sample_mode=const.AcquisitionType.HW_TIMED_SINGLE_POINT,
                 )
+            if c.interlock is not None:  # on-demand DI, read once per tick after the AI
+                di = nidaqmx.Task()
+                self._di_task = di
+                di.di_channels.add_di_chan(
+                    c.interlock.line, line_grouping=const.LineGrouping.CHAN_PER_LINE
+                )
+                di_reader = nidaqmx.stream_readers.DigitalSingleChannelReader(di.in_stream)
+                timeout = c.read_timeout_s
+                self.interlock = InterlockInput(
+                    c.interlock, lambda: di_reader.read_one_sample_one_line(timeout=timeout)
+                )
             self._reader = nidaqmx.stream_readers.AnalogMultiChannelReader(ai.in_stream)
             self._writer = nidaqmx.stream_writers.AnalogMultiChannelWriter(ao.out_stream)
             if c.ao_timing == "on_demand":
@@ -186,7 +201,7 @@ class NidaqDriver(DaqDriver):
 
     def on_close(self) -> None:
         """Close the tasks."""
-        for attr in ("_ai_task", "_ao_task"):
+        for attr in ("_ai_task", "_ao_task", "_di_task"):
             task = getattr(self, attr)
             setattr(self, attr, None)
             if task is not None:
@@ -206,6 +221,7 @@ class NidaqDriver(DaqDriver):
             "ao_timing": c.ao_timing,
             "min_accel_range_mps2": float(rng.min()),
             "unmeasured_channels": ",".join(str(j) for j in self.unmeasured),
+            "interlock": "none" if c.interlock is None else c.interlock.line,
         }
 
     # ------------------------------------------------------------ real-time path
@@ -242,6 +258,8 @@ class NidaqDriver(DaqDriver):
         if not data_ok:
             reading.valid[:] = False
         reading.fault = fault
+        if self.interlock is not None:
+            reading.interlock_closed = self.interlock.closed()
 
     def write(self, command: Command, tick: int, t_ns: int) -> None:
         """Write the six amplifier voltages (0 A when disabled)."""
