@@ -37,6 +37,7 @@ def write_log(
     *,
     period_ns: int = PERIOD_NS,
     controller: dict[str, Any] | None = None,
+    version: int = ls.SCHEMA_VERSION,
 ) -> Path:
     path = Path(path)
     with open(path, "wb") as f:
@@ -47,10 +48,11 @@ def write_log(
             ls.TICK_TOPIC,
             "cdr",
             sid,
-            {"hilrt_schema_version": str(ls.SCHEMA_VERSION), "period_ns": str(period_ns)},
+            {"hilrt_schema_version": str(version), "period_ns": str(period_ns)},
         )
-        raw = ticks.tobytes()
-        size = ls.RECORD_SIZE
+        # an older version's record is a prefix of the current one (fields appended)
+        size = ls.record_size(version)
+        raw = ticks.view(np.uint8).reshape(len(ticks), ls.RECORD_SIZE)[:, :size].tobytes()
         for i, tns in enumerate(ticks["t_ns"].tolist()):
             w.add_message(ch, tns, ls.CDR_HEADER + raw[i * size : (i + 1) * size], tns, i)
         if run_config is not None:

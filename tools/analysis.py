@@ -546,3 +546,37 @@ def timing_summary(
         float(comp.max()),
         n_ov,
     )
+
+
+@dataclass
+class SupervisorSummary:
+    """The supervisor's state over a run: ticks per state and the timeline."""
+
+    ticks: dict[str, int]
+    """Ticks recorded in each state (every state named, 0 if never entered)."""
+    spans: list[tuple[int, int, str]]
+    """(first index, end index exclusive, state name) of each run of one state, in order
+    (indices into the tick records)."""
+
+    @property
+    def transitions(self) -> int:
+        return max(0, len(self.spans) - 1)
+
+
+def supervisor_summary(state: np.ndarray) -> SupervisorSummary:
+    """Per-state tick counts and the state timeline of the ``supervisor_state`` column
+    (a version-1 log has it derived from the mode: ACTIVE or DISARMED)."""
+    from hilrt.rt.supervisor import N_STATES, STATE_NAMES
+
+    s = np.asarray(state, dtype=np.int64)
+    counts = np.bincount(s[(s >= 0) & (s < N_STATES)], minlength=N_STATES)
+    edges = np.flatnonzero(np.diff(s)) + 1
+    starts = np.concatenate([[0], edges]) if s.size else np.array([], dtype=np.int64)
+    ends = np.concatenate([edges, [s.size]]) if s.size else starts
+    spans = [
+        (int(a), int(b), STATE_NAMES[s[a]] if 0 <= s[a] < N_STATES else f"state_{s[a]}")
+        for a, b in zip(starts, ends, strict=True)
+    ]
+    return SupervisorSummary(
+        {name: int(c) for name, c in zip(STATE_NAMES, counts, strict=True)}, spans
+    )

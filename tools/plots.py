@@ -78,6 +78,46 @@ def overlay_curves(
     _save(fig, path)
 
 
+STATE_COLOURS = {
+    "DISARMED": "0.85",
+    "CALIBRATING": "tab:cyan",
+    "ARMING": "tab:olive",
+    "ACTIVE": "tab:green",
+    "STOPPING": "tab:orange",
+    "FAULT": "tab:red",
+}
+"""Colour of each supervisor state in the timeline strip and the shading."""
+
+
+def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int) -> None:
+    """The supervisor state timeline: one coloured band per state run, labelled, and
+    the output scale (0..1) over it."""
+    from hilrt.rt.supervisor import STATE_NAMES
+
+    end_t = t_s[-1] + (t_s[1] - t_s[0] if t_s.size > 1 else 0.0)
+    seen = set()
+    for a, b, name in spans:
+        t1 = t_s[b] if b < t_s.size else end_t
+        ax.axvspan(
+            t_s[a],
+            t1,
+            color=STATE_COLOURS.get(name, "0.5"),
+            alpha=0.6,
+            lw=0,
+            label=None if name in seen else name,
+        )
+        seen.add(name)
+    if scale is not None:
+        ax.plot(t_s[::step], np.asarray(scale)[::step], color="k", lw=0.8, label="output scale")
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_yticks([0, 1])
+    ax.set_ylabel("scale")
+    order = {n: i for i, n in enumerate(STATE_NAMES)}
+    h, labels = ax.get_legend_handles_labels()
+    pairs = sorted(zip(labels, h, strict=True), key=lambda p: order.get(p[0], 99))
+    ax.legend([p[1] for p in pairs], [p[0] for p in pairs], fontsize=7, ncol=7, loc="upper left")
+
+
 def leg_currents(
     t_s: np.ndarray,
     current_a: np.ndarray,
@@ -85,16 +125,27 @@ def leg_currents(
     path: str | Path,
     title: str = "",
     max_points: int = 20000,
+    spans=None,
+    scale: np.ndarray | None = None,
 ) -> None:
-    """The six leg currents over time with the ±limit lines (the paper's Figure 12)."""
+    """The six leg currents over time with the ±limit lines (the paper's Figure 12);
+    with ``spans`` (:class:`~hilrt.tools.analysis.SupervisorSummary` spans) a strip
+    below shows the supervisor state timeline and the output scale."""
     step = max(1, t_s.size // max_points)
-    fig, ax = plt.subplots(figsize=(8, 4))
+    if spans:
+        fig, (ax, strip) = plt.subplots(
+            2, 1, figsize=(8, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+        )
+        _state_strip(strip, t_s, spans, scale, step)
+        strip.set_xlabel("time (s)")
+    else:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.set_xlabel("time (s)")
     for leg in range(current_a.shape[1]):
         ax.plot(t_s[::step], current_a[::step, leg], lw=0.7, label=f"leg {leg + 1}")
     for s in (1, -1):
         ax.axhline(s * limit_a, color="k", ls="--", lw=1.0)
     ax.text(t_s[0], limit_a, f" ±{limit_a:g} A limit", va="bottom", fontsize=8)
-    ax.set_xlabel("time (s)")
     ax.set_ylabel("current command (A)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=6, loc="lower center")
@@ -109,8 +160,10 @@ def timing(
     period_ns: float,
     path: str | Path,
     title: str = "",
+    spans=None,
 ) -> None:
-    """Wake-latency histogram (log counts) and latency over time with overruns marked."""
+    """Wake-latency histogram (log counts) and latency over time with overruns marked;
+    with ``spans`` the latency plot is shaded by supervisor state."""
     lat_us = np.asarray(wake_latency_ns, dtype=float) / 1e3
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
     a1.hist(lat_us, bins=100, log=True, color="tab:blue")
@@ -125,6 +178,11 @@ def timing(
     if new.size:
         a2.plot(t_s[new], lat_us[new], "rx", ms=5, label=f"overruns ({int(ov.max())})")
         a2.legend(fontsize=8)
+    if spans:
+        end_t = t_s[-1] if t_s.size else 0.0
+        for a, b, name in spans:
+            t1 = t_s[b] if b < t_s.size else end_t
+            a2.axvspan(t_s[a], t1, color=STATE_COLOURS.get(name, "0.5"), alpha=0.15, lw=0)
     a2.set_xlabel("time (s)")
     a2.set_ylabel("wake-up latency (µs)")
     for a in (a1, a2):

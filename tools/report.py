@@ -56,6 +56,8 @@ class RunReport:
     curves: Any = None
     """SweepCurves for a sweep, H1Estimate for random, None for sine."""
     notes: list[str] = field(default_factory=list)
+    supervisor: Any = None
+    """SupervisorSummary: ticks per state and the state timeline."""
 
     def row(self, axis: str) -> AxisRow:
         return next(r for r in self.rows if r.axis == axis)
@@ -294,10 +296,19 @@ def analyze_log(log, *, kind: str = "auto", freq_hz: float | None = None, **kw) 
                 "give --kind sweep|sine|random",
             )
     if kind == "sweep":
-        return analyze_sweep(log, exc, **kw)
-    if kind == "sine":
-        return analyze_sine(log, exc, freq_hz=freq_hz)
-    return analyze_random(log, exc)
+        rep = analyze_sweep(log, exc, **kw)
+    elif kind == "sine":
+        rep = analyze_sine(log, exc, freq_hz=freq_hz)
+    else:
+        rep = analyze_random(log, exc)
+    rep.supervisor = _supervisor(log)
+    return rep
+
+
+def _supervisor(log):
+    from hilrt.tools.analysis import supervisor_summary
+
+    return supervisor_summary(log.ticks["supervisor_state"])
 
 
 # ------------------------------------------------------------------ tables
@@ -332,6 +343,10 @@ def summary_text(report: RunReport) -> str:
         f"p99 {tm.latency_p99_ns / 1e3:.1f} µs, max {tm.latency_max_ns / 1e3:.1f} µs; "
         f"overruns {tm.overruns}",
     ]
+    sup = report.supervisor
+    if sup is not None:
+        per = ", ".join(f"{name} {n}" for name, n in sup.ticks.items() if n)
+        lines.append(f"supervisor ticks: {per}; {sup.transitions} transitions")
     for r in report.rows:
         lines += [f"note ({r.axis}): {n}" for n in r.notes]
     lines += [f"note: {n}" for n in report.notes]

@@ -121,12 +121,15 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
             title=report.excitation,
         )
         written.append(p / f"{pre}payload.png")
+    spans = report.supervisor.spans if report.supervisor is not None else None
     plots.leg_currents(
         t,
         log.ticks["current_cmd_a"],
         c.limit_a,
         p / f"{pre}leg_currents.png",
         title=f"leg currents — {Path(report.path).name}",
+        spans=spans,
+        scale=log.ticks["output_scale"],
     )
     plots.timing(
         t,
@@ -135,6 +138,7 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
         log.period_s * 1e9,
         p / f"{pre}timing.png",
         title=Path(report.path).name,
+        spans=spans,
     )
     written += [p / f"{pre}leg_currents.png", p / f"{pre}timing.png"]
     return written
