@@ -5,6 +5,14 @@ the venv's real ``hilrt`` path in ExecStart to ``ROOT/etc/systemd/system/``,
 creates the unprivileged system user if missing, and copies the run config to
 ``ROOT/etc/hilrt/run.yaml``; every write is atomic, ``dry_run`` only describes.
 
+The service starts DISARMED (0 A, amplifiers off) unless the run config says otherwise
+in its ``supervisor:`` section (``start: armed``, warned about: with
+``Restart=on-failure`` the rig then arms itself after every crash). A config without the
+section (``mode: active`` meant "armed, full output from the first tick") is installed
+with ``supervisor: {start: disarmed}`` in place of ``mode``: soft start and controlled
+stop at their defaults. A lab arms it with :data:`ARM_STEP` (or ``hilrt ctl arm``
+through the live view, when the run config enables it).
+
 ``unit_launch_argv`` turns the unit's user, capability, limit and affinity
 settings into a ``prlimit … setpriv … taskset …`` command line (util-linux), so
 tests can run a process exactly as systemd would run ExecStart — without systemd.
@@ -37,6 +45,9 @@ CONFIG_DIR = Path("etc/hilrt")
 RUN_CONFIG_NAME = "run.yaml"
 DEFAULT_USER = "hilrt"
 ENABLE_STEP = "systemctl daemon-reload && systemctl enable --now hilrt"
+ARM_STEP = "systemctl kill -s SIGUSR1 --kill-whom=main hilrt"
+"""Arm the running service (SIGUSR1 to the loop process; SIGUSR2 disarms)."""
+DISARM_STEP = "systemctl kill -s SIGUSR2 --kill-whom=main hilrt"
 
 
 # --------------------------------------------------------------------------- unit files
@@ -228,19 +239,37 @@ def _useradd_argv(root: Path, user: str) -> list[str] | None:
     return [*base, "--prefix", str(root), user]
 
 
-def _installed_config(run_config: str | os.PathLike[str]) -> bytes:
+@dataclass(frozen=True)
+class InstalledConfig:
+    """The run config as the service will read it."""
+
+    data: bytes
+    start: str
+    """The supervisor's start state of the service: ``disarmed`` or ``armed``."""
+    added_section: bool
+    """True when the source had no ``supervisor:`` section and one was added."""
+
+
+def _installed_config(run_config: str | os.PathLike[str]) -> InstalledConfig:
     """The run config as installed: fully validated (InputError before anything is written),
     with relative paths (controller, plant, DBC, ...) made absolute so they still resolve
-    from /etc/hilrt."""
+    from /etc/hilrt, and starting DISARMED unless its ``supervisor:`` section says armed."""
     import yaml
 
-    from hilrt.rt.formats.runconfig import load_run_config, with_absolute_paths
+    from hilrt.rt.formats.runconfig import load_run_config, parse_run_config, with_absolute_paths
 
     src = Path(run_config)
     load_run_config(src)
     data = with_absolute_paths(load_yaml_mapping(src), src.resolve().parent)
-    header = f"# Installed by `hilrt install-service` from {src.resolve()}; paths made absolute.\n"
-    return (header + yaml.safe_dump(data, sort_keys=False)).encode("utf-8")
+    added = data.get("supervisor") is None
+    if added:  # mode: active would arm at every (re)start, at full output
+        data.pop("mode", None)
+        data["supervisor"] = {"start": "disarmed"}
+    cfg = parse_run_config(data, str(src), src.resolve().parent)
+    header = f"# Installed by `hilrt install-service` from {src.resolve()}; paths made absolute"
+    header += "; supervisor: {start: disarmed} added.\n" if added else ".\n"
+    text = header + yaml.safe_dump(data, sort_keys=False)
+    return InstalledConfig(text.encode("utf-8"), cfg.supervisor.start, added)
 
 
 def install_service(
@@ -265,7 +294,24 @@ def install_service(
         raise InputError(None, "--hilrt", f"{exe} is not an absolute path")
     config_bytes: bytes | None = None
     if run_config is not None:
-        config_bytes = _installed_config(run_config)
+        installed = _installed_config(run_config)
+        config_bytes = installed.data
+        if installed.added_section:
+            plan.notes.append(
+                f"{run_config} has no supervisor: section: installed with "
+                "supervisor: {start: disarmed} in place of mode (soft start and stop ramps "
+                "at their defaults, docs/supervisor.md)"
+            )
+        if installed.start == "armed":
+            plan.warnings.append(
+                f"{run_config} says supervisor.start: armed: the service arms the rig at "
+                "every start and after every restart (Restart=on-failure)"
+            )
+        else:
+            plan.notes.append(
+                f"the service starts DISARMED (0 A); arm it with: {ARM_STEP} "
+                f"(disarm: {DISARM_STEP}), or hilrt ctl arm when the live view is enabled"
+            )
     unit_text = render_unit(Path(template).read_text(encoding="utf-8"), exe, user)
 
     needed = [exe, PROJECT_ROOT]
