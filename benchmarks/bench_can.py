@@ -39,7 +39,7 @@ from hilrt.rt.formats.ssfile import load_plant, parse_plant
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "config/can/stewart.dbc"
-PERIOD_NS = 1_000_000  # 1 kHz: what the classic-CAN budget allows (74 % of 1 Mbit/s)
+PERIOD_NS = 1_000_000  # 1 kHz: what the classic-CAN budget allows (74.65 % of 1 Mbit/s)
 K_M = 10.0
 
 
