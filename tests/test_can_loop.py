@@ -4,7 +4,8 @@ the virtual bus is in-process only), compared tick for tick with the same run on
 simulated driver.
 
 At the CAN budget's rate, 1 kHz (the shipped DBC's cycle is 740 bits worst case plus a
-65-bit status frame every 10 ms: 1072 Hz at 80 % of 1 Mbit/s), with the shipped H-infinity design re-discretized at 1 ms.
+65-bit status frame every 10 ms: 1072 Hz at 80 % of 1 Mbit/s), with the shipped H-infinity
+design re-discretized at 1 ms.
 Free-running: each tick waits only for the rig's answer. The rig thread shares two
 loaded cores with everything else, so a tick can miss its 0.95 ms frame deadline; the
 loop then commands 0 A and holds the controller state, exactly as on hardware. The

@@ -11,8 +11,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
-from loop_support import bench_data, merge, popen_hilrt
+from loop_support import bench_data, merge
 
 from hilrt.rt import supervisor as sv
 from hilrt.rt.formats.logread import read_log
@@ -87,7 +88,10 @@ def test_a_config_that_says_armed_is_kept_and_warned_about(tmp_path):
     assert any("arms the rig at every start" in w for w in plan.warnings)
 
 
-def test_sigusr1_to_every_process_of_the_run_arms_it_and_the_logger_survives(tmp_path):
+@pytest.mark.realtime
+def test_sigusr1_to_every_process_of_the_run_arms_it_and_the_logger_survives(
+    tmp_path, hilrt_process
+):
     """What ``systemctl kill -s SIGUSR1 hilrt`` does (its default --kill-whom=all): the
     signal reaches the logger too, whose default action for SIGUSR1 is to die. It does
     not (it starts with SIGUSR1/2 blocked, inherited from rt.session.execute): the run
@@ -103,19 +107,15 @@ def test_sigusr1_to_every_process_of_the_run_arms_it_and_the_logger_survives(tmp
     cfg = tmp_path / "run.yaml"
     cfg.write_text(yaml.safe_dump(data, sort_keys=False))
     log = tmp_path / "run.mcap"
-    proc = popen_hilrt(str(cfg), "--log", str(log), "--quiet", new_session=True)
-    try:
-        deadline = time.monotonic() + 30
-        while not (log.exists() and log.stat().st_size > 64 * 1024):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGUSR1)  # every process of the group
-        time.sleep(1.5)
-        os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    proc = hilrt_process(str(cfg), "--log", str(log), "--quiet", new_session=True)
+    deadline = time.monotonic() + 30
+    while not (log.exists() and log.stat().st_size > 64 * 1024):
+        assert proc.poll() is None and time.monotonic() < deadline, "hilrt run did not start"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGUSR1)  # every process of the group
+    time.sleep(1.5)
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     d = read_log(log)
     state = d.ticks["supervisor_state"][:-1]

@@ -569,7 +569,7 @@ class SupervisorSummary:
 def supervisor_summary(state: np.ndarray) -> SupervisorSummary:
     """Per-state tick counts and the state timeline of the ``supervisor_state`` column
     (a version-1 log has it derived from the mode: ACTIVE or DISARMED)."""
-    from hilrt.rt.supervisor import N_STATES, STATE_NAMES
+    from hilrt.rt.formats.supervisor_codes import N_STATES, STATE_NAMES
 
     s = np.asarray(state, dtype=np.int64)
     counts = np.bincount(s[(s >= 0) & (s < N_STATES)], minlength=N_STATES)

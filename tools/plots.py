@@ -92,7 +92,7 @@ STATE_COLOURS = {
 def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int) -> None:
     """The supervisor state timeline: one coloured band per state run, labelled, and
     the output scale (0..1) over it."""
-    from hilrt.rt.supervisor import STATE_NAMES
+    from hilrt.rt.formats.supervisor_codes import STATE_NAMES
 
     end_t = t_s[-1] + (t_s[1] - t_s[0] if t_s.size > 1 else 0.0)
     seen = set()
