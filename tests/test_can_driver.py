@@ -466,13 +466,20 @@ def test_self_test_rows_with_and_without_rig():
 
     ch = new_channel()
     rows = list(CanDriver.self_test(driver_config(ch), context()))
-    assert [r[1] for r in rows] == ["ok", "ok", "fix"]  # nobody answers the SYNC
+    assert [r[1] for r in rows] == ["ok", "ok", "fix", "fix"]  # nobody answers the SYNC
+    assert rows[3][2].startswith("no status frame")
     rig = make_rig(ch, synthetic_plant())
     rig.start_thread()
     try:
         rows = list(CanDriver.self_test(driver_config(ch), context()))
+        rig.interlock_closed = False  # the e-stop pressed
+        opened = list(CanDriver.self_test(driver_config(ch), context()))
     finally:
         rig.close()
-    assert [r[1] for r in rows] == ["ok", "ok", "ok"]
+    assert [r[1] for r in rows] == ["ok", "ok", "ok", "ok"]
     assert "12/12 channels fresh" in rows[2][2]
+    # default timeout: 3 x the longer of the status cycle (10 ms) and the period
+    ms = f"{3 * max(0.010, PERIOD_NS * 1e-9) * 1e3:g}"
+    assert rows[3][:3] == ("can interlock", "ok", f"closed (HILRT_STATUS, timeout {ms} ms)")
+    assert opened[3][1:3] == ("fix", f"open (HILRT_STATUS, timeout {ms} ms)")
     assert not rig.enabled.any()  # the self-test never enables the amplifiers

@@ -363,6 +363,21 @@ class CanDriver(DaqDriver):
                 f" ok, {drv.counters['missing_frames']} missing",
                 "" if reading.valid.all() else "check the rig node, wiring, termination, bitrate",
             )
+            if drv.layout.status is not None:
+                closed = reading.interlock_closed
+                seen = drv.counters["status_frames"] > 0
+                yield (
+                    "can interlock",
+                    "ok" if closed else "fix",
+                    ("closed" if closed else "open" if seen else "no status frame")
+                    + f" ({drv.layout.status.message.name}, timeout "
+                    f"{drv.interlock_timeout_s * 1e3:g} ms)",
+                    ""
+                    if closed
+                    else "close the e-stop / door chain"
+                    if seen
+                    else "the rig must send its status frame with its first SYNC answer",
+                )
 
     # ------------------------------------------------------------ real-time path
 
