@@ -8,7 +8,13 @@
 #   sensor errors and k_M spread: as config/bench-realistic.yaml (reasoning there).
 format: hilrt.run/1
 controller: controllers/hinf_1khz.yaml
-mode: active
+supervisor:                    # docs/supervisor.md
+  start: disarmed              # 0 A until armed (SIGUSR1, hilrt ctl arm); also as a service
+  ramp_s: 1.0                  # soft start
+  stop_ramp_s: 0.5             # category-1 stop on disarm
+  on_fault: latch              # a fault (interlock open, sensors lost, ...) holds 0 A until reset
+  limits:
+    saturation_s: 0.5          # clipped that long in a row: controller diverging -> FAULT
 loop:
   rate_hz: 1000
   duration_s: null             # until Ctrl-C / SIGTERM
@@ -23,6 +29,7 @@ driver:
   bus: {interface: socketcan, channel: can0, bitrate: 1000000}   # python-can's own keys
   dbc: can/stewart.dbc
   deadline_fraction: 0.6       # wait for sensor frames until 0.6 ms into the cycle
+  interlock_timeout_s: 0.03    # HILRT_STATUS older than 30 ms (3 of its 10 ms cycles): open
   rig:                         # the rig simulator's side (ignored by the driver)
     plant: plants/stewart_undamped.yaml
     force_constant_n_per_a: 4.95

@@ -18,7 +18,8 @@ class InputError(Exception):
 
     def __init__(self, source: str | PathLike[str] | None, field: str | None, message: str):
         self.source = None if source is None else str(source)
-        self.field = field
+        # a field built from a user's key (e.g. "unknown key") stays on one line
+        self.field = field if field is None or field.isprintable() else repr(field)
         self.message = " ".join(str(message).split())  # always one line
         super().__init__(str(self))
 

@@ -164,6 +164,7 @@ _SECTION_KEYS = {
     "": (
         "format", "name", "description", "geometry", "top_platform", "payload", "legs",
         "actuator", "gravity_mps2", "synthesis", "provenance", "calibration",
+        "requirements", "tolerances",  # hilrt.platform/2: tools/margins.py reads them
     ),
     "geometry": (
         "top_joint_radius_m", "base_joint_radius_m", "height_m", "leg_length_m",

@@ -44,8 +44,8 @@ run from (set `log.path` to change that).
 |---|---|
 | `bench.yaml` | run config (hilrt.run/1): the bench demo, H-infinity at 5 kHz, simulated plant |
 | `can.yaml` | run config: the rig over CAN at 1 kHz (its header shows the rig simulator) |
-| `bench-realistic.yaml`, `can-realistic.yaml` | as above, with a realistic simulated rig: sensor bias and drift, k_M spread, latency |
-| `platform.yaml` | the platform (hilrt.platform/1): Table 1, marked assumptions, weights |
+| `bench-realistic.yaml`, `can-realistic.yaml` | as above on a realistic simulated rig |
+| `platform.yaml` | the platform (hilrt.platform/2): Table 1, assumptions, weights, requirements |
 | `plants/*.yaml` | plant models (hilrt.plant/1) the simulated driver plays |
 | `controllers/*.yaml` | discrete controllers (hilrt.controller/1) the loop runs |
 | `can/stewart.dbc` | the CAN frame layout of the rig |
