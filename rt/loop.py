@@ -36,10 +36,12 @@ from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
 from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.channels import LEG_ACCEL
 from hilrt.rt.formats.runconfig import RunConfig
 from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
+from hilrt.rt.sensor_offsets import OffsetAccumulator, check_offsets
 
 # Loop fault codes (above logschema.LOOP_FAULT_BASE) and stop reasons.
 FAULT_SENSOR = ls.LOOP_FAULT_BASE + 1
@@ -88,6 +90,7 @@ COUNTER_NAMES = (
 EV_CONTROLLER_RELOADED = 200
 EV_CONTROLLER_REJECTED = 201
 EV_CONTROLLER_JUMPED = 202
+EV_SENSOR_OFFSET = 203
 JUMP_TOLERANCE_N = 1e-9
 """A reload whose best starting state leaves an output mismatch above this (N, per leg)
 cannot be bumpless (a static gain, or C without full row rank): logged as
@@ -103,6 +106,11 @@ LOOP_EVENT_TYPES = {
         ls.LEVEL_WARNING,
         "controller file reloaded (SIGHUP), NOT bumpless (static gain or C rank-deficient): "
         "measured output jump {f:.3g} N",
+    ),
+    EV_SENSOR_OFFSET: ls.EventType(
+        "sensor_offset",
+        ls.LEVEL_INFO,
+        "calibration: leg {i} accelerometer offset {f:.4g} m/s^2, subtracted from now on",
     ),
     EV_CONTROLLER_REJECTED: ls.EventType(
         "controller_rejected",
@@ -228,11 +236,18 @@ class Loop:
             ramp_s=sc.ramp_s,
             stop_ramp_s=sc.stop_ramp_s,
             calibrate_s=sc.calibrate_s,
+            calibration_check=self._check_calibration,
             sensor_loss_s=sc.sensor_loss_s,
             saturation_s=sc.saturation_s,
             on_start=self._on_start,
             notify=self._on_supervisor,
         )
+        self.offsets = (
+            OffsetAccumulator([s.name for s in LEG_ACCEL], self.supervisor.calibrate_ticks)
+            if self.supervisor.calibrate_ticks >= 2
+            else None
+        )
+        """Leg-accelerometer offsets measured in CALIBRATING (None: no calibration window)."""
         self.state_norm_max = sc.state_norm_max
         self.slew = None if sc.slew_a_per_ms is None else SlewLimit(sc.slew_a_per_ms, cfg.period_ns)
         self.thermal = (
@@ -284,6 +299,28 @@ class Loop:
             self.parts.controller.reset()
         if self.slew is not None:
             self.slew.reset()
+
+    def _check_calibration(self) -> tuple[bool, float]:
+        """The CALIBRATING verdict (rare path, inside the tick that ends the window): the
+        offsets and noise within the run config's bounds are accepted and logged, one event
+        per leg; otherwise arming is refused, the reasons on stderr."""
+        acc = self.offsets
+        if acc is None:
+            return True, 0.0
+        sc = self.parts.config.supervisor
+        try:
+            m = acc.finish()
+            bad = check_offsets(m, sc.max_offset_mps2, sc.max_noise_rms_mps2)
+        except ValueError as exc:  # fewer than 2 finite samples in the window
+            m, bad = None, [str(exc)]
+        acc.accept(not bad)
+        if bad:
+            console_logger("hilrt run").error("calibration refused arming: %s", "; ".join(bad))
+            return False, float(np.max(np.abs(m.offset_mps2))) if m is not None else 0.0
+        if self.log is not None:
+            for leg, off in enumerate(m.offset_mps2, start=1):
+                self.log.push_event(int(self.reading.timestamp_ns), EV_SENSOR_OFFSET, leg, off)
+        return True, float(np.max(np.abs(m.offset_mps2)))
 
     def _on_supervisor(self, k: int, code: int, value: float) -> None:
         """A supervisor record (rare path): log it; a fault ends the run when asked to."""
@@ -414,6 +451,7 @@ class Loop:
         comp_mask = len(comp) - 1
         sup = self.supervisor
         sup_step = sup.step
+        offsets, CALIBRATING = self.offsets, sv.CALIBRATING
         slew, thermal = self.slew, self.thermal
         limits = slew is not None or thermal is not None
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
@@ -452,6 +490,11 @@ class Loop:
             if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
                 fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
+            if offsets is not None:  # a calibration window is configured
+                if sup.state == CALIBRATING:
+                    offsets.add(leg)  # raw readings at 0 A
+                elif offsets.measured:
+                    offsets.subtract(leg)
             if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
                 ctrl.step(leg, force)
                 if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers

@@ -63,6 +63,9 @@ class OffsetAccumulator:
         self._ok = np.zeros(n, dtype=bool)
         self.offsets = np.zeros(n)
         """The offsets subtracted by :meth:`subtract` (0 until :meth:`finish`)."""
+        self.measured = False
+        """True once a window's offsets were accepted (:meth:`accept`): the loop subtracts
+        them from then on."""
         self.reset()
 
     def reset(self) -> None:
@@ -102,6 +105,13 @@ class OffsetAccumulator:
         var = np.maximum(self._sumsq / n - mean_d * mean_d, 0.0) * n / (n - 1)
         self.offsets[:] = self._shift + mean_d
         return OffsetMeasurement(self.channels, self.offsets.copy(), np.sqrt(var), n, self.invalid)
+
+    def accept(self, ok: bool) -> None:
+        """Keep the last window's offsets (``ok``) or discard them (0, not measured)."""
+        self.measured = bool(ok)
+        if not ok:
+            self.offsets[:] = 0.0
+        self.reset()
 
     def subtract(self, values: np.ndarray) -> None:
         """Remove the measured offsets from one reading, in place."""

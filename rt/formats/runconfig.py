@@ -39,7 +39,16 @@ REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us", "spin_
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
-SUPERVISOR_KEYS = ("start", "ramp_s", "stop_ramp_s", "calibrate_s", "on_fault", "limits")
+SUPERVISOR_KEYS = (
+    "start",
+    "ramp_s",
+    "stop_ramp_s",
+    "calibrate_s",
+    "calibration",
+    "on_fault",
+    "limits",
+)
+CALIBRATION_KEYS = ("max_offset_mps2", "max_noise_rms_mps2")
 SUPERVISOR_LIMIT_KEYS = (
     "sensor_loss_s",
     "saturation_s",
@@ -62,7 +71,13 @@ class SupervisorConfig:
     stop_ramp_s: float = 0.5
     """Category-1 stop: STOPPING ramps the output scale to 0 within this time."""
     calibrate_s: float = 0.0
-    """CALIBRATING window at 0 A before ARMING (0: none)."""
+    """CALIBRATING window at 0 A before ARMING (0: none): each leg accelerometer's offset
+    and noise are measured; out of bounds refuses arming, within they are subtracted from
+    every reading until the next calibration."""
+    max_offset_mps2: float = 0.5
+    """Largest leg-accelerometer offset accepted at calibration, m/s^2 (about 50 mg)."""
+    max_noise_rms_mps2: float = 0.05
+    """Largest leg-accelerometer noise accepted at calibration, m/s^2 RMS."""
     on_fault: str = "latch"
     """latch: stay in FAULT at 0 A until reset; stop: end the run (exit as today)."""
     sensor_loss_s: float = 0.1
@@ -103,6 +118,7 @@ def parse_supervisor(
         )
     sec = top.sub("supervisor", SUPERVISOR_KEYS)
     lim = sec.sub("limits", SUPERVISOR_LIMIT_KEYS)
+    cal = sec.sub("calibration", CALIBRATION_KEYS)
     start = sec.choice("start", SUPERVISOR_STARTS, "disarmed")
     if start == "armed" and ctrl is None:
         raise sec.error("start", "start 'armed' needs a controller file")
@@ -115,6 +131,8 @@ def parse_supervisor(
         ramp_s=sec.number("ramp_s", 1.0, **nonneg),
         stop_ramp_s=sec.number("stop_ramp_s", 0.5, **nonneg),
         calibrate_s=sec.number("calibrate_s", 0.0, **nonneg),
+        max_offset_mps2=cal.positive("max_offset_mps2", 0.5),
+        max_noise_rms_mps2=cal.positive("max_noise_rms_mps2", 0.05),
         on_fault=sec.choice("on_fault", ON_FAULT, "latch"),
         sensor_loss_s=lim.number("sensor_loss_s", loss_s, lo=1.0 / rate_hz),
         saturation_s=lim.number("saturation_s", 0.5, lo=0.0, lo_open=True)
