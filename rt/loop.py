@@ -36,6 +36,7 @@ from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
 from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.runconfig import RunConfig
 from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
@@ -101,6 +102,8 @@ class Prepared:
     controller: DiscreteController | None
     amplifier: Amplifier
     driver: DaqDriver
+    test_force: testsignal.TestForce | None = None
+    """The identification test force (``identification:``), or None."""
 
 
 def prepare(cfg: RunConfig) -> Prepared:
@@ -128,9 +131,12 @@ def prepare(cfg: RunConfig) -> Prepared:
         current_limit_a=sat.current_limit_a,
         force_constant_n_per_a=sat.force_constant_n_per_a,
     )
+    test = testsignal.build(
+        cfg.identification, cfg.rate_hz, sat.force_constant_n_per_a, amp.limit_a, cfg.source
+    )
     driver = cls(cfg.driver)
     driver.configure(context)
-    return Prepared(cfg, cf, ctrl, amp, driver)
+    return Prepared(cfg, cf, ctrl, amp, driver, test)
 
 
 @dataclass
@@ -343,6 +349,8 @@ class Loop:
         sup_step = sup.step
         slew, thermal = self.slew, self.thermal
         limits = slew is not None or thermal is not None
+        test, r_test = self.parts.test_force, rec.test_force_n
+        run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
         next_norm = -1 if norm2_max < 0 else self.ticks
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
@@ -378,9 +386,14 @@ class Loop:
                 fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
-                ctrl.step(leg, force)
-                if scale != 1.0:
-                    np.multiply(force, scale, out=force)
+                if run_ctrl:
+                    ctrl.step(leg, force)
+                    if scale != 1.0:
+                        np.multiply(force, scale, out=force)
+                else:  # open-loop identification: the test force alone
+                    force[:] = 0.0
+                if test is not None:  # r_test = scale * F_test[k]; force += r_test
+                    test.add(k, scale, force, r_test)
                 sat = amp.convert(force, current)
                 if limits:
                     if thermal is not None:
@@ -391,6 +404,7 @@ class Loop:
             else:
                 force[:] = 0.0
                 current[:] = 0.0
+                r_test[:] = 0.0
                 sat = 0
                 command.enable = False
             driver.write(command, k, t_start)
@@ -581,6 +595,7 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
     rec.valid_mask[0] = 0
     rec.force_cmd_n[:] = 0.0
     rec.current_cmd_a[:] = 0.0
+    rec.test_force_n[:] = 0.0
     rec.saturated_mask[0] = 0
     rec.mode[0] = ls.MODE_OFF
     rec.output_scale[0] = 0.0

@@ -60,7 +60,7 @@ def test_a_version_1_log_still_reads(tmp_path):
 
     n = 50
     v1_size = ls.record_size(1)
-    assert v1_size == ls.RECORD_SIZE - 16
+    assert v1_size == ls.record_size(2) - 16 == ls.RECORD_SIZE - 16 - 48
     rng = np.random.default_rng(4)
     full = np.zeros(n, dtype=ls.TICK_DTYPE)
     full["tick"] = np.arange(n)

@@ -211,8 +211,8 @@ class _Reader:
         k, L = self.n, self.msg_len
         rows = np.frombuffer(data, dtype=np.uint8, count=m * L, offset=p).reshape(m, L)
         self.raw[k : k + m, : L - (9 + _MSG_HEAD + 4)] = rows[:, 9 + _MSG_HEAD + 4 :]
-        if self.version == 1:
-            ls.complete_v1(self.ticks[k : k + m])
+        if self.version < ls.SCHEMA_VERSION:
+            ls.complete_old(self.ticks[k : k + m], self.version)
 
         def col(dtype: str, off: int) -> np.ndarray:
             return np.ndarray((m,), dtype=dtype, buffer=data, offset=p + off, strides=(L,))

@@ -50,16 +50,20 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("overruns", "uint64", 1, "cumulative overrun count"),
     Field("supervisor_state", "uint64", 1, "hilrt.rt.supervisor state (0 DISARMED .. 5 FAULT)"),
     Field("output_scale", "float64", 1, "supervisor output scale applied to the force, 0..1"),
+    Field("test_force_n", "float64", 6, "identification test force added to force_cmd_n, N"),
 )
 V1_FIELDS = 15
 """Schema version 1 had the first 15 fields (no supervisor_state, output_scale)."""
+V2_FIELDS = 17
+"""Schema version 2 had the first 17 fields (no test_force_n)."""
+_FIELDS_OF_VERSION = {1: V1_FIELDS, 2: V2_FIELDS}
 
 SCHEMA_NAME = "hilrt_msgs/msg/Tick"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """Version of the Tick field table (and of this log format); bump on any change."""
-READABLE_VERSIONS = (1, 2)
-"""Tick schema versions the readers accept (v1 records are read as v2, see
-:func:`upgrade_v1`)."""
+READABLE_VERSIONS = (1, 2, 3)
+"""Tick schema versions the readers accept (older records are read as the current
+version, see :func:`complete_old`)."""
 TICK_TOPIC = "/hilrt/tick"
 EVENTS_TOPIC = "/hilrt/events"
 STATS_TOPIC = "/hilrt/stats"
@@ -135,9 +139,19 @@ class TickRecord:
 
 
 def record_size(version: int) -> int:
-    """Bytes of one tick record of schema ``version`` (1 or 2)."""
-    fields = TICK_FIELDS[:V1_FIELDS] if version == 1 else TICK_FIELDS
+    """Bytes of one tick record of schema ``version`` (1, 2 or 3)."""
+    fields = TICK_FIELDS[: _FIELDS_OF_VERSION.get(version, len(TICK_FIELDS))]
     return sum(8 * f.count for f in fields)
+
+
+def complete_old(ticks: np.ndarray, version: int) -> None:
+    """Fill, in place, the fields a version-``version`` record did not have: v1 the
+    supervisor fields (:func:`complete_v1`); v1 and v2 ``test_force_n`` = 0 (no test
+    signal existed)."""
+    if version == 1:
+        complete_v1(ticks)
+    if version < 3:
+        ticks["test_force_n"] = 0.0
 
 
 def complete_v1(ticks: np.ndarray) -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hilrt.rt.formats.testsignal import TestSignalConfig, parse_identification
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.validate import Fields, number
 
@@ -32,6 +33,7 @@ TOP_KEYS = (
     "driver",
     "log",
     "supervisor",
+    "identification",
 )
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
@@ -161,6 +163,8 @@ class RunConfig:
     log_disk_policy: str = "stop_loop"
     status_interval_s: float = 0.5
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
+    identification: TestSignalConfig | None = None
+    """The ``identification:`` test signal (hilrt.rt.formats.testsignal), or None."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -240,6 +244,7 @@ def parse_run_config(
         supervisor=parse_supervisor(
             data, source, rate_hz=rate, sensor_stop_after=int(sensor_stop_after)
         ),
+        identification=parse_identification(data.get("identification"), source, rate),
     )
 
 
