@@ -1,0 +1,80 @@
+"""The simulated rig of the identification round trip: platform.yaml perturbed as issue 14
+says, and a free-running identification run on it (shared by the test and the benchmark)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from hilrt.rt.formats.ssfile import save_plant
+from hilrt.rt.paths import CONTROLLERS_DIR, PLATFORM_FILE
+from hilrt.tools.platform import load_platform
+from hilrt.tools.rigmodel import RigParameters, rig_plant
+
+STIFFNESS_FACTORS = np.array([1.15, 0.85, 1.10, 0.90, 1.05, 0.95])
+"""Per-leg stiffness spread, +-15 %."""
+K_M_FACTORS = np.array([1.20, 1.22, 1.18, 1.21, 1.19, 1.20])
+"""k_M +20 % (with a +-2 % spread between legs)."""
+COM_SHIFT_M = np.array([0.003, -0.004, 0.0])
+"""Payload centre of mass moved by 5 mm."""
+SENSITIVITY = np.array([1.0, 1.0, 0.95, 1.0, 1.0, 1.0])
+"""Accelerometer of leg 3 at -5 %."""
+NOISE = {"legs_rms_mps2": 0.002, "payload_rms_mps2": 0.002, "base_rms_mps2": 0.002}
+
+
+def perturbed_rig():
+    """(platform, true RigParameters, prior damping) of the perturbed simulated rig."""
+    platform = load_platform(PLATFORM_FILE)
+    c = platform.damping_n_s_per_m["undamped"]
+    truth = RigParameters(
+        platform.leg_stiffness_n_per_m * STIFFNESS_FACTORS,
+        c * 1.3,
+        np.array(platform.payload_com_m) + COM_SHIFT_M,
+        K_M_FACTORS.copy(),
+        SENSITIVITY.copy(),
+    )
+    return platform, truth, c
+
+
+def run_config(folder: Path, mode: str, duration_s: float, amplitude_n: float) -> Path:
+    """Write the perturbed plant and a free-running identification run config."""
+    platform, truth, _ = perturbed_rig()
+    plant = rig_plant(platform, truth, "perturbed_rig", {"test": "identification round trip"})
+    save_plant(plant, folder / "rig.yaml")
+    cfg = {
+        "format": "hilrt.run/1",
+        "controller": str(CONTROLLERS_DIR / "hinf_5khz.yaml"),
+        "mode": "active",
+        "loop": {"rate_hz": 5000, "duration_s": duration_s, "free_run": True},
+        "realtime": {"priority": None, "lock_memory": False, "cpu_dma_latency_us": None},
+        "driver": {
+            "name": "sim",
+            "plant": "rig.yaml",
+            "seed": 3,
+            "excitation": {"type": "random", "f0_hz": 1.0, "f1_hz": 300.0, "rms_mps2": 0.2},
+            "sensor_noise": NOISE,
+        },
+        "identification": {
+            "signal": "multisine",
+            "mode": mode,
+            "amplitude_n": amplitude_n,
+            "f0_hz": 2.0,
+            "f1_hz": 200.0,
+            "period_s": 4.0,
+        },
+        "log": {"path": f"id-{mode}.mcap"},
+    }
+    path = folder / f"id-{mode}.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def run(folder: Path, mode: str, duration_s: float, amplitude_n: float) -> Path:
+    """Run the identification on the simulated rig; the log's path."""
+    from hilrt.rt.session import execute, load_config
+
+    cfg = load_config(str(run_config(folder, mode, duration_s, amplitude_n)))
+    execute(cfg, status=False)
+    return folder / f"id-{mode}.mcap"

@@ -1,0 +1,110 @@
+"""The Stewart model with the per-leg parameters a rig identification fits.
+
+:class:`RigParameters` are what differs between legs and rigs: per-leg spring stiffness
+(N/m), one viscous leg damping (N*s/m), the payload's centre of mass (m, from the top-joint
+circle's centre), per-leg actuator gain ``g_j = k_M,j / k_M,nominal`` (the force the leg
+gives per newton commanded) and per-leg accelerometer sensitivity ``s_i`` (measured /
+true acceleration). The plant is hilrt.tools.stewart's, with the stiffness per leg
+(``H diag(k) H^T``), the leg-force input columns scaled by g and the leg-accelerometer
+output rows by s. Masses and geometry stay the platform file's (a weighed payload: the
+mass cannot be told apart from k_M by force-to-acceleration data, docs/identification.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from hilrt.rt.formats.channels import LEG_ACCEL, PLANT_INPUTS, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.ssfile import PlantFile
+from hilrt.rt.sampled import FORCE_SLICE, zoh
+from hilrt.tools.freqresp import points, response
+from hilrt.tools.platform import Platform
+from hilrt.tools.stewart import plant_matrices
+
+LEG_ROWS = index_of(PLANT_OUTPUTS, LEG_ACCEL)
+N_LEGS = 6
+
+
+@dataclass(frozen=True)
+class RigParameters:
+    """Per-rig parameters (SI); see the module docstring."""
+
+    stiffness_n_per_m: np.ndarray
+    damping_n_s_per_m: float
+    payload_com_m: np.ndarray
+    actuator_gain: np.ndarray
+    sensitivity: np.ndarray
+
+    @classmethod
+    def nominal(cls, platform: Platform, damping_n_s_per_m: float) -> RigParameters:
+        """The platform file's values: equal legs, unit gains."""
+        return cls(
+            np.full(N_LEGS, platform.leg_stiffness_n_per_m),
+            float(damping_n_s_per_m),
+            np.array(platform.payload_com_m, dtype=float),
+            np.ones(N_LEGS),
+            np.ones(N_LEGS),
+        )
+
+
+def rig_platform(platform: Platform, p: RigParameters) -> Platform:
+    """The platform with per-leg stiffness (an array, which stewart.py's H k H^T takes
+    column-wise) and the payload's centre of mass replaced."""
+    return dataclasses.replace(
+        platform,
+        leg_stiffness_n_per_m=np.asarray(p.stiffness_n_per_m, dtype=float),
+        payload_com_m=np.asarray(p.payload_com_m, dtype=float),
+    )
+
+
+def rig_matrices(platform: Platform, p: RigParameters):
+    """Continuous (A, B, C, D) in PLANT_INPUTS / PLANT_OUTPUTS order, gains folded in."""
+    A, B, C, D = plant_matrices(rig_platform(platform, p), p.damping_n_s_per_m)
+    B, C, D = B.copy(), C.copy(), D.copy()
+    B[:, FORCE_SLICE] *= p.actuator_gain[None, :]
+    D[:, FORCE_SLICE] *= p.actuator_gain[None, :]
+    C[LEG_ROWS] *= p.sensitivity[:, None]
+    D[LEG_ROWS] *= p.sensitivity[:, None]
+    return A, B, C, D
+
+
+def rig_plant(platform: Platform, p: RigParameters, name: str, provenance: dict) -> PlantFile:
+    """The hilrt.plant/1 of the rig."""
+    A, B, C, D = rig_matrices(platform, p)
+    return PlantFile(
+        A,
+        B,
+        C,
+        D,
+        PLANT_INPUTS,
+        PLANT_OUTPUTS,
+        name=name,
+        description=f"Stewart platform ({platform.name}) with per-leg stiffness, actuator "
+        f"gains and accelerometer sensitivities, leg damping {p.damping_n_s_per_m:.4g} N*s/m",
+        provenance=provenance,
+    )
+
+
+def leg_frf(
+    platform: Platform,
+    p: RigParameters,
+    f_hz: np.ndarray,
+    period_s: float,
+    base_dirs: np.ndarray,
+) -> np.ndarray:
+    """Sampled FRF (n_f, 6, 6 + k) from [recorded leg force command u[k] (N); base
+    acceleration along the k unit vectors ``base_dirs`` (3, k)] to the leg accelerometers,
+    under the loop's timing (hilrt.rt.sampled: y[k] sees u[k-1] through D, w[k] directly)."""
+    A, B, C, D = rig_matrices(platform, p)
+    Bu = np.hstack([B[:, FORCE_SLICE], B[:, :3] @ base_dirs])
+    Du = np.hstack([D[LEG_ROWS, FORCE_SLICE], D[LEG_ROWS, :3] @ base_dirs])
+    Ad, Bd = zoh(A, Bu, period_s)
+    z = points(f_hz, period_s)
+    G = response(Ad, Bd, C[LEG_ROWS], np.zeros_like(Du), z)  # (6, m, n_f)
+    G = np.moveaxis(G, 2, 0)
+    G[:, :, :N_LEGS] += Du[None, :, :N_LEGS] / z[:, None, None]
+    G[:, :, N_LEGS:] += Du[None, :, N_LEGS:]
+    return G
