@@ -243,12 +243,25 @@ def update_text(text: str, values: Sequence[float], source: str | None = None) -
     Block-style keys are located by indentation; flow lists (``[x, y, z]``) are edited
     element-wise.
     """
-    lines = text.splitlines(keepends=True)
     targets: dict[tuple[str, ...], dict[int | None, str]] = {}
     for p, v in zip(PARAMETERS, values, strict=True):
         keys = tuple(k for k in p.path if isinstance(k, str))
         index = p.path[-1] if isinstance(p.path[-1], int) else None
         targets.setdefault(keys, {})[index] = _format(p, float(v))
+    return replace_values(text, targets, source)
+
+
+def replace_values(
+    text: str,
+    targets: dict[tuple[str, ...], dict[int | None, str]],
+    source: str | None = None,
+    comments: dict[tuple[str, ...], str] | None = None,
+) -> str:
+    """``text`` with the values at the block-style key paths of ``targets`` replaced
+    (``{path: {None: value}}``, or ``{path: {i: value}}`` for element i of a flow list);
+    a path in ``comments`` gets that comment (``# ...``) instead of its old one."""
+    comments = comments or {}
+    lines = text.splitlines(keepends=True)
     stack: list[tuple[int, str]] = []
     done: set[tuple[str, ...]] = set()
     for n, line in enumerate(lines):
@@ -268,8 +281,8 @@ def update_text(text: str, values: Sequence[float], source: str | None = None) -
         vc = _VALUE_COMMENT.match(m.group("rest"))
         old = vc.group("value")
         new = _replace_value(old, targets[path], source, ".".join(path))
-        comment = vc.group("comment") or ""
-        gap = vc.group("gap")
+        comment = comments.get(path, vc.group("comment") or "")
+        gap = vc.group("gap") or (" " if comment else "")
         if comment:  # keep the comment's column when the new value fits
             gap = " " * max(1, len(old) + len(gap) - len(new))
         newline = line[len(body) :]

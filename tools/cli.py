@@ -27,6 +27,7 @@ COMMANDS = (
     "hilrt.rt.doctor_cli",  # hilrt doctor / install-service
     "hilrt.tools.ctl_cli",  # hilrt ctl
     "hilrt.tools.init_cli",  # hilrt init
+    "hilrt.tools.identify_cli",  # hilrt identify
 )
 
 

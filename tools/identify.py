@@ -50,6 +50,8 @@ DEFAULT_MIN_COHERENCE = 0.5
 MIN_SEGMENTS = 4
 BASE_ENERGY_RATIO = 1e-3
 """Base directions with less than this fraction of the strongest one's variance are noise."""
+MIN_BASE_RMS_MPS2 = 0.01
+"""Base directions with less RMS than this (m/s^2) are sensor noise, not excitation."""
 
 
 @dataclass
@@ -64,6 +66,8 @@ class Record:
     b: np.ndarray
     test: TestSignalConfig
     force_constant_n_per_a: float
+    controller_path: str = ""
+    """The run's controller file (the log's metadata), for the report's check."""
 
 
 @dataclass
@@ -200,6 +204,7 @@ def load_record(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> Record:
         np.array(t["base_accel_mps2"][s]),
         test,
         k_m,
+        run.get("controller_path", ""),
     )
 
 
@@ -227,9 +232,7 @@ def base_directions(records: list[Record]) -> np.ndarray:
     """(3, k) principal directions of the base acceleration that carry energy."""
     b = np.vstack([r.b - r.b.mean(axis=0) for r in records])
     w, V = np.linalg.eigh(b.T @ b / len(b))
-    keep = w > BASE_ENERGY_RATIO * max(float(w.max()), 1e-300)
-    if float(w.max()) <= 1e-12:
-        keep[:] = False
+    keep = (w > BASE_ENERGY_RATIO * float(w.max())) & (w > MIN_BASE_RMS_MPS2**2)
     return V[:, keep][:, ::-1]
 
 

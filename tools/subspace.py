@@ -74,9 +74,9 @@ def _observability_basis(G: np.ndarray, z: np.ndarray, q: int) -> np.ndarray:
 
 def _from_basis(Us: np.ndarray, G: np.ndarray, z: np.ndarray, order: int) -> SubspaceFit:
     p = G.shape[1]
-    O = Us[:, :order]
-    C = O[:p]
-    A = np.linalg.lstsq(O[:-p], O[p:], rcond=None)[0]
+    obs = Us[:, :order]
+    C = obs[:p]
+    A = np.linalg.lstsq(obs[:-p], obs[p:], rcond=None)[0]
     B, D = _bd(A, C, G, z)
     return SubspaceFit(A, B, C, D, order, fit_percent(G, evaluate(A, B, C, D, z)))
 

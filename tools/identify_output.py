@@ -1,0 +1,414 @@
+"""What `hilrt identify` writes: the identified platform file, plant files, CSV, plots, report.
+
+``OUT/identified_platform.yaml`` is the prior platform file's text with the identified
+values replaced in place, each line's comment saying ``IDENTIFIED from LOG`` with its
+standard deviation; the per-leg values (which hilrt.platform/1's scalar fields cannot
+hold) follow in an ``identified:`` section that the platform parser ignores.
+``OUT/plants/rig_identified.yaml`` is the full per-leg model (hilrt.tools.rigmodel) with
+the actuator gains relative to the identified mean k_M, ``OUT/plants/stewart_DAMPING.yaml``
+the platform file's own model (what `hilrt synth --platform` designs on).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from hilrt.rt.formats.ssfile import save_plant
+from hilrt.rt.formats.yamlio import atomic_write_text
+from hilrt.tools.calibrate import replace_values
+from hilrt.tools.identify import Result, predicted_bands
+from hilrt.tools.platform import DAMPING_CONFIGS, Platform, load_platform
+from hilrt.tools.rigmodel import RigParameters, leg_frf, rig_plant
+from hilrt.tools.stewart import build_plant
+
+
+def _g(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def k_m_per_leg(result: Result) -> tuple[np.ndarray, np.ndarray]:
+    """Identified k_M per leg and its standard deviation, N/A."""
+    k0 = result.records[0].force_constant_n_per_a
+    return k0 * result.physical.params.actuator_gain, k0 * result.physical.std.actuator_gain
+
+
+def platform_text(result: Result, prior_path: Path, damping: str) -> str:
+    """The identified platform file (module docstring)."""
+    p, s = result.physical.params, result.physical.std
+    logs = ", ".join(Path(r.path).name for r in result.records)
+    tag = f"IDENTIFIED from {logs}"
+    km, km_std = k_m_per_leg(result)
+    k_mean = float(np.mean(p.stiffness_n_per_m))
+    k_std = float(np.sqrt(np.sum(s.stiffness_n_per_m**2)) / 6)
+    targets = {
+        ("legs", "stiffness_n_per_m"): {None: _g(k_mean)},
+        ("legs", "damping_n_s_per_m", damping): {None: _g(p.damping_n_s_per_m)},
+        ("actuator", "force_constant_n_per_a"): {None: _g(float(np.mean(km)))},
+        ("payload", "com_offset_m"): {None: "[" + ", ".join(_g(v) for v in p.payload_com_m) + "]"},
+    }
+    comments = {
+        ("legs", "stiffness_n_per_m"): f"# {tag}: mean of the legs' (identified.legs), "
+        f"+- {k_std:.3g} N/m",
+        ("legs", "damping_n_s_per_m", damping): f"# {tag}: +- {s.damping_n_s_per_m:.3g} N*s/m",
+        ("actuator", "force_constant_n_per_a"): f"# {tag}: mean of the legs' k_M, "
+        f"+- {float(np.sqrt(np.sum(km_std**2)) / 6):.3g} N/A",
+        ("payload", "com_offset_m"): f"# {tag}: +- ["
+        + ", ".join(f"{v * 1e3:.3g}" for v in s.payload_com_m)
+        + "] mm",
+    }
+    text = replace_values(
+        prior_path.read_text(encoding="utf-8"), targets, str(prior_path), comments
+    )
+    section = {
+        "identified": {
+            "from_logs": [r.path for r in result.records],
+            "mode": "closed_loop" if result.estimate.closed_loop else "open_loop",
+            "damping_config": damping,
+            "legs": {
+                "stiffness_n_per_m": [float(v) for v in p.stiffness_n_per_m],
+                "stiffness_std_n_per_m": [float(v) for v in s.stiffness_n_per_m],
+                "force_constant_n_per_a": [float(v) for v in km],
+                "force_constant_std_n_per_a": [float(v) for v in km_std],
+                "accelerometer_sensitivity": [float(v) for v in p.sensitivity],
+                "accelerometer_sensitivity_std": [float(v) for v in s.sensitivity],
+            },
+            "damping_n_s_per_m": float(p.damping_n_s_per_m),
+            "payload_com_offset_m": [float(v) for v in p.payload_com_m],
+            "payload_com_std_m": [float(v) for v in s.payload_com_m],
+            "fit_percent": float(result.physical.fit_percent),
+            "chi2_reduced": float(result.physical.chi2_reduced),
+        }
+    }
+    header = (
+        f"\n# {tag} (hilrt identify): per-leg values and 1-sigma uncertainties. Not read by\n"
+        "# hilrt.platform/1 (scalar fields above hold the means); plants/rig_identified.yaml\n"
+        "# carries the per-leg model.\n"
+    )
+    return text.rstrip("\n") + "\n" + header + yaml.safe_dump(section, sort_keys=False)
+
+
+def write_outputs(
+    result: Result, platform: Platform, prior_path: Path, damping: str, out: Path
+) -> dict[str, Path]:
+    """Write every output into ``out`` (created); returns name -> path."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plants").mkdir(exist_ok=True)
+    paths: dict[str, Path] = {}
+    text = platform_text(result, prior_path, damping)
+    paths["platform"] = out / "identified_platform.yaml"
+    atomic_write_text(paths["platform"], text)
+    ident = load_platform(paths["platform"])  # the file must parse as a platform
+    p = result.physical.params
+    g = p.actuator_gain / np.mean(p.actuator_gain)
+    rel = RigParameters(p.stiffness_n_per_m, p.damping_n_s_per_m, p.payload_com_m, g, p.sensitivity)
+    prov = {"identified_from": [r.path for r in result.records], "platform": str(paths["platform"])}
+    paths["rig_plant"] = out / "plants" / "rig_identified.yaml"
+    save_plant(rig_plant(ident, rel, "rig_identified", prov), paths["rig_plant"])
+    paths["plant"] = out / "plants" / f"stewart_{damping}.yaml"
+    save_plant(build_plant(ident, damping, prov), paths["plant"])
+    paths["frf_csv"] = out / "frf.csv"
+    atomic_write_text(paths["frf_csv"], frf_csv(result, platform))
+    paths["parameters_csv"] = out / "parameters.csv"
+    atomic_write_text(paths["parameters_csv"], parameters_csv(result))
+    paths.update(plots(result, platform, out))
+    return paths
+
+
+def model_bands(result: Result, platform: Platform, params: RigParameters) -> np.ndarray:
+    """The band FRF the estimator would give on a rig that is ``params`` (compare to G_iv)."""
+    est = result.estimate
+    return predicted_bands(est, leg_frf(platform, params, est.f_hz, est.period_s, est.base_dirs))
+
+
+def input_names(result: Result) -> list[str]:
+    k = result.estimate.base_dirs.shape[1]
+    return [f"leg{j}_force" for j in range(1, 7)] + [f"base_dir{j}" for j in range(1, k + 1)]
+
+
+def frf_csv(result: Result, platform: Platform) -> str:
+    """Long-format CSV: one row per band, output and input."""
+    est = result.estimate
+    G, Gm, Gp = est.G_iv, model_bands(result, platform, result.physical.params), None
+    Gp = model_bands(result, platform, result.physical.prior)
+    rows = [
+        "f_hz,output,input,re,im,mag_db,phase_deg,coherence,identified_mag_db,"
+        "identified_phase_deg,prior_mag_db,prior_phase_deg"
+    ]
+    names = input_names(result)
+
+    def db(v):
+        return 20 * np.log10(np.abs(v))
+
+    for b, f in enumerate(est.f_band_hz):
+        for i in range(6):
+            for j, name in enumerate(names):
+                v, m, q = G[b, i, j], Gm[b, i, j], Gp[b, i, j]
+                rows.append(
+                    f"{f:.4f},leg{i + 1}_accel,{name},{v.real:.6g},{v.imag:.6g},{db(v):.4f},"
+                    f"{np.degrees(np.angle(v)):.3f},{est.coherence[b, i]:.6f},{db(m):.4f},"
+                    f"{np.degrees(np.angle(m)):.3f},{db(q):.4f},{np.degrees(np.angle(q)):.3f}"
+                )
+    return "\n".join(rows) + "\n"
+
+
+def parameter_rows(result: Result) -> list[tuple[str, float, float, float, str]]:
+    """(name, prior, identified, std, unit) for every fitted parameter."""
+    ph = result.physical
+    p, s, q = ph.params, ph.std, ph.prior
+    k0 = result.records[0].force_constant_n_per_a
+    rows = []
+    for i in range(6):
+        rows.append(
+            (
+                f"leg{i + 1}.stiffness",
+                q.stiffness_n_per_m[i],
+                p.stiffness_n_per_m[i],
+                s.stiffness_n_per_m[i],
+                "N/m",
+            )
+        )
+    for i in range(6):
+        rows.append(
+            (
+                f"leg{i + 1}.k_M",
+                k0 * q.actuator_gain[i],
+                k0 * p.actuator_gain[i],
+                k0 * s.actuator_gain[i],
+                "N/A",
+            )
+        )
+    for i in range(6):
+        rows.append(
+            (
+                f"leg{i + 1}.accelerometer_sensitivity",
+                q.sensitivity[i],
+                p.sensitivity[i],
+                s.sensitivity[i],
+                "1",
+            )
+        )
+    rows.append(
+        ("leg damping", q.damping_n_s_per_m, p.damping_n_s_per_m, s.damping_n_s_per_m, "N*s/m")
+    )
+    for a, ax in enumerate("xyz"):
+        rows.append(
+            (f"payload CoM {ax}", q.payload_com_m[a], p.payload_com_m[a], s.payload_com_m[a], "m")
+        )
+    return rows
+
+
+def parameters_csv(result: Result) -> str:
+    lines = ["parameter,prior,identified,std,unit"]
+    for name, a, b, c, unit in parameter_rows(result):
+        lines.append(f"{name},{a:.8g},{b:.8g},{c:.4g},{unit}")
+    return "\n".join(lines) + "\n"
+
+
+def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
+    """Bode magnitude and phase (force block 6x6 and base columns) and coherence PNGs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    est = result.estimate
+    f = est.f_band_hz
+    G = est.G_iv
+    Gm = model_bands(result, platform, result.physical.params)
+    Gp = model_bands(result, platform, result.physical.prior)
+    names = input_names(result)
+    paths = {}
+    for what, cols in (("forces", list(range(6))), ("base", list(range(6, G.shape[2])))):
+        if not cols:
+            continue
+        for kind in ("magnitude", "phase"):
+            fig, axes = plt.subplots(
+                6, len(cols), figsize=(2.6 * len(cols) + 1, 12), sharex=True, squeeze=False
+            )
+            for i in range(6):
+                for c, j in enumerate(cols):
+                    ax = axes[i, c]
+                    for data, style, label in (
+                        (G, "k-", "measured"),
+                        (Gp, "c--", "prior"),
+                        (Gm, "r:", "identified"),
+                    ):
+                        v = data[:, i, j]
+                        y = (
+                            20 * np.log10(np.abs(v))
+                            if kind == "magnitude"
+                            else np.degrees(np.angle(v))
+                        )
+                        ax.semilogx(f, y, style, lw=0.8, label=label)
+                    ax.grid(True, which="both", alpha=0.3)
+                    if i == 0:
+                        ax.set_title(names[j], fontsize=8)
+                    if c == 0:
+                        ax.set_ylabel(
+                            f"leg{i + 1}\n" + ("dB" if kind == "magnitude" else "deg"), fontsize=8
+                        )
+                    ax.tick_params(labelsize=6)
+            axes[0, 0].legend(fontsize=6)
+            for ax in axes[-1]:
+                ax.set_xlabel("Hz", fontsize=8)
+            fig.suptitle(f"FRF {what} -> leg accelerometers, {kind}")
+            fig.tight_layout()
+            key = f"bode_{what}_{kind}"
+            paths[key] = out / f"{key}.png"
+            fig.savefig(paths[key], dpi=90)
+            plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i in range(6):
+        ax.semilogx(f, est.coherence[:, i], lw=0.8, label=f"leg{i + 1}")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("multiple coherence")
+    ax.set_ylim(0, 1.02)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths["coherence"] = out / "coherence.png"
+    fig.savefig(paths["coherence"], dpi=100)
+    plt.close(fig)
+    return paths
+
+
+def report_md(result: Result, paths: dict[str, Path], check_lines: list[str]) -> str:
+    """The Markdown report."""
+    est, ph, bb = result.estimate, result.physical, result.blackbox
+    rec = result.records[0]
+    t = rec.test
+    seconds = sum(len(r.y) for r in result.records) / rec.rate_hz
+    lines = [
+        "# hilrt identify report",
+        "",
+        f"Logs: {', '.join(r.path for r in result.records)}",
+        f"Test signal: {t.signal}, {t.mode}, {t.amplitude_n:g} N peak, {t.f0_hz:g}-{t.f1_hz:g} Hz, "
+        f"legs {', '.join(str(j + 1) for j in t.legs)}; {seconds:.1f} s used at "
+        f"{rec.rate_hz:g} Hz, {est.n_segments} segments of {t.period_s:g} s",
+        f"Estimator: {'indirect (IV, closed loop)' if est.closed_loop else 'H1 (open loop)'}, "
+        f"base inputs along {est.base_dirs.shape[1]} direction(s)",
+        f"Coherence: median {np.median(est.coherence):.4f}, 5th percentile "
+        f"{np.percentile(est.coherence, 5):.4f}; {int(result.band_ok.sum())} of "
+        f"{len(est.f_band_hz)} bands used for the fit percentages",
+        "",
+        "## Parameters (1-sigma: statistical only; see docs/identification.md)",
+        "",
+        "| parameter | prior | identified | std | unit |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for name, a, b, c, unit in parameter_rows(result):
+        lines.append(f"| {name} | {a:.6g} | {b:.6g} | {c:.3g} | {unit} |")
+    lines += [
+        "",
+        "## Model fit",
+        "",
+        "| model | order | fit % |",
+        "|---|---:|---:|",
+        f"| prior (platform file) | 12 | {ph.prior_fit_percent:.1f} |",
+        f"| physical, identified | 12 | {ph.fit_percent:.1f} |",
+        f"| physical, at band centres | 12 | {ph.direct_fit_percent:.1f} |",
+        f"| black box (frequency-domain subspace) | {bb.order} | {bb.fit_percent:.1f} |",
+        "",
+        "Physical and prior fits compare the model seen through the same band averaging as "
+        "the measurement; the black box and 'at band centres' evaluate at the band centres. "
+        f"Reduced chi^2 of the physical fit: {ph.chi2_reduced:.3g}.",
+        "",
+        "Black-box orders tried: " + ", ".join(f"{n}: {v:.1f} %" for n, v in result.order_table),
+        "",
+        "## Shipped controller on the identified plant",
+        "",
+        *check_lines,
+        "",
+    ]
+    if result.notes:
+        lines += ["## Notes", "", *(f"- {n}" for n in result.notes), ""]
+    lines += ["## Files", "", *(f"- `{p.name}`" for p in paths.values()), ""]
+    return "\n".join(lines)
+
+
+def controller_check(controller_path: Path, rig_plant_path: Path) -> list[str]:
+    """Report lines: the controller's sampled closed loop on the identified per-leg plant
+    (hilrt.rt.sampled.closed_loop: stable iff every |eig| < 1). The robust-control check
+    (`hilrt check`, issue 11) is run too when this hilrt has it."""
+    import importlib.util
+
+    from hilrt.rt.formats.ssfile import load_controller, load_plant
+    from hilrt.rt.sampled import closed_loop
+
+    ctrl = load_controller(controller_path)
+    cl = closed_loop(load_plant(rig_plant_path), ctrl)
+    rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
+    verdict = "stable" if rho < 1.0 else "UNSTABLE - do not arm it on this rig"
+    lines = [
+        f"`{controller_path.name}` on `plants/{rig_plant_path.name}`: sampled closed loop "
+        f"{verdict} (spectral radius {rho:.6f})."
+    ]
+    if importlib.util.find_spec("hilrt.tools.margins") is None:
+        lines.append(
+            "The robust-control requirements (`hilrt check`, issue 11) are not in this hilrt: "
+            f"run `hilrt check {controller_path} --plant plants/{rig_plant_path.name}` where "
+            "it is."
+        )
+    return lines
+
+
+def run(
+    logs: list[str],
+    out: str | Path,
+    platform_path: str | Path,
+    damping: str,
+    controller: str | Path | None,
+    settle_s: float,
+    min_coherence: float,
+) -> int:
+    """`hilrt identify`: estimate, fit, write everything into ``out``; print the summary."""
+    from hilrt.rt.errors import InputError
+    from hilrt.tools.identify import identify
+
+    if damping not in DAMPING_CONFIGS:
+        raise InputError(None, "--damping", f"must be one of {', '.join(DAMPING_CONFIGS)}")
+    platform_path = Path(platform_path)
+    platform = load_platform(platform_path)
+    result = identify(
+        logs,
+        platform,
+        platform.damping_n_s_per_m[damping],
+        settle_s=settle_s,
+        min_coherence=min_coherence,
+    )
+    out = Path(out)
+    paths = write_outputs(result, platform, platform_path, damping, out)
+    ctrl = Path(controller) if controller else Path(result.records[0].controller_path)
+    check = (
+        controller_check(ctrl, paths["rig_plant"])
+        if ctrl.is_file()
+        else [f"controller file {ctrl} not found: no check"]
+    )
+    paths["report"] = out / "report.md"
+    atomic_write_text(paths["report"], report_md(result, paths, check))
+    ph = result.physical
+    p, s = ph.params, ph.std
+    km, km_std = k_m_per_leg(result)
+    print(f"identified from {len(result.records)} log(s), {result.estimate.n_segments} segments")
+    print(
+        "stiffness N/m: "
+        + ", ".join(
+            f"{a:.5g}+-{b:.2g}"
+            for a, b in zip(p.stiffness_n_per_m, s.stiffness_n_per_m, strict=True)
+        )
+    )
+    print(
+        "k_M N/A:       " + ", ".join(f"{a:.4g}+-{b:.2g}" for a, b in zip(km, km_std, strict=True))
+    )
+    print(f"payload CoM mm: {', '.join(f'{v * 1e3:.2f}' for v in p.payload_com_m)}")
+    print(
+        f"fit: physical {ph.fit_percent:.1f} % (prior {ph.prior_fit_percent:.1f} %), "
+        f"black box order {result.blackbox.order} {result.blackbox.fit_percent:.1f} %"
+    )
+    for line in check:
+        print(line)
+    print(f"report: {paths['report']}")
+    return 0
