@@ -5,6 +5,9 @@ rig perturbed from platform.yaml (tests/identify_support.py: per-leg stiffness +
 k_M +20 %, payload CoM 5 mm, one accelerometer -5 %, sensor noise on), a free-running
 60 s identification run per mode, then times `hilrt identify` (a real process, as a lab
 would run it) and prints the recovered parameters' errors against the perturbation.
+The verdict is on the process's CPU time (user + system, what an idle machine's wall time
+would be: identify is single-threaded, OPENBLAS_NUM_THREADS=1); the wall time and the
+load average are printed beside it, since helpers share this 2-core machine.
 
     python benchmarks/bench_identify.py [--duration 60] [--modes open_loop closed_loop]
 """
@@ -12,6 +15,8 @@ would run it) and prints the recovered parameters' errors against the perturbati
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -42,12 +47,16 @@ def main() -> int:
             t_run = time.monotonic() - t0
             out = folder / f"out-{mode}"
             t0 = time.monotonic()
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run(
                 [sys.executable, "-m", "hilrt.tools.cli", "identify", str(log), "--out", str(out)],
                 capture_output=True,
                 text=True,
+                env=dict(os.environ, OPENBLAS_NUM_THREADS="1"),
             )
-            t_id = time.monotonic() - t0
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            wall = time.monotonic() - t0
+            t_id = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
             if done.returncode != 0:
                 print(done.stderr)
                 return 1
@@ -59,12 +68,14 @@ def main() -> int:
             com_err = np.linalg.norm(np.array(ident["payload_com_offset_m"]) - truth.payload_com_m)
             worst = max(worst, t_id)
             print(
-                f"{mode}: {args.duration:g} s run in {t_run:.1f} s; identify {t_id:.1f} s "
-                f"(limit {LIMIT_S:g} s); max |stiffness error| {100 * np.max(np.abs(k_err)):.2f} %, "
+                f"{mode}: {args.duration:g} s run in {t_run:.1f} s; identify {t_id:.1f} s CPU, "
+                f"{wall:.1f} s wall at load {os.getloadavg()[0]:.1f} (limit {LIMIT_S:g} s); "
+                "max |stiffness error| "
+                f"{100 * np.max(np.abs(k_err)):.2f} %, "
                 f"max |k_M error| {100 * np.max(np.abs(km_err)):.2f} %, CoM error "
                 f"{1e3 * com_err:.3f} mm"
             )
-    print(f"worst identify time {worst:.1f} s: {'PASS' if worst <= LIMIT_S else 'FAIL'}")
+    print(f"worst identify CPU time {worst:.1f} s: {'PASS' if worst <= LIMIT_S else 'FAIL'}")
     return 0 if worst <= LIMIT_S else 1
 
 

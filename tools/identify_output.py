@@ -131,11 +131,12 @@ def input_names(result: Result) -> list[str]:
 def frf_csv(result: Result, platform: Platform) -> str:
     """Long-format CSV: one row per band, output and input."""
     est = result.estimate
-    G, Gm, Gp = est.G_iv, model_bands(result, platform, result.physical.params), None
+    G = est.G_iv
+    Gm = model_bands(result, platform, result.physical.params)
     Gp = model_bands(result, platform, result.physical.prior)
     rows = [
         "f_hz,output,input,re,im,mag_db,phase_deg,coherence,identified_mag_db,"
-        "identified_phase_deg,prior_mag_db,prior_phase_deg"
+        "identified_phase_deg,prior_mag_db,prior_phase_deg,h1_mag_db,h2_mag_db"
     ]
     names = input_names(result)
 
@@ -146,10 +147,13 @@ def frf_csv(result: Result, platform: Platform) -> str:
         for i in range(6):
             for j, name in enumerate(names):
                 v, m, q = G[b, i, j], Gm[b, i, j], Gp[b, i, j]
+                h1 = db(est.H1[b, i, j]) if j < 6 else np.nan
+                h2 = db(est.H2[b, i, j]) if j < 6 else np.nan
                 rows.append(
                     f"{f:.4f},leg{i + 1}_accel,{name},{v.real:.6g},{v.imag:.6g},{db(v):.4f},"
                     f"{np.degrees(np.angle(v)):.3f},{est.coherence[b, i]:.6f},{db(m):.4f},"
-                    f"{np.degrees(np.angle(m)):.3f},{db(q):.4f},{np.degrees(np.angle(q)):.3f}"
+                    f"{np.degrees(np.angle(m)):.3f},{db(q):.4f},{np.degrees(np.angle(q)):.3f},"
+                    f"{h1:.4f},{h2:.4f}"
                 )
     return "\n".join(rows) + "\n"
 
@@ -213,6 +217,7 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullLocator
 
     est = result.estimate
     f = est.f_band_hz
@@ -243,7 +248,8 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
                             else np.degrees(np.angle(v))
                         )
                         ax.semilogx(f, y, style, lw=0.8, label=label)
-                    ax.grid(True, which="both", alpha=0.3)
+                    ax.xaxis.set_minor_locator(NullLocator())  # minor log ticks cost seconds
+                    ax.grid(True, alpha=0.3)
                     if i == 0:
                         ax.set_title(names[j], fontsize=8)
                     if c == 0:
@@ -255,7 +261,7 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
             for ax in axes[-1]:
                 ax.set_xlabel("Hz", fontsize=8)
             fig.suptitle(f"FRF {what} -> leg accelerometers, {kind}")
-            fig.tight_layout()
+            fig.subplots_adjust(left=0.07, right=0.99, bottom=0.05, top=0.93, wspace=0.3)
             key = f"bode_{what}_{kind}"
             paths[key] = out / f"{key}.png"
             fig.savefig(paths[key], dpi=90)
