@@ -15,7 +15,7 @@ from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, PAYLOAD_SLICE, Reading
 from hilrt.rt.formats import logschema as ls
 
 # The message as a ROS 2 developer would write it, packed by hand (little-endian CDR).
-CDR_FORMAT = "<Qq6d3d3ddQ6d6dQQQqqQQd"
+CDR_FORMAT = "<Qq6d3d3ddQ6d6dQQQqqQQd6d"
 
 
 def filled_record(seed: int = 0) -> ls.TickRecord:
@@ -38,6 +38,7 @@ def filled_record(seed: int = 0) -> ls.TickRecord:
     rec.overruns[0] = 2**63 + 1
     rec.supervisor_state[0] = 5
     rec.output_scale[0] = 0.375
+    rec.test_force_n[:] = rng.standard_normal(6)
     return rec
 
 
@@ -50,7 +51,7 @@ def flat_values(rec: ls.TickRecord) -> list:
 
 
 def test_layout_has_no_padding_and_matches_hand_packed_cdr():
-    assert struct.calcsize(CDR_FORMAT) == ls.RECORD_SIZE == 288
+    assert struct.calcsize(CDR_FORMAT) == ls.RECORD_SIZE == 336
     offsets = [ls.FIELD_OFFSETS[f.name] for f in ls.TICK_FIELDS]
     sizes = [8 * f.count for f in ls.TICK_FIELDS]
     assert offsets == [sum(sizes[:i]) for i in range(len(sizes))]
