@@ -155,7 +155,7 @@ def load_record(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> Record:
     rate = float(run["rate_hz"])
     cfg = _attachment_yaml(log, "run_config.yaml", p)
     test = parse_identification(cfg.get("identification"), p, rate, "run_config.identification")
-    t = log.ticks[:-1] if len(log.ticks) else log.ticks  # the last record is the stop record
+    t = log.ticks  # the stop record (NaN sample, scale 0) falls out of the steady mask
     if test is None or len(t) == 0 or not np.any(t["test_force_n"] != 0.0):
         raise InputError(
             p,

@@ -376,6 +376,10 @@ def run(
 
     if damping not in DAMPING_CONFIGS:
         raise InputError(None, "--damping", f"must be one of {', '.join(DAMPING_CONFIGS)}")
+    if not 0.0 <= min_coherence < 1.0:
+        raise InputError(None, "--min-coherence", f"must be in [0, 1), got {min_coherence:g}")
+    if not settle_s >= 0.0:
+        raise InputError(None, "--settle", f"must be >= 0 s, got {settle_s:g}")
     platform_path = Path(platform_path)
     platform = load_platform(platform_path)
     result = identify(
