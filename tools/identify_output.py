@@ -352,12 +352,38 @@ def controller_check(controller_path: Path, rig_plant_path: Path) -> list[str]:
         f"`{controller_path.name}` on `plants/{rig_plant_path.name}`: sampled closed loop "
         f"{verdict} (spectral radius {rho:.6f})."
     ]
-    if importlib.util.find_spec("hilrt.tools.margins") is None:
+    platform_path = rig_plant_path.parent.parent / "identified_platform.yaml"
+    if importlib.util.find_spec("hilrt.tools.check_cli") is None:
         lines.append(
             "The robust-control requirements (`hilrt check`, issue 11) are not in this hilrt: "
-            f"run `hilrt check {controller_path} --plant plants/{rig_plant_path.name}` where "
-            "it is."
+            f"run `hilrt check {controller_path} --plant plants/{rig_plant_path.name} "
+            f"--platform {platform_path.name}` where it is."
         )
+        return lines
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hilrt.tools.cli",
+            "check",
+            str(controller_path),
+            "--plant",
+            str(rig_plant_path),
+            "--platform",
+            str(platform_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    verdict = {0: "meets every requirement", 1: "MISSES a requirement"}.get(
+        done.returncode, f"could not be checked (exit {done.returncode})"
+    )
+    lines.append(f"`hilrt check` on the identified plant: the controller {verdict}.")
+    lines += ["", "```", *(done.stdout + done.stderr).strip().splitlines(), "```"]
     return lines
 
 
