@@ -18,6 +18,8 @@ import yaml
 
 from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.logread import read_log
+from hilrt.rt.formats.ssfile import load_controller
+from hilrt.rt.paths import CONTROLLERS_DIR
 from hilrt.tools.platform import load_platform
 
 DURATION_S = 13.0
@@ -55,7 +57,7 @@ def test_the_loop_records_the_test_force_it_adds(logs):
             assert np.array_equal(t["force_cmd_n"], t["test_force_n"])
         else:
             assert np.max(np.abs(t["force_cmd_n"][active] - t["test_force_n"][active])) > 0.01
-        k_m = 4.95
+        k_m = load_controller(CONTROLLERS_DIR / "hinf_5khz.yaml").saturation.force_constant_n_per_a
         assert np.allclose(t["current_cmd_a"], t["force_cmd_n"] / k_m)  # never saturated
         assert t["saturated_mask"].max() == 0
 
