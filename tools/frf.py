@@ -2,7 +2,8 @@
 
 Conventions (scipy.signal.csd's): the cross spectrum of a (column) and b (row) is
 ``S_ab = mean over segments of conj(A) B`` with a Hann window, one-sided, scaled as
-``scipy.signal.csd(a, b, fs, window="hann", nperseg, noverlap)`` (density, units^2/Hz).
+``scipy.signal.csd(a, b, fs, window="hann", nperseg, detrend=False)`` (density, units^2/Hz,
+50 % overlap; no detrending: the estimates start several bins above DC).
 :func:`spectra` returns ``S[f, i, j] = csd(sig_j, sig_i)`` = E[X_i conj(X_j)], so for
 column vectors ``y``, ``x``: ``S_yx = E[y x^H]``.
 

@@ -22,7 +22,7 @@ accelerometer sensitivity; the noise spectrum S_vv is re-estimated once with the
 model. Uncertainties: the Gauss-Newton covariance scaled by the reduced chi^2.
 
 Black box (hilrt.tools.subspace): frequency-domain subspace fits of growing order to the
-IV FRF; the smallest order within 1 point of the best fit percentage is reported.
+IV FRF; the smallest order within 5 points of the best fit percentage is reported.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from hilrt.rt.supervisor import ACTIVE
 from hilrt.tools import frf, subspace
 from hilrt.tools.freqresp import points
 from hilrt.tools.platform import Platform
-from hilrt.tools.rigmodel import N_LEGS, RigParameters, leg_frf
+from hilrt.tools.rigmodel import N_LEGS, PAYLOAD_ROWS, RigParameters, leg_frf
 
 DEFAULT_SETTLE_S = 1.0
 DEFAULT_MIN_COHERENCE = 0.5
@@ -64,6 +64,7 @@ class Record:
     u: np.ndarray
     r: np.ndarray
     b: np.ndarray
+    payload: np.ndarray
     test: TestSignalConfig
     force_constant_n_per_a: float
     controller_path: str = ""
@@ -82,6 +83,10 @@ class Estimate:
     """(n_b, 6, 6): force block, base conditioned out."""
     coherence: np.ndarray
     """(n_b, 6) multiple coherence of each leg accelerometer."""
+    G_payload: np.ndarray
+    """(n_b, 3, 6 + k): the same inputs -> payload accelerometers x, y, z (IV)."""
+    coherence_payload: np.ndarray
+    """(n_b, 3)."""
     f_hz: np.ndarray
     S_yz: np.ndarray
     S_xz: np.ndarray
@@ -109,6 +114,9 @@ class PhysicalFit:
     """On the band FRF, the model evaluated at the band centres (as the black box is)."""
     fixed_sensitivity: bool
     nfev: int
+    payload_fit_percent: float = math.nan
+    """Cross-validation: the payload accelerometers' FRF, not used by the fit."""
+    payload_prior_fit_percent: float = math.nan
 
 
 @dataclass
@@ -202,6 +210,7 @@ def load_record(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> Record:
         np.array(t["current_cmd_a"][s]) * k_m,
         np.array(t["test_force_n"][s]),
         np.array(t["base_accel_mps2"][s]),
+        np.array(t["payload_accel_mps2"][s]),
         test,
         k_m,
         run.get("controller_path", ""),
@@ -245,7 +254,7 @@ def estimate(records: list[Record]) -> Estimate:
     nper = _nperseg(test, rate)
     S_sum, n_seg = None, 0
     for r in records:
-        data = np.hstack([r.y, r.u, r.r, r.b @ V])
+        data = np.hstack([r.y, r.u, r.r, r.b @ V, r.payload])
         sp = frf.spectra(data, rate, nper, test.f0_hz, test.f1_hz)
         S_sum = sp.S * sp.n_segments if S_sum is None else S_sum + sp.S * sp.n_segments
         n_seg += sp.n_segments
@@ -253,6 +262,7 @@ def estimate(records: list[Record]) -> Estimate:
     f = sp.f_hz
     Y, U, R = list(range(6)), list(range(6, 12)), list(range(12, 18))
     Bb = list(range(18, 18 + k))
+    P = list(range(18 + k, 21 + k))
     X, Z = U + Bb, R + Bb
 
     def blk(a, c):
@@ -279,6 +289,9 @@ def estimate(records: list[Record]) -> Estimate:
     Svv = frf.residual_psd(np.nan_to_num(G_iv), sums["yy"], sums["yx"], sums["xx"])
     coh = frf.multiple_coherence(Svv, sums["yy"])
     coh[~np.all(np.isfinite(G_iv), axis=(1, 2))] = 0.0
+    pz, pp, px = (frf.band_sum(blk(P, c), band) for c in (Z, P, X))
+    G_pay = frf.iv_estimate(pz, sums["xz"])
+    coh_pay = frf.multiple_coherence(frf.residual_psd(np.nan_to_num(G_pay), pp, px, sums["xx"]), pp)
     closed = test.mode == "closed_loop"
     return Estimate(
         frf.band_centres(f, band),
@@ -286,6 +299,8 @@ def estimate(records: list[Record]) -> Estimate:
         H1,
         H2,
         coh,
+        G_pay,
+        coh_pay,
         f,
         S_yz,
         S_xz,
@@ -416,6 +431,9 @@ def identify(
     prior = RigParameters.nominal(platform, prior_damping_n_s_per_m)
     phys = physical_fit(platform, prior, est)
     ok = band_mask(est, min_coherence)
+    for q, name in ((phys.params, "payload_fit_percent"), (prior, "payload_prior_fit_percent")):
+        G = leg_frf(platform, q, est.f_hz, est.period_s, est.base_dirs, PAYLOAD_ROWS)
+        setattr(phys, name, subspace.fit_percent(est.G_payload[ok], predicted_bands(est, G)[ok]))
     z = points(est.f_band_hz[ok], est.period_s)
     bb, table = subspace.select_order(est.G_iv[ok], z, orders)
     notes = []

@@ -21,7 +21,7 @@ from hilrt.rt.formats.yamlio import atomic_write_text
 from hilrt.tools.calibrate import replace_values
 from hilrt.tools.identify import Result, predicted_bands
 from hilrt.tools.platform import DAMPING_CONFIGS, Platform, load_platform
-from hilrt.tools.rigmodel import RigParameters, leg_frf, rig_plant
+from hilrt.tools.rigmodel import LEG_ROWS, PAYLOAD_ROWS, RigParameters, leg_frf, rig_plant
 from hilrt.tools.stewart import build_plant
 
 
@@ -117,10 +117,14 @@ def write_outputs(
     return paths
 
 
-def model_bands(result: Result, platform: Platform, params: RigParameters) -> np.ndarray:
-    """The band FRF the estimator would give on a rig that is ``params`` (compare to G_iv)."""
+def model_bands(
+    result: Result, platform: Platform, params: RigParameters, rows: slice = LEG_ROWS
+) -> np.ndarray:
+    """The band FRF the estimator would give on a rig that is ``params`` (compare to G_iv,
+    or to G_payload with ``rows=PAYLOAD_ROWS``)."""
     est = result.estimate
-    return predicted_bands(est, leg_frf(platform, params, est.f_hz, est.period_s, est.base_dirs))
+    G = leg_frf(platform, params, est.f_hz, est.period_s, est.base_dirs, rows)
+    return predicted_bands(est, G)
 
 
 def input_names(result: Result) -> list[str]:
@@ -129,11 +133,14 @@ def input_names(result: Result) -> list[str]:
 
 
 def frf_csv(result: Result, platform: Platform) -> str:
-    """Long-format CSV: one row per band, output and input."""
+    """Long-format CSV: one row per band, output (leg, then payload accelerometers) and
+    input; H1 and H2 only for leg force to leg accelerometer."""
     est = result.estimate
-    G = est.G_iv
-    Gm = model_bands(result, platform, result.physical.params)
-    Gp = model_bands(result, platform, result.physical.prior)
+    ph = result.physical
+    groups = [
+        ([f"leg{i + 1}_accel" for i in range(6)], est.G_iv, est.coherence, LEG_ROWS),
+        ([f"payload_accel_{a}" for a in "xyz"], est.G_payload, est.coherence_payload, PAYLOAD_ROWS),
+    ]
     rows = [
         "f_hz,output,input,re,im,mag_db,phase_deg,coherence,identified_mag_db,"
         "identified_phase_deg,prior_mag_db,prior_phase_deg,h1_mag_db,h2_mag_db"
@@ -143,18 +150,22 @@ def frf_csv(result: Result, platform: Platform) -> str:
     def db(v):
         return 20 * np.log10(np.abs(v))
 
-    for b, f in enumerate(est.f_band_hz):
-        for i in range(6):
-            for j, name in enumerate(names):
-                v, m, q = G[b, i, j], Gm[b, i, j], Gp[b, i, j]
-                h1 = db(est.H1[b, i, j]) if j < 6 else np.nan
-                h2 = db(est.H2[b, i, j]) if j < 6 else np.nan
-                rows.append(
-                    f"{f:.4f},leg{i + 1}_accel,{name},{v.real:.6g},{v.imag:.6g},{db(v):.4f},"
-                    f"{np.degrees(np.angle(v)):.3f},{est.coherence[b, i]:.6f},{db(m):.4f},"
-                    f"{np.degrees(np.angle(m)):.3f},{db(q):.4f},{np.degrees(np.angle(q)):.3f},"
-                    f"{h1:.4f},{h2:.4f}"
-                )
+    for outputs, G, coh, plant_rows in groups:
+        Gm = model_bands(result, platform, ph.params, plant_rows)
+        Gp = model_bands(result, platform, ph.prior, plant_rows)
+        legs = plant_rows == LEG_ROWS
+        for b, f in enumerate(est.f_band_hz):
+            for i, out in enumerate(outputs):
+                for j, name in enumerate(names):
+                    v, m, q = G[b, i, j], Gm[b, i, j], Gp[b, i, j]
+                    h1 = db(est.H1[b, i, j]) if legs and j < 6 else np.nan
+                    h2 = db(est.H2[b, i, j]) if legs and j < 6 else np.nan
+                    rows.append(
+                        f"{f:.4f},{out},{name},{v.real:.6g},{v.imag:.6g},{db(v):.4f},"
+                        f"{np.degrees(np.angle(v)):.3f},{coh[b, i]:.6f},{db(m):.4f},"
+                        f"{np.degrees(np.angle(m)):.3f},{db(q):.4f},{np.degrees(np.angle(q)):.3f},"
+                        f"{h1:.4f},{h2:.4f}"
+                    )
     return "\n".join(rows) + "\n"
 
 
@@ -212,7 +223,8 @@ def parameters_csv(result: Result) -> str:
 
 
 def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
-    """Bode magnitude and phase (force block 6x6 and base columns) and coherence PNGs."""
+    """Bode magnitude and phase (force block 6x6, base columns), payload magnitude and
+    coherence PNGs: measured, prior and identified model."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,19 +233,47 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
 
     est = result.estimate
     f = est.f_band_hz
-    G = est.G_iv
-    Gm = model_bands(result, platform, result.physical.params)
-    Gp = model_bands(result, platform, result.physical.prior)
+    ph = result.physical
     names = input_names(result)
     paths = {}
-    for what, cols in (("forces", list(range(6))), ("base", list(range(6, G.shape[2])))):
+    legs = (est.G_iv, *(model_bands(result, platform, q) for q in (ph.params, ph.prior)))
+    pay = (
+        est.G_payload,
+        *(model_bands(result, platform, q, PAYLOAD_ROWS) for q in (ph.params, ph.prior)),
+    )
+    leg_names = [f"leg{i + 1}" for i in range(6)]
+    panels = (
+        ("forces", "leg accelerometers", legs, leg_names, list(range(6)), ("magnitude", "phase")),
+        (
+            "base",
+            "leg accelerometers",
+            legs,
+            leg_names,
+            list(range(6, est.G_iv.shape[2])),
+            ("magnitude", "phase"),
+        ),
+        (
+            "payload",
+            "payload accelerometers",
+            pay,
+            [f"payload {a}" for a in "xyz"],
+            list(range(est.G_iv.shape[2])),
+            ("magnitude",),
+        ),
+    )
+    for what, target, (G, Gm, Gp), out_names, cols, kinds in panels:
         if not cols:
             continue
-        for kind in ("magnitude", "phase"):
+        n_out = len(out_names)
+        for kind in kinds:
             fig, axes = plt.subplots(
-                6, len(cols), figsize=(2.6 * len(cols) + 1, 12), sharex=True, squeeze=False
+                n_out,
+                len(cols),
+                figsize=(2.6 * len(cols) + 1, 2 * n_out),
+                sharex=True,
+                squeeze=False,
             )
-            for i in range(6):
+            for i in range(n_out):
                 for c, j in enumerate(cols):
                     ax = axes[i, c]
                     for data, style, label in (
@@ -254,13 +294,14 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
                         ax.set_title(names[j], fontsize=8)
                     if c == 0:
                         ax.set_ylabel(
-                            f"leg{i + 1}\n" + ("dB" if kind == "magnitude" else "deg"), fontsize=8
+                            f"{out_names[i]}\n" + ("dB" if kind == "magnitude" else "deg"),
+                            fontsize=8,
                         )
                     ax.tick_params(labelsize=6)
             axes[0, 0].legend(fontsize=6)
             for ax in axes[-1]:
                 ax.set_xlabel("Hz", fontsize=8)
-            fig.suptitle(f"FRF {what} -> leg accelerometers, {kind}")
+            fig.suptitle(f"FRF {what} -> {target}, {kind}")
             fig.subplots_adjust(left=0.07, right=0.99, bottom=0.05, top=0.93, wspace=0.3)
             key = f"bode_{what}_{kind}"
             paths[key] = out / f"{key}.png"
@@ -317,6 +358,9 @@ def report_md(result: Result, paths: dict[str, Path], check_lines: list[str]) ->
         f"| physical, identified | 12 | {ph.fit_percent:.1f} |",
         f"| physical, at band centres | 12 | {ph.direct_fit_percent:.1f} |",
         f"| black box (frequency-domain subspace) | {bb.order} | {bb.fit_percent:.1f} |",
+        "",
+        "Cross-validation on the payload accelerometers (not used by the fit): prior "
+        f"{ph.payload_prior_fit_percent:.1f} %, identified {ph.payload_fit_percent:.1f} %.",
         "",
         "Physical and prior fits compare the model seen through the same band averaging as "
         "the measurement; the black box and 'at band centres' evaluate at the band centres. "

@@ -17,7 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hilrt.rt.formats.channels import LEG_ACCEL, PLANT_INPUTS, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.channels import (
+    LEG_ACCEL,
+    PAYLOAD_ACCEL,
+    PLANT_INPUTS,
+    PLANT_OUTPUTS,
+    index_of,
+)
 from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.rt.sampled import FORCE_SLICE, zoh
 from hilrt.tools.freqresp import points, response
@@ -25,6 +31,7 @@ from hilrt.tools.platform import Platform
 from hilrt.tools.stewart import plant_matrices
 
 LEG_ROWS = index_of(PLANT_OUTPUTS, LEG_ACCEL)
+PAYLOAD_ROWS = index_of(PLANT_OUTPUTS, PAYLOAD_ACCEL)
 N_LEGS = 6
 
 
@@ -94,16 +101,18 @@ def leg_frf(
     f_hz: np.ndarray,
     period_s: float,
     base_dirs: np.ndarray,
+    rows: slice = LEG_ROWS,
 ) -> np.ndarray:
-    """Sampled FRF (n_f, 6, 6 + k) from [recorded leg force command u[k] (N); base
-    acceleration along the k unit vectors ``base_dirs`` (3, k)] to the leg accelerometers,
-    under the loop's timing (hilrt.rt.sampled: y[k] sees u[k-1] through D, w[k] directly)."""
+    """Sampled FRF (n_f, n_rows, 6 + k) from [recorded leg force command u[k] (N); base
+    acceleration along the k unit vectors ``base_dirs`` (3, k)] to the plant outputs
+    ``rows`` (default the leg accelerometers; PAYLOAD_ROWS: the payload's), under the
+    loop's timing (hilrt.rt.sampled: y[k] sees u[k-1] through D, w[k] directly)."""
     A, B, C, D = rig_matrices(platform, p)
     Bu = np.hstack([B[:, FORCE_SLICE], B[:, :3] @ base_dirs])
-    Du = np.hstack([D[LEG_ROWS, FORCE_SLICE], D[LEG_ROWS, :3] @ base_dirs])
+    Du = np.hstack([D[rows, FORCE_SLICE], D[rows, :3] @ base_dirs])
     Ad, Bd = zoh(A, Bu, period_s)
     z = points(f_hz, period_s)
-    G = response(Ad, Bd, C[LEG_ROWS], np.zeros_like(Du), z)  # (6, m, n_f)
+    G = response(Ad, Bd, C[rows], np.zeros_like(Du), z)  # (n_rows, m, n_f)
     G = np.moveaxis(G, 2, 0)
     G[:, :, :N_LEGS] += Du[None, :, :N_LEGS] / z[:, None, None]
     G[:, :, N_LEGS:] += Du[None, :, N_LEGS:]

@@ -88,7 +88,7 @@ def fit(G: np.ndarray, z: np.ndarray, order: int, q: int | None = None) -> Subsp
 
 
 def select_order(
-    G: np.ndarray, z: np.ndarray, orders: range = range(2, 41, 2), tolerance: float = 1.0
+    G: np.ndarray, z: np.ndarray, orders: range = range(2, 41, 2), tolerance: float = 5.0
 ) -> tuple[SubspaceFit, list[tuple[int, float]]]:
     """The smallest order whose fit is within ``tolerance`` percentage points of the best
     (one projection with q = max order + 2 block rows for all orders); with the
