@@ -60,7 +60,9 @@ def main() -> int:
             if done.returncode != 0:
                 print(done.stderr)
                 return 1
-            ident = yaml.safe_load((out / "identified_platform.yaml").read_text())["identified"]
+            ident = yaml.safe_load((out / "identified_platform.yaml").read_text())["provenance"][
+                "identified"
+            ]
             legs = ident["legs"]
             k_err = np.array(legs["stiffness_n_per_m"]) / truth.stiffness_n_per_m - 1
             km_true = platform.force_constant_n_per_a * truth.actuator_gain

@@ -69,7 +69,9 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
     done = identify_cli(str(logs[mode]), "--out", str(out))
     assert done.returncode == 0, done.stderr
     ident = load_platform(out / "identified_platform.yaml")  # parses as a platform
-    legs = yaml.safe_load((out / "identified_platform.yaml").read_text())["identified"]["legs"]
+    legs = yaml.safe_load((out / "identified_platform.yaml").read_text())["provenance"][
+        "identified"
+    ]["legs"]
     k = np.array(legs["stiffness_n_per_m"])
     k_m = np.array(legs["force_constant_n_per_a"])
     s = np.array(legs["accelerometer_sensitivity"])

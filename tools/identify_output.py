@@ -3,7 +3,7 @@
 ``OUT/identified_platform.yaml`` is the prior platform file's text with the identified
 values replaced in place, each line's comment saying ``IDENTIFIED from LOG`` with its
 standard deviation; the per-leg values (which hilrt.platform/1's scalar fields cannot
-hold) follow in an ``identified:`` section that the platform parser ignores.
+hold) go in ``provenance.identified`` (the format's free mapping).
 ``OUT/plants/rig_identified.yaml`` is the full per-leg model (hilrt.tools.rigmodel) with
 the actuator gains relative to the identified mean k_M, ``OUT/plants/stewart_DAMPING.yaml``
 the platform file's own model (what `hilrt synth --platform` designs on).
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import save_plant
 from hilrt.rt.formats.yamlio import atomic_write_text
 from hilrt.tools.calibrate import replace_values
@@ -82,12 +83,30 @@ def platform_text(result: Result, prior_path: Path, damping: str) -> str:
             "chi2_reduced": float(result.physical.chi2_reduced),
         }
     }
-    header = (
-        f"\n# {tag} (hilrt identify): per-leg values and 1-sigma uncertainties. Not read by\n"
+    comment = (
+        f"# {tag} (hilrt identify): per-leg values and 1-sigma uncertainties. Not read by\n"
         "# hilrt.platform/1 (scalar fields above hold the means); plants/rig_identified.yaml\n"
         "# carries the per-leg model.\n"
     )
-    return text.rstrip("\n") + "\n" + header + yaml.safe_dump(section, sort_keys=False)
+    return with_provenance(text, comment + yaml.safe_dump(section, sort_keys=False), prior_path)
+
+
+def with_provenance(text: str, block: str, source: Path) -> str:
+    """``text`` with the YAML ``block`` (top-level keys) inside its top-level ``provenance:``
+    mapping (the platform format's free mapping), creating it when absent."""
+    import re
+
+    lines = text.splitlines(keepends=True)
+    indented = "".join(("  " + ln if ln.strip() else ln) for ln in block.splitlines(keepends=True))
+    for i, line in enumerate(lines):
+        m = re.match(r"^provenance:\s*(#.*)?$", line.rstrip("\r\n"))
+        if m:
+            return "".join(lines[: i + 1]) + indented + "".join(lines[i + 1 :])
+        if re.match(r"^provenance:", line):
+            raise InputError(
+                source, "provenance", "must be a block mapping to add the identification"
+            )
+    return text.rstrip("\n") + "\n\nprovenance:\n" + indented
 
 
 def write_outputs(
@@ -441,7 +460,6 @@ def run(
     min_coherence: float,
 ) -> int:
     """`hilrt identify`: estimate, fit, write everything into ``out``; print the summary."""
-    from hilrt.rt.errors import InputError
     from hilrt.tools.identify import identify
 
     if damping not in DAMPING_CONFIGS:

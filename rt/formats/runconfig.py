@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hilrt.rt.formats.testsignal import TestSignalConfig, parse_identification
-from hilrt.rt.formats.yamlio import load_yaml_mapping
+from hilrt.rt.formats.yamlio import load_yaml_document
 from hilrt.rt.validate import Fields, number
 
 RUN_FORMAT = "hilrt.run/1"
@@ -161,6 +161,8 @@ class RunConfig:
     log_rotate_bytes: int | None = None
     log_min_free_bytes: int = 0
     log_disk_policy: str = "stop_loop"
+    log_overwrite: bool = False
+    """Replace an existing log file (``hilrt run --overwrite``; never a file the run reads)."""
     status_interval_s: float = 0.5
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
     identification: TestSignalConfig | None = None
@@ -266,5 +268,5 @@ def with_absolute_paths(value: Any, base_dir: Path) -> Any:
 def load_run_config(path: str | Path) -> RunConfig:
     """Load and validate a run config file."""
     path = Path(path)
-    data = load_yaml_mapping(path)
-    return parse_run_config(data, str(path), path.resolve().parent, path.read_text("utf-8"))
+    data, text = load_yaml_document(path)
+    return parse_run_config(data, str(path), path.resolve().parent, text)
