@@ -16,6 +16,9 @@ def _synth(args: argparse.Namespace) -> int:
         order=args.order,
         output=args.output,
         plants_dir=args.plants_dir,
+        weights=args.weights,
+        robustness=not args.no_robustness,
+        accept_failures=args.accept_failures,
     )
 
 
@@ -32,4 +35,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--order", type=int, default=None, help="reduced order (default: auto)")
     p.add_argument("-o", "--output", default=None, help="controller file to write")
     p.add_argument("--plants-dir", default=None, help="folder for the plant files")
+    p.add_argument(
+        "--weights",
+        choices=("file", "paper"),
+        default="file",
+        help="weight set: the file's synthesis.weights (default) or synthesis.paper_weights",
+    )
+    p.add_argument("--no-robustness", action="store_true", help="skip the tolerance sweep (faster)")
+    p.add_argument(
+        "--accept-failures",
+        action="store_true",
+        help="write the controller even if it misses a requirement (recorded in its provenance)",
+    )
     p.set_defaults(func=_synth)
