@@ -82,6 +82,7 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
     assert "IDENTIFIED from" in (out / "identified_platform.yaml").read_text()
     report = (out / "report.md").read_text()
     assert "sampled closed loop stable" in report
+    assert "`hilrt check` on the identified plant: the controller" in report
     rows = (out / "frf.csv").read_text().splitlines()
     assert len(rows) > 1 + 6 * 7 * 50
     for name in ("bode_forces_magnitude", "bode_forces_phase", "coherence"):
