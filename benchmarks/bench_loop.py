@@ -1,41 +1,68 @@
 """The real-time loop side by side with cyclictest, in one run: wake-up latency, body time,
-logging on/off, free-running throughput, each beside its target.
+missed deadlines against the operating system's floor, a per-stage breakdown of the body,
+page faults and context switches, logging on/off, free-running throughput, each beside
+its target.
 
-Rows, measured one after the other (never concurrently), at the same period (200 us)
-and SCHED_FIFO priority (80 when permitted):
+Rows, measured one after the other (never concurrently), at the same period (the run
+config's, 200 us for config/bench.yaml; ``--rate`` or ``--config config/bench-10khz.yaml``
+for 10 kHz) and SCHED_FIFO priority (80 when permitted):
 
 * cyclictest (rt-tests), via hilrt.rt.latency.measure_cyclictest (as bench_latency.py);
 * `hilrt run config/bench.yaml` in real time with logging on, and with ``--no-log``
   (a real process each; arrays from ``--timing-out``);
-* `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second).
+* `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second);
+* the body's stages (benchmarks/loop_stages.py, a child process on the objects
+  ``hilrt.rt.loop.prepare()`` builds, logging on): median / p99 per stage, their sum
+  beside the body median of the logging-on row.
+
+Missed deadlines against the floor: a tick misses its deadline when wake-up latency plus
+body exceeds the period. The OS's share is cyclictest's wake-ups later than (period - the
+logging-on body median) in the same run; hilrt's missed deadlines (the RateKeeper's
+overruns) are reported per 100k ticks and as a ratio to that floor.
+
+Page faults (minflt/majflt of /proc/PID/stat) and context switches
+(voluntary/nonvoluntary_ctxt_switches of /proc/PID/status) of the ``hilrt run``
+process are sampled from the warm-up's end (``READY=1`` on a notify socket the bench
+owns, plus ``--warmup``) to just before the run ends, as rates per second.
 
 The first ``--warmup`` seconds of every row are dropped (start-up, GC freeze, the
 overrun grace period). Timing is only claimed here, as ratios measured in one run on
 this (shared, 2-core) machine.
 
-    /work/venv/bin/python benchmarks/bench_loop.py [--seconds 10] [--repeat 1]
+    .venv/bin/python benchmarks/bench_loop.py [--seconds 10] [--repeat 1] [--rate 10000]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from hilrt.rt.formats.runconfig import with_absolute_paths
+from hilrt.rt.formats.runconfig import load_run_config, with_absolute_paths
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.latency import fifo_permitted, measure_cyclictest, summarize_ns
 from hilrt.rt.paths import BENCH_CONFIG
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loop_stages import STAGES  # benchmarks/ is not a package
+
 KEYS = ("p50", "p99", "p99.9", "max")
+STAGES_SCRIPT = Path(__file__).resolve().parent / "loop_stages.py"
+PROC_KEYS = ("minflt", "majflt", "voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")
+"""The per-process counters sampled from /proc/PID/stat and /proc/PID/status."""
 
-
+CONFIG: Path = BENCH_CONFIG
+"""--config: the run config of every hilrt row."""
+RATE_HZ: float | None = None
+"""--rate: the loop rate override (Hz; None: the config's)."""
 CPU: int | None = None
 """--cpu: the CPU the loop (realtime.cpus) and cyclictest (-a) are pinned to."""
 SPIN_US = 0.0
@@ -43,10 +70,10 @@ SPIN_US = 0.0
 
 
 def _config(tmp: Path) -> Path:
-    """config/bench.yaml, pinned to CPU when --cpu is given (paths made absolute)."""
+    """The run config, pinned to CPU when --cpu is given (paths made absolute)."""
     if CPU is None and not SPIN_US:
-        return BENCH_CONFIG
-    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+        return CONFIG
+    data = with_absolute_paths(load_yaml_mapping(CONFIG), CONFIG.parent)
     rt = dict(data.get("realtime") or {}, spin_us=SPIN_US)
     if CPU is not None:
         rt["cpus"] = [CPU]
@@ -56,31 +83,144 @@ def _config(tmp: Path) -> Path:
     return path
 
 
-def hilrt_run(seconds: float, *extra: str) -> dict[str, np.ndarray]:
-    """`hilrt run` as a process; its --timing-out arrays and the summary text."""
+def _rate_args() -> list[str]:
+    return [] if RATE_HZ is None else ["--rate", repr(RATE_HZ)]
+
+
+def proc_counters(pid: int) -> dict[str, float] | None:
+    """Page faults (stat fields 10 and 12) and context switches of process ``pid`` now,
+    with the monotonic time (s) of the sample; None once the process is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    f = stat[stat.rindex(")") + 2 :].split()  # f[0] is field 3 (state)
+    out: dict[str, float] = {"t": time.monotonic(), "minflt": int(f[7]), "majflt": int(f[9])}
+    for line in status.splitlines():
+        key, _, value = line.partition(":")
+        if key in PROC_KEYS:
+            out[key] = int(value)
+    return out
+
+
+def _sample_rates(proc, sock: socket.socket, after_s: float, span_s: float) -> dict | None:
+    """Wait for READY=1, then the counters' rates (per s) over [after_s, after_s + span_s]."""
+    while b"READY=1" not in sock.recv(4096):
+        pass
+    time.sleep(after_s)
+    a = proc_counters(proc.pid)
+    time.sleep(max(0.1, span_s))
+    b = proc_counters(proc.pid)
+    if a is None or b is None:
+        return None
+    dt = b["t"] - a["t"]
+    return {k: (b[k] - a[k]) / dt for k in PROC_KEYS} | {"span_s": dt}
+
+
+def hilrt_run(seconds: float, *extra: str, sample: tuple[float, float] | None = None) -> dict:
+    """`hilrt run` as a process; its --timing-out arrays and the summary text. ``sample``
+    = (after_s, span_s): /proc counter rates from after_s past READY=1 for span_s."""
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-loop-") as tmp:
         npz = Path(tmp) / "t.npz"
         argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(_config(Path(tmp))), "--quiet"]
-        argv += ["--duration", repr(seconds), "--timing-out", str(npz), *extra]
+        argv += ["--duration", repr(seconds), "--timing-out", str(npz), *_rate_args(), *extra]
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-        done = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
-        if done.returncode != 0:
-            raise RuntimeError(f"hilrt run failed ({done.returncode}): {done.stderr.strip()}")
+        sock = None
+        if sample is not None:
+            addr = str(Path(tmp) / "notify.sock")
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            sock.bind(addr)
+            sock.settimeout(120.0)
+            env["NOTIFY_SOCKET"] = addr
+        proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+        rates = None
+        try:
+            if sock is not None:
+                rates = _sample_rates(proc, sock, *sample)
+            out, err = proc.communicate()
+        finally:
+            if sock is not None:
+                sock.close()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if proc.returncode != 0:
+            raise RuntimeError(f"hilrt run failed ({proc.returncode}): {err.strip()}")
         d = np.load(npz)
-        return {k: d[k] for k in d.files} | {"stdout": done.stdout}
+        return {k: d[k] for k in d.files} | {"stdout": out, "proc": rates}
 
 
-def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path) -> dict:
-    extra = ["--log", str(log_dir / "bench.mcap")] if log else ["--no-log"]
-    r = hilrt_run(seconds + warmup_s, *extra)
-    skip = round(warmup_s * 5000)
+def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate_hz: float):
+    extra = ["--log", str(log_dir / "bench.mcap"), "--overwrite"] if log else ["--no-log"]
+    # sampled from the warm-up's end to 0.3 s before the loop's own end
+    r = hilrt_run(seconds + warmup_s, *extra, sample=(warmup_s, seconds - 0.3))
+    skip = round(warmup_s * rate_hz)
     r["latency_ns"] = r["latency_ns"][skip:]
     r["compute_ns"] = r["compute_ns"][skip:]
     return r
 
 
+def stage_row(seconds: float) -> dict[str, np.ndarray]:
+    """benchmarks/loop_stages.py as a child process (logging on): its arrays."""
+    with tempfile.TemporaryDirectory(prefix="hilrt-bench-stages-") as tmp:
+        npz = Path(tmp) / "s.npz"
+        argv = [sys.executable, str(STAGES_SCRIPT), str(_config(Path(tmp))), "--out", str(npz)]
+        argv += ["--seconds", repr(seconds)]
+        if RATE_HZ is not None:
+            argv += ["--rate", repr(RATE_HZ)]
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+        done = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"loop_stages failed ({done.returncode}): {done.stderr.strip()}")
+        d = np.load(npz)
+        return {k: d[k] for k in d.files}
+
+
 def fmt_us(v: float) -> str:
     return f"{v / 1e3:9.1f}"
+
+
+def print_stages(stages: list[dict], body_median_ns: float) -> None:
+    """Median / p99 per stage (us), their sum beside the measured body median."""
+    s = np.concatenate([r["stages_ns"] for r in stages])
+    body = np.concatenate([r["body_ns"] for r in stages])
+    clock = float(np.median([float(r["clock_ns"]) for r in stages]))
+    print()
+    print(
+        f"tick body by stage, in-process on the loop's objects (logging on, {len(s)} ACTIVE "
+        f"ticks; each includes one clock read, {clock / 1e3:.3f} us), us"
+    )
+    print(f"  {'stage':<18} {'median':>7} {'p99':>7} {'p99.9':>7}")
+    for j, name in enumerate(STAGES):
+        col = s[:, j]
+        print(
+            f"  {name:<18} {np.median(col) / 1e3:7.2f} {np.percentile(col, 99) / 1e3:7.2f}"
+            f" {np.percentile(col, 99.9) / 1e3:7.2f}"
+        )
+    total = float(np.median(s, axis=0).sum())
+    print(
+        f"  sum of medians {total / 1e3:.2f} (stage copy's own body median "
+        f"{np.median(body) / 1e3:.2f}, p99 {np.percentile(body, 99) / 1e3:.2f}); "
+        f"hilrt run's body median {body_median_ns / 1e3:.2f}"
+    )
+
+
+def print_proc(rows: dict[str, list[dict]]) -> None:
+    print()
+    print("loop process (hilrt run), per second of the measured span")
+    heads = ("minor faults", "major faults", "vol. ctxsw", "invol. ctxsw")
+    print(f"  {'row':<22} " + " ".join(f"{h:>14}" for h in heads))
+    for label, rs in rows.items():
+        got = [r["proc"] for r in rs if r.get("proc")]
+        if not got:
+            print(f"  {label:<22} not sampled (the run ended first)")
+            continue
+        print(
+            f"  {label:<22} " + " ".join(f"{np.mean([g[k] for g in got]):14.1f}" for k in PROC_KEYS)
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,19 +231,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=1, help="alternate the rows this many times")
     p.add_argument("--cpu", type=int, default=None, help="pin the loop and cyclictest here")
     p.add_argument("--spin-us", type=float, default=0.0, help="the loop's realtime.spin_us")
+    p.add_argument("--config", type=Path, default=BENCH_CONFIG, help="run config of every row")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        help="loop rate, Hz (default: the config's; the "
+        "controller must match it, e.g. --config config/bench-10khz.yaml)",
+    )
     args = p.parse_args(argv)
-    global CPU, SPIN_US
-    CPU, SPIN_US = args.cpu, args.spin_us
-    period_ns = 200_000
+    global CONFIG, RATE_HZ, CPU, SPIN_US
+    CONFIG, RATE_HZ, CPU, SPIN_US = args.config.resolve(), args.rate, args.cpu, args.spin_us
+    rate_hz = RATE_HZ if RATE_HZ is not None else load_run_config(CONFIG).rate_hz
+    period_ns = round(1e9 / rate_hz)
     prio = args.priority if fifo_permitted(args.priority) else None
     print(
-        f"period {period_ns / 1e3:g} us, {args.seconds:g} s per row (+{args.warmup:g} s warm-up "
-        f"dropped), {'SCHED_FIFO ' + str(prio) if prio else 'SCHED_OTHER (FIFO not permitted)'}, "
+        f"{CONFIG.name}, {rate_hz:g} Hz (period {period_ns / 1e3:g} us), {args.seconds:g} s per "
+        f"row (+{args.warmup:g} s warm-up dropped), "
+        f"{'SCHED_FIFO ' + str(prio) if prio else 'SCHED_OTHER (FIFO not permitted)'}, "
         f"{os.cpu_count()} CPUs, kernel {os.uname().release}, load {os.getloadavg()[0]:.2f}"
         + ("" if CPU is None else f", loop and cyclictest on CPU {CPU}")
         + (f", loop spins the last {SPIN_US:g} us" if SPIN_US else "")
     )
-    cyc, on, off, free = [], [], [], []
+    cyc, on, off, free, stages = [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-logs-") as tmp:
         for _ in range(args.repeat):  # alternate so drifting load hits every row alike
             c = measure_cyclictest(
@@ -111,20 +261,28 @@ def main(argv: list[str] | None = None) -> int:
             )
             if c is not None:
                 cyc.append(c)
-            on.append(realtime_row(args.seconds, args.warmup, True, Path(tmp)))
-            off.append(realtime_row(args.seconds, args.warmup, False, Path(tmp)))
+            on.append(realtime_row(args.seconds, args.warmup, True, Path(tmp), rate_hz))
+            off.append(realtime_row(args.seconds, args.warmup, False, Path(tmp), rate_hz))
             free.append(hilrt_run(args.seconds, "--free-run", "--no-log"))
+            stages.append(stage_row(min(args.seconds, 5.0)))
     lat = {
         "cyclictest": np.concatenate(cyc) if cyc else None,
         "hilrt run, logging on": np.concatenate([r["latency_ns"] for r in on]),
         "hilrt run, --no-log": np.concatenate([r["latency_ns"] for r in off]),
     }
+    comp_on = np.concatenate([r["compute_ns"] for r in on])
+    comp_off = np.concatenate([r["compute_ns"] for r in off])
+    body_med = float(np.median(comp_on))
+    floor_at = period_ns - body_med
     print()
-    print("wake-up latency (us)")
-    head = f"{'row':<24} {'n':>7} " + " ".join(f"{k:>9}" for k in KEYS) + "  overruns"
+    print(
+        f"wake-up latency (us); missed = deadlines missed per 100k ticks (cyclictest: wake-ups "
+        f"later than period - body median = {floor_at / 1e3:.1f} us, the OS's floor)"
+    )
+    head = f"{'row':<24} {'n':>7} " + " ".join(f"{k:>9}" for k in KEYS) + "  overruns  missed"
     print(head)
     print("-" * len(head))
-    stats = {}
+    stats, per100k = {}, {}
     overruns = {
         "hilrt run, logging on": sum(int(r["overruns"]) for r in on),
         "hilrt run, --no-log": sum(int(r["overruns"]) for r in off),
@@ -134,10 +292,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{label:<24} not available (apt-get install rt-tests)")
             continue
         s = stats[label] = summarize_ns(a)
-        o = overruns.get(label, int(np.count_nonzero(a > period_ns)))
-        print(f"{label:<24} {int(s['n']):>7} " + " ".join(fmt_us(s[k]) for k in KEYS) + f"  {o:>8}")
-    comp_on = np.concatenate([r["compute_ns"] for r in on])
-    comp_off = np.concatenate([r["compute_ns"] for r in off])
+        o = overruns.get(label, int(np.count_nonzero(a > floor_at)))
+        per100k[label] = 1e5 * o / len(a)
+        print(
+            f"{label:<24} {int(s['n']):>7} "
+            + " ".join(fmt_us(s[k]) for k in KEYS)
+            + f"  {o:>8}  {per100k[label]:6.1f}"
+        )
     free_tps = [int(r["ticks"]) / float(r["wall_s"]) for r in free]
     print()
     print("loop body (read -> controller -> write -> log hand-off), us")
@@ -146,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
             f"  {label:<12} median {np.median(a) / 1e3:6.2f}  p99 {np.percentile(a, 99) / 1e3:6.2f}"
             f"  max {a.max() / 1e3:8.1f}"
         )
+    print_stages(stages, body_med)
+    print_proc({"logging on": on, "--no-log": off})
     print(f"free-running (--no-log): {np.mean(free_tps):,.0f} ticks/s")
     print()
     print("targets")
@@ -160,12 +323,20 @@ def main(argv: list[str] | None = None) -> int:
             )
             r99 = s["p99"] / c["p99"]
             rows.append((f"wake p99 {label} / cyclictest p99", f"{r99:.2f}", "<= 1.5", r99 <= 1.5))
+        floor = per100k["cyclictest"]
+        for label in ("logging on", "--no-log"):
+            mine = per100k[f"hilrt run, {label}"]
+            got = f"{mine / floor:.2f}" if floor > 0 else ("0 / 0" if mine == 0 else "> 0 / 0")
+            ok = mine <= 2 * floor
+            rows.append((f"missed deadlines {label} / floor", got, "<= 2", ok))
     ratio = lon["p99"] / loff["p99"]
     rows.append(("wake p99 logging on / off", f"{ratio:.2f}", "<= 1.1", ratio <= 1.1))
-    med = np.median(comp_on) / 1e3
-    rows.append(("loop body median (logging on)", f"{med:.2f} us", "<= 10 us", med <= 10))
+    med = body_med / 1e3
+    rows.append(("loop body median (logging on)", f"{med:.2f} us", "<= 8 us", med <= 8))
+    p99 = np.percentile(comp_on, 99) / 1e3
+    rows.append(("loop body p99 (logging on)", f"{p99:.2f} us", "<= 25 us", p99 <= 25))
     tps = float(np.mean(free_tps))
-    rows.append(("free-running ticks/s", f"{tps:,.0f}", ">= 100,000", tps >= 100_000))
+    rows.append(("free-running ticks/s", f"{tps:,.0f}", ">= 200,000", tps >= 200_000))
     w = max(len(r[0]) for r in rows)
     for name, got, target, ok in rows:
         print(f"  {name:<{w}}  {got:>12}  target {target:<11} {'met' if ok else 'NOT met'}")

@@ -1,0 +1,191 @@
+"""Per-stage timing of the loop's tick body, on the very objects ``hilrt.rt.loop`` builds.
+
+:func:`measure` loads a run config, calls :func:`hilrt.rt.loop.prepare`, opens the log as
+``hilrt run`` does (a real logger process, unless ``log`` is False) and builds a
+:class:`hilrt.rt.loop.Loop`; then it runs the tick body's stages in the body's order, on
+the loop's own buffers (reading, record, command), with a clock read between stages:
+
+    read -> fault check -> supervisor -> controller -> amplifier -> write ->
+    bookkeeping (the record fields every tick writes) -> hand-off (push_tick)
+
+Ticks are paced by the loop's own RateKeeper (the same sleep, so the same cold caches
+after it) unless the config free-runs; the supervisor is armed at tick 0 and only ticks
+in ACTIVE (scale 1) are kept. This is a copy of the body's common path (no faults, no
+events), not the body itself: the sum of the stage medians is printed beside the body
+median ``hilrt run`` measures, and the gap is what the copy leaves out. Durations in ns,
+each including one ``time.monotonic_ns`` call (``clock_ns`` is that call's median).
+
+Run as a child process (it sets SCHED_FIFO, CPU pinning and mlockall like the loop):
+
+    python benchmarks/loop_stages.py CONFIG --seconds 5 --out stages.npz [--no-log]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+STAGES = (
+    "driver read",
+    "fault check",
+    "supervisor step",
+    "controller step",
+    "amplifier convert",
+    "driver write",
+    "bookkeeping",
+    "record hand-off",
+)
+"""The body's stages, in the body's order (rt/loop.py Loop._run_ticks)."""
+
+
+def clock_overhead_ns(n: int = 20000) -> float:
+    """The median of ``monotonic_ns() - monotonic_ns()`` back to back (ns)."""
+    mono = time.monotonic_ns
+    d = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        a = mono()
+        d[i] = mono() - a
+    return float(np.median(d))
+
+
+def measure(config: str, seconds: float, log: bool, log_dir: str, rate_hz: float | None = None):
+    """Stage durations (ns), shape (ticks, len(STAGES)), for ``seconds`` of ACTIVE ticks."""
+    from hilrt.rt import supervisor as sv
+    from hilrt.rt.loop import Loop, prepare
+    from hilrt.rt.realtime import GcGuard, configure_realtime
+    from hilrt.rt.session import load_config, open_log
+
+    cfg = load_config(
+        config,
+        rate_hz=rate_hz,
+        log_enabled=log,
+        log_path=str(Path(log_dir) / "stages.mcap") if log else None,
+        overwrite=True,
+    )
+    parts = prepare(cfg)
+    handle = open_log(cfg, parts)
+    loop = Loop(parts, handle)
+    rt = None
+    if not cfg.free_run:
+        rt = configure_realtime(cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us)
+        loop._keep_logger_off(cfg.cpus)
+    rec, reading, command = loop.rec, loop.reading, loop.command
+    driver, keeper, amp, ctrl = parts.driver, loop.keeper, parts.amplifier, parts.controller
+    push_tick = handle.push_tick_buffer if handle is not None else None
+    rec_buf = rec.buf
+    leg, valid, force, current = (
+        reading.leg_accel_mps2,
+        reading.valid,
+        rec.force_cmd_n,
+        rec.current_cmd_a,
+    )
+    zeros6 = np.zeros(6)
+    all_of = np.logical_and.reduce
+    valid_legs = valid[:6]
+    sup = loop.supervisor
+    sup_step = sup.step
+    offsets = loop.offsets
+    r_tick, r_t, r_exc, r_lat, r_comp = (
+        rec.tick,
+        rec.t_ns,
+        rec.excitation_mps2,
+        rec.wake_latency_ns,
+        rec.compute_ns,
+    )
+    mono = time.monotonic_ns
+    active_ticks = round(seconds * cfg.rate_hz)
+    out = np.zeros((active_ticks, len(STAGES)), dtype=np.int64)
+    body = np.zeros(active_ticks, dtype=np.int64)
+    gc_guard = GcGuard()
+    driver.activate()
+    try:
+        ctrl.reset()
+        sup.event(0, sv.ARM)
+        gc_guard.freeze()
+        keeper.start()
+        k = n = 0
+        prev_sat = 0
+        limit = active_ticks + round(30 * cfg.rate_hz)  # arming can never take this long
+        while n < active_ticks and k < limit:
+            lat = keeper.wait()
+            t0 = mono()
+            driver.read(reading, k, t0)
+            t1 = mono()
+            fault = reading.fault
+            if np.dot(zeros6, leg) != 0.0 or not (all_of(valid) or all_of(valid_legs)):
+                fault = fault or 1
+            t2 = mono()
+            scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
+            if offsets is not None:
+                if sup.state == sv.CALIBRATING:
+                    offsets.add(leg)
+                elif offsets.measured:
+                    offsets.subtract(leg)
+            t3 = mono()
+            on = fault == 0 and scale != 0.0
+            if on:
+                ctrl.step(leg, force)
+                if np.dot(zeros6, force) != 0.0:
+                    on = False
+            t4 = mono()
+            if on:
+                if scale != 1.0:
+                    np.multiply(force, scale, out=force)
+                prev_sat = amp.convert(force, current)
+                command.enable = True
+            else:
+                force[:] = 0.0
+                current[:] = 0.0
+                command.enable = False
+            t5 = mono()
+            driver.write(command, k, t0)
+            t6 = mono()
+            r_tick[0] = k
+            r_t[0] = reading.timestamp_ns
+            r_exc[0] = reading.excitation_mps2
+            r_lat[0] = lat
+            t7 = mono()
+            r_comp[0] = t7 - t0
+            if push_tick is not None:
+                push_tick(rec_buf)
+            t8 = mono()
+            k += 1
+            if sup.state == sv.ACTIVE and fault == 0:
+                row = out[n]
+                row[0], row[1], row[2], row[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
+                row[4], row[5], row[6], row[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
+                body[n] = t8 - t0
+                n += 1
+    finally:
+        gc_guard.restore()
+        command.zero()
+        driver.deactivate()
+        if handle is not None:
+            handle.stop()
+        driver.close()
+        if rt is not None:
+            rt.close()
+    return out[:n], body[:n]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("config")
+    p.add_argument("--seconds", type=float, default=5.0, help="ACTIVE seconds measured")
+    p.add_argument("--rate", type=float, default=None, help="loop rate override (Hz)")
+    p.add_argument("--no-log", action="store_true", help="no logger process, no hand-off")
+    p.add_argument("--out", required=True, help=".npz: stages_ns, body_ns, clock_ns")
+    a = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="hilrt-stages-") as tmp:
+        stages, body = measure(a.config, a.seconds, not a.no_log, tmp, a.rate)
+    np.savez(a.out, stages_ns=stages, body_ns=body, clock_ns=clock_overhead_ns())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
