@@ -53,8 +53,16 @@ def clock_overhead_ns(n: int = 20000) -> float:
     return float(np.median(d))
 
 
-def measure(config: str, seconds: float, log: bool, log_dir: str, rate_hz: float | None = None):
-    """Stage durations (ns), shape (ticks, len(STAGES)), for ``seconds`` of ACTIVE ticks."""
+def measure(
+    config: str,
+    seconds: float,
+    log: bool,
+    log_dir: str,
+    rate_hz: float | None = None,
+    free_run: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stage durations (ns), shape (ticks, len(STAGES)), and the body (ns, read start to
+    hand-off end) of ``seconds`` of ACTIVE ticks; ``free_run``: no pacing, no real time."""
     from hilrt.rt import supervisor as sv
     from hilrt.rt.loop import Loop, prepare
     from hilrt.rt.realtime import GcGuard, configure_realtime
@@ -63,6 +71,7 @@ def measure(config: str, seconds: float, log: bool, log_dir: str, rate_hz: float
     cfg = load_config(
         config,
         rate_hz=rate_hz,
+        free_run=free_run,
         log_enabled=log,
         log_path=str(Path(log_dir) / "stages.mcap") if log else None,
         overwrite=True,
