@@ -30,6 +30,8 @@ REQUIRED: Any = object()
 def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     if lo == 0 and lo_open:
         return "positive" if hi == math.inf else f"positive and at most {hi:g}"
+    if lo == 0 and hi == math.inf:
+        return "non-negative"
     if hi == math.inf:
         return f"{'>' if lo_open else '>='} {lo:g}"
     if lo == -math.inf:

@@ -78,10 +78,19 @@ def test_platform_is_threefold_symmetric(data):
         np.testing.assert_allclose(rotated, np.roll(joints, -2, axis=0), atol=1e-12)
 
 
-def test_yaml_11_exponent_strings_are_numbers(data):
-    """YAML 1.1 reads ``4.8e4`` as a string; the platform loader accepts it as a number."""
-    p = parse_platform(edited(data, "legs.stiffness_n_per_m", "4.8e4"), SRC)
-    assert p.leg_stiffness_n_per_m == 4.8e4
+def test_yaml_11_exponent_strings_are_numbers(tmp_path):
+    """YAML 1.1 reads ``4.8e4`` (no dot, no exponent sign) as a string; every hilrt loader
+    reads it as the number it is (the YAML 1.2 float, resolved once in yamlio)."""
+    text = PLATFORM_FILE.read_text("utf-8")
+    assert "stiffness_n_per_m: 4.8e+4" in text
+    path = tmp_path / "platform.yaml"
+    path.write_text(text.replace("stiffness_n_per_m: 4.8e+4", "stiffness_n_per_m: 4.8e4"))
+    assert load_platform(path).leg_stiffness_n_per_m == 4.8e4
+    assert load_yaml_mapping(path)["legs"]["stiffness_n_per_m"] == 4.8e4
+    with pytest.raises(InputError, match=r"legs\.stiffness_n_per_m: must be a finite number"):
+        parse_platform(
+            edited(load_yaml_mapping(PLATFORM_FILE), "legs.stiffness_n_per_m", "4.8e4"), SRC
+        )
 
 
 BAD = [
@@ -113,7 +122,7 @@ BAD = [
     ("legs.damping_n_s_per_m.passive", ..., "legs.damping_n_s_per_m.passive", "missing"),
     ("legs.damping_n_s_per_m.undamped", -1.0, "legs.damping_n_s_per_m.undamped", "non-negative"),
     ("legs.include_leg_inertia", "yes", "legs.include_leg_inertia", "true or false"),
-    ("actuator.current_limit_a", 6.0, "actuator.current_limit_a", "5 A"),
+    ("actuator.current_limit_a", 6.0, "actuator.current_limit_a", "at most 5"),
     ("actuator.force_constant_n_per_a", 0, "actuator.force_constant_n_per_a", "positive"),
     ("payload", ..., "payload", "missing section"),
 ]

@@ -74,7 +74,7 @@ def test_section_values(tmp_path):
     "section,field,words",
     [
         ({"start": "on"}, "supervisor.start", "must be one of"),
-        ({"ramp_s": -1}, "supervisor.ramp_s", ">= 0"),
+        ({"ramp_s": -1}, "supervisor.ramp_s", "non-negative"),
         ({"stop_ramp_s": "fast"}, "supervisor.stop_ramp_s", "finite number"),
         ({"calibrate_s": True}, "supervisor.calibrate_s", "finite number"),
         ({"on_fault": "ignore"}, "supervisor.on_fault", "must be one of"),

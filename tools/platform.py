@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.ssfile import MAX_CURRENT_LIMIT_A
 from hilrt.rt.formats.yamlio import load_yaml_mapping
-from hilrt.rt.validate import finite_number, known_keys, number
+from hilrt.rt.validate import flag, known_keys, number
 
 PLATFORM_FORMAT = "hilrt.platform/2"
 PLATFORM_FORMATS = ("hilrt.platform/1", PLATFORM_FORMAT)
@@ -77,26 +78,11 @@ class Platform:
         return self.top_mass_kg + self.payload_mass_kg
 
 
-def _num(section: Mapping[str, Any], key: str, where: str, src, *, positive=True, allow_zero=False):
+def _num(section: Mapping[str, Any], key: str, where: str, src, *, allow_zero=False) -> float:
+    """``section[key]``: a finite number > 0 (>= 0 with ``allow_zero``; a physical value)."""
     if key not in section:
         raise InputError(src, f"{where}.{key}", "missing value")
-    v = finite_number(_yaml_number(section[key]), src, f"{where}.{key}")
-    if positive and (v < 0 or (v == 0 and not allow_zero)):
-        what = "non-negative" if allow_zero else "positive"
-        raise InputError(src, f"{where}.{key}", f"must be {what} (non-physical value {v:g})")
-    return v
-
-
-def _yaml_number(v: Any) -> Any:
-    """YAML 1.1 reads ``4.8e4`` (no dot, no exponent sign) as a string: accept it as a number."""
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            return v
-    if isinstance(v, list):
-        return [_yaml_number(x) for x in v]
-    return v
+    return number(section[key], src, f"{where}.{key}", lo=0.0, lo_open=not allow_zero)
 
 
 def _section(data: Mapping[str, Any], key: str, src) -> Mapping[str, Any]:
@@ -107,7 +93,7 @@ def _section(data: Mapping[str, Any], key: str, src) -> Mapping[str, Any]:
 
 
 def _vector(section, key, where, src, n=3) -> np.ndarray:
-    v = _yaml_number(section.get(key))
+    v = section.get(key)
     try:
         a = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -118,7 +104,7 @@ def _vector(section, key, where, src, n=3) -> np.ndarray:
 
 
 def _inertia(section, key, where, src) -> np.ndarray:
-    v = _yaml_number(section.get(key))
+    v = section.get(key)
     try:
         a = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -226,12 +212,15 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
     damp = {
         k: _num(damping, k, "legs.damping_n_s_per_m", src, allow_zero=True) for k in DAMPING_CONFIGS
     }
-    include = lg.get("include_leg_inertia", False)
-    if not isinstance(include, bool):
-        raise InputError(src, "legs.include_leg_inertia", "must be true or false")
-    limit = _num(ac, "current_limit_a", "actuator", src)
-    if limit > 5.0:
-        raise InputError(src, "actuator.current_limit_a", f"{limit:g} A is above the 5 A maximum")
+    include = flag(lg.get("include_leg_inertia", False), src, "legs.include_leg_inertia")
+    limit = number(
+        ac.get("current_limit_a"),
+        src,
+        "actuator.current_limit_a",
+        lo=0.0,
+        lo_open=True,
+        hi=MAX_CURRENT_LIMIT_A,
+    )
     top = _joint_ring(r_top, half_top, (60.0, 180.0, 300.0))
     # leg i's top joint: pair (60,180,300) each split; base pairs at (0,120,240). Leg 1 goes from
     # base +beta (near 0 deg) to top 60-half (near 60 deg); leg 2 from base 120-beta to top 60+half.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -60,6 +61,16 @@ class _NoAliasLoader(yaml.SafeLoader):
                 None, None, f"aliases are not allowed (*{event.anchor})", event.start_mark
             )
         return super().compose_node(parent, index)
+
+
+# YAML 1.1 (PyYAML) resolves 4.8e4 or 1e-3 (no dot, or no exponent sign) as strings;
+# YAML 1.2 and every person writing a config read them as numbers. One resolver here, so
+# every loader agrees (the pattern is YAML 1.2's core-schema float).
+_NoAliasLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"),
+    list("-+0123456789."),
+)
 
 
 def parse_yaml(text: str, source: str | os.PathLike[str] | None) -> Any:
