@@ -329,6 +329,13 @@ class DaqDriver(ABC):
         """Send ``command`` for tick ``tick`` (started at ``t_ns``). Real-time path; only
         while active."""
 
+    def set_live_parameter(self, name: str, value: float) -> float:
+        """Change one online parameter between two ticks (the loop's thread; the live view's
+        ``excitation.*`` names, hilrt.rt.live.params); returns the value applied. Raise
+        ``ValueError`` for a value the driver cannot take, ``NotImplementedError`` (the
+        default) when it has no such parameter."""
+        raise NotImplementedError(name)
+
     # ------------------------------------------------------------------ facts
     def describe(self) -> dict[str, Any]:
         """Facts about the driver for the log's metadata (strings and numbers)."""

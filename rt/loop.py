@@ -156,6 +156,8 @@ class LoopResult:
     final_state: str = "DISARMED"
     fault_cause: str | None = None
     """The event that latched FAULT, if the run ended in FAULT."""
+    live: dict[str, Any] = field(default_factory=dict)
+    """The live server's client report (hilrt.rt.live), empty without live view."""
 
     @property
     def stop_name(self) -> str:
@@ -214,6 +216,11 @@ class Loop:
             if sc.rms_limit_a is None
             else ThermalLimit(sc.rms_limit_a, sc.rms_window_s, cfg.period_ns)
         )
+        self.live_commands = None
+        """The live view's command mailbox, served between ticks (hilrt.rt.live.loopside
+        LoopCommands; hilrt.rt.live.session binds it), or None."""
+        self.live_scale = None
+        """The live view's ramped output scale (loopside.OutputScale), or None (1)."""
         self.supervisor_records: list[sv.Record] = []
         """Every supervisor record of the run (transitions, notes, refusals)."""
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
@@ -345,6 +352,8 @@ class Loop:
         limits = slew is not None or thermal is not None
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
         next_norm = -1 if norm2_max < 0 else self.ticks
+        live_service = self.live_commands.service if self.live_commands is not None else None
+        live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
         r_tick, r_valid, r_sat, r_mode, r_fault = (
             rec.tick,
@@ -377,7 +386,10 @@ class Loop:
             if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
                 fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
-            if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
+            gate = scale
+            if live_step is not None:  # the live view's output scale, ramped, on top
+                scale = scale * live_step()
+            if fault == 0 and gate != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
                 ctrl.step(leg, force)
                 if scale != 1.0:
                     np.multiply(force, scale, out=force)
@@ -474,6 +486,8 @@ class Loop:
                 x = ctrl.state
                 if sup.running and np.dot(x, x) > norm2_max:
                     sup.event(k, sv.STATE_NORM, float(np.sqrt(np.dot(x, x))))
+            if live_service is not None:  # at most one live command; one compare when none
+                live_service(k)
             if self.reload_request:
                 self.reload_request = False
                 ctrl = self._reload_controller(leg, force, reading.timestamp_ns)

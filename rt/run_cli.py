@@ -25,6 +25,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--free-run", action="store_true", help="as fast as possible (simulation)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument(
+        "--live",
+        default=None,
+        metavar="HOST:PORT",
+        help="live view server bind (default: the run config's live:, 127.0.0.1:8765; "
+        "port 0 picks a free one)",
+    )
+    p.add_argument("--no-live", action="store_true", help="run without the live view server")
+    p.add_argument(
         "--timing-out",
         default=None,
         metavar="FILE.npz",
@@ -43,6 +51,8 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
         "log_enabled": not args.no_log,
         "log_path": args.log,
         "log_dir": args.log_dir,
+        "live": args.live,
+        "live_enabled": not args.no_live,
     }
 
 

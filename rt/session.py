@@ -48,10 +48,13 @@ def load_config(
     log_enabled: bool = True,
     log_path: str | None = None,
     log_dir: str | None = None,
+    live: str | None = None,
+    live_enabled: bool = True,
 ):
     """The validated RunConfig of ``path`` with ``hilrt run``'s overrides applied: loop rate
     (Hz), duration (s, loop time), free-running, logging off, log file (or ``folder/``),
-    folder for time-named rotated files. Errors name the command-line option."""
+    folder for time-named rotated files, live view bind ``HOST:PORT`` or off. Errors name
+    the command-line option."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.formats.runconfig import MAX_RATE_HZ, MIN_RATE_HZ, load_run_config
     from hilrt.rt.validate import number
@@ -78,10 +81,14 @@ def load_config(
         cfg.log_path = log_path
     if log_dir is not None:
         cfg.log_path = log_dir.rstrip("/") + "/"
+    if live is not None or not live_enabled:
+        from hilrt.rt.live.session import live_override
+
+        cfg.live = live_override(cfg, live, live_enabled)
     return cfg
 
 
-def open_log(cfg, parts, status_line: bool = False):
+def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.log.config import LogConfig
@@ -121,7 +128,7 @@ def open_log(cfg, parts, status_line: bool = False):
         overwrite=True,
         status_line=status_line,
     )
-    return LogHandle(lc)
+    return LogHandle(lc, side_channel=side_channel)
 
 
 def effective_config_text(cfg) -> str:
@@ -132,6 +139,9 @@ def effective_config_text(cfg) -> str:
     loop = dict(data.get("loop") or {})
     loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
     data["loop"] = loop
+    live = dict(data.get("live") or {})
+    live.update(enabled=cfg.live.enabled, host=cfg.live.host, port=cfg.live.port)
+    data["live"] = live
     return yaml.safe_dump(data, sort_keys=False)
 
 
@@ -187,11 +197,19 @@ def execute(cfg, status: bool = True) -> Any:
     try:
         parts = prepare(cfg)  # all validation: nothing activated, no log file yet
         try:
-            log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
+            log = open_log(
+                cfg,
+                parts,
+                status_line=status and sys.stderr.isatty(),
+                side_channel=cfg.live.enabled,
+            )
         except BaseException:
             parts.driver.close()
             raise
         loop = Loop(parts, log)
+        from hilrt.rt.live.session import open_live
+
+        live = open_live(cfg, log, loop)
         console_logger("hilrt run").info(
             "%s Hz, driver %s, controller %s (%s), log %s%s",
             f"{cfg.rate_hz:g}",
@@ -209,6 +227,8 @@ def execute(cfg, status: bool = True) -> Any:
             # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            if live is not None:  # first: its last events reach the log
+                live_summary = live.stop()
             if log is not None:
                 summary = log.stop()
             parts.driver.close()
@@ -218,6 +238,7 @@ def execute(cfg, status: bool = True) -> Any:
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
     result.log = summary if log is not None else {}
+    result.live = live_summary if live is not None else {}
     return result
 
 

@@ -36,6 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from hilrt.drivers.sim.live_excitation import LiveExcitation
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
 from hilrt.rt.driver import (
@@ -222,6 +223,9 @@ class SimDriver(DaqDriver):
             base_dir=self.base_dir,
             seed=self._exc_seed,
         )
+        self.live_excitation = LiveExcitation(
+            self.period_s, np.random.SeedSequence([self.seed, 13])
+        )
         b = self.block_ticks
         self._block = np.zeros((b, N_EXOGENOUS))  # [base xyz, wrench = 0] per tick
         self._rows = list(self._block)  # row views: indexing a list allocates nothing
@@ -256,6 +260,7 @@ class SimDriver(DaqDriver):
         assert self.plant is not None and self.excitation is not None
         self.plant.reset()
         self.excitation.reset()
+        self.live_excitation.reset()
         self.sensors.reset()
         self._force_n[:] = 0.0
         self.tick = 0
@@ -273,6 +278,14 @@ class SimDriver(DaqDriver):
     def on_deactivate(self) -> None:
         """Leg forces 0 from now on."""
         self._force_n[:] = 0.0
+
+    def set_live_parameter(self, name: str, value: float) -> float:
+        """The online ``excitation.*`` parameters (drivers/sim/live_excitation.py), from
+        the next block of ``block_ticks`` ticks on."""
+        try:
+            return self.live_excitation.set(name, value)
+        except KeyError:
+            raise NotImplementedError(name) from None
 
     def attachments(self) -> dict[str, Path]:
         return {} if self.plant_path is None else {"plant.yaml": self.plant_path.resolve()}
@@ -299,6 +312,7 @@ class SimDriver(DaqDriver):
         """Next block of excitation and noise (once per ``block_ticks`` ticks)."""
         assert self.excitation is not None
         self.excitation.fill(self.tick, self._block[:, :3])
+        self.live_excitation.add(self._block[:, 2])
         self._z = self._block[:, 2].tolist()
         self.sensors.fill(self._noise)
         if self.sensors.quantized and self.sensors.noisy:

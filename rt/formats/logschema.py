@@ -230,6 +230,26 @@ EV_ROTATED = 104
 EV_HEARTBEAT_STALL = 105
 EV_PARENT_DIED = 106
 EV_LOGGER_STOP = 107
+EV_LIVE = 108
+"""A live-view event (a client's set or call, applied or refused; a scope capture), written
+by the logger from the live server's text; ``name`` is the client (``client N``)."""
+SCOPE_TOPIC = "/hilrt/scope"
+SCOPE_SCHEMA_NAME = "hilrt.ScopeFrame"
+SCOPE_SCHEMA: dict = {
+    "title": SCOPE_SCHEMA_NAME,
+    "description": "one triggered full-rate capture (docs/log-format.md, docs/live-view.md)",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object"},
+        "trigger_tick": {"type": "integer"},
+        "reason": {"type": "string"},
+        "first_tick": {"type": "integer"},
+        "n": {"type": "integer"},
+        "period_ns": {"type": "integer"},
+        "settings": {"type": "object"},
+        "data": {"type": "object"},
+    },
+}
 
 EVENT_TYPES: dict[int, EventType] = {
     EV_RUN_START: EventType("run_start", LEVEL_INFO, "run started (tick {i})"),
@@ -265,6 +285,7 @@ EVENT_TYPES: dict[int, EventType] = {
         "parent_died", LEVEL_FATAL, "loop process (pid {i}) died; logger drains and finishes"
     ),
     EV_LOGGER_STOP: EventType("logger_stop", LEVEL_INFO, "logger stopping ({mode})"),
+    EV_LIVE: EventType("live", LEVEL_INFO, "{mode}"),
 }
 
 LOOP_FAULT_BASE = 16

@@ -6,6 +6,7 @@ Paths inside are relative to the run config's folder. See docs/run-config.md.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ TOP_KEYS = (
     "driver",
     "log",
     "supervisor",
+    "live",
 )
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
@@ -127,6 +129,92 @@ def parse_supervisor(
     )
 
 
+LIVE_KEYS = (
+    "enabled",
+    "host",
+    "port",
+    "allow_remote",
+    "remote_control",
+    "hold_to_run",
+    "rate_hz",
+    "tls_cert",
+    "tls_key",
+)
+LIVE_DEFAULT_HOST = "127.0.0.1"
+LIVE_DEFAULT_PORT = 8765
+LIVE_RATE_MIN_HZ = 50
+LIVE_RATE_MAX_HZ = 1000
+LIVE_RATE_DEFAULT_HZ = 500
+"""Decimated live tick channel rate bounds and default, Hz (hilrt.rt.live.decimate)."""
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``; False for anything else (0.0.0.0 too)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class LiveSection:
+    """The ``live:`` section (docs/live-view.md): the live view server beside the logger.
+
+    On by default on ``127.0.0.1:8765``; a non-loopback ``host`` needs ``allow_remote``
+    (explicit opt-in), and remote clients only watch unless ``remote_control``.
+    ``port`` 0 lets the system pick a free port (printed at start).
+    """
+
+    enabled: bool = True
+    host: str = LIVE_DEFAULT_HOST
+    port: int = LIVE_DEFAULT_PORT
+    allow_remote: bool = False
+    remote_control: bool = False
+    hold_to_run: bool = False
+    rate_hz: int = LIVE_RATE_DEFAULT_HZ
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+
+
+def check_live_bind(host: str, allow_remote: bool, source: str | None, field: str) -> None:
+    """InputError when ``host`` is not a loopback address and remote binding is not asked for."""
+    from hilrt.rt.errors import InputError
+
+    if not is_loopback(host) and not allow_remote:
+        raise InputError(
+            source,
+            field,
+            f"{host!r} is not a loopback address: binding the live view there needs "
+            "live.allow_remote: true in the run config (or use an SSH tunnel)",
+        )
+
+
+def parse_live(data: Mapping[str, Any], source: str | None, base_dir: Path) -> LiveSection:
+    """The ``live:`` section of a run-config mapping, validated (absent: the defaults)."""
+    sec = Fields(data, source).sub("live", LIVE_KEYS)
+    host = sec.text("host", LIVE_DEFAULT_HOST)
+    allow_remote = sec.flag("allow_remote", False)
+    check_live_bind(host, allow_remote, source, "live.host")
+    cert, key = sec.text("tls_cert", None), sec.text("tls_key", None)
+    if (cert is None) != (key is None):
+        raise sec.error("tls_cert" if cert is None else "tls_key", "give both tls_cert and tls_key")
+    return LiveSection(
+        enabled=sec.flag("enabled", True),
+        host=host,
+        port=sec.number("port", LIVE_DEFAULT_PORT, lo=0, hi=65535, integer=True),
+        allow_remote=allow_remote,
+        remote_control=sec.flag("remote_control", False),
+        hold_to_run=sec.flag("hold_to_run", False),
+        rate_hz=sec.number(
+            "rate_hz", LIVE_RATE_DEFAULT_HZ, lo=LIVE_RATE_MIN_HZ, hi=LIVE_RATE_MAX_HZ, integer=True
+        ),
+        tls_cert=None if cert is None else (base_dir / cert).resolve(),
+        tls_key=None if key is None else (base_dir / key).resolve(),
+    )
+
+
 @dataclass
 class RunConfig:
     """Validated run settings (SI units)."""
@@ -161,6 +249,7 @@ class RunConfig:
     log_disk_policy: str = "stop_loop"
     status_interval_s: float = 0.5
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
+    live: LiveSection = field(default_factory=LiveSection)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -240,6 +329,7 @@ def parse_run_config(
         supervisor=parse_supervisor(
             data, source, rate_hz=rate, sensor_stop_after=int(sensor_stop_after)
         ),
+        live=parse_live(data, source, base_dir),
     )
 
 

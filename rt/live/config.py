@@ -2,23 +2,14 @@
 
 from __future__ import annotations
 
-import ipaddress
 from dataclasses import dataclass, field
 
+from hilrt.rt.formats.runconfig import LIVE_DEFAULT_HOST as DEFAULT_HOST
+from hilrt.rt.formats.runconfig import LIVE_DEFAULT_PORT as DEFAULT_PORT
+from hilrt.rt.formats.runconfig import is_loopback
 from hilrt.rt.live import decimate
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8765
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and ``localhost``; False for anything else (0.0.0.0 too)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LiveConfig", "is_loopback"]
 
 
 @dataclass

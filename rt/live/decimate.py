@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.runconfig import LIVE_RATE_DEFAULT_HZ, LIVE_RATE_MAX_HZ, LIVE_RATE_MIN_HZ
 
 DEFAULT_SIGNALS: tuple[str, ...] = (
     "leg_accel_mps2",
@@ -28,9 +29,9 @@ DEFAULT_SIGNALS: tuple[str, ...] = (
     "compute_ns",
 )
 """Tick fields enveloped on the live channel (float64 or int64 fields, scalar or array)."""
-RATE_MIN_HZ = 50
-RATE_MAX_HZ = 1000
-RATE_DEFAULT_HZ = 500
+RATE_MIN_HZ = LIVE_RATE_MIN_HZ
+RATE_MAX_HZ = LIVE_RATE_MAX_HZ
+RATE_DEFAULT_HZ = LIVE_RATE_DEFAULT_HZ
 
 
 def signal_columns(fields: tuple[str, ...]) -> list[tuple[str, int]]:

@@ -46,12 +46,16 @@ class LoopCommands:
         self._poll = mailbox.poll
         self._req = mailbox.requests
         self.taken = 0
+        self.tick = 0
+        """The index of the next tick while a handler runs (for the supervisor's records)."""
 
-    def service(self) -> bool:
-        """Apply and ack at most one waiting command; True when one was taken."""
+    def service(self, tick: int = 0) -> bool:
+        """Apply and ack at most one waiting command before tick ``tick``; True when one
+        was taken."""
         slot = self._poll()
         if slot < 0:
             return False
+        self.tick = tick
         r = self._req[slot]
         op = int(r["op"])
         value = float(r["value"])

@@ -126,12 +126,14 @@ class LiveHandle:
         mailbox_capacity: int = 16,
         start_timeout_s: float = 30.0,
         forward: bool = False,
+        out_queue=None,
     ) -> None:
-        """``forward``: events and scope frames come back on :attr:`outbox` (a queue)."""
+        """``forward``: events and scope frames come back on :attr:`outbox` (a queue);
+        ``out_queue``: they go to that queue instead (``LogHandle.side``: into the log)."""
         self.cfg = cfg
         self.mailbox = mb.Mailbox.create(mailbox_capacity)
         ctx = mp.get_context("spawn")
-        self.outbox = ctx.Queue() if forward else None
+        self.outbox = out_queue if out_queue is not None else ctx.Queue() if forward else None
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=live_main,

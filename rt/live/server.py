@@ -41,7 +41,7 @@ from hilrt.rt.live.decimate import EnvelopeDecimator
 TICK_TOPIC = "/hilrt/live/tick"
 STATE_TOPIC = "/hilrt/live/state"
 CLIENTS_TOPIC = "/hilrt/live/clients"
-SCOPE_TOPIC = "/hilrt/scope"
+SCOPE_TOPIC = ls.SCOPE_TOPIC
 SUBPROTOCOL = "foxglove.sdk.v1"
 """The only WebSocket subprotocol foxglove-sdk 0.30 accepts (``foxglove.websocket.v1``
 under its new name; a client offering only the old name gets HTTP 400)."""
@@ -69,7 +69,7 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
     ),
     STATE_TOPIC: ("hilrt.LiveState", {"type": "object"}),
     CLIENTS_TOPIC: ("hilrt.LiveClients", {"type": "object"}),
-    SCOPE_TOPIC: ("hilrt.ScopeFrame", {"type": "object"}),
+    SCOPE_TOPIC: (ls.SCOPE_SCHEMA_NAME, ls.SCOPE_SCHEMA),
     ls.STATS_TOPIC: ("hilrt.Stats", ls.STATS_SCHEMA),
 }
 

@@ -45,8 +45,11 @@ class LogHandle:
         tick_capacity: int | None = None,
         event_capacity: int = 4096,
         start_timeout_s: float = 30.0,
+        side_channel: bool = False,
     ) -> None:
-        """``tick_capacity`` defaults to 5 s of ticks at ``config.period_ns`` (>= 1024)."""
+        """``tick_capacity`` defaults to 5 s of ticks at ``config.period_ns`` (>= 1024).
+        ``side_channel``: :attr:`side` is a queue other non-real-time processes (the live
+        server) put text events and scope frames on, for the logger to write."""
         config.validate()
         self.config = config
         if tick_capacity is None:
@@ -72,10 +75,12 @@ class LogHandle:
         self._ev_f = self._ev["farg"]
         self.summary: dict[str, Any] | None = None
         ctx = mp.get_context("spawn")
+        self.side = ctx.Queue() if side_channel else None
+        """``("event", utc_ns, level, text, name)`` / ``("scope", utc_ns, frame)``, or None."""
         self._conn, child_conn = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(
             target=logger_main,
-            args=(self._ticks.name, self._events.name, config, os.getpid(), child_conn),
+            args=(self._ticks.name, self._events.name, config, os.getpid(), child_conn, self.side),
             name="hilrt-logger",
             daemon=False,
         )
@@ -148,6 +153,15 @@ class LogHandle:
         return self._ticks.loop_stop_reason
 
     # --------------------------------------------------------------- control
+    @property
+    def tick_ring_name(self) -> str:
+        """Shared-memory name of the tick ring (for read-only taps: the live view)."""
+        return self._ticks.name
+
+    @property
+    def event_ring_name(self) -> str:
+        return self._events.name
+
     @property
     def alive(self) -> bool:
         return self._proc.is_alive()

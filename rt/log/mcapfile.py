@@ -163,6 +163,8 @@ class McapLogFile:
         self.file.flush()
         os.fsync(self.file.fileno())
         _fsync_dir(path.parent)
+        self.scope_ch: int | None = None
+        """``/hilrt/scope``, registered with its first capture (:meth:`write_scope`)."""
         self.ticks = 0
         """Tick messages written to this file."""
         self.first_tick: int | None = None
@@ -187,6 +189,18 @@ class McapLogFile:
     def write_json(self, channel: int, log_time: int, obj: dict) -> None:
         """One JSON message on ``channel`` (``event_ch`` or ``stats_ch``), times UTC ns."""
         self.writer.add_message(channel, log_time, json.dumps(obj).encode(), log_time)
+
+    def write_scope(self, log_time: int, frame: dict) -> None:
+        """One ``hilrt.ScopeFrame`` (JSON) on ``/hilrt/scope``; the channel is registered
+        with the file's first capture, so files without captures have none."""
+        if self.scope_ch is None:
+            sid = self.writer.register_schema(
+                ls.SCOPE_SCHEMA_NAME, "jsonschema", ls.schema_bytes(ls.SCOPE_SCHEMA)
+            )
+            self.scope_ch = self.writer.register_channel(
+                ls.SCOPE_TOPIC, "json", sid, {"hilrt_schema_version": str(ls.SCHEMA_VERSION)}
+            )
+        self.write_json(self.scope_ch, log_time, frame)
 
     def write_event(
         self,

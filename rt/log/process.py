@@ -84,7 +84,9 @@ class LoggerProcess:
 
     BATCH = 8192
 
-    def __init__(self, ticks: ShmRing, events: ShmRing, cfg: LogConfig, ppid: int, conn) -> None:
+    def __init__(
+        self, ticks: ShmRing, events: ShmRing, cfg: LogConfig, ppid: int, conn, side=None
+    ) -> None:
         self.stats = StatsWindow()
         """Tick statistics, and the tick sequence (``last_tick``, ``gaps_total``)."""
         self.ticks_ring = ticks
@@ -100,6 +102,8 @@ class LoggerProcess:
         """CLOCK_MONOTONIC time the current file was opened, s (for ``rotate_s``)."""
         self.files: list[str] = []
         self.file_index = 0
+        self.side = side
+        """Queue of text events and scope frames from the live server (or None)."""
         self.messages = {ls.TICK_TOPIC: 0, ls.EVENTS_TOPIC: 0, ls.STATS_TOPIC: 0}
         self.ticks_written = 0
         self.discarded = 0
@@ -222,6 +226,33 @@ class LoggerProcess:
                     float(e["farg"]),
                     name=f"{self.cfg.node_name}.loop",
                 )
+        return n
+
+    def drain_side(self, limit: int = 64) -> int:
+        """Write up to ``limit`` live-server messages (events, scope frames) from :attr:`side`."""
+        if self.side is None:
+            return 0
+        import queue
+
+        n = 0
+        while n < limit:
+            try:
+                msg = self.side.get_nowait()
+            except (queue.Empty, OSError, EOFError, ValueError):
+                break
+            n += 1
+            if self.file is None:
+                continue
+            if msg[0] == "event":
+                _, t, level, text, name = msg
+                self.file.write_event(
+                    t, level=level, message=text, name=name, event="live",
+                    code=ls.EV_LIVE, iarg=0, farg=0.0,
+                )  # fmt: skip
+                self.messages[ls.EVENTS_TOPIC] += 1
+            elif msg[0] == "scope":
+                self.file.write_scope(msg[1], msg[2])
+                self.messages[ls.SCOPE_TOPIC] = self.messages.get(ls.SCOPE_TOPIC, 0) + 1
         return n
 
     # ------------------------------------------------------------------ ticks
@@ -357,7 +388,7 @@ class LoggerProcess:
                 parent_dead = True
                 self.log_event(time.time_ns(), ls.EV_PARENT_DIED, self.ppid, 0.0)
             stopping = stopping or parent_dead
-            n = self.drain_ticks() + self.drain_events()
+            n = self.drain_ticks() + self.drain_events() + self.drain_side()
             if self.watchdog is not None and not parent_dead:
                 self.watchdog.poll(time.monotonic_ns())
             now = time.monotonic()
@@ -374,7 +405,7 @@ class LoggerProcess:
                 next_flush = now + c.flush_interval_s
             if stopping:
                 # Drain everything that was published before the flag was seen.
-                while self.drain_ticks() + self.drain_events():
+                while self.drain_ticks() + self.drain_events() + self.drain_side():
                     pass
                 break
             if n == 0:
@@ -404,13 +435,16 @@ class LoggerProcess:
         }
 
 
-def logger_main(tick_name: str, event_name: str, cfg: LogConfig, ppid: int, conn) -> None:
-    """Entry point of the spawned logger process (see the module docstring)."""
+def logger_main(
+    tick_name: str, event_name: str, cfg: LogConfig, ppid: int, conn, side=None
+) -> None:
+    """Entry point of the spawned logger process (see the module docstring); ``side``:
+    the live server's queue (:attr:`LogHandle.side`)."""
     for s in LOGGER_IGNORED_SIGNALS:
         signal.signal(s, signal.SIG_IGN)
     ticks = ShmRing.attach(tick_name)
     events = ShmRing.attach(event_name)
-    logger = LoggerProcess(ticks, events, cfg, ppid, conn)
+    logger = LoggerProcess(ticks, events, cfg, ppid, conn, side)
     try:
         summary = logger.run()
     except InputError as exc:  # e.g. the output file exists

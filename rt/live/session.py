@@ -1,0 +1,156 @@
+"""``hilrt run``'s live view: the ``--live``/``--no-live`` overrides, starting the live
+process beside the logger, and binding the loop's end of the command mailbox.
+
+The live link is never in the safety path: when the server cannot start (port in use,
+TLS files unreadable, no logger rings with ``--no-log``) the run goes on without live
+view after one warning line; the loop serves the mailbox between ticks and changes
+nothing when no command waits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from hilrt.rt import supervisor as sv
+from hilrt.rt.console import logger as console_logger
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.runconfig import LiveSection, check_live_bind
+from hilrt.rt.live import mailbox as mb
+from hilrt.rt.live import params as pr
+from hilrt.rt.live.loopside import LoopCommands, LoopRefusedError, OutputScale
+from hilrt.rt.validate import number
+
+OUTPUT_SCALE_RATE_PER_S = 1.0
+"""How fast the loop ramps the live output scale to a new target, 1/s."""
+
+
+def parse_host_port(text: str, option: str = "--live") -> tuple[str, int]:
+    """``HOST:PORT`` (``[v6]:PORT`` too) as (host, port); InputError naming ``option``."""
+    host, sep, port = text.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not host or not port.isdigit():
+        raise InputError(None, option, f"must be HOST:PORT, got {text!r}")
+    return host, number(int(port), None, option, lo=0, hi=65535, integer=True)
+
+
+def live_override(cfg, text: str | None, enabled: bool) -> LiveSection:
+    """The run config's live section with ``--live HOST:PORT`` / ``--no-live`` applied."""
+    live = cfg.live
+    if not enabled:
+        return dataclasses.replace(live, enabled=False)
+    host, port = parse_host_port(text or "")
+    check_live_bind(host, live.allow_remote, None, "--live")
+    return dataclasses.replace(live, enabled=True, host=host, port=port)
+
+
+def live_config(cfg) -> Any:
+    """The :class:`~hilrt.rt.live.config.LiveConfig` of a run (TLS files read here)."""
+    from hilrt.rt.live.config import LiveConfig
+
+    sec = cfg.live
+    tls = {}
+    for key in ("tls_cert", "tls_key"):
+        path: Path | None = getattr(sec, key)
+        if path is not None:
+            try:
+                tls[key] = path.read_bytes()
+            except OSError as exc:
+                raise InputError(cfg.source, f"live.{key}", f"cannot read {path}: {exc}") from None
+    return LiveConfig(
+        period_ns=cfg.period_ns,
+        host=sec.host,
+        port=sec.port,
+        rate_hz=min(sec.rate_hz, int(cfg.rate_hz)),
+        allow_remote=sec.allow_remote,
+        remote_control=sec.remote_control,
+        hold_to_run=sec.hold_to_run,
+        info={
+            "controller.name": cfg.controller_path.name if cfg.controller_path else "none",
+            "driver": cfg.driver["name"],
+        },
+        **tls,
+    )
+
+
+def open_live(cfg, log, loop):
+    """Start the live process and bind ``loop`` to its mailbox; the LiveHandle, or None
+    (live view off, or it could not start: one warning, the run goes on)."""
+    say = console_logger("hilrt run")
+    if not cfg.live.enabled:
+        return None
+    if log is None:
+        say.warning("live view off: it reads the logger's rings, and logging is off")
+        return None
+    from hilrt.rt.live.process import LiveHandle
+
+    try:
+        handle = LiveHandle(
+            live_config(cfg), log.tick_ring_name, log.event_ring_name, out_queue=log.side
+        )
+    except (RuntimeError, OSError, InputError) as exc:
+        say.warning("live view off (the run goes on without it): %s", exc)
+        return None
+    bind_loop(loop, handle.mailbox, cfg.period_ns * 1e-9)
+    say.info(
+        "live view: ws://%s:%d (Foxglove: Open connection -> Foxglove WebSocket)%s",
+        cfg.live.host,
+        handle.port,
+        ", read-only for clients" if handle.cfg.read_only else "",
+    )
+    return handle
+
+
+def bind_loop(loop, mailbox: mb.Mailbox, period_s: float) -> LoopCommands:
+    """Give ``loop`` its live output scale and the mailbox handlers (between ticks, in
+    the loop's thread): arm / disarm / reset_fault go to the supervisor at once (the ack
+    is the state reached, refused when the supervisor refuses), reload_controller asks
+    for a reload of the run's controller file, ``output_scale`` moves the ramp's target,
+    ``excitation.*`` go to the driver (refused when it has none)."""
+    sup = loop.supervisor
+    scale = OutputScale(period_s, rate_per_s=OUTPUT_SCALE_RATE_PER_S, initial=1.0)
+
+    def request(ev: int):
+        def handler(_value: float, _text: str, _client: int) -> float:
+            if ev == sv.ARM and loop.parts.controller is None:
+                raise LoopRefusedError(mb.REASON_NOT_SUPPORTED)
+            outcome = sup.event(cmds.tick, ev)
+            if outcome == sv.REFUSED:
+                raise LoopRefusedError(mb.REASON_NOT_IN_THIS_STATE)
+            return float(sup.state)
+
+        return handler
+
+    def reload(_value: float, text: str, _client: int) -> float:
+        path = loop.parts.config.controller_path
+        if path is None or Path(text).resolve() != path:
+            raise LoopRefusedError(mb.REASON_NOT_SUPPORTED)
+        loop.request_reload()
+        return 1.0
+
+    def driver_setter(name: str):
+        def handler(value: float, _text: str, _client: int) -> float:
+            try:
+                return float(loop.parts.driver.set_live_parameter(name, value))
+            except NotImplementedError:
+                raise LoopRefusedError(mb.REASON_NOT_SUPPORTED) from None
+            except ValueError:
+                raise LoopRefusedError(mb.REASON_OUT_OF_BOUNDS) from None
+
+        return handler
+
+    setters = {
+        i: (scale.set if name == "output_scale" else driver_setter(name))
+        for i, name in enumerate(pr.LOOP_TARGETS)
+    }
+    ops = {
+        mb.OP_ARM: request(sv.ARM),
+        mb.OP_DISARM: request(sv.DISARM),
+        mb.OP_RESET_FAULT: request(sv.RESET),
+        mb.OP_RELOAD: reload,
+    }
+    cmds = LoopCommands(mailbox, ops, setters)
+    loop.live_commands = cmds
+    loop.live_scale = scale
+    return cmds
