@@ -26,6 +26,8 @@ CONTROLLER_5KHZ = REPO / "config" / "controllers" / "hinf_5khz.yaml"
 PLANT_UNDAMPED = REPO / "config" / "plants" / "stewart_undamped.yaml"
 TICK_TOPIC = "/hilrt/tick"
 EVENTS_TOPIC = "/hilrt/events"
+LIVE_ANY = "127.0.0.1:0"
+"""--live bind on a port the system picks (free)."""
 
 
 def bench_data() -> dict[str, Any]:
@@ -57,7 +59,10 @@ def write_config(folder: Path, changes: Mapping[str, Any] | None = None, name="r
 
 
 def hilrt_run_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "hilrt.tools.cli", "run", *args]
+    """`hilrt run ARGS`; the live view on a free port unless ARGS choose (parallel runs
+    must not compete for 8765)."""
+    live = () if any(a.startswith(("--live", "--no-live")) for a in args) else ("--live", LIVE_ANY)
+    return [sys.executable, "-m", "hilrt.tools.cli", "run", *args, *live]
 
 
 def run_hilrt(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:

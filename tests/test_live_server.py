@@ -279,30 +279,27 @@ setTimeout(() => { result.timeout = true; done(); }, 15000);
 """
 
 
+NODE_DIR = Path(__file__).with_name("node")
+"""package.json + package-lock.json: the npm client, pinned by the project's own files."""
+
+
 @pytest.fixture(scope="module")
 def node_client(tmp_path_factory):
     if not shutil.which("node") or not shutil.which("npm"):
         pytest.skip("node/npm not installed")
     d = tmp_path_factory.mktemp("node")
+    for name in ("package.json", "package-lock.json"):
+        shutil.copy(NODE_DIR / name, d / name)
     try:
         subprocess.run(
-            [
-                "npm",
-                "install",
-                "--no-audit",
-                "--no-fund",
-                "--silent",
-                "--prefix",
-                str(d),
-                "@foxglove/ws-protocol@^0.8",
-                "ws@^8",
-            ],
+            ["npm", "ci", "--no-audit", "--no-fund", "--silent"],
+            cwd=d,
             check=True,
             timeout=300,
             capture_output=True,
         )
     except (subprocess.SubprocessError, OSError) as exc:
-        pytest.skip(f"npm could not install @foxglove/ws-protocol: {exc}")
+        pytest.skip(f"npm ci could not install tests/node (@foxglove/ws-protocol): {exc}")
     script = d / "client.js"
     script.write_text(NODE_SCRIPT)
     return script

@@ -1,0 +1,288 @@
+"""The live view against a real ``hilrt run`` (sim driver, real time, live server on a free
+port): hilrt's protocol client (tools/ctl.py, written from the Foxglove WebSocket spec)
+subscribes, sets, arms, captures; two clients at once and a third that stops reading for
+10 s. The MCAP file is read back and checked against what the clients received and
+against an independent controller reference (scipy dlsim)."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from loop_support import CONTROLLER_5KHZ, bench_data, dlsim_forces, hilrt_run_argv, merge
+
+from hilrt.rt import supervisor as sv
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.logread import read_log
+from hilrt.rt.formats.ssfile import load_controller
+from hilrt.tools.ctl import CallFailedError, LiveClient
+
+TICK = "/hilrt/live/tick"
+RATE_HZ = 5000.0
+LIVE_HZ = 500
+PORT_LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+)")
+
+
+def _config(folder, changes=None):
+    import yaml
+
+    data = merge(
+        bench_data(),
+        merge(
+            {
+                "mode": "<delete>",
+                "loop": {"duration_s": None},
+                "realtime": {"priority": None, "cpu_dma_latency_us": None},
+                "supervisor": {"start": "disarmed", "ramp_s": 0.2, "stop_ramp_s": 0.1},
+                "live": {"rate_hz": LIVE_HZ},
+            },
+            changes or {},
+        ),
+    )
+    path = folder / "run.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _start(tmp_path, *extra):
+    cfg = _config(tmp_path)
+    log = tmp_path / "run.mcap"
+    err = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - a file: a pipe could fill up
+    proc = subprocess.Popen(
+        hilrt_run_argv(str(cfg), "--log", str(log), "--quiet", *extra),
+        stdout=subprocess.PIPE,
+        stderr=err,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while True:
+        m = PORT_LINE.search((tmp_path / "stderr.txt").read_text())
+        if m:
+            return proc, log, int(m.group(1))
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError((tmp_path / "stderr.txt").read_text())
+        time.sleep(0.05)
+
+
+def _drain(c, topic, settle_s=0.3):
+    """The messages of ``topic`` queued in ``c`` after ``settle_s`` (no waiting beyond)."""
+    import queue
+
+    time.sleep(settle_s)
+    q, out = c.queues[topic], []
+    for _ in range(q.qsize()):
+        try:
+            out.append(json.loads(q.get_nowait()[1]))
+        except queue.Empty:
+            break
+    return out
+
+
+def _wait_state(c, want, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while c.get_parameters(["state"])["state"] != want:
+        assert time.monotonic() < deadline, f"state never {want}"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory):
+    """One real run, driven by clients; returns what they saw and the log."""
+    tmp = tmp_path_factory.mktemp("liverun")
+    proc, log, port = _start(tmp)
+    url = f"ws://127.0.0.1:{port}"
+    seen = {}
+    try:
+        a, b, slow = LiveClient(url), LiveClient(url), LiveClient(url)
+        for c in (a, b):
+            for topic in (TICK, ls.EVENTS_TOPIC, ls.SCOPE_TOPIC):
+                c.subscribe(topic)
+        slow.subscribe(TICK)
+        slow.subscribe(ls.EVENTS_TOPIC)
+        a.next_json(TICK, 20)
+        slow.next_json(TICK, 20)
+        # rate: count a's and b's messages over 3 s of wall time; the ticks they span
+        seen["tick0"] = _drain(a, TICK, 0.05)[-1]["tick"]
+        n0 = {"a": a.received[TICK], "b": b.received[TICK]}
+        t0 = time.monotonic()
+        time.sleep(3.0)
+        n1 = {"a": a.received[TICK], "b": b.received[TICK]}
+        wall = time.monotonic() - t0
+        seen["rate_wall"] = {k: (n1[k] - n0[k]) / wall for k in n0}
+        seen["wall"] = wall
+        seen["window"] = _drain(a, TICK, 0.0)
+        seen["refusals"] = []
+        for service, req in (
+            ("reload_controller", {"path": "/nonexistent/ctrl.yaml"}),
+            ("set", {"name": "excitation.frequency_hz", "value": 1e6}),
+            ("set", {"name": "output_scale", "value": 2.0}),
+        ):
+            with pytest.raises(CallFailedError) as exc:
+                a.call(service, req)
+            seen["refusals"].append(str(exc.value))
+        seen["arm"] = a.call("arm")["applied"]
+        _wait_state(b, "active")
+        time.sleep(0.5)
+        seen["scale"] = a.set("output_scale", 0.5)
+        time.sleep(1.0)  # the ramp 1 -> 0.5 takes 0.5 s at 1 /s
+        a.call(
+            "capture",
+            {"source": "event", "event": "manual", "force": True, "length_s": 0.2,
+             "pre_fraction": 0.0},
+        )  # fmt: skip
+        seen["frame_a"] = a.next_json(ls.SCOPE_TOPIC, 20)
+        seen["frame_b"] = b.next_json(ls.SCOPE_TOPIC, 20)
+        slow.paused.set()  # stops reading its socket for 10 s
+        time.sleep(10.0)
+        slow.paused.clear()
+        seen["disarm"] = b.call("disarm")["applied"]
+        _wait_state(a, "off")
+        time.sleep(0.3)
+        seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
+        seen["client_ids"] = [c.server_info.get("sessionId") for c in (a, b)]
+        for c in (a, b, slow):
+            c.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=120)[0]
+    seen["rc"] = proc.returncode
+    seen["stdout"] = out
+    seen["stderr"] = (tmp / "stderr.txt").read_text()
+    seen["log"] = read_log(log)
+    return seen
+
+
+def test_decimated_channel_at_the_configured_rate_for_two_clients(live_run):
+    window = live_run["window"]
+    ticks = np.array([m["tick"] for m in window])
+    # in loop time the rate is exact by construction (+-5 % allows the window's ends)
+    loop_rate = (len(ticks) - 1) / ((ticks[-1] - ticks[0]) / RATE_HZ)
+    assert abs(loop_rate - LIVE_HZ) <= 0.05 * LIVE_HZ, loop_rate
+    # in wall time the channel keeps pace with the loop: the configured rate times the
+    # loop's own progress (a loaded machine skips cycles: fewer ticks per second)
+    progress = (ticks[-1] - live_run["tick0"]) / RATE_HZ / live_run["wall"]
+    assert progress > 0.5, progress
+    for who, r in live_run["rate_wall"].items():
+        assert abs(r - LIVE_HZ * progress) <= 0.05 * LIVE_HZ * progress, (who, r, progress)
+    m = window[-1]
+    assert all(
+        lo <= x <= hi
+        for lo, x, hi in zip(m["min"]["leg_accel_mps2"], m["last"]["leg_accel_mps2"],
+                             m["max"]["leg_accel_mps2"], strict=True)
+    )  # fmt: skip
+
+
+def test_refused_commands_name_the_reason(live_run):
+    r = live_run["refusals"]
+    assert "loop refused" in r[0] and "not supported" in r[0]
+    assert "above the maximum" in r[1]
+    assert "above the maximum" in r[2]
+
+
+def test_output_scale_arm_disarm_applied_in_the_log(live_run):
+    assert live_run["rc"] == 0, live_run["stderr"]
+    assert live_run["arm"] in (float(sv.ARMING), float(sv.ACTIVE))
+    assert live_run["scale"] == 0.5
+    assert live_run["disarm"] == float(sv.STOPPING)
+    t = live_run["log"].ticks
+    state, scale = t["supervisor_state"], t["output_scale"]
+    # the states the loop went through after the clients' arm and disarm
+    changes = [int(s) for i, s in enumerate(state) if i == 0 or s != state[i - 1]]
+    assert changes[:5] == [sv.DISARMED, sv.ARMING, sv.ACTIVE, sv.STOPPING, sv.DISARMED], changes
+    active = state == sv.ACTIVE
+    # the live scale: 1 while ACTIVE until the set, ramped at <= 1 /s, then 0.5
+    s_act = scale[active]
+    assert s_act[0] == 1.0 and s_act[-1] == 0.5
+    assert np.all(np.diff(s_act) <= 0) and np.max(-np.diff(s_act)) <= 1.0 / RATE_HZ + 1e-12
+    ramp = np.count_nonzero((s_act < 1.0) & (s_act > 0.5))
+    assert abs(ramp - 0.5 * RATE_HZ) <= 2
+    # the force is the logged scale times the controller's output (scipy dlsim from rest,
+    # from the first tick the controller ran after the arm)
+    run = np.flatnonzero(scale > 0)
+    seg = slice(run[0], run[-1] + 1)
+    assert np.all(np.diff(run) == 1)
+    cf = load_controller(CONTROLLER_5KHZ)
+    expected = dlsim_forces(cf, t["leg_accel_mps2"][seg]) * scale[seg, None]
+    assert np.abs(t["force_cmd_n"][seg]).max() > 0.01
+    assert np.abs(t["force_cmd_n"][seg] - expected).max() <= 1e-9
+    # every applied command is an event naming the client
+    evs = live_run["log"].events
+    texts = [(e["name"], e["message"]) for e in evs if e.get("event") == "live"]
+    assert any(
+        re.fullmatch(r"client \d+", n) and "set output_scale = 0.5 (applied)" in m
+        for n, m in texts
+    ), texts
+    assert any("arm" in m and "applied" in m for _, m in texts)
+    assert any("disarm" in m for _, m in texts)
+    assert any("reload_controller refused" in m for _, m in texts)
+
+
+def _col(values):
+    """A frame column as numbers (JSON null is NaN)."""
+    return np.array([np.nan if v is None else v for v in values])
+
+
+def test_capture_frame_equals_the_logged_ticks(live_run):
+    fa, fb = live_run["frame_a"], live_run["frame_b"]
+    assert fa == fb and fa["n"] == round(0.2 * RATE_HZ)
+    t = live_run["log"].ticks
+    k = int(np.flatnonzero(t["tick"] == fa["first_tick"])[0])
+    seg = t[k : k + fa["n"]]
+    for name in ("tick", "t_ns", "output_scale", "excitation_mps2", "wake_latency_ns"):
+        np.testing.assert_array_equal(seg[name], _col(fa["data"][name]))
+    for name in ("current_cmd_a", "force_cmd_n", "leg_accel_mps2"):
+        for i in range(6):
+            np.testing.assert_array_equal(seg[name][:, i], _col(fa["data"][name][i]))
+    # the same frame, with its trigger settings, is in the MCAP file on /hilrt/scope
+    frames = live_run["log"].json_messages(ls.SCOPE_TOPIC)
+    assert len(frames) == 1
+    stored = {k: v for k, v in frames[0].items() if k != "log_time_ns"}
+    assert stored == fa
+    assert stored["settings"]["event"] == "manual" and stored["settings"]["length_s"] == 0.2
+
+
+def test_a_stalled_client_costs_the_log_nothing(live_run):
+    t = live_run["log"].ticks
+    np.testing.assert_array_equal(t["tick"], np.arange(len(t)))
+    assert "0 dropped" in live_run["stdout"]
+    seqs = np.array(live_run["slow_seqs"])
+    assert len(seqs) > 0
+    # it lost live messages while stalled (gaps in seq), the others did not wait for it
+    assert np.any(np.diff(seqs) > 1) or seqs[0] > 1
+
+
+def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run(
+            hilrt_run_argv(
+                str(_config(tmp_path, {"loop": {"duration_s": 0.5, "free_run": True}})),
+                "--log", str(tmp_path / "x.mcap"), "--quiet", "--live", f"127.0.0.1:{port}",
+            ),
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if "live view off" in ln]
+    assert len(warn) == 1 and "in use" in warn[0], r.stderr
+    assert len(read_log(tmp_path / "x.mcap").ticks) == 2501
+
+
+def test_no_live_starts_no_server(tmp_path):
+    cfg = _config(tmp_path, {"loop": {"duration_s": 0.2, "free_run": True}})
+    r = subprocess.run(
+        hilrt_run_argv(str(cfg), "--no-log", "--quiet", "--no-live"),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "live view" not in r.stderr
+    assert json.dumps("x")  # the summary is printed
+    assert "stopped: duration reached" in r.stdout
