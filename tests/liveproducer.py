@@ -104,6 +104,7 @@ def main() -> int:
             rs["tick"] = k
             rs["t_ns"] = time.monotonic_ns()
             rs["mode"] = state["mode"]
+            rs["supervisor_state"] = 3 if state["mode"] else 0  # ACTIVE / DISARMED
             rs["current_cmd_a"] *= scale.step()
             handle.push_tick(rec)
             cmds.service()

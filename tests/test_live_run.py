@@ -128,7 +128,7 @@ def live_run(tmp_path_factory):
                 a.call(service, req)
             seen["refusals"].append(str(exc.value))
         seen["arm"] = a.call("arm")["applied"]
-        _wait_state(b, "active")
+        _wait_state(b, "ACTIVE")
         time.sleep(0.5)
         seen["scale"] = a.set("output_scale", 0.5)
         time.sleep(1.0)  # the ramp 1 -> 0.5 takes 0.5 s at 1 /s
@@ -143,7 +143,7 @@ def live_run(tmp_path_factory):
         time.sleep(10.0)
         slow.paused.clear()
         seen["disarm"] = b.call("disarm")["applied"]
-        _wait_state(a, "off")
+        _wait_state(a, "DISARMED")
         time.sleep(0.3)
         seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
         seen["client_ids"] = [c.server_info.get("sessionId") for c in (a, b)]
@@ -216,8 +216,7 @@ def test_output_scale_arm_disarm_applied_in_the_log(live_run):
     evs = live_run["log"].events
     texts = [(e["name"], e["message"]) for e in evs if e.get("event") == "live"]
     assert any(
-        re.fullmatch(r"client \d+", n) and "set output_scale = 0.5 (applied)" in m
-        for n, m in texts
+        re.fullmatch(r"client \d+", n) and "set output_scale = 0.5 (applied)" in m for n, m in texts
     ), texts
     assert any("arm" in m and "applied" in m for _, m in texts)
     assert any("disarm" in m for _, m in texts)

@@ -93,7 +93,7 @@ def test_two_clients_rate_commands_capture_and_log(tmp_path):
         assert a.call("arm")["applied"] == 1.0
         assert a.set("output_scale", 0.25) == 0.25
         assert b.get_parameters(["output_scale"])["output_scale"] == 0.25
-        assert b.get_parameters(["state"])["state"] == "active"
+        assert b.get_parameters(["state"])["state"] == "ACTIVE"
         # a capture triggered by hand: one full-rate frame
         resp = a.call(
             "capture",

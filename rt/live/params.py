@@ -119,7 +119,7 @@ SERVER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("scope.auto_timeout_s", "float", "server", _T.auto_timeout_s, 0.01, 60.0, unit="s"),
 )
 READONLY_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("state", "str", "readonly", "unknown", doc="supervisor state (today: loop mode)"),
+    ParamSpec("state", "str", "readonly", "unknown", doc="supervisor state (DISARMED .. FAULT)"),
     ParamSpec("controller.name", "str", "readonly", ""),
     ParamSpec("controller.margins", "str", "readonly", ""),
     ParamSpec("driver", "str", "readonly", ""),

@@ -173,7 +173,7 @@ class Scope:
         else:
             if s.event == "manual":
                 return None
-            f = {"fault": "fault_code", "overrun": "overruns", "state": "mode"}[s.event]
+            f = {"fault": "fault_code", "overrun": "overruns", "state": "supervisor_state"}[s.event]
             x = st[f].astype(np.int64)
             p = np.empty(len(x), dtype=np.int64)
             p[0] = x[0] if prev is None else int(prev[f])

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live import params as pr
@@ -268,13 +269,14 @@ class LiveServer:
                 }
                 self._log(TICK_TOPIC, obj, t)
                 sent += 1
-        mode = int(st["mode"][-1])
+        state = int(st["supervisor_state"][-1])
         v = self.registry.values
         v["counters.ticks"] = self.ticks_seen
         v["counters.overruns"] = int(st["overruns"][-1])
-        if mode != self.last_mode:
-            self.last_mode = mode
-            v["state"] = ls.MODE_NAMES.get(mode, str(mode))
+        if state != self.last_mode:
+            self.last_mode = state
+            names = sv.STATE_NAMES
+            v["state"] = names[state] if 0 <= state < len(names) else str(state)
             self.publish_state()
         with self._lock:
             caps = self.scope.feed(st, time.monotonic_ns())
