@@ -26,7 +26,7 @@ from hilrt.tools.ctl import CallFailedError, LiveClient
 TICK = "/hilrt/live/tick"
 RATE_HZ = 5000.0
 LIVE_HZ = 500
-PORT_LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+)")
+PORT_LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+) ")
 
 
 def _config(folder, changes=None):

@@ -94,9 +94,10 @@ def open_live(cfg, log, loop):
         return None
     bind_loop(loop, handle.mailbox, cfg.period_ns * 1e-9)
     say.info(
-        "live view: ws://%s:%d (Foxglove: Open connection -> Foxglove WebSocket)%s",
+        "live view: ws://%s:%d (process %s; Foxglove: Open connection -> Foxglove WebSocket)%s",
         cfg.live.host,
         handle.port,
+        handle.pid,
         ", read-only for clients" if handle.cfg.read_only else "",
     )
     return handle
