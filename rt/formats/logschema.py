@@ -49,7 +49,7 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("compute_ns", "int64", 1, "read -> write -> hand-off duration, ns"),
     Field("overruns", "uint64", 1, "cumulative overrun count"),
     Field("supervisor_state", "uint64", 1, "hilrt.rt.supervisor state (0 DISARMED .. 5 FAULT)"),
-    Field("output_scale", "float64", 1, "supervisor output scale applied to the force, 0..1"),
+    Field("output_scale", "float64", 1, "force scale 0..1: supervisor's x live output_scale"),
 )
 V1_FIELDS = 15
 """Schema version 1 had the first 15 fields (no supervisor_state, output_scale)."""
