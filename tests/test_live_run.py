@@ -23,6 +23,8 @@ from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
 from hilrt.tools.ctl import CallFailedError, LiveClient
 
+pytestmark = pytest.mark.realtime
+
 TICK = "/hilrt/live/tick"
 RATE_HZ = 5000.0
 LIVE_HZ = 500
