@@ -28,6 +28,10 @@ from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+LIVE_NICE = 10
+"""The live process's niceness increment: on a busy machine (a free run, 2 cores) the
+logger, which must write every tick, gets the CPU first; a starved live view only loses
+tap records (counted), never log records."""
 
 
 class QueueSink(Sink):
@@ -58,6 +62,8 @@ def live_main(
     """Entry point of the spawned live process (see the module docstring)."""
     for s in _SIGNALS:
         signal.signal(s, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(LIVE_NICE)
     ticks = ShmRing.attach(tick_ring)
     events = ShmRing.attach(event_ring) if event_ring else None
     box = mb.Mailbox.attach(mailbox_name) if mailbox_name else None
