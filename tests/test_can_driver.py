@@ -400,7 +400,11 @@ def test_rate_over_budget_refused_with_arithmetic():
         drv.configure(context(200_000))  # 5 kHz
     msg = str(e.value)
     assert msg.startswith("run.yaml: rate: 5000 Hz loop does not fit the CAN bus")
-    assert "740 bits" in msg and "370.0 %" in msg and "max rate 1081 Hz" in msg
+    # 740 bits every cycle + the 65-bit status frame every 10 ms (GenMsgCycleTime)
+    load = (740 * 5000 + 65 / 0.010) / 1e6
+    max_rate = (0.8e6 - 65 / 0.010) / 740
+    assert "740 bits" in msg and f"{100 * load:.1f} %" in msg
+    assert f"max rate {max_rate:.0f} Hz" in msg
     assert drv._bus is None  # nothing opened
     ok = CanDriver(
         {
@@ -462,13 +466,20 @@ def test_self_test_rows_with_and_without_rig():
 
     ch = new_channel()
     rows = list(CanDriver.self_test(driver_config(ch), context()))
-    assert [r[1] for r in rows] == ["ok", "ok", "fix"]  # nobody answers the SYNC
+    assert [r[1] for r in rows] == ["ok", "ok", "fix", "fix"]  # nobody answers the SYNC
+    assert rows[3][2].startswith("no status frame")
     rig = make_rig(ch, synthetic_plant())
     rig.start_thread()
     try:
         rows = list(CanDriver.self_test(driver_config(ch), context()))
+        rig.interlock_closed = False  # the e-stop pressed
+        opened = list(CanDriver.self_test(driver_config(ch), context()))
     finally:
         rig.close()
-    assert [r[1] for r in rows] == ["ok", "ok", "ok"]
+    assert [r[1] for r in rows] == ["ok", "ok", "ok", "ok"]
     assert "12/12 channels fresh" in rows[2][2]
+    # default timeout: 3 x the longer of the status cycle (10 ms) and the period
+    ms = f"{3 * max(0.010, PERIOD_NS * 1e-9) * 1e3:g}"
+    assert rows[3][:3] == ("can interlock", "ok", f"closed (HILRT_STATUS, timeout {ms} ms)")
+    assert opened[3][1:3] == ("fix", f"open (HILRT_STATUS, timeout {ms} ms)")
     assert not rig.enabled.any()  # the self-test never enables the amplifiers
