@@ -33,7 +33,7 @@ def test_ctl_commands(tmp_path):
         rc, out, _ = _ctl(url, "set", "output_scale", "0.4")
         assert (rc, out.strip()) == (0, "output_scale = 0.4")
         rc, out, _ = _ctl(url, "get", "output_scale", "state")
-        assert rc == 0 and out.splitlines() == ["output_scale = 0.4", 'state = "active"']
+        assert rc == 0 and out.splitlines() == ["output_scale = 0.4", 'state = "ACTIVE"']
         rc, _, err = _ctl(url, "set", "output_scale", "3")
         assert rc == 1 and "above the maximum" in err
         rc, _, err = _ctl(url, "set", "excitation.kind", "square")
@@ -55,5 +55,5 @@ def test_ctl_commands(tmp_path):
         assert _ctl(url, "mark", "from the shell")[0] == 0
         assert _ctl(url, "disarm")[0] == 0
         rc, out, _ = _ctl(url, "status")
-        assert rc == 0 and 'state = "off"' in out
+        assert rc == 0 and 'state = "DISARMED"' in out
     assert _ctl("ws://127.0.0.1:1", "status")[0] == 3

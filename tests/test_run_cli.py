@@ -139,18 +139,18 @@ def _gone(pid: int) -> bool:
 
 def test_sigkill_of_the_loop_the_logger_finishes_the_file(tmp_path):
     proc, out = _rt_run(tmp_path, new_session=True)
-    loggers = []
+    children = []  # the logger and the live view process
     for pid in _children(proc.pid):
         with open(f"/proc/{pid}/cmdline", "rb") as f:
             cmd = f.read()
         if b"multiprocessing" in cmd and b"resource_tracker" not in cmd:
-            loggers.append(pid)
-    assert len(loggers) == 1, "expected one logger child"
+            children.append(pid)
+    assert len(children) == 2, "expected a logger and a live view child"
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
     deadline = time.monotonic() + 30
-    while not _gone(loggers[0]):
-        assert time.monotonic() < deadline, "logger did not finish after the loop died"
+    while not all(_gone(pid) for pid in children):
+        assert time.monotonic() < deadline, "logger or live view still there after the loop died"
         time.sleep(0.05)
     log = read_mcap(out)
     assert log["summary"] is not None
