@@ -35,8 +35,15 @@ def pin_math_threads() -> None:
 
 
 def _default_log_path() -> str:
+    """logs/hilrt-<UTC start>.mcap, with _01, _02 ... when a run in the same second has it
+    (an existing log is never replaced)."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    return str(default_log_dir() / f"hilrt-{stamp}.mcap")
+    path = default_log_dir() / f"hilrt-{stamp}.mcap"
+    k = 0
+    while path.exists():
+        k += 1
+        path = path.with_name(f"hilrt-{stamp}_{k:02d}.mcap")
+    return str(path)
 
 
 def load_config(
@@ -48,13 +55,14 @@ def load_config(
     log_enabled: bool = True,
     log_path: str | None = None,
     log_dir: str | None = None,
+    overwrite: bool = False,
     live: str | None = None,
     live_enabled: bool = True,
 ):
     """The validated RunConfig of ``path`` with ``hilrt run``'s overrides applied: loop rate
     (Hz), duration (s, loop time), free-running, logging off, log file (or ``folder/``),
-    folder for time-named rotated files, live view bind ``HOST:PORT`` or off. Errors name
-    the command-line option."""
+    folder for time-named rotated files, replace an existing log file, live view bind
+    ``HOST:PORT`` or off. Errors name the command-line option."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.formats.runconfig import MAX_RATE_HZ, MIN_RATE_HZ, load_run_config
     from hilrt.rt.validate import number
@@ -81,6 +89,7 @@ def load_config(
         cfg.log_path = log_path
     if log_dir is not None:
         cfg.log_path = log_dir.rstrip("/") + "/"
+    cfg.log_overwrite = bool(overwrite)
     if live is not None or not live_enabled:
         from hilrt.rt.live.session import live_override
 
@@ -90,23 +99,23 @@ def load_config(
 
 def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
-    from hilrt.rt.errors import InputError
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
-    from hilrt.rt.loop import COUNTER_NAMES, FAULT_SENSOR, LOOP_EVENT_TYPES
+    from hilrt.rt.log.output import check_output_file, check_writable_folder
+    from hilrt.rt.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
 
     if not cfg.log_enabled:
         return None
+    _remove_stale_segments()
     out = cfg.log_path or _default_log_path()
-    try:
-        if out.endswith("/"):
-            Path(out).mkdir(parents=True, exist_ok=True)
-        elif not (cfg.log_rotate_s or cfg.log_rotate_bytes):
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(out, "log.path", f"cannot create the log folder: {exc.strerror}") from None
+    attachments = parts.driver.attachments()
+    plant_path = attachments.get("plant.yaml")
+    inputs = [p for p in (cfg.source, cfg.controller_path, *attachments.values()) if p]
+    if out.endswith("/") or cfg.log_rotate_s or cfg.log_rotate_bytes:
+        check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
+    else:
+        check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
-    plant_path = parts.driver.attachments().get("plant.yaml")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
     lc = LogConfig(
         output=out,
@@ -119,27 +128,45 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
         plant_path=str(plant_path or ""),
         driver={k: str(v) for k, v in parts.driver.describe().items()},
         counter_names=COUNTER_NAMES,
-        fault_names={FAULT_SENSOR: "sensor (NaN or invalid leg channel)"},
+        fault_names=LOOP_FAULT_NAMES,
         extra_event_types=LOOP_EVENT_TYPES,
         rotate_s=cfg.log_rotate_s,
         rotate_bytes=cfg.log_rotate_bytes,
         min_free_bytes=cfg.log_min_free_bytes,
         disk_policy=cfg.log_disk_policy,
-        overwrite=True,
+        overwrite=cfg.log_overwrite,
         status_line=status_line,
     )
     return LogHandle(lc, side_channel=side_channel)
 
 
+def _remove_stale_segments() -> None:
+    """Shared memory a SIGKILLed earlier run left behind (its owner is dead): removed."""
+    from hilrt.rt.console import logger as console_logger
+    from hilrt.rt.shmnames import remove_stale
+
+    names, freed = remove_stale()
+    if names:
+        console_logger("hilrt run").warning(
+            "removed %d stale shared-memory segment(s) of dead runs (%.1f MB)",
+            len(names),
+            freed / 1e6,
+        )
+
+
 def effective_config_text(cfg) -> str:
-    """The run config as run: the file's text plus the command-line overrides."""
+    """The run config as run (the effective config): the file's values with the
+    command-line overrides applied (loop rate, duration, free-run, log enabled and path)."""
     import yaml
 
     data = yaml.safe_load(cfg.text) or {}
     loop = dict(data.get("loop") or {})
     loop.update(rate_hz=cfg.rate_hz, duration_s=cfg.duration_s, free_run=cfg.free_run)
     data["loop"] = loop
-    live = dict(data.get("live") or {})
+    log = dict(data.get("log") or {})
+    log.update(enabled=cfg.log_enabled, path=cfg.log_path)  # --log / --log-dir / --no-log
+    data["log"] = log
+    live = dict(data.get("live") or {})  # --live / --no-live
     live.update(enabled=cfg.live.enabled, host=cfg.live.host, port=cfg.live.port)
     data["live"] = live
     return yaml.safe_dump(data, sort_keys=False)
@@ -168,7 +195,7 @@ def summary_lines(cfg, result) -> list[str]:
         lines.append(f"supervisor ticks: {ticks}; final state {result.final_state}{cause}")
     lines.append(
         f"sensor-fault ticks: {result.sensor_fault_ticks}, driver-fault ticks: "
-        f"{result.driver_fault_ticks}"
+        f"{result.driver_fault_ticks}, non-finite output ticks: {result.output_fault_ticks}"
     )
     if result.log:
         s = result.log
@@ -176,6 +203,13 @@ def summary_lines(cfg, result) -> list[str]:
             f"log: {', '.join(s.get('files', []))} - {s.get('ticks_written', 0)} ticks written, "
             f"{s.get('ticks_dropped', 0)} dropped, finished: {s.get('finished')}"
         )
+        if s.get("discarded_disk_full"):
+            lines.append(
+                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk ran low "
+                "(disk_policy stop_logging)"
+            )
+        if not s.get("finished"):
+            lines.append(f"log: NOT finished: {s.get('reason', '?')}; run hilrt recover on it")
     return lines
 
 
@@ -237,9 +271,15 @@ def execute(cfg, status: bool = True) -> Any:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
+    if log is not None and not summary.get("finished"):
+        console_logger("hilrt run").error("log not finished: %s", summary.get("reason", "?"))
     result.log = summary if log is not None else {}
     result.live = live_summary if live is not None else {}
     return result
+
+
+def _inputs(cfg) -> list[Path]:
+    return [Path(p) for p in (cfg.source, cfg.controller_path) if p]
 
 
 def save_timing(path: str, result) -> None:
@@ -275,6 +315,10 @@ def run(
     ``timing_out`` (.npz) if given; returns the exit status."""
     pin_math_threads()  # first: before anything imports numpy
     cfg = load_config(config, **overrides)
+    if timing_out:  # checked now, not after the whole run
+        from hilrt.rt.log.output import check_output_file
+
+        check_output_file(Path(timing_out), "--timing-out", overwrite=True, inputs=_inputs(cfg))
     result = execute(cfg, status=not quiet)
     for line in summary_lines(cfg, result):
         print(line)
