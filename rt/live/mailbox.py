@@ -27,6 +27,8 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from hilrt.rt.shmnames import segment_name
+
 MAGIC = 0x48494C52544D4258  # "HILRTMBX"
 LAYOUT_VERSION = 1
 HEADER_WORDS = 8
@@ -118,7 +120,7 @@ class Mailbox:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         size = HEADER_WORDS * 8 + capacity * (REQ_DTYPE.itemsize + ACK_DTYPE.itemsize)
-        shm = shared_memory.SharedMemory(create=True, size=size)
+        shm = shared_memory.SharedMemory(name=segment_name("mailbox"), create=True, size=size)
         h = np.ndarray((HEADER_WORDS,), dtype="<u8", buffer=shm.buf)
         h[:] = 0
         h[_CAP] = capacity
