@@ -7,10 +7,12 @@ CLI over these two.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -30,6 +32,14 @@ from hilrt.rt.formats.ssfile import (
 from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 from hilrt.rt.paths import hilrt_version
 from hilrt.rt.sampled import closed_loop
+from hilrt.tools.margins import (
+    Margins,
+    Requirements,
+    Tolerances,
+    compute_margins,
+    parse_requirements,
+    parse_tolerances,
+)
 from hilrt.tools.platform import Platform, parse_platform
 from hilrt.tools.stewart import build_plant, modal_frequencies_hz
 from hilrt.tools.synthesis import (
@@ -40,12 +50,14 @@ from hilrt.tools.synthesis import (
     closed_loop_stable,
     continuous_closed_loop,
     discretize,
+    fold_sensor_high_pass,
     generalized_plant,
     parse_settings,
     reduce_controller,
     sampled_figures,
     synthesize,
     vertical_figures,
+    with_input_delay,
 )
 
 EXCITATION_MPS2 = 0.5
@@ -77,15 +89,22 @@ class Design:
     """undamped, passive (open loop), hinf_full, hinf (reduced, continuous), hinf_discrete."""
     peak_current_a: float
     vertical_mode_hz: float
+    margins: Margins
+    requirements: Requirements
+    tolerances: Tolerances
 
 
 def _hash_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
-    """Checks of one reduced order; (discrete matrices, figures) or a reason string."""
-    Acl = continuous_closed_loop(plant, red.A, red.B, red.C, red.D)[0]
+def _check_reduced(plant, design_plant, red: Reduction, ts, settings, full: LoopFigures):
+    """Checks of one reduced order; (discrete matrices, figures) or a reason string.
+
+    The continuous checks use ``design_plant`` (the plant with the synthesis's delay
+    model), the sampled ones the plant itself with the loop's nominal latency.
+    """
+    Acl = continuous_closed_loop(design_plant, red.A, red.B, red.C, red.D)[0]
     if not closed_loop_stable(Acl):
         return "the reduced continuous loop is unstable"
     Ad, Bd, Cd, Dd = discretize(
@@ -93,11 +112,23 @@ def _check_reduced(plant, red: Reduction, ts, settings, full: LoopFigures):
     )
     if Ad.size and np.max(np.abs(np.linalg.eigvals(Ad))) >= 1.0:
         return "the discrete controller is unstable"
+    if settings.sensor_high_pass_hz is not None:
+        Ad, Bd, Cd, Dd = fold_sensor_high_pass(
+            Ad,
+            Bd,
+            Cd,
+            Dd,
+            ts,
+            settings.sensor_high_pass_hz,
+            settings.discretization,
+            settings.prewarp_hz,
+        )
+    Cd, Dd = Cd / settings.backoff, Dd / settings.backoff
     ctrl = ControllerFile(Ad, Bd, Cd, Dd, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, sample_time_s=ts)
-    sampled = closed_loop(plant, ctrl)
+    sampled = closed_loop(plant, ctrl, delay_ticks=settings.latency_ticks)
     if not closed_loop_stable(sampled.A, ts):
         return "the sampled loop with the plant is unstable"
-    red_fig = vertical_figures(plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
+    red_fig = vertical_figures(design_plant, (red.A, red.B, red.C, red.D), settings.band_hz, True)
     disc_fig = sampled_figures(sampled, settings.band_hz, ts)
     dev = max(
         abs(a - b) for a, b in zip(red_fig.magnification_db(), full.magnification_db(), strict=True)
@@ -112,12 +143,22 @@ def design(
     rate_hz: float | None = None,
     order: int | None = None,
     progress: Callable[[str], None] = lambda s: None,
+    weights: str = "file",
+    robustness: bool = True,
 ) -> Design:
-    """Run model, synthesis, reduction, discretization and checks. Writes nothing."""
+    """Run model, synthesis, reduction, discretization and checks. Writes nothing.
+
+    ``weights``: 'file' (synthesis.weights) or 'paper' (synthesis.paper_weights). The
+    margins (:mod:`hilrt.tools.margins`, with the tolerance sweep unless ``robustness``
+    is False) are computed on the final controller; ``Design.margins.failures`` lists
+    the requirements it misses (the CLI refuses to write it then).
+    """
     src = str(platform_path)
     data = load_yaml_mapping(platform_path)
     platform = parse_platform(data, src)
-    settings = parse_settings(data, src)
+    settings = parse_settings(data, src).with_weights(weights, src)
+    requirements = parse_requirements(data, src)
+    tolerances = parse_tolerances(data, src)
     if rate_hz is not None:
         settings = replace(settings, rate_hz=float(rate_hz))
         check_rate(settings.rate_hz, settings.band_hz, None, "--rate")
@@ -136,7 +177,9 @@ def design(
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
 
-    P = generalized_plant(platform, undamped, settings, delay_s=ts)
+    delay_s = ts * (1.0 + (settings.latency_ticks if settings.design_for_latency else 0.0))
+    P = generalized_plant(platform, undamped, settings, delay_s=delay_s)
+    design_plant = with_input_delay(undamped, delay_s)  # the model the synthesis saw
     if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
         raise InputError(
             None if order is not None else src,
@@ -148,13 +191,17 @@ def design(
     K, gamma = synthesize(P, src)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
-    Acl = continuous_closed_loop(undamped, K.A, K.B, K.C, K.D)[0]
+    Acl = continuous_closed_loop(design_plant, K.A, K.B, K.C, K.D)[0]
     if not closed_loop_stable(Acl):
         raise InputError(src, "synthesis.weights", "the full-order H-infinity loop is unstable")
-    full_fig = vertical_figures(undamped, (K.A, K.B, K.C, K.D), settings.band_hz, True)
+    full_fig = vertical_figures(design_plant, (K.A, K.B, K.C, K.D), settings.band_hz, True)
     fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
 
-    probe = reduce_controller(K, 1, fast_limit) if settings.order is None else None
+    probe = None
+    if settings.order is None:  # all stable modes kept: the HSVs and the unstable count
+        with warnings.catch_warnings():  # slycot: "order greater than a minimal realization"
+            warnings.simplefilter("ignore")
+            probe = reduce_controller(K, K.nstates, fast_limit)
     max_order = K.nstates - (probe.residualized_fast_modes if probe else 0)
     if settings.order is not None:
         candidates = [settings.order]
@@ -172,7 +219,7 @@ def design(
         except (ValueError, ArithmeticError) as exc:
             reasons[r] = str(exc)
             continue
-        result = _check_reduced(undamped, red, ts, settings, full_fig)
+        result = _check_reduced(undamped, design_plant, red, ts, settings, full_fig)
         if isinstance(result, str):
             reasons[r] = result
             continue
@@ -195,8 +242,32 @@ def design(
     for k, p in plants.items():
         figures[k] = vertical_figures(p, None, settings.band_hz)
     figures.update(hinf_full=full_fig, hinf=red_fig, hinf_discrete=disc_fig)
+    t2 = time.monotonic()
+    progress("Margins on the sampled loop" + (" and tolerance sweep ..." if robustness else " ..."))
+    final = ControllerFile(
+        Ad,
+        Bd,
+        Cd,
+        Dd,
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        sample_time_s=ts,
+        saturation=Saturation(platform.current_limit_a, km),
+    )
+    margins = compute_margins(
+        undamped,
+        final,
+        band_hz=settings.band_hz,
+        requirements=requirements,
+        nominal_latency_ticks=settings.latency_ticks,
+        platform=platform if robustness else None,
+        tolerances=tolerances if robustness else None,
+    )
+    progress(f"  ({time.monotonic() - t2:.1f} s)")
 
     name = f"hinf_{settings.rate_hz / 1000:g}khz"
+    if settings.weights_name != "file":
+        name += f"_{settings.weights_name}"
     now = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
     provenance = {
         "generated_by": "hilrt synth",
@@ -220,25 +291,25 @@ def design(
             "sample_time_s": ts,
             **({"prewarp_hz": settings.prewarp_hz} if settings.discretization == "tustin" else {}),
         },
+        "sensor_high_pass_hz": settings.sensor_high_pass_hz,
+        "gain_backoff": settings.backoff,
+        "nominal_latency_ticks": settings.latency_ticks,
+        "design_delay_s": delay_s,
         "checks": {
             "peak_magnification_db_full": full_fig.magnification_db(),
             "peak_magnification_db_discrete": disc_fig.magnification_db(),
             "peak_leg_current_a_at_0p5_mps2": peak_current,
         },
+        "margins": margins.provenance(),
+        "requirements": dataclasses.asdict(requirements),
+        "tolerances": tolerances.as_dict(),
     }
-    controller = ControllerFile(
-        Ad,
-        Bd,
-        Cd,
-        Dd,
-        CONTROLLER_INPUTS,
-        CONTROLLER_OUTPUTS,
+    controller = dataclasses.replace(
+        final,
         name=name,
-        description=f"H-infinity isolation controller for {platform.name}, order {red.order}, "
+        description=f"H-infinity isolation controller for {platform.name}, order {Ad.shape[0]}, "
         f"{settings.rate_hz:g} Hz, u = leg forces [N] from y = leg accelerations [m/s^2].",
         provenance=provenance,
-        sample_time_s=ts,
-        saturation=Saturation(platform.current_limit_a, km),
     )
     return Design(
         platform=platform,
@@ -252,6 +323,9 @@ def design(
         figures=figures,
         peak_current_a=peak_current,
         vertical_mode_hz=float(_vertical_mode_hz(undamped)),
+        margins=margins,
+        requirements=requirements,
+        tolerances=tolerances,
     )
 
 
@@ -265,8 +339,20 @@ def _vertical_mode_hz(plant: PlantFile) -> float:
     return float(freqs[np.argmin(np.abs(freqs - pk.frequency_hz))])
 
 
-def write_design(d: Design, controller_path: str | Path, plants_dir: str | Path) -> list[Path]:
-    """Write the two plant files and the controller file, each atomically."""
+def write_design(
+    d: Design, controller_path: str | Path, plants_dir: str | Path, *, override: bool = False
+) -> list[Path]:
+    """Write the two plant files and the controller file, each atomically.
+
+    A design that misses a requirement (``d.margins.failures``) is written only with
+    ``override``, and then its provenance says so (``requirements_overridden``).
+    """
+    if d.margins.failures and not override:
+        raise ValueError("the design misses requirements: " + "; ".join(d.margins.failures))
+    if d.margins.failures:
+        prov = dict(d.controller.provenance, requirements_overridden=list(d.margins.failures))
+        d.controller = dataclasses.replace(d.controller, provenance=prov)
+        d.controller_text = dump_controller(d.controller)
     written = []
     for k, text in d.plant_texts.items():
         path = Path(plants_dir) / f"stewart_{k}.yaml"

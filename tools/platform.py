@@ -1,4 +1,9 @@
-"""The platform description (``hilrt.platform/1``, config/platform.yaml) and its geometry.
+"""The platform description (``hilrt.platform/2``, config/platform.yaml) and its geometry.
+
+``hilrt.platform/2`` adds the optional ``requirements:`` and ``tolerances:`` sections
+(read by :mod:`hilrt.tools.margins`) and the synthesis keys ``paper_weights``,
+``sensor_high_pass_hz`` and ``actuation_latency_ticks`` (:mod:`hilrt.tools.synthesis`);
+``hilrt.platform/1`` files are still read, with those at their defaults.
 
 Frames: the base frame has its origin at the centre of the base-joint circle, z up.
 At rest the top-joint plane is ``height_m`` above it. Leg i runs from base joint
@@ -20,7 +25,9 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.validate import finite_number, known_keys, number
 
-PLATFORM_FORMAT = "hilrt.platform/1"
+PLATFORM_FORMAT = "hilrt.platform/2"
+PLATFORM_FORMATS = ("hilrt.platform/1", PLATFORM_FORMAT)
+"""Every version this reader accepts (newest last)."""
 DAMPING_CONFIGS = ("undamped", "passive")
 
 
@@ -157,6 +164,7 @@ _SECTION_KEYS = {
     "": (
         "format", "name", "description", "geometry", "top_platform", "payload", "legs",
         "actuator", "gravity_mps2", "synthesis", "provenance", "calibration",
+        "requirements", "tolerances",  # hilrt.platform/2: tools/margins.py reads them
     ),
     "geometry": (
         "top_joint_radius_m", "base_joint_radius_m", "height_m", "leg_length_m",
@@ -185,8 +193,10 @@ def _refuse_unknown_keys(data, g, tp, pl, lg, ac, src) -> None:
 def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platform:
     """Validate a platform mapping; InputError naming the field for anything non-physical."""
     src = source
-    if data.get("format") != PLATFORM_FORMAT:
-        raise InputError(src, "format", f"expected '{PLATFORM_FORMAT}', got {data.get('format')!r}")
+    if data.get("format") not in PLATFORM_FORMATS:
+        raise InputError(
+            src, "format", f"expected one of {list(PLATFORM_FORMATS)}, got {data.get('format')!r}"
+        )
     g = _section(data, "geometry", src)
     tp = _section(data, "top_platform", src)
     pl = _section(data, "payload", src)
@@ -262,5 +272,5 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
 
 
 def load_platform(path: str | Path) -> Platform:
-    """Load and validate config/platform.yaml (or another hilrt.platform/1 file)."""
+    """Load and validate config/platform.yaml (or another hilrt.platform/1 or /2 file)."""
     return parse_platform(load_yaml_mapping(path), str(path))

@@ -16,13 +16,16 @@ loop's Nyquist rate) are residualized, any unstable part is kept whole, and the 
 part is balanced-truncated (Hankel singular values). Tustin (prewarped) or ZOH
 discretization at the loop rate follows, and the checks of :func:`check_controller`
 run before anything is written.
+
+Size: the settings, the generalized plant, the reduction and the closed-loop figures are
+one pipeline over the same matrices and weight types.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -80,11 +83,90 @@ class SynthesisSettings:
     discretization: str
     prewarp_hz: float
     order: int | None  # None = auto
+    weights_name: str = "file"
+    """Which set ``weights`` is: 'file' (synthesis.weights) or 'paper' (paper_weights)."""
+    paper_weights: tuple[dict[str, Weight], float] | None = None
+    """The paper's set (synthesis.paper_weights: W1, Wu, Wn, Wd), when the file has it."""
+    sensor_high_pass_hz: float | None = None
+    """Corner of the first-order high-pass on each measured acceleration, folded into the
+    controller (None: none). Removes the controller's DC gain from sensor offsets."""
+    actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
+    """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+    design_for_latency: bool = True
+    """Put the nominal latency into the generalized plant's delay model (the paper's set:
+    False, one period as the paper-era design had; the checks use the latency either way)."""
+    gain_backoff: dict[float, float] = field(default_factory=dict)
+    """Divisor of the final controller's output, by loop rate in Hz (1 if absent): trades
+    z reduction for gain, latency and disk margin at a known, uniform rate."""
+
+    @property
+    def backoff(self) -> float:
+        """The gain backoff at ``rate_hz`` (1 when not declared)."""
+        return float(self.gain_backoff.get(float(self.rate_hz), 1.0))
+
+    @property
+    def latency_ticks(self) -> float:
+        """The nominal actuation latency at ``rate_hz`` (0 when not declared)."""
+        return float(self.actuation_latency_ticks.get(float(self.rate_hz), 0.0))
+
+    def with_weights(self, name: str, source: str | None) -> SynthesisSettings:
+        """The settings with weight set ``name`` ('file' or 'paper') selected."""
+        if name == "file":
+            return self
+        if name != "paper":
+            raise InputError(None, "--weights", f"must be 'file' or 'paper', got {name!r}")
+        if self.paper_weights is None:
+            raise InputError(
+                source, "synthesis.paper_weights", "missing (needed by --weights paper)"
+            )
+        w, wd = self.paper_weights
+        return replace(
+            self,
+            weights=w,
+            disturbance_weight=wd,
+            weights_name="paper",
+            sensor_high_pass_hz=None,
+            gain_backoff={},
+            design_for_latency=False,
+        )
 
     def provenance(self) -> dict[str, Any]:
         w = {k: v.describe() for k, v in self.weights.items()}
         w["Wd"] = f"{self.disturbance_weight:g} * I6"
+        w["set"] = self.weights_name
         return w
+
+
+def _parse_weights(wsec, source: str | None, where: str) -> tuple[dict[str, Weight], float]:
+    """W1, Wu, Wn (SISO rational, times I6) and the scalar Wd of one weight set."""
+    if not isinstance(wsec, Mapping):
+        raise InputError(source, where, "missing mapping of W1, Wu, Wn, Wd")
+    weights = {}
+    for name in WEIGHT_NAMES:
+        at = f"{where}.{name}"
+        w = wsec.get(name)
+        if not isinstance(w, Mapping):
+            raise InputError(source, at, "needs {num: [...], den: [...]}")
+        try:
+            num = tuple(float(v) for v in w.get("num"))
+            den = tuple(float(v) for v in w.get("den"))
+        except (TypeError, ValueError):
+            raise InputError(source, at, "num and den must be lists of numbers") from None
+        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
+            raise InputError(source, at, "num/den must be finite with a non-zero leading den")
+        if len(num) > len(den):
+            raise InputError(source, at, "must be proper (num degree <= den degree)")
+        if np.any(np.roots(den).real >= 0):
+            raise InputError(source, at, "weight must be stable (den roots in the left half)")
+        if len(num) != len(den) or num[0] == 0:
+            raise InputError(
+                source, at, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
+            )
+        weights[name] = Weight(num, den)
+    wd = wsec.get("Wd", 1.0)
+    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
+        raise InputError(source, f"{where}.Wd", f"must be a finite positive number, got {wd!r}")
+    return weights, float(wd)
 
 
 def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> SynthesisSettings:
@@ -92,36 +174,19 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     sec = platform_data.get("synthesis")
     if not isinstance(sec, Mapping):
         raise InputError(source, "synthesis", "missing section")
-    wsec = sec.get("weights")
-    if not isinstance(wsec, Mapping):
-        raise InputError(source, "synthesis.weights", "missing mapping of W1, Wu, Wn, Wd")
-    weights = {}
-    for name in WEIGHT_NAMES:
-        where = f"synthesis.weights.{name}"
-        w = wsec.get(name)
-        if not isinstance(w, Mapping):
-            raise InputError(source, where, "needs {num: [...], den: [...]}")
-        try:
-            num = tuple(float(v) for v in w.get("num"))
-            den = tuple(float(v) for v in w.get("den"))
-        except (TypeError, ValueError):
-            raise InputError(source, where, "num and den must be lists of numbers") from None
-        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
-            raise InputError(source, where, "num/den must be finite with a non-zero leading den")
-        if len(num) > len(den):
-            raise InputError(source, where, "must be proper (num degree <= den degree)")
-        if np.any(np.roots(den).real >= 0):
-            raise InputError(source, where, "weight must be stable (den roots in the left half)")
-        if len(num) != len(den) or num[0] == 0:
-            raise InputError(
-                source, where, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
-            )
-        weights[name] = Weight(num, den)
-    wd = wsec.get("Wd", 1.0)
-    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
-        raise InputError(
-            source, "synthesis.weights.Wd", f"must be a finite positive number, got {wd!r}"
-        )
+    weights, wd = _parse_weights(sec.get("weights"), source, "synthesis.weights")
+    paper = (
+        _parse_weights(sec["paper_weights"], source, "synthesis.paper_weights")
+        if "paper_weights" in sec
+        else None
+    )
+    hp = sec.get("sensor_high_pass_hz")
+    if hp is not None:
+        hp = finite_number(hp, source, "synthesis.sensor_high_pass_hz", "a number or null")
+        if not hp > 0:
+            raise InputError(source, "synthesis.sensor_high_pass_hz", f"must be > 0, got {hp:g}")
+    latency = _by_rate(sec, "actuation_latency_ticks", source, 0.0, 10.0)
+    backoff = _by_rate(sec, "gain_backoff", source, 1.0, 100.0)
     band = sec.get("band_hz", [5.0, 100.0])
     if (
         not isinstance(band, list)
@@ -154,13 +219,33 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         )
     return SynthesisSettings(
         weights=weights,
-        disturbance_weight=float(wd),
+        disturbance_weight=wd,
         band_hz=(float(band[0]), float(band[1])),
         rate_hz=rate,
         discretization=method,
         prewarp_hz=float(prewarp),
         order=None if order == "auto" else int(order),
+        paper_weights=paper,
+        sensor_high_pass_hz=hp,
+        actuation_latency_ticks=latency,
+        gain_backoff=backoff,
     )
+
+
+def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[float, float]:
+    """A ``{rate_hz: value}`` mapping of the synthesis section, each value in [lo, hi]."""
+    raw = sec.get(key, {})
+    if not isinstance(raw, Mapping):
+        raise InputError(source, f"synthesis.{key}", "must map rate_hz: value")
+    out = {}
+    for r, v in raw.items():
+        where = f"synthesis.{key}.{r}"
+        rr = finite_number(r, source, where, "a rate in Hz")
+        vv = finite_number(v, source, where, "a number")
+        if rr <= 0 or not lo <= vv <= hi:
+            raise InputError(source, where, f"needs rate > 0 and {lo:g} <= value <= {hi:g}")
+        out[rr] = vv
+    return out
 
 
 def check_rate(
@@ -189,6 +274,32 @@ def _repeat(weight: Weight, scale: float = 1.0):
     )
 
 
+def pade(delay_s: float) -> tuple[float, float, float, float]:
+    """First-order Pade all-pass (1 - s T/2) / (1 + s T/2) as scalar (a, b, c, d)."""
+    return -2.0 / delay_s, 1.0, 4.0 / delay_s, -1.0
+
+
+def with_input_delay(plant: PlantFile, delay_s: float) -> PlantFile:
+    """``plant`` with :func:`pade` of ``delay_s`` on each leg-force input (6 more states).
+
+    The continuous design model the synthesis sees; the checks that matter run on the
+    exact sampled loop (``rt.sampled``).
+    """
+    if delay_s <= 0:
+        return plant
+    ad, bd, cd, dd = pade(delay_s)
+    A, B, C, D = plant.A, plant.B, plant.C, plant.D
+    n = A.shape[0]
+    Bu, Du = B[:, FORCE], D[:, FORCE]
+    A2 = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
+    B2 = np.vstack([B, np.zeros((6, B.shape[1]))])
+    B2[:n, FORCE], B2[n:, FORCE] = Bu * dd, bd * np.eye(6)
+    C2 = np.hstack([C, Du * cd])
+    D2 = D.copy()
+    D2[:, FORCE] = Du * dd
+    return replace(plant, A=A2, B=B2, C=C2, D=D2)
+
+
 def generalized_plant(
     platform: Platform, plant: PlantFile, settings: SynthesisSettings, delay_s: float = 0.0
 ):
@@ -206,9 +317,8 @@ def generalized_plant(
     Bw, Dw = B[:, WRENCH] * wd, Da[:, WRENCH] * wd
     Bu, Du = B[:, FORCE], Da[:, FORCE]
     if delay_s > 0:
-        # The loop's actuation delay as a first-order Pade all-pass on each leg force,
-        # (1 - s T/2) / (1 + s T/2): states xd, ud = Cd xd + Dd u, appended to the plant.
-        ad, bd, cd, dd = -2.0 / delay_s, 1.0, 4.0 / delay_s, -1.0
+        # The loop's actuation delay on each leg force: states xd, ud = cd xd + dd u.
+        ad, bd, cd, dd = pade(delay_s)
         A = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
         Ca = np.hstack([Ca, Du * cd])
         Bw = np.vstack([Bw, np.zeros((6, 6))])
@@ -337,6 +447,30 @@ def discretize(A, B, C, D, ts_s: float, method: str, prewarp_hz: float):
     else:
         d = control.sample_system(sys, ts_s, method="zoh")
     return d.A, d.B, d.C, d.D
+
+
+def fold_sensor_high_pass(
+    A, B, C, D, ts_s: float, corner_hz: float, method: str, prewarp_hz: float
+):
+    """The discrete controller K(z) HP(z) I6 (the high-pass acts first, on each input y_i).
+
+    HP(s) = s / (s + 2 pi corner_hz), discretized like the controller: its zero stays
+    exactly at z = 1 (both methods), so the folded controller has zero DC gain and a
+    constant sensor offset costs no steady-state current.
+    """
+    wc = 2 * math.pi * corner_hz
+    a, b, c, d = (
+        float(np.asarray(m).item())
+        for m in discretize([[-wc]], [[1.0]], [[-wc]], [[1.0]], ts_s, method, prewarp_hz)
+    )
+    nk, ny = A.shape[0], B.shape[1]
+    eye = np.eye(ny)
+    # xh+ = a xh + b y;  yh = c xh + d y;  xk+ = A xk + B yh;  u = C xk + D yh
+    Af = np.block([[a * eye, np.zeros((ny, nk))], [B * c, A]])
+    Bf = np.vstack([b * eye, B * d])
+    Cf = np.hstack([D * c, C])
+    Df = D * d
+    return Af, Bf, Cf, Df
 
 
 # ---------------------------------------------------------------- closed-loop analysis
