@@ -116,6 +116,8 @@ def live_main(
         report["tap_lost"] = tap.lost
         report["ticks_seen"] = server.ticks_seen
         server.stop()
+        if box is not None and os.getppid() != ppid:  # the owner died (SIGKILL): unlink it
+            box.unlink()
         with contextlib.suppress(OSError):
             conn.send(("summary", report))
 
