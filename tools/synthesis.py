@@ -34,7 +34,7 @@ import scipy.linalg
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
 from hilrt.rt.formats.ssfile import PlantFile
-from hilrt.rt.validate import finite_number
+from hilrt.rt.validate import finite_number, number, positive
 from hilrt.tools.freqresp import Peak, peak, peak_of, points, response
 from hilrt.tools.platform import Platform
 from hilrt.tools.stewart import jacobian
@@ -163,10 +163,7 @@ def _parse_weights(wsec, source: str | None, where: str) -> tuple[dict[str, Weig
                 source, at, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
             )
         weights[name] = Weight(num, den)
-    wd = wsec.get("Wd", 1.0)
-    if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 < wd < math.inf:
-        raise InputError(source, f"{where}.Wd", f"must be a finite positive number, got {wd!r}")
-    return weights, float(wd)
+    return weights, positive(wsec.get("Wd", 1.0), source, f"{where}.Wd")
 
 
 def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> SynthesisSettings:
@@ -182,40 +179,23 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     )
     hp = sec.get("sensor_high_pass_hz")
     if hp is not None:
-        hp = finite_number(hp, source, "synthesis.sensor_high_pass_hz", "a number or null")
-        if not hp > 0:
-            raise InputError(source, "synthesis.sensor_high_pass_hz", f"must be > 0, got {hp:g}")
+        hp = positive(hp, source, "synthesis.sensor_high_pass_hz")
     latency = _by_rate(sec, "actuation_latency_ticks", source, 0.0, 10.0)
     backoff = _by_rate(sec, "gain_backoff", source, 1.0, 100.0)
     band = sec.get("band_hz", [5.0, 100.0])
-    if (
-        not isinstance(band, list)
-        or len(band) != 2
-        or not all(isinstance(b, int | float) and not isinstance(b, bool) for b in band)
-        or not 0 < band[0] < band[1] < math.inf
-    ):
-        raise InputError(
-            source,
-            "synthesis.band_hz",
-            f"must be finite [low, high], 0 < low < high, got {band!r}",
-        )
+    if not isinstance(band, list) or len(band) != 2:
+        raise InputError(source, "synthesis.band_hz", f"must be [low, high] in Hz, got {band!r}")
+    low = positive(band[0], source, "synthesis.band_hz[0]")
+    number(band[1], source, "synthesis.band_hz[1]", lo=low, lo_open=True)
     rate = finite_number(sec.get("rate_hz", 5000.0), source, "synthesis.rate_hz", "a number")
     method = sec.get("discretization", "tustin")
     if method not in DISCRETIZATIONS:
         raise InputError(source, "synthesis.discretization", f"must be one of {DISCRETIZATIONS}")
-    prewarp = sec.get("prewarp_hz", 14.5)
-    if (
-        isinstance(prewarp, bool)
-        or not isinstance(prewarp, int | float)
-        or not (0 < prewarp < math.inf)
-    ):
-        raise InputError(
-            source, "synthesis.prewarp_hz", f"must be finite and positive, got {prewarp!r}"
-        )
+    prewarp = positive(sec.get("prewarp_hz", 14.5), source, "synthesis.prewarp_hz")
     order = sec.get("order", "auto")
-    if order != "auto" and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
-        raise InputError(
-            source, "synthesis.order", f"must be 'auto' or a positive integer, got {order!r}"
+    if order != "auto":
+        order = number(
+            order, source, "synthesis.order", lo=1, integer=True, what="'auto' or an integer"
         )
     return SynthesisSettings(
         weights=weights,

@@ -14,7 +14,6 @@ Config (``sensor_noise:`` in the driver config, all optional, default 0 = off)::
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
 from hilrt.rt.errors import InputError
+from hilrt.rt.validate import number
 
 NOISE_KEYS = ("legs_rms_mps2", "payload_rms_mps2", "base_rms_mps2", "quantization_step_mps2")
 _GROUPS = (("legs_rms_mps2", LEG_SLICE), ("payload_rms_mps2", PAYLOAD_SLICE))
@@ -95,10 +95,7 @@ def parse_sensor_noise(
             )
     values = {}
     for key in NOISE_KEYS:
-        v = cfg.get(key, 0.0)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-            raise InputError(source, f"{field}.{key}", f"must be a finite number >= 0; got {v!r}")
-        values[key] = float(v)
+        values[key] = number(cfg.get(key, 0.0), source, f"{field}.{key}", lo=0.0)
     rms = np.zeros(N_READING)
     for key, sl in _GROUPS:
         rms[sl] = values[key]
