@@ -14,6 +14,12 @@ held, not fed the bad sample); the transitions are logged as events; sensor loss
 latch FAULT (0 A in that tick); with ``on_fault: stop``, or when the overrun policy says
 so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifiers
 disabled, log finished.
+
+Size: over 500 lines because the tick body binds everything it touches as locals of one
+function (no attribute lookups per tick), and what builds or swaps those parts between
+ticks (prepare, reload, calibration, the supervisor hooks) sits beside it. Moving
+``prepare``/``Prepared`` and the reload into modules of their own is due with the hot-path
+work of the loop-tail issue, which rewrites ``_run_ticks``.
 """
 
 from __future__ import annotations
