@@ -14,6 +14,12 @@ held, not fed the bad sample); the transitions are logged as events; sensor loss
 latch FAULT (0 A in that tick); with ``on_fault: stop``, or when the overrun policy says
 so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifiers
 disabled, log finished.
+
+Size: over 500 lines because the tick body binds everything it touches as locals of one
+function (no attribute lookups per tick), and what builds or swaps those parts between
+ticks (prepare, reload, calibration, the supervisor hooks) sits beside it. Moving
+``prepare``/``Prepared`` and the reload into modules of their own is due with the hot-path
+work of the loop-tail issue, which rewrites ``_run_ticks``.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
 from hilrt.rt.driver_registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.channels import LEG_ACCEL
 from hilrt.rt.formats.runconfig import RunConfig
 from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
@@ -133,6 +140,8 @@ class Prepared:
     controller: DiscreteController | None
     amplifier: Amplifier
     driver: DaqDriver
+    test_force: testsignal.TestForce | None = None
+    """The identification test force (``identification:``), or None."""
 
 
 def prepare(cfg: RunConfig) -> Prepared:
@@ -160,9 +169,12 @@ def prepare(cfg: RunConfig) -> Prepared:
         current_limit_a=sat.current_limit_a,
         force_constant_n_per_a=sat.force_constant_n_per_a,
     )
+    test = testsignal.build(
+        cfg.identification, cfg.rate_hz, sat.force_constant_n_per_a, amp.limit_a, cfg.source
+    )
     driver = cls(cfg.driver)
     driver.configure(context)
-    return Prepared(cfg, cf, ctrl, amp, driver)
+    return Prepared(cfg, cf, ctrl, amp, driver, test)
 
 
 @dataclass
@@ -461,6 +473,8 @@ class Loop:
         offsets, CALIBRATING = self.offsets, sv.CALIBRATING
         slew, thermal = self.slew, self.thermal
         limits = slew is not None or thermal is not None
+        test, r_test = self.parts.test_force, rec.test_force_n
+        run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
         next_norm = -1 if norm2_max < 0 else self.ticks
         live_service = self.live_commands.service if self.live_commands is not None else None
@@ -508,13 +522,18 @@ class Loop:
             if live_step is not None:  # the live view's output scale, ramped, on top
                 scale = scale * live_step()
             if fault == 0 and gate != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
-                ctrl.step(leg, force)
-                if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
-                    fault = FAULT_OUTPUT
-                    scale = 0.0
+                if run_ctrl:
+                    ctrl.step(leg, force)
+                    if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
+                        fault = FAULT_OUTPUT
+                        scale = 0.0
+                else:  # open-loop identification: the test force alone
+                    force[:] = 0.0
             if fault == 0 and gate != 0.0:
                 if scale != 1.0:
                     np.multiply(force, scale, out=force)
+                if test is not None:  # r_test = scale * F_test[k]; force += r_test
+                    test.add(k, scale, force, r_test)
                 sat = amp.convert(force, current)
                 if limits:
                     if thermal is not None:
@@ -525,6 +544,7 @@ class Loop:
             else:
                 force[:] = 0.0
                 current[:] = 0.0
+                r_test[:] = 0.0
                 sat = 0
                 command.enable = False
             driver.write(command, k, t_start)
@@ -736,6 +756,7 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
     rec.valid_mask[0] = 0
     rec.force_cmd_n[:] = 0.0
     rec.current_cmd_a[:] = 0.0
+    rec.test_force_n[:] = 0.0
     rec.saturated_mask[0] = 0
     rec.mode[0] = ls.MODE_OFF
     rec.output_scale[0] = 0.0

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hilrt.rt.formats.testsignal import TestSignalConfig, parse_identification
 from hilrt.rt.formats.yamlio import load_yaml_document
 from hilrt.rt.validate import Fields, number
 
@@ -34,6 +35,7 @@ TOP_KEYS = (
     "log",
     "supervisor",
     "live",
+    "identification",
 )
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
@@ -270,6 +272,8 @@ class RunConfig:
     status_interval_s: float = 0.5
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
     live: LiveSection = field(default_factory=LiveSection)
+    identification: TestSignalConfig | None = None
+    """The ``identification:`` test signal (hilrt.rt.formats.testsignal), or None."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -350,6 +354,7 @@ def parse_run_config(
             data, source, rate_hz=rate, sensor_stop_after=int(sensor_stop_after)
         ),
         live=parse_live(data, source, base_dir),
+        identification=parse_identification(data.get("identification"), source, rate),
     )
 
 
