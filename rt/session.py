@@ -106,7 +106,6 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
 
     if not cfg.log_enabled:
         return None
-    _remove_stale_segments()
     out = cfg.log_path or _default_log_path()
     attachments = parts.driver.attachments()
     plant_path = attachments.get("plant.yaml")
@@ -115,6 +114,7 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
         check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
     else:
         check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
+    _remove_stale_segments()  # after the last check: bad input stays one line on stderr
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
     lc = LogConfig(
