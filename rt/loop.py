@@ -14,6 +14,12 @@ held, not fed the bad sample); the transitions are logged as events; sensor loss
 latch FAULT (0 A in that tick); with ``on_fault: stop``, or when the overrun policy says
 so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifiers
 disabled, log finished.
+
+Size: over 500 lines because the tick body binds everything it touches as locals of one
+function (no attribute lookups per tick), and what builds or swaps those parts between
+ticks (prepare, reload, calibration, the supervisor hooks) sits beside it. Moving
+``prepare``/``Prepared`` and the reload into modules of their own is due with the hot-path
+work of the loop-tail issue, which rewrites ``_run_ticks``.
 """
 
 from __future__ import annotations
@@ -196,6 +202,8 @@ class LoopResult:
     final_state: str = "DISARMED"
     fault_cause: str | None = None
     """The event that latched FAULT, if the run ended in FAULT."""
+    live: dict[str, Any] = field(default_factory=dict)
+    """The live server's client report (hilrt.rt.live), empty without live view."""
 
     @property
     def stop_name(self) -> str:
@@ -261,6 +269,11 @@ class Loop:
             if sc.rms_limit_a is None
             else ThermalLimit(sc.rms_limit_a, sc.rms_window_s, cfg.period_ns)
         )
+        self.live_commands = None
+        """The live view's command mailbox, served between ticks (hilrt.rt.live.loopside
+        LoopCommands; hilrt.rt.live.session binds it), or None."""
+        self.live_scale = None
+        """The live view's ramped output scale (loopside.OutputScale), or None (1)."""
         self.supervisor_records: list[sv.Record] = []
         """Every supervisor record of the run (transitions, notes, refusals)."""
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
@@ -464,6 +477,8 @@ class Loop:
         run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
         next_norm = -1 if norm2_max < 0 else self.ticks
+        live_service = self.live_commands.service if self.live_commands is not None else None
+        live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
         r_tick, r_valid, r_sat, r_mode, r_fault = (
             rec.tick,
@@ -503,7 +518,10 @@ class Loop:
                     offsets.add(leg)  # raw readings at 0 A
                 elif offsets.measured:
                     offsets.subtract(leg)
-            if fault == 0 and scale != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
+            gate = scale  # the supervisor's: > 0 in ARMING, ACTIVE, STOPPING
+            if live_step is not None:  # the live view's output scale, ramped, on top
+                scale = scale * live_step()
+            if fault == 0 and gate != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
                 if run_ctrl:
                     ctrl.step(leg, force)
                     if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
@@ -511,7 +529,7 @@ class Loop:
                         scale = 0.0
                 else:  # open-loop identification: the test force alone
                     force[:] = 0.0
-            if fault == 0 and scale != 0.0:
+            if fault == 0 and gate != 0.0:
                 if scale != 1.0:
                     np.multiply(force, scale, out=force)
                 if test is not None:  # r_test = scale * F_test[k]; force += r_test
@@ -617,6 +635,8 @@ class Loop:
                 x = ctrl.state
                 if sup.running and np.dot(x, x) > norm2_max:
                     sup.event(k, sv.STATE_NORM, float(np.sqrt(np.dot(x, x))))
+            if live_service is not None:  # at most one live command; one compare when none
+                live_service(k)
             if self.reload_request:
                 self.reload_request = False
                 old_ctrl = ctrl

@@ -56,11 +56,13 @@ def load_config(
     log_path: str | None = None,
     log_dir: str | None = None,
     overwrite: bool = False,
+    live: str | None = None,
+    live_enabled: bool = True,
 ):
     """The validated RunConfig of ``path`` with ``hilrt run``'s overrides applied: loop rate
     (Hz), duration (s, loop time), free-running, logging off, log file (or ``folder/``),
-    folder for time-named rotated files, replace an existing log file. Errors name the
-    command-line option."""
+    folder for time-named rotated files, replace an existing log file, live view bind
+    ``HOST:PORT`` or off. Errors name the command-line option."""
     from hilrt.rt.errors import InputError
     from hilrt.rt.formats.runconfig import MAX_RATE_HZ, MIN_RATE_HZ, load_run_config
     from hilrt.rt.validate import number
@@ -88,10 +90,14 @@ def load_config(
     if log_dir is not None:
         cfg.log_path = log_dir.rstrip("/") + "/"
     cfg.log_overwrite = bool(overwrite)
+    if live is not None or not live_enabled:
+        from hilrt.rt.live.session import live_override
+
+        cfg.live = live_override(cfg, live, live_enabled)
     return cfg
 
 
-def open_log(cfg, parts, status_line: bool = False):
+def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     """Start the logger process (after all validation). None when logging is off."""
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
@@ -100,7 +106,6 @@ def open_log(cfg, parts, status_line: bool = False):
 
     if not cfg.log_enabled:
         return None
-    _remove_stale_segments()
     out = cfg.log_path or _default_log_path()
     attachments = parts.driver.attachments()
     plant_path = attachments.get("plant.yaml")
@@ -109,6 +114,7 @@ def open_log(cfg, parts, status_line: bool = False):
         check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
     else:
         check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
+    _remove_stale_segments()  # after the last check: bad input stays one line on stderr
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
     lc = LogConfig(
@@ -132,7 +138,7 @@ def open_log(cfg, parts, status_line: bool = False):
         status_line=status_line,
         extra_metadata=controller_metadata(parts.controller_file),
     )
-    return LogHandle(lc)
+    return LogHandle(lc, side_channel=side_channel)
 
 
 def controller_metadata(cf) -> dict[str, str]:
@@ -186,6 +192,9 @@ def effective_config_text(cfg) -> str:
     log = dict(data.get("log") or {})
     log.update(enabled=cfg.log_enabled, path=cfg.log_path)  # --log / --log-dir / --no-log
     data["log"] = log
+    live = dict(data.get("live") or {})  # --live / --no-live
+    live.update(enabled=cfg.live.enabled, host=cfg.live.host, port=cfg.live.port)
+    data["live"] = live
     return yaml.safe_dump(data, sort_keys=False)
 
 
@@ -248,11 +257,19 @@ def execute(cfg, status: bool = True) -> Any:
     try:
         parts = prepare(cfg)  # all validation: nothing activated, no log file yet
         try:
-            log = open_log(cfg, parts, status_line=status and sys.stderr.isatty())
+            log = open_log(
+                cfg,
+                parts,
+                status_line=status and sys.stderr.isatty(),
+                side_channel=cfg.live.enabled,
+            )
         except BaseException:
             parts.driver.close()
             raise
         loop = Loop(parts, log)
+        from hilrt.rt.live.session import open_live
+
+        live = open_live(cfg, log, loop)
         console_logger("hilrt run").info(
             "%s Hz, driver %s, controller %s (%s), log %s%s",
             f"{cfg.rate_hz:g}",
@@ -270,6 +287,8 @@ def execute(cfg, status: bool = True) -> Any:
             # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            if live is not None:  # first: its last events reach the log
+                live_summary = live.stop()
             if log is not None:
                 summary = log.stop()
             parts.driver.close()
@@ -281,6 +300,7 @@ def execute(cfg, status: bool = True) -> Any:
     if log is not None and not summary.get("finished"):
         console_logger("hilrt run").error("log not finished: %s", summary.get("reason", "?"))
     result.log = summary if log is not None else {}
+    result.live = live_summary if live is not None else {}
     return result
 
 

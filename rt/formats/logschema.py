@@ -67,7 +67,7 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("compute_ns", "int64", 1, "read -> write -> hand-off duration, ns"),
     Field("overruns", "uint64", 1, "cumulative overrun count"),
     Field("supervisor_state", "uint64", 1, "hilrt.rt.supervisor state (0 DISARMED .. 5 FAULT)"),
-    Field("output_scale", "float64", 1, "supervisor output scale applied to the force, 0..1"),
+    Field("output_scale", "float64", 1, "force scale 0..1: supervisor's x live output_scale"),
     Field("test_force_n", "float64", 6, "identification test force added to force_cmd_n, N"),
 )
 V1_FIELDS = 15
@@ -262,6 +262,26 @@ EV_ROTATED = 104
 EV_HEARTBEAT_STALL = 105
 EV_PARENT_DIED = 106
 EV_LOGGER_STOP = 107
+EV_LIVE = 108
+"""A live-view event (a client's set or call, applied or refused; a scope capture), written
+by the logger from the live server's text; ``name`` is the client (``client N``)."""
+SCOPE_TOPIC = "/hilrt/scope"
+SCOPE_SCHEMA_NAME = "hilrt.ScopeFrame"
+SCOPE_SCHEMA: dict = {
+    "title": SCOPE_SCHEMA_NAME,
+    "description": "one triggered full-rate capture (docs/log-format.md, docs/live-view.md)",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object"},
+        "trigger_tick": {"type": "integer"},
+        "reason": {"type": "string"},
+        "first_tick": {"type": "integer"},
+        "n": {"type": "integer"},
+        "period_ns": {"type": "integer"},
+        "settings": {"type": "object"},
+        "data": {"type": "object"},
+    },
+}
 
 EVENT_TYPES: dict[int, EventType] = {
     EV_RUN_START: EventType("run_start", LEVEL_INFO, "run started (tick {i})"),
@@ -297,6 +317,7 @@ EVENT_TYPES: dict[int, EventType] = {
         "parent_died", LEVEL_FATAL, "loop process (pid {i}) died; logger drains and finishes"
     ),
     EV_LOGGER_STOP: EventType("logger_stop", LEVEL_INFO, "logger stopping ({mode})"),
+    EV_LIVE: EventType("live", LEVEL_INFO, "{mode}"),
 }
 
 LOOP_FAULT_BASE = 16

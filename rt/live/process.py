@@ -28,6 +28,10 @@ from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+LIVE_NICE = 10
+"""The live process's niceness increment: on a busy machine (a free run, 2 cores) the
+logger, which must write every tick, gets the CPU first; a starved live view only loses
+tap records (counted), never log records."""
 
 
 class QueueSink(Sink):
@@ -58,6 +62,8 @@ def live_main(
     """Entry point of the spawned live process (see the module docstring)."""
     for s in _SIGNALS:
         signal.signal(s, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(LIVE_NICE)
     ticks = ShmRing.attach(tick_ring)
     events = ShmRing.attach(event_ring) if event_ring else None
     box = mb.Mailbox.attach(mailbox_name) if mailbox_name else None
@@ -110,6 +116,8 @@ def live_main(
         report["tap_lost"] = tap.lost
         report["ticks_seen"] = server.ticks_seen
         server.stop()
+        if box is not None and os.getppid() != ppid:  # the owner died (SIGKILL): unlink it
+            box.unlink()
         with contextlib.suppress(OSError):
             conn.send(("summary", report))
 
@@ -126,12 +134,14 @@ class LiveHandle:
         mailbox_capacity: int = 16,
         start_timeout_s: float = 30.0,
         forward: bool = False,
+        out_queue=None,
     ) -> None:
-        """``forward``: events and scope frames come back on :attr:`outbox` (a queue)."""
+        """``forward``: events and scope frames come back on :attr:`outbox` (a queue);
+        ``out_queue``: they go to that queue instead (``LogHandle.side``: into the log)."""
         self.cfg = cfg
         self.mailbox = mb.Mailbox.create(mailbox_capacity)
         ctx = mp.get_context("spawn")
-        self.outbox = ctx.Queue() if forward else None
+        self.outbox = out_queue if out_queue is not None else ctx.Queue() if forward else None
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=live_main,

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live import params as pr
@@ -41,7 +42,7 @@ from hilrt.rt.live.decimate import EnvelopeDecimator
 TICK_TOPIC = "/hilrt/live/tick"
 STATE_TOPIC = "/hilrt/live/state"
 CLIENTS_TOPIC = "/hilrt/live/clients"
-SCOPE_TOPIC = "/hilrt/scope"
+SCOPE_TOPIC = ls.SCOPE_TOPIC
 SUBPROTOCOL = "foxglove.sdk.v1"
 """The only WebSocket subprotocol foxglove-sdk 0.30 accepts (``foxglove.websocket.v1``
 under its new name; a client offering only the old name gets HTTP 400)."""
@@ -69,7 +70,7 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
     ),
     STATE_TOPIC: ("hilrt.LiveState", {"type": "object"}),
     CLIENTS_TOPIC: ("hilrt.LiveClients", {"type": "object"}),
-    SCOPE_TOPIC: ("hilrt.ScopeFrame", {"type": "object"}),
+    SCOPE_TOPIC: (ls.SCOPE_SCHEMA_NAME, ls.SCOPE_SCHEMA),
     ls.STATS_TOPIC: ("hilrt.Stats", ls.STATS_SCHEMA),
 }
 
@@ -268,13 +269,14 @@ class LiveServer:
                 }
                 self._log(TICK_TOPIC, obj, t)
                 sent += 1
-        mode = int(st["mode"][-1])
+        state = int(st["supervisor_state"][-1])
         v = self.registry.values
         v["counters.ticks"] = self.ticks_seen
         v["counters.overruns"] = int(st["overruns"][-1])
-        if mode != self.last_mode:
-            self.last_mode = mode
-            v["state"] = ls.MODE_NAMES.get(mode, str(mode))
+        if state != self.last_mode:
+            self.last_mode = state
+            names = sv.STATE_NAMES
+            v["state"] = names[state] if 0 <= state < len(names) else str(state)
             self.publish_state()
         with self._lock:
             caps = self.scope.feed(st, time.monotonic_ns())
