@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import queue
 import shutil
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from liveproducer import PERIOD_NS
 
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
@@ -60,9 +62,22 @@ def producer(tmp_path, seconds=30.0, rate_hz=500):
 
 
 def _rate(client, topic, seconds):
-    n0, t0 = client.received.get(topic, 0), time.monotonic()
-    time.sleep(seconds)
-    return (client.received.get(topic, 0) - n0) / (time.monotonic() - t0)
+    """Messages per second of *tick time* received over ``seconds`` of wall time.
+
+    The decimator's grid is the ticks' clock, so this is what the server guarantees
+    whatever the machine's load; a stand-in loop slowed by a busy machine produces fewer
+    ticks per wall second, not fewer messages per tick second."""
+    q = client.queues[topic]
+    with contextlib.suppress(queue.Empty):
+        while True:  # what arrived before the window
+            q.get_nowait()
+    ticks = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        with contextlib.suppress(queue.Empty):
+            ticks.append(json.loads(q.get(timeout=0.2)[1])["tick"])
+    assert len(ticks) > 10, f"{len(ticks)} messages in {seconds} s"
+    return (len(ticks) - 1) / ((ticks[-1] - ticks[0]) * PERIOD_NS * 1e-9)
 
 
 def test_two_clients_rate_commands_capture_and_log(tmp_path):

@@ -15,11 +15,11 @@ import contextlib
 import multiprocessing as mp
 import os
 import signal
-import threading
 import time
 import traceback
 from typing import Any
 
+from hilrt.rt.children import CHILD_IGNORED_SIGNALS, signals_ignored
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live.config import LiveConfig
@@ -27,7 +27,6 @@ from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
 
-_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 LIVE_NICE = 10
 """The live process's niceness increment: on a busy machine (a free run, 2 cores) the
 logger, which must write every tick, gets the CPU first; a starved live view only loses
@@ -60,7 +59,7 @@ def live_main(
     poll_interval_s: float = 0.002,
 ) -> None:
     """Entry point of the spawned live process (see the module docstring)."""
-    for s in _SIGNALS:
+    for s in CHILD_IGNORED_SIGNALS:
         signal.signal(s, signal.SIG_IGN)
     with contextlib.suppress(OSError):
         os.nice(LIVE_NICE)
@@ -149,18 +148,12 @@ class LiveHandle:
             name="hilrt-live",
             daemon=False,
         )
-        main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.getsignal(s) for s in _SIGNALS} if main else {}
         try:
-            for s in old:
-                signal.signal(s, signal.SIG_IGN)
-            self._proc.start()
+            with signals_ignored():
+                self._proc.start()
         except BaseException:
             self.mailbox.unlink()
             raise
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
         child.close()
         self.summary: dict[str, Any] | None = None
         self.port = 0

@@ -15,17 +15,16 @@ import contextlib
 import multiprocessing as mp
 import multiprocessing.util  # its atexit hook must be registered before ours
 import os
-import signal
-import threading
 import time
 from typing import Any
 
 import numpy as np
 
+from hilrt.rt.children import signals_ignored
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.log.config import LogConfig
-from hilrt.rt.log.process import LOGGER_IGNORED_SIGNALS, logger_main
+from hilrt.rt.log.process import logger_main
 from hilrt.rt.log.ring import ShmRing
 
 
@@ -84,21 +83,13 @@ class LogHandle:
             name="hilrt-logger",
             daemon=False,
         )
-        # The child inherits "ignore" across exec, so a Ctrl-C during its start-up
-        # (before logger_main runs) cannot kill it. Only the main thread may do this.
-        main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.getsignal(s) for s in LOGGER_IGNORED_SIGNALS} if main else {}
         try:
-            for s in old:
-                signal.signal(s, signal.SIG_IGN)
-            self._proc.start()
+            with signals_ignored():  # a Ctrl-C during its start-up cannot kill it
+                self._proc.start()
         except BaseException:
             for ring in (self._ticks, self._events):
                 ring.unlink()
             raise
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
         child_conn.close()
         self.files: list[str] = []
         try:

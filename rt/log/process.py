@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt.children import CHILD_IGNORED_SIGNALS
 from hilrt.rt.console import FOXGLOVE_TO_LOGGING, RateLimited
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.errors import InputError
@@ -58,7 +59,6 @@ from hilrt.rt.log.ring import (
 )
 from hilrt.rt.log.stats import StatsWindow
 
-LOGGER_IGNORED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Signals the logger process ignores (inherited as "ignore" from its start on)."""
 
 
@@ -449,7 +449,7 @@ def logger_main(
 ) -> None:
     """Entry point of the spawned logger process (see the module docstring); ``side``:
     the live server's queue (:attr:`LogHandle.side`)."""
-    for s in LOGGER_IGNORED_SIGNALS:
+    for s in CHILD_IGNORED_SIGNALS:
         signal.signal(s, signal.SIG_IGN)
     ticks = ShmRing.attach(tick_name)
     events = ShmRing.attach(event_name)
