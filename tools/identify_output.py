@@ -7,6 +7,9 @@ hold) go in ``provenance.identified`` (the format's free mapping).
 ``OUT/plants/rig_identified.yaml`` is the full per-leg model (hilrt.tools.rigmodel) with
 the actuator gains relative to the identified mean k_M, ``OUT/plants/stewart_DAMPING.yaml``
 the platform file's own model (what `hilrt synth --platform` designs on).
+
+Size: the report's writers (platform and plant files, CSV, Markdown, plots) share one
+result object and its formatting; they are kept together so each figure is defined once.
 """
 
 from __future__ import annotations

@@ -16,6 +16,10 @@ Parameters (the Parameters panel) and services (JSON) are in docs/live-view.md.
 Loop parameters and arm/disarm/reset/reload go to the loop through the command
 mailbox and wait for its acknowledgement; the value returned is the one applied.
 Every accepted or refused set or call is an event naming the client.
+
+Size: one class per protocol role would split the state the SDK callbacks share (the
+client table, parameter registry, pending mailbox acks and the scope); the pure parts —
+decimation, scope trigger, parameters, mailbox — are modules of their own.
 """
 
 from __future__ import annotations
