@@ -1,6 +1,6 @@
 """CAN driver throughput and CPU cost over python-can's virtual bus, against the rig simulator.
 
-    /work/venv/bin/python benchmarks/bench_can.py [--ticks 3000]
+    .venv/bin/python benchmarks/bench_can.py [--ticks 3000]
 
 Prints, all measured in this one run (2 shared cores: compare ratios, not absolutes):
 

@@ -5,7 +5,7 @@ and warm-up for every row; measured one after the other, never concurrently.
 Prints p50/p99/p99.9/max per row and each row's ratio to the first (reference)
 row. Timing numbers are only claimed here, as ratios measured in one run.
 
-    /work/venv/bin/python benchmarks/bench_latency.py [--period-us 200] [--seconds 5]
+    .venv/bin/python benchmarks/bench_latency.py [--period-us 200] [--seconds 5]
 
 Adding a row (e.g. the full ``hilrt run`` loop with logging on/off): write a
 function ``(period_ns, seconds, priority, cpu) -> np.ndarray | None`` returning

@@ -1,6 +1,6 @@
 """Per-tick cost of the simulated DAQ driver (read + write), side by side in one run.
 
-    /work/venv/bin/python benchmarks/bench_sim_driver.py [--ticks 100000] [--plant FILE]
+    .venv/bin/python benchmarks/bench_sim_driver.py [--ticks 100000] [--plant FILE]
 
 Prints, all measured in this one run (2 shared cores: compare ratios, not absolutes):
 
