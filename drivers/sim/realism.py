@@ -34,7 +34,7 @@ from hilrt.rt.driver import N_READING
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS
 from hilrt.rt.sampled import FORCE_SLICE, delayed_zoh
-from hilrt.rt.validate import finite_number
+from hilrt.rt.validate import Fields, finite_number
 
 REALISM_KEYS = (
     "seed",
@@ -152,13 +152,7 @@ def parse_realism(
     """Validate a ``realism:`` mapping (None: the ideal plant)."""
     if cfg is None:
         return None
-    if not isinstance(cfg, Mapping):
-        raise InputError(source, field, f"must be a mapping of {', '.join(REALISM_KEYS)}")
-    for key in cfg:
-        if key not in REALISM_KEYS:
-            raise InputError(
-                source, f"{field}.{key}", f"unknown key (allowed: {', '.join(REALISM_KEYS)})"
-            )
+    Fields(cfg, source, field).only(REALISM_KEYS)  # a mapping of known keys
     params = {}
     for key in REALISM_KEYS[1:]:
         v = finite_number(cfg.get(key, 0.0), source, f"{field}.{key}")

@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
-from hilrt.rt.errors import InputError
-from hilrt.rt.validate import number
+from hilrt.rt.validate import Fields, number
 
 NOISE_KEYS = ("legs_rms_mps2", "payload_rms_mps2", "base_rms_mps2", "quantization_step_mps2")
 _GROUPS = (("legs_rms_mps2", LEG_SLICE), ("payload_rms_mps2", PAYLOAD_SLICE))
@@ -86,13 +85,7 @@ def parse_sensor_noise(
 ) -> SensorModel:
     """Validate the ``sensor_noise`` mapping (None -> noiseless, exact sensors)."""
     cfg = {} if cfg is None else cfg
-    if not isinstance(cfg, Mapping):
-        raise InputError(source, field, f"must be a mapping of {', '.join(NOISE_KEYS)}")
-    for key in cfg:
-        if key not in NOISE_KEYS:
-            raise InputError(
-                source, f"{field}.{key}", f"unknown key (allowed: {', '.join(NOISE_KEYS)})"
-            )
+    Fields(cfg, source, field).only(NOISE_KEYS)  # a mapping of known keys
     values = {}
     for key in NOISE_KEYS:
         values[key] = number(cfg.get(key, 0.0), source, f"{field}.{key}", lo=0.0)
