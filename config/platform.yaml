@@ -98,7 +98,7 @@ synthesis:
   # Gain backoff by rate (hilrt.platform/2): the final controller's output is divided by this.
   # The paper's weights give +3.3 dB (5 kHz) / +1.1 dB (1 kHz with the CAN latency) of uniform
   # gain margin; a uniform backoff buys it back at a known price in z reduction (docs/model.md).
-  gain_backoff: {5000: 1.45, 1000: 2.0}
+  gain_backoff: {5000: 1.45, 1000: 2.0, 10000: 1.45}
   band_hz: [5.0, 100.0]          # the isolation band (checks and reported peaks)
   rate_hz: 5000.0                # loop rate of the shipped controller
   discretization: tustin         # tustin (prewarped at prewarp_hz) or zoh

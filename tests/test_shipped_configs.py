@@ -14,7 +14,7 @@ from hilrt.rt.formats.ssfile import load_controller
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 
 
-@pytest.mark.parametrize("name", ["bench.yaml", "can.yaml"])
+@pytest.mark.parametrize("name", ["bench.yaml", "bench-10khz.yaml", "can.yaml"])
 def test_shipped_run_config_is_valid_and_its_driver_configures(name):
     cfg = load_run_config(CONFIG / name)
     ctrl = load_controller(cfg.controller_path)

@@ -54,6 +54,7 @@ from hilrt.tools.synthesis import (
     generalized_plant,
     parse_settings,
     reduce_controller,
+    residualize_fast,
     sampled_figures,
     synthesize,
     vertical_figures,
@@ -62,6 +63,9 @@ from hilrt.tools.synthesis import (
 
 EXCITATION_MPS2 = 0.5
 """The paper's sweep amplitude (base acceleration, vertical)."""
+STIFF_FACTOR = 100.0
+"""Modes of the full-order K faster than this times the Nyquist rate (time constants below
+1 % of a period) are residualized before the full-order checks."""
 MAX_PEAK_DEVIATION_DB = 1.0
 """Reduced vs full-order controller: peak magnification per axis may differ by at most this."""
 
@@ -191,11 +195,14 @@ def design(
     K, gamma = synthesize(P, src)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
-    Acl = continuous_closed_loop(design_plant, K.A, K.B, K.C, K.D)[0]
+    fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
+    # The full-order loop without hinfsyn's numerically infinite modes (up to 1e12 rad/s):
+    # with them the closed loop's eigenvalues are noise (at 10 kHz: +0.33 1/s, "unstable").
+    Kf = residualize_fast(K, STIFF_FACTOR * fast_limit)
+    Acl = continuous_closed_loop(design_plant, *Kf)[0]
     if not closed_loop_stable(Acl):
         raise InputError(src, "synthesis.weights", "the full-order H-infinity loop is unstable")
-    full_fig = vertical_figures(design_plant, (K.A, K.B, K.C, K.D), settings.band_hz, True)
-    fast_limit = math.pi * settings.rate_hz  # the loop's Nyquist rate, rad/s
+    full_fig = vertical_figures(design_plant, Kf, settings.band_hz, True)
 
     probe = None
     if settings.order is None:  # all stable modes kept: the HSVs and the unstable count

@@ -382,6 +382,21 @@ class Reduction:
     order: int
 
 
+def residualize_fast(K, limit_rad_s: float):
+    """(A, B, C, D) of ``K`` with its modes of |lambda| >= ``limit_rad_s`` residualized.
+
+    Those modes' DC contribution -C_f A_f^-1 B_f moves into D (exact at DC, and at every
+    frequency far below the removed modes). hinfsyn's K carries by-products up to 1e12
+    rad/s; left in, they make the eigenvalues of a closed loop around it meaningless.
+    """
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (K.A, K.B, K.C, K.D))
+    (As, Bs, Cs), (Af, Bf, Cf) = split_modes(
+        A, B, C, lambda re, im: math.hypot(re, im) < limit_rad_s
+    )
+    D = D - Cf @ np.linalg.solve(Af, Bf) if Af.size else D.copy()
+    return As, Bs, Cs, D
+
+
 def reduce_controller(K, order: int, fast_limit_rad_s: float) -> Reduction:
     """Residualize fast modes, keep unstable modes, balanced-truncate the stable rest to ``order``.
 
@@ -391,14 +406,10 @@ def reduce_controller(K, order: int, fast_limit_rad_s: float) -> Reduction:
     """
     import slycot
 
-    A, B, C, D = (np.asarray(m, dtype=float) for m in (K.A, K.B, K.C, K.D))
-    full = A.shape[0]
-    (As, Bs, Cs), (Af, Bf, Cf) = split_modes(
-        A, B, C, lambda re, im: math.hypot(re, im) < fast_limit_rad_s
-    )
-    D = D - Cf @ np.linalg.solve(Af, Bf) if Af.size else D.copy()
+    full = K.A.shape[0]
+    As, Bs, Cs, D = residualize_fast(K, fast_limit_rad_s)
     (Ast, Bst, Cst), (Au, Bu, Cu) = split_modes(As, Bs, Cs, lambda re, im: re < 0)
-    n_fast, n_unst, n_st = Af.shape[0], Au.shape[0], Ast.shape[0]
+    n_fast, n_unst, n_st = full - As.shape[0], Au.shape[0], Ast.shape[0]
     keep = order - n_unst
     if keep < 0:
         raise ValueError(f"order {order} is below the {n_unst} unstable controller modes")

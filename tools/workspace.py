@@ -43,6 +43,7 @@ run from (set `log.path` to change that).
 | file | what it is |
 |---|---|
 | `bench.yaml` | run config (hilrt.run/1): the bench demo, H-infinity at 5 kHz, simulated plant |
+| `bench-10khz.yaml` | as `bench.yaml` at 10 kHz (its own H-infinity controller) |
 | `can.yaml` | run config: the rig over CAN at 1 kHz (its header shows the rig simulator) |
 | `bench-realistic.yaml`, `can-realistic.yaml` | as above on a realistic simulated rig |
 | `platform.yaml` | the platform (hilrt.platform/2): Table 1, assumptions, weights, requirements |

@@ -1,0 +1,43 @@
+# hilrt run configuration (format hilrt.run/1, see docs/run-config.md): the bench demo at
+# 10 kHz. As bench.yaml (simulated plant, the paper's sweep 5-100 Hz at 0.5 m/s^2, vertical)
+# but with the H-infinity controller synthesised for a 10 kHz loop (`hilrt synth --rate
+# 10000`): the real-time benchmarks' 10 kHz rows run this file.
+# Paths are relative to this file.
+format: hilrt.run/1
+controller: controllers/hinf_10khz.yaml
+mode: active                 # active: controller drives the legs; off: 0 A
+loop:
+  rate_hz: 10000             # must equal the controller's 1/sample_time_s
+  duration_s: 60             # null: run until Ctrl-C / SIGTERM
+  free_run: false            # true: as fast as possible (simulation only), same code path
+  overrun:
+    policy: skip             # skip missed cycles (counted), or stop after stop_after in a row
+    stop_after: 10
+    grace_s: 0.5             # start-up period: overruns counted, not acted on
+  sensor_stop_after: 500     # consecutive ticks of invalid/NaN leg data or faults -> safe stop
+realtime:
+  priority: 80               # SCHED_FIFO priority (null: normal scheduling)
+  cpus: null                 # e.g. [1] to pin the loop (isolate it with isolcpus=1); the
+                             # logger process is then kept on the other CPUs
+  lock_memory: true          # mlockall when permitted
+  cpu_dma_latency_us: 0      # hold /dev/cpu_dma_latency (no deep C-states), as cyclictest does
+driver:
+  name: sim
+  plant: plants/stewart_undamped.yaml
+  seed: 1
+  excitation:
+    type: sweep
+    f0_hz: 5.0
+    f1_hz: 100.0
+    amplitude_mps2: 0.5
+    law: log
+    duration_s: 60.0
+    axis: z
+log:
+  enabled: true
+  # path: omitted: ./logs/hilrt-<UTC start>.mcap in the current directory ($LOGS_DIRECTORY
+  # under systemd); a folder/ for time-named files, or a .mcap file, relative to this file
+  rotate_s: null              # new file every N s (folder only)
+  rotate_mb: null             # new file every M MB (folder only)
+  min_free_mb: 200            # disk guard threshold
+  disk_policy: stop_loop      # stop_loop (0 A, safe stop) or stop_logging
