@@ -200,9 +200,26 @@ def test_experiment_sweep_reductions_and_currents(tmp_path, capsys):
     assert checked >= 1
     with open(out / "hinf_results.csv", newline="") as fh:
         assert len(list(csv.DictReader(fh))) == 3
-    assert "yes" in text.split("peak_current_a")[1]
-    for line in text.split("peak_current_a")[1].splitlines()[1:4]:
-        assert line.split()[-2] == "yes", line  # every configuration within the limit
+    with open(out / "currents.csv", newline="") as fh:
+        currents = list(csv.DictReader(fh))
+    assert [c["configuration"] for c in currents] == [c.label for c in experiment.cases()]
+    for c in currents:
+        assert c["within"] == "yes", c  # every configuration within the limit
+        per_leg = [int(n) for n in c["saturated_ticks_per_leg"].split("/")]
+        any_pct = float(c["saturated_any_leg_pct"])
+        # any-leg ticks lie between the worst leg's count and the sum over legs
+        assert max(per_leg) <= any_pct / 100 * int(c["ticks"]) + 0.5
+        assert any_pct / 100 * int(c["ticks"]) <= sum(per_leg) + 0.5
+    hinf_rows = [r for r in rows if r["configuration"] == "H∞ control"]
+    assert {r["axis"]: r["figure"] for r in hinf_rows} == {
+        "x": "predicted+internal",
+        "y": "predicted+internal",
+        "z": "predicted",
+    }
+    assert {r["figure"] for r in rows if r["configuration"] == "passive damping"} == {
+        "fitted",
+        "fitted+internal",
+    }
 
 
 @needs_loop
@@ -315,3 +332,37 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
         assert abs(20 * math.log10(row.amplitude_mps2 / h[k, j])) < 0.5, (axis, row, h[k, j])
         above = f[h[:, j] >= h[k, j] / math.sqrt(2)]
         assert abs(row.freq_hz - f[k]) < 0.5 * (above.max() - above.min()), axis
+
+
+def test_cases_for_takes_the_run_configs_controller(tmp_path):
+    base = {"controller": "controllers/k.yaml", "driver": {"name": "sim"}}
+    und, passive, hinf = experiment.cases_for(base, tmp_path)
+    assert hinf.controller == tmp_path / "controllers" / "k.yaml"
+    assert (und.controller, passive.controller) == (None, None)
+    assert experiment.cases_for({"driver": {}}, tmp_path)[2] == experiment.cases()[2]
+
+
+@needs_loop
+def test_experiment_config_flag_runs_every_case_on_that_config(tmp_path, capsys):
+    """--config: the loop rate, the realism and the controller come from the run config
+    (here the shipped 10 kHz bench with k_M spread added), for all three cases."""
+    import yaml
+
+    from hilrt.rt.formats.logread import read_log
+    from hilrt.rt.paths import CONFIG_DIR
+    from hilrt.tools.cli import main
+
+    cfg = yaml.safe_load((CONFIG_DIR / "bench-10khz.yaml").read_text())
+    cfg["controller"] = str(CONFIG_DIR / "controllers" / "hinf_10khz.yaml")
+    cfg["driver"]["plant"] = str(CONFIG_DIR / "plants" / "stewart_undamped.yaml")
+    cfg["driver"]["realism"] = {"force_constant_rel": 0.1}
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "exp"
+    args = ["experiment", "fixed", "--freq", "15", "--duration", "1"]
+    assert main([*args, "--out", str(out), "--keep-logs", "--config", str(path)]) == 0
+    assert str(path) in capsys.readouterr().out
+    for name in ("undamped", "passive", "hinf"):
+        assert read_log(out / f"{name}.mcap").run["period_ns"] == "100000", name  # 10 kHz
+        assert "force_constant_rel" in read_log(out / f"{name}.mcap").run["driver"], name
+    assert read_log(out / "hinf.mcap").run["controller_path"].endswith("hinf_10khz.yaml")

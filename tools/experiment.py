@@ -4,7 +4,12 @@ Runs, free-running (as fast as the CPU allows, simulated time), the loop on:
 
 * ``undamped`` - plant ``stewart_undamped``, controller off;
 * ``passive``  - plant ``stewart_passive``, controller off;
-* ``hinf``     - plant ``stewart_undamped`` with the ``hinf_5khz`` controller;
+* ``hinf``     - plant ``stewart_undamped`` with the run config's controller (``hinf_5khz``
+  in config/bench.yaml, the default base);
+
+every case on the base run config (``--config``, default config/bench.yaml): its loop rate
+and its sim driver's realism (sensor bias, drift, sensitivity, k_M spread, latency, noise)
+apply to all three; the plant, excitation and controller are the case's.
 
 then analyses the logs (:mod:`hilrt.tools.report`) and prints the results beside
 the paper's Tables 2-4: per axis resonance frequency, amplitude, magnification and
@@ -17,6 +22,7 @@ The loop is started by :func:`run_loop`, the only place that knows how.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import subprocess
@@ -27,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from hilrt.rt.errors import InputError
@@ -79,6 +86,17 @@ def cases(
         Case("passive", "passive damping", plants_dir / "stewart_passive.yaml", None),
         Case("hinf", "H∞ control", undamped, controllers_dir / "hinf_5khz.yaml"),
     )
+
+
+def cases_for(base: Mapping[str, Any], base_dir: Path) -> tuple[Case, ...]:
+    """:func:`cases` with the H-infinity case running the base run config's controller
+    (relative to ``base_dir``), when it names one."""
+    cs = cases()
+    ctrl = base.get("controller")
+    if not isinstance(ctrl, str) or not ctrl:
+        return cs
+    path = Path(ctrl) if Path(ctrl).is_absolute() else base_dir / ctrl
+    return (*cs[:2], dataclasses.replace(cs[2], controller=path))
 
 
 def missing_files(cs: tuple[Case, ...] | None = None) -> list[Path]:
@@ -148,6 +166,10 @@ class CaseResult:
     case: Case
     log_path: Path
     report: Any  # hilrt.tools.report.RunReport
+    any_saturated_ticks: int = 0
+    """Ticks with at least one leg saturated (the saturation mask non-zero)."""
+    ticks: int = 0
+    """Ticks logged."""
 
 
 def run_cases(
@@ -158,9 +180,12 @@ def run_cases(
     *,
     cs: tuple[Case, ...] | None = None,
     base_config: Mapping[str, Any] | None = None,
+    base_dir: Path = BENCH_CONFIG.parent,
     progress: bool = False,
 ) -> list[CaseResult]:
-    """Run and analyse every case; logs in ``out_dir/NAME.mcap`` (``out_dir`` exists)."""
+    """Run and analyse every case; logs in ``out_dir/NAME.mcap`` (``out_dir`` exists).
+    ``base_config`` (default config/bench.yaml) is the run config every case starts from,
+    its relative paths resolved against ``base_dir``."""
     from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.tools.report import analyze_log
     from hilrt.tools.runlog import load_run
@@ -175,9 +200,11 @@ def run_cases(
         if progress:
             print(f"running {case.name} ({duration_s:g} s simulated)...", file=sys.stderr)
         log_path = out_dir / f"{case.name}.mcap"
-        run_loop(case_config(base, case, excitation), log_path, duration_s)
+        run_loop(case_config(base, case, excitation, base_dir), log_path, duration_s)
         log = load_run(log_path, progress=False)
-        results.append(CaseResult(case, log_path, analyze_log(log, kind=kind)))
+        mask = np.asarray(log.ticks["saturated_mask"], dtype=np.uint64)
+        any_sat = int(np.count_nonzero(mask))
+        results.append(CaseResult(case, log_path, analyze_log(log, kind=kind), any_sat, len(mask)))
     return results
 
 
@@ -201,6 +228,7 @@ def comparison_rows(results: list[CaseResult]) -> list[list[str]]:
                 [
                     axis,
                     r.case.label,
+                    figure_kind(name, axis),
                     _f(paper[0]),
                     _f(paper[1]),
                     _f(paper[2]),
@@ -214,9 +242,20 @@ def comparison_rows(results: list[CaseResult]) -> list[list[str]]:
     return rows
 
 
+def figure_kind(case: str, axis: str, excitation_axis: str = "z") -> str:
+    """What a row of the comparison is: 'fitted' (undamped and passive: `hilrt calibrate`
+    fits the model to the paper's rows, so they agree by construction) or 'predicted'
+    (H-infinity: follows from the model); '+internal' for the axes other than the
+    excitation's, whose response comes only from the fitted payload CoM offset (model-
+    internal, not comparable with the paper's x/y figures)."""
+    kind = "predicted" if case == "hinf" else "fitted"
+    return kind if axis == excitation_axis else kind + "+internal"
+
+
 COMPARISON_HEADER = (
     "axis",
     "configuration",
+    "figure",
     "paper_hz",
     "paper_mps2",
     "paper_db",
@@ -242,7 +281,9 @@ def current_rows(results: list[CaseResult]) -> list[list[str]]:
                 _f(demand),
                 _f(c.limit_a, ".2f"),
                 "yes" if c.within_limit else "NO",
-                str(int(c.saturated_ticks.sum())),
+                _f(100.0 * r.any_saturated_ticks / r.ticks if r.ticks else math.nan, ".3f"),
+                "/".join(str(int(n)) for n in c.saturated_ticks),
+                str(r.ticks),
             ]
         )
     return rows
@@ -255,7 +296,9 @@ CURRENT_HEADER = (
     "peak_demand_a",
     "limit_a",
     "within",
-    "saturated_ticks",
+    "saturated_any_leg_pct",
+    "saturated_ticks_per_leg",
+    "ticks",
 )
 
 
@@ -270,6 +313,13 @@ def report_text(kind: str, results: list[CaseResult], what: str) -> str:
     lines.append(text_table(COMPARISON_HEADER, comparison_rows(results)))
     lines.append(f"leg currents (paper: peak at the {PAPER_CURRENT_LIMIT_A} A limit at 15 Hz)")
     lines.append(text_table(CURRENT_HEADER, current_rows(results)))
+    lines.append(
+        "figure: fitted = `hilrt calibrate` fits the model to the paper's undamped and passive "
+        "rows (agreement by construction); predicted = follows from the model (H-inf); "
+        "+internal = x/y under vertical excitation, from the fitted payload CoM offset only "
+        "(model-internal, not comparable with the paper's x/y). saturated_any_leg_pct: "
+        "ticks with at least one leg at the current limit."
+    )
     return "\n".join(lines)
 
 
@@ -310,15 +360,23 @@ def sweep(
     amplitude_mps2: float = PAPER_EXCITATION_MPS2,
     out: str | os.PathLike[str] | None = None,
     keep_logs: bool = False,
+    config: str | os.PathLike[str] | None = None,
 ) -> str:
     """``hilrt experiment sweep`` (paper §4.2.1, Tables 2-4): the three cases under a
-    vertical sweep, run for the sweep plus ``tail_s``; returns the printed report."""
+    vertical sweep, run for the sweep plus ``tail_s``, on the run config ``config``
+    (default config/bench.yaml); returns the printed report."""
     from hilrt.rt.formats.excitation import parse_excitation
 
     exc = sweep_excitation(f0_hz, f1_hz, law, amplitude_mps2, rate, sweep_duration_s)
     gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="sweep")
     return run_experiment(
-        "sweep", exc, gen.duration_s + tail_s, gen.describe(), out, keep_logs=keep_logs
+        "sweep",
+        exc,
+        gen.duration_s + tail_s,
+        gen.describe(),
+        out,
+        keep_logs=keep_logs,
+        config=config,
     )
 
 
@@ -329,14 +387,18 @@ def fixed(
     amplitude_mps2: float = PAPER_EXCITATION_MPS2,
     out: str | os.PathLike[str] | None = None,
     keep_logs: bool = False,
+    config: str | os.PathLike[str] | None = None,
 ) -> str:
     """``hilrt experiment fixed`` (paper §4.2.2, Figure 12): the three cases under a
-    vertical sine of ``freq_hz`` for ``duration_s``; returns the printed report."""
+    vertical sine of ``freq_hz`` for ``duration_s`` on the run config ``config``; returns
+    the printed report."""
     from hilrt.rt.formats.excitation import parse_excitation
 
     exc = {"type": "sine", "frequency_hz": freq_hz, "amplitude_mps2": amplitude_mps2, "axis": "z"}
     gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="--freq")
-    return run_experiment("fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs)
+    return run_experiment(
+        "fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs, config=config
+    )
 
 
 def run_experiment(
@@ -347,10 +409,13 @@ def run_experiment(
     out: str | os.PathLike[str] | None = None,
     *,
     keep_logs: bool = False,
+    config: str | os.PathLike[str] | None = None,
 ) -> str:
-    """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed);
-    write comparison.txt/.csv/.md, every case's results and plots into ``out`` (default
-    ``./experiment-MODE``, all or nothing); returns the comparison text and where."""
+    """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed) on
+    the run config ``config`` (default config/bench.yaml); write comparison.txt/.csv/.md,
+    every case's results and plots into ``out`` (default ``./experiment-MODE``, all or
+    nothing); returns the comparison text and where."""
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.tools import plots
     from hilrt.tools.results import write_report
     from hilrt.tools.runlog import load_run
@@ -359,11 +424,18 @@ def run_experiment(
 
     kind = "sweep" if mode == "sweep" else "sine"
     folder = Path(out or f"experiment-{mode}")
+    cfg_path = Path(config) if config is not None else BENCH_CONFIG
+    base = load_yaml_mapping(cfg_path)
+    base_dir = cfg_path.resolve().parent
+    cs = cases_for(base, base_dir)
     with staged_output(folder) as tmp:
-        results = run_cases(kind, exc, duration_s, tmp, progress=True)
-        text = report_text(mode, results, what)
+        results = run_cases(
+            kind, exc, duration_s, tmp, cs=cs, base_config=base, base_dir=base_dir, progress=True
+        )
+        text = report_text(mode, results, f"{what}; run config {cfg_path}")
         (tmp / "comparison.txt").write_text(text)
         (tmp / "comparison.csv").write_text(csv_text(COMPARISON_HEADER, comparison_rows(results)))
+        (tmp / "currents.csv").write_text(csv_text(CURRENT_HEADER, current_rows(results)))
         (tmp / "comparison.md").write_text(
             markdown_table(COMPARISON_HEADER, comparison_rows(results))
             + "\n"

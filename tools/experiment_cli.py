@@ -16,7 +16,7 @@ def _given(args: argparse.Namespace, names: dict[str, str]) -> dict[str, Any]:
     return {p: getattr(args, a) for a, p in names.items() if getattr(args, a) is not None}
 
 
-_COMMON = {"amplitude": "amplitude_mps2", "out": "out"}
+_COMMON = {"amplitude": "amplitude_mps2", "out": "out", "config": "config"}
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -74,3 +74,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         )
         q.add_argument("--out", metavar="DIR", help="output folder (default ./experiment-MODE)")
         q.add_argument("--keep-logs", action="store_true", help="keep the three MCAP logs")
+        q.add_argument(
+            "--config",
+            metavar="RUN_CONFIG",
+            help="run config every case starts from: loop rate, the sim driver's realism "
+            "and the H-infinity case's controller (default: the shipped config/bench.yaml)",
+        )
