@@ -17,6 +17,7 @@ import scipy.linalg
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
 from hilrt.rt.sampled import FORCE_SLICE, closed_loop, delayed_zoh
 from hilrt.tools.margins import (
@@ -175,3 +176,102 @@ def test_bad_requirements_and_tolerances_name_the_field(section, field):
 def test_defaults_for_platform_1_files():
     assert parse_requirements({}, None) == Requirements()
     assert parse_tolerances({}, None) == Tolerances()
+
+
+# ---------------------------------------------------------------- the shipped controllers
+
+
+def _ref_fractional_loop(plant, ctrl, gain: float, delay_ticks: float) -> np.ndarray:
+    """Closed-loop A of the loop with a command landing ``delay_ticks`` after the sample,
+    built from scratch with scipy's expm (not rt.sampled): the force u[k] is held from
+    (k + d) T; the sample at k T sees the force held then through D (u[k - m - 1])."""
+    ts = ctrl.sample_time_s
+    A, Bu, Cy, Dy = plant.A, plant.B[:, FORCE_SLICE], plant.C[:6], plant.D[:6, FORCE_SLICE]
+    n = A.shape[0]
+    m = math.floor(delay_ticks)
+    f = delay_ticks - m
+
+    def phi_gamma(t):
+        M = scipy.linalg.expm(np.block([[A, Bu], [np.zeros((6, n + 6))]]) * t)
+        return M[:n, :n], M[:n, n:]
+
+    Phi, _ = phi_gamma(ts)
+    Pa, G0 = phi_gamma((1 - f) * ts)  # the new command, held for (1 - f) T
+    _, Gf = phi_gamma(f * ts)
+    G1 = Pa @ Gf  # the previous command, held for the first f T
+    # state [x, u[k-1], ..., u[k-m-1]]: the plant uses u[k-m] (new) and u[k-m-1] (old)
+    q = m + 1
+    N = n + 6 * q
+    Aa = np.zeros((N, N))
+    Aa[:n, :n] = Phi
+    col = lambda j: slice(n + 6 * (j - 1), n + 6 * j)  # noqa: E731  u[k-j]
+    Bnew = np.zeros((N, 6))
+    if m == 0:
+        Bnew[:n] = G0 * gain
+    else:
+        Aa[:n, col(m)] = G0 * gain
+    Aa[:n, col(m + 1)] += G1 * gain
+    Bnew[col(1)] = np.eye(6)
+    for j in range(2, q + 1):
+        Aa[col(j), col(j - 1)] = np.eye(6)
+    Cs = np.zeros((6, N))
+    Cs[:, :n] = Cy
+    Cs[:, col(m + 1)] = Dy * gain
+    Ak, Bk, Ck, Dk = ctrl.A, ctrl.B, ctrl.C, ctrl.D
+    nk = Ak.shape[0]
+    # u[k] = Ck xk + Dk y[k], xk+ = Ak xk + Bk y[k], y[k] = Cs X[k]
+    top = np.hstack([Aa + Bnew @ Dk @ Cs, Bnew @ Ck])
+    bot = np.hstack([Bk @ Cs, Ak])
+    return np.vstack([top, bot]) if nk else Aa + Bnew @ Dk @ Cs
+
+
+SHIPPED = ("hinf_5khz.yaml", "hinf_1khz.yaml", "hinf_10khz.yaml")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
+    """Every shipped controller against the shipped undamped plant, at its recorded nominal
+    latency, in a loop built here: stable for uniform gain 0.05 .. +6 dB, for 0 .. nominal
+    + 1.5 ticks of latency, 10 mg offset current <= 10 % of the limit (python-control DC
+    gain), z reduction >= 14 dB (frequency response of this loop)."""
+    ctrl = load_controller(CONTROLLERS_DIR / name)
+    req = parse_requirements(load_yaml_mapping(PLATFORM_FILE), None)
+    nom = float(ctrl.provenance["margins"]["nominal_latency_ticks"])
+    rho = lambda g, d: np.max(np.abs(np.linalg.eigvals(_ref_fractional_loop(PLANT, ctrl, g, d))))  # noqa: E731
+    assert rho(1.0, nom) < 1.0
+    # the reference loop is the project's loop (same eigenvalues), independently built
+    ours = np.max(np.abs(np.linalg.eigvals(closed_loop(PLANT, ctrl, delay_ticks=nom).A)))
+    assert rho(1.0, nom) == pytest.approx(ours, abs=1e-9)
+    g_up = 10 ** (req.gain_margin_up_db / 20)
+    for g in np.concatenate([np.linspace(0.05, 1.0, 12), np.geomspace(1.0, g_up, 25)]):
+        assert rho(g, nom) < 1.0, f"unstable at gain {g:.3f}"
+    for d in np.arange(0.0, nom + req.latency_ticks + 1e-9, 0.05):
+        assert rho(1.0, d) < 1.0, f"unstable at latency {d:.2f} ticks"
+    # offset: u = (I - K P)^-1 K n at z = 1, python-control's DC gains
+    ts = ctrl.sample_time_s
+    K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
+    P = control.sample_system(
+        control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], PLANT.D[:6, FORCE_SLICE]),
+        ts,
+        "zoh",
+    )
+    K1, P1 = np.asarray(K.dcgain()).reshape(6, 6), np.asarray(P.dcgain()).reshape(6, 6)
+    amps = np.linalg.solve(np.eye(6) - K1 @ P1, K1) * req.offset_mps2
+    amps /= ctrl.saturation.force_constant_n_per_a
+    assert np.max(np.abs(amps)) <= req.offset_current_fraction * ctrl.saturation.current_limit_a
+    # z reduction: peak |payload z / base z| open (continuous) vs this closed loop (sampled)
+    zi = 2
+    pz = next(i for i, sig in enumerate(PLANT.outputs) if sig.name == "payload_accel_z")
+    f = np.geomspace(5.0, 100.0, 4000)
+    s = 2j * np.pi * f
+    A, B, C, D = PLANT.A, PLANT.B[:, zi], PLANT.C[pz], PLANT.D[pz, zi]
+    open_db = 20 * np.log10(
+        max(abs(C @ np.linalg.solve(sk * np.eye(A.shape[0]) - A, B) + D) for sk in s)
+    )
+    cl = closed_loop(PLANT, ctrl, delay_ticks=nom)
+    Acl, Bcl, Ccl, Dcl = cl.A, cl.B[:, zi], cl.C[pz], cl.D[pz, zi]
+    z = np.exp(s * ts)
+    closed_db = 20 * np.log10(
+        max(abs(Ccl @ np.linalg.solve(zk * np.eye(Acl.shape[0]) - Acl, Bcl) + Dcl) for zk in z)
+    )
+    assert open_db - closed_db >= req.z_reduction_db

@@ -43,7 +43,9 @@ WEIGHT_NAMES = ("W1", "Wu", "Wn")
 DISCRETIZATIONS = ("tustin", "zoh")
 BASE_Z = PLANT_INPUTS.index(next(s for s in PLANT_INPUTS if s.name == "base_accel_z"))
 PAYLOAD = index_of(PLANT_OUTPUTS, tuple(s for s in PLANT_OUTPUTS if s.name.startswith("payload")))
+BASE = slice(0, 3)
 WRENCH = slice(3, 9)
+DISTURBANCES = ("wrench", "base_acceleration")
 FORCE = slice(9, 15)
 
 
@@ -92,6 +94,10 @@ class SynthesisSettings:
     controller (None: none). Removes the controller's DC gain from sensor offsets."""
     actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
     """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+    disturbance: str = "wrench"
+    """The generalized plant's disturbance w: 'wrench' (external wrench on the payload, the
+    paper's eq. 24) or 'base_acceleration' (the shaker's, 3 axes; z1 weighs the payload's
+    absolute acceleration)."""
     design_for_latency: bool = True
     """Put the nominal latency into the generalized plant's delay model (the paper's set:
     False, one period as the paper-era design had; the checks use the latency either way)."""
@@ -125,6 +131,7 @@ class SynthesisSettings:
             weights=w,
             disturbance_weight=wd,
             weights_name="paper",
+            disturbance="wrench",
             sensor_high_pass_hz=None,
             gain_backoff={},
             design_for_latency=False,
@@ -132,7 +139,8 @@ class SynthesisSettings:
 
     def provenance(self) -> dict[str, Any]:
         w = {k: v.describe() for k, v in self.weights.items()}
-        w["Wd"] = f"{self.disturbance_weight:g} * I6"
+        w["Wd"] = f"{self.disturbance_weight:g} * I"
+        w["disturbance"] = self.disturbance
         w["set"] = self.weights_name
         return w
 
@@ -177,6 +185,9 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         if "paper_weights" in sec
         else None
     )
+    dist = sec.get("disturbance", "wrench")
+    if dist not in DISTURBANCES:
+        raise InputError(source, "synthesis.disturbance", f"must be one of {DISTURBANCES}")
     hp = sec.get("sensor_high_pass_hz")
     if hp is not None:
         hp = positive(hp, source, "synthesis.sensor_high_pass_hz")
@@ -207,6 +218,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         order=None if order == "auto" else int(order),
         paper_weights=paper,
         sensor_high_pass_hz=hp,
+        disturbance=dist,
         actuation_latency_ticks=latency,
         gain_backoff=backoff,
     )
@@ -294,14 +306,21 @@ def generalized_plant(
     n = A.shape[0]
     Ca, Da = A[n // 2 :], B[n // 2 :]  # task-space acceleration a = q''
     wd = settings.disturbance_weight
-    Bw, Dw = B[:, WRENCH] * wd, Da[:, WRENCH] * wd
+    if settings.disturbance == "base_acceleration":
+        # w = base acceleration (3): a = q'' + S a_b is the payload's absolute task-space
+        # acceleration (S = [E3; 0]: the base translates); y = H_p^T a as before (eq. 27).
+        S = np.vstack([np.eye(3), np.zeros((3, 3))])
+        Bw, Dw = B[:, BASE] * wd, (Da[:, BASE] + S) * wd
+    else:
+        Bw, Dw = B[:, WRENCH] * wd, Da[:, WRENCH] * wd
+    nw = Bw.shape[1]
     Bu, Du = B[:, FORCE], Da[:, FORCE]
     if delay_s > 0:
         # The loop's actuation delay on each leg force: states xd, ud = cd xd + dd u.
         ad, bd, cd, dd = pade(delay_s)
         A = np.block([[A, Bu * cd], [np.zeros((6, n)), ad * np.eye(6)]])
         Ca = np.hstack([Ca, Du * cd])
-        Bw = np.vstack([Bw, np.zeros((6, 6))])
+        Bw = np.vstack([Bw, np.zeros((6, nw))])
         Bu = np.vstack([Bu * dd, bd * np.eye(6)])
         Du = Du * dd
         n = n + 6
@@ -313,18 +332,19 @@ def generalized_plant(
     i1, iu, i_n = n, n + n1, n + n1 + nu
     AP = scipy.linalg.block_diag(A, A1, Au, An)
     AP[i1:iu, :n] = B1 @ Ca
-    BP = np.zeros((AP.shape[0], 18))
-    BP[:n, :6], BP[:n, 12:] = Bw, Bu
-    BP[i1:iu, :6], BP[i1:iu, 12:] = B1 @ Dw, B1 @ Du
-    BP[iu:i_n, 12:] = Bu_
-    BP[i_n:, 6:12] = Bn
+    W, N, U = slice(0, nw), slice(nw, nw + 6), slice(nw + 6, nw + 12)
+    BP = np.zeros((AP.shape[0], nw + 12))
+    BP[:n, W], BP[:n, U] = Bw, Bu
+    BP[i1:iu, W], BP[i1:iu, U] = B1 @ Dw, B1 @ Du
+    BP[iu:i_n, U] = Bu_
+    BP[i_n:, N] = Bn
     CP = np.zeros((18, AP.shape[0]))
-    DP = np.zeros((18, 18))
+    DP = np.zeros((18, nw + 12))
     CP[:6, :n], CP[:6, i1:iu] = D1 @ Ca, C1
-    DP[:6, :6], DP[:6, 12:] = D1 @ Dw, D1 @ Du
-    CP[6:12, iu:i_n], DP[6:12, 12:] = Cu, Du_
+    DP[:6, W], DP[:6, U] = D1 @ Dw, D1 @ Du
+    CP[6:12, iu:i_n], DP[6:12, U] = Cu, Du_
     CP[12:, :n], CP[12:, i_n:] = H.T @ Ca, Cn
-    DP[12:, :6], DP[12:, 6:12], DP[12:, 12:] = H.T @ Dw, Dn, H.T @ Du
+    DP[12:, W], DP[12:, N], DP[12:, U] = H.T @ Dw, Dn, H.T @ Du
     return control.ss(AP, BP, CP, DP)
 
 
