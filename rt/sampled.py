@@ -100,7 +100,9 @@ def sampled_plant(plant: PlantFile, period_s: float, delay_ticks: float = 0.0, a
     Bu[n : n + nu] = np.eye(nu)  # h_1[k+1] = u[k]
     for j in range(1, m + 1):  # h_(j+1)[k+1] = h_j[k]
         Aa[n + j * nu : n + (j + 1) * nu, n + (j - 1) * nu : n + j * nu] = np.eye(nu)
-    Bw = np.vstack([B0[:, :N_EXOGENOUS], np.zeros((nh, N_EXOGENOUS))])
+    # the exogenous inputs (base acceleration, wrench) are not delayed: held over the whole
+    # period, Gamma(T) = B0 + B1 (B0 alone would scale them by about 1 - f)
+    Bw = np.vstack([(B0 + B1)[:, :N_EXOGENOUS], np.zeros((nh, N_EXOGENOUS))])
     C, Du = plant.C, plant.D[:, FORCE_SLICE] @ Gu
     Ca = np.hstack([C, np.zeros((C.shape[0], m * nu)), Du])
     return Aa, Bw, Bu, Ca, plant.D[:, :N_EXOGENOUS]

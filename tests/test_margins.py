@@ -85,6 +85,26 @@ def test_closed_loop_poles_match_python_control(delay):
     np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+@pytest.mark.parametrize("delay", [0.3, 0.8, 1.5])
+def test_actuation_latency_does_not_delay_the_excitation(delay):
+    """With no controller the latency of the commands cannot matter: the base excitation's
+    response equals python-control's ZOH plant (a regression: the exogenous inputs were
+    discretized with the delayed input matrix, scaling them by about 1 - f)."""
+    from hilrt.rt.formats.ssfile import zero_controller
+
+    ts = 1e-3
+    cl = closed_loop(PLANT, zero_controller(ts), delay_ticks=delay)
+    ref = control.sample_system(control.ss(PLANT.A, PLANT.B, PLANT.C, PLANT.D), ts, "zoh")
+    w = 2 * np.pi * np.array([5.0, 14.3, 40.0])
+    z = np.exp(1j * w * ts)
+    for zk in z:
+        ours = cl.C[: PLANT.C.shape[0]] @ np.linalg.solve(zk * np.eye(cl.nstates) - cl.A, cl.B)
+        ours += cl.D[: PLANT.C.shape[0]]
+        theirs = ref.C @ np.linalg.solve(zk * np.eye(ref.nstates) - ref.A, ref.B[:, :9])
+        theirs += ref.D[:, :9]
+        np.testing.assert_allclose(ours, theirs, rtol=1e-8, atol=1e-10)
+
+
 def test_fractional_delay_interpolates_between_integer_delays():
     """d -> 1 from below approaches d = 1 (the modified-z plant is continuous in d)."""
     a = np.linalg.eigvals(closed_loop(PLANT, C5, delay_ticks=1.0).A)
