@@ -73,8 +73,23 @@ gravity_mps2: 9.80665              # not used by the linear model (small-motion,
 # H-infinity design (paper §3.2): weights as polynomials in s, coefficients highest power first,
 # each applied to all six channels (times the 6x6 identity).
 synthesis:
-  weights:                       # the shipped design's H-infinity weights: the paper's
-    W1: {num: [0.11, 110.011, 11.0], den: [1.0, 101.0, 100.0]}    # 0.11 (s+0.1)(s+1000)/((s+1)(s+100))
+  # The shipped design's weights: the paper's Wu, Wn, Wd; W1 is ours (docs/model.md, "The
+  # shipped weights"):  W1 = 0.14 (s + 1000)/(s + 10)  (times I6)
+  # i.e. 1/s-like ("velocity") from 1.6 Hz to 160 Hz: 1.56 at the 14.3 Hz vertical mode, 14
+  # at DC, 0.14 at high frequency. Why: the paper's W1 (flat 1.1 from 0.16 to 16 Hz, falling
+  # to 0.11 above) weighs the payload's ACCELERATION response to the wrench w; the cheapest
+  # way for hinfsyn to lower it above the resonance is added apparent mass, which moves the
+  # mode down, costs leg current and leaves the loop turning through 180 deg just below the
+  # resonance (the gain margin was set at 7.7 Hz). Weighing the VELOCITY response instead
+  # asks for damping (the classic sky-hook): with the same gain margin, +2.5 dB of z
+  # reduction at the same current, or the same reduction with 20 % less current. Measured
+  # alternatives (5 kHz, margin set to +6.15 dB by the backoff; reduction / MC p5 / current):
+  # paper W1 14.7/12.1/0.35 A; paper W1 x a resonant factor at 90 rad/s 17.0/14.0/0.74 A;
+  # 0.11 x resonant factor only 14.4/11.6/0.37 A; 0.07 (s+1000)/(s+10) 17.3/13.8/0.41 A;
+  # this one at backoff 1.55 (+9.4 dB) 17.2/13.6/0.37 A. The factor 0.14 (not 0.07) is set by
+  # the 1 kHz CAN loop, which needs the stronger emphasis to reach p5 12.8 dB.
+  weights:
+    W1: {num: [0.14, 140.0], den: [1.0, 10.0]}                    # 0.14 (s+1000)/(s+10)
     Wu: {num: [0.8, 80.0, 8.0], den: [1.0, 500.0, 50.0]}          # 0.8 (s^2+100s+10)/(s^2+500s+50)
     Wn: {num: [1.0, 300.0], den: [1.0, 3000.0]}                   # (s+300)/(s+3000)
     Wd: 1.0                                                       # I (6x6)
@@ -96,9 +111,11 @@ synthesis:
   # design uses the middle of that window, and the latency requirement covers all of it.
   actuation_latency_ticks: {5000: 0.0, 1000: 0.8}
   # Gain backoff by rate (hilrt.platform/2): the final controller's output is divided by this.
-  # The paper's weights give +3.3 dB (5 kHz) / +1.1 dB (1 kHz with the CAN latency) of uniform
-  # gain margin; a uniform backoff buys it back at a known price in z reduction (docs/model.md).
-  gain_backoff: {5000: 1.45, 1000: 2.0, 10000: 1.45}
+  # The gamma-optimal K leaves +5.7 dB (5 kHz), +2.5 dB (1 kHz with the CAN latency), +6.4 dB
+  # (10 kHz) of uniform gain margin, set below the resonance (5-7 Hz), and draws 0.50 A (5
+  # and 10 kHz) at 0.5 m/s^2. The backoff buys margin and leg current (the realistic bench
+  # must stay within the 0.42 A limit with k_M spread) at a known price in z reduction.
+  gain_backoff: {5000: 1.55, 1000: 1.55, 10000: 1.55}
   band_hz: [5.0, 100.0]          # the isolation band (checks and reported peaks)
   rate_hz: 5000.0                # loop rate of the shipped controller
   discretization: tustin         # tustin (prewarped at prewarp_hz) or zoh

@@ -274,8 +274,7 @@ def synth_run(tmp_path_factory):
     """`hilrt synth` on the shipped platform file, writing into a temp folder (~40 s)."""
     out = tmp_path_factory.mktemp("synth")
     target = out / "hinf_5khz.yaml"
-    # the shipped 5 kHz design misses the Monte Carlo p5 requirement: written anyway
-    cmd = ["synth", str(PLATFORM_FILE), "-o", str(target), "--accept-failures"]
+    cmd = ["synth", str(PLATFORM_FILE), "-o", str(target)]  # refused if a requirement is missed
     proc = subprocess.run(
         [sys.executable, "-m", "hilrt.tools.cli", *cmd],
         capture_output=True,
@@ -291,7 +290,7 @@ def test_synth_reproduces_the_shipped_files(synth_run):
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
     written = load_controller(out / "hinf_5khz.yaml").provenance
-    assert written["requirements_overridden"] == written["margins"]["failures"]
+    assert written["margins"]["failures"] == [] and "requirements_overridden" not in written
     assert sorted(p.name for p in out.iterdir()) == [
         "hinf_5khz.yaml",
         "stewart_passive.yaml",

@@ -452,4 +452,4 @@ def run_experiment(
                 tmp / "compare.png",
                 title="payload amplitude, three configurations",
             )
-    return text + f"wrote {folder}/\n"
+    return text + f"\nwrote {folder}/\n"

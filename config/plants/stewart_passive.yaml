@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: 2ca2131c4c74abbb5313cf129717519b4b4f2bfdc29d1751268eb2055f71cdd1, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
+provenance: {platform_file: platform.yaml, platform_sha256: 049f987501e11b6e378c000b3ab06f3ec3419afc6098ad2c2059819ce82d14ec, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7}
