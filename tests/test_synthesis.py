@@ -227,8 +227,9 @@ def test_generalized_plant_dimensions_and_delay():
     plant = load_plant(UNDAMPED)
     P0 = generalized_plant(platform, plant, settings)
     P1 = generalized_plant(platform, plant, settings, delay_s=2e-4)
-    # plant 12 + W1 2x6 + Wu 2x6 + Wn 1x6 states, and 6 Pade states for the delay
-    assert (P0.nstates, P1.nstates) == (42, 48)
+    # plant 12 + 6 copies of each weight's states, and 6 Pade states for the delay
+    nw = sum(len(settings.weights[k].den) - 1 for k in ("W1", "Wu", "Wn"))
+    assert (P0.nstates, P1.nstates) == (12 + 6 * nw, 18 + 6 * nw)
     assert (P0.ninputs, P0.noutputs) == (18, 18)
     # the all-pass Pade factor changes phase, never gain, of u -> y
     w = 2 * np.pi * np.array([20.0, 300.0, 2000.0])
@@ -238,6 +239,28 @@ def test_generalized_plant_dimensions_and_delay():
     s0 = [np.linalg.svd(g0[:, :, k], compute_uv=False) for k in range(3)]
     s1 = [np.linalg.svd(g1[:, :, k], compute_uv=False) for k in range(3)]
     np.testing.assert_allclose(s1, s0, rtol=1e-9)
+
+
+def test_generalized_plant_with_base_acceleration_disturbance():
+    """disturbance: base_acceleration: w is the base acceleration (3); the measurement rows
+    from w are the plant file's leg accelerations from base acceleration, exactly."""
+    import dataclasses
+
+    data = load_yaml_mapping(PLATFORM_FILE)
+    platform = parse_platform(data, "p.yaml")
+    settings = dataclasses.replace(parse_settings(data, "p.yaml"), disturbance="base_acceleration")
+    plant = load_plant(UNDAMPED)
+    P = generalized_plant(platform, plant, settings)
+    assert (P.ninputs, P.noutputs) == (15, 18)
+    ref = to_statespace(UNDAMPED)
+    w = 2 * np.pi * np.array([3.0, 14.3, 60.0])
+    got = np.asarray(P[12:, :3].frequency_response(w).complex)
+    want = np.asarray(ref[:6, :3].frequency_response(w).complex)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    bad = {**data, "synthesis": {**data["synthesis"], "disturbance": "noise"}}
+    with pytest.raises(InputError) as info:
+        parse_settings(bad, "p.yaml")
+    assert info.value.field == "synthesis.disturbance"
 
 
 @pytest.mark.parametrize(
