@@ -81,13 +81,13 @@ synthesis:
   # way for hinfsyn to lower it above the resonance is added apparent mass, which moves the
   # mode down, costs leg current and leaves the loop turning through 180 deg just below the
   # resonance (the gain margin was set at 7.7 Hz). Weighing the VELOCITY response instead
-  # asks for damping (the classic sky-hook): with the same gain margin, +2.5 dB of z
-  # reduction at the same current, or the same reduction with 20 % less current. Measured
-  # alternatives (5 kHz, margin set to +6.15 dB by the backoff; reduction / MC p5 / current):
-  # paper W1 14.7/12.1/0.35 A; paper W1 x a resonant factor at 90 rad/s 17.0/14.0/0.74 A;
-  # 0.11 x resonant factor only 14.4/11.6/0.37 A; 0.07 (s+1000)/(s+10) 17.3/13.8/0.41 A;
-  # this one at backoff 1.55 (+9.4 dB) 17.2/13.6/0.37 A. The factor 0.14 (not 0.07) is set by
-  # the 1 kHz CAN loop, which needs the stronger emphasis to reach p5 12.8 dB.
+  # asks for damping (the classic sky-hook): against the paper's W1 at 5 kHz, +2.4 dB of z
+  # reduction and +3.3 dB of gain margin for 4 % more leg current. Measured alternatives
+  # (5 kHz, margin set to +6.15 dB by the backoff; z reduction / MC p5 / peak current):
+  # paper W1 14.7/11.5/0.35 A; paper W1 x a resonant factor at 90 rad/s 17.0/<14.0/0.74 A;
+  # 0.11 x resonant factor only 14.4/<11.6/0.37 A; 0.07 (s+1000)/(s+10) 17.3/13.8/0.41 A;
+  # this one with backoff 1.55 (+9.5 dB) 17.1/13.6/0.36 A. The factor 0.14 (not 0.07) is set
+  # by the 1 kHz CAN loop, which needs the stronger emphasis to reach p5 12.8 dB.
   weights:
     W1: {num: [0.14, 140.0], den: [1.0, 10.0]}                    # 0.14 (s+1000)/(s+10)
     Wu: {num: [0.8, 80.0, 8.0], den: [1.0, 500.0, 50.0]}          # 0.8 (s^2+100s+10)/(s^2+500s+50)

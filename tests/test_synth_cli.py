@@ -108,7 +108,12 @@ def test_synth_refuses_bad_flags(tmp_path, flags, field):
     out.mkdir()
     proc = hilrt("synth", str(PLATFORM_FILE), "-o", str(out / "hinf.yaml"), *flags)
     line = _assert_refused(proc, "synth", f"{field}: ")
-    assert "larger than the full order 48" in line or flags[1] != "100"
+    if flags[1] == "100":  # the full order: plant 12 + 6 copies of the weights + 6 Pade
+        from hilrt.tools.synthesis import parse_settings
+
+        settings = parse_settings(yaml.safe_load(PLATFORM_FILE.read_text()), None)
+        nw = sum(len(settings.weights[k].den) - 1 for k in ("W1", "Wu", "Wn"))
+        assert f"larger than the full order {12 + 6 * nw + 6}" in line
     assert list(out.iterdir()) == []
 
 

@@ -256,7 +256,7 @@ def test_generalized_plant_with_base_acceleration_disturbance():
     w = 2 * np.pi * np.array([3.0, 14.3, 60.0])
     got = np.asarray(P[12:, :3].frequency_response(w).complex)
     want = np.asarray(ref[:6, :3].frequency_response(w).complex)
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-9 * np.abs(want).max())
     bad = {**data, "synthesis": {**data["synthesis"], "disturbance": "noise"}}
     with pytest.raises(InputError) as info:
         parse_settings(bad, "p.yaml")

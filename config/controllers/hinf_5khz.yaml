@@ -93,12 +93,12 @@ D:
 - [0.03458821361605391, 0.02472559684466899, -0.05777547548370568, -0.017616951095612506, -0.011128275646776058, 0.012443993740510627]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-15T21:03:29+00:00'
+  created_utc: '2026-12-15T21:25:24+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
-  platform_sha256: 049f987501e11b6e378c000b3ab06f3ec3419afc6098ad2c2059819ce82d14ec
+  platform_sha256: 72a6405e1082b955e313bc1e55fada9c4d18514e3e6156c51e07bf1f66c761e3
   plant_file: stewart_undamped.yaml
-  plant_sha256: b1df98357941b4d71e85e99bed8f0016e855ebd850e5fab892e57ac8ff100d1e
+  plant_sha256: 5f14bc4fb5ef3d346639d8bd1452669f153a58b968c4417f256438076fb59332
   gamma: 5.258689831977952
   weights: {W1: (0.14s + 140)/(1s + 10) * I6, Wu: (0.8s^2 + 80s + 8)/(1s^2 + 500s + 50) * I6, Wn: (1s + 300)/(1s + 3000) * I6, Wd: 1 * I, disturbance: wrench, set: file}
   generalized_plant: 'eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n'

@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: 049f987501e11b6e378c000b3ab06f3ec3419afc6098ad2c2059819ce82d14ec, hilrt_version: 0.1.0, damping: undamped, leg_damping_n_s_per_m: 22.3}
+provenance: {platform_file: platform.yaml, platform_sha256: 72a6405e1082b955e313bc1e55fada9c4d18514e3e6156c51e07bf1f66c761e3, hilrt_version: 0.1.0, damping: undamped, leg_damping_n_s_per_m: 22.3}
