@@ -132,16 +132,22 @@ def test_disk_margin_is_conservative(margins5):
     assert 20 * math.log10((2 + a) / (2 - a)) <= margins5.gain_up_db + 1e-6
 
 
+def _controller_and_zoh_plant(ctrl):
+    """python-control's K(z) and ZOH plant P(z) (leg forces -> leg accelerations)."""
+    ts = ctrl.sample_time_s
+    K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
+    P = control.sample_system(
+        control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], PLANT.D[:6, FORCE_SLICE]),
+        ts,
+        "zoh",
+    )
+    return K, P
+
+
 def test_offset_current_matches_python_control_dc_gain():
     """Steady current for a 10 mg offset, against control's DC gain of the loop (no high-pass)."""
     for ctrl in (C5, load_controller(CONTROLLERS_DIR / "hinf_1khz.yaml")):
-        ts = ctrl.sample_time_s
-        K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
-        P = control.sample_system(
-            control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], PLANT.D[:6, FORCE_SLICE]),
-            ts,
-            "zoh",
-        )
+        K, P = _controller_and_zoh_plant(ctrl)
         # u = K (P u + n)  ->  u = (I - K P)^-1 K n at z = 1
         T = control.feedback(K, P, sign=+1)
         k_m = ctrl.saturation.force_constant_n_per_a
@@ -269,12 +275,7 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
         assert rho(1.0, d) < 1.0, f"unstable at latency {d:.2f} ticks"
     # offset: u = (I - K P)^-1 K n at z = 1, python-control's DC gains
     ts = ctrl.sample_time_s
-    K = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, ts)
-    P = control.sample_system(
-        control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], PLANT.D[:6, FORCE_SLICE]),
-        ts,
-        "zoh",
-    )
+    K, P = _controller_and_zoh_plant(ctrl)
     K1, P1 = np.asarray(K.dcgain()).reshape(6, 6), np.asarray(P.dcgain()).reshape(6, 6)
     amps = np.linalg.solve(np.eye(6) - K1 @ P1, K1) * req.offset_mps2
     amps /= ctrl.saturation.force_constant_n_per_a
