@@ -15,7 +15,15 @@ import time
 
 import numpy as np
 import pytest
-from loop_support import CONTROLLER_5KHZ, bench_data, dlsim_forces, hilrt_run_argv, merge
+import yaml
+from loop_support import (
+    CONTROLLER_5KHZ,
+    bench_data,
+    dlsim_forces,
+    hilrt_run_argv,
+    merge,
+    run_metadata,
+)
 
 from hilrt.rt import supervisor as sv
 from hilrt.rt.formats import logschema as ls
@@ -32,8 +40,6 @@ PORT_LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+) ")
 
 
 def _config(folder, changes=None):
-    import yaml
-
     data = merge(
         bench_data(),
         merge(
@@ -120,6 +126,7 @@ def live_run(tmp_path_factory):
         seen["rate_wall"] = {k: (n1[k] - n0[k]) / wall for k in n0}
         seen["wall"] = wall
         seen["window"] = _drain(a, TICK, 0.0)
+        seen["readonly"] = b.get_parameters(["controller.name", "controller.margins", "driver"])
         seen["refusals"] = []
         for service, req in (
             ("reload_controller", {"path": "/nonexistent/ctrl.yaml"}),
@@ -158,6 +165,7 @@ def live_run(tmp_path_factory):
     seen["stdout"] = out
     seen["stderr"] = (tmp / "stderr.txt").read_text()
     seen["log"] = read_log(log)
+    seen["log_path"] = log
     return seen
 
 
@@ -179,6 +187,18 @@ def test_decimated_channel_at_the_configured_rate_for_two_clients(live_run):
         for lo, x, hi in zip(m["min"]["leg_accel_mps2"], m["last"]["leg_accel_mps2"],
                              m["max"]["leg_accel_mps2"], strict=True)
     )  # fmt: skip
+
+
+def test_controller_margins_published_read_only(live_run):
+    ro = live_run["readonly"]
+    assert ro["controller.name"] == CONTROLLER_5KHZ.name and ro["driver"] == "sim"
+    # the JSON text of the log's run metadata (read back with the mcap library), and the
+    # values of the controller file's provenance (read with yaml)
+    assert ro["controller.margins"] == run_metadata(live_run["log_path"])["controller_margins"]
+    margins = json.loads(ro["controller.margins"])
+    want = yaml.safe_load(CONTROLLER_5KHZ.read_text("utf-8"))["provenance"]["margins"]
+    for key, value in want.items():
+        assert margins[key] == ("inf" if value == float("inf") else value), key
 
 
 def test_refused_commands_name_the_reason(live_run):

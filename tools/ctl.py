@@ -33,7 +33,10 @@ class CallFailedError(Exception):
 class LiveClient:
     """A connection to a live server (``ws://HOST:PORT``)."""
 
-    def __init__(self, url: str, timeout_s: float = 5.0, read: bool = True) -> None:
+    def __init__(
+        self, url: str, timeout_s: float = 5.0, read: bool = True, keep: bool = True
+    ) -> None:
+        """``keep`` False: data messages are counted (:attr:`received`), not queued."""
         from websockets.sync.client import connect
 
         self.url = url
@@ -55,6 +58,7 @@ class LiveClient:
         self.paused = threading.Event()  # set: stop reading the socket (a stalled client)
         self.closed = False
         self.received: dict[str, int] = {}
+        self.keep = keep
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._reader, daemon=True)
         self._thread.start()
@@ -111,7 +115,8 @@ class LiveClient:
             topic = self._subs.get(sub)
             if topic is not None:
                 self.received[topic] = self.received.get(topic, 0) + 1
-                self.queues[topic].put((ts, b[13:]))
+                if self.keep:
+                    self.queues[topic].put((ts, b[13:]))
         elif b[0] == 3:
             _sid, call, n = struct.unpack_from("<III", b, 1)
             q = self._calls.get(call)

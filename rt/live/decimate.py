@@ -87,7 +87,9 @@ class EnvelopeDecimator:
         self.set_rate(rate_hz)
         cap = max_batch + self.max_interval_ticks + 1
         self._x = np.empty((cap, self.width), dtype=np.float64)
-        self._carry = np.empty(0, dtype=ls.TICK_DTYPE)
+        self._st = np.empty(cap, dtype=ls.TICK_DTYPE)
+        """the carried open interval, then the batch (a structured copy is a memcpy)"""
+        self._ncarry = 0
 
     @property
     def max_interval_ticks(self) -> int:
@@ -113,21 +115,26 @@ class EnvelopeDecimator:
 
         The last interval stays open (carried) until a tick of a later interval arrives.
         """
-        if len(self._carry):
-            st = np.concatenate((self._carry, st))
-        n = len(st)
+        m = self._ncarry
+        n = m + len(st)
         if n == 0:
             return None
-        if n > len(self._x):
+        if n > len(self._st):
+            grown = np.empty(n, dtype=ls.TICK_DTYPE)
+            grown[:m] = self._st[:m]
+            self._st = grown
             self._x = np.empty((n, self.width), dtype=np.float64)
+        self._st[m:n] = st
+        st = self._st[:n]
         idx = self._interval(st["tick"])
-        starts = np.flatnonzero(np.diff(idx)) + 1  # first row of each new interval
+        starts = np.flatnonzero(idx[1:] != idx[:-1]) + 1  # first row of each new interval
         if len(starts) == 0:
-            self._carry = st.copy()
+            self._ncarry = n
             return None
         end = int(starts[-1])  # rows [end:] are the open interval
-        self._carry = st[end:].copy()
-        seg = np.concatenate(([0], starts[:-1]))
+        seg = np.empty(len(starts), dtype=np.intp)
+        seg[0] = 0
+        seg[1:] = starts[:-1]
         x = self._x[:end]
         c = 0
         for f, count in self.columns:
@@ -135,28 +142,37 @@ class EnvelopeDecimator:
             c += count
         lo = np.fmin.reduceat(x, seg, axis=0)
         hi = np.fmax.reduceat(x, seg, axis=0)
-        lastrow = np.append(seg[1:], end) - 1
+        lastrow = starts - 1
         head = st[:end]
-        return Envelope(
+        out = Envelope(
             tick=head["tick"][lastrow],
             t_ns=head["t_ns"][lastrow],
-            n=np.diff(np.append(seg, end)),
+            n=starts - seg,
             lo=lo,
             hi=hi,
-            last=x[lastrow].copy(),
+            last=x[lastrow],
             mode=head["mode"][lastrow],
             overruns=head["overruns"][lastrow],
             fault_code=np.maximum.reduceat(head["fault_code"], seg),
             saturated_mask=np.bitwise_or.reduceat(head["saturated_mask"], seg),
         )
+        # the open interval moves to the front (after the outputs copied what they need)
+        self._ncarry = n - end
+        self._st[: self._ncarry] = st[end:n].copy()
+        return out
+
+    def reset(self) -> None:
+        """Forget the open interval (the next batch starts a fresh one)."""
+        self._ncarry = 0
 
     def split(self, row: np.ndarray) -> dict[str, list[float | None]]:
         """One (S,) row as {field: [values]} (NaN as None, for JSON)."""
         out: dict[str, list[float | None]] = {}
         c = 0
         vals = row.tolist()
+        nan = bool(np.isnan(row).any())
         for f, count in self.columns:
             v = vals[c : c + count]
-            out[f] = [None if x != x else x for x in v]
+            out[f] = [None if x != x else x for x in v] if nan else v
             c += count
         return out

@@ -56,7 +56,7 @@ def live_main(
     ppid: int,
     conn,
     out_queue=None,
-    poll_interval_s: float = 0.002,
+    poll_interval_s: float = 0.01,
 ) -> None:
     """Entry point of the spawned live process (see the module docstring)."""
     for s in CHILD_IGNORED_SIGNALS:

@@ -237,9 +237,14 @@ class LiveServer:
         logging.getLogger(_LOSSY_LOGGER).removeHandler(self.drops)
 
     # ------------------------------------------------------------ data path
+    def _subscribed(self, topic: str) -> bool:
+        """Some client is subscribed to ``topic`` (nothing to encode otherwise)."""
+        ch = self.channels.get(topic)
+        return ch is not None and ch.has_sinks()
+
     def _log(self, topic: str, obj: dict, log_time_ns: int) -> None:
         ch = self.channels.get(topic)
-        if ch is None:
+        if ch is None or not ch.has_sinks():
             return
         for cid, subs in list(self._subs.items()):
             if topic in subs:
@@ -252,7 +257,11 @@ class LiveServer:
             return 0
         self.ticks_seen += len(st)
         sent = 0
-        env = self.decimator.feed(st)
+        env = None
+        if self._subscribed(TICK_TOPIC):
+            env = self.decimator.feed(st)
+        else:  # nobody watches: no envelope (a new subscriber starts a fresh interval)
+            self.decimator.reset()
         if env is not None:
             dec = self.decimator
             for j in range(len(env)):

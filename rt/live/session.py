@@ -45,9 +45,13 @@ def live_override(cfg, text: str | None, enabled: bool) -> LiveSection:
     return dataclasses.replace(live, enabled=True, host=host, port=port)
 
 
-def live_config(cfg) -> Any:
-    """The :class:`~hilrt.rt.live.config.LiveConfig` of a run (TLS files read here)."""
+def live_config(cfg, controller_file=None) -> Any:
+    """The :class:`~hilrt.rt.live.config.LiveConfig` of a run (TLS files read here).
+
+    ``controller.margins`` is the controller file's design margins as the log's run
+    metadata carries them (the same JSON text, ``controller_margins``); "" without."""
     from hilrt.rt.live.config import LiveConfig
+    from hilrt.rt.session import controller_metadata
 
     sec = cfg.live
     tls = {}
@@ -68,6 +72,9 @@ def live_config(cfg) -> Any:
         hold_to_run=sec.hold_to_run,
         info={
             "controller.name": cfg.controller_path.name if cfg.controller_path else "none",
+            "controller.margins": controller_metadata(controller_file).get(
+                "controller_margins", ""
+            ),
             "driver": cfg.driver["name"],
         },
         **tls,
@@ -87,7 +94,8 @@ def open_live(cfg, log, loop):
 
     try:
         handle = LiveHandle(
-            live_config(cfg), log.tick_ring_name, log.event_ring_name, out_queue=log.side
+            live_config(cfg, loop.parts.controller_file),
+            log.tick_ring_name, log.event_ring_name, out_queue=log.side
         )
     except (RuntimeError, OSError, InputError) as exc:
         say.warning("live view off (the run goes on without it): %s", exc)
