@@ -13,7 +13,7 @@ no-client phases on either side of it (a drift of the machine's load cancels); t
 spread of those ratios and the ratio between neighbouring no-client phases (the noise
 floor: the same condition twice) say how far the median can be trusted.
 
-    .venv/bin/python benchmarks/bench_live.py [--phases 10] [--seconds 4] [--live-rate 500]
+    .venv/bin/python benchmarks/bench_live.py [--phases 16] [--seconds 3] [--live-rate 500]
 """
 
 from __future__ import annotations
@@ -170,8 +170,8 @@ def phase_stats(ticks: np.ndarray, t0: int, t1: int) -> dict[str, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--phases", type=int, default=10, help="phases, none/two alternating (>= 6)")
-    ap.add_argument("--seconds", type=float, default=4.0, help="length of each phase, s")
+    ap.add_argument("--phases", type=int, default=16, help="phases, none/two alternating (>= 6)")
+    ap.add_argument("--seconds", type=float, default=3.0, help="length of each phase, s")
     ap.add_argument("--warmup", type=float, default=3.0, help="dropped start-up time, s")
     ap.add_argument("--live-rate", type=int, default=500, help="decimated channel rate, Hz")
     ap.add_argument("--cpu", type=int, default=1, help="the loop's CPU")

@@ -114,6 +114,7 @@ def live_run(tmp_path_factory):
                 c.subscribe(topic)
         slow.subscribe(TICK)
         slow.subscribe(ls.EVENTS_TOPIC)
+        seen["addr"] = {"a": a.address, "slow": slow.address}
         a.next_json(TICK, 20)
         slow.next_json(TICK, 20)
         # rate: count a's and b's messages over 3 s of wall time; the ticks they span
@@ -155,6 +156,7 @@ def live_run(tmp_path_factory):
         _wait_state(a, "DISARMED")
         time.sleep(0.3)
         seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
+        seen["lost"] = {k: c.lost.get(TICK, 0) for k, c in (("a", a), ("b", b), ("slow", slow))}
         seen["client_ids"] = [c.server_info.get("sessionId") for c in (a, b)]
         for c in (a, b, slow):
             c.close()
@@ -277,6 +279,14 @@ def test_a_stalled_client_costs_the_log_nothing(live_run):
     assert len(seqs) > 0
     # it lost live messages while stalled (gaps in seq), the others did not wait for it
     assert np.any(np.diff(seqs) > 1) or seqs[0] > 1
+    lost = live_run["lost"]
+    assert lost["slow"] > 0 and lost["a"] == 0 and lost["b"] == 0, lost
+    # the loss is an event in the log naming the stalled client (its address), no other
+    texts = [e["message"] for e in live_run["log"].events if e.get("name") == "hilrt.live"]
+    full = [t for t in texts if "outbox full" in t]
+    addr = live_run["addr"]
+    assert any(f"live client {addr['slow']}:" in t for t in full), texts
+    assert not any(f"live client {addr['a']}:" in t for t in full)
 
 
 def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):

@@ -237,6 +237,7 @@ def test_stalled_client_costs_the_log_nothing(tmp_path):
         slow, ok = LiveClient(url), LiveClient(url)
         for c in (slow, ok):
             c.subscribe(TICK)
+        addr = {"slow": slow.address, "ok": ok.address}
         slow.next_json(TICK, 10)
         slow.paused.set()  # stops reading its socket
         time.sleep(10.0)
@@ -254,9 +255,14 @@ def test_stalled_client_costs_the_log_nothing(tmp_path):
     assert s["ticks_dropped"] == 0 and s["tick_gaps"] == 0
     assert s["ticks_written"] == s["pushed"]
     assert len(read_log(run["out"]).ticks) == s["pushed"]
-    # the slow client lost messages (gaps in seq) and the server counted it
+    # the slow client lost messages (gaps in seq, counted by the client), the other none;
+    # the server's only per-client drop signal (the SDK's outbox-full report) names the
+    # slow client's address and not the other's
     assert np.any(np.diff(seqs) > 1)
-    assert sum(s["live"]["outbox_full_reports"].values()) >= 1
+    assert slow.lost[TICK] >= np.sum(np.diff(seqs)[np.diff(seqs) > 1] - 1) > 0
+    assert ok.lost.get(TICK, 0) == 0 and ok.received[TICK] > 0
+    reports = s["live"]["outbox_full_reports"]
+    assert reports.get(addr["slow"], 0) >= 1 and addr["ok"] not in reports, (reports, addr)
 
 
 NODE_SCRIPT = r"""

@@ -58,6 +58,10 @@ class LiveClient:
         self.paused = threading.Event()  # set: stop reading the socket (a stalled client)
         self.closed = False
         self.received: dict[str, int] = {}
+        self.lost: dict[str, int] = {}
+        """messages of a ``seq``-carrying topic (the tick channel) this client never got:
+        the gaps in ``seq`` (the server numbers them; the SDK drops silently)"""
+        self._seq: dict[str, int] = {}
         self.keep = keep
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._reader, daemon=True)
@@ -115,6 +119,7 @@ class LiveClient:
             topic = self._subs.get(sub)
             if topic is not None:
                 self.received[topic] = self.received.get(topic, 0) + 1
+                self._count_gap(topic, b)
                 if self.keep:
                     self.queues[topic].put((ts, b[13:]))
         elif b[0] == 3:
@@ -122,6 +127,21 @@ class LiveClient:
             q = self._calls.get(call)
             if q is not None:
                 q.put(b[13 + n :])
+
+    def _count_gap(self, topic: str, b: bytes) -> None:
+        """Add the gap before this message's ``"seq":N`` (read without parsing the JSON)."""
+        i = b.find(b'"seq":', 13, 120)
+        if i < 0:
+            return
+        j = i + 6
+        k = j
+        while k < len(b) and 48 <= b[k] <= 57:
+            k += 1
+        seq = int(b[j:k])
+        last = self._seq.get(topic)
+        if last is not None and seq > last + 1:
+            self.lost[topic] = self.lost.get(topic, 0) + seq - last - 1
+        self._seq[topic] = seq
 
     # ------------------------------------------------------------ requests
     def _id(self) -> int:
@@ -192,6 +212,12 @@ class LiveClient:
         """Set one parameter through the ``set`` service: the value applied (or CallFailedError
         with the reason)."""
         return self.call("set", {"name": name, "value": value})["applied"]
+
+    @property
+    def address(self) -> str:
+        """This client's HOST:PORT, as the server sees it (the SDK's reports name it)."""
+        host, port = self.ws.local_address[:2]
+        return f"{host}:{port}"
 
     def close(self) -> None:
         self.closed = True
@@ -290,9 +316,10 @@ def _command(c: LiveClient, command: str, a: dict, out) -> int:
                 print(f"hilrt ctl: {base} is not on the live channel", file=sys.stderr)
                 return EXIT_REFUSED
             i = idx or 0
+            lost = c.lost.get("/hilrt/live/tick", 0)
             print(
                 f"{m['tick']} {m['last'][base][i]!r} min {m['min'][base][i]!r} "
-                f"max {m['max'][base][i]!r}",
+                f"max {m['max'][base][i]!r}" + (f" (lost {lost})" if lost else ""),
                 file=out,
                 flush=True,
             )

@@ -125,7 +125,16 @@ READONLY_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("driver", "str", "readonly", ""),
     ParamSpec("counters.overruns", "int", "readonly", 0),
     ParamSpec("counters.ticks", "int", "readonly", 0),
-    ParamSpec("counters.live_drops", "int", "readonly", 0),
+    ParamSpec(
+        "counters.tap_lost", "int", "readonly", 0, doc="tick records the live view never saw"
+    ),
+    ParamSpec(
+        "counters.outbox_full_reports",
+        "int",
+        "readonly",
+        0,
+        doc="the SDK's 'client outbox full' reports (a client lost messages; throttled)",
+    ),
     ParamSpec("scope.state", "str", "readonly", "idle"),
     ParamSpec("scope.captures", "int", "readonly", 0),
 )

@@ -104,15 +104,15 @@ def live_main(
                                 "event": ev_name,
                             },
                         )
-            server.registry.values["counters.live_drops"] = tap.lost
+            server.registry.values["counters.tap_lost"] = tap.lost
             server.poll()
             if n < tap.max_batch:
                 time.sleep(poll_interval_s)
     except BaseException:
         traceback.print_exc()
     finally:
+        server.registry.values["counters.tap_lost"] = tap.lost
         report = server.client_report()
-        report["tap_lost"] = tap.lost
         report["ticks_seen"] = server.ticks_seen
         server.stop()
         if box is not None and os.getppid() != ppid:  # the owner died (SIGKILL): unlink it

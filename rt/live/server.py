@@ -120,16 +120,29 @@ class Sink:
 
 
 class _DropCounter(logging.Handler):
-    """Counts the SDK's 'outbox full' reports per client address (its only drop signal)."""
+    """Counts the SDK's 'outbox for client ADDR full' reports per client address.
+
+    They are the only drop signal foxglove-sdk 0.30 gives: its per-client sink drops the
+    oldest queued data message and discards the count (``connected_client.rs``,
+    ``Sink::log`` ignores ``send_data_lossy``'s ``SendLossyResult::SentLossy(dropped)``),
+    and ``send_lossy.rs`` logs the report through a process-wide throttler of 30 s, so a
+    report means "this client lost messages", never how many (docs/live-view.md)."""
 
     def __init__(self) -> None:
         super().__init__(logging.INFO)
         self.by_addr: dict[str, int] = {}
+        self.pending: list[str] = []
+        """addresses reported since :meth:`take` (the SDK's thread appends)"""
 
     def emit(self, record: logging.LogRecord) -> None:
         m = _ADDR.search(record.getMessage())
         if m:
             self.by_addr[m.group(1)] = self.by_addr.get(m.group(1), 0) + 1
+            self.pending.append(m.group(1))
+
+    def take(self) -> list[str]:
+        out, self.pending = self.pending, []
+        return out
 
 
 class LiveServer:
@@ -363,23 +376,34 @@ class LiveServer:
                 )
             except pr.RefusedError as exc:
                 self.event(ls.LEVEL_ERROR, f"hold-to-run disarm failed: {exc}", "hilrt.live")
+        for addr in self.drops.take():
+            self.event(
+                ls.LEVEL_WARNING,
+                f"live client {addr}: outbox full, it loses its oldest live messages (the "
+                f"SDK reports this at most once per 30 s and not how many; a client counts "
+                f"its own losses from {TICK_TOPIC} seq)",
+                "hilrt.live",
+            )
         if now >= self._next_clients:
             self._next_clients = now + 1.0
             self.publish_clients()
 
     def client_report(self) -> dict:
+        """Per client: subscriptions and the data messages offered to it (exact); per
+        client address: the SDK's outbox-full reports (throttled, see _DropCounter)."""
         return {
             "clients": [
-                {"id": cid, "subscriptions": sorted(s), "messages_sent": self._sent.get(cid, 0)}
+                {"id": cid, "subscriptions": sorted(s), "messages_offered": self._sent.get(cid, 0)}
                 for cid, s in sorted(self._subs.items())
             ],
             "outbox_full_reports": dict(self.drops.by_addr),
             "live_messages": self.seq,
+            "tap_lost": self.registry.values["counters.tap_lost"],
         }
 
     def publish_clients(self) -> None:
         v = self.registry.values
-        v["counters.live_drops"] = sum(self.drops.by_addr.values())
+        v["counters.outbox_full_reports"] = sum(self.drops.by_addr.values())
         self._log(CLIENTS_TOPIC, self.client_report(), time.time_ns())
 
     # ------------------------------------------------------------ SDK listener
