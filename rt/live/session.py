@@ -95,7 +95,9 @@ def open_live(cfg, log, loop):
     try:
         handle = LiveHandle(
             live_config(cfg, loop.parts.controller_file),
-            log.tick_ring_name, log.event_ring_name, out_queue=log.side
+            log.tick_ring_name,
+            log.event_ring_name,
+            out_queue=log.side,
         )
     except (RuntimeError, OSError, InputError) as exc:
         say.warning("live view off (the run goes on without it): %s", exc)
