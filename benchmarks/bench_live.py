@@ -224,6 +224,7 @@ def main() -> int:
                 rows.append(
                     {"two": two, "t0": t0, "t1": t1, "cpu": (c1 - c0) / wall, "rates": rates}
                 )
+            time.sleep(0.5)  # the last phase's ticks reach the log before the stop
         finally:
             for c in clients:
                 c.end()

@@ -60,6 +60,28 @@ def test_envelope_matches_per_interval_loop(rate_hz):
             np.testing.assert_array_equal(lo[:, c], [a for a, _ in ref])
             np.testing.assert_array_equal(hi[:, c], [b for _, b in ref])
             c += 1
+    # per interval: its last tick and value, tick count, largest fault, OR of the masks
+    # (grouped here with np.unique over the grid index, independently of the batches)
+    j = rec["tick"].astype(np.int64) * PERIOD_NS * rate_hz // 1_000_000_000
+    groups = np.split(np.arange(len(rec)), np.flatnonzero(np.diff(j)) + 1)[:-1]
+    ends = np.array([g[-1] for g in groups])
+    np.testing.assert_array_equal(np.concatenate([e.tick for e in parts]), rec["tick"][ends])
+    np.testing.assert_array_equal(np.concatenate([e.n for e in parts]), [len(g) for g in groups])
+    np.testing.assert_array_equal(
+        np.concatenate([e.fault_code for e in parts]),
+        [rec["fault_code"][g].max() for g in groups],
+    )
+    np.testing.assert_array_equal(
+        np.concatenate([e.saturated_mask for e in parts]),
+        [np.bitwise_or.reduce(rec["saturated_mask"][g]) for g in groups],
+    )
+    last = np.concatenate([e.last for e in parts])
+    np.testing.assert_array_equal(last[:, 0], rec["leg_accel_mps2"][ends, 0])
+    rows = dec.split(last)
+    k = dec.columns.index(("excitation_mps2", 1))
+    col = sum(c for _, c in dec.columns[:k])
+    want = [None if np.isnan(x) else x for x in last[:, col]]
+    assert [r["excitation_mps2"][0] for r in rows] == want and None in want
     # the mean rate: intervals per second of ticks, exactly rate_hz on the grid
     n_int = len(lo)
     assert abs(n_int - (len(rec) - 1) * PERIOD_NS * 1e-9 * rate_hz) <= 1

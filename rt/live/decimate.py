@@ -165,14 +165,17 @@ class EnvelopeDecimator:
         """Forget the open interval (the next batch starts a fresh one)."""
         self._ncarry = 0
 
-    def split(self, row: np.ndarray) -> dict[str, list[float | None]]:
-        """One (S,) row as {field: [values]} (NaN as None, for JSON)."""
-        out: dict[str, list[float | None]] = {}
-        c = 0
-        vals = row.tolist()
-        nan = bool(np.isnan(row).any())
-        for f, count in self.columns:
-            v = vals[c : c + count]
-            out[f] = [None if x != x else x for x in v] if nan else v
-            c += count
+    def split(self, rows: np.ndarray) -> list[dict[str, list[float | None]]]:
+        """(k, S) rows as k {field: [values]} (NaN as None, for JSON); one ``tolist`` and
+        one NaN test for the whole batch."""
+        out = []
+        nan = np.isnan(rows).any(axis=1).tolist()
+        for vals, has_nan in zip(rows.tolist(), nan, strict=True):
+            d: dict[str, list[float | None]] = {}
+            c = 0
+            for f, count in self.columns:
+                v = vals[c : c + count]
+                d[f] = [None if x != x else x for x in v] if has_nan else v
+                c += count
+            out.append(d)
         return out

@@ -276,7 +276,7 @@ class LiveServer:
         else:  # nobody watches: no envelope (a new subscriber starts a fresh interval)
             self.decimator.reset()
         if env is not None:
-            dec = self.decimator
+            lo, hi, last = (self.decimator.split(a) for a in (env.lo, env.hi, env.last))
             for j in range(len(env)):
                 self.seq += 1
                 t = int(env.t_ns[j]) + self.offset_ns
@@ -285,9 +285,9 @@ class LiveServer:
                     "seq": self.seq,
                     "tick": int(env.tick[j]),
                     "n": int(env.n[j]),
-                    "min": dec.split(env.lo[j]),
-                    "max": dec.split(env.hi[j]),
-                    "last": dec.split(env.last[j]),
+                    "min": lo[j],
+                    "max": hi[j],
+                    "last": last[j],
                     "mode": int(env.mode[j]),
                     "overruns": int(env.overruns[j]),
                     "fault_code": int(env.fault_code[j]),
