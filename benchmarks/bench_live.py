@@ -43,6 +43,8 @@ TOPICS = (*SCHEMAS, EVENTS_TOPIC)
 """Every channel the live server advertises."""
 LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+) \(process (\d+);")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+PERIOD_NS = 200_000
+"""config/bench.yaml's loop period (5 kHz; checked against the run's config)."""
 
 
 def cpu_s(pid: int) -> float:
@@ -127,6 +129,8 @@ class ClientProc:
 def start(tmp: Path, live_rate: int, cpu: int, priority: int) -> tuple[subprocess.Popen, Path]:
     data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
     data["loop"] = dict(data["loop"], duration_s=None)
+    if round(1e9 / data["loop"]["rate_hz"]) != PERIOD_NS:
+        sys.exit(f"{BENCH_CONFIG}: loop.rate_hz is not {1e9 / PERIOD_NS:g}")
     data["realtime"] = dict(data["realtime"], priority=priority, cpus=[cpu])
     data["live"] = {"rate_hz": live_rate}
     cfg = tmp / "run.yaml"
@@ -153,9 +157,21 @@ def wait_live(proc: subprocess.Popen, err: Path) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def phase_stats(ticks: np.ndarray, t0: int, t1: int) -> dict[str, float]:
-    """Wake-up latency p50/p99/max (us), missed deadlines and ticks in [t0, t1) ns."""
-    sel = ticks[(ticks["t_ns"] >= t0) & (ticks["t_ns"] < t1)]
+def wake_times_ns(ticks: np.ndarray, period_ns: int) -> np.ndarray:
+    """CLOCK_MONOTONIC wake-up time of each logged tick, ns.
+
+    The sim driver stamps tick k at t0 + k periods, but a missed deadline makes the loop
+    skip cycles (rt/ratekeeper.py: tick k wakes at deadline t0 + (k + 1 + missed so far)
+    periods, + its wake-up latency); without that the phases would slide against the
+    log by the run's missed periods (seconds on a loaded machine). The start-up grace
+    cycles' misses are not in the record's counter: a constant offset of a few periods."""
+    over = ticks["overruns"].astype(np.int64)
+    return ticks["t_ns"] + (over + 1) * period_ns + ticks["wake_latency_ns"]
+
+
+def phase_stats(ticks: np.ndarray, wake: np.ndarray, t0: int, t1: int) -> dict[str, float]:
+    """Wake-up latency p50/p99/max (us), missed deadlines and ticks woken in [t0, t1) ns."""
+    sel = ticks[(wake >= t0) & (wake < t1)]
     lat = sel["wake_latency_ns"] / 1e3
     over = sel["overruns"].astype(np.int64)
     return {
@@ -224,7 +240,6 @@ def main() -> int:
                 rows.append(
                     {"two": two, "t0": t0, "t1": t1, "cpu": (c1 - c0) / wall, "rates": rates}
                 )
-            time.sleep(0.5)  # the last phase's ticks reach the log before the stop
         finally:
             for c in clients:
                 c.end()
@@ -235,8 +250,11 @@ def main() -> int:
         f"load average at end: {load()}; threads pinned off the loop CPU: "
         f"{sum(pinned.values())} in {len(pinned)} child processes (logger, live server, ...)"
     )
+    wake = wake_times_ns(ticks, PERIOD_NS)
     for r in rows:
-        r.update(phase_stats(ticks, r["t0"], r["t1"]))
+        r.update(phase_stats(ticks, wake, r["t0"], r["t1"]))
+    periods = args.seconds * 1e9 / PERIOD_NS
+    print(f"(a phase is {periods:.0f} periods: ticks + missed, when it lines up with the log)")
     print("phase clients  ticks   p50 us  p99 us   max us  missed  live CPU %  tick msg/s/client")
     for k, r in enumerate(rows):
         rate = " ".join(f"{x[TICK_TOPIC]:.0f}" for x in r["rates"]) if r["two"] else "-"

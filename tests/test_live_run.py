@@ -58,8 +58,8 @@ def _config(folder, changes=None):
     return path
 
 
-def _start(tmp_path, *extra):
-    cfg = _config(tmp_path)
+def _start(tmp_path, *extra, changes=None):
+    cfg = _config(tmp_path, changes)
     log = tmp_path / "run.mcap"
     err = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - a file: a pipe could fill up
     proc = subprocess.Popen(
@@ -104,7 +104,9 @@ def _wait_state(c, want, timeout_s=10.0):
 def live_run(tmp_path_factory):
     """One real run, driven by clients; returns what they saw and the log."""
     tmp = tmp_path_factory.mktemp("liverun")
-    proc, log, port = _start(tmp)
+    ctrl = tmp / CONTROLLER_5KHZ.name  # a copy: its margins are edited before a reload
+    ctrl.write_text(CONTROLLER_5KHZ.read_text("utf-8"), "utf-8")
+    proc, log, port = _start(tmp, changes={"controller": str(ctrl)})
     url = f"ws://127.0.0.1:{port}"
     seen = {}
     try:
@@ -137,6 +139,23 @@ def live_run(tmp_path_factory):
             with pytest.raises(CallFailedError) as exc:
                 a.call(service, req)
             seen["refusals"].append(str(exc.value))
+        # the loop reloads the edited file: the live view publishes its new margins, and
+        # the loop's own event reads on the live events channel as in the log
+        data = yaml.safe_load(ctrl.read_text("utf-8"))
+        data["provenance"]["margins"]["gain_up_db"] = 1.25
+        ctrl.write_text(yaml.safe_dump(data, sort_keys=False), "utf-8")
+        seen["reload"] = a.call("reload_controller", {"path": str(ctrl)})["applied"]
+        deadline = time.monotonic() + 10
+        while True:
+            ev = a.next_json(ls.EVENTS_TOPIC, 10)
+            if ev.get("event", "").startswith("controller_reloaded"):
+                seen["reload_event"] = ev
+                break
+            assert time.monotonic() < deadline, "no controller_reloaded event"
+        time.sleep(0.3)
+        seen["margins_after"] = json.loads(
+            b.get_parameters(["controller.margins"])["controller.margins"]
+        )
         seen["arm"] = a.call("arm")["applied"]
         _wait_state(b, "ACTIVE")
         time.sleep(0.5)
@@ -201,6 +220,15 @@ def test_controller_margins_published_read_only(live_run):
     want = yaml.safe_load(CONTROLLER_5KHZ.read_text("utf-8"))["provenance"]["margins"]
     for key, value in want.items():
         assert margins[key] == ("inf" if value == float("inf") else value), key
+
+
+def test_margins_follow_a_reload_and_loop_events_read_as_in_the_log(live_run):
+    assert live_run["reload"] == 1.0
+    assert live_run["margins_after"]["gain_up_db"] == 1.25
+    ev = live_run["reload_event"]
+    logged = [e for e in live_run["log"].events if e.get("event") == ev["event"]]
+    assert len(logged) == 1 and logged[0]["message"] == ev["message"]
+    assert "reloaded" in ev["message"]
 
 
 def test_refused_commands_name_the_reason(live_run):

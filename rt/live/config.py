@@ -39,6 +39,11 @@ class LiveConfig:
     tls_key: bytes | None = None
     info: dict[str, str] = field(default_factory=dict)
     """read-only facts to publish: controller.name, controller.margins, driver"""
+    controller_path: str = ""
+    """the run's controller file: its margins are re-read after the loop reloads it"""
+    event_types: dict = field(default_factory=dict)
+    """the loop's own event codes (code -> logschema.EventType), as the logger gets them"""
+    fault_names: dict[int, str] = field(default_factory=dict)
 
     @property
     def read_only(self) -> bool:

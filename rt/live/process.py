@@ -33,6 +33,10 @@ logger, which must write every tick, gets the CPU first; a starved live view onl
 tap records (counted), never log records."""
 
 
+RELOADED_EVENTS = ("controller_reloaded", "controller_reloaded_jump")
+"""The loop's events after it swapped in the re-read controller file."""
+
+
 class QueueSink(Sink):
     """Hands events and scope frames to the host through a pipe-like ``send`` callable."""
 
@@ -88,9 +92,16 @@ def live_main(
                 er = etap.read()
                 if len(er):
                     for e in er.view(ls.EVENT_DTYPE).reshape(-1):
+                        code = int(e["code"])
                         level, msg, ev_name = ls.format_event(
-                            int(e["code"]), int(e["iarg"]), float(e["farg"])
+                            code,
+                            int(e["iarg"]),
+                            float(e["farg"]),
+                            extra_types=cfg.event_types,
+                            fault_names=cfg.fault_names,
                         )
+                        if ev_name in RELOADED_EVENTS:
+                            server.controller_reloaded()
                         t = int(e["t_ns"]) + server.offset_ns
                         server.feed_event(
                             t,

@@ -343,6 +343,22 @@ class LiveServer:
         }
         self._log(ls.EVENTS_TOPIC, obj, now)
 
+    def controller_reloaded(self) -> None:
+        """The loop reloaded the controller file: publish that file's margins (read again
+        here; unchanged, with a warning, when it no longer reads)."""
+        from hilrt.rt.formats.ssfile import load_controller
+        from hilrt.rt.session import controller_metadata
+
+        path = self.cfg.controller_path
+        if not path:
+            return
+        try:
+            meta = controller_metadata(load_controller(path))
+        except Exception as exc:  # the live view must outlive any file problem
+            self.event(ls.LEVEL_WARNING, f"controller.margins not refreshed: {exc}", "hilrt.live")
+            return
+        self.registry.values["controller.margins"] = meta.get("controller_margins", "")
+
     def publish_state(self) -> None:
         v = self.registry.values
         obj = {

@@ -49,8 +49,10 @@ def live_config(cfg, controller_file=None) -> Any:
     """The :class:`~hilrt.rt.live.config.LiveConfig` of a run (TLS files read here).
 
     ``controller.margins`` is the controller file's design margins as the log's run
-    metadata carries them (the same JSON text, ``controller_margins``); "" without."""
+    metadata carries them (the same JSON text, ``controller_margins``); "" without. The
+    loop's event codes and fault names go along, so the live events read as the log's."""
     from hilrt.rt.live.config import LiveConfig
+    from hilrt.rt.loop import LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
     from hilrt.rt.session import controller_metadata
 
     sec = cfg.live
@@ -70,6 +72,9 @@ def live_config(cfg, controller_file=None) -> Any:
         allow_remote=sec.allow_remote,
         remote_control=sec.remote_control,
         hold_to_run=sec.hold_to_run,
+        controller_path=str(cfg.controller_path or ""),
+        event_types=dict(LOOP_EVENT_TYPES),
+        fault_names=dict(LOOP_FAULT_NAMES),
         info={
             "controller.name": cfg.controller_path.name if cfg.controller_path else "none",
             "controller.margins": controller_metadata(controller_file).get(
