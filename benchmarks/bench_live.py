@@ -224,9 +224,11 @@ def main() -> int:
                         c.ask("open")
                     time.sleep(0.5)  # subscriptions settle before the phase starts
                 n0 = [c.count() for c in clients] if two else []
+                k0 = sum(cpu_s(c.p.pid) for c in clients)
                 c0, t0 = cpu_s(live_pid), time.monotonic_ns()
                 time.sleep(args.seconds)
                 c1, t1 = cpu_s(live_pid), time.monotonic_ns()
+                k1 = sum(cpu_s(c.p.pid) for c in clients)
                 n1 = [c.count() for c in clients] if two else []
                 if two:
                     for c in clients:
@@ -238,7 +240,14 @@ def main() -> int:
                     for a, b in zip(n0, n1, strict=True)
                 ]
                 rows.append(
-                    {"two": two, "t0": t0, "t1": t1, "cpu": (c1 - c0) / wall, "rates": rates}
+                    {
+                        "two": two,
+                        "t0": t0,
+                        "t1": t1,
+                        "cpu": (c1 - c0) / wall,
+                        "client_cpu": (k1 - k0) / wall,
+                        "rates": rates,
+                    }
                 )
         finally:
             for c in clients:
@@ -304,6 +313,8 @@ def report(rows: list[dict], args) -> None:
     c2 = np.mean([r["cpu"] for r in two])
     c0 = np.mean([r["cpu"] for r in none])
     tick_rate = np.mean([x[TICK_TOPIC] for r in two for x in r["rates"]])
+    cl = np.mean([r["client_cpu"] for r in two])
+    print(f"the two client processes: {100 * cl:.1f} % of one core together (two-client phases)")
     print(
         f"live server CPU at {args.live_rate} Hz decimation: {100 * c2:.2f} % of one core "
         f"with two clients, {100 * c0:.2f} % with none; {TICK_TOPIC} received "
