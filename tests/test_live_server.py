@@ -12,6 +12,7 @@ import queue
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -216,16 +217,30 @@ def test_invalid_sets_and_calls_are_refused_with_a_reason_and_change_nothing(tmp
         assert len(refusals) >= 15
         for service, req, why, reason in refusals:
             assert why in reason, (service, req, reason)
-        # too fast: two sets of one parameter closer than its min interval
-        assert c.set("output_scale", 0.9) == 0.9
-        with pytest.raises(CallFailedError, match="too fast"):
-            c.set("output_scale", 0.8)
-        before["output_scale"] = 0.9
+        # too fast: two sets of one parameter closer than its min interval (sent at once:
+        # whichever the server takes second comes right after the first one's ack)
+        outcome = {}
+
+        def set_(v):
+            try:
+                outcome[v] = c.set("output_scale", v)
+            except CallFailedError as exc:
+                outcome[v] = exc
+
+        other = threading.Thread(target=set_, args=(0.9,))
+        other.start()
+        set_(0.8)
+        other.join(10)
+        refused = [v for v, r in outcome.items() if isinstance(r, CallFailedError)]
+        assert len(refused) == 1 and "too fast" in str(outcome[refused[0]]), outcome
+        applied = ({0.9, 0.8} - set(refused)).pop()
+        assert outcome[applied] == applied
+        before["output_scale"] = applied
         assert c.get_parameters(names) == before
         # the Parameters panel's path (setParameters): refused values are not applied
         time.sleep(0.1)
         back = c.set_parameters({"output_scale": 7.0, "live.rate_hz": "fast"})
-        assert back == {"output_scale": 0.9, "live.rate_hz": before["live.rate_hz"]}
+        assert back == {"output_scale": applied, "live.rate_hz": before["live.rate_hz"]}
         assert any("refused" in s["message"] for s in c.statuses)
         c.close()
     assert run["summary"]["ticks_dropped"] == 0

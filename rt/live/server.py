@@ -492,7 +492,7 @@ class LiveServer:
                     applied = pr.from_loop_value(spec, x)
                 else:
                     applied = self._apply_server(name, v)
-                self.registry.accepted(name, applied, now)
+                self.registry.accepted(name, applied, self.clock())  # the interval runs from here
         except pr.RefusedError as exc:
             self.event(ls.LEVEL_WARNING, f"{who}: set {name} = {value!r} refused: {exc}", who)
             raise
