@@ -315,6 +315,14 @@ def test_a_stalled_client_costs_the_log_nothing(live_run):
     addr = live_run["addr"]
     assert any(f"live client {addr['slow']}:" in t for t in full), texts
     assert not any(f"live client {addr['a']}:" in t for t in full)
+    # the run's per-client counts, as the live process's last event in the log
+    summary = [t for t in texts if t.startswith("live view summary: ")]
+    assert len(summary) == 1
+    report = json.loads(summary[0].removeprefix("live view summary: "))
+    assert report["outbox_full_reports"].get(addr["slow"], 0) >= 1
+    assert addr["a"] not in report["outbox_full_reports"]
+    offered = sorted(c["messages_offered"] for c in report["clients"])
+    assert len(offered) == 3 and offered[0] > 0
 
 
 def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):

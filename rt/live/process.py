@@ -12,6 +12,7 @@ or when its parent dies. If it dies, the loop and the log go on unchanged.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import signal
@@ -125,6 +126,8 @@ def live_main(
         server.registry.values["counters.tap_lost"] = tap.lost
         report = server.client_report()
         report["ticks_seen"] = server.ticks_seen
+        with contextlib.suppress(Exception):  # into the log: per-client counts of the run
+            server.event(ls.LEVEL_INFO, f"live view summary: {json.dumps(report)}", "hilrt.live")
         server.stop()
         if box is not None and os.getppid() != ppid:  # the owner died (SIGKILL): unlink it
             box.unlink()
