@@ -6,6 +6,7 @@ against an independent controller reference (scipy dlsim)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import signal
@@ -114,6 +115,7 @@ def live_run(tmp_path_factory):
         for c in (a, b):
             for topic in (TICK, ls.EVENTS_TOPIC, ls.SCOPE_TOPIC):
                 c.subscribe(topic)
+        a.subscribe(ls.STATS_TOPIC)
         slow.subscribe(TICK)
         slow.subscribe(ls.EVENTS_TOPIC)
         seen["addr"] = {"a": a.address, "slow": slow.address}
@@ -177,6 +179,7 @@ def live_run(tmp_path_factory):
         seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
         seen["lost"] = {k: c.lost.get(TICK, 0) for k, c in (("a", a), ("b", b), ("slow", slow))}
         seen["client_ids"] = [c.server_info.get("sessionId") for c in (a, b)]
+        seen["stats"] = _drain(a, ls.STATS_TOPIC, 0.0)
         for c in (a, b, slow):
             c.close()
     finally:
@@ -229,6 +232,27 @@ def test_margins_follow_a_reload_and_loop_events_read_as_in_the_log(live_run):
     logged = [e for e in live_run["log"].events if e.get("event") == ev["event"]]
     assert len(logged) == 1 and logged[0]["message"] == ev["message"]
     assert "reloaded" in ev["message"]
+
+
+def test_live_stats_as_the_logger_computes_them(live_run):
+    stats = live_run["stats"]
+    assert len(stats) >= 10  # once per second over the run
+    logged = live_run["log"].stats
+    assert set(stats[0]) == set(logged[0]) - {"log_time_ns"}
+    t = live_run["log"].ticks
+    checked = 0
+    for prev, cur in itertools.pairwise(stats):
+        k0, k1 = prev["last_tick"], cur["last_tick"]
+        if k1 <= k0:
+            continue
+        seg = t[(t["tick"] > k0) & (t["tick"] <= k1)]  # the interval's ticks, from the file
+        assert cur["cycles"] == len(seg) == k1 - k0
+        assert cur["worst_wake_latency_ns"] == seg["wake_latency_ns"].max()
+        assert cur["worst_compute_ns"] == seg["compute_ns"].max()
+        assert cur["overruns_total"] == int(seg["overruns"][-1])
+        assert cur["drops_total"] == 0
+        checked += 1
+    assert checked >= 8
 
 
 def test_refused_commands_name_the_reason(live_run):

@@ -44,6 +44,9 @@ class LiveConfig:
     event_types: dict = field(default_factory=dict)
     """the loop's own event codes (code -> logschema.EventType), as the logger gets them"""
     fault_names: dict[int, str] = field(default_factory=dict)
+    counter_names: tuple[str, ...] = ()
+    """the tick ring's user counters, by index (the ``counters`` of ``/hilrt/stats``)"""
+    stats_interval_s: float = 1.0
 
     @property
     def read_only(self) -> bool:

@@ -27,6 +27,7 @@ from hilrt.rt.live.config import LiveConfig
 from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
+from hilrt.rt.log.stats import StatsWindow
 
 LIVE_NICE = 10
 """The live process's niceness increment: on a busy machine (a free run, 2 cores) the
@@ -81,6 +82,8 @@ def live_main(
     conn.send(("ready", port))
     tap = RingTap(ticks)
     etap = RingTap(events) if events is not None else None
+    window = StatsWindow()
+    next_stats = time.monotonic() + cfg.stats_interval_s
     try:
         while True:
             if conn.poll(0) or os.getppid() != ppid:
@@ -88,7 +91,12 @@ def live_main(
             raw = tap.read()
             n = len(raw)
             if n:
-                server.feed_ticks(ls.records_to_struct(raw))
+                st = ls.records_to_struct(raw)
+                window.observe(st)
+                server.feed_ticks(st)
+            if time.monotonic() >= next_stats:
+                next_stats += cfg.stats_interval_s
+                server.feed_stats(stats_message(window, ticks, events, tap, server, cfg))
             if etap is not None:
                 er = etap.read()
                 if len(er):
@@ -133,6 +141,19 @@ def live_main(
             box.unlink()
         with contextlib.suppress(OSError):
             conn.send(("summary", report))
+
+
+def stats_message(window, ticks, events, tap, server, cfg) -> dict:
+    """``/hilrt/stats`` as the logger computes it (``rt/log/stats.py``), from the ticks the
+    live view saw: the ring's drop, fill and counter totals are the same shared words
+    the logger reads; ticks the tap missed count as gaps (``tick_gaps_total``)."""
+    return window.take(
+        cycles_total=server.ticks_seen + tap.lost,
+        drops_total=ticks.dropped,
+        event_drops_total=events.dropped if events is not None else 0,
+        ring_fill_max=ticks.max_fill,
+        counters={n: int(v) for n, v in zip(cfg.counter_names, ticks.user, strict=False)},
+    ).message()
 
 
 class LiveHandle:

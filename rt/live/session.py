@@ -52,7 +52,7 @@ def live_config(cfg, controller_file=None) -> Any:
     metadata carries them (the same JSON text, ``controller_margins``); "" without. The
     loop's event codes and fault names go along, so the live events read as the log's."""
     from hilrt.rt.live.config import LiveConfig
-    from hilrt.rt.loop import LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
+    from hilrt.rt.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
     from hilrt.rt.session import controller_metadata
 
     sec = cfg.live
@@ -75,6 +75,7 @@ def live_config(cfg, controller_file=None) -> Any:
         controller_path=str(cfg.controller_path or ""),
         event_types=dict(LOOP_EVENT_TYPES),
         fault_names=dict(LOOP_FAULT_NAMES),
+        counter_names=tuple(COUNTER_NAMES),
         info={
             "controller.name": cfg.controller_path.name if cfg.controller_path else "none",
             "controller.margins": controller_metadata(controller_file).get(
