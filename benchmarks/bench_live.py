@@ -315,6 +315,12 @@ def report(rows: list[dict], args) -> None:
     tick_rate = np.mean([x[TICK_TOPIC] for r in two for x in r["rates"]])
     cl = np.mean([r["client_cpu"] for r in two])
     print(f"the two client processes: {100 * cl:.1f} % of one core together (two-client phases)")
+    if tick_rate < 0.95 * args.live_rate:
+        print(
+            f"WARNING: the clients got {tick_rate:.0f} of {args.live_rate} tick messages/s: the "
+            "live process (niceness +10) was starved on the non-loop CPUs (machine load), so "
+            "the two-client phases carried less than the configured traffic"
+        )
     print(
         f"live server CPU at {args.live_rate} Hz decimation: {100 * c2:.2f} % of one core "
         f"with two clients, {100 * c0:.2f} % with none; {TICK_TOPIC} received "
