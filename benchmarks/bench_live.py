@@ -324,7 +324,8 @@ def report(rows: list[dict], args) -> None:
     print(
         f"live server CPU at {args.live_rate} Hz decimation: {100 * c2:.2f} % of one core "
         f"with two clients, {100 * c0:.2f} % with none; {TICK_TOPIC} received "
-        f"{tick_rate:.0f} msg/s per client"
+        f"{tick_rate:.0f} msg/s per client; {1e6 * (c2 - c0) / max(tick_rate, 1):.0f} us of "
+        f"live-process CPU per tick message published to both (above the no-client baseline)"
     )
 
 
