@@ -87,6 +87,25 @@ def test_envelope_matches_per_interval_loop(rate_hz):
     assert abs(n_int - (len(rec) - 1) * PERIOD_NS * 1e-9 * rate_hz) <= 1
 
 
+def test_envelope_json_the_same_with_either_encoder():
+    """The tick channel's payload: numpy views through orjson (when installed) decode to
+    exactly the lists (NaN as None) that the stdlib json path sends."""
+    import json
+
+    from hilrt.rt.live import server
+
+    rec = make_records(3000, seed=4)
+    dec = EnvelopeDecimator(PERIOD_NS, 500)
+    env = dec.feed(rec)
+    lists = dec.split(env.last)
+    assert any(None in r["excitation_mps2"] for r in lists)
+    std = [json.loads(json.dumps(r)) for r in lists]
+    if server.NUMPY_JSON:
+        fast = [json.loads(server.encode_json(r)) for r in dec.views(env.last)]
+        assert fast == std
+    assert [json.loads(server.encode_json(r)) for r in lists] == std
+
+
 def test_envelope_keeps_a_one_tick_spike():
     rec = make_records(5000, seed=2)
     rec["current_cmd_a"][:, 2] = 0.0

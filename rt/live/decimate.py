@@ -165,6 +165,19 @@ class EnvelopeDecimator:
         """Forget the open interval (the next batch starts a fresh one)."""
         self._ncarry = 0
 
+    def views(self, rows: np.ndarray) -> list[dict[str, np.ndarray]]:
+        """(k, S) rows as k {field: row slice} (numpy views, NaN kept: for an encoder that
+        writes arrays and NaN as null itself)."""
+        out = []
+        for row in rows:
+            d = {}
+            c = 0
+            for f, count in self.columns:
+                d[f] = row[c : c + count]
+                c += count
+            out.append(d)
+        return out
+
     def split(self, rows: np.ndarray) -> list[dict[str, list[float | None]]]:
         """(k, S) rows as k {field: [values]} (NaN as None, for JSON); one ``tolist`` and
         one NaN test for the whole batch."""
