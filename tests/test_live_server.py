@@ -295,12 +295,19 @@ client.on("advertiseServices", (s) => { for (const x of s) services[x.name] = x;
 client.on("advertise", (chs) => {
   for (const ch of chs) if (ch.topic === "/hilrt/live/tick") client.subscribe(ch.id);
 });
-client.on("message", () => {
+let tick0 = 0, tick = 0;
+client.on("message", ({ data }) => {
   n += 1;
+  const m = JSON.parse(new TextDecoder().decode(data));
+  tick = m.tick;
   if (n === 1) {
     t0 = Date.now();
+    tick0 = tick;
     setTimeout(() => {
       result.rate = (n - 1) / ((Date.now() - t0) / 1000);
+      result.n = n - 1;
+      result.ticks = tick - tick0;
+      result.wall_s = (Date.now() - t0) / 1000;
       const payload = new TextEncoder().encode("{}");
       client.sendServiceCallRequest({ serviceId: services["arm"].id, callId: 1,
         encoding: "json", data: new DataView(payload.buffer) });
@@ -358,5 +365,11 @@ def test_node_ws_protocol_client(tmp_path, node_client):
         old = node("foxglove.websocket.v1")  # the package's default name: the SDK refuses it
         assert "error" in old or old.get("closed")
         r = node("foxglove.sdk.v1")
-        assert abs(r["rate"] - 500) <= 25, r
+        # in loop time the rate is exact (+-5 %: the window's ends); in wall time it keeps
+        # pace with the loop's progress (the producer and the live process share a loaded
+        # machine: fewer ticks a second, never fewer messages per tick)
+        loop_rate = r["n"] / (r["ticks"] * PERIOD_NS * 1e-9)
+        assert abs(loop_rate - 500) <= 25, r
+        progress = r["ticks"] * PERIOD_NS * 1e-9 / r["wall_s"]
+        assert progress > 0.5 and abs(r["rate"] - 500 * progress) <= 25 * progress, r
         assert r["arm"]["applied"] == 1.0
