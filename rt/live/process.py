@@ -94,8 +94,9 @@ def live_main(
                 st = ls.records_to_struct(raw)
                 window.observe(st)
                 server.feed_ticks(st)
-            if time.monotonic() >= next_stats:
-                next_stats += cfg.stats_interval_s
+            now = time.monotonic()
+            if now >= next_stats:  # (a starved process publishes one, not a burst)
+                next_stats = max(next_stats + cfg.stats_interval_s, now)
                 server.feed_stats(stats_message(window, ticks, events, tap, server, cfg))
             if etap is not None:
                 er = etap.read()
