@@ -96,7 +96,7 @@ def live_main(
                 server.feed_ticks(st)
             now = time.monotonic()
             if now >= next_stats:  # (a starved process publishes one, not a burst)
-                next_stats = max(next_stats + cfg.stats_interval_s, now)
+                next_stats = max(next_stats + cfg.stats_interval_s, now + cfg.stats_interval_s / 2)
                 server.feed_stats(stats_message(window, ticks, events, tap, server, cfg))
             if etap is not None:
                 er = etap.read()
