@@ -12,6 +12,9 @@
 #     set allows +-20 %).
 #   actuation_latency_ticks 0.25 (50 us at 5 kHz): a PCIe DAQ's analog output update lands some
 #     tens of us after the sample is read, once the controller has run.
+#   anti_alias 2-pole Butterworth at 1 kHz: the signal conditioner's low-pass ahead of the ADC
+#     (the 5 kHz loop's Nyquist frequency is 2.5 kHz); 1.2 deg of phase at 14.5 Hz, 8 deg at
+#     100 Hz, a group delay of ~0.23 ms (1.1 periods) at low frequency.
 #   sensor_noise legs/payload 0.005 m/s^2 RMS (~0.5 mg): ~10 ug/sqrt(Hz) over the 2.5 kHz
 #     Nyquist band; quantization 0.0015 m/s^2: a 16-bit ADC over +-5 g.
 format: hilrt.run/1
@@ -42,6 +45,7 @@ driver:
     accel_sensitivity_rel: 0.03
     force_constant_rel: 0.1
     actuation_latency_ticks: 0.25
+    anti_alias: {cutoff_hz: 1000.0, order: 2}
   sensor_noise: {legs_rms_mps2: 0.005, payload_rms_mps2: 0.005, base_rms_mps2: 0.005,
                  quantization_step_mps2: 0.0015}
   excitation:

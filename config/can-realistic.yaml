@@ -1,10 +1,15 @@
 # hilrt run configuration (format hilrt.run/1, see docs/run-config.md): the rig over CAN, with the
 # CAN rig simulator playing a realistic rig (issue 11). As can.yaml, plus driver.rig.realism
 # (drivers/sim/realism.py), read by the rig simulator only:
-#   actuation_latency_ticks 0.8: the rig applies the current commands on receipt; they leave the
-#     driver after its 0.6 ms sensor deadline plus the controller's compute time and take the
-#     bus time of the command frames, so they land 0.6-1.0 ms after SYNC. 0.8 is the middle
-#     (1.0 models an amplifier that applies commands at the next SYNC).
+#   command_timing (drivers/can/rigsim.py): the rig applies each current command frame on
+#     receipt. The time is modelled from the bus: SYNC, the three sensor frames and (worst
+#     case) the status frame, 50 us of controller compute in the driver, then the command
+#     frames in order, at worst-case stuffed bits and 1 Mbit/s: legs 1-3 land 0.72 ms and legs
+#     4-6 0.855 ms after SYNC (the design assumes 0.8 +- 0.2 periods). `apply: next_sync`
+#     models an amplifier that latches commands at the next SYNC (1.0 period).
+#   anti_alias 2-pole Butterworth at 300 Hz: the accelerometer interface samples at the 1 kHz
+#     SYNC and must filter below its 500 Hz Nyquist frequency; 300 Hz keeps the phase lag at
+#     14.5 Hz to 4 deg (group delay ~0.75 ms, which the latency margin must also cover).
 #   sensor errors and k_M spread: as config/bench-realistic.yaml (reasoning there).
 format: hilrt.run/1
 controller: controllers/hinf_1khz.yaml
@@ -40,7 +45,8 @@ driver:
       accel_drift_mps2_per_s: 1.0e-4
       accel_sensitivity_rel: 0.03
       force_constant_rel: 0.1
-      actuation_latency_ticks: 0.8
+      anti_alias: {cutoff_hz: 300.0, order: 2}
+    command_timing: {apply: on_receipt, compute_s: 5.0e-5}
 log:                           # no path: ./logs/ in the current directory
   min_free_mb: 200
   disk_policy: stop_loop

@@ -120,13 +120,13 @@ def test_realistic_configs_configure_with_their_realism(name):
         drv.configure(
             DriverContext(period_ns=cfg.period_ns, source=cfg.source, base_dir=cfg.base_dir)
         )
-        assert drv.realism is not None and drv.realism.latency_ticks > 0
+        assert drv.realism is not None and np.all(drv.realism.latency_ticks > 0)
         drv.close()
     else:
         rig = rig_from_run_config(
             CONFIG_DIR / name, bus_overrides={"interface": "virtual", "channel": "realistic"}
         )
         try:
-            assert rig.realism is not None and rig.realism.latency_ticks == pytest.approx(0.8)
+            assert rig.realism is not None and np.all(rig.realism.latency_ticks > 0.6)
         finally:
             rig.close()

@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.validate import number
 
 
 def bus_kwargs(bus: Any, source: str | None, field: str = "driver.bus") -> dict[str, Any]:
@@ -18,6 +19,17 @@ def bus_kwargs(bus: Any, source: str | None, field: str = "driver.bus") -> dict[
             source, f"{field}.interface", "needed (socketcan, pcan, kvaser, vector, virtual, ...)"
         )
     return kwargs
+
+
+def budget_bitrate_bps(
+    driver: Mapping[str, Any], kwargs: Mapping[str, Any], source: str | None
+) -> float:
+    """The bit rate the bus timing is computed for: ``driver.budget_bitrate`` when given
+    (interfaces such as ``virtual`` take no bitrate), else ``driver.bus.bitrate``; bit/s."""
+    bitrate = driver.get("budget_bitrate", kwargs.get("bitrate"))
+    if bitrate is None:
+        raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
+    return number(bitrate, source, "driver.bus.bitrate", lo=0.0, lo_open=True)
 
 
 def open_bus(kwargs: Mapping[str, Any], source: str | None, field: str = "driver.bus"):

@@ -39,7 +39,7 @@ import time
 from typing import Any, ClassVar
 
 from hilrt.drivers.can.budget import DEFAULT_UTILISATION_LIMIT, cycle_budget
-from hilrt.drivers.can.bus import bus_kwargs, open_bus
+from hilrt.drivers.can.bus import budget_bitrate_bps, bus_kwargs, open_bus
 from hilrt.drivers.can.dbc import (
     COUNTER,
     DEFAULT_STATUS_MESSAGE,
@@ -62,7 +62,7 @@ from hilrt.rt.driver import (
 )
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import MAX_CURRENT_LIMIT_A
-from hilrt.rt.validate import Fields, number
+from hilrt.rt.validate import Fields
 
 COUNTER_NAMES = (
     "frames_ok",
@@ -153,10 +153,7 @@ class CanDriver(DaqDriver):
         self._interlock_timeout = c.get("interlock_timeout_s")
         if self._interlock_timeout is not None:
             self._interlock_timeout = in_range("interlock_timeout_s", 0.0, 60.0)
-        bitrate = c.get("budget_bitrate", self._bus_kwargs.get("bitrate"))
-        if bitrate is None:
-            raise InputError(source, "driver.bus.bitrate", "needed (bit/s) to check the bus budget")
-        self.bitrate_bps = number(bitrate, source, "driver.bus.bitrate", lo=0.0, lo_open=True)
+        self.bitrate_bps = budget_bitrate_bps(c, self._bus_kwargs, source)
 
     @property
     def current_limit_a(self) -> float:

@@ -27,6 +27,16 @@ Config: the ``rig:`` mapping inside the CAN driver's section of the run config::
         seed: 0
         faults: [{kind: drop, at_tick: 100, ticks: 3, frame: 0}]
         realism: {actuation_latency_ticks: 0.8}   # drivers/sim/realism.py; 1.0 = next SYNC
+        command_timing: {apply: on_receipt, compute_s: 5.0e-5}   # or apply: next_sync
+
+``command_timing`` (optional) derives each leg's actuation latency from the bus instead
+of one hand-set ``realism.actuation_latency_ticks`` (give one or the other): with
+``apply: on_receipt`` the amplifier applies a command frame when it has arrived, at
+``(bits of SYNC + sensor frames [+ status] + compute_s * bitrate + bits of the command
+frames up to and including this leg's) / bitrate`` after SYNC, worst-case stuffed bits
+(:func:`hilrt.drivers.can.budget.frame_bits`), so legs on a later frame land later;
+``apply: next_sync`` applies every leg at the next SYNC (1 period).
+:func:`command_latency_ticks` computes it.
 
 Run it on the other end of a real or virtual CAN bus (a separate process; with
 ``udp_multicast`` or ``socketcan`` on vcan across processes)::
@@ -49,7 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.drivers.can.bus import bus_kwargs, open_bus
+from hilrt.drivers.can.budget import frame_bits
+from hilrt.drivers.can.bus import budget_bitrate_bps, bus_kwargs, open_bus
 from hilrt.drivers.can.dbc import (
     COUNTER,
     ENABLE,
@@ -76,7 +87,7 @@ from hilrt.rt.formats.excitation import Excitation, parse_excitation
 from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A, PlantFile, load_plant
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.sampled import N_EXOGENOUS
-from hilrt.rt.validate import positive
+from hilrt.rt.validate import Fields, positive
 
 N_MEASURED = 9
 """Reading channels that are plant outputs (6 legs + 3 payload), then 3 base channels."""
@@ -111,7 +122,8 @@ class RigSimulator:
         self._can = can
         self.bus = bus
         self.layout = layout
-        self.plant = DiscretePlant(plant, period_s)
+        rig_plant = plant if realism is None else realism.plant_file(plant)
+        self.plant = DiscretePlant(rig_plant, period_s)  # + anti-alias filter if set
         self.period_s = float(period_s)
         self.realism = realism
         """Sensor errors, k_M spread, command latency (drivers.sim.realism); None: ideal."""
@@ -406,6 +418,40 @@ def parse_rig_faults(faults: Any, source: str | None, field: str) -> list[RigFau
     return out
 
 
+RIG_KEYS = (
+    "plant",
+    "force_constant_n_per_a",
+    "excitation",
+    "seed",
+    "faults",
+    "realism",
+    "command_timing",
+)
+COMMAND_TIMING_KEYS = ("apply", "compute_s")
+APPLY_MODES = ("on_receipt", "next_sync")
+
+
+def command_latency_ticks(
+    layout: CanLayout,
+    *,
+    period_s: float,
+    bitrate_bps: float,
+    apply: str = "on_receipt",
+    compute_s: float = 0.0,
+) -> np.ndarray:
+    """Each leg's actuation latency in periods after SYNC (module docstring)."""
+    if apply == "next_sync":
+        return np.ones(N_LEGS)
+    t_bits = sum(frame_bits(n) for _, n in layout.sensor_frames_before_deadline())
+    t_bits += compute_s * bitrate_bps
+    latency = np.zeros(N_LEGS)
+    for frame in layout.commands:
+        t_bits += frame_bits(frame.length)
+        for leg in frame.legs:
+            latency[leg] = t_bits / bitrate_bps / period_s
+    return latency
+
+
 def rig_from_run_config(
     path: str | Path, *, period_s: float | None = None, bus_overrides: Mapping | None = None
 ) -> RigSimulator:
@@ -419,6 +465,7 @@ def rig_from_run_config(
     rig = drv.get("rig")
     if not isinstance(rig, Mapping):
         raise InputError(source, "driver.rig", "missing rig section (plant, excitation, ...)")
+    Fields(rig, source, "driver.rig").only(RIG_KEYS)
     if period_s is None:  # the run config's loop rate (hilrt.run/1: loop.rate_hz)
         loop = run.get("loop") if isinstance(run.get("loop"), Mapping) else {}
         rate = loop.get("rate_hz")
@@ -458,6 +505,26 @@ def rig_from_run_config(
         field="driver.rig.realism",
         seed=np.random.SeedSequence(seed).spawn(3)[2],
     )
+    if rig.get("command_timing") is not None:
+        timing = Fields(rig, source, "driver.rig").sub("command_timing", COMMAND_TIMING_KEYS)
+        latency = command_latency_ticks(
+            layout,
+            period_s=period_s,
+            bitrate_bps=budget_bitrate_bps(drv, kwargs, source),
+            apply=timing.choice("apply", APPLY_MODES, "on_receipt"),
+            compute_s=timing.number("compute_s", 0.0, lo=0.0, hi=period_s),
+        )
+        if realism is None:
+            realism = parse_realism(
+                {}, source=source, field="driver.rig.realism", seed=np.random.SeedSequence(seed)
+            )
+        elif np.any(realism.latency_ticks):
+            raise InputError(
+                source,
+                "driver.rig.command_timing",
+                "give command_timing or realism.actuation_latency_ticks, not both",
+            )
+        realism.set_latency(latency)
     bus = open_bus(kwargs, source)
     return RigSimulator(
         bus,

@@ -225,7 +225,8 @@ class SimDriver(DaqDriver):
             plant = load_plant(self.plant_path)
             self.plant_sha256 = file_sha256(self.plant_path)
         self.plant_file = plant
-        self.plant = DiscretePlant(plant, self.period_s)
+        rig_plant = plant if self.realism is None else self.realism.plant_file(plant)
+        self.plant = DiscretePlant(rig_plant, self.period_s)  # + anti-alias filter if set
         self.excitation = parse_excitation(
             self.config.get("excitation"),
             period_s=self.period_s,

@@ -9,7 +9,9 @@ simulator (``driver.rig.realism``), all optional (absent = the ideal plant)::
       accel_drift_mps2_per_s: 1.0e-4   # per channel: linear drift rate ~ N(0, this)
       accel_sensitivity_rel: 0.03      # per channel: gain 1 + U(-this, this)
       force_constant_rel: 0.1          # per leg: k_M factor 1 + U(-this, this)
-      actuation_latency_ticks: 0.8     # the command lands this many periods late (fractional)
+      actuation_latency_ticks: 0.8     # the command lands this many periods late (fractional);
+                                       # or 6 values, one per leg (the CAN rig's bus timing)
+      anti_alias: {cutoff_hz: 1000, order: 2}   # analog Butterworth before the ADC
 
 Sensor errors act on the measured channels (legs and payload, READING order; not the
 base reference accelerometers) as ``y_meas = gain * y + bias + drift * t``, before the
@@ -18,8 +20,11 @@ applied force. The latency is exact: a command u[j] applied from (j + d) T on gi
 ``x[k+1] = Ad x + Bw w + Gamma(T) u_old + B0 (u_new - u_old)`` with
 ``u_new = u[k-m]``, ``u_old = u[k-m-1]``, ``B0 = Gamma((1-f) T)``
 (:func:`hilrt.rt.sampled.delayed_zoh`, the same model the margins use), and the sample
-at kT sees the force then in effect. Everything is drawn once per run from the seeded
-stream, so the same config and seed give the same run; the per-tick path allocates nothing.
+at kT sees the force then in effect. With one latency per leg, each leg's column of
+``B0`` and its ``m`` are its own. The anti-alias filter is folded into the continuous
+plant before discretisation (:mod:`hilrt.drivers.sim.antialias`), so it is exact too.
+Everything is drawn once per run from the seeded stream, so the same config and seed
+give the same run; the per-tick path allocates nothing.
 """
 
 from __future__ import annotations
@@ -30,11 +35,13 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.drivers.sim.antialias import MAX_ORDER, with_anti_alias
 from hilrt.rt.driver import N_READING
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS
+from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.rt.sampled import FORCE_SLICE, delayed_zoh
-from hilrt.rt.validate import Fields, finite_number
+from hilrt.rt.validate import Fields, number
 
 REALISM_KEYS = (
     "seed",
@@ -43,7 +50,11 @@ REALISM_KEYS = (
     "accel_sensitivity_rel",
     "force_constant_rel",
     "actuation_latency_ticks",
+    "anti_alias",
 )
+SCALAR_KEYS = REALISM_KEYS[1:5]
+"""The keys holding one number each (bounds in :func:`parse_realism`)."""
+ANTI_ALIAS_KEYS = ("cutoff_hz", "order")
 N_SENSED = 9
 """Measured channels the errors apply to: 6 legs + 3 payload (READING order)."""
 MAX_LATENCY_TICKS = 10.0
@@ -52,8 +63,15 @@ MAX_LATENCY_TICKS = 10.0
 class Realism:
     """The drawn realism of one run (see module docstring)."""
 
-    def __init__(self, params: Mapping[str, float], seed: int | np.random.SeedSequence):
+    def __init__(
+        self,
+        params: Mapping[str, Any],
+        seed: int | np.random.SeedSequence,
+        anti_alias: tuple[float, int] | None = None,
+    ):
         self.params = dict(params)
+        self.anti_alias = anti_alias
+        """(cutoff Hz, Butterworth order) of the ADC's anti-alias filter; None: none."""
         rng = np.random.Generator(np.random.PCG64(seed))
         self.bias_mps2 = rng.standard_normal(N_SENSED) * self.params["accel_bias_mps2"]
         self.drift_mps2_per_s = (
@@ -63,10 +81,13 @@ class Realism:
         self.sensitivity = 1.0 + rng.uniform(-s, s, N_SENSED)
         k = self.params["force_constant_rel"]
         self.force_factor = 1.0 + rng.uniform(-k, k, N_LEGS)
-        self.latency_ticks = self.params["actuation_latency_ticks"]
+        self.latency_ticks = np.broadcast_to(
+            np.asarray(self.params.get("actuation_latency_ticks", 0.0), float), (N_LEGS,)
+        ).copy()
+        """Extra actuation latency of each leg, periods (>= 0, fractional)."""
         self.senses = bool(np.any(self.bias_mps2) or np.any(self.drift_mps2_per_s) or s > 0.0)
         self.spreads = k > 0.0
-        self.delays = self.latency_ticks > 0.0
+        self.delays = bool(np.any(self.latency_ticks > 0.0))
         # full-reading arrays (base channels: gain 1, offset 0), so sense() never slices
         self._gain = np.ones(N_READING)
         self._gain[:N_SENSED] = self.sensitivity
@@ -77,6 +98,18 @@ class Realism:
         self._du = np.zeros(N_LEGS)
         self._dx = np.zeros(0)
 
+    def set_latency(self, latency_ticks: np.ndarray) -> None:
+        """Each leg's actuation latency in periods (before :meth:`configure`)."""
+        self.latency_ticks = np.array(latency_ticks, float).reshape(N_LEGS)
+        self.params["actuation_latency_ticks"] = [float(v) for v in self.latency_ticks]
+        self.delays = bool(np.any(self.latency_ticks > 0.0))
+
+    def plant_file(self, plant: PlantFile) -> PlantFile:
+        """The continuous plant the rig really is: with the anti-alias filter when set."""
+        if self.anti_alias is None:
+            return plant
+        return with_anti_alias(plant, *self.anti_alias)
+
     def configure(self, plant, period_s: float, units_per_mps2: float = 1.0) -> None:
         """Bind to a DiscretePlant stepped at ``period_s``; readings in ``units_per_mps2``."""
         self._scale = float(units_per_mps2)
@@ -84,10 +117,21 @@ class Realism:
         self.plant = plant
         if self.delays:
             f = plant.plant
-            _, B0, _, m = delayed_zoh(f.A, f.B, period_s, self.latency_ticks)
-            self._B0u = np.ascontiguousarray(B0[:, FORCE_SLICE])
-            self._m = m
-            self._hist = np.zeros((m + 2, N_LEGS))  # ring of commanded forces
+            B0u = np.zeros((plant.n_states, N_LEGS))
+            m = np.zeros(N_LEGS, dtype=np.intp)
+            for leg in range(N_LEGS):  # each leg its own fractional delay
+                _, B0, _, m[leg] = delayed_zoh(f.A, f.B, period_s, self.latency_ticks[leg])
+                B0u[:, leg] = B0[:, FORCE_SLICE][:, leg]
+            self._B0u = B0u
+            n = int(m.max()) + 2
+            self._hist = np.zeros((n, N_LEGS))  # ring of commanded forces
+            # flat indices into the ring of u[k-m] (new) and u[k-m-1] (old), by k mod n
+            r = np.arange(n)[:, None]
+            legs = np.arange(N_LEGS)[None, :]
+            self._new_at = list(((r - m) % n) * N_LEGS + legs)
+            self._old_at = list(((r - m - 1) % n) * N_LEGS + legs)
+            self._new = np.zeros(N_LEGS)
+            self._old = np.zeros(N_LEGS)
             self._dx = np.zeros(plant.n_states)
         self.reset()
 
@@ -98,8 +142,14 @@ class Realism:
         self._k = 0
 
     def describe(self) -> dict[str, Any]:
+        params = {
+            k: (float(v) if np.ndim(v) == 0 else [float(x) for x in v])
+            for k, v in self.params.items()
+        }
+        if self.anti_alias is not None:
+            params["anti_alias"] = {"cutoff_hz": self.anti_alias[0], "order": self.anti_alias[1]}
         return {
-            "realism": {k: float(v) for k, v in self.params.items()},
+            "realism": params,
             "realism_bias_mps2": [float(v) for v in self.bias_mps2],
             "realism_drift_mps2_per_s": [float(v) for v in self.drift_mps2_per_s],
             "realism_sensitivity": [float(v) for v in self.sensitivity],
@@ -127,11 +177,15 @@ class Realism:
         if not self.delays:
             plant.step()
             return
-        n = self._hist.shape[0]
+        hist = self._hist
+        n = hist.shape[0]
         k = self._k
-        self._hist[k % n] = force_n
-        m = self._m
-        new, old = self._hist[(k - m) % n], self._hist[(k - m - 1) % n]
+        r = k % n
+        hist[r] = force_n
+        flat = hist.reshape(-1)
+        new, old = self._new, self._old
+        np.take(flat, self._new_at[r], out=new)
+        np.take(flat, self._old_at[r], out=old)
         # held force during this period's start (the sample saw it): old; then new lands
         np.copyto(force_n, old)
         plant.step()
@@ -152,21 +206,35 @@ def parse_realism(
     """Validate a ``realism:`` mapping (None: the ideal plant)."""
     if cfg is None:
         return None
-    Fields(cfg, source, field).only(REALISM_KEYS)  # a mapping of known keys
-    params = {}
-    for key in REALISM_KEYS[1:]:
-        v = finite_number(cfg.get(key, 0.0), source, f"{field}.{key}")
-        hi = (
-            MAX_LATENCY_TICKS
-            if key == "actuation_latency_ticks"
-            else (0.5 if key.endswith("_rel") else math.inf)
-        )
-        if not 0.0 <= v <= hi:
-            raise InputError(source, f"{field}.{key}", f"must be in [0, {hi:g}], got {v:g}")
-        params[key] = v
+    f = Fields(cfg, source, field)
+    f.only(REALISM_KEYS)  # a mapping of known keys
+    params: dict[str, Any] = {}
+    for key in SCALAR_KEYS:
+        hi = 0.5 if key.endswith("_rel") else math.inf
+        params[key] = f.number(key, 0.0, lo=0.0, hi=hi)
+    params["actuation_latency_ticks"] = parse_latency(
+        f.raw("actuation_latency_ticks", 0.0), source, f.field("actuation_latency_ticks")
+    )
+    anti_alias = None
+    if f.raw("anti_alias", None) is not None:
+        aa = f.sub("anti_alias", ANTI_ALIAS_KEYS)
+        order = aa.number("order", 2, lo=1, hi=MAX_ORDER, integer=True)
+        anti_alias = (aa.positive("cutoff_hz"), order)
     s = cfg.get("seed")
     if s is not None:
         if isinstance(s, bool) or not isinstance(s, int) or s < 0:
             raise InputError(source, f"{field}.seed", f"must be an integer >= 0, got {s!r}")
         seed = s
-    return Realism(params, seed)
+    return Realism(params, seed, anti_alias)
+
+
+def parse_latency(value: Any, source: str | None, field: str) -> float | list[float]:
+    """One latency (periods) for all legs, or a list of one per leg; each in [0, 10]."""
+    if isinstance(value, list | tuple):
+        if len(value) != N_LEGS:
+            raise InputError(source, field, f"must be one number or {N_LEGS}, got {len(value)}")
+        return [
+            number(v, source, f"{field}[{i}]", lo=0.0, hi=MAX_LATENCY_TICKS)
+            for i, v in enumerate(value)
+        ]
+    return number(value, source, field, lo=0.0, hi=MAX_LATENCY_TICKS)
