@@ -60,9 +60,50 @@ def test_envelope_matches_per_interval_loop(rate_hz):
             np.testing.assert_array_equal(lo[:, c], [a for a, _ in ref])
             np.testing.assert_array_equal(hi[:, c], [b for _, b in ref])
             c += 1
+    # per interval: its last tick and value, tick count, largest fault, OR of the masks
+    # (grouped here with np.unique over the grid index, independently of the batches)
+    j = rec["tick"].astype(np.int64) * PERIOD_NS * rate_hz // 1_000_000_000
+    groups = np.split(np.arange(len(rec)), np.flatnonzero(np.diff(j)) + 1)[:-1]
+    ends = np.array([g[-1] for g in groups])
+    np.testing.assert_array_equal(np.concatenate([e.tick for e in parts]), rec["tick"][ends])
+    np.testing.assert_array_equal(np.concatenate([e.n for e in parts]), [len(g) for g in groups])
+    np.testing.assert_array_equal(
+        np.concatenate([e.fault_code for e in parts]),
+        [rec["fault_code"][g].max() for g in groups],
+    )
+    np.testing.assert_array_equal(
+        np.concatenate([e.saturated_mask for e in parts]),
+        [np.bitwise_or.reduce(rec["saturated_mask"][g]) for g in groups],
+    )
+    last = np.concatenate([e.last for e in parts])
+    np.testing.assert_array_equal(last[:, 0], rec["leg_accel_mps2"][ends, 0])
+    rows = dec.split(last)
+    k = dec.columns.index(("excitation_mps2", 1))
+    col = sum(c for _, c in dec.columns[:k])
+    want = [None if np.isnan(x) else x for x in last[:, col]]
+    assert [r["excitation_mps2"][0] for r in rows] == want and None in want
     # the mean rate: intervals per second of ticks, exactly rate_hz on the grid
     n_int = len(lo)
     assert abs(n_int - (len(rec) - 1) * PERIOD_NS * 1e-9 * rate_hz) <= 1
+
+
+def test_envelope_json_the_same_with_either_encoder():
+    """The tick channel's payload: numpy views through orjson (when installed) decode to
+    exactly the lists (NaN as None) that the stdlib json path sends."""
+    import json
+
+    from hilrt.rt.live import server
+
+    rec = make_records(3000, seed=4)
+    dec = EnvelopeDecimator(PERIOD_NS, 500)
+    env = dec.feed(rec)
+    lists = dec.split(env.last)
+    assert any(None in r["excitation_mps2"] for r in lists)
+    std = [json.loads(json.dumps(r)) for r in lists]
+    if server.NUMPY_JSON:
+        fast = [json.loads(server.encode_json(r)) for r in dec.views(env.last)]
+        assert fast == std
+    assert [json.loads(server.encode_json(r)) for r in lists] == std
 
 
 def test_envelope_keeps_a_one_tick_spike():
