@@ -94,8 +94,13 @@ def measure(
         rec.current_cmd_a,
     )
     zeros6 = np.zeros(6)
-    all_of = np.logical_and.reduce
-    valid_legs = valid[:6]
+    finite0 = zeros6.dot
+    valid_bytes, valid_legs_bytes = valid.tobytes, valid[:6].tobytes
+    all12, all6 = b"\x01" * len(valid), b"\x01" * 6
+    wait = keeper.wait
+    ctrl_step = ctrl.stepper(leg, force)
+    amp_convert = amp.converter(force, current)
+    scale_force = np.multiply
     sup = loop.supervisor
     sup_step = sup.step
     offsets = loop.offsets
@@ -112,6 +117,7 @@ def measure(
     body = np.zeros(active_ticks, dtype=np.int64)
     gc_guard = GcGuard()
     driver.activate()
+    read, write = driver.read, driver.write  # after activate: the lifecycle unshadows them
     try:
         ctrl.reset()
         sup.event(0, sv.ARM)
@@ -121,12 +127,13 @@ def measure(
         prev_sat = 0
         limit = active_ticks + round(30 * cfg.rate_hz)  # arming can never take this long
         while n < active_ticks and k < limit:
-            lat = keeper.wait()
+            lat = wait()
             t0 = mono()
-            driver.read(reading, k, t0)
+            read(reading, k, t0)
             t1 = mono()
             fault = reading.fault
-            if np.dot(zeros6, leg) != 0.0 or not (all_of(valid) or all_of(valid_legs)):
+            all_valid = valid_bytes() == all12
+            if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
                 fault = fault or 1
             t2 = mono()
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
@@ -138,21 +145,21 @@ def measure(
             t3 = mono()
             on = fault == 0 and scale != 0.0
             if on:
-                ctrl.step(leg, force)
-                if np.dot(zeros6, force) != 0.0:
+                ctrl_step()
+                if finite0(force) != 0.0:
                     on = False
             t4 = mono()
             if on:
                 if scale != 1.0:
-                    np.multiply(force, scale, out=force)
-                prev_sat = amp.convert(force, current)
+                    scale_force(force, scale, out=force)
+                prev_sat = amp_convert()
                 command.enable = True
             else:
-                force[:] = 0.0
-                current[:] = 0.0
+                force.fill(0.0)
+                current.fill(0.0)
                 command.enable = False
             t5 = mono()
-            driver.write(command, k, t0)
+            write(command, k, t0)
             t6 = mono()
             r_tick[0] = k
             r_t[0] = reading.timestamp_ns

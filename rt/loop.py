@@ -453,6 +453,9 @@ class Loop:
         rec, reading, command = self.rec, self.reading, self.command
         driver, keeper, amp = self.parts.driver, self.keeper, self.parts.amplifier
         ctrl = self.parts.controller
+        # Every per-tick callable is bound here, once: the body does no attribute lookup
+        # on the common path (a subclass's or a test's override is bound the same way).
+        read, write, wait = driver.read, driver.write, keeper.wait
         log = self.log
         push_tick = log.push_tick_buffer if log is not None else None
         rec_buf = rec.buf
@@ -463,8 +466,12 @@ class Loop:
         force = rec.force_cmd_n
         current = rec.current_cmd_a
         zeros6 = np.zeros(6)
-        all_of = np.logical_and.reduce  # ufunc reduce: no Python wrapper per call
-        valid_legs = valid[:6]
+        finite0 = zeros6.dot  # 0 . x is 0 for finite x, NaN when any entry is NaN or inf
+        valid_bytes, valid_legs_bytes = valid.tobytes, valid[:6].tobytes
+        all12, all6 = b"\x01" * len(valid), b"\x01" * 6  # numpy's True is the byte 1
+        ctrl_step = None if ctrl is None else ctrl.stepper(leg, force)
+        amp_convert = amp.converter(force, current)
+        scale_force = np.multiply
         mono = time.monotonic_ns
         comp = self.compute_record
         comp_mask = len(comp) - 1
@@ -504,13 +511,13 @@ class Loop:
         end = -1 if n_ticks < 0 else k + n_ticks
         next_status = k + status_every
         while k != end:
-            lat = keeper.wait()
+            lat = wait()
             t_start = mono()
-            driver.read(reading, k, t_start)
+            read(reading, k, t_start)
             fault = reading.fault
-            # 0 * x is 0 for every finite x and NaN for NaN/inf: one call checks all six legs.
-            all_valid = all_of(valid)
-            if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
+            # one dot checks all six legs for NaN/inf; one bytes compare all twelve flags
+            all_valid = valid_bytes() == all12
+            if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
                 fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if offsets is not None:  # a calibration window is configured
@@ -521,20 +528,22 @@ class Loop:
             gate = scale  # the supervisor's: > 0 in ARMING, ACTIVE, STOPPING
             if live_step is not None:  # the live view's output scale, ramped, on top
                 scale = scale * live_step()
-            if fault == 0 and gate != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
+            on = fault == 0 and gate != 0.0  # ARMING, ACTIVE, STOPPING (scale > 0)
+            if on:
                 if run_ctrl:
-                    ctrl.step(leg, force)
-                    if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
+                    ctrl_step()
+                    if finite0(force) != 0.0:  # NaN or inf force: never to the amplifiers
                         fault = FAULT_OUTPUT
                         scale = 0.0
+                        on = False
                 else:  # open-loop identification: the test force alone
-                    force[:] = 0.0
-            if fault == 0 and gate != 0.0:
+                    force.fill(0.0)
+            if on:
                 if scale != 1.0:
-                    np.multiply(force, scale, out=force)
+                    scale_force(force, scale, out=force)
                 if test is not None:  # r_test = scale * F_test[k]; force += r_test
                     test.add(k, scale, force, r_test)
-                sat = amp.convert(force, current)
+                sat = amp_convert()
                 if limits:
                     if thermal is not None:
                         thermal.apply(current)
@@ -542,12 +551,12 @@ class Loop:
                         slew.apply(current)
                 command.enable = True
             else:
-                force[:] = 0.0
-                current[:] = 0.0
-                r_test[:] = 0.0
+                force.fill(0.0)
+                current.fill(0.0)
+                r_test.fill(0.0)
                 sat = 0
                 command.enable = False
-            driver.write(command, k, t_start)
+            write(command, k, t_start)
             # ---- bookkeeping (after the command is out)
             if old_ctrl is not None:  # the tick after a reload: the jump it caused
                 self._report_reload_jump(old_ctrl, reload_event, fault or scale == 0.0, scale)
@@ -558,8 +567,9 @@ class Loop:
             r_lat[0] = lat
             if scale != prev_scale:
                 r_scale[0] = prev_scale = scale
-            if sup.state != prev_state:
-                r_sup[0] = prev_state = sup.state
+            state = sup.state
+            if state != prev_state:
+                r_sup[0] = prev_state = state
                 mode = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
                 if mode != r_mode[0]:
                     r_mode[0] = mode
@@ -600,14 +610,14 @@ class Loop:
                 prev_sat = sat
             if keeper.last_missed:
                 r_over[0] = keeper.overruns
-            if keeper.last_missed and push_event is not None and not keeper.in_grace:
-                # entered wait() after its deadline: lateness = -slack (s), total overruns
-                push_event(
-                    reading.timestamp_ns,
-                    ls.EV_OVERRUN,
-                    keeper.overruns,
-                    keeper.last_slack_ns * -1e-9,
-                )
+                if push_event is not None and not keeper.in_grace:
+                    # entered wait() after its deadline: lateness = -slack (s), total overruns
+                    push_event(
+                        reading.timestamp_ns,
+                        ls.EV_OVERRUN,
+                        keeper.overruns,
+                        keeper.last_slack_ns * -1e-9,
+                    )
             c = mono() - t_start
             r_comp[0] = c
             comp[k & comp_mask] = c
@@ -643,6 +653,8 @@ class Loop:
                 ctrl, reload_event = self._reload_controller(leg, force, reading.timestamp_ns)
                 if reload_event is None:
                     old_ctrl = None
+                else:
+                    ctrl_step = ctrl.stepper(leg, force)
             if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
                 ev, self.arm_request = self.arm_request, -1
                 if ev == sv.ARM and ctrl is None:

@@ -453,10 +453,14 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
     tracemalloc.stop()
     del calls["c:setprofile"]
     allowed = {"SimDriver.read", "SimDriver.write", "SimDriver._apply_faults"}
-    allowed |= {"DiscretePlant.step", "copyto", "dot"}  # numpy's dispatch wrappers
+    # the bound plant step and sensor path (DiscretePlant.stepper, SimDriver._post)
+    allowed |= {"DiscretePlant.stepper.<locals>.step", "SimDriver._post.<locals>.post"}
+    allowed |= {"copyto", "c:ndarray.dot"}  # numpy's dispatch wrapper, the bound product
     allowed |= {"c:ndarray.fill"}  # in place (valid flags)
     assert set(calls) <= allowed, calls
-    assert calls["dot"] == 2 * 1500 and calls["copyto"] == 2 * 1500  # a handful per tick
+    # per tick: two products (reading, plant step); three copies (exogenous row in, the
+    # plant state, the stale-fault memory)
+    assert calls["c:ndarray.dot"] == 2 * 1500 and calls["copyto"] == 3 * 1500
     assert current - before < 256  # nothing retained per tick
 
 

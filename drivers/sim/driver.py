@@ -56,6 +56,7 @@ from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_pla
 from hilrt.rt.sampled import N_EXOGENOUS
 from hilrt.rt.validate import Fields, finite_number
 
+_copyto, _multiply = np.copyto, np.multiply
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits
 well inside a 200 us period; large enough to amortise numpy overheads (< 0.5 us/tick)."""
@@ -261,6 +262,14 @@ class SimDriver(DaqDriver):
         self._stacked = P.stacked
         self._w = P.exogenous
         self._force_n = P.force_n
+        self._hot = (P.exogenous, self._rows, M.dot, P.stacked, self._post())
+        """What ``read`` touches every tick, fetched with one attribute lookup."""
+        step = P.stepper()
+        self._advance = (
+            step if self.realism is None else (lambda act=self.realism.actuate: act(self._force_n))
+        )
+        """Hold the forces in :attr:`DiscretePlant.force_n` over the period (realism:
+        k_M spread, latency) and step the plant."""
         self._y = np.zeros(N_READING)  # used when a reading buffer is not contiguous
         self._direct = True
         self._prev = np.zeros(N_READING)
@@ -372,30 +381,49 @@ class SimDriver(DaqDriver):
             v[j] = math.nan
         np.copyto(self._prev, v)
 
+    def _post(self):
+        """The sensor path after the plant product (realism's sensor errors, noise,
+        quantization; in that order), as ``post(values, i)``, or None when the config has
+        none of them (the common bench case: the reading is the product alone)."""
+        sense = self.realism.sense if self.realism is not None and self.realism.senses else None
+        sensors = self.sensors
+        noisy, quantized = sensors.noisy, sensors.quantized
+        if sense is None and not noisy and not quantized:
+            return None
+        rows, add, rint, mul = self._noise_rows, np.add, np.rint, np.multiply
+        q = sensors.quantization_step_mps2
+
+        def post(v: np.ndarray, i: int) -> None:
+            if sense is not None:
+                sense(v)
+            if noisy:
+                add(v, rows[i], out=v)
+            if quantized:  # v is in ADC steps here (M and noise pre-divided)
+                rint(v, out=v)
+                mul(v, q, out=v)
+
+        return post
+
     def read(self, reading: Reading, tick: int, t_ns: int) -> None:
         """The driver's next tick's sample into ``reading`` (see module docstring; the sim
-        counts its own ticks, so a free run and a paced run are identical). Real-time path."""
+        counts its own ticks, so a free run and a paced run are identical). Real-time path:
+        two numpy calls (exogenous row in, one product out) plus the configured sensor path."""
         i = self._i
         if i == self.block_ticks:
             self._refill()
             i = 0
-        np.copyto(self._w, self._rows[i])
+        w, rows, m_dot, stacked, post = self._hot
+        _copyto(w, rows[i])
         v = reading.values
         if v is not self._bound:
             self._bind(reading)
         if self._direct:
-            np.dot(self._M, self._stacked, out=v)
+            m_dot(stacked, out=v)
         else:
-            np.dot(self._M, self._stacked, out=self._y)
-            np.copyto(v, self._y)
-        if self.realism is not None:
-            self.realism.sense(v)
-        sensors = self.sensors
-        if sensors.noisy:
-            np.add(v, self._noise_rows[i], out=v)
-        if sensors.quantized:  # v is in ADC steps here (M and noise pre-divided)
-            np.rint(v, out=v)
-            np.multiply(v, sensors.quantization_step_mps2, out=v)
+            m_dot(stacked, out=self._y)
+            _copyto(v, self._y)
+        if post is not None:
+            post(v, i)
         reading.valid.fill(True)
         k = self.tick
         if self._has_faults:
@@ -409,10 +437,7 @@ class SimDriver(DaqDriver):
     def write(self, command: Command, tick: int, t_ns: int) -> None:
         """Hold ``k_M * current_a`` (0 unless enabled) over the period. Real-time path."""
         if command.enable:
-            np.multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
+            _multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
         else:
             self._force_n.fill(0.0)
-        if self.realism is None:
-            self.plant.step()  # type: ignore[union-attr]
-        else:
-            self.realism.actuate(self._force_n)
+        self._advance()

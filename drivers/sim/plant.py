@@ -68,3 +68,14 @@ class DiscretePlant:
         """Step the state to k+1 with the forces already in :attr:`force_n` (as ``advance``)."""
         np.dot(self._step, self._xw, out=self._xnext)
         self._x[:] = self._xnext
+
+    def stepper(self):
+        """:meth:`step` as a function of no arguments with its buffers bound (two numpy
+        calls, no attribute lookup; the same arithmetic), for the real-time path."""
+        dot, copy, xw, x, xnext = self._step.dot, np.copyto, self._xw, self._x, self._xnext
+
+        def step() -> None:
+            dot(xw, out=xnext)
+            copy(x, xnext)
+
+        return step
