@@ -82,7 +82,7 @@ def measure(
     rt = None
     if not cfg.free_run:
         rt = configure_realtime(cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us)
-        loop._keep_logger_off(cfg.cpus)
+        loop._place_helpers(cfg.cpus, rt.sched_fifo_priority is not None)
     rec, reading, command = loop.rec, loop.reading, loop.command
     driver, keeper, amp, ctrl = parts.driver, loop.keeper, parts.amplifier, parts.controller
     push_tick = handle.push_tick_buffer if handle is not None else None

@@ -24,9 +24,7 @@ work of the loop-tail issue, which rewrites ``_run_ticks``.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -274,6 +272,11 @@ class Loop:
         LoopCommands; hilrt.rt.live.session binds it), or None."""
         self.live_scale = None
         """The live view's ramped output scale (loopside.OutputScale), or None (1)."""
+        self.helper_pids: dict[str, int] = {}
+        """Helper processes besides the logger (the live server: ``{"live": pid}``), placed
+        off the loop's CPUs with the logger before the first tick (:meth:`_place_helpers`)."""
+        self.helper_placement = None
+        """What :meth:`_place_helpers` did (hilrt.rt.realtime.HelperPlacement), or None."""
         self.supervisor_records: list[sv.Record] = []
         """Every supervisor record of the run (transitions, notes, refusals)."""
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
@@ -288,14 +291,26 @@ class Loop:
         self.notifier = notifier if notifier.enabled else None
         """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
 
-    def _keep_logger_off(self, loop_cpus: list[int] | None) -> None:
-        """Pin the logger process to the CPUs the loop does not use (when it is pinned)."""
-        if not loop_cpus or self.log is None or self.log.pid is None:
+    def _place_helpers(self, loop_cpus, fifo: bool) -> None:
+        """Before the first tick of a real-time run (pinned or SCHED_FIFO): the logger and
+        live-server processes to the CPUs the loop does not use, at SCHED_BATCH and lower
+        priority (``realtime.helper_cpus`` / ``helper_nice``); one start-up line says where."""
+        from hilrt.rt.realtime import place_helpers
+
+        cfg = self.parts.config
+        pids = dict(self.helper_pids)
+        if self.log is not None and self.log.pid is not None:
+            pids = {"logger": self.log.pid, **pids}
+        if not pids or not (loop_cpus or fifo):
             return
-        others = set(range(os.cpu_count() or 1)) - set(loop_cpus)
-        if others:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(self.log.pid, others)
+        placed = place_helpers(
+            pids, loop_cpus=loop_cpus, cpus=cfg.helper_cpus, nice=cfg.helper_nice
+        )
+        self.helper_placement = placed
+        say = console_logger("hilrt run")
+        say.info("%s", placed.line())
+        for line in placed.warnings:
+            say.warning("%s", line)
 
     def request_mode(self, active: bool) -> None:
         """Arm (soft start, filter from rest) or disarm (controlled stop) after the
@@ -695,7 +710,7 @@ class Loop:
             rt_report = configure_realtime(
                 cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us
             )
-            self._keep_logger_off(cfg.cpus)
+            self._place_helpers(cfg.cpus, rt_report.sched_fifo_priority is not None)
             result.realtime_warnings = list(rt_report.warnings)
             say = console_logger("hilrt run")
             for line in rt_report.warnings:  # before the first tick, not in the loop
@@ -715,6 +730,9 @@ class Loop:
                 self.reading.timestamp_ns = now  # the records' time until the first sample
                 self.supervisor.event(0, sv.ARM)  # soft start from the first tick
             gc_guard.freeze()
+            # prefault the per-tick records (np.zeros pages are mapped lazily on first write)
+            self.compute_record.fill(0)
+            self.keeper.latencies_ns.fill(0)
             if self.notifier is not None:
                 self.notifier.ready("loop running")
             self.keeper.start()

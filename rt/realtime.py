@@ -356,3 +356,74 @@ def gc_frozen() -> Iterator[GcGuard]:
         yield guard
     finally:
         guard.restore()
+
+
+# --------------------------------------------------------------------------- helper processes
+
+
+@dataclass
+class HelperPlacement:
+    """Where :func:`place_helpers` put the loop's helper processes, for the start-up report."""
+
+    pids: dict[str, int]
+    """Helper name -> process id (every thread of each was placed)."""
+    cpus: tuple[int, ...] | None = None
+    """The CPU affinity applied, or None (left as spawned)."""
+    nice: int | None = None
+    """The niceness applied (with SCHED_BATCH), or None (left as spawned)."""
+    warnings: list[str] = field(default_factory=list)
+
+    def line(self) -> str:
+        """One line: which processes, where, at which priority."""
+        who = ", ".join(f"{name} {pid}" for name, pid in self.pids.items()) or "none"
+        where = "CPUs as spawned" if self.cpus is None else f"CPUs {list(self.cpus)}"
+        prio = "priority as spawned" if self.nice is None else f"SCHED_BATCH nice {self.nice}"
+        return f"helper processes ({who}): {where}, {prio}"
+
+
+def helper_cpus(setting: str | list[int] | None, loop_cpus: Iterable[int] | None, pid: int):
+    """The CPUs for a helper process ``pid``: ``"auto"`` the CPUs it may use that the loop
+    is not pinned to (None when the loop is not pinned or nothing else is left), a list as
+    given, None: leave."""
+    if setting is None:
+        return None
+    if setting != "auto":
+        return tuple(sorted(set(setting)))
+    if not loop_cpus:
+        return None
+    others = sorted(os.sched_getaffinity(pid) - set(loop_cpus))
+    return tuple(others) or None
+
+
+def place_helpers(
+    pids: dict[str, int],
+    *,
+    loop_cpus: Iterable[int] | None,
+    cpus: str | list[int] | None = "auto",
+    nice: int | None,
+) -> HelperPlacement:
+    """Move every thread of each helper process (logger, live server) off the loop's CPUs
+    (:func:`helper_cpus`) and to SCHED_BATCH at ``nice`` (None: leave). Never raises; a
+    step not permitted becomes a warning (a process gone meanwhile is skipped)."""
+    loop_cpus = None if loop_cpus is None else sorted(loop_cpus)
+    placed = HelperPlacement(dict(pids), nice=nice)
+    for name, pid in pids.items():
+        try:
+            want = helper_cpus(cpus, loop_cpus, pid)
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                if want is not None:
+                    os.sched_setaffinity(tid, want)
+                    placed.cpus = want
+                if nice is not None:
+                    os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+            except ProcessLookupError:
+                continue  # the thread ended meanwhile
+            except OSError as exc:
+                placed.warnings.append(f"{name} process {pid} not placed: {exc.strerror}")
+                break
+    return placed

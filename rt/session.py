@@ -270,6 +270,8 @@ def execute(cfg, status: bool = True) -> Any:
         from hilrt.rt.live.session import open_live
 
         live = open_live(cfg, log, loop)
+        if live is not None and live.pid is not None:
+            loop.helper_pids["live"] = live.pid  # placed with the logger (Loop.run)
         console_logger("hilrt run").info(
             "%s Hz, driver %s, controller %s (%s), log %s%s",
             f"{cfg.rate_hz:g}",

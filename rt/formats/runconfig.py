@@ -39,7 +39,19 @@ TOP_KEYS = (
 )
 LOOP_KEYS = ("rate_hz", "duration_s", "free_run", "overrun", "sensor_stop_after")
 OVERRUN_KEYS = ("policy", "stop_after", "grace_s")
-REALTIME_KEYS = ("priority", "cpus", "lock_memory", "cpu_dma_latency_us", "spin_us")
+REALTIME_KEYS = (
+    "priority",
+    "cpus",
+    "lock_memory",
+    "cpu_dma_latency_us",
+    "spin_us",
+    "helper_cpus",
+    "helper_nice",
+)
+HELPER_NICE = 5
+"""Default ``realtime.helper_nice``: the logger and live server below the loop and below
+ordinary work, yet with enough CFS weight (about a third of a nice-0 process's) that the
+logger keeps up at 10 kHz on a busy machine."""
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
@@ -261,6 +273,11 @@ class RunConfig:
     idle states; null leaves it alone."""
     spin_us: float = 0.0
     """Sleep to this long before each deadline, then spin (0: plain absolute sleep)."""
+    helper_cpus: str | list[int] | None = "auto"
+    """CPUs of the logger and live-server processes: "auto" (those the loop is not pinned
+    to), a list, or None (as spawned); hilrt.rt.realtime.place_helpers."""
+    helper_nice: int | None = HELPER_NICE
+    """Their niceness (with SCHED_BATCH) while the loop runs real time; None: as spawned."""
     log_enabled: bool = True
     log_path: str | None = None
     log_rotate_s: float | None = None
@@ -287,6 +304,13 @@ def _nullable_number(f: Fields, key: str, default: Any, **bounds: Any) -> Any:
     return None if value is None else number(value, f.source, f.field(key), **bounds)
 
 
+def _cpu_list(value: Any) -> bool:
+    """True for a list of CPU numbers."""
+    return isinstance(value, list) and all(
+        isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in value
+    )
+
+
 def parse_run_config(
     data: Mapping[str, Any], source: str | None, base_dir: Path, text: str = ""
 ) -> RunConfig:
@@ -309,12 +333,12 @@ def parse_run_config(
     ov = loop.sub("overrun", OVERRUN_KEYS)
     rt = top.sub("realtime", REALTIME_KEYS)
     cpus = rt.raw("cpus", None)
-    if cpus is not None and (
-        not isinstance(cpus, list)
-        or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)
-    ):
+    if cpus is not None and not _cpu_list(cpus):
         raise rt.error("cpus", f"must be a list of CPU numbers, got {cpus!r}")
     spin_us = rt.number("spin_us", 0.0, lo=0.0, hi=0.5e6 / rate, hi_open=True)
+    helper_cpus = rt.raw("helper_cpus", "auto")
+    if helper_cpus not in ("auto", None) and not (helper_cpus and _cpu_list(helper_cpus)):
+        raise rt.error("helper_cpus", f"must be auto, null or a list of CPUs, got {helper_cpus!r}")
     lg = top.sub("log", LOG_KEYS)
     rotate_mb = lg.positive("rotate_mb", None)
     path = lg.raw("path", None)
@@ -339,6 +363,8 @@ def parse_run_config(
         cpus=cpus,
         lock_memory=rt.flag("lock_memory", True),
         spin_us=spin_us,
+        helper_cpus=helper_cpus,
+        helper_nice=_nullable_number(rt, "helper_nice", HELPER_NICE, lo=0, hi=19, integer=True),
         cpu_dma_latency_us=_nullable_number(
             rt, "cpu_dma_latency_us", 0, lo=0, hi=(1 << 31) - 1, integer=True
         ),

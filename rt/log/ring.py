@@ -110,7 +110,12 @@ class ShmRing:
         h[_NUSER] = n_user
         h[_VERSION] = LAYOUT_VERSION
         h[_MAGIC] = MAGIC
-        return cls(shm, owner=True)
+        ring = cls(shm, owner=True)
+        # prefault: every slot page is backed and mapped now, not on the loop's first
+        # pass through the ring (mlockall then keeps them; without it they stay resident
+        # while in use)
+        ring.slots.fill(0)
+        return ring
 
     @classmethod
     def attach(cls, name: str) -> ShmRing:
