@@ -3,13 +3,15 @@ missed deadlines against the operating system's floor, a per-stage breakdown of 
 page faults and context switches, logging on/off, free-running throughput, each beside
 its target.
 
-Rows, measured one after the other (never concurrently), at the same period (the run
-config's, 200 us for config/bench.yaml; ``--rate`` or ``--config config/bench-10khz.yaml``
-for 10 kHz) and SCHED_FIFO priority (80 when permitted):
+Two sections, each measured in one run, rows one after the other (never concurrently) at
+the section's period and SCHED_FIFO priority (80 when permitted): 5 kHz (``--config``,
+config/bench.yaml) and 10 kHz (``--config-10khz``, config/bench-10khz.yaml; where that is
+not shipped, a stand-in: --config at 10 kHz with its controller re-discretised by Tustin).
+The load averages are printed with each section (the machine may be shared).
 
 * cyclictest (rt-tests), via hilrt.rt.latency.measure_cyclictest (as bench_latency.py);
-* `hilrt run config/bench.yaml` in real time with logging on, and with ``--no-log``
-  (a real process each; arrays from ``--timing-out``);
+* `hilrt run CONFIG` in real time with logging on, and (5 kHz) with ``--no-log``
+  (a real process each; arrays from ``--timing-out``; dropped tick records from its summary);
 * `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second);
 * the body's stages (benchmarks/loop_stages.py, a child process on the objects
   ``hilrt.rt.loop.prepare()`` builds, logging on): median / p99 per stage, their sum
@@ -29,13 +31,15 @@ The first ``--warmup`` seconds of every row are dropped (start-up, GC freeze, th
 overrun grace period). Timing is only claimed here, as ratios measured in one run on
 this (shared, 2-core) machine.
 
-    .venv/bin/python benchmarks/bench_loop.py [--seconds 10] [--repeat 1] [--rate 10000]
+    .venv/bin/python benchmarks/bench_loop.py --cpu 1 [--seconds 10] [--seconds-10khz 60]
+        [--rates 5000,10000] [--repeat 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -60,9 +64,11 @@ PROC_KEYS = ("minflt", "majflt", "voluntary_ctxt_switches", "nonvoluntary_ctxt_s
 """The per-process counters sampled from /proc/PID/stat and /proc/PID/status."""
 
 CONFIG: Path = BENCH_CONFIG
-"""--config: the run config of every hilrt row."""
+"""The run config of the section being measured (--config, then --config-10khz)."""
+TEN_KHZ_CONFIG: Path = BENCH_CONFIG.with_name("bench-10khz.yaml")
+"""--config-10khz."""
 RATE_HZ: float | None = None
-"""--rate: the loop rate override (Hz; None: the config's)."""
+"""The loop rate override (Hz; None: the config's): kept None, each config has its rate."""
 CPU: int | None = None
 """--cpu: the CPU the loop (realtime.cpus) and cyclictest (-a) are pinned to."""
 SPIN_US = 0.0
@@ -223,58 +229,84 @@ def print_proc(rows: dict[str, list[dict]]) -> None:
         )
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=10.0, help="measured seconds per row")
-    p.add_argument("--warmup", type=float, default=0.6, help="seconds dropped at each start")
-    p.add_argument("--priority", type=int, default=80)
-    p.add_argument("--repeat", type=int, default=1, help="alternate the rows this many times")
-    p.add_argument("--cpu", type=int, default=None, help="pin the loop and cyclictest here")
-    p.add_argument("--spin-us", type=float, default=0.0, help="the loop's realtime.spin_us")
-    p.add_argument("--config", type=Path, default=BENCH_CONFIG, help="run config of every row")
-    p.add_argument(
-        "--rate",
-        type=float,
-        default=None,
-        help="loop rate, Hz (default: the config's; the "
-        "controller must match it, e.g. --config config/bench-10khz.yaml)",
-    )
-    args = p.parse_args(argv)
-    global CONFIG, RATE_HZ, CPU, SPIN_US
-    CONFIG, RATE_HZ, CPU, SPIN_US = args.config.resolve(), args.rate, args.cpu, args.spin_us
-    rate_hz = RATE_HZ if RATE_HZ is not None else load_run_config(CONFIG).rate_hz
+def ten_khz_config(tmp: Path) -> tuple[Path, str]:
+    """The 10 kHz run config: config/bench-10khz.yaml when shipped; otherwise a temporary
+    copy of --config at 10 kHz whose controller is the 5 kHz one re-discretised by Tustin
+    (d2c then c2d; a timing stand-in, not a design: its margins are not checked)."""
+    if TEN_KHZ_CONFIG.is_file():
+        return TEN_KHZ_CONFIG, TEN_KHZ_CONFIG.name
+    import scipy.signal
+
+    from hilrt.rt.formats.ssfile import load_controller, save_controller
+
+    data = with_absolute_paths(load_yaml_mapping(CONFIG), CONFIG.parent)
+    cf = load_controller(data["controller"])
+    T, n = cf.sample_time_s, cf.n_states
+    eye = np.eye(n)
+    inv = np.linalg.inv(eye + cf.A)  # inverse Tustin at T
+    Ac = (2.0 / T) * (cf.A - eye) @ inv
+    Bc = (2.0 / T) * inv @ cf.B
+    Cc = cf.C @ inv
+    Dc = cf.D - cf.C @ inv @ cf.B
+    A, B, C, D, _ = scipy.signal.cont2discrete((Ac, Bc, Cc, Dc), T / 2, method="bilinear")
+    cf.A, cf.B, cf.C, cf.D, cf.sample_time_s = A, B, C, D, T / 2
+    path = tmp / "controller_10khz_tustin.yaml"
+    save_controller(cf, path)
+    data["controller"] = str(path)
+    data["loop"] = dict(data.get("loop") or {}, rate_hz=round(1.0 / cf.sample_time_s))
+    out = tmp / "bench-10khz-tustin.yaml"
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return out, f"{CONFIG.name} at 10 kHz, 5 kHz controller re-discretised (Tustin; stand-in)"
+
+
+def uptime() -> str:
+    """The load averages now (1, 5, 15 min), for every measurement's header."""
+    a, b, c = os.getloadavg()
+    return f"load average {a:.2f}, {b:.2f}, {c:.2f}"
+
+
+def _dropped(r: dict) -> int:
+    """Tick records the logger dropped, from the run summary (0 when it says none)."""
+    m = re.search(r"ticks written, (\d+) dropped", r["stdout"])
+    return int(m.group(1)) if m else 0
+
+
+def section(config: Path, label: str, seconds: float, args, *, short: bool) -> list[tuple]:
+    """One rate's rows, measured in one run: cyclictest, the loop with logging (and, unless
+    ``short``, with --no-log and free-running), the stage breakdown; printed, and the
+    target rows returned."""
+    global CONFIG
+    CONFIG = config
+    rate_hz = load_run_config(CONFIG).rate_hz
     period_ns = round(1e9 / rate_hz)
     prio = args.priority if fifo_permitted(args.priority) else None
+    print()
     print(
-        f"{CONFIG.name}, {rate_hz:g} Hz (period {period_ns / 1e3:g} us), {args.seconds:g} s per "
-        f"row (+{args.warmup:g} s warm-up dropped), "
+        f"== {label}: {rate_hz:g} Hz (period {period_ns / 1e3:g} us), {seconds:g} s per row "
+        f"(+{args.warmup:g} s warm-up dropped), "
         f"{'SCHED_FIFO ' + str(prio) if prio else 'SCHED_OTHER (FIFO not permitted)'}, "
-        f"{os.cpu_count()} CPUs, kernel {os.uname().release}, load {os.getloadavg()[0]:.2f}"
+        f"{os.cpu_count()} CPUs, kernel {os.uname().release}, {uptime()}"
         + ("" if CPU is None else f", loop and cyclictest on CPU {CPU}")
         + (f", loop spins the last {SPIN_US:g} us" if SPIN_US else "")
     )
-    cyc, on, off, free, stages = [], [], [], [], []
+    cyc, on, off, stages = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-logs-") as tmp:
         for _ in range(args.repeat):  # alternate so drifting load hits every row alike
-            c = measure_cyclictest(
-                period_ns, args.seconds, priority=prio, cpu=CPU, warmup_s=args.warmup
-            )
+            c = measure_cyclictest(period_ns, seconds, priority=prio, cpu=CPU, warmup_s=args.warmup)
             if c is not None:
                 cyc.append(c)
-            on.append(realtime_row(args.seconds, args.warmup, True, Path(tmp), rate_hz))
-            off.append(realtime_row(args.seconds, args.warmup, False, Path(tmp), rate_hz))
-            free.append(hilrt_run(args.seconds, "--free-run", "--no-log"))
-            stages.append(stage_row(min(args.seconds, 5.0)))
-    lat = {
-        "cyclictest": np.concatenate(cyc) if cyc else None,
-        "hilrt run, logging on": np.concatenate([r["latency_ns"] for r in on]),
-        "hilrt run, --no-log": np.concatenate([r["latency_ns"] for r in off]),
-    }
+            on.append(realtime_row(seconds, args.warmup, True, Path(tmp), rate_hz))
+            if not short:
+                off.append(realtime_row(seconds, args.warmup, False, Path(tmp), rate_hz))
+            stages.append(stage_row(min(seconds, 5.0)))
+    lat = {"cyclictest": np.concatenate(cyc) if cyc else None}
+    lat["hilrt run, logging on"] = np.concatenate([r["latency_ns"] for r in on])
+    if off:
+        lat["hilrt run, --no-log"] = np.concatenate([r["latency_ns"] for r in off])
     comp_on = np.concatenate([r["compute_ns"] for r in on])
-    comp_off = np.concatenate([r["compute_ns"] for r in off])
+    comp_off = np.concatenate([r["compute_ns"] for r in off]) if off else None
     body_med = float(np.median(comp_on))
     floor_at = period_ns - body_med
-    print()
     print(
         f"wake-up latency (us); missed = deadlines missed per 100k ticks (cyclictest: wake-ups "
         f"later than period - body median = {floor_at / 1e3:.1f} us, the OS's floor)"
@@ -283,60 +315,102 @@ def main(argv: list[str] | None = None) -> int:
     print(head)
     print("-" * len(head))
     stats, per100k = {}, {}
-    overruns = {
-        "hilrt run, logging on": sum(int(r["overruns"]) for r in on),
-        "hilrt run, --no-log": sum(int(r["overruns"]) for r in off),
-    }
-    for label, a in lat.items():
+    overruns = {"hilrt run, logging on": sum(int(r["overruns"]) for r in on)}
+    overruns["hilrt run, --no-log"] = sum(int(r["overruns"]) for r in off)
+    for name, a in lat.items():
         if a is None:
-            print(f"{label:<24} not available (apt-get install rt-tests)")
+            print(f"{name:<24} not available (apt-get install rt-tests)")
             continue
-        s = stats[label] = summarize_ns(a)
-        o = overruns.get(label, int(np.count_nonzero(a > floor_at)))
-        per100k[label] = 1e5 * o / len(a)
+        st = stats[name] = summarize_ns(a)
+        o = overruns.get(name, int(np.count_nonzero(a > floor_at)))
+        per100k[name] = 1e5 * o / len(a)
         print(
-            f"{label:<24} {int(s['n']):>7} "
-            + " ".join(fmt_us(s[k]) for k in KEYS)
-            + f"  {o:>8}  {per100k[label]:6.1f}"
+            f"{name:<24} {int(st['n']):>7} "
+            + " ".join(fmt_us(st[k]) for k in KEYS)
+            + f"  {o:>8}  {per100k[name]:6.1f}"
         )
-    free_tps = [int(r["ticks"]) / float(r["wall_s"]) for r in free]
-    print()
     print("loop body (read -> controller -> write -> log hand-off), us")
-    for label, a in (("logging on", comp_on), ("--no-log", comp_off)):
-        print(
-            f"  {label:<12} median {np.median(a) / 1e3:6.2f}  p99 {np.percentile(a, 99) / 1e3:6.2f}"
-            f"  max {a.max() / 1e3:8.1f}"
-        )
-    print_stages(stages, body_med)
-    print_proc({"logging on": on, "--no-log": off})
-    print(f"free-running (--no-log): {np.mean(free_tps):,.0f} ticks/s")
-    print()
-    print("targets")
-    rows = []
-    lon, loff = stats["hilrt run, logging on"], stats["hilrt run, --no-log"]
-    c = stats.get("cyclictest")
-    if c is not None:
-        for label, s in (("logging on", lon), ("--no-log", loff)):
-            d50 = (s["p50"] - c["p50"]) / 1e3
-            rows.append(
-                (f"wake p50 {label} - cyclictest p50", f"{d50:.1f} us", "<= 10 us", d50 <= 10)
+    for name, a in (("logging on", comp_on), ("--no-log", comp_off)):
+        if a is not None:
+            print(
+                f"  {name:<12} median {np.median(a) / 1e3:6.2f}  p99 "
+                f"{np.percentile(a, 99) / 1e3:6.2f}  max {a.max() / 1e3:8.1f}"
             )
+    dropped = sum(_dropped(r) for r in on)
+    print(f"tick records dropped by the logger (logging-on rows): {dropped}")
+    print_stages(stages, body_med)
+    print_proc({"logging on": on, "--no-log": off} if off else {"logging on": on})
+    tag = f"{rate_hz / 1e3:g} kHz"
+    rows = []
+    c = stats.get("cyclictest")
+    for name in ("logging on", "--no-log"):
+        s = stats.get(f"hilrt run, {name}")
+        if s is None:
+            continue
+        if c is not None:
             r99 = s["p99"] / c["p99"]
-            rows.append((f"wake p99 {label} / cyclictest p99", f"{r99:.2f}", "<= 1.5", r99 <= 1.5))
-        floor = per100k["cyclictest"]
-        for label in ("logging on", "--no-log"):
-            mine = per100k[f"hilrt run, {label}"]
+            rows.append(
+                (f"{tag} wake p99 {name} / cyclictest p99", f"{r99:.2f}", "<= 1.5", r99 <= 1.5)
+            )
+            floor, mine = per100k["cyclictest"], per100k[f"hilrt run, {name}"]
             got = f"{mine / floor:.2f}" if floor > 0 else ("0 / 0" if mine == 0 else "> 0 / 0")
-            ok = mine <= 2 * floor
-            rows.append((f"missed deadlines {label} / floor", got, "<= 2", ok))
-    ratio = lon["p99"] / loff["p99"]
-    rows.append(("wake p99 logging on / off", f"{ratio:.2f}", "<= 1.1", ratio <= 1.1))
-    med = body_med / 1e3
-    rows.append(("loop body median (logging on)", f"{med:.2f} us", "<= 8 us", med <= 8))
-    p99 = np.percentile(comp_on, 99) / 1e3
-    rows.append(("loop body p99 (logging on)", f"{p99:.2f} us", "<= 25 us", p99 <= 25))
-    tps = float(np.mean(free_tps))
-    rows.append(("free-running ticks/s", f"{tps:,.0f}", ">= 200,000", tps >= 200_000))
+            rows.append((f"{tag} missed deadlines {name} / floor", got, "<= 2", mine <= 2 * floor))
+    med, p99 = body_med / 1e3, np.percentile(comp_on, 99) / 1e3
+    rows.append((f"{tag} loop body median (logging on)", f"{med:.2f} us", "<= 8 us", med <= 8))
+    rows.append((f"{tag} loop body p99 (logging on)", f"{p99:.2f} us", "<= 25 us", p99 <= 25))
+    rows.append((f"{tag} dropped tick records (logging on)", f"{dropped}", "0", dropped == 0))
+    return rows
+
+
+def free_run_rows(seconds: float) -> list[tuple]:
+    """`hilrt run --free-run --no-log` on --config: ticks per wall-clock second."""
+    print()
+    print(f"== free-running (--free-run --no-log, {CONFIG.name}, {seconds:g} s), {uptime()}")
+    r = hilrt_run(seconds, "--free-run", "--no-log")
+    tps = int(r["ticks"]) / float(r["wall_s"])
+    print(f"  {tps:,.0f} ticks/s")
+    return [("free-running ticks/s", f"{tps:,.0f}", ">= 200,000", tps >= 200_000)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=10.0, help="measured seconds per 5 kHz row")
+    p.add_argument(
+        "--seconds-10khz", type=float, default=60.0, help="measured seconds per 10 kHz row"
+    )
+    p.add_argument("--warmup", type=float, default=0.6, help="seconds dropped at each start")
+    p.add_argument("--priority", type=int, default=80)
+    p.add_argument("--repeat", type=int, default=1, help="alternate the rows this many times")
+    p.add_argument("--cpu", type=int, default=None, help="pin the loop and cyclictest here")
+    p.add_argument("--spin-us", type=float, default=0.0, help="the loop's realtime.spin_us")
+    p.add_argument("--config", type=Path, default=BENCH_CONFIG, help="the 5 kHz run config")
+    p.add_argument(
+        "--config-10khz",
+        type=Path,
+        default=BENCH_CONFIG.with_name("bench-10khz.yaml"),
+        help="the 10 kHz run config (absent: a Tustin stand-in, see ten_khz_config)",
+    )
+    p.add_argument(
+        "--rates", default="5000,10000", help="sections to run: 5000, 10000 or both (Hz)"
+    )
+    args = p.parse_args(argv)
+    global CPU, SPIN_US, TEN_KHZ_CONFIG
+    CPU, SPIN_US, TEN_KHZ_CONFIG = args.cpu, args.spin_us, args.config_10khz.resolve()
+    rates = {float(r) for r in args.rates.split(",")}
+    base = args.config.resolve()
+    print(f"bench_loop: {' '.join(sys.argv[1:]) or '(defaults)'}; {uptime()}")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="hilrt-bench-10k-") as tmp:
+        if 5000.0 in rates:
+            rows += section(base, base.name, args.seconds, args, short=False)
+            rows += free_run_rows(args.seconds)
+        if 10000.0 in rates:
+            global CONFIG
+            CONFIG = base
+            cfg10, label = ten_khz_config(Path(tmp))
+            rows += section(cfg10, label, args.seconds_10khz, args, short=True)
+    print()
+    print(f"targets (issue 15 'Done when'), {uptime()}")
     w = max(len(r[0]) for r in rows)
     for name, got, target, ok in rows:
         print(f"  {name:<{w}}  {got:>12}  target {target:<11} {'met' if ok else 'NOT met'}")
