@@ -88,6 +88,12 @@ class DiscreteController:
 
         return tick
 
+    def kernel_view(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+        """``(M, v, w, phase)``: the stacked matrix, the two state buffers and the phase
+        box (0: x[k] in v), for a compiled twin of :meth:`step` (hilrt.rt.batch) that
+        steps them in place."""
+        return self._M, self._v, self._w, self._phase
+
     def bumpless_state(self, y: np.ndarray, u_now: np.ndarray) -> np.ndarray:
         """A state x0 with C x0 + D y closest to ``u_now`` (least squares), for a switch
         to this controller without an output jump."""

@@ -285,6 +285,15 @@ class Loop:
         self.output_fault_ticks = 0
         """Ticks whose controller force was not finite (0 A; FAULT latched)."""
         self.ticks = 0
+        self.counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
+        """The status counters (COUNTER_NAMES), shared with the logger when logging."""
+        self.last_sat = 0
+        """The last tick's saturation mask (the supervisor's input on the next tick)."""
+        self.batch_records: np.ndarray | None = None
+        """For verification: a (ticks, RECORD_SIZE) uint8 array the free-running batch path
+        (hilrt.rt.batch) fills with every tick's record; None: not kept."""
+        self.kernel_line = ""
+        """How a free run ran: the compiled batch kernel, or the Python path and why."""
         from hilrt.rt.sdnotify import SdNotifier
 
         notifier = SdNotifier()
@@ -475,7 +484,7 @@ class Loop:
         push_tick = log.push_tick_buffer if log is not None else None
         rec_buf = rec.buf
         push_event = log.push_event if log is not None else None
-        counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
+        counters = self.counters
         leg = reading.leg_accel_mps2
         valid = reading.valid
         force = rec.force_cmd_n
@@ -498,7 +507,9 @@ class Loop:
         test, r_test = self.parts.test_force, rec.test_force_n
         run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
-        next_norm = -1 if norm2_max < 0 else self.ticks
+        # the watchdog looks at every 16th tick index (absolute: a run split into several
+        # calls, hilrt.rt.batch, checks the same ticks as one call)
+        next_norm = -1 if norm2_max < 0 else -(-self.ticks // 16) * 16
         live_service = self.live_commands.service if self.live_commands is not None else None
         live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
@@ -512,19 +523,15 @@ class Loop:
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
         r_exc = rec.excitation_mps2
         # Fields that rarely change are written only when they do: the record keeps them.
-        prev_state = r_sup[0] = sup.state
-        prev_scale = r_scale[0] = sup.scale
-        r_mode[0] = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
-        r_sat[0] = r_fault[0] = 0
-        r_valid[0] = ALL_VALID
-        r_over[0] = keeper.overruns
+        self._init_record()
+        prev_state, prev_scale = sup.state, sup.scale
         prev_fault = 0
-        prev_sat = 0
+        prev_sat = self.last_sat
         prev_all_valid = True
         old_ctrl = reload_event = None
         k = self.ticks
         end = -1 if n_ticks < 0 else k + n_ticks
-        next_status = k + status_every
+        next_status = (k // status_every + 1) * status_every
         while k != end:
             lat = wait()
             t_start = mono()
@@ -641,20 +648,8 @@ class Loop:
             k += 1
             if k >= next_status:
                 next_status = k + status_every
-                counters[0] = k
-                counters[1] = keeper.overruns
-                counters[2] = keeper.worst_latency_ns
-                counters[3] = self.sensor_fault_ticks
-                counters[4] = self.driver_fault_ticks
-                counters[5:11] = amp.saturations
                 self.ticks = k
-                if self.status is not None:
-                    self.status(self)
-                # the logger asks (disk low, write failure) or has died: nothing would be
-                # logged any more, so stop safely rather than run unrecorded
-                if log is not None and (log.loop_stop_requested or not log.alive):
-                    sup.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
-                    self.stop_request = self.stop_request or STOP_LOGGER
+                self._status_update(k, counters)
             if k == next_norm:  # the divergence watchdog, every 16 ticks
                 next_norm = k + 16
                 x = ctrl.state
@@ -682,7 +677,55 @@ class Loop:
             if self.stop_request:
                 break
         self.ticks = k
+        self.last_sat = prev_sat
         return self.stop_request
+
+    def _choose_path(self):
+        """The tick runner: a free run goes through the batch kernel when it supports the
+        run (hilrt.rt.batch), else (and always in real time) the Python tick; a free run
+        says which on stderr."""
+        if not self.parts.config.free_run:
+            return self._run_ticks
+        from hilrt.rt import batch
+
+        why = batch.refusal(self)
+        if why is None:
+            self.kernel_line = "free run: compiled batch kernel (hilrt.rt.batch)"
+            console_logger("hilrt run").info("%s", self.kernel_line)
+            return lambda n, every: batch.run_batched(self, n, every)
+        self.kernel_line = f"free run: Python tick path ({why})"
+        console_logger("hilrt run").info("%s", self.kernel_line)
+        return self._run_ticks
+
+    def _init_record(self) -> None:
+        """The record's rarely changing fields from the current state (the tick body
+        writes them only when they change)."""
+        rec, sup = self.rec, self.supervisor
+        rec.supervisor_state[0] = sup.state
+        rec.output_scale[0] = sup.scale
+        rec.mode[0] = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
+        rec.saturated_mask[0] = self.last_sat  # what the body compares the next tick's with
+        rec.fault_code[0] = 0
+        rec.valid_mask[0] = ALL_VALID
+        rec.overruns[0] = self.keeper.overruns
+
+    def _status_update(self, k: int, counters: np.ndarray) -> None:
+        """Every status interval, between ticks (k ticks done): the shared counters, the
+        status callback, and a safe stop when the logger asks or has died."""
+        counters[0] = k
+        counters[1] = self.keeper.overruns
+        counters[2] = self.keeper.worst_latency_ns
+        counters[3] = self.sensor_fault_ticks
+        counters[4] = self.driver_fault_ticks
+        counters[5:11] = self.parts.amplifier.saturations
+        if self.status is not None:
+            self.status(self)
+        # the logger asks (disk low, write failure) or has died: nothing would be
+        # logged any more, so stop safely rather than run unrecorded
+        log = self.log
+        if log is not None and (log.loop_stop_requested or not log.alive):
+            self.supervisor.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
+            self.stop_request = self.stop_request or STOP_LOGGER
 
     def _push_stop_record(self) -> None:
         """Log the stop record after ``driver.deactivate()``: tick index = ticks run (one
@@ -729,6 +772,7 @@ class Loop:
             if armed:
                 self.reading.timestamp_ns = now  # the records' time until the first sample
                 self.supervisor.event(0, sv.ARM)  # soft start from the first tick
+            run = self._choose_path()
             gc_guard.freeze()
             # prefault the per-tick records (np.zeros pages are mapped lazily on first write)
             self.compute_record.fill(0)
@@ -740,7 +784,7 @@ class Loop:
             start_tick = self.ticks
             self.rec.tick[0] = _NO_TICK  # then the last completed tick (see _on_exception)
             try:
-                reason = self._run_ticks(n_ticks, status_every)
+                reason = run(n_ticks, status_every)
             except Exception as exc:  # a driver fault: stop safely, exit 3
                 last = int(self.rec.tick[0])
                 self.ticks = start_tick if last == _NO_TICK else last + 1

@@ -206,6 +206,36 @@ class RateKeeper:
         self.last_missed = missed
         return latency
 
+    def advance_free(self, n: int) -> None:
+        """Account ``n`` waits at once, as ``n`` calls of :meth:`wait` on the virtual clock of
+        a free-running keeper would (each: no overrun, latency 0, slack one period); for a
+        batch of ticks run without waiting (hilrt.rt.batch)."""
+        if not (self.free_running and isinstance(self._clock, VirtualClock)):
+            raise RuntimeError("advance_free needs a free-running keeper on its virtual clock")
+        if n <= 0:
+            return
+        if not self.started:
+            self.start()
+        period = self.period_ns
+        clock = self._clock
+        slack = self.t0_ns + (self.tick + 1) * period - clock.now_ns  # the first wait's
+        grace_before = self._grace_left
+        self.tick += n
+        self.deadline_ns = self.t0_ns + self.tick * period
+        clock.now_ns = self.deadline_ns
+        if self._record_n:
+            idx = np.arange(self.cycles, self.cycles + min(n, self._record_n)) % self._record_n
+            self.latencies_ns[idx] = 0
+        self.cycles += n
+        self._grace_left = max(0, grace_before - n)
+        if n > grace_before:  # waits j >= grace_before ran past the grace period
+            self.consecutive_overruns = 0
+            first = slack if grace_before <= 0 else period  # wait 0's slack, or a later one's
+            self.min_slack_ns = min(self.min_slack_ns, first, period if n > 1 else first)
+        self.last_latency_ns = 0
+        self.last_slack_ns = slack if n == 1 else period
+        self.last_missed = 0
+
     @property
     def in_grace(self) -> bool:
         """True while start-up grace cycles remain."""

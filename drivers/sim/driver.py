@@ -41,6 +41,7 @@ from hilrt.drivers.sim.live_excitation import LiveExcitation
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
+from hilrt.rt.batch import PlantBatch
 from hilrt.rt.driver import (
     BASE_SLICE,
     FAULT_NONE,
@@ -403,6 +404,58 @@ class SimDriver(DaqDriver):
                 mul(v, q, out=v)
 
         return post
+
+    def batch_capable(self) -> bool:
+        """True when :meth:`batch_view` can serve this run (no ``realism``; ``read`` and
+        ``write`` are this class's own)."""
+        cls = type(self)
+        return (
+            self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
+        )
+
+    def batch_view(self, reading: Reading) -> PlantBatch | None:
+        """The buffers for the batch kernel (hilrt.rt.batch) from the next tick on, or None
+        while a fault is active or the interlock open. Refills the block first when
+        ``read`` would."""
+        if not self.batch_capable() or self._stale or self._nan or not reading.interlock_closed:
+            return None
+        k = self.tick
+        if self._has_faults and k == self._next_edge:
+            return None  # a fault edge: read's own fault bookkeeping runs it
+        if self._i == self.block_ticks:
+            self._refill()
+        i = self._i
+        n = self.block_ticks - i
+        if self._has_faults and self._next_edge >= 0:
+            n = min(n, self._next_edge - k)
+        P, sensors = self.plant, self.sensors
+        assert P is not None
+        return PlantBatch(
+            stacked=P.stacked,
+            n_states=P.n_states,
+            n_exogenous=N_EXOGENOUS,
+            read_matrix=self._M,
+            step_matrix=P.step_matrix,
+            next_state=P.next_state,
+            exogenous_rows=self._block,
+            noise_rows=self._noise if sensors.noisy else None,
+            quantization_step=sensors.quantization_step_mps2 if sensors.quantized else 0.0,
+            force_constant_n_per_a=self.force_constant_n_per_a,
+            block_index=i,
+            tick=k,
+            t0_ns=self.t0_ns,
+            period_ns=self._period_ns,
+            ticks_available=n,
+            advance=lambda done: self._batch_advance(done, reading),
+        )
+
+    def _batch_advance(self, done: int, reading: Reading) -> None:
+        """The kernel ran ``done`` ticks: the counters ``read`` keeps, and the stale-fault
+        memory (the last reading)."""
+        self._i += done
+        self.tick += done
+        if self._has_faults:
+            np.copyto(self._prev, reading.values)
 
     def read(self, reading: Reading, tick: int, t_ns: int) -> None:
         """The driver's next tick's sample into ``reading`` (see module docstring; the sim

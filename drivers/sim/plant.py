@@ -44,6 +44,10 @@ class DiscretePlant:
         """w (base accel, wrench), writable in place instead of :meth:`sample`."""
         self.force_n = self._u
         """Held leg forces u in N, writable in place, then :meth:`step`."""
+        self.step_matrix = self._step
+        """[Ad Bd], so that x[k+1] = step_matrix @ stacked (read only)."""
+        self.next_state = self._xnext
+        """The buffer :meth:`step` computes x[k+1] into before copying it to the state."""
 
     def reset(self) -> None:
         """Plant at rest, no force held."""

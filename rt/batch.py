@@ -1,0 +1,212 @@
+"""The free-running batch path: quiet stretches of ticks in the compiled kernel, the rest
+tick by tick in Python, with the same records to the bit.
+
+``hilrt run --free-run --no-log`` (offline studies) runs here when :func:`refusal` finds
+nothing the kernel (rt/kernel.c, :mod:`hilrt.rt.kernel`) lacks. Between batches the loop's
+own Python tick (:meth:`hilrt.rt.loop.Loop._run_ticks`) runs every tick the kernel must
+not: while the supervisor is not quiet (arming ramp, stopping, a fault or saturation
+being counted), at an injected fault, on a request (signal, reload, arm), and any tick
+with a non-finite reading or controller output. A batch ends at the driver's next block
+refill or fault edge, at the status interval, after a saturated tick and when the
+state-norm watchdog trips (the supervisor hears of both on the next Python tick).
+
+Supported (else :func:`refusal` names what is not, and the Python path runs it all): the
+sim driver without ``realism`` (sensor noise, quantization, excitation, injected faults are
+fine), a :class:`~hilrt.rt.controller.DiscreteController`, no identification test force,
+no slew or thermal limit, no calibration window, no log, no live view.
+
+Records: per tick the kernel writes what the Python tick writes; ``wake_latency_ns`` and
+``compute_ns`` are 0 in batched ticks (the compute record gets each batch's mean).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hilrt.rt import kernel as kn
+from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.supervisor import STATE_NORM
+
+PYTHON_CHUNK = 16
+"""Ticks the Python path runs at a time while the kernel may not (a tick at a time when
+records are kept)."""
+
+
+@dataclass
+class PlantBatch:
+    """A driver's view for the kernel (``driver.batch_view(reading)``): its buffers, and
+    how far the kernel may run from its next tick."""
+
+    stacked: np.ndarray
+    """[x; w; u_held] (float64, contiguous): the plant state, exogenous input, held force."""
+    n_states: int
+    n_exogenous: int
+    read_matrix: np.ndarray
+    """(12, len(stacked)): reading = read_matrix @ stacked (in ADC steps when quantized)."""
+    step_matrix: np.ndarray
+    """(n_states, len(stacked)): x[k+1] = step_matrix @ stacked."""
+    next_state: np.ndarray
+    exogenous_rows: np.ndarray
+    """(block, n_exogenous) rows of w, from ``block_index`` on; column 2 is the excitation."""
+    noise_rows: np.ndarray | None
+    """(block, 12) noise added to the reading, or None."""
+    quantization_step: float
+    """The ADC step the reading is rounded to (0: none)."""
+    force_constant_n_per_a: float
+    block_index: int
+    tick: int
+    t0_ns: int
+    period_ns: int
+    ticks_available: int
+    """Ticks the kernel may run now (to the block's end or the next fault edge)."""
+    advance: Callable[[int], None]
+    """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
+
+
+def refusal(loop) -> str | None:
+    """Why this run cannot use the batch kernel (None: it can)."""
+    parts = loop.parts
+    if not parts.config.free_run:
+        return "paced run"
+    if loop.log is not None:
+        return "logging on"
+    if loop.live_commands is not None or loop.live_scale is not None:
+        return "live view"
+    if type(parts.controller) is not DiscreteController:
+        return "no controller, or not the plain DiscreteController"
+    if type(parts.amplifier) is not Amplifier:
+        return "not the plain Amplifier"
+    if parts.test_force is not None:
+        return "identification test force"
+    if loop.slew is not None or loop.thermal is not None:
+        return "slew or thermal limit"
+    if loop.offsets is not None:
+        return "calibration window"
+    view = getattr(parts.driver, "batch_view", None)
+    if view is None or not parts.driver.batch_capable():
+        return f"driver {parts.driver.name!r} has no batch view for this config"
+    rec, reading = loop.rec, loop.reading
+    if reading.values.ctypes.data != rec.buf.ctypes.data + ls.READING_OFFSET:
+        return "the reading is not the record's"
+    if kn.load() is None:
+        return f"kernel {kn.unavailable_reason}"
+    return None
+
+
+def run_batched(loop, n_ticks: int, status_every: int) -> int:
+    """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop._run_ticks` would, the
+    quiet stretches in the kernel. Returns the stop reason."""
+    kernel = kn.load()
+    assert kernel is not None
+    parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
+    ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
+    records = loop.batch_records
+    M, cv, cw, phase = ctrl.kernel_view()
+    phase_word = np.zeros(1, dtype=np.int64)
+    vtmp = np.zeros(len(reading.values))
+    p, w, f = kernel.args()
+    p[kn.P_CM], p[kn.P_CV], p[kn.P_CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
+    p[kn.P_PHASE], p[kn.P_REC] = phase_word.ctypes.data, rec.buf.ctypes.data
+    p[kn.P_SATCOUNT], p[kn.P_VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
+    w[kn.I_NC], w[kn.I_RECSIZE] = ctrl.n_states, ls.RECORD_SIZE
+    offsets = ls.FIELD_OFFSETS
+    for slot, name in (
+        (kn.I_OFF_TICK, "tick"),
+        (kn.I_OFF_T, "t_ns"),
+        (kn.I_OFF_READ, "leg_accel_mps2"),
+        (kn.I_OFF_EXC, "excitation_mps2"),
+        (kn.I_OFF_FORCE, "force_cmd_n"),
+        (kn.I_OFF_CUR, "current_cmd_a"),
+        (kn.I_OFF_SAT, "saturated_mask"),
+        (kn.I_OFF_LAT, "wake_latency_ns"),
+        (kn.I_OFF_COMP, "compute_ns"),
+    ):
+        w[slot] = offsets[name]
+    f[kn.F_INVKM], f[kn.F_LIMIT] = amp.inv_km, amp.limit_a
+    f[kn.F_LIMIT2] = amp.limit_a * amp.limit_a  # the Amplifier's own fast-path bound
+    norm2_max = -1.0 if loop.state_norm_max is None else loop.state_norm_max**2
+    w[kn.I_NORMON], f[kn.F_NORM2MAX] = int(norm2_max >= 0), norm2_max
+    counters = loop.counters
+    comp, comp_mask = loop.compute_record, len(loop.compute_record) - 1
+    mono = time.monotonic_ns
+    loop._init_record()
+    k = loop.ticks
+    end = -1 if n_ticks < 0 else k + n_ticks
+    next_status = (k // status_every + 1) * status_every
+
+    def python_ticks(limit: int) -> None:
+        """The loop's own tick for up to ``limit`` ticks (one at a time when keeping records)."""
+        nonlocal k, next_status
+        if records is not None:
+            limit = 1
+        k0 = k
+        loop._run_ticks(limit, status_every)
+        k = loop.ticks
+        if records is not None and k > k0:
+            records[k0] = rec.buf
+        next_status = (k // status_every + 1) * status_every
+
+    while k != end and not loop.stop_request:
+        left = PYTHON_CHUNK if end < 0 else min(PYTHON_CHUNK, end - k)
+        view = None
+        if (
+            sup._quiet  # the supervisor's fast path: nothing to evaluate per tick
+            and loop.last_sat == 0
+            and not loop.reload_request
+            and loop.arm_request < 0
+            and reading.interlock_closed
+            and reading.valid.all()
+        ):
+            view = driver.batch_view(reading)
+        if view is None or view.ticks_available <= 0:
+            python_ticks(left)
+            continue
+        n = min(view.ticks_available, next_status - k)
+        loop._init_record()  # the state, scale and mode a Python tick would record now
+        if end >= 0:
+            n = min(n, end - k)
+        p[kn.P_STACKED], p[kn.P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
+        p[kn.P_STEPM], p[kn.P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
+        p[kn.P_EXO] = view.exogenous_rows.ctypes.data
+        p[kn.P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+        p[kn.P_RECOUT] = 0 if records is None else records[k:].ctypes.data
+        w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(view.stacked), view.n_states, view.n_exogenous
+        w[kn.I_I0], w[kn.I_K0], w[kn.I_T0] = view.block_index, k, view.t0_ns
+        w[kn.I_PERIOD], w[kn.I_QUANT] = view.period_ns, int(view.quantization_step > 0)
+        w[kn.I_NOISY] = int(view.noise_rows is not None)
+        gate = sup.scale
+        w[kn.I_ENABLE], f[kn.F_GATE] = int(gate != 0.0), gate
+        w[kn.I_RUNNING] = int(sup.running)
+        w[kn.I_NEXTNORM] = -(-k // 16) * 16
+        f[kn.F_Q], f[kn.F_KM] = view.quantization_step, view.force_constant_n_per_a
+        phase_word[0] = phase[0]
+        t = mono()
+        done = kernel.run(p, w, f, n)
+        dt = mono() - t
+        phase[0] = int(phase_word[0])
+        if done:
+            view.advance(done)
+            keeper.advance_free(done)
+            comp[np.arange(k, k + done) & comp_mask] = dt // done
+            last = view.block_index + done - 1
+            reading.timestamp_ns = view.t0_ns + (k + done - 1) * view.period_ns
+            reading.excitation_mps2 = float(view.exogenous_rows[last, 2])
+            loop.command.enable = gate != 0.0
+            k += done
+            loop.ticks = k
+        reason = int(w[kn.I_REASON])
+        loop.last_sat = int(w[kn.I_LASTSAT]) if reason == kn.R_SATURATED else 0
+        if reason == kn.R_NORM:  # as the Python tick: the next tick's index, the norm
+            sup.event(k, STATE_NORM, float(np.sqrt(f[kn.F_NORM2])))
+        if k >= next_status:
+            next_status = k + status_every
+            loop._status_update(k, counters)
+        if reason in (kn.R_SENSOR, kn.R_OUTPUT):  # that tick is the Python tick's
+            python_ticks(1)
+    loop.ticks = k
+    return loop.stop_request

@@ -1,0 +1,146 @@
+/* The free-running batch kernel of hilrt (hilrt.rt.kernel, hilrt.rt.batch).
+ *
+ * Runs up to n quiet ticks of the closed loop "sim plant -> controller -> amplifier clip ->
+ * plant" with exactly the arithmetic of the Python tick (rt/loop.py, rt/controller.py,
+ * drivers/sim/driver.py): every matrix-vector product and every dot product is the same BLAS
+ * call numpy makes (the cblas_dgemv / cblas_ddot numpy itself is linked to, passed in as
+ * function pointers), every elementwise step one IEEE operation in the same order (built
+ * with -ffp-contract=off: no fused multiply-add). A tick the kernel cannot finish the way
+ * Python would (a non-finite leg reading or controller output) is left undone, with no
+ * persistent state changed, for the Python tick to run; a tick that saturates or trips the
+ * state-norm watchdog is finished and ends the batch (the supervisor reacts next tick).
+ *
+ * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
+ * mirrored in rt/kernel.py.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef void (*dgemv_fn)(int order, int trans, int64_t m, int64_t n, double alpha,
+                         const double *a, int64_t lda, const double *x, int64_t incx,
+                         double beta, double *y, int64_t incy);
+typedef double (*ddot_fn)(int64_t n, const double *x, int64_t incx, const double *y,
+                          int64_t incy);
+
+enum { ROW_MAJOR = 101, NO_TRANS = 111 };
+enum { N_READING = 12, N_LEGS = 6 };
+
+/* pointers */
+enum {
+    P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
+    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_COUNT
+};
+/* int64 words */
+enum {
+    I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM, I_RUNNING,
+    I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON, I_OFF_TICK, I_OFF_T,
+    I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT, I_OFF_LAT, I_OFF_COMP, I_COUNT
+};
+/* doubles */
+enum { F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT };
+/* I_REASON */
+enum { R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED };
+
+int64_t hilrt_kernel_abi(void) { return (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT; }
+
+static void put_u64(uint8_t *rec, int64_t off, uint64_t v) { memcpy(rec + off, &v, 8); }
+static void put_i64(uint8_t *rec, int64_t off, int64_t v) { memcpy(rec + off, &v, 8); }
+static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v, 8); }
+
+int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
+    dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
+    ddot_fn ddot = (ddot_fn)p[P_DDOT];
+    double *stacked = p[P_STACKED];
+    const double *readm = p[P_READM], *stepm = p[P_STEPM], *exo = p[P_EXO];
+    const double *noise = p[P_NOISE], *cm = p[P_CM];
+    double *xnext = p[P_XNEXT], *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
+    int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
+    uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE], nc = w[I_NC], nm = nc + N_LEGS;
+    const int64_t i0 = w[I_I0], k0 = w[I_K0], t0 = w[I_T0], period = w[I_PERIOD];
+    const int quant = (int)w[I_QUANT], noisy = (int)w[I_NOISY], enable = (int)w[I_ENABLE];
+    const int normon = (int)w[I_NORMON], running = (int)w[I_RUNNING];
+    const double q = f[F_Q], km = f[F_KM], inv_km = f[F_INVKM], limit = f[F_LIMIT];
+    const double limit2 = f[F_LIMIT2], gate = f[F_GATE], norm2max = f[F_NORM2MAX];
+    double *v = (double *)(rec + w[I_OFF_READ]);
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    double *wexo = stacked + np_, *u_held = stacked + np_ + ne, *x = stacked;
+    int64_t next_norm = w[I_NEXTNORM];
+    int64_t j, sat = 0, reason = R_ALL;
+    for (j = 0; j < n; j++) {
+        const int64_t i = i0 + j, k = k0 + j;
+        int64_t c;
+        /* driver read: exogenous row in, reading = M [x; w; u] (+ noise, quantization) */
+        memcpy(wexo, exo + i * ne, (size_t)ne * sizeof(double));
+        dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, readm, ns, stacked, 1, 0.0, vtmp, 1);
+        if (noisy)
+            for (c = 0; c < N_READING; c++) vtmp[c] = vtmp[c] + noise[i * N_READING + c];
+        if (quant)
+            for (c = 0; c < N_READING; c++) vtmp[c] = rint(vtmp[c]) * q;
+        for (c = 0; c < N_LEGS; c++)
+            if (!isfinite(vtmp[c])) { reason = R_SENSOR; goto out; }
+        memcpy(v, vtmp, N_READING * sizeof(double));
+        sat = 0;
+        if (enable) {
+            /* controller: [x'; u] = M [x; y] into the other buffer */
+            double *src = phase[0] ? cw : cv, *dst = phase[0] ? cv : cw;
+            memcpy(src + nc, v, N_LEGS * sizeof(double));
+            dgemv(ROW_MAJOR, NO_TRANS, nm, nm, 1.0, cm, nm, src, 1, 0.0, dst, 1);
+            for (c = 0; c < N_LEGS; c++)
+                if (!isfinite(dst[nc + c])) { reason = R_OUTPUT; goto out; }
+            memcpy(force, dst + nc, N_LEGS * sizeof(double));
+            phase[0] ^= 1;
+            if (gate != 1.0)
+                for (c = 0; c < N_LEGS; c++) force[c] = force[c] * gate;
+            /* amplifier: i = u / k_M, clipped (the same fast-path test as Python's) */
+            for (c = 0; c < N_LEGS; c++) current[c] = force[c] * inv_km;
+            if (!(ddot(N_LEGS, current, 1, current, 1) <= limit2)) {
+                double mx = 0.0;
+                for (c = 0; c < N_LEGS; c++) {
+                    double a = fabs(current[c]);
+                    if (a > mx || c == 0) mx = a;
+                }
+                if (!(mx <= limit))
+                    for (c = 0; c < N_LEGS; c++) {
+                        if (fabs(current[c]) > limit) {
+                            sat |= (int64_t)1 << c;
+                            satcount[c] += 1;
+                        }
+                        current[c] = current[c] < -limit ? -limit
+                                     : (current[c] > limit ? limit : current[c]);
+                    }
+            }
+            /* driver write: held force k_M i */
+            for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
+        } else {
+            for (c = 0; c < N_LEGS; c++) force[c] = current[c] = u_held[c] = 0.0;
+        }
+        /* plant step: x[k+1] = [Ad Bd] [x; w; u] */
+        dgemv(ROW_MAJOR, NO_TRANS, np_, ns, 1.0, stepm, ns, stacked, 1, 0.0, xnext, 1);
+        memcpy(x, xnext, (size_t)np_ * sizeof(double));
+        /* the record of tick k */
+        put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
+        put_i64(rec, w[I_OFF_T], t0 + k * period);
+        put_f64(rec, w[I_OFF_EXC], exo[i * ne + 2]);
+        put_u64(rec, w[I_OFF_SAT], (uint64_t)sat);
+        put_i64(rec, w[I_OFF_LAT], 0);
+        put_i64(rec, w[I_OFF_COMP], 0);
+        if (recout) memcpy(recout + j * w[I_RECSIZE], rec, (size_t)w[I_RECSIZE]);
+        if (normon && k + 1 == next_norm) {
+            next_norm = k + 1 + 16;
+            if (running) {
+                const double *xs = phase[0] ? cw : cv;
+                double d = ddot(nc, xs, 1, xs, 1);
+                if (d > norm2max) { f[F_NORM2] = d; reason = R_NORM; j++; goto out; }
+            }
+        }
+        if (sat) { reason = R_SATURATED; j++; goto out; }
+    }
+out:
+    w[I_DONE] = j;
+    w[I_LASTSAT] = sat;
+    w[I_REASON] = reason;
+    w[I_NEXTNORM] = next_norm;
+    return j;
+}

@@ -1,0 +1,166 @@
+"""The optional compiled batch kernel (rt/kernel.c): build, cache, bind, self-check.
+
+:func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
+-ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
+source and the compiler's version (``$XDG_CACHE_HOME/hilrt`` or ``~/.cache/hilrt``), and
+binds it with ctypes. The kernel's products must be numpy's to the last bit, so it calls
+the very BLAS numpy is linked to: the ILP64 ``scipy_cblas_dgemv64_`` / ``scipy_cblas_ddot64_``
+of numpy's bundled OpenBLAS, found among the libraries this process has loaded. Before it
+is used, :func:`load` checks that these calls reproduce ``ndarray.dot`` bit for bit on
+random products of the shapes the loop uses; any failure (no compiler, another BLAS, a
+mismatch) makes :func:`load` return None with the reason in :data:`unavailable_reason`,
+and the loop keeps its pure-Python path (the default wherever the kernel is not built).
+
+``HILRT_KERNEL=0`` in the environment disables the kernel (the Python path only).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+SOURCE = Path(__file__).with_name("kernel.c")
+CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared")
+DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
+"""The CBLAS entry points of numpy's bundled OpenBLAS (64-bit integers)."""
+
+# Argument slots, mirrored from rt/kernel.c (checked against hilrt_kernel_abi()).
+(P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW) = range(
+    11
+)
+(P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_COUNT) = range(11, 17)
+(I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM) = range(10)
+(I_RUNNING, I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON) = range(10, 18)
+(I_OFF_TICK, I_OFF_T, I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT) = range(18, 25)
+(I_OFF_LAT, I_OFF_COMP, I_COUNT) = range(25, 28)
+(F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT) = range(9)
+R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED = range(5)
+"""Why a batch ended: all ticks run; a non-finite leg reading or controller output (that
+tick left to Python); the state-norm watchdog tripped or a leg saturated (that tick done)."""
+
+unavailable_reason = ""
+"""Why :func:`load` returned None (empty once it has loaded)."""
+_loaded: Kernel | None = None
+_tried = False
+
+
+class Kernel:
+    """The bound kernel: ``run(ptrs, words, doubles, n)`` -> ticks done (see kernel.c)."""
+
+    def __init__(self, lib: ctypes.CDLL, dgemv: int, ddot: int, path: Path):
+        self.path = path
+        self._run = lib.hilrt_kernel_run
+        self._run.argtypes = (
+            ctypes.POINTER(ctypes.c_void_p),
+            ctypes.POINTER(ctypes.c_int64),
+            ctypes.POINTER(ctypes.c_double),
+            ctypes.c_int64,
+        )
+        self._run.restype = ctypes.c_int64
+        self.dgemv, self.ddot = dgemv, ddot
+
+    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""
+        p = np.zeros(P_COUNT, dtype=np.uintp)
+        p[P_DGEMV], p[P_DDOT] = self.dgemv, self.ddot
+        return p, np.zeros(I_COUNT, dtype=np.int64), np.zeros(F_COUNT)
+
+    def run(self, p: np.ndarray, w: np.ndarray, f: np.ndarray, n: int) -> int:
+        return self._run(
+            p.ctypes.data_as(ctypes.POINTER(ctypes.c_void_p)),
+            w.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+            f.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            n,
+        )
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hilrt"
+
+
+def _build(cc: str) -> Path:
+    """The cached shared object for this source and compiler (compiled when missing)."""
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True)
+    key = hashlib.sha256(SOURCE.read_bytes() + version.stdout.encode() + " ".join(CFLAGS).encode())
+    out = _cache_dir() / f"kernel-{key.hexdigest()[:16]}.so"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        so = Path(tmp) / out.name
+        subprocess.run([cc, *CFLAGS, "-o", str(so), str(SOURCE), "-lm"], check=True,
+                       capture_output=True, text=True)
+        os.replace(so, out)  # atomic: a concurrent build leaves one good file
+    return out
+
+
+def _numpy_blas() -> ctypes.CDLL:
+    """numpy's BLAS library, as loaded in this process (its path from /proc/self/maps)."""
+    np.ones(2).dot(np.ones(2))  # make sure it is loaded
+    with open("/proc/self/maps") as maps:
+        paths = {line.split()[-1] for line in maps if "openblas" in line and ".so" in line}
+    for path in sorted(paths):
+        lib = ctypes.CDLL(path)
+        if hasattr(lib, DGEMV) and hasattr(lib, DDOT):
+            return lib
+    raise OSError(f"numpy's BLAS with {DGEMV} not found among the loaded libraries")
+
+
+def _self_check(kernel: Kernel, lib: ctypes.CDLL) -> None:
+    """The kernel's BLAS calls reproduce ``ndarray.dot`` bit for bit (random products)."""
+    i64, dbl, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
+    gemv = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, i64, i64, dbl, ptr, i64, ptr,
+                            i64, dbl, ptr, i64)(kernel.dgemv)
+    dot = ctypes.CFUNCTYPE(dbl, i64, ptr, i64, ptr, i64)(kernel.ddot)
+    rng = np.random.default_rng(1)
+    for m, n in ((12, 33), (6, 6), (30, 30), (40, 52), (12, 80), (90, 96), (3, 200)):
+        a = rng.standard_normal((m, n)) * 10.0 ** rng.integers(-6, 6, (m, n))
+        x = rng.standard_normal(n)
+        want = a.dot(x)
+        got = np.empty(m)
+        gemv(101, 111, m, n, 1.0, a.ctypes.data, n, x.ctypes.data, 1, 0.0, got.ctypes.data, 1)
+        if want.tobytes() != got.tobytes():
+            raise ArithmeticError(f"BLAS dgemv {m}x{n} differs from numpy's dot")
+        if dot(n, x.ctypes.data, 1, x.ctypes.data, 1) != x.dot(x):
+            raise ArithmeticError(f"BLAS ddot of {n} differs from numpy's dot")
+
+
+def load() -> Kernel | None:
+    """The kernel, built and checked once per process; None when not available (see
+    :data:`unavailable_reason`)."""
+    global _loaded, _tried, unavailable_reason
+    if _tried:
+        return _loaded
+    _tried = True
+    if os.environ.get("HILRT_KERNEL", "1") == "0":
+        unavailable_reason = "disabled (HILRT_KERNEL=0)"
+        return None
+    cc = shutil.which(os.environ.get("CC", "cc"))
+    if cc is None:
+        unavailable_reason = "no C compiler (cc)"
+        return None
+    try:
+        blas = _numpy_blas()
+        path = _build(cc)
+        lib = ctypes.CDLL(str(path))
+        lib.hilrt_kernel_abi.restype = ctypes.c_int64
+        if lib.hilrt_kernel_abi() != (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT:
+            raise OSError("kernel.c and kernel.py disagree on the argument slots")
+        addr = ctypes.cast(getattr(blas, DGEMV), ctypes.c_void_p).value
+        daddr = ctypes.cast(getattr(blas, DDOT), ctypes.c_void_p).value
+        kernel = Kernel(lib, addr, daddr, path)
+        _self_check(kernel, blas)
+    except (OSError, subprocess.CalledProcessError, ArithmeticError) as exc:
+        detail = getattr(exc, "stderr", "") or str(exc)
+        unavailable_reason = f"not built: {detail.strip().splitlines()[-1] if detail else exc}"
+        return None
+    _loaded = kernel
+    return kernel
