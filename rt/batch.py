@@ -103,6 +103,8 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     quiet stretches in the kernel. Returns the stop reason."""
     kernel = kn.load()
     assert kernel is not None
+    from hilrt.rt.loop import next_norm_check
+
     parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
     ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
     records = loop.batch_records
@@ -182,7 +184,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         gate = sup.scale
         w[kn.I_ENABLE], f[kn.F_GATE] = int(gate != 0.0), gate
         w[kn.I_RUNNING] = int(sup.running)
-        w[kn.I_NEXTNORM] = -(-k // 16) * 16
+        w[kn.I_NEXTNORM] = next_norm_check(k)
         f[kn.F_Q], f[kn.F_KM] = view.quantization_step, view.force_constant_n_per_a
         phase_word[0] = phase[0]
         t = mono()

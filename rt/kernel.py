@@ -96,8 +96,12 @@ def _build(cc: str) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         so = Path(tmp) / out.name
-        subprocess.run([cc, *CFLAGS, "-o", str(so), str(SOURCE), "-lm"], check=True,
-                       capture_output=True, text=True)
+        subprocess.run(
+            [cc, *CFLAGS, "-o", str(so), str(SOURCE), "-lm"],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         os.replace(so, out)  # atomic: a concurrent build leaves one good file
     return out
 
@@ -117,8 +121,9 @@ def _numpy_blas() -> ctypes.CDLL:
 def _self_check(kernel: Kernel, lib: ctypes.CDLL) -> None:
     """The kernel's BLAS calls reproduce ``ndarray.dot`` bit for bit (random products)."""
     i64, dbl, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
-    gemv = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, i64, i64, dbl, ptr, i64, ptr,
-                            i64, dbl, ptr, i64)(kernel.dgemv)
+    gemv = ctypes.CFUNCTYPE(
+        None, ctypes.c_int, ctypes.c_int, i64, i64, dbl, ptr, i64, ptr, i64, dbl, ptr, i64
+    )(kernel.dgemv)
     dot = ctypes.CFUNCTYPE(dbl, i64, ptr, i64, ptr, i64)(kernel.ddot)
     rng = np.random.default_rng(1)
     for m, n in ((12, 33), (6, 6), (30, 30), (40, 52), (12, 80), (90, 96), (3, 200)):

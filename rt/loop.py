@@ -507,9 +507,9 @@ class Loop:
         test, r_test = self.parts.test_force, rec.test_force_n
         run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
-        # the watchdog looks at every 16th tick index (absolute: a run split into several
-        # calls, hilrt.rt.batch, checks the same ticks as one call)
-        next_norm = -1 if norm2_max < 0 else -(-self.ticks // 16) * 16
+        # the watchdog looks after every 16th tick (k ticks done, k a multiple of 16;
+        # absolute, so a run split into several calls, hilrt.rt.batch, checks the same ticks)
+        next_norm = -1 if norm2_max < 0 else next_norm_check(self.ticks)
         live_service = self.live_commands.service if self.live_commands is not None else None
         live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
@@ -819,6 +819,12 @@ class Loop:
         result.final_state = sv.STATE_NAMES[sup.state]
         result.fault_cause = sv.EVENT_NAMES[sup.cause] if sup.state == sv.FAULT else None
         return result
+
+
+def next_norm_check(ticks: int) -> int:
+    """The tick count after which the state-norm watchdog next looks, with ``ticks`` done:
+    the first multiple of 16 above it."""
+    return (ticks // 16 + 1) * 16
 
 
 def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int) -> None:

@@ -409,9 +409,7 @@ class SimDriver(DaqDriver):
         """True when :meth:`batch_view` can serve this run (no ``realism``; ``read`` and
         ``write`` are this class's own)."""
         cls = type(self)
-        return (
-            self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
-        )
+        return self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
 
     def batch_view(self, reading: Reading) -> PlantBatch | None:
         """The buffers for the batch kernel (hilrt.rt.batch) from the next tick on, or None
