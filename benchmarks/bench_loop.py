@@ -124,14 +124,20 @@ def _sample_rates(proc, sock: socket.socket, after_s: float, span_s: float) -> d
     return {k: (b[k] - a[k]) / dt for k in PROC_KEYS} | {"span_s": dt}
 
 
-def hilrt_run(seconds: float, *extra: str, sample: tuple[float, float] | None = None) -> dict:
+def hilrt_run(
+    seconds: float,
+    *extra: str,
+    sample: tuple[float, float] | None = None,
+    env_extra: dict[str, str] | None = None,
+) -> dict:
     """`hilrt run` as a process; its --timing-out arrays and the summary text. ``sample``
-    = (after_s, span_s): /proc counter rates from after_s past READY=1 for span_s."""
+    = (after_s, span_s): /proc counter rates from after_s past READY=1 for span_s;
+    ``env_extra``: more environment (e.g. HILRT_KERNEL=0)."""
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-loop-") as tmp:
         npz = Path(tmp) / "t.npz"
         argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(_config(Path(tmp))), "--quiet"]
         argv += ["--duration", repr(seconds), "--timing-out", str(npz), *_rate_args(), *extra]
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", **(env_extra or {}))
         sock = None
         if sample is not None:
             addr = str(Path(tmp) / "notify.sock")
@@ -156,7 +162,7 @@ def hilrt_run(seconds: float, *extra: str, sample: tuple[float, float] | None = 
         if proc.returncode != 0:
             raise RuntimeError(f"hilrt run failed ({proc.returncode}): {err.strip()}")
         d = np.load(npz)
-        return {k: d[k] for k in d.files} | {"stdout": out, "proc": rates}
+        return {k: d[k] for k in d.files} | {"stdout": out, "stderr": err, "proc": rates}
 
 
 def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate_hz: float):
@@ -363,13 +369,22 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
 
 
 def free_run_rows(seconds: float) -> list[tuple]:
-    """`hilrt run --free-run --no-log` on --config: ticks per wall-clock second."""
+    """`hilrt run --free-run --no-log` on --config, the Python tick path (HILRT_KERNEL=0)
+    and the default (the batch kernel where built), one after the other: ticks per
+    wall-clock second of the ticking."""
     print()
     print(f"== free-running (--free-run --no-log, {CONFIG.name}, {seconds:g} s), {uptime()}")
-    r = hilrt_run(seconds, "--free-run", "--no-log")
-    tps = int(r["ticks"]) / float(r["wall_s"])
-    print(f"  {tps:,.0f} ticks/s")
-    return [("free-running ticks/s", f"{tps:,.0f}", ">= 200,000", tps >= 200_000)]
+    tps = {}
+    for label, env in (("Python tick path", {"HILRT_KERNEL": "0"}), ("default", {})):
+        r = hilrt_run(seconds, "--free-run", "--no-log", env_extra=env)
+        tps[label] = int(r["ticks"]) / float(r["wall_s"])
+        path = re.search(r"free run: ([^\n(]+)", r["stdout"] + r.get("stderr", ""))
+        how = path.group(1).strip() if path else "?"
+        print(f"  {label:<18} {tps[label]:>12,.0f} ticks/s  ({how})")
+    best = tps["default"]
+    ratio = best / tps["Python tick path"]
+    print(f"  default / Python tick path: {ratio:.1f}x")
+    return [("free-running ticks/s (default path)", f"{best:,.0f}", ">= 200,000", best >= 2e5)]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -58,12 +58,12 @@ class PlantBatch:
     quantization_step: float
     """The ADC step the reading is rounded to (0: none)."""
     force_constant_n_per_a: float
-    block_index: int
-    tick: int
     t0_ns: int
+    """The driver's tick 0 time; tick j's sample time is ``t0_ns + j * period_ns``."""
     period_ns: int
-    ticks_available: int
-    """Ticks the kernel may run now (to the block's end or the next fault edge)."""
+    window: Callable[[], tuple[int, int, int]]
+    """``window()``: (block index, driver tick, ticks the kernel may run from the next tick
+    on: to the block's end or the next fault edge; 0 while it may not)."""
     advance: Callable[[int], None]
     """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
 
@@ -153,9 +153,20 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             records[k0] = rec.buf
         next_status = (k // status_every + 1) * status_every
 
+    view = driver.batch_view(reading)
+    p[kn.P_STACKED], p[kn.P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
+    p[kn.P_STEPM], p[kn.P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
+    p[kn.P_EXO] = view.exogenous_rows.ctypes.data
+    p[kn.P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+    w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(view.stacked), view.n_states, view.n_exogenous
+    w[kn.I_PERIOD], w[kn.I_QUANT] = view.period_ns, int(view.quantization_step > 0)
+    w[kn.I_NOISY] = int(view.noise_rows is not None)
+    f[kn.F_Q], f[kn.F_KM] = view.quantization_step, view.force_constant_n_per_a
+    period, exo, window = view.period_ns, view.exogenous_rows, view.window
+    run = kernel.bind(p, w, f)
     while k != end and not loop.stop_request:
         left = PYTHON_CHUNK if end < 0 else min(PYTHON_CHUNK, end - k)
-        view = None
+        n = 0
         if (
             sup._quiet  # the supervisor's fast path: nothing to evaluate per tick
             and loop.last_sat == 0
@@ -164,40 +175,32 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             and reading.interlock_closed
             and reading.valid.all()
         ):
-            view = driver.batch_view(reading)
-        if view is None or view.ticks_available <= 0:
+            i0, tick, n = window()
+        if n <= 0:
             python_ticks(left)
             continue
-        n = min(view.ticks_available, next_status - k)
-        loop._init_record()  # the state, scale and mode a Python tick would record now
+        n = min(n, next_status - k)
         if end >= 0:
             n = min(n, end - k)
-        p[kn.P_STACKED], p[kn.P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
-        p[kn.P_STEPM], p[kn.P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
-        p[kn.P_EXO] = view.exogenous_rows.ctypes.data
-        p[kn.P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+        loop._init_record()  # the state, scale and mode a Python tick would record now
         p[kn.P_RECOUT] = 0 if records is None else records[k:].ctypes.data
-        w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(view.stacked), view.n_states, view.n_exogenous
-        w[kn.I_I0], w[kn.I_K0], w[kn.I_T0] = view.block_index, k, view.t0_ns
-        w[kn.I_PERIOD], w[kn.I_QUANT] = view.period_ns, int(view.quantization_step > 0)
-        w[kn.I_NOISY] = int(view.noise_rows is not None)
+        t0 = view.t0_ns + (tick - k) * period  # the driver counts its own ticks
+        w[kn.I_I0], w[kn.I_K0], w[kn.I_T0] = i0, k, t0
         gate = sup.scale
         w[kn.I_ENABLE], f[kn.F_GATE] = int(gate != 0.0), gate
         w[kn.I_RUNNING] = int(sup.running)
         w[kn.I_NEXTNORM] = next_norm_check(k)
-        f[kn.F_Q], f[kn.F_KM] = view.quantization_step, view.force_constant_n_per_a
         phase_word[0] = phase[0]
         t = mono()
-        done = kernel.run(p, w, f, n)
+        done = run(n)
         dt = mono() - t
         phase[0] = int(phase_word[0])
         if done:
             view.advance(done)
             keeper.advance_free(done)
             comp[np.arange(k, k + done) & comp_mask] = dt // done
-            last = view.block_index + done - 1
-            reading.timestamp_ns = view.t0_ns + (k + done - 1) * view.period_ns
-            reading.excitation_mps2 = float(view.exogenous_rows[last, 2])
+            reading.timestamp_ns = t0 + (k + done - 1) * period
+            reading.excitation_mps2 = float(exo[i0 + done - 1, 2])
             loop.command.enable = gate != 0.0
             k += done
             loop.ticks = k

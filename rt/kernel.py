@@ -72,13 +72,13 @@ class Kernel:
         p[P_DGEMV], p[P_DDOT] = self.dgemv, self.ddot
         return p, np.zeros(I_COUNT, dtype=np.int64), np.zeros(F_COUNT)
 
-    def run(self, p: np.ndarray, w: np.ndarray, f: np.ndarray, n: int) -> int:
-        return self._run(
-            p.ctypes.data_as(ctypes.POINTER(ctypes.c_void_p)),
-            w.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-            f.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-            n,
-        )
+    def bind(self, p: np.ndarray, w: np.ndarray, f: np.ndarray):
+        """``run(n)`` on these argument arrays (their pointers converted once) -> ticks done."""
+        run = self._run
+        pp = p.ctypes.data_as(ctypes.POINTER(ctypes.c_void_p))
+        wp = w.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
+        fp = f.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        return lambda n: run(pp, wp, fp, n)
 
 
 def _cache_dir() -> Path:

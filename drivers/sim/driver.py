@@ -411,21 +411,8 @@ class SimDriver(DaqDriver):
         cls = type(self)
         return self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
 
-    def batch_view(self, reading: Reading) -> PlantBatch | None:
-        """The buffers for the batch kernel (hilrt.rt.batch) from the next tick on, or None
-        while a fault is active or the interlock open. Refills the block first when
-        ``read`` would."""
-        if not self.batch_capable() or self._stale or self._nan or not reading.interlock_closed:
-            return None
-        k = self.tick
-        if self._has_faults and k == self._next_edge:
-            return None  # a fault edge: read's own fault bookkeeping runs it
-        if self._i == self.block_ticks:
-            self._refill()
-        i = self._i
-        n = self.block_ticks - i
-        if self._has_faults and self._next_edge >= 0:
-            n = min(n, self._next_edge - k)
+    def batch_view(self, reading: Reading) -> PlantBatch:
+        """The buffers for the batch kernel (hilrt.rt.batch), valid for this activation."""
         P, sensors = self.plant, self.sensors
         assert P is not None
         return PlantBatch(
@@ -439,13 +426,28 @@ class SimDriver(DaqDriver):
             noise_rows=self._noise if sensors.noisy else None,
             quantization_step=sensors.quantization_step_mps2 if sensors.quantized else 0.0,
             force_constant_n_per_a=self.force_constant_n_per_a,
-            block_index=i,
-            tick=k,
             t0_ns=self.t0_ns,
             period_ns=self._period_ns,
-            ticks_available=n,
+            window=lambda: self._batch_window(reading),
             advance=lambda done: self._batch_advance(done, reading),
         )
+
+    def _batch_window(self, reading: Reading) -> tuple[int, int, int]:
+        """``(block index, driver tick, ticks)`` the kernel may run from the next tick on
+        (0 ticks while a fault is active, at a fault edge, or the interlock is open).
+        Refills the block first when ``read`` would."""
+        k = self.tick
+        if self._stale or self._nan or not reading.interlock_closed:
+            return 0, k, 0
+        if self._has_faults and k == self._next_edge:
+            return 0, k, 0  # a fault edge: read's own fault bookkeeping runs it
+        if self._i == self.block_ticks:
+            self._refill()
+        i = self._i
+        n = self.block_ticks - i
+        if self._has_faults and self._next_edge >= 0:
+            n = min(n, self._next_edge - k)
+        return i, k, n
 
     def _batch_advance(self, done: int, reading: Reading) -> None:
         """The kernel ran ``done`` ticks: the counters ``read`` keeps, and the stale-fault
