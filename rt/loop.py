@@ -1,10 +1,12 @@
 """The fixed-rate loop: read the DAQ, run the controller, saturate, write, hand off to the log.
 
-:func:`prepare` validates everything and builds the parts (nothing activated, no log file);
-:class:`Loop` runs them. The per-tick body (:meth:`Loop._run_ticks`) touches only
-preallocated buffers: the tick record (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the
-controller output and the command, so handing a tick to the logger is one copy into shared
-memory. No logging call, no f-string, no lock, no thread in this process.
+:func:`hilrt.rt.prepare.prepare` (re-exported here) validates everything and builds the
+parts (nothing activated, no log file); :class:`Loop` runs them; free runs go in batches
+through :mod:`hilrt.rt.batch` where it supports the run. The per-tick body
+(:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
+(hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
+command, so handing a tick to the logger is one copy into shared memory. No logging call,
+no f-string, no lock, no thread in this process.
 
 Safety: the supervisor (hilrt.rt.supervisor, docs/supervisor.md) decides each tick's output
 scale: DISARMED/CALIBRATING/FAULT 0 A, ARMING a soft-start ramp, STOPPING a controlled stop.
@@ -16,10 +18,8 @@ so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifier
 disabled, log finished.
 
 Size: over 500 lines because the tick body binds everything it touches as locals of one
-function (no attribute lookups per tick), and what builds or swaps those parts between
-ticks (prepare, reload, calibration, the supervisor hooks) sits beside it. Moving
-``prepare``/``Prepared`` and the reload into modules of their own is due with the hot-path
-work of the loop-tail issue, which rewrites ``_run_ticks``.
+function (no attribute lookups per tick), and what swaps those parts between ticks (reload,
+calibration, the supervisor hooks) reads and writes the loop's own state beside it.
 """
 
 from __future__ import annotations
@@ -35,15 +35,13 @@ import numpy as np
 from hilrt.rt import supervisor as sv
 from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
 from hilrt.rt.console import logger as console_logger
-from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
-from hilrt.rt.driver_registry import driver_class
+from hilrt.rt.controller import DiscreteController
+from hilrt.rt.driver import Command, Reading
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.channels import LEG_ACCEL
-from hilrt.rt.formats.runconfig import RunConfig
-from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
+from hilrt.rt.formats.ssfile import load_controller
+from hilrt.rt.prepare import Prepared, prepare  # noqa: F401 (the run API's names)
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
 from hilrt.rt.sensor_offsets import OffsetAccumulator, check_offsets
@@ -127,52 +125,6 @@ _NO_TICK = int(np.iinfo(np.uint64).max)
 """The tick record's index before the first tick completes."""
 ALL_VALID = ls.ALL_VALID_MASK
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
-
-
-@dataclass
-class Prepared:
-    """Everything validated and built, nothing activated."""
-
-    config: RunConfig
-    controller_file: ControllerFile | None
-    controller: DiscreteController | None
-    amplifier: Amplifier
-    driver: DaqDriver
-    test_force: testsignal.TestForce | None = None
-    """The identification test force (``identification:``), or None."""
-
-
-def prepare(cfg: RunConfig) -> Prepared:
-    """Load the controller, build and configure the driver. InputError on any bad input."""
-    period_ns = cfg.period_ns
-    cf = ctrl = None
-    if cfg.controller_path is not None:
-        if not cfg.controller_path.is_file():
-            raise InputError(
-                cfg.source, "controller", f"controller file not found: {cfg.controller_path}"
-            )
-        cf = load_controller(cfg.controller_path)
-        ctrl = DiscreteController(cf, period_ns, str(cfg.controller_path))
-        amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
-    else:
-        amp = Amplifier(1.0, 0.0)  # no controller: every command is 0 A
-    cls = driver_class(cfg.driver["name"], cfg.source)
-    # The amplifier facts come from the controller file; with no controller every command
-    # is 0 A, and the driver keeps the default clip.
-    sat = cf.saturation if cf is not None else Saturation(force_constant_n_per_a=1.0)
-    context = DriverContext(
-        period_ns=period_ns,
-        source=cfg.source,
-        base_dir=cfg.base_dir,
-        current_limit_a=sat.current_limit_a,
-        force_constant_n_per_a=sat.force_constant_n_per_a,
-    )
-    test = testsignal.build(
-        cfg.identification, cfg.rate_hz, sat.force_constant_n_per_a, amp.limit_a, cfg.source
-    )
-    driver = cls(cfg.driver)
-    driver.configure(context)
-    return Prepared(cfg, cf, ctrl, amp, driver, test)
 
 
 @dataclass

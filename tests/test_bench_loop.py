@@ -49,3 +49,33 @@ def test_stages_cover_the_body_and_count_active_ticks(tmp_path):
     assert stages.shape == (250, len(loop_stages.STAGES))
     assert np.all(stages[:, :6] > 0)  # read .. write each take time (hand-off: none here)
     np.testing.assert_array_equal(stages.sum(axis=1), body)
+
+
+def test_ten_khz_stand_in_is_the_same_tustin_controller_at_half_the_period(tmp_path, monkeypatch):
+    """Without config/bench-10khz.yaml the bench re-discretises the 5 kHz controller: both
+    are Tustin images of one continuous K(s), so K_10k(e^{j W T/2}) = K_5k(e^{j w T}) where
+    (4/T) tan(W T/4) = (2/T) tan(w T/2) (the same s = j (2/T) tan(w T/2)), closed form."""
+    from hilrt.rt.formats.runconfig import load_run_config
+    from hilrt.rt.formats.ssfile import load_controller
+
+    monkeypatch.setattr(bench_loop, "CONFIG", ROOT / "config" / "bench.yaml")
+    monkeypatch.setattr(bench_loop, "TEN_KHZ_CONFIG", tmp_path / "absent.yaml")
+    path, label = bench_loop.ten_khz_config(tmp_path)
+    assert "stand-in" in label
+    cfg = load_run_config(path)
+    assert cfg.rate_hz == 10000.0
+    k5 = load_controller(ROOT / "config" / "controllers" / "hinf_5khz.yaml")
+    k10 = load_controller(cfg.controller_path)
+    T = k5.sample_time_s
+    assert k10.sample_time_s == T / 2
+
+    def response(c, z):
+        n = c.A.shape[0]
+        return c.C @ np.linalg.solve(z * np.eye(n) - c.A, c.B) + c.D
+
+    for f_hz in (3.0, 40.0, 400.0):
+        w = 2 * np.pi * f_hz
+        big_w = (4 / T) * np.arctan(0.5 * np.tan(w * T / 2))
+        want = response(k5, np.exp(1j * w * T))
+        got = response(k10, np.exp(1j * big_w * T / 2))
+        assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max()
