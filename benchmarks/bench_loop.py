@@ -38,12 +38,14 @@ this (shared, 2-core) machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -124,6 +126,13 @@ def _sample_rates(proc, sock: socket.socket, after_s: float, span_s: float) -> d
     return {k: (b[k] - a[k]) / dt for k in PROC_KEYS} | {"span_s": dt}
 
 
+def _drain(sock: socket.socket) -> None:
+    """Read and drop datagrams until the socket is closed."""
+    with contextlib.suppress(OSError):
+        while True:
+            sock.recv(4096)
+
+
 def hilrt_run(
     seconds: float,
     *extra: str,
@@ -152,6 +161,9 @@ def hilrt_run(
         try:
             if sock is not None:
                 rates = _sample_rates(proc, sock, *sample)
+                # keep reading the notify socket: the logger's STATUS/WATCHDOG datagrams
+                # would fill its queue (10 deep) and block the loop's last sd_notify send
+                threading.Thread(target=_drain, args=(sock,), daemon=True).start()
             out, err = proc.communicate()
         finally:
             if sock is not None:
@@ -252,7 +264,7 @@ def ten_khz_config(tmp: Path) -> tuple[Path, str]:
     inv = np.linalg.inv(eye + cf.A)  # inverse Tustin at T
     Ac = (2.0 / T) * (cf.A - eye) @ inv
     Bc = (2.0 / T) * inv @ cf.B
-    Cc = cf.C @ inv
+    Cc = 2.0 * cf.C @ inv
     Dc = cf.D - cf.C @ inv @ cf.B
     A, B, C, D, _ = scipy.signal.cont2discrete((Ac, Bc, Cc, Dc), T / 2, method="bilinear")
     cf.A, cf.B, cf.C, cf.D, cf.sample_time_s = A, B, C, D, T / 2

@@ -48,10 +48,12 @@ REALTIME_KEYS = (
     "helper_cpus",
     "helper_nice",
 )
-HELPER_NICE = 5
-"""Default ``realtime.helper_nice``: the logger and live server below the loop and below
-ordinary work, yet with enough CFS weight (about a third of a nice-0 process's) that the
-logger keeps up at 10 kHz on a busy machine."""
+HELPER_NICE = 0
+"""Default ``realtime.helper_nice``: SCHED_BATCH at nice 0. The loop's protection from its
+helpers is SCHED_FIFO and the CPU split, not their niceness; a helper niced below ordinary
+work gets a fraction of a busy CPU (nice 5 weighs a third of nice 0) and the logger then
+drops records at 10 kHz (seen: a 60 s 10 kHz row with nice 5 while other work loaded the
+logger's CPU)."""
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
