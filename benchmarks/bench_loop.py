@@ -116,6 +116,10 @@ def _sample_rates(proc, sock: socket.socket, after_s: float, span_s: float) -> d
     """Wait for READY=1, then the counters' rates (per s) over [after_s, after_s + span_s]."""
     while b"READY=1" not in sock.recv(4096):
         pass
+    # from now on keep reading the notify socket: the logger's STATUS/WATCHDOG datagrams
+    # would fill its queue (10 deep) and block the sender (the logger mid-run: dropped
+    # records; the loop at its last sd_notify)
+    threading.Thread(target=_drain, args=(sock,), daemon=True).start()
     time.sleep(after_s)
     a = proc_counters(proc.pid)
     time.sleep(max(0.1, span_s))
@@ -161,9 +165,6 @@ def hilrt_run(
         try:
             if sock is not None:
                 rates = _sample_rates(proc, sock, *sample)
-                # keep reading the notify socket: the logger's STATUS/WATCHDOG datagrams
-                # would fill its queue (10 deep) and block the loop's last sd_notify send
-                threading.Thread(target=_drain, args=(sock,), daemon=True).start()
             out, err = proc.communicate()
         finally:
             if sock is not None:
@@ -182,8 +183,14 @@ def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate
     # sampled from the warm-up's end to 0.3 s before the loop's own end
     r = hilrt_run(seconds + warmup_s, *extra, sample=(warmup_s, seconds - 0.3))
     skip = round(warmup_s * rate_hz)
-    r["latency_ns"] = r["latency_ns"][skip:]
-    r["compute_ns"] = r["compute_ns"][skip:]
+    ticks = int(r["ticks"])
+    r["measured_ticks"] = ticks - skip
+    # the timing arrays hold the last 65,536 ticks (the loop's rings): past that the
+    # warm-up is no longer in them
+    kept = len(r["latency_ns"])
+    drop = max(0, skip - (ticks - kept))
+    r["latency_ns"] = r["latency_ns"][drop:]
+    r["compute_ns"] = r["compute_ns"][drop:]
     return r
 
 
@@ -326,7 +333,8 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     body_med = float(np.median(comp_on))
     floor_at = period_ns - body_med
     print(
-        f"wake-up latency (us); missed = deadlines missed per 100k ticks (cyclictest: wake-ups "
+        f"wake-up latency (us; hilrt rows: the last 65,536 ticks of each run at most); missed = "
+        f"deadlines missed per 100k ticks over the whole measured run (cyclictest: wake-ups "
         f"later than period - body median = {floor_at / 1e3:.1f} us, the OS's floor)"
     )
     head = f"{'row':<24} {'n':>7} " + " ".join(f"{k:>9}" for k in KEYS) + "  overruns  missed"
@@ -335,13 +343,15 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     stats, per100k = {}, {}
     overruns = {"hilrt run, logging on": sum(int(r["overruns"]) for r in on)}
     overruns["hilrt run, --no-log"] = sum(int(r["overruns"]) for r in off)
+    measured = {"hilrt run, logging on": sum(r["measured_ticks"] for r in on)}
+    measured["hilrt run, --no-log"] = sum(r["measured_ticks"] for r in off)
     for name, a in lat.items():
         if a is None:
             print(f"{name:<24} not available (apt-get install rt-tests)")
             continue
         st = stats[name] = summarize_ns(a)
         o = overruns.get(name, int(np.count_nonzero(a > floor_at)))
-        per100k[name] = 1e5 * o / len(a)
+        per100k[name] = 1e5 * o / measured.get(name, len(a))  # over every measured tick
         print(
             f"{name:<24} {int(st['n']):>7} "
             + " ".join(fmt_us(st[k]) for k in KEYS)

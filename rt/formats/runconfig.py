@@ -48,12 +48,12 @@ REALTIME_KEYS = (
     "helper_cpus",
     "helper_nice",
 )
-HELPER_NICE = 0
-"""Default ``realtime.helper_nice``: SCHED_BATCH at nice 0. The loop's protection from its
-helpers is SCHED_FIFO and the CPU split, not their niceness; a helper niced below ordinary
-work gets a fraction of a busy CPU (nice 5 weighs a third of nice 0) and the logger then
-drops records at 10 kHz (seen: a 60 s 10 kHz row with nice 5 while other work loaded the
-logger's CPU)."""
+HELPER_NICE = 5
+"""Default ``realtime.helper_nice``: the logger and live server at SCHED_BATCH, nice 5 -
+below ordinary work, yet with a third of a nice-0 process's CFS weight, enough for the
+logger at 10 kHz beside a few busy processes (0 records dropped in 20-40 s 10 kHz runs on
+the shared 2-core machine, load 6-9, at nice 5 as at nice 0). Under heavier contention on
+their CPU lower it (0) rather than lose records."""
 LOG_KEYS = ("enabled", "path", "rotate_s", "rotate_mb", "min_free_mb", "disk_policy")
 
 
