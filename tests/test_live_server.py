@@ -12,6 +12,7 @@ import queue
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -216,16 +217,30 @@ def test_invalid_sets_and_calls_are_refused_with_a_reason_and_change_nothing(tmp
         assert len(refusals) >= 15
         for service, req, why, reason in refusals:
             assert why in reason, (service, req, reason)
-        # too fast: two sets of one parameter closer than its min interval
-        assert c.set("output_scale", 0.9) == 0.9
-        with pytest.raises(CallFailedError, match="too fast"):
-            c.set("output_scale", 0.8)
-        before["output_scale"] = 0.9
+        # too fast: two sets of one parameter closer than its min interval (sent at once:
+        # whichever the server takes second comes right after the first one's ack)
+        outcome = {}
+
+        def set_(v):
+            try:
+                outcome[v] = c.set("output_scale", v)
+            except CallFailedError as exc:
+                outcome[v] = exc
+
+        other = threading.Thread(target=set_, args=(0.9,))
+        other.start()
+        set_(0.8)
+        other.join(10)
+        refused = [v for v, r in outcome.items() if isinstance(r, CallFailedError)]
+        assert len(refused) == 1 and "too fast" in str(outcome[refused[0]]), outcome
+        applied = ({0.9, 0.8} - set(refused)).pop()
+        assert outcome[applied] == applied
+        before["output_scale"] = applied
         assert c.get_parameters(names) == before
         # the Parameters panel's path (setParameters): refused values are not applied
         time.sleep(0.1)
         back = c.set_parameters({"output_scale": 7.0, "live.rate_hz": "fast"})
-        assert back == {"output_scale": 0.9, "live.rate_hz": before["live.rate_hz"]}
+        assert back == {"output_scale": applied, "live.rate_hz": before["live.rate_hz"]}
         assert any("refused" in s["message"] for s in c.statuses)
         c.close()
     assert run["summary"]["ticks_dropped"] == 0
@@ -237,6 +252,7 @@ def test_stalled_client_costs_the_log_nothing(tmp_path):
         slow, ok = LiveClient(url), LiveClient(url)
         for c in (slow, ok):
             c.subscribe(TICK)
+        addr = {"slow": slow.address, "ok": ok.address}
         slow.next_json(TICK, 10)
         slow.paused.set()  # stops reading its socket
         time.sleep(10.0)
@@ -254,9 +270,16 @@ def test_stalled_client_costs_the_log_nothing(tmp_path):
     assert s["ticks_dropped"] == 0 and s["tick_gaps"] == 0
     assert s["ticks_written"] == s["pushed"]
     assert len(read_log(run["out"]).ticks) == s["pushed"]
-    # the slow client lost messages (gaps in seq) and the server counted it
+    # the slow client lost messages (gaps in seq, counted by the client), the other none;
+    # the server's only per-client drop signal (the SDK's outbox-full report) names the
+    # slow client's address and not the other's
     assert np.any(np.diff(seqs) > 1)
-    assert sum(s["live"]["outbox_full_reports"].values()) >= 1
+    assert slow.lost[TICK] >= np.sum(np.diff(seqs)[np.diff(seqs) > 1] - 1) > 0
+    assert slow.lost[TICK] > ok.lost.get(TICK, 0) and ok.received[TICK] > 0
+    # the SDK's reports (once per 30 s for all clients) name only clients that lost some
+    reports = s["live"]["outbox_full_reports"]
+    losers = {addr[k] for k, c in (("slow", slow), ("ok", ok)) if c.lost.get(TICK, 0)}
+    assert reports and set(reports) <= losers, (reports, addr)
 
 
 NODE_SCRIPT = r"""
@@ -274,12 +297,19 @@ client.on("advertiseServices", (s) => { for (const x of s) services[x.name] = x;
 client.on("advertise", (chs) => {
   for (const ch of chs) if (ch.topic === "/hilrt/live/tick") client.subscribe(ch.id);
 });
-client.on("message", () => {
+let tick0 = 0, tick = 0;
+client.on("message", ({ data }) => {
   n += 1;
+  const m = JSON.parse(new TextDecoder().decode(data));
+  tick = m.tick;
   if (n === 1) {
     t0 = Date.now();
+    tick0 = tick;
     setTimeout(() => {
       result.rate = (n - 1) / ((Date.now() - t0) / 1000);
+      result.n = n - 1;
+      result.ticks = tick - tick0;
+      result.wall_s = (Date.now() - t0) / 1000;
       const payload = new TextEncoder().encode("{}");
       client.sendServiceCallRequest({ serviceId: services["arm"].id, callId: 1,
         encoding: "json", data: new DataView(payload.buffer) });
@@ -337,5 +367,11 @@ def test_node_ws_protocol_client(tmp_path, node_client):
         old = node("foxglove.websocket.v1")  # the package's default name: the SDK refuses it
         assert "error" in old or old.get("closed")
         r = node("foxglove.sdk.v1")
-        assert abs(r["rate"] - 500) <= 25, r
+        # in loop time the rate is exact (+-5 %: the window's ends); in wall time it keeps
+        # pace with the loop's progress (the producer and the live process share a loaded
+        # machine: fewer ticks a second, never fewer messages per tick)
+        loop_rate = r["n"] / (r["ticks"] * PERIOD_NS * 1e-9)
+        assert abs(loop_rate - 500) <= 25, r
+        progress = r["ticks"] * PERIOD_NS * 1e-9 / r["wall_s"]
+        assert progress > 0.5 and abs(r["rate"] - 500 * progress) <= 25 * progress, r
         assert r["arm"]["applied"] == 1.0

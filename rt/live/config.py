@@ -39,6 +39,14 @@ class LiveConfig:
     tls_key: bytes | None = None
     info: dict[str, str] = field(default_factory=dict)
     """read-only facts to publish: controller.name, controller.margins, driver"""
+    controller_path: str = ""
+    """the run's controller file: its margins are re-read after the loop reloads it"""
+    event_types: dict = field(default_factory=dict)
+    """the loop's own event codes (code -> logschema.EventType), as the logger gets them"""
+    fault_names: dict[int, str] = field(default_factory=dict)
+    counter_names: tuple[str, ...] = ()
+    """the tick ring's user counters, by index (the ``counters`` of ``/hilrt/stats``)"""
+    stats_interval_s: float = 1.0
 
     @property
     def read_only(self) -> bool:

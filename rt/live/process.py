@@ -12,6 +12,7 @@ or when its parent dies. If it dies, the loop and the log go on unchanged.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import signal
@@ -26,11 +27,16 @@ from hilrt.rt.live.config import LiveConfig
 from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
+from hilrt.rt.log.stats import StatsWindow
 
 LIVE_NICE = 10
 """The live process's niceness increment: on a busy machine (a free run, 2 cores) the
 logger, which must write every tick, gets the CPU first; a starved live view only loses
 tap records (counted), never log records."""
+
+
+RELOADED_EVENTS = ("controller_reloaded", "controller_reloaded_jump")
+"""The loop's events after it swapped in the re-read controller file."""
 
 
 class QueueSink(Sink):
@@ -56,7 +62,7 @@ def live_main(
     ppid: int,
     conn,
     out_queue=None,
-    poll_interval_s: float = 0.002,
+    poll_interval_s: float = 0.01,
 ) -> None:
     """Entry point of the spawned live process (see the module docstring)."""
     for s in CHILD_IGNORED_SIGNALS:
@@ -76,6 +82,8 @@ def live_main(
     conn.send(("ready", port))
     tap = RingTap(ticks)
     etap = RingTap(events) if events is not None else None
+    window = StatsWindow()
+    next_stats = time.monotonic() + cfg.stats_interval_s
     try:
         while True:
             if conn.poll(0) or os.getppid() != ppid:
@@ -83,14 +91,27 @@ def live_main(
             raw = tap.read()
             n = len(raw)
             if n:
-                server.feed_ticks(ls.records_to_struct(raw))
+                st = ls.records_to_struct(raw)
+                window.observe(st)
+                server.feed_ticks(st)
+            now = time.monotonic()
+            if now >= next_stats:  # (a starved process publishes one, not a burst)
+                next_stats = max(next_stats + cfg.stats_interval_s, now + cfg.stats_interval_s / 2)
+                server.feed_stats(stats_message(window, ticks, events, tap, server, cfg))
             if etap is not None:
                 er = etap.read()
                 if len(er):
                     for e in er.view(ls.EVENT_DTYPE).reshape(-1):
+                        code = int(e["code"])
                         level, msg, ev_name = ls.format_event(
-                            int(e["code"]), int(e["iarg"]), float(e["farg"])
+                            code,
+                            int(e["iarg"]),
+                            float(e["farg"]),
+                            extra_types=cfg.event_types,
+                            fault_names=cfg.fault_names,
                         )
+                        if ev_name in RELOADED_EVENTS:
+                            server.controller_reloaded()
                         t = int(e["t_ns"]) + server.offset_ns
                         server.feed_event(
                             t,
@@ -104,21 +125,36 @@ def live_main(
                                 "event": ev_name,
                             },
                         )
-            server.registry.values["counters.live_drops"] = tap.lost
+            server.registry.values["counters.tap_lost"] = tap.lost
             server.poll()
             if n < tap.max_batch:
                 time.sleep(poll_interval_s)
     except BaseException:
         traceback.print_exc()
     finally:
+        server.registry.values["counters.tap_lost"] = tap.lost
         report = server.client_report()
-        report["tap_lost"] = tap.lost
         report["ticks_seen"] = server.ticks_seen
+        with contextlib.suppress(Exception):  # into the log: per-client counts of the run
+            server.event(ls.LEVEL_INFO, f"live view summary: {json.dumps(report)}", "hilrt.live")
         server.stop()
         if box is not None and os.getppid() != ppid:  # the owner died (SIGKILL): unlink it
             box.unlink()
         with contextlib.suppress(OSError):
             conn.send(("summary", report))
+
+
+def stats_message(window, ticks, events, tap, server, cfg) -> dict:
+    """``/hilrt/stats`` as the logger computes it (``rt/log/stats.py``), from the ticks the
+    live view saw: the ring's drop, fill and counter totals are the same shared words
+    the logger reads; ticks the tap missed count as gaps (``tick_gaps_total``)."""
+    return window.take(
+        cycles_total=server.ticks_seen + tap.lost,
+        drops_total=ticks.dropped,
+        event_drops_total=events.dropped if events is not None else 0,
+        ring_fill_max=ticks.max_fill,
+        counters={n: int(v) for n, v in zip(cfg.counter_names, ticks.user, strict=False)},
+    ).message()
 
 
 class LiveHandle:
