@@ -108,6 +108,8 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
     ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
     records = loop.batch_records
+    if records is not None and (n_ticks < 0 or loop.ticks + n_ticks > len(records)):
+        raise ValueError("batch_records must have a row for every tick of the run")
     M, cv, cw, phase = ctrl.kernel_view()
     phase_word = np.zeros(1, dtype=np.int64)
     vtmp = np.zeros(len(reading.values))
