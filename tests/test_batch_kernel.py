@@ -190,3 +190,18 @@ def test_advance_free_equals_that_many_waits(grace, n):
         b.in_grace,
     )
     assert np.array_equal(a.recorded_latencies_ns(), b.recorded_latencies_ns())
+
+
+def test_hilrt_kernel_0_keeps_the_python_path(tmp_path, monkeypatch):
+    monkeypatch.setattr(kernel, "_tried", False)
+    monkeypatch.setattr(kernel, "_loaded", None)
+    monkeypatch.setenv("HILRT_KERNEL", "0")
+    cfg = _config(tmp_path, 0.05, amplitude=0.5, faults=False)
+    parts = prepare(cfg)
+    loop = Loop(parts, None)
+    try:
+        res = loop.run(cfg.duration_s)
+    finally:
+        parts.driver.close()
+    assert res.ticks == 250
+    assert loop.kernel_line == "free run: Python tick path (kernel disabled (HILRT_KERNEL=0))"
