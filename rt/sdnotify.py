@@ -71,7 +71,10 @@ class SdNotifier:
         self.errors = 0
         """Datagrams that could not be sent (systemd gone, socket full)."""
         if self.address is not None:
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            # non-blocking: a notify socket nobody drains (its queue full) costs a counted
+            # error, never a stalled logger or loop
+            kind = socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+            self._sock = socket.socket(socket.AF_UNIX, kind)
 
     @property
     def enabled(self) -> bool:

@@ -46,6 +46,26 @@ def test_watchdog_interval_and_pid():
     assert watchdog_interval_ns({}) is None
 
 
+def test_a_full_notify_socket_counts_errors_and_never_blocks(tmp_path):
+    """Nobody reads the socket: its queue fills, later sends fail at once and are counted
+    (a blocking send would stall here; SIGALRM turns that into a failure)."""
+    path = str(tmp_path / "notify")
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(path)
+    n = SdNotifier({"NOTIFY_SOCKET": path})
+    old = signal.signal(signal.SIGALRM, lambda *_: pytest.fail("sd_notify send blocked"))
+    signal.alarm(10)
+    try:
+        sent = [n.watchdog() for _ in range(2000)]
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+        n.close()
+        sink.close()
+    assert sent[0] and not all(sent)
+    assert n.errors == sent.count(False) > 0
+
+
 def test_everything_is_a_noop_off_systemd():
     n = SdNotifier({})
     assert not n.enabled
