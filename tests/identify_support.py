@@ -21,6 +21,10 @@ COM_SHIFT_M = np.array([0.003, -0.004, 0.0])
 """Payload centre of mass moved by 5 mm."""
 SENSITIVITY = np.array([1.0, 1.0, 0.95, 1.0, 1.0, 1.0])
 """Accelerometer of leg 3 at -5 %."""
+DAMPING_FACTOR = 1.0
+"""The leg damping as the file's: the issue's rig changes only the values above. (A more
+damped rig has less resonance to reduce: the z-reduction requirement is relative to the
+rig's own uncontrolled peak, docs/identification.md.)"""
 NOISE = {"legs_rms_mps2": 0.002, "payload_rms_mps2": 0.002, "base_rms_mps2": 0.002}
 
 
@@ -30,7 +34,7 @@ def perturbed_rig():
     c = platform.damping_n_s_per_m["undamped"]
     truth = RigParameters(
         platform.leg_stiffness_n_per_m * STIFFNESS_FACTORS,
-        c * 1.3,
+        c * DAMPING_FACTOR,
         np.array(platform.payload_com_m) + COM_SHIFT_M,
         K_M_FACTORS.copy(),
         SENSITIVITY.copy(),

@@ -1,4 +1,4 @@
-"""hilrt.platform/1 (config/platform.yaml): validation and the derived joint geometry.
+"""hilrt.platform/1-/3 (config/platform.yaml): validation and the derived joint geometry.
 
 Geometry is checked against the file's own numbers (leg lengths, radii, height) and
 every bad value must raise InputError naming the file and the field.
@@ -94,7 +94,7 @@ def test_yaml_11_exponent_strings_are_numbers(tmp_path):
 
 
 BAD = [
-    ("format", "hilrt.platform/3", "format", "expected"),
+    ("format", "hilrt.platform/4", "format", "expected"),
     ("top_platform.mass_kg", ..., "top_platform.mass_kg", "missing value"),
     ("payload.mass_kg", -4.85, "payload.mass_kg", "positive"),
     ("legs.stiffness_n_per_m", 0.0, "legs.stiffness_n_per_m", "positive"),
@@ -152,3 +152,80 @@ def test_platform_1_files_still_read(data):
         parse_platform(old, SRC).leg_stiffness_n_per_m
         == parse_platform(data, SRC).leg_stiffness_n_per_m
     )
+
+
+PER_LEG_K = [5.52e4, 4.08e4, 5.28e4, 4.32e4, 5.04e4, 4.56e4]
+PER_LEG_KM = [5.94, 6.04, 5.84, 5.99, 5.89, 5.94]
+SENS = [1.0, 1.0, 0.95, 1.0, 1.0, 1.0]
+
+
+def _v3(data):
+    out = edited(data, "format", "hilrt.platform/3")
+    out = edited(out, "legs.stiffness_n_per_m", list(PER_LEG_K))
+    out = edited(out, "actuator.force_constant_n_per_a", list(PER_LEG_KM))
+    return edited(out, "legs.accelerometer_sensitivity", list(SENS))
+
+
+def test_platform_3_per_leg_values(data):
+    p = parse_platform(_v3(data), SRC)
+    np.testing.assert_array_equal(p.leg_stiffnesses, PER_LEG_K)
+    assert p.force_constant_n_per_a == pytest.approx(np.mean(PER_LEG_KM), rel=1e-15)
+    np.testing.assert_allclose(p.actuator_gain * p.force_constant_n_per_a, PER_LEG_KM, rtol=1e-14)
+    np.testing.assert_array_equal(p.accel_sensitivity, SENS)
+    plain = parse_platform(data, SRC)  # /2: one number each, unit factors
+    np.testing.assert_array_equal(plain.leg_stiffnesses, np.full(6, 4.8e4))
+    np.testing.assert_array_equal(plain.actuator_gain, np.ones(6))
+
+
+def test_platform_3_plant_has_the_per_leg_facts(data):
+    """DC leg stroke per commanded leg force is diag(g_j / k_j) (H square: H^T (H K H^T)^-1
+    H = K^-1), and each leg accelerometer row is s_i times the unit-sensitivity plant's."""
+    from hilrt.rt.formats.channels import (
+        LEG_ACCEL,
+        LEG_FORCE,
+        LEG_STROKE,
+        PLANT_INPUTS,
+        PLANT_OUTPUTS,
+        index_of,
+    )
+    from hilrt.tools.stewart import build_plant
+
+    p = parse_platform(_v3(data), SRC)
+    plant = build_plant(p, "undamped")
+    f, st = index_of(PLANT_INPUTS, LEG_FORCE), index_of(PLANT_OUTPUTS, LEG_STROKE)
+    dc = plant.D[st, f] - plant.C[st] @ np.linalg.solve(plant.A, plant.B[:, f])
+    np.testing.assert_allclose(dc, np.diag(p.actuator_gain / np.array(PER_LEG_K)), atol=1e-12)
+    unit = build_plant(
+        parse_platform(edited(_v3(data), "legs.accelerometer_sensitivity", ...), SRC), "undamped"
+    )
+    legs = index_of(PLANT_OUTPUTS, LEG_ACCEL)
+    np.testing.assert_allclose(plant.C[legs], np.array(SENS)[:, None] * unit.C[legs], rtol=1e-14)
+    np.testing.assert_array_equal(plant.C[st], unit.C[st])
+
+
+K, KM, S = (
+    "legs.stiffness_n_per_m",
+    "actuator.force_constant_n_per_a",
+    "legs.accelerometer_sensitivity",
+)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "fmt", "field", "words"),
+    [
+        (K, PER_LEG_K, "hilrt.platform/2", K, "/3"),
+        (K, PER_LEG_K[:5], None, K, "6 (per leg)"),
+        (K, [*PER_LEG_K[:5], -1.0], None, f"{K}[5]", "positive"),
+        (KM, ["x"] * 6, None, f"{KM}[0]", "finite"),
+        (S, SENS, "hilrt.platform/2", S, "/3"),
+        (S, [1.0, 0, 1, 1, 1, 1], None, S, "positive"),
+        (S, [1.0] * 5, None, S, "6 finite"),
+    ],
+)
+def test_bad_per_leg_values(data, key, value, fmt, field, words):
+    """Per-leg lists only in /3, six positive finite numbers, each named by its index."""
+    bad = edited(data, key, value) if fmt else edited(_v3(data), key, value)
+    with pytest.raises(InputError) as info:
+        parse_platform(bad, SRC)
+    assert info.value.field == field and words in info.value.message, str(info.value)
+    assert "\n" not in str(info.value)

@@ -1,12 +1,13 @@
 """What `hilrt identify` writes: the identified platform file, plant files, CSV, plots, report.
 
-``OUT/identified_platform.yaml`` is the prior platform file's text with the identified
-values replaced in place, each line's comment saying ``IDENTIFIED from LOG`` with its
-standard deviation; the per-leg values (which hilrt.platform/1's scalar fields cannot
-hold) go in ``provenance.identified`` (the format's free mapping).
-``OUT/plants/rig_identified.yaml`` is the full per-leg model (hilrt.tools.rigmodel) with
-the actuator gains relative to the identified mean k_M, ``OUT/plants/stewart_DAMPING.yaml``
-the platform file's own model (what `hilrt synth --platform` designs on).
+``OUT/identified_platform.yaml`` (hilrt.platform/3) is the prior platform file's text with
+the identified values replaced in place - per leg where they were identified (stiffness,
+k_M, accelerometer sensitivity), each line's comment saying ``IDENTIFIED from LOG`` with
+its standard deviation - and the ``tolerances:`` of what was identified replaced by what
+the identification achieves (hilrt.tools.idtolerances), with the reasoning beside each;
+``provenance.identified`` keeps the fit's numbers. ``OUT/plants/stewart_DAMPING.yaml`` are
+its model (what `hilrt synth DIR/identified_platform.yaml` designs on and `hilrt check`
+uses), ``OUT/plants/rig_identified.yaml`` the one in the configuration the rig was in.
 
 Size: the report's writers (platform and plant files, CSV, Markdown, plots) share one
 result object and its formatting; they are kept together so each figure is defined once.
@@ -14,17 +15,21 @@ result object and its formatting; they are kept together so each figure is defin
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import save_plant
-from hilrt.rt.formats.yamlio import atomic_write_text
+from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 from hilrt.tools.calibrate import replace_values
 from hilrt.tools.identify import Result, predicted_bands
-from hilrt.tools.platform import DAMPING_CONFIGS, Platform, load_platform
+from hilrt.tools.idtolerances import Entry, group_sigmas, identified_tolerances
+from hilrt.tools.margins import parse_tolerances
+from hilrt.tools.platform import DAMPING_CONFIGS, PLATFORM_FORMAT, Platform, load_platform
 from hilrt.tools.rigmodel import LEG_ROWS, PAYLOAD_ROWS, RigParameters, leg_frf, rig_plant
 from hilrt.tools.stewart import build_plant
 
@@ -39,33 +44,104 @@ def k_m_per_leg(result: Result) -> tuple[np.ndarray, np.ndarray]:
     return k0 * result.physical.params.actuator_gain, k0 * result.physical.std.actuator_gain
 
 
-def platform_text(result: Result, prior_path: Path, damping: str) -> str:
-    """The identified platform file (module docstring)."""
+def _flow(values) -> str:
+    return "[" + ", ".join(_g(float(v)) for v in values) + "]"
+
+
+def tolerance_entries(
+    result: Result, prior_data: Mapping[str, Any], prior_path: Path, damping: str
+) -> list[Entry]:
+    """The re-design's tolerance set (hilrt.tools.idtolerances) for this identification."""
+    ph = result.physical
+    prior = parse_tolerances(prior_data, str(prior_path))
+    _, entries = identified_tolerances(
+        prior,
+        rel_sigma=group_sigmas(ph.params, ph.std),
+        com_sigma_m=float(np.max(ph.std.payload_com_m)),
+        damping_identified=damping == "undamped",  # the sweep perturbs the undamped plant
+        sensitivity_identified=not ph.fixed_sensitivity,
+        fit_gap_percent=result.blackbox.fit_percent - ph.fit_percent,
+    )
+    return entries
+
+
+def _set_or_insert(
+    text: str, data: Mapping[str, Any], path: tuple[str, str], value: str, comment: str, src
+) -> str:
+    """``section.key: value  # comment``: replaced in place when the key is in ``data``,
+    else a new line under the section's header (the section appended when absent)."""
+    import re
+
+    section, key = path
+    lines = text.splitlines(keepends=True)
+    if isinstance(data.get(section), Mapping) and key in data[section]:
+        lines = replace_values(text, {path: {None: value}}, src, {path: comment}).splitlines(True)
+        return "".join(_drop_continued_comment(lines, section, key))
+    line = f"  {key}: {value}  {comment}\n"
+    for i, ln in enumerate(lines):
+        if re.match(rf"^{section}:\s*(#.*)?$", ln.rstrip("\r\n")):
+            return "".join(lines[: i + 1]) + line + "".join(lines[i + 1 :])
+    return text.rstrip("\n") + f"\n\n{section}:\n" + line
+
+
+def _drop_continued_comment(lines: list[str], section: str, key: str) -> list[str]:
+    """Without the comment-only lines that continued ``section.key``'s old comment (they
+    sit deeper than the key, right below it)."""
+    import re
+
+    inside = False
+    for i, ln in enumerate(lines):
+        if re.match(rf"^{section}:", ln):
+            inside = True
+        elif inside and re.match(rf"^(\s+){key}:", ln):
+            j = i + 1
+            while j < len(lines) and re.match(r"^\s{4,}#", lines[j]):
+                j += 1
+            return lines[: i + 1] + lines[j:]
+    return lines
+
+
+def platform_text(result: Result, prior_path: Path, damping: str, entries: list[Entry]) -> str:
+    """The identified platform file, hilrt.platform/3 (module docstring)."""
     p, s = result.physical.params, result.physical.std
     logs = ", ".join(Path(r.path).name for r in result.records)
     tag = f"IDENTIFIED from {logs}"
     km, km_std = k_m_per_leg(result)
-    k_mean = float(np.mean(p.stiffness_n_per_m))
-    k_std = float(np.sqrt(np.sum(s.stiffness_n_per_m**2)) / 6)
+    src = str(prior_path)
+    data = load_yaml_mapping(prior_path)
     targets = {
-        ("legs", "stiffness_n_per_m"): {None: _g(k_mean)},
+        ("format",): {None: PLATFORM_FORMAT},
+        ("legs", "stiffness_n_per_m"): {None: _flow(p.stiffness_n_per_m)},
         ("legs", "damping_n_s_per_m", damping): {None: _g(p.damping_n_s_per_m)},
-        ("actuator", "force_constant_n_per_a"): {None: _g(float(np.mean(km)))},
-        ("payload", "com_offset_m"): {None: "[" + ", ".join(_g(v) for v in p.payload_com_m) + "]"},
+        ("actuator", "force_constant_n_per_a"): {None: _flow(km)},
+        ("payload", "com_offset_m"): {None: _flow(p.payload_com_m)},
     }
     comments = {
-        ("legs", "stiffness_n_per_m"): f"# {tag}: mean of the legs' (identified.legs), "
-        f"+- {k_std:.3g} N/m",
+        ("format",): "# per-leg values (hilrt identify)",
+        ("legs", "stiffness_n_per_m"): f"# {tag}, legs 1-6: +- "
+        + ", ".join(f"{v:.3g}" for v in s.stiffness_n_per_m)
+        + " N/m",
         ("legs", "damping_n_s_per_m", damping): f"# {tag}: +- {s.damping_n_s_per_m:.3g} N*s/m",
-        ("actuator", "force_constant_n_per_a"): f"# {tag}: mean of the legs' k_M, "
-        f"+- {float(np.sqrt(np.sum(km_std**2)) / 6):.3g} N/A",
+        ("actuator", "force_constant_n_per_a"): f"# {tag}, legs 1-6 (the controller uses "
+        f"their mean {float(np.mean(km)):.4g}): +- " + ", ".join(f"{v:.2g}" for v in km_std),
         ("payload", "com_offset_m"): f"# {tag}: +- ["
         + ", ".join(f"{v * 1e3:.3g}" for v in s.payload_com_m)
         + "] mm",
     }
-    text = replace_values(
-        prior_path.read_text(encoding="utf-8"), targets, str(prior_path), comments
-    )
+    text = replace_values(prior_path.read_text(encoding="utf-8"), targets, src, comments)
+    if not result.physical.fixed_sensitivity:
+        text = _set_or_insert(
+            text,
+            data,
+            ("legs", "accelerometer_sensitivity"),
+            _flow(p.sensitivity),
+            f"# {tag}, measured / true, legs 1-6: +- "
+            + ", ".join(f"{v:.2g}" for v in s.sensitivity),
+            src,
+        )
+    for e in entries:
+        value = _flow(e.value) if isinstance(e.value, tuple) else _g(e.value)
+        text = _set_or_insert(text, data, ("tolerances", e.key), value, f"# {e.reason}", src)
     section = {
         "identified": {
             "from_logs": [r.path for r in result.records],
@@ -87,9 +163,8 @@ def platform_text(result: Result, prior_path: Path, damping: str) -> str:
         }
     }
     comment = (
-        f"# {tag} (hilrt identify): per-leg values and 1-sigma uncertainties. Not read by\n"
-        "# hilrt.platform/1 (scalar fields above hold the means); plants/rig_identified.yaml\n"
-        "# carries the per-leg model.\n"
+        f"# {tag} (hilrt identify): the fitted values and 1-sigma uncertainties (statistical\n"
+        "# only, several times too small: the tolerances: above say what is used instead).\n"
     )
     return with_provenance(text, comment + yaml.safe_dump(section, sort_keys=False), prior_path)
 
@@ -113,24 +188,28 @@ def with_provenance(text: str, block: str, source: Path) -> str:
 
 
 def write_outputs(
-    result: Result, platform: Platform, prior_path: Path, damping: str, out: Path
+    result: Result,
+    platform: Platform,
+    prior_path: Path,
+    damping: str,
+    out: Path,
+    entries: list[Entry],
 ) -> dict[str, Path]:
     """Write every output into ``out`` (created); returns name -> path."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plants").mkdir(exist_ok=True)
     paths: dict[str, Path] = {}
-    text = platform_text(result, prior_path, damping)
+    text = platform_text(result, prior_path, damping, entries)
     paths["platform"] = out / "identified_platform.yaml"
     atomic_write_text(paths["platform"], text)
     ident = load_platform(paths["platform"])  # the file must parse as a platform
-    p = result.physical.params
-    g = p.actuator_gain / np.mean(p.actuator_gain)
-    rel = RigParameters(p.stiffness_n_per_m, p.damping_n_s_per_m, p.payload_com_m, g, p.sensitivity)
     prov = {"identified_from": [r.path for r in result.records], "platform": str(paths["platform"])}
+    rig = RigParameters.nominal(ident, ident.damping_n_s_per_m[damping])
     paths["rig_plant"] = out / "plants" / "rig_identified.yaml"
-    save_plant(rig_plant(ident, rel, "rig_identified", prov), paths["rig_plant"])
-    paths["plant"] = out / "plants" / f"stewart_{damping}.yaml"
-    save_plant(build_plant(ident, damping, prov), paths["plant"])
+    save_plant(rig_plant(ident, rig, "rig_identified", prov), paths["rig_plant"])
+    for config in DAMPING_CONFIGS:
+        paths[f"plant_{config}"] = out / "plants" / f"stewart_{config}.yaml"
+        save_plant(build_plant(ident, config, prov), paths[f"plant_{config}"])
     paths["frf_csv"] = out / "frf.csv"
     atomic_write_text(paths["frf_csv"], frf_csv(result, platform))
     paths["parameters_csv"] = out / "parameters.csv"
@@ -344,7 +423,28 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
     return paths
 
 
-def report_md(result: Result, paths: dict[str, Path], check_lines: list[str]) -> str:
+def tolerance_lines(entries: list[Entry]) -> list[str]:
+    """The report's table of the re-design's tolerance set."""
+    lines = [
+        "## Tolerance set for the re-design (`identified_platform.yaml` `tolerances:`)",
+        "",
+        "| tolerance | value | why |",
+        "|---|---|---|",
+    ]
+    for e in entries:
+        v = (
+            f"[{e.value[0]:.4g}, {e.value[1]:.4g}]"
+            if isinstance(e.value, tuple)
+            else f"{e.value:.4g}"
+        )
+        lines.append(f"| {e.key} | {v} | {e.reason} |")
+    lines += ["", "Every other tolerance is the prior's (not identified).", ""]
+    return lines
+
+
+def report_md(
+    result: Result, paths: dict[str, Path], check_lines: list[str], entries: list[Entry]
+) -> str:
     """The Markdown report."""
     est, ph, bb = result.estimate, result.physical, result.blackbox
     rec = result.records[0]
@@ -390,6 +490,7 @@ def report_md(result: Result, paths: dict[str, Path], check_lines: list[str]) ->
         "",
         "Black-box orders tried: " + ", ".join(f"{n}: {v:.1f} %" for n, v in result.order_table),
         "",
+        *tolerance_lines(entries),
         "## Shipped controller on the identified plant",
         "",
         *check_lines,
@@ -401,34 +502,27 @@ def report_md(result: Result, paths: dict[str, Path], check_lines: list[str]) ->
     return "\n".join(lines)
 
 
-def controller_check(controller_path: Path, rig_plant_path: Path) -> list[str]:
-    """Report lines: the controller's sampled closed loop on the identified per-leg plant
-    (hilrt.rt.sampled.closed_loop: stable iff every |eig| < 1). The robust-control check
-    (`hilrt check`, issue 11) is run too when this hilrt has it."""
-    import importlib.util
+def controller_check(controller_path: Path, paths: dict[str, Path]) -> list[str]:
+    """Report lines: the controller's sampled closed loop on the identified rig
+    (hilrt.rt.sampled.closed_loop: stable iff every |eig| < 1), then `hilrt check` of it on
+    the identified undamped plant with the identified platform's requirements and
+    tolerance set (the requirements' reference plant is the undamped one)."""
+    import subprocess
+    import sys
 
     from hilrt.rt.formats.ssfile import load_controller, load_plant
     from hilrt.rt.sampled import closed_loop
 
+    rig = paths["rig_plant"]
     ctrl = load_controller(controller_path)
-    cl = closed_loop(load_plant(rig_plant_path), ctrl)
+    cl = closed_loop(load_plant(rig), ctrl)
     rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
     verdict = "stable" if rho < 1.0 else "UNSTABLE - do not arm it on this rig"
     lines = [
-        f"`{controller_path.name}` on `plants/{rig_plant_path.name}`: sampled closed loop "
+        f"`{controller_path.name}` on `plants/{rig.name}`: sampled closed loop "
         f"{verdict} (spectral radius {rho:.6f})."
     ]
-    platform_path = rig_plant_path.parent.parent / "identified_platform.yaml"
-    if importlib.util.find_spec("hilrt.tools.check_cli") is None:
-        lines.append(
-            "The robust-control requirements (`hilrt check`, issue 11) are not in this hilrt: "
-            f"run `hilrt check {controller_path} --plant plants/{rig_plant_path.name} "
-            f"--platform {platform_path.name}` where it is."
-        )
-        return lines
-    import subprocess
-    import sys
-
+    plant, platform = paths["plant_undamped"], paths["platform"]
     done = subprocess.run(
         [
             sys.executable,
@@ -437,9 +531,9 @@ def controller_check(controller_path: Path, rig_plant_path: Path) -> list[str]:
             "check",
             str(controller_path),
             "--plant",
-            str(rig_plant_path),
+            str(plant),
             "--platform",
-            str(platform_path),
+            str(platform),
         ],
         capture_output=True,
         text=True,
@@ -448,7 +542,10 @@ def controller_check(controller_path: Path, rig_plant_path: Path) -> list[str]:
     verdict = {0: "meets every requirement", 1: "MISSES a requirement"}.get(
         done.returncode, f"could not be checked (exit {done.returncode})"
     )
-    lines.append(f"`hilrt check` on the identified plant: the controller {verdict}.")
+    lines.append(
+        f"`hilrt check {controller_path.name} --plant plants/{plant.name} --platform "
+        f"{platform.name}` (the identified plant and tolerance set): the controller {verdict}."
+    )
     lines += ["", "```", *(done.stdout + done.stderr).strip().splitlines(), "```"]
     return lines
 
@@ -481,15 +578,16 @@ def run(
         min_coherence=min_coherence,
     )
     out = Path(out)
-    paths = write_outputs(result, platform, platform_path, damping, out)
+    entries = tolerance_entries(result, load_yaml_mapping(platform_path), platform_path, damping)
+    paths = write_outputs(result, platform, platform_path, damping, out, entries)
     ctrl = Path(controller) if controller else Path(result.records[0].controller_path)
     check = (
-        controller_check(ctrl, paths["rig_plant"])
+        controller_check(ctrl, paths)
         if ctrl.is_file()
         else [f"controller file {ctrl} not found: no check"]
     )
     paths["report"] = out / "report.md"
-    atomic_write_text(paths["report"], report_md(result, paths, check))
+    atomic_write_text(paths["report"], report_md(result, paths, check, entries))
     ph = result.physical
     p, s = ph.params, ph.std
     km, km_std = k_m_per_leg(result)

@@ -52,9 +52,9 @@ from typing import Any
 import numpy as np
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import LEG_FORCE, LEG_STROKE, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS
 from hilrt.rt.formats.ssfile import ControllerFile, PlantFile
-from hilrt.rt.sampled import FORCE_SLICE, closed_loop, loop_at_plant_input, sampled_plant
+from hilrt.rt.sampled import closed_loop, loop_at_plant_input, sampled_plant
 from hilrt.rt.validate import finite_number
 from hilrt.tools.freqresp import peak, peak_of, points
 from hilrt.tools.platform import Platform
@@ -67,7 +67,6 @@ LATENCY_STEP_TICKS = 0.1
 LATENCY_SCAN_MAX_TICKS = 3.0
 DISK_POINTS = 600
 PEAK_POINTS = 600
-STROKE = index_of(PLANT_OUTPUTS, LEG_STROKE)
 _PAYLOAD_Z = PLANT_OUTPUTS.index(next(s for s in PLANT_OUTPUTS if s.name == "payload_accel_z"))
 _BASE_Z = 2  # plant input base_accel_z
 
@@ -186,9 +185,8 @@ def nominal_sample() -> Sample:
 def perturbed_plant(platform: Platform, s: Sample) -> PlantFile:
     """The undamped plant of ``platform`` with ``s``'s mass, CoM, damping and leg springs.
 
-    Payload mass and inertia scale together (same shape, other density); the per-leg
-    spring change enters exactly as a force -dk_i * stroke_i on leg i (stroke outputs,
-    D = 0), so no second plant model is needed.
+    Payload mass and inertia scale together (same shape, other density); the springs are
+    the platform's (per leg for a hilrt.platform/3 file) times ``s.stiffness``.
     """
     from hilrt.tools.stewart import build_plant
 
@@ -198,15 +196,9 @@ def perturbed_plant(platform: Platform, s: Sample) -> PlantFile:
         payload_inertia_kgm2=platform.payload_inertia_kgm2 * s.payload_mass,
         payload_com_m=platform.payload_com_m + s.payload_com_shift_m,
         damping_n_s_per_m={k: v * s.damping for k, v in platform.damping_n_s_per_m.items()},
+        leg_stiffness_n_per_m=platform.leg_stiffnesses * s.stiffness,
     )
-    plant = build_plant(p, "undamped")
-    dk = np.diag(platform.leg_stiffness_n_per_m * (s.stiffness - 1.0))
-    if not np.any(dk):
-        return plant
-    Cs = plant.C[STROKE]
-    A = plant.A - plant.B[:, FORCE_SLICE] @ dk @ Cs
-    C = plant.C - plant.D[:, FORCE_SLICE] @ dk @ Cs
-    return dataclasses.replace(plant, A=A, C=C)
+    return build_plant(p, "undamped")
 
 
 def corner_samples(t: Tolerances, com_direction: np.ndarray) -> list[Sample]:

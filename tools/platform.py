@@ -1,5 +1,11 @@
-"""The platform description (``hilrt.platform/2``, config/platform.yaml) and its geometry.
+"""The platform description (``hilrt.platform/3``, config/platform.yaml) and its geometry.
 
+``hilrt.platform/3`` adds the per-leg values an identification measures (``hilrt
+identify``): ``legs.stiffness_n_per_m`` and ``actuator.force_constant_n_per_a`` may be a
+list of six (legs 1..6) instead of one number, and ``legs.accelerometer_sensitivity``
+(six factors, measured / true acceleration, default 1) is new. The model
+(:func:`hilrt.tools.stewart.plant_matrices`) uses them; a per-leg k_M enters as the
+actuator gain ``k_M,i / mean(k_M)``, the mean being the controller's k_M.
 ``hilrt.platform/2`` adds the optional ``requirements:`` and ``tolerances:`` sections
 (read by :mod:`hilrt.tools.margins`) and the synthesis keys ``paper_weights``,
 ``sensor_high_pass_hz`` and ``actuation_latency_ticks`` (:mod:`hilrt.tools.synthesis`);
@@ -15,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +32,8 @@ from hilrt.rt.formats.ssfile import MAX_CURRENT_LIMIT_A
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.validate import flag, known_keys, number
 
-PLATFORM_FORMAT = "hilrt.platform/2"
-PLATFORM_FORMATS = ("hilrt.platform/1", PLATFORM_FORMAT)
+PLATFORM_FORMAT = "hilrt.platform/3"
+PLATFORM_FORMATS = ("hilrt.platform/1", "hilrt.platform/2", PLATFORM_FORMAT)
 """Every version this reader accepts (newest last)."""
 DAMPING_CONFIGS = ("undamped", "passive")
 
@@ -50,7 +56,8 @@ class Platform:
     payload_mass_kg: float
     payload_inertia_kgm2: np.ndarray
     payload_com_m: np.ndarray
-    leg_stiffness_n_per_m: float
+    leg_stiffness_n_per_m: float | np.ndarray
+    """One spring for all legs, or (hilrt.platform/3) six, N/m; :attr:`leg_stiffnesses`."""
     stroke_limit_m: float
     upper_mass_kg: float
     upper_inertia_kgm2: np.ndarray
@@ -61,11 +68,21 @@ class Platform:
     upper_com_m: float
     damping_n_s_per_m: dict[str, float]
     force_constant_n_per_a: float
+    """The nominal k_M (the controller's), N/A: a per-leg file's mean."""
     current_limit_a: float
     top_joints_m: np.ndarray
     """p_i, 6x3, from the top-joint circle's centre (rest pose, base-frame axes)."""
     base_joints_m: np.ndarray
     """b_i, 6x3, from the base-joint circle's centre."""
+    actuator_gain: np.ndarray = field(default_factory=lambda: np.ones(6))
+    """Per leg, k_M,i / force_constant_n_per_a (hilrt.platform/3; 1 otherwise)."""
+    accel_sensitivity: np.ndarray = field(default_factory=lambda: np.ones(6))
+    """Per leg accelerometer, measured / true acceleration (hilrt.platform/3; 1 otherwise)."""
+
+    @property
+    def leg_stiffnesses(self) -> np.ndarray:
+        """The six legs' spring stiffness, N/m (equal unless the file gives them per leg)."""
+        return np.broadcast_to(np.asarray(self.leg_stiffness_n_per_m, dtype=float), (6,)).copy()
 
     @property
     def leg_units(self) -> np.ndarray:
@@ -83,6 +100,20 @@ def _num(section: Mapping[str, Any], key: str, where: str, src, *, allow_zero=Fa
     if key not in section:
         raise InputError(src, f"{where}.{key}", "missing value")
     return number(section[key], src, f"{where}.{key}", lo=0.0, lo_open=not allow_zero)
+
+
+def _per_leg(section, key: str, where: str, src, per_leg_ok: bool) -> float | np.ndarray:
+    """``section[key]``: a number > 0, or (hilrt.platform/3) a list of six such numbers."""
+    v = section.get(key)
+    if not isinstance(v, list):
+        return _num(section, key, where, src)
+    if not per_leg_ok:
+        raise InputError(src, f"{where}.{key}", "a per-leg list needs format hilrt.platform/3")
+    if len(v) != 6:
+        raise InputError(src, f"{where}.{key}", f"must be one number or 6 (per leg), got {v!r}")
+    return np.array(
+        [number(x, src, f"{where}.{key}[{i}]", lo=0.0, lo_open=True) for i, x in enumerate(v)]
+    )
 
 
 def _section(data: Mapping[str, Any], key: str, src) -> Mapping[str, Any]:
@@ -162,6 +193,7 @@ _SECTION_KEYS = {
         "count", "stiffness_n_per_m", "stroke_limit_m", "upper_mass_kg", "upper_inertia_kgm2",
         "lower_mass_kg", "lower_inertia_kgm2", "include_leg_inertia",
         "lower_com_from_base_joint_m", "upper_com_from_top_joint_m", "damping_n_s_per_m",
+        "accelerometer_sensitivity",  # hilrt.platform/3
     ),
     "actuator": ("force_constant_n_per_a", "current_limit_a"),
 }  # fmt: skip
@@ -221,6 +253,16 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
         lo_open=True,
         hi=MAX_CURRENT_LIMIT_A,
     )
+    v3 = data.get("format") == PLATFORM_FORMAT
+    k_m = _per_leg(ac, "force_constant_n_per_a", "actuator", src, v3)
+    k_m_mean = float(np.mean(k_m))
+    sens = np.ones(6)
+    if "accelerometer_sensitivity" in lg:
+        if not v3:
+            raise InputError(src, "legs.accelerometer_sensitivity", "needs hilrt.platform/3")
+        sens = _vector(lg, "accelerometer_sensitivity", "legs", src, n=6)
+        if np.any(sens <= 0):
+            raise InputError(src, "legs.accelerometer_sensitivity", "must be positive factors")
     top = _joint_ring(r_top, half_top, (60.0, 180.0, 300.0))
     # leg i's top joint: pair (60,180,300) each split; base pairs at (0,120,240). Leg 1 goes from
     # base +beta (near 0 deg) to top 60-half (near 60 deg); leg 2 from base 120-beta to top 60+half.
@@ -243,7 +285,7 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
         payload_mass_kg=_num(pl, "mass_kg", "payload", src),
         payload_inertia_kgm2=_inertia(pl, "inertia_kgm2", "payload", src),
         payload_com_m=_vector(pl, "com_offset_m", "payload", src),
-        leg_stiffness_n_per_m=_num(lg, "stiffness_n_per_m", "legs", src),
+        leg_stiffness_n_per_m=_per_leg(lg, "stiffness_n_per_m", "legs", src, v3),
         stroke_limit_m=_num(lg, "stroke_limit_m", "legs", src),
         upper_mass_kg=_num(lg, "upper_mass_kg", "legs", src),
         upper_inertia_kgm2=_vector(lg, "upper_inertia_kgm2", "legs", src),
@@ -253,13 +295,15 @@ def parse_platform(data: Mapping[str, Any], source: str | None = None) -> Platfo
         lower_com_m=_num(lg, "lower_com_from_base_joint_m", "legs", src, allow_zero=True),
         upper_com_m=_num(lg, "upper_com_from_top_joint_m", "legs", src, allow_zero=True),
         damping_n_s_per_m=damp,
-        force_constant_n_per_a=_num(ac, "force_constant_n_per_a", "actuator", src),
+        force_constant_n_per_a=k_m_mean,
         current_limit_a=limit,
         top_joints_m=top,
         base_joints_m=base,
+        actuator_gain=np.asarray(k_m, dtype=float) / k_m_mean * np.ones(6),
+        accel_sensitivity=sens,
     )
 
 
 def load_platform(path: str | Path) -> Platform:
-    """Load and validate config/platform.yaml (or another hilrt.platform/1 or /2 file)."""
+    """Load and validate config/platform.yaml (or another hilrt.platform/1, /2 or /3 file)."""
     return parse_platform(load_yaml_mapping(path), str(path))

@@ -1,13 +1,13 @@
-"""The Stewart model with the per-leg parameters a rig identification fits.
+"""The per-leg parameters a rig identification fits, on the Stewart model.
 
 :class:`RigParameters` are what differs between legs and rigs: per-leg spring stiffness
 (N/m), one viscous leg damping (N*s/m), the payload's centre of mass (m, from the top-joint
 circle's centre), per-leg actuator gain ``g_j = k_M,j / k_M,nominal`` (the force the leg
 gives per newton commanded) and per-leg accelerometer sensitivity ``s_i`` (measured /
-true acceleration). The plant is hilrt.tools.stewart's, with the stiffness per leg
-(``H diag(k) H^T``), the leg-force input columns scaled by g and the leg-accelerometer
-output rows by s. Masses and geometry stay the platform file's (a weighed payload: the
-mass cannot be told apart from k_M by force-to-acceleration data, docs/identification.md).
+true acceleration). :func:`rig_platform` puts them into a Platform (the hilrt.platform/3
+per-leg fields), so the plant is hilrt.tools.stewart's, one model. Masses and geometry
+stay the platform file's (a weighed payload: the mass cannot be told apart from k_M by
+force-to-acceleration data, docs/identification.md).
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilrt.rt.formats.channels import (
-    LEG_ACCEL,
     PAYLOAD_ACCEL,
     PLANT_INPUTS,
     PLANT_OUTPUTS,
@@ -28,9 +27,8 @@ from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.rt.sampled import FORCE_SLICE, zoh
 from hilrt.tools.freqresp import points, response
 from hilrt.tools.platform import Platform
-from hilrt.tools.stewart import plant_matrices
+from hilrt.tools.stewart import LEG_ROWS, plant_matrices
 
-LEG_ROWS = index_of(PLANT_OUTPUTS, LEG_ACCEL)
 PAYLOAD_ROWS = index_of(PLANT_OUTPUTS, PAYLOAD_ACCEL)
 N_LEGS = 6
 
@@ -47,35 +45,31 @@ class RigParameters:
 
     @classmethod
     def nominal(cls, platform: Platform, damping_n_s_per_m: float) -> RigParameters:
-        """The platform file's values: equal legs, unit gains."""
+        """The platform file's values (its per-leg ones where it has them)."""
         return cls(
-            np.full(N_LEGS, platform.leg_stiffness_n_per_m),
+            platform.leg_stiffnesses,
             float(damping_n_s_per_m),
             np.array(platform.payload_com_m, dtype=float),
-            np.ones(N_LEGS),
-            np.ones(N_LEGS),
+            np.array(platform.actuator_gain, dtype=float),
+            np.array(platform.accel_sensitivity, dtype=float),
         )
 
 
 def rig_platform(platform: Platform, p: RigParameters) -> Platform:
-    """The platform with per-leg stiffness (an array, which stewart.py's H k H^T takes
-    column-wise) and the payload's centre of mass replaced."""
+    """The platform with ``p``'s per-leg stiffness, actuator gains, sensitivities and
+    payload centre of mass (the damping is an argument of the plant, not of the platform)."""
     return dataclasses.replace(
         platform,
         leg_stiffness_n_per_m=np.asarray(p.stiffness_n_per_m, dtype=float),
         payload_com_m=np.asarray(p.payload_com_m, dtype=float),
+        actuator_gain=np.asarray(p.actuator_gain, dtype=float),
+        accel_sensitivity=np.asarray(p.sensitivity, dtype=float),
     )
 
 
 def rig_matrices(platform: Platform, p: RigParameters):
     """Continuous (A, B, C, D) in PLANT_INPUTS / PLANT_OUTPUTS order, gains folded in."""
-    A, B, C, D = plant_matrices(rig_platform(platform, p), p.damping_n_s_per_m)
-    B, C, D = B.copy(), C.copy(), D.copy()
-    B[:, FORCE_SLICE] *= p.actuator_gain[None, :]
-    D[:, FORCE_SLICE] *= p.actuator_gain[None, :]
-    C[LEG_ROWS] *= p.sensitivity[:, None]
-    D[LEG_ROWS] *= p.sensitivity[:, None]
-    return A, B, C, D
+    return plant_matrices(rig_platform(platform, p), p.damping_n_s_per_m)
 
 
 def rig_plant(platform: Platform, p: RigParameters, name: str, provenance: dict) -> PlantFile:

@@ -15,17 +15,23 @@ is x = [q; q'] (12 states, eq. 23). Outputs:
   (eq. 27: absolute acceleration of the top joint along the leg);
 * payload acceleration at its centre of mass r: a_b + q''_t + alpha x r;
 * leg strokes H_p^T q.
+
+Per-leg facts of a hilrt.platform/3 file (an identified rig): K = diag(k_i); the leg-force
+input columns are scaled by the actuator gains g_i = k_M,i / k_M and the leg-accelerometer
+output rows by the sensitivities s_i (all 1 for a /1 or /2 file).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
+from hilrt.rt.formats.channels import LEG_ACCEL, PLANT_INPUTS, PLANT_OUTPUTS, index_of
 from hilrt.rt.formats.ssfile import PlantFile
+from hilrt.rt.sampled import FORCE_SLICE
 from hilrt.tools.platform import DAMPING_CONFIGS, Platform
 
 N_DOF = 6
+LEG_ROWS = index_of(PLANT_OUTPUTS, LEG_ACCEL)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -96,8 +102,7 @@ def plant_matrices(platform: Platform, leg_damping_n_s_per_m: float):
     H = jacobian(platform)
     M, Mb = inertia_matrices(platform)
     Minv = np.linalg.inv(M)
-    k = platform.leg_stiffness_n_per_m
-    Kq = k * H @ H.T
+    Kq = H @ np.diag(platform.leg_stiffnesses) @ H.T
     Cq = leg_damping_n_s_per_m * H @ H.T
     # q'' = Minv(-Kq q - Cq q' - Mb a_b + w + H F) = Aq [q; q'] + Bq [a_b; w; F]
     Aq = np.hstack([-Minv @ Kq, -Minv @ Cq])
@@ -115,6 +120,13 @@ def plant_matrices(platform: Platform, leg_damping_n_s_per_m: float):
     D_str = np.zeros((6, 15))
     C = np.vstack([C_leg, C_pay, C_str])
     D = np.vstack([D_leg, D_pay, D_str])
+    # hilrt.platform/3 per-leg facts: leg i's force is g_i times the commanded one (its k_M
+    # over the controller's), and its accelerometer reads s_i times the true acceleration.
+    g = platform.actuator_gain
+    B[:, FORCE_SLICE] *= g[None, :]
+    D[:, FORCE_SLICE] *= g[None, :]
+    C[LEG_ROWS] *= platform.accel_sensitivity[:, None]
+    D[LEG_ROWS] *= platform.accel_sensitivity[:, None]
     return A, B, C, D
 
 
@@ -140,9 +152,9 @@ def build_plant(platform: Platform, damping: str, provenance: dict | None = None
 
 
 def vertical_frequency_closed_form_hz(platform: Platform) -> float:
-    """sqrt(6 k sin^2(theta) / m) / 2 pi with m the moving mass (legs massless)."""
+    """sqrt(sum k_i sin^2(theta) / m) / 2 pi with m the moving mass (legs massless)."""
     s = platform.height_m / platform.leg_length_m
-    kv = 6 * platform.leg_stiffness_n_per_m * s * s
+    kv = float(np.sum(platform.leg_stiffnesses)) * s * s
     return float(np.sqrt(kv / platform.moving_mass_kg) / (2 * np.pi))
 
 
