@@ -82,3 +82,92 @@ def run(folder: Path, mode: str, duration_s: float, amplitude_n: float) -> Path:
     cfg = load_config(str(run_config(folder, mode, duration_s, amplitude_n)))
     execute(cfg, status=False)
     return folder / f"id-{mode}.mcap"
+
+
+def can_run_config(folder: Path, duration_s: float, period_s: float, channel: str) -> Path:
+    """config/can.yaml at its 1 kHz on python-can's virtual bus, the perturbed rig in the
+    rig simulator (driver.rig), an open-loop multisine; no real-time."""
+    from hilrt.rt.formats.ssfile import load_controller
+    from hilrt.rt.paths import CONFIG_DIR
+
+    platform, truth, _ = perturbed_rig()
+    save_plant(rig_plant(platform, truth, "perturbed_rig", {}), folder / "rig.yaml")
+    cfg = yaml.safe_load((CONFIG_DIR / "can.yaml").read_text())
+    ctrl = CONTROLLERS_DIR / "hinf_1khz.yaml"
+    cfg["controller"] = str(ctrl)
+    cfg["supervisor"]["start"] = "armed"
+    cfg["loop"].update(duration_s=duration_s, free_run=True)
+    cfg["realtime"] = {"priority": None, "lock_memory": False, "cpu_dma_latency_us": None}
+    driver = cfg["driver"]
+    driver["bus"] = {"interface": "virtual", "channel": channel, "bitrate": 1_000_000}
+    driver["dbc"] = str(CONFIG_DIR / "can" / "stewart.dbc")
+    driver["rig"] = {
+        "plant": "rig.yaml",
+        "force_constant_n_per_a": load_controller(ctrl).saturation.force_constant_n_per_a,
+        "excitation": {"type": "random", "f0_hz": 1.0, "f1_hz": 300.0, "rms_mps2": 0.2},
+        "seed": 3,
+    }
+    cfg["identification"] = {
+        "signal": "multisine",
+        "amplitude_n": 1.5,
+        "f0_hz": 2.0,
+        "f1_hz": 200.0,
+        "period_s": period_s,
+    }
+    cfg["log"] = {"path": "id-can.mcap"}
+    path = folder / "id-can.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def can_run(folder: Path, duration_s: float, period_s: float, channel: str):
+    """Run :func:`can_run_config` in virtual time: the rig simulator answers each frame the
+    driver sends inside that send (no rig thread), and the driver's clock is the rig's,
+    one period per tick (moved on by the tick's commands), so a loaded machine cannot make
+    a frame late (the frames, their DBC coding, counters, status frames and deadlines are
+    the real driver's and rig's). Returns
+    (log path, the rig's applied current per SYNC in A, (n_sync, 6))."""
+    import types
+
+    import hilrt.drivers.can.driver as can_driver
+    from hilrt.drivers.can.rigsim_cli import rig_from_run_config
+    from hilrt.rt.session import execute, load_config
+
+    path = can_run_config(folder, duration_s, period_s, channel)
+    rig = rig_from_run_config(path)
+    applied = []
+    on_sync = rig._on_sync
+    clock = {"ns": 0}
+
+    def record_and_step(msg):
+        applied.append(np.where(rig.enabled, rig.current_a, 0.0))
+        on_sync(msg)
+
+    def monotonic_ns() -> int:
+        clock["ns"] += 1
+        return clock["ns"]
+
+    rig._on_sync = record_and_step
+    real_open, real_time = can_driver.open_bus, can_driver.time
+
+    def open_inline(kwargs, source):
+        bus = real_open(kwargs, source)
+        send = bus.send
+
+        def send_and_answer(msg, timeout=None):
+            send(msg, timeout)
+            rig.handle(msg)
+            if msg.arbitration_id != rig.layout.sync.frame_id:  # a command: the tick's end
+                clock["ns"] = max(clock["ns"], len(applied) * round(rig.period_s * 1e9))
+
+        bus.send = send_and_answer
+        return bus
+
+    can_driver.open_bus = open_inline
+    can_driver.time = types.SimpleNamespace(monotonic_ns=monotonic_ns)
+    try:
+        execute(load_config(str(path)), status=False)
+    finally:
+        can_driver.open_bus, can_driver.time = real_open, real_time
+        rig.close()
+    return folder / "id-can.mcap", np.array(applied)

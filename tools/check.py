@@ -19,6 +19,7 @@ from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
 from hilrt.tools.margins import compute_margins, parse_requirements, parse_tolerances, table
 from hilrt.tools.platform import parse_platform
+from hilrt.tools.stewart import for_controller_k_m
 from hilrt.tools.synthesis import parse_settings
 
 
@@ -55,6 +56,8 @@ def check(
     requirements = parse_requirements(data, str(platform_path))
     tolerances = parse_tolerances(data, str(platform_path))
     latency = nominal_latency(controller, settings, latency_ticks)
+    k_c = controller.saturation.force_constant_n_per_a
+    platform, plant, ratio = for_controller_k_m(platform, plant, k_c)
     m = compute_margins(
         plant,
         controller,
@@ -65,6 +68,11 @@ def check(
         tolerances=tolerances if robustness else None,
     )
     print(f"{controller_path} on {plant_path} ({1.0 / controller.sample_time_s:g} Hz):")
+    if ratio != 1.0:
+        print(
+            f"k_M: platform {platform.force_constant_n_per_a * ratio:.4g} N/A, controller "
+            f"{k_c:.4g} N/A: every leg's force is x{ratio:.4f} the commanded (checked so)"
+        )
     print("\n".join(table(m, requirements)))
     print(f"done in {time.monotonic() - t0:.1f} s")
     for f in m.failures:

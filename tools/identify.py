@@ -140,19 +140,23 @@ def _attachment_yaml(log, name: str, path: str) -> dict:
     return yaml.safe_load(data.decode("utf-8"))
 
 
-def _longest_run(mask: np.ndarray) -> tuple[int, int]:
-    """[start, stop) of the longest run of True."""
-    if not np.any(mask):
-        return 0, 0
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of every run of True."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    starts, stops = np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]
-    i = int(np.argmax(stops - starts))
-    return int(starts[i]), int(stops[i])
+    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist(), strict=True))
 
 
-def load_record(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> Record:
-    """The steady identification part of one log; InputError naming the log for no test
-    signal, a broken tick clock or too little data."""
+def _settled(good: np.ndarray, n: int) -> np.ndarray:
+    """``good`` and no bad tick among the ``n`` before (a dropout's transient decays)."""
+    bad = np.concatenate([np.zeros(n + 1, dtype=np.int64), np.cumsum(~good)])
+    return good & (bad[n + 1 :] - bad[: len(good)] == 0)
+
+
+def load_records(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> list[Record]:
+    """The steady identification parts of one log: every stretch of ticks at full output,
+    without fault, ``settle_s`` after the test signal's ramp and after any bad tick (a lost
+    CAN frame splits the log; the stretches are averaged like separate logs). InputError
+    naming the log for no test signal, a broken tick clock or too little data."""
     p = str(path)
     if not Path(p).is_file():
         raise InputError(p, None, "log file not found")
@@ -172,49 +176,63 @@ def load_record(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> Record:
             "identification: section, docs/identification.md)",
         )
     ctrl = parse_controller(_attachment_yaml(log, "controller.yaml", p), f"{p}:controller.yaml")
-    dt = np.diff(t["t_ns"].astype(np.int64))
     period_ns = round(1e9 / rate)
-    if np.any(dt <= 0) or np.any(np.abs(dt - period_ns) > period_ns // 2):
-        bad = int(np.nonzero(np.abs(dt - period_ns) > period_ns // 2)[0][0])
+    tick = t["tick"].astype(np.int64)
+    gaps = np.nonzero(np.diff(tick) != 1)[0]
+    if len(gaps):  # the tick counter is the sample clock (a free run's too)
+        raise InputError(
+            p,
+            "tick",
+            f"tick {int(tick[gaps[0]])} is followed by {int(tick[gaps[0] + 1])}: "
+            "wrong rate or lost ticks",
+        )
+    dt = np.diff(t["t_ns"].astype(np.int64))
+    free_run = bool((cfg.get("loop") or {}).get("free_run", False))  # t_ns is wall time then
+    if not free_run and (np.any(dt <= 0) or np.any(np.abs(dt - period_ns) > period_ns // 2)):
+        bad = int(np.nonzero((dt <= 0) | (np.abs(dt - period_ns) > period_ns // 2))[0][0])
         raise InputError(
             p,
             "t_ns",
             f"tick spacing {int(dt[bad])} ns at tick {bad} is not the run's "
             f"{period_ns} ns period ({rate:g} Hz): wrong rate or lost ticks",
         )
-    tick = t["tick"].astype(np.int64)
     k_start = round((test.start_s + test.ramp_s + settle_s) * rate)
-    ok = (
+    good = (
         (t["output_scale"] == 1.0)
         & (t["fault_code"] == 0)
         & (t["supervisor_state"] == ACTIVE)
-        & (tick >= k_start + tick[0])
         & np.all(np.isfinite(t["leg_accel_mps2"]), axis=1)
     )
-    a, b = _longest_run(ok)
-    need = MIN_SEGMENTS * _nperseg(test, rate) // 2 + _nperseg(test, rate) // 2
-    if b - a < need:
+    ok = _settled(good, round(settle_s * rate)) & (tick >= k_start + tick[0])
+    nper = _nperseg(test, rate)
+    runs = [(a, b) for a, b in _runs(ok) if b - a >= nper + nper // 2]  # >= 2 segments each
+    segments = sum((b - a - nper) // (nper // 2) + 1 for a, b in runs)
+    if segments < MIN_SEGMENTS:
+        longest = max((b - a for a, b in _runs(ok)), default=0)
+        need = MIN_SEGMENTS * nper // 2 + nper // 2
         raise InputError(
             p,
             None,
-            f"too short: {(b - a) / rate:.3g} s of steady test signal after "
+            f"too short: {longest / rate:.3g} s of steady test signal after "
             f"{settle_s:g} s settling, need at least {need / rate:.3g} s "
-            f"({MIN_SEGMENTS} half-overlapping segments of {_nperseg(test, rate) / rate:g} s)",
+            f"({MIN_SEGMENTS} half-overlapping segments of {nper / rate:g} s)",
         )
-    s = slice(a, b)
     k_m = ctrl.saturation.force_constant_n_per_a
-    return Record(
-        p,
-        rate,
-        np.array(t["leg_accel_mps2"][s]),
-        np.array(t["current_cmd_a"][s]) * k_m,
-        np.array(t["test_force_n"][s]),
-        np.array(t["base_accel_mps2"][s]),
-        np.array(t["payload_accel_mps2"][s]),
-        test,
-        k_m,
-        run.get("controller_path", ""),
-    )
+    return [
+        Record(
+            p,
+            rate,
+            np.array(t["leg_accel_mps2"][a:b]),
+            np.array(t["current_cmd_a"][a:b]) * k_m,
+            np.array(t["test_force_n"][a:b]),
+            np.array(t["base_accel_mps2"][a:b]),
+            np.array(t["payload_accel_mps2"][a:b]),
+            test,
+            k_m,
+            run.get("controller_path", ""),
+        )
+        for a, b in runs
+    ]
 
 
 def _nperseg(test: TestSignalConfig, rate_hz: float) -> int:
@@ -417,7 +435,7 @@ def identify(
     orders: range = range(2, 41, 2),
 ) -> Result:
     """Read, estimate, fit; InputError (exit 2) for unusable logs or too low coherence."""
-    records = [load_record(p, settle_s) for p in paths]
+    records = [r for p in paths for r in load_records(p, settle_s)]
     est = estimate(records)
     med = float(np.median(est.coherence))
     if not med >= min_coherence:

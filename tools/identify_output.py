@@ -31,11 +31,16 @@ from hilrt.tools.idtolerances import Entry, group_sigmas, identified_tolerances
 from hilrt.tools.margins import parse_tolerances
 from hilrt.tools.platform import DAMPING_CONFIGS, PLATFORM_FORMAT, Platform, load_platform
 from hilrt.tools.rigmodel import LEG_ROWS, PAYLOAD_ROWS, RigParameters, leg_frf, rig_plant
-from hilrt.tools.stewart import build_plant
+from hilrt.tools.stewart import build_plant, for_controller_k_m
 
 
 def _g(v: float) -> str:
     return f"{v:.6g}"
+
+
+def log_paths(result: Result) -> list[str]:
+    """The logs identified from, once each (a log split by dropouts gives several records)."""
+    return list(dict.fromkeys(r.path for r in result.records))
 
 
 def k_m_per_leg(result: Result) -> tuple[np.ndarray, np.ndarray]:
@@ -104,7 +109,7 @@ def _drop_continued_comment(lines: list[str], section: str, key: str) -> list[st
 def platform_text(result: Result, prior_path: Path, damping: str, entries: list[Entry]) -> str:
     """The identified platform file, hilrt.platform/3 (module docstring)."""
     p, s = result.physical.params, result.physical.std
-    logs = ", ".join(Path(r.path).name for r in result.records)
+    logs = ", ".join(Path(r).name for r in log_paths(result))
     tag = f"IDENTIFIED from {logs}"
     km, km_std = k_m_per_leg(result)
     src = str(prior_path)
@@ -144,7 +149,7 @@ def platform_text(result: Result, prior_path: Path, damping: str, entries: list[
         text = _set_or_insert(text, data, ("tolerances", e.key), value, f"# {e.reason}", src)
     section = {
         "identified": {
-            "from_logs": [r.path for r in result.records],
+            "from_logs": log_paths(result),
             "mode": "closed_loop" if result.estimate.closed_loop else "open_loop",
             "damping_config": damping,
             "legs": {
@@ -203,7 +208,7 @@ def write_outputs(
     paths["platform"] = out / "identified_platform.yaml"
     atomic_write_text(paths["platform"], text)
     ident = load_platform(paths["platform"])  # the file must parse as a platform
-    prov = {"identified_from": [r.path for r in result.records], "platform": str(paths["platform"])}
+    prov = {"identified_from": log_paths(result), "platform": str(paths["platform"])}
     rig = RigParameters.nominal(ident, ident.damping_n_s_per_m[damping])
     paths["rig_plant"] = out / "plants" / "rig_identified.yaml"
     save_plant(rig_plant(ident, rig, "rig_identified", prov), paths["rig_plant"])
@@ -453,7 +458,7 @@ def report_md(
     lines = [
         "# hilrt identify report",
         "",
-        f"Logs: {', '.join(r.path for r in result.records)}",
+        f"Logs: {', '.join(log_paths(result))} ({len(result.records)} steady stretch(es))",
         f"Test signal: {t.signal}, {t.mode}, {t.amplitude_n:g} N peak, {t.f0_hz:g}-{t.f1_hz:g} Hz, "
         f"legs {', '.join(str(j + 1) for j in t.legs)}; {seconds:.1f} s used at "
         f"{rec.rate_hz:g} Hz, {est.n_segments} segments of {t.period_s:g} s",
@@ -515,13 +520,22 @@ def controller_check(controller_path: Path, paths: dict[str, Path]) -> list[str]
 
     rig = paths["rig_plant"]
     ctrl = load_controller(controller_path)
-    cl = closed_loop(load_plant(rig), ctrl)
+    k_c = ctrl.saturation.force_constant_n_per_a if ctrl.saturation else None
+    if k_c is None:
+        return [f"`{controller_path.name}` has no saturation section (k_M): not checked"]
+    _, plant, ratio = for_controller_k_m(load_platform(paths["platform"]), load_plant(rig), k_c)
+    cl = closed_loop(plant, ctrl)
     rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
     verdict = "stable" if rho < 1.0 else "UNSTABLE - do not arm it on this rig"
     lines = [
         f"`{controller_path.name}` on `plants/{rig.name}`: sampled closed loop "
         f"{verdict} (spectral radius {rho:.6f})."
     ]
+    if ratio != 1.0:
+        lines.append(
+            f"Its k_M ({k_c:.4g} N/A) is not the identified {k_c * ratio:.4g} N/A: on this "
+            f"rig every leg gives x{ratio:.3f} the force it commands (included above and below)."
+        )
     plant, platform = paths["plant_undamped"], paths["platform"]
     done = subprocess.run(
         [
@@ -591,7 +605,10 @@ def run(
     ph = result.physical
     p, s = ph.params, ph.std
     km, km_std = k_m_per_leg(result)
-    print(f"identified from {len(result.records)} log(s), {result.estimate.n_segments} segments")
+    print(
+        f"identified from {len(log_paths(result))} log(s) ({len(result.records)} steady "
+        f"stretch(es)), {result.estimate.n_segments} segments"
+    )
     print(
         "stiffness N/m: "
         + ", ".join(

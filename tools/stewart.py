@@ -162,3 +162,30 @@ def modal_frequencies_hz(A: np.ndarray) -> np.ndarray:
     """Undamped natural frequencies of the oscillatory modes, ascending."""
     ev = np.linalg.eigvals(A)
     return np.sort(np.abs(ev[ev.imag > 0])) / (2 * np.pi)
+
+
+def for_controller_k_m(
+    platform: Platform, plant: PlantFile, k_m_n_per_a: float
+) -> tuple[Platform, PlantFile, float]:
+    """``platform`` and ``plant`` as seen by a controller that converts force to current with
+    ``k_m_n_per_a`` (its saturation's k_M), and the ratio r = platform k_M / controller k_M.
+
+    A plant's leg-force inputs are the forces a controller with the platform's (mean) k_M
+    commands; with another k_M each leg gives r times the commanded force (k_M,i / k_M,ctrl
+    = r g_i). Both are returned with r folded into the leg-force gains (unchanged for r = 1).
+    """
+    import dataclasses
+
+    r = platform.force_constant_n_per_a / float(k_m_n_per_a)
+    if r == 1.0:
+        return platform, plant, r
+    B, D = plant.B.copy(), plant.D.copy()
+    B[:, FORCE_SLICE] *= r
+    D[:, FORCE_SLICE] *= r
+    return (
+        dataclasses.replace(
+            platform, actuator_gain=platform.actuator_gain * r, force_constant_n_per_a=k_m_n_per_a
+        ),
+        dataclasses.replace(plant, B=B, D=D),
+        r,
+    )
