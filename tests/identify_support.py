@@ -171,3 +171,79 @@ def can_run(folder: Path, duration_s: float, period_s: float, channel: str):
         can_driver.open_bus, can_driver.time = real_open, real_time
         rig.close()
     return folder / "id-can.mcap", np.array(applied)
+
+
+def write_true_platform(folder: Path, identified: Path) -> tuple[Path, Path]:
+    """The perturbed rig as a hilrt.platform/3 file (the identified file's requirements and
+    tolerance set, the TRUE per-leg values) and its undamped plant; (platform, plant) paths."""
+    from hilrt.tools.stewart import build_plant
+
+    platform, truth, _ = perturbed_rig()
+    data = yaml.safe_load(identified.read_text())
+    data["format"] = "hilrt.platform/3"
+    legs = data["legs"]
+    legs["stiffness_n_per_m"] = [float(v) for v in truth.stiffness_n_per_m]
+    legs["accelerometer_sensitivity"] = [float(v) for v in truth.sensitivity]
+    legs["damping_n_s_per_m"]["undamped"] = float(truth.damping_n_s_per_m)
+    km = platform.force_constant_n_per_a * truth.actuator_gain
+    data["actuator"]["force_constant_n_per_a"] = [float(v) for v in km]
+    data["payload"]["com_offset_m"] = [float(v) for v in truth.payload_com_m]
+    data.pop("provenance", None)
+    path = folder / "true_platform.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    plant = folder / "true_stewart_undamped.yaml"
+    save_plant(build_plant(load_platform(path), "undamped"), plant)
+    return path, plant
+
+
+def margins_on(controller: Path, platform_path: Path, plant_path: Path):
+    """(Margins, Requirements) of ``controller`` as `hilrt check` computes them."""
+    from hilrt.rt.formats.ssfile import load_controller, load_plant
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
+    from hilrt.tools.check import nominal_latency
+    from hilrt.tools.margins import compute_margins, parse_requirements, parse_tolerances
+    from hilrt.tools.platform import parse_platform
+    from hilrt.tools.stewart import for_controller_k_m
+    from hilrt.tools.synthesis import parse_settings
+
+    ctrl = load_controller(controller)
+    data = load_yaml_mapping(platform_path)
+    src = str(platform_path)
+    platform, plant, _ = for_controller_k_m(
+        parse_platform(data, src), load_plant(plant_path), ctrl.saturation.force_constant_n_per_a
+    )
+    settings = parse_settings(data, src)
+    req = parse_requirements(data, src)
+    m = compute_margins(
+        plant,
+        ctrl,
+        band_hz=settings.band_hz,
+        requirements=req,
+        nominal_latency_ticks=nominal_latency(ctrl, settings, None),
+        platform=platform,
+        tolerances=parse_tolerances(data, src),
+    )
+    return m, req
+
+
+def stepped_sine_run(folder: Path, steps: int, dwell_s: float) -> Path:
+    """An open-loop stepped sine at 1 kHz on the perturbed rig (sim driver): ``steps``
+    frequencies, every leg in turn, then the log's path."""
+    from hilrt.rt.session import execute, load_config
+
+    n = steps * 6 * dwell_s
+    path = run_config(folder, "open_loop", 1.5 + n, 1.5)
+    cfg = yaml.safe_load(path.read_text())
+    cfg["controller"] = str(CONTROLLERS_DIR / "hinf_1khz.yaml")
+    cfg["loop"]["rate_hz"] = 1000
+    cfg["identification"] = {
+        "signal": "stepped_sine",
+        "amplitude_n": 1.0,
+        "f0_hz": 4.0,
+        "f1_hz": 100.0,
+        "steps": steps,
+        "dwell_s": dwell_s,
+    }
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    execute(load_config(str(path)), status=False)
+    return folder / "id-open_loop.mcap"

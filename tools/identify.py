@@ -9,7 +9,8 @@ steady part is used: output scale 1, no fault, after the test signal's start, ra
 sensitivities are not identifiable, so they are held at 1).
 
 Estimation (hilrt.tools.frf): x = [u; b], instruments z = [r; b]; per frequency band of
-``len(legs)`` bins (each leg excited once per band by the zippered multisine)
+``len(legs)`` bins (each leg excited once per band by the zippered multisine; a stepped
+sine: each stepped frequency's bin alone, every leg having dwelt on it in turn)
 G_IV = S_yz S_xz^-1 - the indirect estimate, unbiased in closed loop, equal to H1 in
 open loop; H1 = S_yx S_xx^-1 and H2 of the force block (base conditioned out) beside it;
 the multiple coherence of each leg accelerometer.
@@ -38,7 +39,11 @@ import yaml
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import parse_controller
-from hilrt.rt.formats.testsignal import TestSignalConfig, parse_identification
+from hilrt.rt.formats.testsignal import (
+    TestSignalConfig,
+    parse_identification,
+    stepped_frequencies_hz,
+)
 from hilrt.rt.supervisor import ACTIVE
 from hilrt.tools import frf, subspace
 from hilrt.tools.freqresp import points
@@ -278,6 +283,10 @@ def estimate(records: list[Record]) -> Estimate:
         n_seg += sp.n_segments
     S = S_sum / n_seg
     f = sp.f_hz
+    band = len(test.legs)
+    if test.signal == "stepped_sine":  # only the stepped lines carry the forces: one per band
+        keep = np.unique(np.argmin(np.abs(f[:, None] - stepped_frequencies_hz(test)), axis=0))
+        S, f, band = S[keep], f[keep], 1
     Y, U, R = list(range(6)), list(range(6, 12)), list(range(12, 18))
     Bb = list(range(18, 18 + k))
     P = list(range(18 + k, 21 + k))
@@ -294,7 +303,6 @@ def estimate(records: list[Record]) -> Estimate:
         blk(X, X),
         blk(Z, Z),
     )
-    band = len(test.legs)
     sums = {
         n: frf.band_sum(m, band)
         for n, m in dict(yz=S_yz, xz=S_xz, yy=S_yy, yx=S_yx, xx=S_xx).items()
