@@ -19,10 +19,14 @@ import yaml
 from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
-from hilrt.rt.paths import CONTROLLERS_DIR
+from hilrt.rt.paths import CONTROLLERS_DIR, PLATFORM_FILE
+from hilrt.tools.idtolerances import ROUND_TRIP_BOUND
+from hilrt.tools.margins import parse_tolerances
 from hilrt.tools.platform import load_platform
 
 DURATION_S = 13.0
+STEPPED_STEPS, STEPPED_DWELL_S = 10, 1.0
+"""60 s at 1 kHz; each dwell is 4 decay times of the resonance (docs/identification.md)."""
 AMPLITUDE_N = {"open_loop": 1.5, "closed_loop": 1.0}
 
 
@@ -68,25 +72,65 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
     out = tmp_path / "out"
     done = identify_cli(str(logs[mode]), "--out", str(out))
     assert done.returncode == 0, done.stderr
-    ident = load_platform(out / "identified_platform.yaml")  # parses as a platform
-    legs = yaml.safe_load((out / "identified_platform.yaml").read_text())["provenance"][
-        "identified"
-    ]["legs"]
-    k = np.array(legs["stiffness_n_per_m"])
-    k_m = np.array(legs["force_constant_n_per_a"])
-    s = np.array(legs["accelerometer_sensitivity"])
-    assert np.all(np.abs(k / truth.stiffness_n_per_m - 1) < 0.03), k
-    assert np.all(np.abs(k_m / (platform.force_constant_n_per_a * truth.actuator_gain) - 1) < 0.03)
-    assert np.all(np.abs(s / truth.sensitivity - 1) < 0.03), s
-    assert np.linalg.norm(ident.payload_com_m - truth.payload_com_m) < 1e-3
-    assert "IDENTIFIED from" in (out / "identified_platform.yaml").read_text()
+    text = (out / "identified_platform.yaml").read_text()
+    ident = load_platform(out / "identified_platform.yaml")  # hilrt.platform/3, per leg
+    b = ROUND_TRIP_BOUND
+    k_m_true = platform.force_constant_n_per_a * truth.actuator_gain
+    k_m = ident.force_constant_n_per_a * ident.actuator_gain
+    assert np.all(
+        np.abs(ident.leg_stiffnesses / truth.stiffness_n_per_m - 1) < b["leg_stiffness_rel"]
+    )
+    assert np.all(np.abs(k_m / k_m_true - 1) < b["force_constant_rel"]), k_m
+    assert np.all(
+        np.abs(ident.accel_sensitivity / truth.sensitivity - 1) < b["accel_sensitivity_rel"]
+    )
+    damping = ident.damping_n_s_per_m["undamped"]
+    assert abs(damping / truth.damping_n_s_per_m - 1) < b["damping_rel"]
+    assert np.linalg.norm(ident.payload_com_m - truth.payload_com_m) < b["payload_com_m"]
+    assert "IDENTIFIED from" in text
+    # the model of the identified file is the rig: its plant is the sim's (per-leg) plant
+    from hilrt.tools.rigmodel import rig_plant
+    from hilrt.tools.stewart import build_plant, for_controller_k_m
+
+    _, seen, r = for_controller_k_m(
+        ident, build_plant(ident, "undamped"), platform.force_constant_n_per_a
+    )
+    sim = rig_plant(platform, truth, "truth", {})
+    assert r == pytest.approx(np.mean(k_m) / platform.force_constant_n_per_a)
+    bound = b["leg_stiffness_rel"] + b["force_constant_rel"]  # DC: stroke_i / force_i = g_i / k_i
+    np.testing.assert_allclose(
+        np.diag(dc_compliance(seen)), np.diag(dc_compliance(sim)), rtol=bound
+    )
+    # identified parameters get the identified tolerances, the rest keeps the prior's
+    tol = parse_tolerances(yaml.safe_load(text), "identified")
+    prior = parse_tolerances(yaml.safe_load(PLATFORM_FILE.read_text()), "prior")
+    assert tol.payload_mass_rel == prior.payload_mass_rel
+    assert tol.latency_spread_ticks == prior.latency_spread_ticks
+    if tol.force_constant_rel != prior.force_constant_rel:  # the fit is demonstrated
+        assert b["force_constant_rel"] <= tol.force_constant_rel < prior.force_constant_rel
+        assert b["leg_stiffness_rel"] <= tol.leg_stiffness_rel < prior.leg_stiffness_rel
+        assert b["payload_com_m"] <= tol.payload_com_m < prior.payload_com_m
+        assert "IDENTIFIED: max(round-trip bound" in text
     report = (out / "report.md").read_text()
     assert "sampled closed loop stable" in report
-    assert "`hilrt check` on the identified plant: the controller" in report
+    assert "## Tolerance set for the re-design" in report
+    verdict = [ln for ln in report.splitlines() if "(the identified plant and tolerance set)" in ln]
+    assert len(verdict) == 1 and ("meets every" in verdict[0] or "MISSES" in verdict[0])
     rows = (out / "frf.csv").read_text().splitlines()
     assert len(rows) > 1 + 6 * 7 * 50
     for name in ("bode_forces_magnitude", "bode_forces_phase", "coherence"):
         assert (out / f"{name}.png").stat().st_size > 10_000
+
+
+def dc_compliance(plant) -> np.ndarray:
+    """Static leg stroke per commanded leg force (6x6, m/N) of a continuous plant."""
+    from hilrt.rt.formats.channels import LEG_STROKE, PLANT_OUTPUTS, index_of
+    from hilrt.rt.sampled import FORCE_SLICE
+
+    st = index_of(PLANT_OUTPUTS, LEG_STROKE)
+    return plant.D[st, FORCE_SLICE] - plant.C[st] @ np.linalg.solve(
+        plant.A, plant.B[:, FORCE_SLICE]
+    )
 
 
 def _decimated_copy(src, dst):
@@ -169,3 +213,122 @@ def test_bad_inputs_exit_2_with_one_line(logs, tmp_path, case, message):
     assert len(lines) == 1 and message in lines[0], done.stderr
     assert str(log) in lines[0]
     assert not (tmp_path / "out").exists()  # nothing written
+
+
+def _figure(table: str, label: str) -> list[float]:
+    """The numbers on the `hilrt check` table's row starting with ``label``."""
+    import re
+
+    row = next(ln for ln in table.splitlines() if ln.strip().startswith(label))
+    return [float(v) for v in re.findall(r"-?\d+\.\d+", row)]
+
+
+@pytest.mark.slow
+def test_redesign_on_the_identified_rig_predicts_the_true_rig(logs, tmp_path):
+    """identify -> synth --platform identified -> hilrt check on the TRUE perturbed plant:
+    the design's own margins (on the identified plant and tolerance set, in the controller's
+    provenance) predict every figure `hilrt check` finds on the true rig, and the same
+    requirements are met or missed. (Whether they are met depends on the shipped synthesis
+    weights; benchmarks/bench_identify.py prints the table, docs/identification.md why.)"""
+    out = tmp_path / "out"
+    done = identify_cli(str(logs["closed_loop"]), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    ctrl = out / "ctl" / "controller.yaml"
+    cli = [sys.executable, "-m", "hilrt.tools.cli"]
+    synth = subprocess.run(
+        [
+            *cli,
+            "synth",
+            str(out / "identified_platform.yaml"),
+            "-o",
+            str(ctrl),
+            "--accept-failures",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert synth.returncode == 0, synth.stderr
+    true_platform, true_plant = rig.write_true_platform(tmp_path, out / "identified_platform.yaml")
+    check = subprocess.run(
+        [*cli, "check", str(ctrl), "--plant", str(true_plant), "--platform", str(true_platform)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert check.returncode in (0, 1), check.stderr
+    predicted = load_controller(ctrl).provenance["margins"]
+    table = check.stdout
+    z, p5, gm = (
+        _figure(table, "z reduction vs")[0],
+        _figure(table, "z reduction p5")[0],
+        _figure(table, "uniform gain margin up")[0],
+    )
+    tol_db = 0.3  # the identified parameters' errors (< 3 %) move these by about 0.1 dB
+    assert z == pytest.approx(predicted["z_reduction_db"], abs=tol_db)
+    assert p5 == pytest.approx(predicted["robustness"]["z_reduction_p5_db"], abs=tol_db)
+    assert gm == pytest.approx(predicted["gain_up_db"], abs=tol_db)
+    assert predicted["robustness"]["stable_fraction"] == 1.0
+    assert "tolerance set stable (328 samples)          100.0 %" in table
+    missed = {
+        ln.split("requirement missed: ")[1].split(":")[0]
+        for ln in check.stderr.splitlines()
+        if "requirement missed" in ln
+    }
+    near = any(abs(a - b) < tol_db for a, b in ((z, 14.0), (p5, 12.8), (gm, 6.0)))
+    if not near:  # same verdict per requirement, predicted and found
+        assert missed == {f.split(":")[0] for f in predicted["failures"]}, check.stderr
+    assert check.returncode == (1 if missed else 0)
+
+
+def test_identification_over_can_at_1khz(tmp_path):
+    """config/can.yaml's 1 kHz CAN loop against the CAN rig simulator (virtual bus, virtual
+    time: tests/identify_support.can_run): the logged test force is what the rig applied,
+    and `hilrt identify` recovers the rig from that log."""
+    platform, truth, _ = rig.perturbed_rig()
+    log_path, applied = rig.can_run(tmp_path, 12.0, 1.0, f"hilrt-id-{tmp_path.name}")
+    log = read_log(log_path)
+    t = log.ticks[:-1]
+    assert int(log.run["rate_hz"]) == 1000 and not np.any(t["fault_code"])
+    run = yaml.safe_load(log.attachment("run_config.yaml"))
+    expect = testsignal.from_run_mapping(run, 1000.0).generate(len(t)) * t["output_scale"][:, None]
+    assert np.array_equal(t["test_force_n"], expect)
+    k_m = load_controller(CONTROLLERS_DIR / "hinf_1khz.yaml").saturation.force_constant_n_per_a
+    assert np.allclose(t["current_cmd_a"], t["test_force_n"] / k_m)  # open loop, unsaturated
+    # the rig applies at SYNC k what tick k-1 commanded, in the DBC's 2e-5 A steps
+    assert np.max(np.abs(applied[1 : len(t)] - t["current_cmd_a"][:-1])) <= 1e-5 + 1e-12
+    out = tmp_path / "out"
+    done = identify_cli(str(log_path), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    ident = load_platform(out / "identified_platform.yaml")
+    b = ROUND_TRIP_BOUND
+    assert np.all(
+        np.abs(ident.leg_stiffnesses / truth.stiffness_n_per_m - 1) < b["leg_stiffness_rel"]
+    )
+    k_m_id = ident.force_constant_n_per_a * ident.actuator_gain
+    k_m_true = platform.force_constant_n_per_a * truth.actuator_gain
+    assert np.all(np.abs(k_m_id / k_m_true - 1) < b["force_constant_rel"])
+
+
+def test_stepped_sine_through_identify(tmp_path):
+    """A stepped sine (one leg at a time) is estimated on its stepped lines only."""
+    truth = rig.perturbed_rig()[1]
+    log_path = rig.stepped_sine_run(tmp_path, STEPPED_STEPS, STEPPED_DWELL_S)
+    out = tmp_path / "out"
+    done = identify_cli(str(log_path), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    freqs = testsignal.stepped_frequencies_hz(
+        testsignal.parse_identification(
+            yaml.safe_load(read_log(log_path).attachment("run_config.yaml"))["identification"],
+            None,
+            1000.0,
+        )
+    )
+    bands = {float(r.split(",")[0]) for r in (out / "frf.csv").read_text().splitlines()[1:]}
+    assert bands == {round(float(f), 4) for f in np.unique(freqs)}
+    ident = load_platform(out / "identified_platform.yaml")
+    err = np.abs(ident.leg_stiffnesses / truth.stiffness_n_per_m - 1)
+    assert np.all(err < ROUND_TRIP_BOUND["leg_stiffness_rel"]), err
+    k_m = ident.force_constant_n_per_a * ident.actuator_gain
+    k_m_true = rig.load_platform(rig.PLATFORM_FILE).force_constant_n_per_a * truth.actuator_gain
+    assert np.all(np.abs(k_m / k_m_true - 1) < ROUND_TRIP_BOUND["force_constant_rel"]), k_m

@@ -161,6 +161,7 @@ def platform_text(result: Result, prior_path: Path, damping: str, entries: list[
                 "accelerometer_sensitivity_std": [float(v) for v in s.sensitivity],
             },
             "damping_n_s_per_m": float(p.damping_n_s_per_m),
+            "damping_std_n_s_per_m": float(s.damping_n_s_per_m),
             "payload_com_offset_m": [float(v) for v in p.payload_com_m],
             "payload_com_std_m": [float(v) for v in s.payload_com_m],
             "fit_percent": float(result.physical.fit_percent),
