@@ -131,34 +131,17 @@ def print_sigma_ratios(identified: Path, truth, platform) -> None:
 
 def chain(out: Path, folder: Path) -> None:
     """synth on the identified platform, then hilrt check on the true rig; prints both."""
-    ctrl = out / "ctl" / "controller.yaml"
-    cli = [sys.executable, "-m", "hilrt.tools.cli"]
     t0 = time.monotonic()
-    synth = subprocess.run(
-        [
-            *cli,
-            "synth",
-            str(out / "identified_platform.yaml"),
-            "-o",
-            str(ctrl),
-            "--accept-failures",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    synth, check, ctrl = rig.redesign_and_check(out, folder)
     took = time.monotonic() - t0
+    if check is None:
+        print(f"hilrt synth failed: {synth.stderr}")
+        return
     missed = yaml.safe_load(ctrl.read_text())["provenance"].get("requirements_overridden", [])
     verdict = "meets every requirement" if not missed else "would be REFUSED: " + "; ".join(missed)
-    print(f"\nhilrt synth {out.name}/identified_platform.yaml ({took:.0f} s): {verdict}")
+    print(f"\nhilrt synth + check ({took:.0f} s): synth on the identified rig {verdict}")
     print(
         "\n".join(ln for ln in synth.stdout.splitlines() if "reduction" in ln or "undamped" in ln)
-    )
-    true_platform, true_plant = rig.write_true_platform(folder, out / "identified_platform.yaml")
-    check = subprocess.run(
-        [*cli, "check", str(ctrl), "--plant", str(true_plant), "--platform", str(true_platform)],
-        capture_output=True,
-        text=True,
     )
     print(f"\nhilrt check CONTROLLER on the TRUE perturbed rig: exit {check.returncode}")
     print(check.stdout + check.stderr)

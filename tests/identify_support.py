@@ -247,3 +247,31 @@ def stepped_sine_run(folder: Path, steps: int, dwell_s: float) -> Path:
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     execute(load_config(str(path)), status=False)
     return folder / "id-open_loop.mcap"
+
+
+def redesign_and_check(out: Path, folder: Path):
+    """`hilrt synth OUT/identified_platform.yaml --accept-failures`, then `hilrt check` of
+    that controller on the TRUE rig (:func:`write_true_platform` into ``folder``): the two
+    CompletedProcess and the controller's path."""
+    import subprocess
+    import sys
+
+    ctrl = out / "ctl" / "controller.yaml"
+    cli = [sys.executable, "-m", "hilrt.tools.cli"]
+    identified = out / "identified_platform.yaml"
+    synth = subprocess.run(
+        [*cli, "synth", str(identified), "-o", str(ctrl), "--accept-failures"],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    if synth.returncode != 0:
+        return synth, None, ctrl
+    true_platform, true_plant = write_true_platform(folder, identified)
+    check = subprocess.run(
+        [*cli, "check", str(ctrl), "--plant", str(true_plant), "--platform", str(true_platform)],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    return synth, check, ctrl

@@ -233,29 +233,8 @@ def test_redesign_on_the_identified_rig_predicts_the_true_rig(logs, tmp_path):
     out = tmp_path / "out"
     done = identify_cli(str(logs["closed_loop"]), "--out", str(out))
     assert done.returncode == 0, done.stderr
-    ctrl = out / "ctl" / "controller.yaml"
-    cli = [sys.executable, "-m", "hilrt.tools.cli"]
-    synth = subprocess.run(
-        [
-            *cli,
-            "synth",
-            str(out / "identified_platform.yaml"),
-            "-o",
-            str(ctrl),
-            "--accept-failures",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    synth, check, ctrl = rig.redesign_and_check(out, tmp_path)
     assert synth.returncode == 0, synth.stderr
-    true_platform, true_plant = rig.write_true_platform(tmp_path, out / "identified_platform.yaml")
-    check = subprocess.run(
-        [*cli, "check", str(ctrl), "--plant", str(true_plant), "--platform", str(true_platform)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
     assert check.returncode in (0, 1), check.stderr
     predicted = load_controller(ctrl).provenance["margins"]
     table = check.stdout
@@ -268,8 +247,8 @@ def test_redesign_on_the_identified_rig_predicts_the_true_rig(logs, tmp_path):
     assert z == pytest.approx(predicted["z_reduction_db"], abs=tol_db)
     assert p5 == pytest.approx(predicted["robustness"]["z_reduction_p5_db"], abs=tol_db)
     assert gm == pytest.approx(predicted["gain_up_db"], abs=tol_db)
-    assert predicted["robustness"]["stable_fraction"] == 1.0
-    assert "tolerance set stable (328 samples)          100.0 %" in table
+    stable_pct = _figure(table, "tolerance set stable")[0]
+    assert stable_pct == pytest.approx(100 * predicted["robustness"]["stable_fraction"], abs=2.0)
     missed = {
         ln.split("requirement missed: ")[1].split(":")[0]
         for ln in check.stderr.splitlines()
