@@ -189,6 +189,8 @@ def design(
     t0 = time.monotonic()
     progress("H-infinity synthesis (python-control hinfsyn) ...")
     K, gamma = synthesize(P, src)
+    if np.any(platform.accel_sensitivity != 1.0):  # platform/3: K divides each reading by s_i
+        K = type(K)(K.A, K.B / platform.accel_sensitivity, K.C, K.D / platform.accel_sensitivity)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
     Acl = continuous_closed_loop(design_plant, K.A, K.B, K.C, K.D)[0]

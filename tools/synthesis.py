@@ -305,7 +305,7 @@ def generalized_plant(
         Bu = np.vstack([Bu * dd, bd * np.eye(6)])
         Du = Du * dd
         n = n + 6
-    H = jacobian(platform) * platform.accel_sensitivity  # y_i = s_i (H^T q'')_i (platform/3)
+    H = jacobian(platform)
     A1, B1, C1, D1 = _repeat(settings.weights["W1"])
     Au, Bu_, Cu, Du_ = _repeat(settings.weights["Wu"])
     An, Bn, Cn, Dn = _repeat(settings.weights["Wn"])
