@@ -15,6 +15,7 @@ result object and its formatting; they are kept together so each figure is defin
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -75,8 +76,6 @@ def _set_or_insert(
 ) -> str:
     """``section.key: value  # comment``: replaced in place when the key is in ``data``,
     else a new line under the section's header (the section appended when absent)."""
-    import re
-
     section, key = path
     lines = text.splitlines(keepends=True)
     if isinstance(data.get(section), Mapping) and key in data[section]:
@@ -92,8 +91,6 @@ def _set_or_insert(
 def _drop_continued_comment(lines: list[str], section: str, key: str) -> list[str]:
     """Without the comment-only lines that continued ``section.key``'s old comment (they
     sit deeper than the key, right below it)."""
-    import re
-
     inside = False
     for i, ln in enumerate(lines):
         if re.match(rf"^{section}:", ln):
@@ -134,6 +131,13 @@ def platform_text(result: Result, prior_path: Path, damping: str, entries: list[
         + "] mm",
     }
     text = replace_values(prior_path.read_text(encoding="utf-8"), targets, src, comments)
+    text = re.sub(
+        r"^(#.*\bformat: )hilrt\.platform/[12]\b",
+        rf"\g<1>{PLATFORM_FORMAT}",
+        text,
+        count=1,
+        flags=re.M,
+    )
     if not result.physical.fixed_sensitivity:
         text = _set_or_insert(
             text,
@@ -178,8 +182,6 @@ def platform_text(result: Result, prior_path: Path, damping: str, entries: list[
 def with_provenance(text: str, block: str, source: Path) -> str:
     """``text`` with the YAML ``block`` (top-level keys) inside its top-level ``provenance:``
     mapping (the platform format's free mapping), creating it when absent."""
-    import re
-
     lines = text.splitlines(keepends=True)
     indented = "".join(("  " + ln if ln.strip() else ln) for ln in block.splitlines(keepends=True))
     for i, line in enumerate(lines):
