@@ -176,10 +176,14 @@ def design(
     plants = {k: build_plant(platform, k, prov) for k in ("undamped", "passive")}
     plant_texts = {k: dump_plant(p) for k, p in plants.items()}
     undamped = plants["undamped"]
+    # platform/3 accelerometer sensitivities are a calibration: the controller divides each
+    # reading by s_i, so the synthesis and its checks before that see calibrated readings.
+    sens = platform.accel_sensitivity
+    calibrated = build_plant(replace(platform, accel_sensitivity=np.ones(6)), "undamped")
 
     delay_s = ts * (1.0 + (settings.latency_ticks if settings.design_for_latency else 0.0))
-    P = generalized_plant(platform, undamped, settings, delay_s=delay_s)
-    design_plant = with_input_delay(undamped, delay_s)  # the model the synthesis saw
+    P = generalized_plant(platform, calibrated, settings, delay_s=delay_s)
+    design_plant = with_input_delay(calibrated, delay_s)  # the model the synthesis saw
     if settings.order is not None and settings.order > P.nstates:  # hinfsyn's K has P's order
         raise InputError(
             None if order is not None else src,
@@ -189,8 +193,6 @@ def design(
     t0 = time.monotonic()
     progress("H-infinity synthesis (python-control hinfsyn) ...")
     K, gamma = synthesize(P, src)
-    if np.any(platform.accel_sensitivity != 1.0):  # platform/3: K divides each reading by s_i
-        K = type(K)(K.A, K.B / platform.accel_sensitivity, K.C, K.D / platform.accel_sensitivity)
     progress(f"  gamma = {gamma:.4f}, full order {K.nstates} ({time.monotonic() - t0:.1f} s)")
 
     Acl = continuous_closed_loop(design_plant, K.A, K.B, K.C, K.D)[0]
@@ -221,7 +223,7 @@ def design(
         except (ValueError, ArithmeticError) as exc:
             reasons[r] = str(exc)
             continue
-        result = _check_reduced(undamped, design_plant, red, ts, settings, full_fig)
+        result = _check_reduced(calibrated, design_plant, red, ts, settings, full_fig)
         if isinstance(result, str):
             reasons[r] = result
             continue
@@ -248,9 +250,9 @@ def design(
     progress("Margins on the sampled loop" + (" and tolerance sweep ..." if robustness else " ..."))
     final = ControllerFile(
         Ad,
-        Bd,
+        Bd / sens,
         Cd,
-        Dd,
+        Dd / sens,
         CONTROLLER_INPUTS,
         CONTROLLER_OUTPUTS,
         sample_time_s=ts,
