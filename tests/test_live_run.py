@@ -6,6 +6,7 @@ against an independent controller reference (scipy dlsim)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import signal
@@ -15,7 +16,15 @@ import time
 
 import numpy as np
 import pytest
-from loop_support import CONTROLLER_5KHZ, bench_data, dlsim_forces, hilrt_run_argv, merge
+import yaml
+from loop_support import (
+    CONTROLLER_5KHZ,
+    bench_data,
+    dlsim_forces,
+    hilrt_run_argv,
+    merge,
+    run_metadata,
+)
 
 from hilrt.rt import supervisor as sv
 from hilrt.rt.formats import logschema as ls
@@ -32,8 +41,6 @@ PORT_LINE = re.compile(r"live view: ws://127\.0\.0\.1:(\d+) ")
 
 
 def _config(folder, changes=None):
-    import yaml
-
     data = merge(
         bench_data(),
         merge(
@@ -52,8 +59,8 @@ def _config(folder, changes=None):
     return path
 
 
-def _start(tmp_path, *extra):
-    cfg = _config(tmp_path)
+def _start(tmp_path, *extra, changes=None):
+    cfg = _config(tmp_path, changes)
     log = tmp_path / "run.mcap"
     err = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - a file: a pipe could fill up
     proc = subprocess.Popen(
@@ -98,7 +105,9 @@ def _wait_state(c, want, timeout_s=10.0):
 def live_run(tmp_path_factory):
     """One real run, driven by clients; returns what they saw and the log."""
     tmp = tmp_path_factory.mktemp("liverun")
-    proc, log, port = _start(tmp)
+    ctrl = tmp / CONTROLLER_5KHZ.name  # a copy: its margins are edited before a reload
+    ctrl.write_text(CONTROLLER_5KHZ.read_text("utf-8"), "utf-8")
+    proc, log, port = _start(tmp, changes={"controller": str(ctrl)})
     url = f"ws://127.0.0.1:{port}"
     seen = {}
     try:
@@ -106,8 +115,10 @@ def live_run(tmp_path_factory):
         for c in (a, b):
             for topic in (TICK, ls.EVENTS_TOPIC, ls.SCOPE_TOPIC):
                 c.subscribe(topic)
+        a.subscribe(ls.STATS_TOPIC)
         slow.subscribe(TICK)
         slow.subscribe(ls.EVENTS_TOPIC)
+        seen["addr"] = {"a": a.address, "b": b.address, "slow": slow.address}
         a.next_json(TICK, 20)
         slow.next_json(TICK, 20)
         # rate: count a's and b's messages over 3 s of wall time; the ticks they span
@@ -120,6 +131,7 @@ def live_run(tmp_path_factory):
         seen["rate_wall"] = {k: (n1[k] - n0[k]) / wall for k in n0}
         seen["wall"] = wall
         seen["window"] = _drain(a, TICK, 0.0)
+        seen["readonly"] = b.get_parameters(["controller.name", "controller.margins", "driver"])
         seen["refusals"] = []
         for service, req in (
             ("reload_controller", {"path": "/nonexistent/ctrl.yaml"}),
@@ -129,6 +141,23 @@ def live_run(tmp_path_factory):
             with pytest.raises(CallFailedError) as exc:
                 a.call(service, req)
             seen["refusals"].append(str(exc.value))
+        # the loop reloads the edited file: the live view publishes its new margins, and
+        # the loop's own event reads on the live events channel as in the log
+        data = yaml.safe_load(ctrl.read_text("utf-8"))
+        data["provenance"]["margins"]["gain_up_db"] = 1.25
+        ctrl.write_text(yaml.safe_dump(data, sort_keys=False), "utf-8")
+        seen["reload"] = a.call("reload_controller", {"path": str(ctrl)})["applied"]
+        deadline = time.monotonic() + 10
+        while True:
+            ev = a.next_json(ls.EVENTS_TOPIC, 10)
+            if ev.get("event", "").startswith("controller_reloaded"):
+                seen["reload_event"] = ev
+                break
+            assert time.monotonic() < deadline, "no controller_reloaded event"
+        time.sleep(0.3)
+        seen["margins_after"] = json.loads(
+            b.get_parameters(["controller.margins"])["controller.margins"]
+        )
         seen["arm"] = a.call("arm")["applied"]
         _wait_state(b, "ACTIVE")
         time.sleep(0.5)
@@ -148,7 +177,9 @@ def live_run(tmp_path_factory):
         _wait_state(a, "DISARMED")
         time.sleep(0.3)
         seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
+        seen["lost"] = {k: c.lost.get(TICK, 0) for k, c in (("a", a), ("b", b), ("slow", slow))}
         seen["client_ids"] = [c.server_info.get("sessionId") for c in (a, b)]
+        seen["stats"] = _drain(a, ls.STATS_TOPIC, 0.0)
         for c in (a, b, slow):
             c.close()
     finally:
@@ -158,6 +189,7 @@ def live_run(tmp_path_factory):
     seen["stdout"] = out
     seen["stderr"] = (tmp / "stderr.txt").read_text()
     seen["log"] = read_log(log)
+    seen["log_path"] = log
     return seen
 
 
@@ -179,6 +211,48 @@ def test_decimated_channel_at_the_configured_rate_for_two_clients(live_run):
         for lo, x, hi in zip(m["min"]["leg_accel_mps2"], m["last"]["leg_accel_mps2"],
                              m["max"]["leg_accel_mps2"], strict=True)
     )  # fmt: skip
+
+
+def test_controller_margins_published_read_only(live_run):
+    ro = live_run["readonly"]
+    assert ro["controller.name"] == CONTROLLER_5KHZ.name and ro["driver"] == "sim"
+    # the JSON text of the log's run metadata (read back with the mcap library), and the
+    # values of the controller file's provenance (read with yaml)
+    assert ro["controller.margins"] == run_metadata(live_run["log_path"])["controller_margins"]
+    margins = json.loads(ro["controller.margins"])
+    want = yaml.safe_load(CONTROLLER_5KHZ.read_text("utf-8"))["provenance"]["margins"]
+    for key, value in want.items():
+        assert margins[key] == ("inf" if value == float("inf") else value), key
+
+
+def test_margins_follow_a_reload_and_loop_events_read_as_in_the_log(live_run):
+    assert live_run["reload"] == 1.0
+    assert live_run["margins_after"]["gain_up_db"] == 1.25
+    ev = live_run["reload_event"]
+    logged = [e for e in live_run["log"].events if e.get("event") == ev["event"]]
+    assert len(logged) == 1 and logged[0]["message"] == ev["message"]
+    assert "reloaded" in ev["message"]
+
+
+def test_live_stats_as_the_logger_computes_them(live_run):
+    stats = live_run["stats"]
+    assert len(stats) >= 10  # once per second over the run
+    logged = live_run["log"].stats
+    assert set(stats[0]) == set(logged[0]) - {"log_time_ns"}
+    t = live_run["log"].ticks
+    checked = 0
+    for prev, cur in itertools.pairwise(stats):
+        k0, k1 = prev["last_tick"], cur["last_tick"]
+        if k1 <= k0:
+            continue
+        seg = t[(t["tick"] > k0) & (t["tick"] <= k1)]  # the interval's ticks, from the file
+        assert cur["cycles"] == len(seg) == k1 - k0
+        assert cur["worst_wake_latency_ns"] == seg["wake_latency_ns"].max()
+        assert cur["worst_compute_ns"] == seg["compute_ns"].max()
+        assert cur["overruns_total"] == int(seg["overruns"][-1])
+        assert cur["drops_total"] == 0
+        checked += 1
+    assert checked >= 8
 
 
 def test_refused_commands_name_the_reason(live_run):
@@ -257,6 +331,23 @@ def test_a_stalled_client_costs_the_log_nothing(live_run):
     assert len(seqs) > 0
     # it lost live messages while stalled (gaps in seq), the others did not wait for it
     assert np.any(np.diff(seqs) > 1) or seqs[0] > 1
+    lost = live_run["lost"]
+    # the stalled client lost the most (a loaded machine may cost the others a few too)
+    assert lost["slow"] > max(lost["a"], lost["b"]), lost
+    # a loss is an event in the log naming a client (its address) that did lose messages;
+    # the SDK reports once per 30 s for all clients together, so one report may be all
+    texts = [e["message"] for e in live_run["log"].events if e.get("name") == "hilrt.live"]
+    named = set(re.findall(r"live client (\S+): outbox full", "\n".join(texts)))
+    addr = live_run["addr"]
+    losers = {addr[k] for k in addr if lost[k] > 0}
+    assert named and named <= losers, (named, addr, lost)
+    # the run's per-client counts, as the live process's last event in the log
+    summary = [t for t in texts if t.startswith("live view summary: ")]
+    assert len(summary) == 1
+    report = json.loads(summary[0].removeprefix("live view summary: "))
+    assert named <= set(report["outbox_full_reports"]) <= losers
+    offered = sorted(c["messages_offered"] for c in report["clients"])
+    assert len(offered) == 3 and offered[0] > 0
 
 
 def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):

@@ -105,6 +105,21 @@ _OPS = {
     "reset_fault": mb.OP_RESET_FAULT,
     "reload_controller": mb.OP_RELOAD,
 }
+try:  # 10-15x faster than json for the tick channel's ~80 floats a message (same values)
+    import orjson
+
+    def encode_json(obj: Any) -> bytes:
+        """Compact JSON; NaN as null; numpy float arrays as lists (exact shortest repr)."""
+        return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+
+    NUMPY_JSON = True
+except ImportError:  # pragma: no cover - orjson is optional
+
+    def encode_json(obj: Any) -> bytes:
+        """Compact JSON (the caller has turned NaN into None and arrays into lists)."""
+        return json.dumps(obj, separators=(",", ":")).encode()
+
+    NUMPY_JSON = False
 _LOSSY_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 _ADDR = re.compile(r"client (\S+)")
 
@@ -120,16 +135,29 @@ class Sink:
 
 
 class _DropCounter(logging.Handler):
-    """Counts the SDK's 'outbox full' reports per client address (its only drop signal)."""
+    """Counts the SDK's 'outbox for client ADDR full' reports per client address.
+
+    They are the only drop signal foxglove-sdk 0.30 gives: its per-client sink drops the
+    oldest queued data message and discards the count (``connected_client.rs``,
+    ``Sink::log`` ignores ``send_data_lossy``'s ``SendLossyResult::SentLossy(dropped)``),
+    and ``send_lossy.rs`` logs the report through a process-wide throttler of 30 s, so a
+    report means "this client lost messages", never how many (docs/live-view.md)."""
 
     def __init__(self) -> None:
         super().__init__(logging.INFO)
         self.by_addr: dict[str, int] = {}
+        self.pending: list[str] = []
+        """addresses reported since :meth:`take` (the SDK's thread appends)"""
 
     def emit(self, record: logging.LogRecord) -> None:
         m = _ADDR.search(record.getMessage())
         if m:
             self.by_addr[m.group(1)] = self.by_addr.get(m.group(1), 0) + 1
+            self.pending.append(m.group(1))
+
+    def take(self) -> list[str]:
+        out, self.pending = self.pending, []
+        return out
 
 
 class LiveServer:
@@ -237,14 +265,19 @@ class LiveServer:
         logging.getLogger(_LOSSY_LOGGER).removeHandler(self.drops)
 
     # ------------------------------------------------------------ data path
+    def _subscribed(self, topic: str) -> bool:
+        """Some client is subscribed to ``topic`` (nothing to encode otherwise)."""
+        ch = self.channels.get(topic)
+        return ch is not None and ch.has_sinks()
+
     def _log(self, topic: str, obj: dict, log_time_ns: int) -> None:
         ch = self.channels.get(topic)
-        if ch is None:
+        if ch is None or not ch.has_sinks():
             return
         for cid, subs in list(self._subs.items()):
             if topic in subs:
                 self._sent[cid] = self._sent.get(cid, 0) + 1
-        ch.log(json.dumps(obj, separators=(",", ":")).encode(), log_time=log_time_ns)
+        ch.log(encode_json(obj), log_time=log_time_ns)
 
     def feed_ticks(self, st: np.ndarray) -> int:
         """Add a batch of tick records (TICK_DTYPE, tick order); messages published."""
@@ -252,9 +285,14 @@ class LiveServer:
             return 0
         self.ticks_seen += len(st)
         sent = 0
-        env = self.decimator.feed(st)
+        env = None
+        if self._subscribed(TICK_TOPIC):
+            env = self.decimator.feed(st)
+        else:  # nobody watches: no envelope (a new subscriber starts a fresh interval)
+            self.decimator.reset()
         if env is not None:
-            dec = self.decimator
+            split = self.decimator.views if NUMPY_JSON else self.decimator.split
+            lo, hi, last = (split(a) for a in (env.lo, env.hi, env.last))
             for j in range(len(env)):
                 self.seq += 1
                 t = int(env.t_ns[j]) + self.offset_ns
@@ -263,9 +301,9 @@ class LiveServer:
                     "seq": self.seq,
                     "tick": int(env.tick[j]),
                     "n": int(env.n[j]),
-                    "min": dec.split(env.lo[j]),
-                    "max": dec.split(env.hi[j]),
-                    "last": dec.split(env.last[j]),
+                    "min": lo[j],
+                    "max": hi[j],
+                    "last": last[j],
                     "mode": int(env.mode[j]),
                     "overruns": int(env.overruns[j]),
                     "fault_code": int(env.fault_code[j]),
@@ -321,6 +359,22 @@ class LiveServer:
         }
         self._log(ls.EVENTS_TOPIC, obj, now)
 
+    def controller_reloaded(self) -> None:
+        """The loop reloaded the controller file: publish that file's margins (read again
+        here; unchanged, with a warning, when it no longer reads)."""
+        from hilrt.rt.formats.ssfile import load_controller
+        from hilrt.rt.session import controller_metadata
+
+        path = self.cfg.controller_path
+        if not path:
+            return
+        try:
+            meta = controller_metadata(load_controller(path))
+        except Exception as exc:  # the live view must outlive any file problem
+            self.event(ls.LEVEL_WARNING, f"controller.margins not refreshed: {exc}", "hilrt.live")
+            return
+        self.registry.values["controller.margins"] = meta.get("controller_margins", "")
+
     def publish_state(self) -> None:
         v = self.registry.values
         obj = {
@@ -354,23 +408,34 @@ class LiveServer:
                 )
             except pr.RefusedError as exc:
                 self.event(ls.LEVEL_ERROR, f"hold-to-run disarm failed: {exc}", "hilrt.live")
+        for addr in self.drops.take():
+            self.event(
+                ls.LEVEL_WARNING,
+                f"live client {addr}: outbox full, it loses its oldest live messages (the "
+                f"SDK reports this at most once per 30 s and not how many; a client counts "
+                f"its own losses from {TICK_TOPIC} seq)",
+                "hilrt.live",
+            )
         if now >= self._next_clients:
             self._next_clients = now + 1.0
             self.publish_clients()
 
     def client_report(self) -> dict:
+        """Per client: subscriptions and the data messages offered to it (exact); per
+        client address: the SDK's outbox-full reports (throttled, see _DropCounter)."""
         return {
             "clients": [
-                {"id": cid, "subscriptions": sorted(s), "messages_sent": self._sent.get(cid, 0)}
+                {"id": cid, "subscriptions": sorted(s), "messages_offered": self._sent.get(cid, 0)}
                 for cid, s in sorted(self._subs.items())
             ],
             "outbox_full_reports": dict(self.drops.by_addr),
             "live_messages": self.seq,
+            "tap_lost": self.registry.values["counters.tap_lost"],
         }
 
     def publish_clients(self) -> None:
         v = self.registry.values
-        v["counters.live_drops"] = sum(self.drops.by_addr.values())
+        v["counters.outbox_full_reports"] = sum(self.drops.by_addr.values())
         self._log(CLIENTS_TOPIC, self.client_report(), time.time_ns())
 
     # ------------------------------------------------------------ SDK listener
@@ -443,7 +508,7 @@ class LiveServer:
                     applied = pr.from_loop_value(spec, x)
                 else:
                     applied = self._apply_server(name, v)
-                self.registry.accepted(name, applied, now)
+                self.registry.accepted(name, applied, self.clock())  # the interval runs from here
         except pr.RefusedError as exc:
             self.event(ls.LEVEL_WARNING, f"{who}: set {name} = {value!r} refused: {exc}", who)
             raise
