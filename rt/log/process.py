@@ -247,6 +247,8 @@ class LoggerProcess:
                 continue
             if msg[0] == "event":
                 _, t, level, text, name = msg
+                if self.last_tick_log_time:  # the live side's wall clock: onto the ticks' range
+                    t = min(int(t), self.last_tick_log_time)
                 self.file.write_event(
                     t, level=level, message=text, name=name, event="live",
                     code=ls.EV_LIVE, iarg=0, farg=0.0,
