@@ -1,10 +1,12 @@
 """The fixed-rate loop: read the DAQ, run the controller, saturate, write, hand off to the log.
 
-:func:`prepare` validates everything and builds the parts (nothing activated, no log file);
-:class:`Loop` runs them. The per-tick body (:meth:`Loop._run_ticks`) touches only
-preallocated buffers: the tick record (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the
-controller output and the command, so handing a tick to the logger is one copy into shared
-memory. No logging call, no f-string, no lock, no thread in this process.
+:func:`hilrt.rt.prepare.prepare` (re-exported here) validates everything and builds the
+parts (nothing activated, no log file); :class:`Loop` runs them; free runs go in batches
+through :mod:`hilrt.rt.batch` where it supports the run. The per-tick body
+(:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
+(hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
+command, so handing a tick to the logger is one copy into shared memory. No logging call,
+no f-string, no lock, no thread in this process.
 
 Safety: the supervisor (hilrt.rt.supervisor, docs/supervisor.md) decides each tick's output
 scale: DISARMED/CALIBRATING/FAULT 0 A, ARMING a soft-start ramp, STOPPING a controlled stop.
@@ -16,17 +18,13 @@ so, or the logger asks (disk low) or dies, the loop stops safely: 0 A, amplifier
 disabled, log finished.
 
 Size: over 500 lines because the tick body binds everything it touches as locals of one
-function (no attribute lookups per tick), and what builds or swaps those parts between
-ticks (prepare, reload, calibration, the supervisor hooks) sits beside it. Moving
-``prepare``/``Prepared`` and the reload into modules of their own is due with the hot-path
-work of the loop-tail issue, which rewrites ``_run_ticks``.
+function (no attribute lookups per tick), and what swaps those parts between ticks (reload,
+calibration, the supervisor hooks) reads and writes the loop's own state beside it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -37,15 +35,13 @@ import numpy as np
 from hilrt.rt import supervisor as sv
 from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
 from hilrt.rt.console import logger as console_logger
-from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import Command, DaqDriver, DriverContext, Reading
-from hilrt.rt.driver_registry import driver_class
+from hilrt.rt.controller import DiscreteController
+from hilrt.rt.driver import Command, Reading
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.channels import LEG_ACCEL
-from hilrt.rt.formats.runconfig import RunConfig
-from hilrt.rt.formats.ssfile import ControllerFile, Saturation, load_controller
+from hilrt.rt.formats.ssfile import load_controller
+from hilrt.rt.prepare import Prepared, prepare  # noqa: F401 (the run API's names)
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
 from hilrt.rt.realtime import SpinFinishSleeper
 from hilrt.rt.sensor_offsets import OffsetAccumulator, check_offsets
@@ -129,52 +125,6 @@ _NO_TICK = int(np.iinfo(np.uint64).max)
 """The tick record's index before the first tick completes."""
 ALL_VALID = ls.ALL_VALID_MASK
 _VALID_BITS = (1 << np.arange(12)).astype(np.int64)
-
-
-@dataclass
-class Prepared:
-    """Everything validated and built, nothing activated."""
-
-    config: RunConfig
-    controller_file: ControllerFile | None
-    controller: DiscreteController | None
-    amplifier: Amplifier
-    driver: DaqDriver
-    test_force: testsignal.TestForce | None = None
-    """The identification test force (``identification:``), or None."""
-
-
-def prepare(cfg: RunConfig) -> Prepared:
-    """Load the controller, build and configure the driver. InputError on any bad input."""
-    period_ns = cfg.period_ns
-    cf = ctrl = None
-    if cfg.controller_path is not None:
-        if not cfg.controller_path.is_file():
-            raise InputError(
-                cfg.source, "controller", f"controller file not found: {cfg.controller_path}"
-            )
-        cf = load_controller(cfg.controller_path)
-        ctrl = DiscreteController(cf, period_ns, str(cfg.controller_path))
-        amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
-    else:
-        amp = Amplifier(1.0, 0.0)  # no controller: every command is 0 A
-    cls = driver_class(cfg.driver["name"], cfg.source)
-    # The amplifier facts come from the controller file; with no controller every command
-    # is 0 A, and the driver keeps the default clip.
-    sat = cf.saturation if cf is not None else Saturation(force_constant_n_per_a=1.0)
-    context = DriverContext(
-        period_ns=period_ns,
-        source=cfg.source,
-        base_dir=cfg.base_dir,
-        current_limit_a=sat.current_limit_a,
-        force_constant_n_per_a=sat.force_constant_n_per_a,
-    )
-    test = testsignal.build(
-        cfg.identification, cfg.rate_hz, sat.force_constant_n_per_a, amp.limit_a, cfg.source
-    )
-    driver = cls(cfg.driver)
-    driver.configure(context)
-    return Prepared(cfg, cf, ctrl, amp, driver, test)
 
 
 @dataclass
@@ -274,6 +224,11 @@ class Loop:
         LoopCommands; hilrt.rt.live.session binds it), or None."""
         self.live_scale = None
         """The live view's ramped output scale (loopside.OutputScale), or None (1)."""
+        self.helper_pids: dict[str, int] = {}
+        """Helper processes besides the logger (the live server: ``{"live": pid}``), placed
+        off the loop's CPUs with the logger before the first tick (:meth:`_place_helpers`)."""
+        self.helper_placement = None
+        """What :meth:`_place_helpers` did (hilrt.rt.realtime.HelperPlacement), or None."""
         self.supervisor_records: list[sv.Record] = []
         """Every supervisor record of the run (transitions, notes, refusals)."""
         self.compute_record = np.zeros(1 << 16, dtype=np.int64)
@@ -282,20 +237,41 @@ class Loop:
         self.output_fault_ticks = 0
         """Ticks whose controller force was not finite (0 A; FAULT latched)."""
         self.ticks = 0
+        self.counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
+        """The status counters (COUNTER_NAMES), shared with the logger when logging."""
+        self.last_sat = 0
+        """The last tick's saturation mask (the supervisor's input on the next tick)."""
+        self.batch_records: np.ndarray | None = None
+        """For verification: a (ticks, RECORD_SIZE) uint8 array the free-running batch path
+        (hilrt.rt.batch) fills with every tick's record; None: not kept."""
+        self.kernel_line = ""
+        """How a free run ran: the compiled batch kernel, or the Python path and why."""
         from hilrt.rt.sdnotify import SdNotifier
 
         notifier = SdNotifier()
         self.notifier = notifier if notifier.enabled else None
         """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
 
-    def _keep_logger_off(self, loop_cpus: list[int] | None) -> None:
-        """Pin the logger process to the CPUs the loop does not use (when it is pinned)."""
-        if not loop_cpus or self.log is None or self.log.pid is None:
+    def _place_helpers(self, loop_cpus, fifo: bool) -> None:
+        """Before the first tick of a real-time run (pinned or SCHED_FIFO): the logger and
+        live-server processes to the CPUs the loop does not use, at SCHED_BATCH and lower
+        priority (``realtime.helper_cpus`` / ``helper_nice``); one start-up line says where."""
+        from hilrt.rt.realtime import place_helpers
+
+        cfg = self.parts.config
+        pids = dict(self.helper_pids)
+        if self.log is not None and self.log.pid is not None:
+            pids = {"logger": self.log.pid, **pids}
+        if not pids or not (loop_cpus or fifo):
             return
-        others = set(range(os.cpu_count() or 1)) - set(loop_cpus)
-        if others:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(self.log.pid, others)
+        placed = place_helpers(
+            pids, loop_cpus=loop_cpus, cpus=cfg.helper_cpus, nice=cfg.helper_nice
+        )
+        self.helper_placement = placed
+        say = console_logger("hilrt run")
+        say.info("%s", placed.line())
+        for line in placed.warnings:
+            say.warning("%s", line)
 
     def request_mode(self, active: bool) -> None:
         """Arm (soft start, filter from rest) or disarm (controlled stop) after the
@@ -453,18 +429,25 @@ class Loop:
         rec, reading, command = self.rec, self.reading, self.command
         driver, keeper, amp = self.parts.driver, self.keeper, self.parts.amplifier
         ctrl = self.parts.controller
+        # Every per-tick callable is bound here, once: the body does no attribute lookup
+        # on the common path (a subclass's or a test's override is bound the same way).
+        read, write, wait = driver.read, driver.write, keeper.wait
         log = self.log
         push_tick = log.push_tick_buffer if log is not None else None
         rec_buf = rec.buf
         push_event = log.push_event if log is not None else None
-        counters = log.counters if log is not None else np.zeros(len(COUNTER_NAMES), np.int64)
+        counters = self.counters
         leg = reading.leg_accel_mps2
         valid = reading.valid
         force = rec.force_cmd_n
         current = rec.current_cmd_a
         zeros6 = np.zeros(6)
-        all_of = np.logical_and.reduce  # ufunc reduce: no Python wrapper per call
-        valid_legs = valid[:6]
+        finite0 = zeros6.dot  # 0 . x is 0 for finite x, NaN when any entry is NaN or inf
+        valid_bytes, valid_legs_bytes = valid.tobytes, valid[:6].tobytes
+        all12, all6 = b"\x01" * len(valid), b"\x01" * 6  # numpy's True is the byte 1
+        ctrl_step = None if ctrl is None else ctrl.stepper(leg, force)
+        amp_convert = amp.converter(force, current)
+        scale_force = np.multiply
         mono = time.monotonic_ns
         comp = self.compute_record
         comp_mask = len(comp) - 1
@@ -476,7 +459,9 @@ class Loop:
         test, r_test = self.parts.test_force, rec.test_force_n
         run_ctrl = test is None or not test.open_loop
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
-        next_norm = -1 if norm2_max < 0 else self.ticks
+        # the watchdog looks after every 16th tick (k ticks done, k a multiple of 16;
+        # absolute, so a run split into several calls, hilrt.rt.batch, checks the same ticks)
+        next_norm = -1 if norm2_max < 0 else next_norm_check(self.ticks)
         live_service = self.live_commands.service if self.live_commands is not None else None
         live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
@@ -490,27 +475,23 @@ class Loop:
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
         r_exc = rec.excitation_mps2
         # Fields that rarely change are written only when they do: the record keeps them.
-        prev_state = r_sup[0] = sup.state
-        prev_scale = r_scale[0] = sup.scale
-        r_mode[0] = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
-        r_sat[0] = r_fault[0] = 0
-        r_valid[0] = ALL_VALID
-        r_over[0] = keeper.overruns
+        self._init_record()
+        prev_state, prev_scale = sup.state, sup.scale
         prev_fault = 0
-        prev_sat = 0
+        prev_sat = self.last_sat
         prev_all_valid = True
         old_ctrl = reload_event = None
         k = self.ticks
         end = -1 if n_ticks < 0 else k + n_ticks
-        next_status = k + status_every
+        next_status = (k // status_every + 1) * status_every
         while k != end:
-            lat = keeper.wait()
+            lat = wait()
             t_start = mono()
-            driver.read(reading, k, t_start)
+            read(reading, k, t_start)
             fault = reading.fault
-            # 0 * x is 0 for every finite x and NaN for NaN/inf: one call checks all six legs.
-            all_valid = all_of(valid)
-            if np.dot(zeros6, leg) != 0.0 or not (all_valid or all_of(valid_legs)):
+            # one dot checks all six legs for NaN/inf; one bytes compare all twelve flags
+            all_valid = valid_bytes() == all12
+            if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
                 fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if offsets is not None:  # a calibration window is configured
@@ -521,20 +502,22 @@ class Loop:
             gate = scale  # the supervisor's: > 0 in ARMING, ACTIVE, STOPPING
             if live_step is not None:  # the live view's output scale, ramped, on top
                 scale = scale * live_step()
-            if fault == 0 and gate != 0.0:  # ARMING, ACTIVE, STOPPING (scale > 0)
+            on = fault == 0 and gate != 0.0  # ARMING, ACTIVE, STOPPING (scale > 0)
+            if on:
                 if run_ctrl:
-                    ctrl.step(leg, force)
-                    if np.dot(zeros6, force) != 0.0:  # NaN or inf force: never to the amplifiers
+                    ctrl_step()
+                    if finite0(force) != 0.0:  # NaN or inf force: never to the amplifiers
                         fault = FAULT_OUTPUT
                         scale = 0.0
+                        on = False
                 else:  # open-loop identification: the test force alone
-                    force[:] = 0.0
-            if fault == 0 and gate != 0.0:
+                    force.fill(0.0)
+            if on:
                 if scale != 1.0:
-                    np.multiply(force, scale, out=force)
+                    scale_force(force, scale, out=force)
                 if test is not None:  # r_test = scale * F_test[k]; force += r_test
                     test.add(k, scale, force, r_test)
-                sat = amp.convert(force, current)
+                sat = amp_convert()
                 if limits:
                     if thermal is not None:
                         thermal.apply(current)
@@ -542,12 +525,12 @@ class Loop:
                         slew.apply(current)
                 command.enable = True
             else:
-                force[:] = 0.0
-                current[:] = 0.0
-                r_test[:] = 0.0
+                force.fill(0.0)
+                current.fill(0.0)
+                r_test.fill(0.0)
                 sat = 0
                 command.enable = False
-            driver.write(command, k, t_start)
+            write(command, k, t_start)
             # ---- bookkeeping (after the command is out)
             if old_ctrl is not None:  # the tick after a reload: the jump it caused
                 self._report_reload_jump(old_ctrl, reload_event, fault or scale == 0.0, scale)
@@ -558,8 +541,9 @@ class Loop:
             r_lat[0] = lat
             if scale != prev_scale:
                 r_scale[0] = prev_scale = scale
-            if sup.state != prev_state:
-                r_sup[0] = prev_state = sup.state
+            state = sup.state
+            if state != prev_state:
+                r_sup[0] = prev_state = state
                 mode = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
                 if mode != r_mode[0]:
                     r_mode[0] = mode
@@ -600,14 +584,14 @@ class Loop:
                 prev_sat = sat
             if keeper.last_missed:
                 r_over[0] = keeper.overruns
-            if keeper.last_missed and push_event is not None and not keeper.in_grace:
-                # entered wait() after its deadline: lateness = -slack (s), total overruns
-                push_event(
-                    reading.timestamp_ns,
-                    ls.EV_OVERRUN,
-                    keeper.overruns,
-                    keeper.last_slack_ns * -1e-9,
-                )
+                if push_event is not None and not keeper.in_grace:
+                    # entered wait() after its deadline: lateness = -slack (s), total overruns
+                    push_event(
+                        reading.timestamp_ns,
+                        ls.EV_OVERRUN,
+                        keeper.overruns,
+                        keeper.last_slack_ns * -1e-9,
+                    )
             c = mono() - t_start
             r_comp[0] = c
             comp[k & comp_mask] = c
@@ -616,20 +600,8 @@ class Loop:
             k += 1
             if k >= next_status:
                 next_status = k + status_every
-                counters[0] = k
-                counters[1] = keeper.overruns
-                counters[2] = keeper.worst_latency_ns
-                counters[3] = self.sensor_fault_ticks
-                counters[4] = self.driver_fault_ticks
-                counters[5:11] = amp.saturations
                 self.ticks = k
-                if self.status is not None:
-                    self.status(self)
-                # the logger asks (disk low, write failure) or has died: nothing would be
-                # logged any more, so stop safely rather than run unrecorded
-                if log is not None and (log.loop_stop_requested or not log.alive):
-                    sup.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
-                    self.stop_request = self.stop_request or STOP_LOGGER
+                self._status_update(k, counters)
             if k == next_norm:  # the divergence watchdog, every 16 ticks
                 next_norm = k + 16
                 x = ctrl.state
@@ -643,6 +615,8 @@ class Loop:
                 ctrl, reload_event = self._reload_controller(leg, force, reading.timestamp_ns)
                 if reload_event is None:
                     old_ctrl = None
+                else:
+                    ctrl_step = ctrl.stepper(leg, force)
             if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
                 ev, self.arm_request = self.arm_request, -1
                 if ev == sv.ARM and ctrl is None:
@@ -655,7 +629,55 @@ class Loop:
             if self.stop_request:
                 break
         self.ticks = k
+        self.last_sat = prev_sat
         return self.stop_request
+
+    def _choose_path(self):
+        """The tick runner: a free run goes through the batch kernel when it supports the
+        run (hilrt.rt.batch), else (and always in real time) the Python tick; a free run
+        says which on stderr."""
+        if not self.parts.config.free_run:
+            return self._run_ticks
+        from hilrt.rt import batch
+
+        why = batch.refusal(self)
+        if why is None:
+            self.kernel_line = "free run: compiled batch kernel (hilrt.rt.batch)"
+            console_logger("hilrt run").info("%s", self.kernel_line)
+            return lambda n, every: batch.run_batched(self, n, every)
+        self.kernel_line = f"free run: Python tick path ({why})"
+        console_logger("hilrt run").info("%s", self.kernel_line)
+        return self._run_ticks
+
+    def _init_record(self) -> None:
+        """The record's rarely changing fields from the current state (the tick body
+        writes them only when they change)."""
+        rec, sup = self.rec, self.supervisor
+        rec.supervisor_state[0] = sup.state
+        rec.output_scale[0] = sup.scale
+        rec.mode[0] = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
+        rec.saturated_mask[0] = self.last_sat  # what the body compares the next tick's with
+        rec.fault_code[0] = 0
+        rec.valid_mask[0] = ALL_VALID
+        rec.overruns[0] = self.keeper.overruns
+
+    def _status_update(self, k: int, counters: np.ndarray) -> None:
+        """Every status interval, between ticks (k ticks done): the shared counters, the
+        status callback, and a safe stop when the logger asks or has died."""
+        counters[0] = k
+        counters[1] = self.keeper.overruns
+        counters[2] = self.keeper.worst_latency_ns
+        counters[3] = self.sensor_fault_ticks
+        counters[4] = self.driver_fault_ticks
+        counters[5:11] = self.parts.amplifier.saturations
+        if self.status is not None:
+            self.status(self)
+        # the logger asks (disk low, write failure) or has died: nothing would be
+        # logged any more, so stop safely rather than run unrecorded
+        log = self.log
+        if log is not None and (log.loop_stop_requested or not log.alive):
+            self.supervisor.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
+            self.stop_request = self.stop_request or STOP_LOGGER
 
     def _push_stop_record(self) -> None:
         """Log the stop record after ``driver.deactivate()``: tick index = ticks run (one
@@ -683,7 +705,7 @@ class Loop:
             rt_report = configure_realtime(
                 cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us
             )
-            self._keep_logger_off(cfg.cpus)
+            self._place_helpers(cfg.cpus, rt_report.sched_fifo_priority is not None)
             result.realtime_warnings = list(rt_report.warnings)
             say = console_logger("hilrt run")
             for line in rt_report.warnings:  # before the first tick, not in the loop
@@ -702,7 +724,11 @@ class Loop:
             if armed:
                 self.reading.timestamp_ns = now  # the records' time until the first sample
                 self.supervisor.event(0, sv.ARM)  # soft start from the first tick
+            run = self._choose_path()
             gc_guard.freeze()
+            # prefault the per-tick records (np.zeros pages are mapped lazily on first write)
+            self.compute_record.fill(0)
+            self.keeper.latencies_ns.fill(0)
             if self.notifier is not None:
                 self.notifier.ready("loop running")
             self.keeper.start()
@@ -710,7 +736,7 @@ class Loop:
             start_tick = self.ticks
             self.rec.tick[0] = _NO_TICK  # then the last completed tick (see _on_exception)
             try:
-                reason = self._run_ticks(n_ticks, status_every)
+                reason = run(n_ticks, status_every)
             except Exception as exc:  # a driver fault: stop safely, exit 3
                 last = int(self.rec.tick[0])
                 self.ticks = start_tick if last == _NO_TICK else last + 1
@@ -745,6 +771,12 @@ class Loop:
         result.final_state = sv.STATE_NAMES[sup.state]
         result.fault_cause = sv.EVENT_NAMES[sup.cause] if sup.state == sv.FAULT else None
         return result
+
+
+def next_norm_check(ticks: int) -> int:
+    """The tick count after which the state-norm watchdog next looks, with ``ticks`` done:
+    the first multiple of 16 above it."""
+    return (ticks // 16 + 1) * 16
 
 
 def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int) -> None:

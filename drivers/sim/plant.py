@@ -44,6 +44,10 @@ class DiscretePlant:
         """w (base accel, wrench), writable in place instead of :meth:`sample`."""
         self.force_n = self._u
         """Held leg forces u in N, writable in place, then :meth:`step`."""
+        self.step_matrix = self._step
+        """[Ad Bd], so that x[k+1] = step_matrix @ stacked (read only)."""
+        self.next_state = self._xnext
+        """The buffer :meth:`step` computes x[k+1] into before copying it to the state."""
 
     def reset(self) -> None:
         """Plant at rest, no force held."""
@@ -68,3 +72,14 @@ class DiscretePlant:
         """Step the state to k+1 with the forces already in :attr:`force_n` (as ``advance``)."""
         np.dot(self._step, self._xw, out=self._xnext)
         self._x[:] = self._xnext
+
+    def stepper(self):
+        """:meth:`step` as a function of no arguments with its buffers bound (two numpy
+        calls, no attribute lookup; the same arithmetic), for the real-time path."""
+        dot, copy, xw, x, xnext = self._step.dot, np.copyto, self._xw, self._x, self._xnext
+
+        def step() -> None:
+            dot(xw, out=xnext)
+            copy(x, xnext)
+
+        return step
