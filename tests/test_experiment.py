@@ -41,8 +41,11 @@ needs_loop = pytest.mark.skipif(
 )
 
 
-def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) -> np.ndarray:
-    """|payload accel / base z accel| (len(f), 3) of the sampled closed loop (plant.closed_loop)."""
+def _exact_response(
+    case: experiment.Case, period_s: float, f_hz: np.ndarray, base_axis: int = 2
+) -> np.ndarray:
+    """|payload accel / base accel along ``base_axis``| (len(f), 3) of the sampled closed
+    loop (plant.closed_loop)."""
     from hilrt.rt.formats.ssfile import load_controller, load_plant
     from hilrt.rt.sampled import closed_loop
 
@@ -50,7 +53,7 @@ def _exact_response(case: experiment.Case, period_s: float, f_hz: np.ndarray) ->
     ctrl = load_controller(case.controller) if case.controller else zero_controller(period_s)
     cl = closed_loop(plant, ctrl)
     pay = index_of(PLANT_OUTPUTS, PAYLOAD_ACCEL)
-    zin = BASE_ACCEL.index(BASE_ACCEL[2])
+    zin = BASE_ACCEL.index(BASE_ACCEL[base_axis])
     z = np.exp(2j * np.pi * f_hz * cl.dt)
     A, B, C, D = (np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
     n = A.shape[0]
@@ -366,3 +369,27 @@ def test_experiment_config_flag_runs_every_case_on_that_config(tmp_path, capsys)
         assert read_log(out / f"{name}.mcap").run["period_ns"] == "100000", name  # 10 kHz
         assert "force_constant_rel" in read_log(out / f"{name}.mcap").run["driver"], name
     assert read_log(out / "hinf.mcap").run["controller_path"].endswith("hinf_10khz.yaml")
+
+
+@needs_loop
+def test_experiment_fixed_horizontal_base_motion_is_predicted_and_exact(tmp_path, capsys):
+    """`--axis x`: the base moves along x; payload amplitudes equal the exact sampled loop's
+    response to base x, and no paper figure is printed beside them (the paper has no such test)."""
+    from hilrt.tools.cli import main
+
+    out, f_hz = tmp_path / "fixed-x", 30.0
+    assert main(["experiment", "fixed", "--axis", "x", "--freq", str(f_hz), "--duration", "3",
+                 "--out", str(out)]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "horizontal base motion along x" in text
+    with open(out / "comparison.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    period = _period_s()
+    by_case = {c.label: c for c in experiment.cases()}
+    for r in rows:
+        assert r["paper_db"] == "-" and r["paper_reduction_db"] == "-"
+        assert r["figure"] == ("predicted" if r["axis"] == "x" else "predicted+internal")
+        if r["axis"] == "x":
+            exact = 0.5 * _exact_response(by_case[r["configuration"]], period, np.array([f_hz]), 0)
+            got = float(r["run_mps2"])
+            assert abs(20 * math.log10(got / exact[0, 0])) < 0.2, (r, exact)

@@ -212,8 +212,10 @@ def _f(v: float, spec: str = ".3f") -> str:
     return "-" if not math.isfinite(v) else format(v, spec)
 
 
-def comparison_rows(results: list[CaseResult]) -> list[list[str]]:
-    """Per axis and case: paper (Hz, m/s^2, dB, reduction) beside this run's."""
+def comparison_rows(results: list[CaseResult], excitation_axis: str = "z") -> list[list[str]]:
+    """Per axis and case: paper (Hz, m/s^2, dB, reduction) beside this run's. The paper's
+    tables are for vertical excitation: under horizontal base motion its columns are empty."""
+    vertical = excitation_axis == "z"
     by = {r.case.name: r.report for r in results}
     rows = []
     for j, axis in enumerate(AXES):
@@ -221,14 +223,15 @@ def comparison_rows(results: list[CaseResult]) -> list[list[str]]:
         for r in results:
             name = r.case.name
             row = r.report.row(axis)
-            paper = PAPER.get(name, {}).get(axis, (math.nan,) * 3)
+            paper = PAPER.get(name, {}).get(axis, (math.nan,) * 3) if vertical else (math.nan,) * 3
             red = (ref.row(axis).magnification_db - row.magnification_db) if ref else math.nan
             pred = PAPER_REDUCTION_DB.get(name, (0.0,) * 3)[j] if name != "undamped" else 0.0
+            pred = pred if vertical else math.nan
             rows.append(
                 [
                     axis,
                     r.case.label,
-                    figure_kind(name, axis),
+                    figure_kind(name, axis, excitation_axis),
                     _f(paper[0]),
                     _f(paper[1]),
                     _f(paper[2]),
@@ -247,8 +250,10 @@ def figure_kind(case: str, axis: str, excitation_axis: str = "z") -> str:
     fits the model to the paper's rows, so they agree by construction) or 'predicted'
     (H-infinity: follows from the model); '+internal' for the axes other than the
     excitation's, whose response comes only from the fitted payload CoM offset (model-
-    internal, not comparable with the paper's x/y figures)."""
-    kind = "predicted" if case == "hinf" else "fitted"
+    internal, not comparable with the paper's x/y figures).
+    Under horizontal excitation every row is 'predicted': the model was fitted to vertical
+    tables only."""
+    kind = "predicted" if case == "hinf" or excitation_axis != "z" else "fitted"
     return kind if axis == excitation_axis else kind + "+internal"
 
 
@@ -302,22 +307,28 @@ CURRENT_HEADER = (
 )
 
 
-def report_text(kind: str, results: list[CaseResult], what: str) -> str:
+def report_text(kind: str, results: list[CaseResult], what: str, axis: str = "z") -> str:
     from hilrt.tools.tables import text_table
 
     lines = [f"experiment {kind}: {what}", ""]
-    if kind == "sweep":
+    if axis != "z":
+        lines.append(
+            f"horizontal base motion along {axis}: the paper has no such test (its Tables 2-4 "
+            "are for vertical excitation), so its columns are empty; every row is predicted"
+        )
+    elif kind == "sweep":
         lines.append("paper Tables 2-4 beside this run (reduction: relative to without damping)")
     else:
         lines.append("amplitude at the fixed frequency; paper columns are its sweep resonances")
-    lines.append(text_table(COMPARISON_HEADER, comparison_rows(results)))
+    lines.append(text_table(COMPARISON_HEADER, comparison_rows(results, axis)))
     lines.append(f"leg currents (paper: peak at the {PAPER_CURRENT_LIMIT_A} A limit at 15 Hz)")
     lines.append(text_table(CURRENT_HEADER, current_rows(results)))
     lines.append(
         "figure: fitted = `hilrt calibrate` fits the model to the paper's undamped and passive "
         "rows (agreement by construction); predicted = follows from the model (H-inf); "
-        "+internal = x/y under vertical excitation, from the fitted payload CoM offset only "
-        "(model-internal, not comparable with the paper's x/y). saturated_any_leg_pct: "
+        "+internal = an axis other than the excitation's (under vertical excitation: x/y from "
+        "the fitted payload CoM offset only, model-internal, not comparable with the paper's "
+        "x/y). saturated_any_leg_pct: "
         "ticks with at least one leg at the current limit."
     )
     return "\n".join(lines)
@@ -330,8 +341,9 @@ def sweep_excitation(
     amplitude_mps2: float,
     rate: float | None = None,
     duration_s: float | None = None,
+    axis: str = "z",
 ) -> dict[str, Any]:
-    """The sim driver's vertical sweep (``rate``: octaves/min (log) or Hz/s (linear);
+    """The sim driver's sweep along ``axis`` (``rate``: octaves/min (log) or Hz/s (linear);
     ``duration_s`` instead of ``rate``; neither: the excitation's default rate)."""
     exc: dict[str, Any] = {
         "type": "sweep",
@@ -339,7 +351,7 @@ def sweep_excitation(
         "f0_hz": f0_hz,
         "f1_hz": f1_hz,
         "amplitude_mps2": amplitude_mps2,
-        "axis": "z",
+        "axis": axis,
         "end": "hold",
     }
     if duration_s is not None:
@@ -361,13 +373,15 @@ def sweep(
     out: str | os.PathLike[str] | None = None,
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
+    axis: str = "z",
 ) -> str:
     """``hilrt experiment sweep`` (paper §4.2.1, Tables 2-4): the three cases under a
-    vertical sweep, run for the sweep plus ``tail_s``, on the run config ``config``
-    (default config/bench.yaml); returns the printed report."""
+    sweep of the base along ``axis`` (z: vertical, the paper's; x or y: horizontal base
+    motion), run for the sweep plus ``tail_s``, on the run config ``config`` (default
+    config/bench.yaml); returns the printed report."""
     from hilrt.rt.formats.excitation import parse_excitation
 
-    exc = sweep_excitation(f0_hz, f1_hz, law, amplitude_mps2, rate, sweep_duration_s)
+    exc = sweep_excitation(f0_hz, f1_hz, law, amplitude_mps2, rate, sweep_duration_s, axis)
     gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="sweep")
     return run_experiment(
         "sweep",
@@ -377,6 +391,7 @@ def sweep(
         out,
         keep_logs=keep_logs,
         config=config,
+        axis=axis,
     )
 
 
@@ -388,16 +403,17 @@ def fixed(
     out: str | os.PathLike[str] | None = None,
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
+    axis: str = "z",
 ) -> str:
-    """``hilrt experiment fixed`` (paper §4.2.2, Figure 12): the three cases under a
-    vertical sine of ``freq_hz`` for ``duration_s`` on the run config ``config``; returns
-    the printed report."""
+    """``hilrt experiment fixed`` (paper §4.2.2, Figure 12): the three cases under a sine
+    of the base along ``axis`` of ``freq_hz`` for ``duration_s`` on the run config
+    ``config``; returns the printed report."""
     from hilrt.rt.formats.excitation import parse_excitation
 
-    exc = {"type": "sine", "frequency_hz": freq_hz, "amplitude_mps2": amplitude_mps2, "axis": "z"}
+    exc = {"type": "sine", "frequency_hz": freq_hz, "amplitude_mps2": amplitude_mps2, "axis": axis}
     gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="--freq")
     return run_experiment(
-        "fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs, config=config
+        "fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs, config=config, axis=axis
     )
 
 
@@ -410,11 +426,12 @@ def run_experiment(
     *,
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
+    axis: str = "z",
 ) -> str:
-    """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed) on
-    the run config ``config`` (default config/bench.yaml); write comparison.txt/.csv/.md,
-    every case's results and plots into ``out`` (default ``./experiment-MODE``, all or
-    nothing); returns the comparison text and where."""
+    """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed;
+    base motion along ``axis``) on the run config ``config`` (default config/bench.yaml);
+    write comparison.txt/.csv/.md, every case's results and plots into ``out`` (default
+    ``./experiment-MODE``, all or nothing); returns the comparison text and where."""
     from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.tools import plots
     from hilrt.tools.results import write_report
@@ -432,12 +449,13 @@ def run_experiment(
         results = run_cases(
             kind, exc, duration_s, tmp, cs=cs, base_config=base, base_dir=base_dir, progress=True
         )
-        text = report_text(mode, results, f"{what}; run config {cfg_path}")
+        text = report_text(mode, results, f"{what}; run config {cfg_path}", axis)
+        rows = comparison_rows(results, axis)
         (tmp / "comparison.txt").write_text(text)
-        (tmp / "comparison.csv").write_text(csv_text(COMPARISON_HEADER, comparison_rows(results)))
+        (tmp / "comparison.csv").write_text(csv_text(COMPARISON_HEADER, rows))
         (tmp / "currents.csv").write_text(csv_text(CURRENT_HEADER, current_rows(results)))
         (tmp / "comparison.md").write_text(
-            markdown_table(COMPARISON_HEADER, comparison_rows(results))
+            markdown_table(COMPARISON_HEADER, rows)
             + "\n"
             + markdown_table(CURRENT_HEADER, current_rows(results))
         )

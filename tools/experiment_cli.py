@@ -10,13 +10,15 @@ import argparse
 import sys
 from typing import Any
 
+from hilrt.rt.formats.channels import AXES
+
 
 def _given(args: argparse.Namespace, names: dict[str, str]) -> dict[str, Any]:
     """Keyword arguments {parameter: value} of the options given on the command line."""
     return {p: getattr(args, a) for a, p in names.items() if getattr(args, a) is not None}
 
 
-_COMMON = {"amplitude": "amplitude_mps2", "out": "out", "config": "config"}
+_COMMON = {"amplitude": "amplitude_mps2", "out": "out", "config": "config", "axis": "axis"}
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -74,6 +76,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         )
         q.add_argument("--out", metavar="DIR", help="output folder (default ./experiment-MODE)")
         q.add_argument("--keep-logs", action="store_true", help="keep the three MCAP logs")
+        q.add_argument(
+            "--axis",
+            choices=AXES,
+            help="direction of the base motion (default z, the paper's; x or y: horizontal "
+            "base motion, a test the paper did not run, every row predicted)",
+        )
         q.add_argument(
             "--config",
             metavar="RUN_CONFIG",
