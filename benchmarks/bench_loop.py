@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import re
 import socket
@@ -74,6 +75,10 @@ RATE_HZ: float | None = None
 CPU: int | None = None
 """--cpu: the CPU the loop (realtime.cpus) and cyclictest (-a) are pinned to."""
 SPIN_US = 0.0
+LIVE_CLIENT = False
+"""--live-client: one live client (benchmarks/bench_live.py's, subscribed to every channel)
+on the CPUs other than the loop's during each logging row."""
+LIVE_URL = "ws://127.0.0.1:8765"
 """--spin-us: the loop's realtime.spin_us (sleep short of the deadline, then spin)."""
 
 
@@ -112,10 +117,15 @@ def proc_counters(pid: int) -> dict[str, float] | None:
     return out
 
 
-def _sample_rates(proc, sock: socket.socket, after_s: float, span_s: float) -> dict | None:
-    """Wait for READY=1, then the counters' rates (per s) over [after_s, after_s + span_s]."""
+def _sample_rates(
+    proc, sock: socket.socket, after_s: float, span_s: float, on_ready=None
+) -> dict | None:
+    """Wait for READY=1 (then call ``on_ready``), then the counters' rates (per s) over
+    [after_s, after_s + span_s]."""
     while b"READY=1" not in sock.recv(4096):
         pass
+    if on_ready is not None:
+        on_ready()
     # from now on keep reading the notify socket: the logger's STATUS/WATCHDOG datagrams
     # would fill its queue (10 deep) and block the sender (the logger mid-run: dropped
     # records; the loop at its last sd_notify)
@@ -142,6 +152,7 @@ def hilrt_run(
     *extra: str,
     sample: tuple[float, float] | None = None,
     env_extra: dict[str, str] | None = None,
+    client: bool = False,
 ) -> dict:
     """`hilrt run` as a process; its --timing-out arrays and the summary text. ``sample``
     = (after_s, span_s): /proc counter rates from after_s past READY=1 for span_s;
@@ -162,11 +173,18 @@ def hilrt_run(
             argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
         )
         rates = None
+        live: list = []
         try:
             if sock is not None:
-                rates = _sample_rates(proc, sock, *sample)
+                on_ready = (lambda: live.append(_open_client())) if client else None
+                rates = _sample_rates(proc, sock, *sample, on_ready=on_ready)
+            received = live[0].count() if live and live[0] is not None else None
             out, err = proc.communicate()
         finally:
+            for c in live:
+                if c is not None:
+                    with contextlib.suppress(Exception):
+                        c.end()
             if sock is not None:
                 sock.close()
             if proc.poll() is None:
@@ -175,13 +193,39 @@ def hilrt_run(
         if proc.returncode != 0:
             raise RuntimeError(f"hilrt run failed ({proc.returncode}): {err.strip()}")
         d = np.load(npz)
-        return {k: d[k] for k in d.files} | {"stdout": out, "stderr": err, "proc": rates}
+        return {k: d[k] for k in d.files} | {
+            "stdout": out,
+            "stderr": err,
+            "proc": rates,
+            "client_received": received,
+        }
+
+
+def _open_client():
+    """One live client process on the CPUs other than the loop's, subscribed to every
+    channel (bench_live.ClientProc); None (and a line) when it cannot connect."""
+    import bench_live  # benchmarks/, beside this script
+
+    allowed = set(os.sched_getaffinity(0))
+    others = (allowed - {CPU}) or allowed
+    c = bench_live.ClientProc(LIVE_URL, others)
+    if c.ask("open") != "ok":
+        print(f"  (live client could not connect to {LIVE_URL})")
+        with contextlib.suppress(Exception):
+            c.end()
+        return None
+    return c
 
 
 def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate_hz: float):
     extra = ["--log", str(log_dir / "bench.mcap"), "--overwrite"] if log else ["--no-log"]
     # sampled from the warm-up's end to 0.3 s before the loop's own end
-    r = hilrt_run(seconds + warmup_s, *extra, sample=(warmup_s, seconds - 0.3))
+    r = hilrt_run(
+        seconds + warmup_s, *extra, sample=(warmup_s, seconds - 0.3), client=log and LIVE_CLIENT
+    )
+    if r.get("client_received") is not None:
+        got = r["client_received"]
+        print(f"  live client: {sum(got.values())} messages received ({json.dumps(got)})")
     skip = round(warmup_s * rate_hz)
     ticks = int(r["ticks"])
     r["measured_ticks"] = ticks - skip
@@ -430,9 +474,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--rates", default="5000,10000", help="sections to run: 5000, 10000 or both (Hz)"
     )
+    p.add_argument(
+        "--live-client",
+        action="store_true",
+        help="one live client subscribed to every channel during each logging row",
+    )
     args = p.parse_args(argv)
-    global CPU, SPIN_US, TEN_KHZ_CONFIG
+    global CPU, SPIN_US, TEN_KHZ_CONFIG, LIVE_CLIENT
     CPU, SPIN_US, TEN_KHZ_CONFIG = args.cpu, args.spin_us, args.config_10khz.resolve()
+    LIVE_CLIENT = args.live_client
     rates = {float(r) for r in args.rates.split(",")}
     base = args.config.resolve()
     print(f"bench_loop: {' '.join(sys.argv[1:]) or '(defaults)'}; {uptime()}")
