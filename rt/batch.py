@@ -98,6 +98,44 @@ def refusal(loop) -> str | None:
     return None
 
 
+def tick_refusal(loop) -> str | None:
+    """Why this run's tick cannot use the compiled per-tick step (None: it can). The
+    calibration window, live scale, slew and thermal limits stay Python calls around it."""
+    parts, rec, reading = loop.parts, loop.rec, loop.reading
+    if type(parts.controller) is not DiscreteController:
+        return "no controller, or not the plain DiscreteController"
+    if type(parts.amplifier) is not Amplifier:
+        return "not the plain Amplifier"
+    if parts.test_force is not None:
+        return "identification test force"
+    for name, a in (("force_cmd_n", rec.force_cmd_n), ("current_cmd_a", rec.current_cmd_a)):
+        if a.ctypes.data != rec.buf.ctypes.data + ls.FIELD_OFFSETS[name]:
+            return f"the record's {name} is not in its buffer"
+    if not (reading.leg_accel_mps2.flags.c_contiguous and reading.valid.flags.c_contiguous):
+        return "the reading's buffers are not contiguous"
+    if kn.load() is None:
+        return f"kernel {kn.unavailable_reason}"
+    return None
+
+
+def tick_step(loop) -> kn.TickStep:
+    """The compiled per-tick step bound to this loop's reading, record and amplifier (the
+    controller is bound by the tick loop; see :func:`tick_refusal` first)."""
+    kernel, rec, amp = kn.load(), loop.rec, loop.parts.amplifier
+    assert kernel is not None
+    return kn.TickStep(
+        kernel,
+        loop.reading.leg_accel_mps2,
+        loop.reading.valid,
+        rec.buf,
+        ls.FIELD_OFFSETS["force_cmd_n"],
+        ls.FIELD_OFFSETS["current_cmd_a"],
+        amp.saturations,
+        amp.inv_km,
+        amp.limit_a,
+    )
+
+
 def run_batched(loop, n_ticks: int, status_every: int) -> int:
     """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop._run_ticks` would, the
     quiet stretches in the kernel. Returns the stop reason."""

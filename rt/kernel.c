@@ -10,6 +10,11 @@
  * persistent state changed, for the Python tick to run; a tick that saturates or trips the
  * state-norm watchdog is finished and ends the batch (the supervisor reacts next tick).
  *
+ * The real-time tick (rt/loop.py, hilrt.rt.kernel.TickStep) calls the same controller and amplifier
+ * steps one tick at a time: hilrt_kernel_check (the leg readings' NaN/inf and valid flags)
+ * before the supervisor, hilrt_kernel_tick (controller, output guard, scale, amplifier)
+ * after it.
+ *
  * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
  * mirrored in rt/kernel.py.
  */
@@ -29,7 +34,7 @@ enum { N_READING = 12, N_LEGS = 6 };
 /* pointers */
 enum {
     P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
-    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_COUNT
+    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES, P_COUNT
 };
 /* int64 words */
 enum {
@@ -44,6 +49,46 @@ enum { R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED };
 
 int64_t hilrt_kernel_abi(void) { return (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT; }
 
+/* The controller: [x'; u] = M [x; y] from src into dst; 0 when u is not finite. */
+static int controller_step(dgemv_fn dgemv, const double *cm, int64_t nc, double *src,
+                           double *dst, const double *y) {
+    const int64_t nm = nc + N_LEGS;
+    int c;
+    memcpy(src + nc, y, N_LEGS * sizeof(double));
+    dgemv(ROW_MAJOR, NO_TRANS, nm, nm, 1.0, cm, nm, src, 1, 0.0, dst, 1);
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(dst[nc + c])) return 0;
+    return 1;
+}
+
+/* force *= gate (unless 1); the amplifier: current = force / k_M clipped at +-limit, with
+ * rt/controller.py Amplifier's fast-path test; returns the clipped legs' bit mask. */
+static int64_t amplifier(ddot_fn ddot, double *force, double *current, double gate,
+                         double inv_km, double limit, double limit2, int64_t *satcount) {
+    int64_t sat = 0;
+    int c;
+    if (gate != 1.0)
+        for (c = 0; c < N_LEGS; c++) force[c] = force[c] * gate;
+    for (c = 0; c < N_LEGS; c++) current[c] = force[c] * inv_km;
+    if (!(ddot(N_LEGS, current, 1, current, 1) <= limit2)) {
+        double mx = 0.0;
+        for (c = 0; c < N_LEGS; c++) {
+            double a = fabs(current[c]);
+            if (a > mx || c == 0) mx = a;
+        }
+        if (!(mx <= limit))
+            for (c = 0; c < N_LEGS; c++) {
+                if (fabs(current[c]) > limit) {
+                    sat |= (int64_t)1 << c;
+                    satcount[c] += 1;
+                }
+                current[c] = current[c] < -limit ? -limit
+                             : (current[c] > limit ? limit : current[c]);
+            }
+    }
+    return sat;
+}
+
 static void put_u64(uint8_t *rec, int64_t off, uint64_t v) { memcpy(rec + off, &v, 8); }
 static void put_i64(uint8_t *rec, int64_t off, int64_t v) { memcpy(rec + off, &v, 8); }
 static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v, 8); }
@@ -57,7 +102,7 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     double *xnext = p[P_XNEXT], *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
     int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
     uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
-    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE], nc = w[I_NC], nm = nc + N_LEGS;
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE], nc = w[I_NC];
     const int64_t i0 = w[I_I0], k0 = w[I_K0], t0 = w[I_T0], period = w[I_PERIOD];
     const int quant = (int)w[I_QUANT], noisy = (int)w[I_NOISY], enable = (int)w[I_ENABLE];
     const int normon = (int)w[I_NORMON], running = (int)w[I_RUNNING];
@@ -85,32 +130,10 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
         if (enable) {
             /* controller: [x'; u] = M [x; y] into the other buffer */
             double *src = phase[0] ? cw : cv, *dst = phase[0] ? cv : cw;
-            memcpy(src + nc, v, N_LEGS * sizeof(double));
-            dgemv(ROW_MAJOR, NO_TRANS, nm, nm, 1.0, cm, nm, src, 1, 0.0, dst, 1);
-            for (c = 0; c < N_LEGS; c++)
-                if (!isfinite(dst[nc + c])) { reason = R_OUTPUT; goto out; }
+            if (!controller_step(dgemv, cm, nc, src, dst, v)) { reason = R_OUTPUT; goto out; }
             memcpy(force, dst + nc, N_LEGS * sizeof(double));
             phase[0] ^= 1;
-            if (gate != 1.0)
-                for (c = 0; c < N_LEGS; c++) force[c] = force[c] * gate;
-            /* amplifier: i = u / k_M, clipped (the same fast-path test as Python's) */
-            for (c = 0; c < N_LEGS; c++) current[c] = force[c] * inv_km;
-            if (!(ddot(N_LEGS, current, 1, current, 1) <= limit2)) {
-                double mx = 0.0;
-                for (c = 0; c < N_LEGS; c++) {
-                    double a = fabs(current[c]);
-                    if (a > mx || c == 0) mx = a;
-                }
-                if (!(mx <= limit))
-                    for (c = 0; c < N_LEGS; c++) {
-                        if (fabs(current[c]) > limit) {
-                            sat |= (int64_t)1 << c;
-                            satcount[c] += 1;
-                        }
-                        current[c] = current[c] < -limit ? -limit
-                                     : (current[c] > limit ? limit : current[c]);
-                    }
-            }
+            sat = amplifier(ddot, force, current, gate, inv_km, limit, limit2, satcount);
             /* driver write: held force k_M i */
             for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
         } else {
@@ -143,4 +166,38 @@ out:
     w[I_REASON] = reason;
     w[I_NEXTNORM] = next_norm;
     return j;
+}
+
+/* Before the supervisor: bit 0 when a leg reading is NaN or inf or a leg channel invalid
+ * (the loop's sensor fault), bit 1 when any of the 12 channels is invalid. */
+int64_t hilrt_kernel_check(void **p) {
+    const double *leg = p[P_LEG];
+    const uint8_t *valid = p[P_VALID];
+    int64_t r = 0;
+    int c;
+    for (c = 0; c < N_READING; c++)
+        if (valid[c] != 1) r = 2;
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(leg[c]) || valid[c] != 1) r |= 1;
+    return r;
+}
+
+/* One real-time tick's output with the output on (no fault, supervisor scale > 0): the
+ * controller steps from the P_CV buffer (state x[k] and input y) into P_CW, x[k+1] copied
+ * back (so the controller's phase never changes); u to the record's force; -1 when u is
+ * not finite (the state advanced, as in Python; the loop writes 0 A); else u * scale
+ * through the amplifier into the record's current, the clipped legs' mask returned. */
+int64_t hilrt_kernel_tick(void **p, double scale) {
+    const int64_t *w = p[P_WORDS];
+    const double *f = p[P_DOUBLES];
+    uint8_t *rec = p[P_REC];
+    const int64_t nc = w[I_NC];
+    double *src = p[P_CV], *dst = p[P_CW];
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    int ok = controller_step((dgemv_fn)p[P_DGEMV], p[P_CM], nc, src, dst, p[P_LEG]);
+    memcpy(src, dst, (size_t)nc * sizeof(double));
+    memcpy(force, dst + nc, N_LEGS * sizeof(double));
+    if (!ok) return -1;
+    return amplifier((ddot_fn)p[P_DDOT], force, current, scale, f[F_INVKM], f[F_LIMIT],
+                     f[F_LIMIT2], p[P_SATCOUNT]);
 }

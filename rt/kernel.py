@@ -1,4 +1,8 @@
-"""The optional compiled batch kernel (rt/kernel.c): build, cache, bind, self-check.
+"""The optional compiled kernel (rt/kernel.c): build, cache, bind, self-check.
+
+One library, two users, one copy of the arithmetic: the free-running batch path
+(hilrt.rt.batch, ``run``) and the tick loop (rt/loop.py, :class:`TickStep`: ``check`` and
+``tick``).
 
 :func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
 -ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
@@ -35,7 +39,8 @@ DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
 (P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW) = range(
     11
 )
-(P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_COUNT) = range(11, 17)
+(P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES) = range(11, 20)
+P_COUNT = 20
 (I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM) = range(10)
 (I_RUNNING, I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON) = range(10, 18)
 (I_OFF_TICK, I_OFF_T, I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT) = range(18, 25)
@@ -65,12 +70,23 @@ class Kernel:
         )
         self._run.restype = ctypes.c_int64
         self.dgemv, self.ddot = dgemv, ddot
+        self.check = lib.hilrt_kernel_check
+        """``check(p)`` (p: the pointer array's address, an int) -> bit 0: a leg reading
+        NaN/inf or a leg channel invalid; bit 1: any channel invalid."""
+        self.check.argtypes, self.check.restype = (ctypes.c_void_p,), ctypes.c_int64
+        self.tick = lib.hilrt_kernel_tick
+        """``tick(p, scale)`` -> the clipped legs' mask, or -1: the controller's output is
+        not finite (see kernel.c)."""
+        self.tick.argtypes = (ctypes.c_void_p, ctypes.c_double)
+        self.tick.restype = ctypes.c_int64
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""
         p = np.zeros(P_COUNT, dtype=np.uintp)
+        w, f = np.zeros(I_COUNT, dtype=np.int64), np.zeros(F_COUNT)
         p[P_DGEMV], p[P_DDOT] = self.dgemv, self.ddot
-        return p, np.zeros(I_COUNT, dtype=np.int64), np.zeros(F_COUNT)
+        p[P_WORDS], p[P_DOUBLES] = w.ctypes.data, f.ctypes.data
+        return p, w, f
 
     def bind(self, p: np.ndarray, w: np.ndarray, f: np.ndarray):
         """``run(n)`` on these argument arrays (their pointers converted once) -> ticks done."""
@@ -79,6 +95,52 @@ class Kernel:
         wp = w.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
         fp = f.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         return lambda n: run(pp, wp, fp, n)
+
+
+class TickStep:
+    """The compiled step of one real-time tick, bound to a loop's buffers once before the
+    first tick: ``check(ptr)`` and ``tick(ptr, scale)`` (ctypes functions, argtypes set)
+    with ``ptr`` the pointer array's address (an int), so a tick allocates nothing and
+    looks nothing up. :meth:`bind_controller` points it at a controller's state (again
+    after a reload, and at the start of every stretch of ticks: the batch path flips the
+    controller's phase)."""
+
+    def __init__(
+        self,
+        kernel: Kernel,
+        leg: np.ndarray,
+        valid: np.ndarray,
+        rec_buf: np.ndarray,
+        force_offset: int,
+        current_offset: int,
+        saturations: np.ndarray,
+        inv_km: float,
+        limit_a: float,
+    ):
+        for a, dt in ((leg, np.float64), (valid, np.bool_), (saturations, np.int64)):
+            if a.dtype != dt or not a.flags.c_contiguous:
+                raise ValueError("the tick kernel needs contiguous buffers of its types")
+        self.p, self.w, self.f = kernel.args()
+        p, w, f = self.p, self.w, self.f
+        self._keep = (leg, valid, rec_buf, saturations)  # the buffers the pointers name
+        p[P_LEG], p[P_VALID], p[P_REC] = leg.ctypes.data, valid.ctypes.data, rec_buf.ctypes.data
+        p[P_SATCOUNT] = saturations.ctypes.data
+        w[I_OFF_FORCE], w[I_OFF_CUR] = force_offset, current_offset
+        f[F_INVKM], f[F_LIMIT] = inv_km, limit_a
+        f[F_LIMIT2] = limit_a * limit_a  # the Amplifier's own fast-path bound
+        self.ptr = int(p.ctypes.data)
+        self.check, self.tick = kernel.check, kernel.tick
+        self._ctrl: tuple = ()
+
+    def bind_controller(
+        self, m: np.ndarray, v: np.ndarray, w: np.ndarray, phase: list[int], n_states: int
+    ) -> None:
+        """Step from x[k] in the phase's buffer (``v`` at phase 0) into the other one."""
+        src, dst = (v, w) if phase[0] == 0 else (w, v)
+        self._ctrl = (m, src, dst)
+        p = self.p
+        p[P_CM], p[P_CV], p[P_CW] = m.ctypes.data, src.ctypes.data, dst.ctypes.data
+        self.w[I_NC] = n_states
 
 
 def _cache_dir() -> Path:

@@ -245,6 +245,11 @@ class Loop:
         """For verification: a (ticks, RECORD_SIZE) uint8 array the free-running batch path
         (hilrt.rt.batch) fills with every tick's record; None: not kept."""
         self.kernel_line = ""
+        self.tick_line = ""
+        """Which tick step runs: the compiled one (rt/kernel.c) or the Python calls, why."""
+        self.tick_kernel = None
+        """The compiled per-tick step (hilrt.rt.kernel.TickStep), set by ``run`` when the
+        kernel supports the run; None: the Python calls."""
         """How a free run ran: the compiled batch kernel, or the Python path and why."""
         from hilrt.rt.sdnotify import SdNotifier
 
@@ -446,6 +451,14 @@ class Loop:
         valid_bytes, valid_legs_bytes = valid.tobytes, valid[:6].tobytes
         all12, all6 = b"\x01" * len(valid), b"\x01" * 6  # numpy's True is the byte 1
         ctrl_step = None if ctrl is None else ctrl.stepper(leg, force)
+        # the compiled step (rt/kernel.c): fault check, then controller + output guard +
+        # scale + amplifier, one C call each with the same arithmetic (None: Python calls)
+        tk = self.tick_kernel
+        tk_check = tk_tick = None
+        tk_ptr = 0
+        if tk is not None:
+            tk.bind_controller(*ctrl.kernel_view(), ctrl.n_states)
+            tk_check, tk_tick, tk_ptr = tk.check, tk.tick, tk.ptr
         amp_convert = amp.converter(force, current)
         scale_force = np.multiply
         mono = time.monotonic_ns
@@ -489,10 +502,15 @@ class Loop:
             t_start = mono()
             read(reading, k, t_start)
             fault = reading.fault
-            # one dot checks all six legs for NaN/inf; one bytes compare all twelve flags
-            all_valid = valid_bytes() == all12
-            if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
-                fault = fault or FAULT_SENSOR
+            if tk_check is not None:  # bit 0: a leg NaN/inf or invalid; bit 1: any invalid
+                chk = tk_check(tk_ptr)
+                all_valid = chk < 2
+                if chk & 1:
+                    fault = fault or FAULT_SENSOR
+            else:  # one dot checks the six legs for NaN/inf; one bytes compare the flags
+                all_valid = valid_bytes() == all12
+                if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
+                    fault = fault or FAULT_SENSOR
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if offsets is not None:  # a calibration window is configured
                 if sup.state == CALIBRATING:
@@ -504,7 +522,13 @@ class Loop:
                 scale = scale * live_step()
             on = fault == 0 and gate != 0.0  # ARMING, ACTIVE, STOPPING (scale > 0)
             if on:
-                if run_ctrl:
+                if tk_tick is not None:  # controller, guard, scale, amplifier: one C call
+                    sat = tk_tick(tk_ptr, scale)
+                    if sat < 0:  # NaN or inf force: never to the amplifiers
+                        fault = FAULT_OUTPUT
+                        scale = 0.0
+                        on = False
+                elif run_ctrl:
                     ctrl_step()
                     if finite0(force) != 0.0:  # NaN or inf force: never to the amplifiers
                         fault = FAULT_OUTPUT
@@ -513,11 +537,12 @@ class Loop:
                 else:  # open-loop identification: the test force alone
                     force.fill(0.0)
             if on:
-                if scale != 1.0:
-                    scale_force(force, scale, out=force)
-                if test is not None:  # r_test = scale * F_test[k]; force += r_test
-                    test.add(k, scale, force, r_test)
-                sat = amp_convert()
+                if tk_tick is None:
+                    if scale != 1.0:
+                        scale_force(force, scale, out=force)
+                    if test is not None:  # r_test = scale * F_test[k]; force += r_test
+                        test.add(k, scale, force, r_test)
+                    sat = amp_convert()
                 if limits:
                     if thermal is not None:
                         thermal.apply(current)
@@ -617,6 +642,8 @@ class Loop:
                     old_ctrl = None
                 else:
                     ctrl_step = ctrl.stepper(leg, force)
+                    if tk is not None:
+                        tk.bind_controller(*ctrl.kernel_view(), ctrl.n_states)
             if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
                 ev, self.arm_request = self.arm_request, -1
                 if ev == sv.ARM and ctrl is None:
@@ -636,9 +663,16 @@ class Loop:
         """The tick runner: a free run goes through the batch kernel when it supports the
         run (hilrt.rt.batch), else (and always in real time) the Python tick; a free run
         says which on stderr."""
+        from hilrt.rt import batch
+
+        why = batch.tick_refusal(self)
+        self.tick_kernel = batch.tick_step(self) if why is None else None
+        self.tick_line = (
+            "tick: compiled step (rt/kernel.c)" if why is None else f"tick: Python ({why})"
+        )
+        console_logger("hilrt run").info("%s", self.tick_line)
         if not self.parts.config.free_run:
             return self._run_ticks
-        from hilrt.rt import batch
 
         why = batch.refusal(self)
         if why is None:
