@@ -1,0 +1,107 @@
+"""The compiled per-tick step (rt/kernel.c hilrt_kernel_check / hilrt_kernel_tick, bound by
+hilrt.rt.kernel.TickStep) against the Python calls it replaces: two real ``hilrt run``
+processes, ``HILRT_KERNEL=0`` and the default, logging every tick; the logs (read with
+hilrt.rt.formats.logread) hold the same tick records byte for byte apart from the two
+measured times, with sensor noise, quantization, NaN / stale / interlock faults, saturation
+until FAULT, a calibration window, the slew and thermal limits and the watchdog."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from loop_support import hilrt_run_argv, write_config
+
+from hilrt.rt import kernel
+from hilrt.rt import supervisor as sv
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.logread import read_log
+
+needs_kernel = pytest.mark.skipif(
+    kernel.load() is None, reason=f"kernel unavailable: {kernel.unavailable_reason}"
+)
+TIMING = ("wake_latency_ns", "compute_ns")
+"""Record fields that are measurements, not results."""
+
+
+def _run(cfg, log, compiled: bool):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", HILRT_KERNEL="1" if compiled else "0")
+    argv = hilrt_run_argv(str(cfg), "--free-run", "--log", str(log), "--quiet", "--no-live")
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode in (0, 3), done.stderr  # 3: a supervisor fault stop is fine
+    ticks = read_log(log).ticks.copy()
+    for name in TIMING:
+        ticks[name] = 0
+    return done, ticks
+
+
+def _config(tmp_path, amplitude, supervisor=None, faults=True):
+    driver = {
+        "t0_ns": 10**12,
+        "sensor_noise": {"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.0005},
+        "excitation": {"amplitude_mps2": amplitude, "duration_s": 2.0},
+    }
+    if faults:
+        driver["faults"] = [
+            {"at_s": 0.3, "channel": 2, "kind": "nan", "duration_s": 0.01},
+            {"at_s": 0.5, "channel": 1, "kind": "stale", "duration_s": 0.02},
+            {"at_s": 0.7, "channel": "payload_accel_z", "kind": "nan", "duration_s": 0.002},
+            {"at_s": 0.9, "kind": "interlock_open", "duration_s": 0.001},
+        ]
+    changes = {
+        "mode": "<delete>",
+        "loop": {"duration_s": 2.0, "free_run": True},
+        "realtime": {"priority": None},
+        "driver": driver,
+        "supervisor": {"start": "armed", "ramp_s": 0.05, **(supervisor or {})},
+    }
+    return write_config(tmp_path, changes)
+
+
+def _same(tmp_path, cfg):
+    py, py_ticks = _run(cfg, tmp_path / "python.mcap", compiled=False)
+    c, c_ticks = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
+    assert "tick: Python (kernel disabled (HILRT_KERNEL=0))" in py.stderr
+    assert "tick: compiled step (rt/kernel.c)" in c.stderr
+    assert py.returncode == c.returncode
+    assert len(py_ticks) == len(c_ticks) > 1000
+    assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit
+    return py_ticks
+
+
+@needs_kernel
+def test_faults_noise_and_saturation_to_fault_give_the_same_records(tmp_path):
+    ticks = _same(tmp_path, _config(tmp_path, amplitude=30.0))
+    sat = ticks["saturated_mask"]
+    assert np.count_nonzero(sat) > 100  # the clip ran in both
+    assert np.any(ticks["fault_code"] != 0)  # sensor faults: 0 A those ticks
+    assert np.any(ticks["valid_mask"] != ls.ALL_VALID_MASK)  # the stale channel
+    faulted = ticks["fault_code"] != 0
+    assert np.all(ticks["current_cmd_a"][faulted] == 0.0)
+
+
+@needs_kernel
+def test_calibration_slew_thermal_and_watchdog_give_the_same_records(tmp_path):
+    supervisor = {
+        "calibrate_s": 0.05,
+        "calibration": {"max_offset_mps2": 100.0, "max_noise_rms_mps2": 100.0},
+        "limits": {"slew_a_per_ms": 0.05, "rms_limit_a": 0.05, "rms_window_s": 0.2},
+    }
+    ticks = _same(tmp_path, _config(tmp_path, amplitude=8.0, supervisor=supervisor))
+    on = np.abs(ticks["current_cmd_a"]).max(axis=1) > 0
+    assert np.count_nonzero(on) > 1000  # the output was on, after the calibration window
+    assert np.any(ticks["supervisor_state"] == sv.CALIBRATING)  # it ran (offsets subtracted)
+    assert np.any(np.diff(ticks["output_scale"]) != 0)  # the soft start ran
+
+
+@needs_kernel
+def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
+    """A small state bound trips the watchdog (reading the controller state the compiled
+    step advanced in place) at the same tick in both: FAULT, 0 A from then on."""
+    cfg = _config(tmp_path, 2.0, supervisor={"limits": {"state_norm_max": 1e-3}}, faults=False)
+    ticks = _same(tmp_path, cfg)
+    fault = np.flatnonzero(ticks["supervisor_state"][:-1] == sv.FAULT)
+    assert len(fault) > 0 and np.abs(ticks["current_cmd_a"][:-1]).max() > 0
+    assert np.all(ticks["current_cmd_a"][fault] == 0.0)
