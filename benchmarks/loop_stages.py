@@ -8,6 +8,11 @@ the loop's own buffers (reading, record, command), with a clock read between sta
     read -> fault check -> supervisor -> controller -> amplifier -> write ->
     bookkeeping (the record fields every tick writes) -> hand-off (push_tick)
 
+With the compiled kernel (rt/kernel.c; ``HILRT_KERNEL=0`` turns it off) the stages run
+it as the loop does: the fault check is one C call, the controller stage one C call for
+controller + output guard + scale + amplifier (the amplifier stage then only sets the
+enable flag), and the sim driver's read and write one C call each.
+
 Ticks are paced by the loop's own RateKeeper (the same sleep, so the same cold caches
 after it) unless the config free-runs; the supervisor is armed at tick 0 and only ticks
 in ACTIVE (scale 1) are kept. This is a copy of the body's common path (no faults, no
@@ -93,6 +98,15 @@ def measure(
         rec.force_cmd_n,
         rec.current_cmd_a,
     )
+    from hilrt.rt import batch
+
+    tk = batch.tick_step(loop) if batch.tick_refusal(loop) is None else None
+    if tk is not None:
+        tk.bind_controller(*ctrl.kernel_view(), ctrl.n_states)
+    tk_check = tk_tick = None
+    if tk is not None:
+        tk_check, tk_tick = tk.check, tk.tick
+    tk_ptr = 0 if tk is None else tk.ptr
     zeros6 = np.zeros(6)
     finite0 = zeros6.dot
     valid_bytes, valid_legs_bytes = valid.tobytes, valid[:6].tobytes
@@ -132,9 +146,13 @@ def measure(
             read(reading, k, t0)
             t1 = mono()
             fault = reading.fault
-            all_valid = valid_bytes() == all12
-            if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
-                fault = fault or 1
+            if tk_check is not None:
+                if tk_check(tk_ptr) & 1:
+                    fault = fault or 1
+            else:
+                all_valid = valid_bytes() == all12
+                if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
+                    fault = fault or 1
             t2 = mono()
             scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
             if offsets is not None:
@@ -145,14 +163,20 @@ def measure(
             t3 = mono()
             on = fault == 0 and scale != 0.0
             if on:
-                ctrl_step()
-                if finite0(force) != 0.0:
-                    on = False
+                if tk_tick is not None:
+                    prev_sat = tk_tick(tk_ptr, scale)
+                    if prev_sat < 0:
+                        on, prev_sat = False, 0
+                else:
+                    ctrl_step()
+                    if finite0(force) != 0.0:
+                        on = False
             t4 = mono()
             if on:
-                if scale != 1.0:
-                    scale_force(force, scale, out=force)
-                prev_sat = amp_convert()
+                if tk_tick is None:
+                    if scale != 1.0:
+                        scale_force(force, scale, out=force)
+                    prev_sat = amp_convert()
                 command.enable = True
             else:
                 force.fill(0.0)

@@ -13,7 +13,8 @@
  * The real-time tick (rt/loop.py, hilrt.rt.kernel.TickStep) calls the same controller and amplifier
  * steps one tick at a time: hilrt_kernel_check (the leg readings' NaN/inf and valid flags)
  * before the supervisor, hilrt_kernel_tick (controller, output guard, scale, amplifier)
- * after it.
+ * after it; the sim driver (drivers/sim/driver.py) its read (hilrt_kernel_read) and
+ * write (hilrt_kernel_write).
  *
  * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
  * mirrored in rt/kernel.py.
@@ -34,7 +35,8 @@ enum { N_READING = 12, N_LEGS = 6 };
 /* pointers */
 enum {
     P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
-    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES, P_COUNT
+    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES,
+    P_CURRENT, P_COUNT
 };
 /* int64 words */
 enum {
@@ -89,6 +91,38 @@ static int64_t amplifier(ddot_fn ddot, double *force, double *current, double ga
     return sat;
 }
 
+/* The sim driver's read: w = row i of the exogenous block, out = M [x; w; u] (in ADC
+ * steps when quantized), + noise row i, then rint(.) * q. */
+static void plant_read(dgemv_fn dgemv, const int64_t *w, const double *f, void **p, int64_t i,
+                       double *out) {
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    const double *noise = p[P_NOISE], *exo = p[P_EXO];
+    double *stacked = p[P_STACKED];
+    const double q = f[F_Q];
+    int c;
+    memcpy(stacked + np_, exo + i * ne, (size_t)ne * sizeof(double));
+    dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, p[P_READM], ns, stacked, 1, 0.0, out, 1);
+    if (w[I_NOISY])
+        for (c = 0; c < N_READING; c++) out[c] = out[c] + noise[i * N_READING + c];
+    if (w[I_QUANT])
+        for (c = 0; c < N_READING; c++) out[c] = rint(out[c]) * q;
+}
+
+/* The sim driver's write: u_held = k_M current (0 when off), x[k+1] = [Ad Bd] [x; w; u]. */
+static void plant_write(dgemv_fn dgemv, const int64_t *w, const double *f, void **p,
+                        const double *current) {
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    double *stacked = p[P_STACKED], *xnext = p[P_XNEXT], *u_held = stacked + np_ + ne;
+    const double km = f[F_KM];
+    int c;
+    if (current)
+        for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
+    else
+        for (c = 0; c < N_LEGS; c++) u_held[c] = 0.0;
+    dgemv(ROW_MAJOR, NO_TRANS, np_, ns, 1.0, p[P_STEPM], ns, stacked, 1, 0.0, xnext, 1);
+    memcpy(stacked, xnext, (size_t)np_ * sizeof(double));
+}
+
 static void put_u64(uint8_t *rec, int64_t off, uint64_t v) { memcpy(rec + off, &v, 8); }
 static void put_i64(uint8_t *rec, int64_t off, int64_t v) { memcpy(rec + off, &v, 8); }
 static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v, 8); }
@@ -96,33 +130,25 @@ static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v,
 int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
     ddot_fn ddot = (ddot_fn)p[P_DDOT];
-    double *stacked = p[P_STACKED];
-    const double *readm = p[P_READM], *stepm = p[P_STEPM], *exo = p[P_EXO];
-    const double *noise = p[P_NOISE], *cm = p[P_CM];
-    double *xnext = p[P_XNEXT], *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
+    const double *exo = p[P_EXO], *cm = p[P_CM];
+    double *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
     int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
     uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
-    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE], nc = w[I_NC];
+    const int64_t ne = w[I_NE], nc = w[I_NC];
     const int64_t i0 = w[I_I0], k0 = w[I_K0], t0 = w[I_T0], period = w[I_PERIOD];
-    const int quant = (int)w[I_QUANT], noisy = (int)w[I_NOISY], enable = (int)w[I_ENABLE];
+    const int enable = (int)w[I_ENABLE];
     const int normon = (int)w[I_NORMON], running = (int)w[I_RUNNING];
-    const double q = f[F_Q], km = f[F_KM], inv_km = f[F_INVKM], limit = f[F_LIMIT];
+    const double inv_km = f[F_INVKM], limit = f[F_LIMIT];
     const double limit2 = f[F_LIMIT2], gate = f[F_GATE], norm2max = f[F_NORM2MAX];
     double *v = (double *)(rec + w[I_OFF_READ]);
     double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
-    double *wexo = stacked + np_, *u_held = stacked + np_ + ne, *x = stacked;
     int64_t next_norm = w[I_NEXTNORM];
     int64_t j, sat = 0, reason = R_ALL;
     for (j = 0; j < n; j++) {
         const int64_t i = i0 + j, k = k0 + j;
         int64_t c;
         /* driver read: exogenous row in, reading = M [x; w; u] (+ noise, quantization) */
-        memcpy(wexo, exo + i * ne, (size_t)ne * sizeof(double));
-        dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, readm, ns, stacked, 1, 0.0, vtmp, 1);
-        if (noisy)
-            for (c = 0; c < N_READING; c++) vtmp[c] = vtmp[c] + noise[i * N_READING + c];
-        if (quant)
-            for (c = 0; c < N_READING; c++) vtmp[c] = rint(vtmp[c]) * q;
+        plant_read(dgemv, w, f, p, i, vtmp);
         for (c = 0; c < N_LEGS; c++)
             if (!isfinite(vtmp[c])) { reason = R_SENSOR; goto out; }
         memcpy(v, vtmp, N_READING * sizeof(double));
@@ -134,14 +160,11 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
             memcpy(force, dst + nc, N_LEGS * sizeof(double));
             phase[0] ^= 1;
             sat = amplifier(ddot, force, current, gate, inv_km, limit, limit2, satcount);
-            /* driver write: held force k_M i */
-            for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
-        } else {
-            for (c = 0; c < N_LEGS; c++) force[c] = current[c] = u_held[c] = 0.0;
         }
-        /* plant step: x[k+1] = [Ad Bd] [x; w; u] */
-        dgemv(ROW_MAJOR, NO_TRANS, np_, ns, 1.0, stepm, ns, stacked, 1, 0.0, xnext, 1);
-        memcpy(x, xnext, (size_t)np_ * sizeof(double));
+        /* driver write: held force k_M i (0 when off), plant step */
+        plant_write(dgemv, w, f, p, enable ? current : NULL);
+        if (!enable)
+            for (c = 0; c < N_LEGS; c++) force[c] = current[c] = 0.0;
         /* the record of tick k */
         put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
         put_i64(rec, w[I_OFF_T], t0 + k * period);
@@ -200,4 +223,16 @@ int64_t hilrt_kernel_tick(void **p, double scale) {
     if (!ok) return -1;
     return amplifier((ddot_fn)p[P_DDOT], force, current, scale, f[F_INVKM], f[F_LIMIT],
                      f[F_LIMIT2], p[P_SATCOUNT]);
+}
+
+/* The sim driver's read of block row i into P_VTMP (the reading's values); its 12 valid
+ * flags (P_VALID) set. */
+void hilrt_kernel_read(void **p, int64_t i) {
+    plant_read((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, i, p[P_VTMP]);
+    memset(p[P_VALID], 1, N_READING);
+}
+
+/* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
+void hilrt_kernel_write(void **p, int64_t enable) {
+    plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);
 }

@@ -1,8 +1,8 @@
 """The optional compiled kernel (rt/kernel.c): build, cache, bind, self-check.
 
-One library, two users, one copy of the arithmetic: the free-running batch path
-(hilrt.rt.batch, ``run``) and the tick loop (rt/loop.py, :class:`TickStep`: ``check`` and
-``tick``).
+One library, one copy of the arithmetic, three users: the free-running batch path
+(hilrt.rt.batch, ``run``), the tick loop (rt/loop.py, :class:`TickStep`: ``check`` and
+``tick``) and the sim driver's read and write (drivers/sim/driver.py: ``read``, ``write``).
 
 :func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
 -ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
@@ -40,7 +40,7 @@ DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
     11
 )
 (P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES) = range(11, 20)
-P_COUNT = 20
+P_CURRENT, P_COUNT = 20, 21
 (I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM) = range(10)
 (I_RUNNING, I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON) = range(10, 18)
 (I_OFF_TICK, I_OFF_T, I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT) = range(18, 25)
@@ -79,6 +79,12 @@ class Kernel:
         not finite (see kernel.c)."""
         self.tick.argtypes = (ctypes.c_void_p, ctypes.c_double)
         self.tick.restype = ctypes.c_int64
+        self.read = lib.hilrt_kernel_read
+        """``read(p, i)``: the sim driver's reading from block row ``i`` (see kernel.c)."""
+        self.read.argtypes, self.read.restype = (ctypes.c_void_p, ctypes.c_int64), None
+        self.write = lib.hilrt_kernel_write
+        """``write(p, enable)``: the sim driver's held force and plant step."""
+        self.write.argtypes, self.write.restype = (ctypes.c_void_p, ctypes.c_int64), None
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""

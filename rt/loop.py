@@ -670,6 +670,9 @@ class Loop:
         self.tick_line = (
             "tick: compiled step (rt/kernel.c)" if why is None else f"tick: Python ({why})"
         )
+        compiled_io = getattr(self.parts.driver, "use_compiled_io", None)
+        if why is None and compiled_io is not None and compiled_io():
+            self.tick_line += ", driver read/write compiled"
         console_logger("hilrt run").info("%s", self.tick_line)
         if not self.parts.config.free_run:
             return self._run_ticks

@@ -1,9 +1,10 @@
 """The compiled per-tick step (rt/kernel.c hilrt_kernel_check / hilrt_kernel_tick, bound by
-hilrt.rt.kernel.TickStep) against the Python calls it replaces: two real ``hilrt run``
-processes, ``HILRT_KERNEL=0`` and the default, logging every tick; the logs (read with
-hilrt.rt.formats.logread) hold the same tick records byte for byte apart from the two
-measured times, with sensor noise, quantization, NaN / stale / interlock faults, saturation
-until FAULT, a calibration window, the slew and thermal limits and the watchdog."""
+hilrt.rt.kernel.TickStep; the sim driver's hilrt_kernel_read / _write) against the Python
+calls: two real ``hilrt run`` processes, ``HILRT_KERNEL=0`` and the default, logging every
+tick; the logs (read with hilrt.rt.formats.logread) hold the same tick records byte for
+byte apart from the two measured times, with sensor noise, quantization, NaN / stale /
+interlock faults, saturation until FAULT, a calibration window, the slew and thermal limits
+and the watchdog."""
 
 from __future__ import annotations
 
@@ -64,7 +65,7 @@ def _same(tmp_path, cfg):
     py, py_ticks = _run(cfg, tmp_path / "python.mcap", compiled=False)
     c, c_ticks = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
     assert "tick: Python (kernel disabled (HILRT_KERNEL=0))" in py.stderr
-    assert "tick: compiled step (rt/kernel.c)" in c.stderr
+    assert "tick: compiled step (rt/kernel.c), driver read/write compiled" in c.stderr
     assert py.returncode == c.returncode
     assert len(py_ticks) == len(c_ticks) > 1000
     assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit

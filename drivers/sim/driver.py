@@ -41,6 +41,7 @@ from hilrt.drivers.sim.live_excitation import LiveExcitation
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
+from hilrt.rt import kernel as kn
 from hilrt.rt.batch import PlantBatch
 from hilrt.rt.driver import (
     BASE_SLICE,
@@ -280,7 +281,41 @@ class SimDriver(DaqDriver):
         self._nan: list[int] = []
         self._bound: np.ndarray | None = None
         self._next_edge = 0
+        self._kernel = None
+        """The compiled read/write's arguments (:meth:`use_compiled_io`), or None."""
+        self._kread = None
+        """``(read, pointer array address)`` of the compiled read (rt/kernel.c), bound to
+        the reading buffer (:meth:`_bind`), or None: the numpy calls."""
+        self._kwrite = None
+        """``(write, address, current_a)``: the compiled write bound to a command's current
+        buffer, or None."""
         self._reset_run()
+
+    def use_compiled_io(self) -> bool:
+        """From the next tick, ``read`` and ``write`` as one C call each (rt/kernel.c; the
+        same arithmetic bit for bit) when the kernel supports this config; the loop asks
+        when its own tick is compiled. Returns whether they are."""
+        self._kernel = self._kernel_args()
+        self._bound, self._kread, self._kwrite = None, None, None  # rebound on the next tick
+        return self._kernel is not None
+
+    def _kernel_args(self):
+        """The compiled read/write's argument arrays with the plant's buffers (the same
+        products as ``read``/``write``, bit for bit), or None: realism, a subclass's own
+        read or write, or the kernel not available (HILRT_KERNEL=0, no compiler)."""
+        k = kn.load() if self.batch_capable() else None
+        P = self.plant
+        if k is None or P is None:
+            return None
+        p, w, f = k.args()
+        p[kn.P_STACKED], p[kn.P_READM] = P.stacked.ctypes.data, self._M.ctypes.data
+        p[kn.P_STEPM], p[kn.P_XNEXT] = P.step_matrix.ctypes.data, P.next_state.ctypes.data
+        p[kn.P_EXO], p[kn.P_NOISE] = self._block.ctypes.data, self._noise.ctypes.data
+        w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(P.stacked), P.n_states, N_EXOGENOUS
+        w[kn.I_QUANT], w[kn.I_NOISY] = int(self.sensors.quantized), int(self.sensors.noisy)
+        f[kn.F_Q] = self.sensors.quantization_step_mps2 if self.sensors.quantized else 0.0
+        f[kn.F_KM] = self.force_constant_n_per_a
+        return k, p, w, f
 
     def _reset_run(self) -> None:
         assert self.plant is not None and self.excitation is not None
@@ -352,6 +387,13 @@ class SimDriver(DaqDriver):
         """Cache views of a new reading buffer (only when the buffer changes)."""
         self._bound = reading.values
         self._direct = bool(reading.values.flags.c_contiguous)
+        self._kread = None
+        valid = reading.valid
+        if self._kernel is not None and self._direct and valid.flags.c_contiguous:
+            k, p = self._kernel[0], self._kernel[1]
+            p[kn.P_VTMP], p[kn.P_VALID] = reading.values.ctypes.data, valid.ctypes.data
+            self._kread = (k.read, int(p.ctypes.data))
+            self._kread_keep = (reading.values, valid)  # the buffers the pointers name
 
     def _update_faults(self, reading: Reading, k: int) -> None:
         """At a fault edge: recompute the active faults and the valid flags."""
@@ -466,19 +508,23 @@ class SimDriver(DaqDriver):
         if i == self.block_ticks:
             self._refill()
             i = 0
-        w, rows, m_dot, stacked, post = self._hot
-        _copyto(w, rows[i])
         v = reading.values
         if v is not self._bound:
             self._bind(reading)
-        if self._direct:
-            m_dot(stacked, out=v)
+        kread = self._kread
+        if kread is not None:  # row in, product, noise, quantization, valid: one C call
+            kread[0](kread[1], i)
         else:
-            m_dot(stacked, out=self._y)
-            _copyto(v, self._y)
-        if post is not None:
-            post(v, i)
-        reading.valid.fill(True)
+            w, rows, m_dot, stacked, post = self._hot
+            _copyto(w, rows[i])
+            if self._direct:
+                m_dot(stacked, out=v)
+            else:
+                m_dot(stacked, out=self._y)
+                _copyto(v, self._y)
+            if post is not None:
+                post(v, i)
+            reading.valid.fill(True)
         k = self.tick
         if self._has_faults:
             self._apply_faults(reading, k)
@@ -488,8 +534,20 @@ class SimDriver(DaqDriver):
         self._i = i + 1
         self.tick = k + 1
 
+    def _bind_write(self, current_a: np.ndarray) -> None:
+        """Point the compiled write at this command's current buffer (from the next tick)."""
+        k, p = self._kernel[0], self._kernel[1]
+        p[kn.P_CURRENT] = current_a.ctypes.data
+        self._kwrite = (k.write, int(p.ctypes.data), current_a)
+
     def write(self, command: Command, tick: int, t_ns: int) -> None:
         """Hold ``k_M * current_a`` (0 unless enabled) over the period. Real-time path."""
+        kw = self._kwrite
+        if kw is not None and command.current_a is kw[2]:  # held force + plant step, in C
+            kw[0](kw[1], command.enable)
+            return
+        if self._kernel is not None and command.current_a.flags.c_contiguous:
+            self._bind_write(command.current_a)  # the first tick (or a new command)
         if command.enable:
             _multiply(command.current_a, self.force_constant_n_per_a, out=self._force_n)
         else:
