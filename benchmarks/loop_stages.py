@@ -131,6 +131,9 @@ def measure(
     body = np.zeros(active_ticks, dtype=np.int64)
     gc_guard = GcGuard()
     driver.activate()
+    compiled_io = getattr(driver, "use_compiled_io", None)
+    if tk is not None and compiled_io is not None:
+        compiled_io()  # as Loop._choose_path: the sim driver's read/write in C too
     read, write = driver.read, driver.write  # after activate: the lifecycle unshadows them
     try:
         ctrl.reset()
