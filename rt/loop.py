@@ -2,8 +2,11 @@
 
 :func:`hilrt.rt.prepare.prepare` (re-exported here) validates everything and builds the
 parts (nothing activated, no log file); :class:`Loop` runs them; free runs go in batches
-through :mod:`hilrt.rt.batch` where it supports the run. The per-tick body
-(:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
+through :mod:`hilrt.rt.batch` where it supports the run. Where the compiled kernel is built
+(rt/kernel.c; ``HILRT_KERNEL=0`` turns it off) the tick's fault check and its controller +
+output guard + scale + amplifier are one C call each (:class:`hilrt.rt.kernel.TickStep`,
+:func:`hilrt.rt.batch.tick_refusal` says when not), with the same records to the bit.
+The per-tick body (:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
 (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
 command, so handing a tick to the logger is one copy into shared memory. No logging call,
 no f-string, no lock, no thread in this process.
