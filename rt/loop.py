@@ -248,12 +248,12 @@ class Loop:
         """For verification: a (ticks, RECORD_SIZE) uint8 array the free-running batch path
         (hilrt.rt.batch) fills with every tick's record; None: not kept."""
         self.kernel_line = ""
+        """How a free run ran: the compiled batch kernel, or the Python path and why."""
         self.tick_line = ""
         """Which tick step runs: the compiled one (rt/kernel.c) or the Python calls, why."""
         self.tick_kernel = None
         """The compiled per-tick step (hilrt.rt.kernel.TickStep), set by ``run`` when the
         kernel supports the run; None: the Python calls."""
-        """How a free run ran: the compiled batch kernel, or the Python path and why."""
         from hilrt.rt.sdnotify import SdNotifier
 
         notifier = SdNotifier()
@@ -664,8 +664,9 @@ class Loop:
 
     def _choose_path(self):
         """The tick runner: a free run goes through the batch kernel when it supports the
-        run (hilrt.rt.batch), else (and always in real time) the Python tick; a free run
-        says which on stderr."""
+        run (hilrt.rt.batch), else (and always in real time) the loop's tick, with the
+        compiled per-tick step (and the sim driver's compiled read/write) where the kernel
+        supports the run; says which on stderr."""
         from hilrt.rt import batch
 
         why = batch.tick_refusal(self)
