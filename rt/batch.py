@@ -15,6 +15,10 @@ sim driver without ``realism`` (sensor noise, quantization, excitation, injected
 fine), a :class:`~hilrt.rt.controller.DiscreteController`, no identification test force,
 no slew or thermal limit, no calibration window, no log, no live view.
 
+:func:`tick_refusal` and :func:`tick_step` serve the loop's own tick (real time too): the
+same kernel's per-tick step, with wider support (calibration, live scale, slew and thermal
+limits, a log, realism all stay Python around it).
+
 Records: per tick the kernel writes what the Python tick writes; ``wake_latency_ns`` and
 ``compute_ns`` are 0 in batched ticks (the compute record gets each batch's mean).
 """
@@ -68,6 +72,17 @@ class PlantBatch:
     """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
 
 
+def _step_refusal(parts) -> str | None:
+    """What both compiled paths lack in the run's parts (None: nothing)."""
+    if type(parts.controller) is not DiscreteController:
+        return "no controller, or not the plain DiscreteController"
+    if type(parts.amplifier) is not Amplifier:
+        return "not the plain Amplifier"
+    if parts.test_force is not None:
+        return "identification test force"
+    return None
+
+
 def refusal(loop) -> str | None:
     """Why this run cannot use the batch kernel (None: it can)."""
     parts = loop.parts
@@ -77,12 +92,9 @@ def refusal(loop) -> str | None:
         return "logging on"
     if loop.live_commands is not None or loop.live_scale is not None:
         return "live view"
-    if type(parts.controller) is not DiscreteController:
-        return "no controller, or not the plain DiscreteController"
-    if type(parts.amplifier) is not Amplifier:
-        return "not the plain Amplifier"
-    if parts.test_force is not None:
-        return "identification test force"
+    why = _step_refusal(parts)
+    if why is not None:
+        return why
     if loop.slew is not None or loop.thermal is not None:
         return "slew or thermal limit"
     if loop.offsets is not None:
@@ -101,13 +113,10 @@ def refusal(loop) -> str | None:
 def tick_refusal(loop) -> str | None:
     """Why this run's tick cannot use the compiled per-tick step (None: it can). The
     calibration window, live scale, slew and thermal limits stay Python calls around it."""
-    parts, rec, reading = loop.parts, loop.rec, loop.reading
-    if type(parts.controller) is not DiscreteController:
-        return "no controller, or not the plain DiscreteController"
-    if type(parts.amplifier) is not Amplifier:
-        return "not the plain Amplifier"
-    if parts.test_force is not None:
-        return "identification test force"
+    rec, reading = loop.rec, loop.reading
+    why = _step_refusal(loop.parts)
+    if why is not None:
+        return why
     for name, a in (("force_cmd_n", rec.force_cmd_n), ("current_cmd_a", rec.current_cmd_a)):
         if a.ctypes.data != rec.buf.ctypes.data + ls.FIELD_OFFSETS[name]:
             return f"the record's {name} is not in its buffer"

@@ -106,3 +106,19 @@ def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
     fault = np.flatnonzero(ticks["supervisor_state"][:-1] == sv.FAULT)
     assert len(fault) > 0 and np.abs(ticks["current_cmd_a"][:-1]).max() > 0
     assert np.all(ticks["current_cmd_a"][fault] == 0.0)
+
+
+@needs_kernel
+def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
+    from hilrt.rt.batch import tick_refusal
+    from hilrt.rt.loop import Loop, prepare
+    from hilrt.rt.session import load_config
+
+    cfg = load_config(_config(tmp_path, 0.5, faults=False), free_run=True, log_enabled=False)
+    cfg.driver["realism"] = {"force_constant_rel": 0.05}
+    parts = prepare(cfg)
+    try:
+        assert tick_refusal(Loop(parts, None)) is None
+        assert parts.driver.use_compiled_io() is False  # realism: the numpy read/write
+    finally:
+        parts.driver.close()
