@@ -8,42 +8,19 @@ import control
 import numpy as np
 import pytest
 from scipy import signal
+from test_realism import K_M, T, _drive  # the same sim driver run (1 ms, 5 N/A)
 
 from hilrt.drivers.can.budget import frame_bits
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import command_latency_ticks, rig_from_run_config
-from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.antialias import N_FILTERED, with_anti_alias
 from hilrt.drivers.sim.realism import N_SENSED, parse_realism
-from hilrt.rt.driver import N_READING, Command, DriverContext, Reading
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import CONFIG_DIR, PLANTS_DIR
 from hilrt.rt.sampled import FORCE_SLICE, sampled_plant
 
 PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
-PERIOD_NS = 1_000_000
-T = 1e-3
-K_M = 5.0
-
-
-def _drive(realism, currents, excitation=None):
-    cfg = {"plant": PLANT, "force_constant_n_per_a": K_M, "seed": 4, "realism": realism}
-    if excitation is not None:
-        cfg["excitation"] = excitation
-    drv = SimDriver(cfg)
-    drv.configure(DriverContext(period_ns=PERIOD_NS, source="run.yaml", current_limit_a=5.0))
-    drv.activate()
-    reading, command = Reading(), Command()
-    command.enable = True
-    out = np.zeros((len(currents), N_READING))
-    for k, i_a in enumerate(currents):
-        drv.read(reading, k, k * PERIOD_NS)
-        out[k] = reading.values
-        command.current_a[:] = i_a
-        drv.write(command, k, k * PERIOD_NS)
-    drv.deactivate()
-    return drv, out
 
 
 @pytest.mark.parametrize(("cutoff_hz", "order"), [(150.0, 2), (400.0, 4)])
