@@ -233,3 +233,49 @@ def test_static_gain_reload_reports_the_measured_step(tmp_path, monkeypatch):
     assert ev[0]["farg"] == pytest.approx(expected, rel=1e-9)
     assert data.ticks["force_cmd_n"][k] == pytest.approx(-3.0 * y, rel=1e-12)
     assert not any(e.get("event") == "controller_reloaded" for e in data.events)
+
+
+def test_nan_force_from_the_compiled_step_never_reaches_the_amplifiers(tmp_path, monkeypatch):
+    """The compiled per-tick step (rt/kernel.c) has its own output guard: a controller state
+    turned NaN after the 5th driven tick gives a NaN force on the next, which must be 0 A,
+    FAULT_OUTPUT that tick, and a latched FAULT, as on the Python path."""
+    cfg, log = _cfg(tmp_path)
+    holder: dict = {"driven": 0}
+    real_choose = loop_mod.Loop._choose_path
+
+    def choose(self):
+        out = real_choose(self)
+        holder["tick_kernel"] = self.tick_kernel
+        return out
+
+    monkeypatch.setattr(loop_mod.Loop, "_choose_path", choose)
+
+    def change(parts):
+        ctrl = parts.controller
+        written = holder["w"] = []
+
+        def write(inner, command, tick, t_ns):
+            if command.enable:
+                written.append(command.current_a.copy())
+                holder["driven"] += 1
+                if holder["driven"] == 5:  # both state buffers: whichever holds x[k+1]
+                    _, v, w, _ = ctrl.kernel_view()
+                    v.fill(math.nan)
+                    w.fill(math.nan)
+            inner(command, tick, t_ns)
+
+        _override(parts.driver, "write", write)
+
+    _patch_prepare(monkeypatch, change)
+    result = execute(cfg, status=False)
+    if holder.get("tick_kernel") is None:
+        pytest.skip("the compiled tick step is not available here (no C compiler)")
+    writes = holder["w"]
+    assert len(writes) == 5 and all(np.all(np.isfinite(c)) for c in writes)
+    assert result.output_fault_ticks == 1
+    assert result.final_state == "FAULT" and result.fault_cause == "state_norm"
+    ticks = read_log(log).ticks
+    bad = np.flatnonzero(ticks["fault_code"] == loop_mod.FAULT_OUTPUT)
+    assert len(bad) == 1
+    assert not ticks["current_cmd_a"][bad[0] :].any()  # 0 A that tick and after (FAULT)
+    assert np.all(np.isfinite(ticks["current_cmd_a"])) and np.all(np.isfinite(ticks["force_cmd_n"]))
