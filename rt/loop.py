@@ -441,7 +441,10 @@ class Loop:
         # on the common path (a subclass's or a test's override is bound the same way).
         read, write, wait = driver.read, driver.write, keeper.wait
         log = self.log
-        push_tick = log.push_tick_buffer if log is not None else None
+        push_tick = None  # a free run waits for the logger: no deadline, nothing dropped
+        if log is not None:
+            free = self.parts.config.free_run
+            push_tick = log.push_tick_buffer_waiting if free else log.push_tick_buffer
         rec_buf = rec.buf
         push_event = log.push_event if log is not None else None
         counters = self.counters

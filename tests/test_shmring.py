@@ -161,3 +161,27 @@ def test_real_second_process_producer():
     finally:
         cons.close()
         cons.unlink()
+
+
+def test_push_waiting_waits_for_room_and_drops_only_after_the_timeout():
+    """Free runs wait for the consumer instead of dropping; a consumer that never reads
+    costs one counted drop after the timeout, never a hang."""
+    import threading
+    import time
+
+    r = ShmRing.create(capacity=2, record_size=8)
+    try:
+        rec = np.arange(8, dtype=np.uint8)
+        assert r.push(rec) and r.push(rec)  # full now
+        t0 = time.monotonic()
+        reader = threading.Timer(0.2, lambda: r.read(1))
+        reader.start()
+        assert r.push_waiting(rec, timeout_s=10.0)  # waited for the read, then written
+        assert time.monotonic() - t0 >= 0.15 and r.dropped == 0 and r.pending() == 2
+        reader.join()
+        t0 = time.monotonic()
+        assert not r.push_waiting(rec, timeout_s=0.1)  # nobody reads: dropped after 0.1 s
+        assert 0.09 <= time.monotonic() - t0 < 5.0 and r.dropped == 1
+    finally:
+        r.close()
+        r.unlink()

@@ -27,6 +27,9 @@ from hilrt.rt.log.config import LogConfig
 from hilrt.rt.log.process import logger_main
 from hilrt.rt.log.ring import ShmRing
 
+FREE_RUN_WAIT_S = 5.0
+"""Longest a free run waits for room in the tick ring before it drops a record, s."""
+
 
 class LogHandle:
     """The loop's side of logging: creates the rings, starts the logger, hands records over.
@@ -62,6 +65,7 @@ class LogHandle:
             self._ticks.unlink()
             raise
         self._push = self._ticks.push
+        self._wait_s = FREE_RUN_WAIT_S
         self.counters: np.ndarray = self._ticks.user
         """int64 counters shared with the logger (names: ``config.counter_names``)."""
         self.tick_record = ls.TickRecord()
@@ -120,6 +124,18 @@ class LogHandle:
         """:meth:`push_tick` for a record's uint8 buffer (``TickRecord.buf``), the loop's
         per-tick call, with no type dispatch."""
         return self._push(buf)  # a push (written or dropped) advances the heartbeat
+
+    def push_tick_buffer_waiting(self, buf: np.ndarray) -> bool:
+        """:meth:`push_tick_buffer` for free runs: a full ring is waited on (up to
+        :data:`FREE_RUN_WAIT_S`) instead of dropping the record, since a simulation has no
+        deadline. After one such wait times out (the logger stalled or died) it no longer
+        waits, so a dead logger cannot hang the run: drops are counted as in real time."""
+        if self._wait_s <= 0.0:
+            return self._push(buf)
+        if self._ticks.push_waiting(buf, self._wait_s):
+            return True
+        self._wait_s = 0.0
+        return False
 
     def push_event(self, t_ns: int, code: int, iarg: int = 0, farg: float = 0.0) -> bool:
         """Hand one event (logschema ``EV_*`` code, CLOCK_MONOTONIC ns, int/float args)."""

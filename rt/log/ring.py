@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -156,6 +157,20 @@ class ShmRing:
         self._w = w
         self.header[_WRITE] = w  # publish after the record is written
         return True
+
+    def push_waiting(self, record: np.ndarray, timeout_s: float, poll_s: float = 1e-4) -> bool:
+        """:meth:`push`, but when the ring is full first wait up to ``timeout_s`` for the
+        consumer to make room (polling every ``poll_s``). For free runs, which have no
+        deadline and so no reason to drop; False (drop counted) if still full after."""
+        w = self._w
+        if w - self._r_seen >= self.capacity:
+            deadline = time.monotonic() + timeout_s
+            while True:
+                self._r_seen = int(self.header[_READ])
+                if w - self._r_seen < self.capacity or time.monotonic() >= deadline:
+                    break
+                time.sleep(poll_s)
+        return self.push(record)
 
     def beat(self) -> None:
         """Bump the heartbeat without a push (a push advances it by itself)."""
