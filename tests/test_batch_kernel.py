@@ -40,6 +40,8 @@ class Capture:
         self.n += 1
         return True
 
+    push_tick_buffer_waiting = push_tick_buffer  # what a free run calls (LogHandle's twin)
+
     def push_tick(self, record) -> bool:
         return True
 
