@@ -511,6 +511,9 @@ def table(m: Margins, r: Requirements) -> list[str]:
     def fmt(x, unit, prec=2):
         return ("inf" if x > 0 else "-inf") if not math.isfinite(x) else f"{x:.{prec}f}{unit}"
 
+    def scanned(x, scan_max, unit):  # a scan that found no limit up to scan_max
+        return f"> {scan_max:g} {unit} (scan)" if math.isinf(x) else fmt(x, f" {unit}")
+
     lim = r.offset_current_fraction * m.current_limit_a
     lines = [
         f"margins (sampled loop, nominal latency {m.nominal_latency_ticks:g} ticks):",
@@ -518,9 +521,7 @@ def table(m: Margins, r: Requirements) -> list[str]:
         row("stable", f"rho {m.spectral_radius:.6f}", "rho < 1", m.stable),
         row(
             "uniform gain margin up",
-            f"> {GAIN_SCAN_MAX_DB:g} dB (scan)"
-            if math.isinf(m.gain_up_db)
-            else fmt(m.gain_up_db, " dB"),
+            scanned(m.gain_up_db, GAIN_SCAN_MAX_DB, "dB"),
             f">= {r.gain_margin_up_db:g} dB",
             m.gain_up_db >= r.gain_margin_up_db,
         ),
@@ -544,9 +545,7 @@ def table(m: Margins, r: Requirements) -> list[str]:
         ),
         row(
             "extra actuation latency",
-            f"> {LATENCY_SCAN_MAX_TICKS:g} ticks (scan)"
-            if math.isinf(m.latency_ticks)
-            else fmt(m.latency_ticks, " ticks"),
+            scanned(m.latency_ticks, LATENCY_SCAN_MAX_TICKS, "ticks"),
             f">= {r.latency_ticks:g} ticks",
             m.latency_ticks >= r.latency_ticks,
         ),
