@@ -465,7 +465,8 @@ def rig_from_run_config(
     rig = drv.get("rig")
     if not isinstance(rig, Mapping):
         raise InputError(source, "driver.rig", "missing rig section (plant, excitation, ...)")
-    Fields(rig, source, "driver.rig").only(RIG_KEYS)
+    rig_fields = Fields(rig, source, "driver.rig")
+    rig_fields.only(RIG_KEYS)
     if period_s is None:  # the run config's loop rate (hilrt.run/1: loop.rate_hz)
         loop = run.get("loop") if isinstance(run.get("loop"), Mapping) else {}
         rate = loop.get("rate_hz")
@@ -506,7 +507,7 @@ def rig_from_run_config(
         seed=np.random.SeedSequence(seed).spawn(3)[2],
     )
     if rig.get("command_timing") is not None:
-        timing = Fields(rig, source, "driver.rig").sub("command_timing", COMMAND_TIMING_KEYS)
+        timing = rig_fields.sub("command_timing", COMMAND_TIMING_KEYS)
         latency = command_latency_ticks(
             layout,
             period_s=period_s,
