@@ -242,7 +242,8 @@ def test_passive_damping_lowers_the_vertical_peak():
 def test_shipped_plant_files_are_the_model_of_the_shipped_platform(platform, config):
     shipped = load_plant(PLANTS_DIR / f"stewart_{config}.yaml")
     built = build_plant(platform, config)
-    for key in "ABCD":
-        np.testing.assert_array_equal(getattr(shipped, key), getattr(built, key), err_msg=key)
+    for key in "ABCD":  # to rounding: OpenBLAS picks its kernels by CPU (DYNAMIC_ARCH)
+        a, b = getattr(built, key), getattr(shipped, key)
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15 * np.abs(b).max(), err_msg=key)
     assert shipped.inputs == PLANT_INPUTS and shipped.outputs == PLANT_OUTPUTS
     assert shipped.provenance["leg_damping_n_s_per_m"] == platform.damping_n_s_per_m[config]

@@ -322,13 +322,29 @@ def test_synth_reproduces_the_shipped_files(synth_run):
     for name in ("stewart_undamped.yaml", "stewart_passive.yaml"):
         new, shipped = load_plant(out / name), load_plant(PLANTS_DIR / name)
         for key in "ABCD":
-            assert np.array_equal(getattr(new, key), getattr(shipped, key)), (name, key)
+            a, b = getattr(new, key), getattr(shipped, key)  # to rounding: OpenBLAS
+            np.testing.assert_allclose(  # picks its kernels by CPU (DYNAMIC_ARCH)
+                a, b, rtol=1e-13, atol=1e-15 * np.abs(b).max(), err_msg=f"{name} {key}"
+            )
+    # The same controller, though not the same matrices on every CPU (OpenBLAS picks its
+    # kernels by CPU): the full-order H-infinity controller's weakly observable modes move
+    # with rounding (its small Hankel singular values differ by tens of per cent between
+    # an Intel and an AMD machine), and the two leading ones nearly coincide (171.58 /
+    # 171.50), so the reduced basis rotates. Compared is what a realization cannot change
+    # and what the reduction keeps: gamma, the frequency response, the margins.
     new, shipped = load_controller(out / "hinf_5khz.yaml"), load_controller(CONTROLLER)
     assert new.n_states == shipped.n_states
-    for key in "ABCD":  # deterministic: same matrices (the provenance has a date)
-        a, b = getattr(new, key), getattr(shipped, key)
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max(), err_msg=key)
     assert new.provenance["gamma"] == pytest.approx(shipped.provenance["gamma"], rel=1e-9)
+    f_hz = np.geomspace(0.1, 0.45 / new.sample_time_s, 400)
+    h_new, h_shipped = (
+        control.ss(c.A, c.B, c.C, c.D, c.sample_time_s).frequency_response(2 * np.pi * f_hz).complex
+        for c in (new, shipped)
+    )
+    gap = np.abs(h_new - h_shipped).max(axis=(0, 1)) / np.abs(h_shipped).max(axis=(0, 1))
+    assert gap.max() < 1e-2, (gap.max(), f_hz[gap.argmax()])
+    m_new, m_shipped = new.provenance["margins"], shipped.provenance["margins"]
+    for key in ("gain_up_db", "disk_margin", "z_reduction_db"):
+        assert m_new[key] == pytest.approx(m_shipped[key], abs=0.01), key
 
 
 def test_synth_prints_gamma_and_hsvs(synth_run):
