@@ -281,6 +281,15 @@ def print_stages(stages: list[dict], body_median_ns: float) -> None:
         f"{np.median(body) / 1e3:.2f}, p99 {np.percentile(body, 99) / 1e3:.2f}); "
         f"hilrt run's body median {body_median_ns / 1e3:.2f}"
     )
+    after = np.concatenate([r["between_ns"] for r in stages if "between_ns" in r])
+    if len(after):
+        busy = after[after > 1000]  # the steps that did fill work (> 1 us; idle: ~0.2 us)
+        print(
+            f"  after the body, the driver's between_ticks step (next excitation block): "
+            f"median {np.median(after) / 1e3:.2f}, p99 {np.percentile(after, 99) / 1e3:.2f}, "
+            f"max {after.max() / 1e3:.2f}; {len(busy) / len(after):.1%} of ticks did fill "
+            "work (> 1 us)"
+        )
 
 
 def print_proc(rows: dict[str, list[dict]]) -> None:

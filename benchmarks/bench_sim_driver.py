@@ -8,8 +8,10 @@ Prints, all measured in this one run (2 shared cores: compare ratios, not absolu
   quantization, as the best of 3 repeats, and its ratio to one ``np.dot(out=)`` of
   the plant's output matrix (the reference operation, measured in the same run);
 * the implied driver-only ceiling in ticks/s;
-* the median cost of one block refill (excitation + noise for ``block_ticks``
-  ticks), which one ``read`` in every ``block_ticks`` pays.
+* the fill of the next block (excitation + noise for ``block_ticks`` ticks): in one
+  call (what a ``read`` pays when ``between_ticks`` has not filled it, as in the batch
+  path), and spread over ``between_ticks`` steps after the ticks as the loop calls it:
+  steps per block, median and largest step.
 
 The plant is config/plants/stewart_undamped.yaml if it exists, else a 12-state
 synthetic plant of the same shape.
@@ -86,6 +88,24 @@ def per_tick_us(driver: SimDriver, n: int) -> float:
     return min(timeit.repeat(tick, number=n, repeat=3)) / n * 1e6
 
 
+def fill_steps_us(driver: SimDriver, blocks: int) -> np.ndarray:
+    """Durations (us) of the ``between_ticks`` calls that did fill work over ``blocks``
+    blocks of ticks, called after every tick as the loop does."""
+    r, c = Reading(), Command()
+    c.enable = True
+    c.current_a[:] = 0.01
+    out, clock = [], time.perf_counter
+    for _ in range(blocks * driver.block_ticks):
+        driver.read(r, 0, 0)
+        driver.write(c, 0, 0)
+        busy = driver._pending is not None
+        t0 = clock()
+        driver.between_ticks()
+        if busy:
+            out.append((clock() - t0) * 1e6)
+    return np.array(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=100_000)
@@ -102,7 +122,7 @@ def main() -> int:
     ref_us = ref / args.ticks * 1e6
     print(f"reference np.dot(out=) {M.shape[0]}x{M.shape[1]}: {ref_us:.3f} us")
     head = f"{'excitation':<10} {'noise':<6} {'us/tick':>8} {'x dot':>6} {'ticks/s':>9}"
-    print(head + f" {'refill (median)':>18}")
+    print(head + f" {'one-shot fill':>14} {'steps':>6} {'step median':>12} {'step max':>9}")
     for name, exc in EXCITATIONS.items():
         for noisy in (False, True):
             cfg = {"plant": plant, "force_constant_n_per_a": 1.0, "excitation": exc}
@@ -122,9 +142,11 @@ def main() -> int:
                     drv.sensors.fill(drv._noise)
                 times.append(time.perf_counter() - t0)
             refill_us = float(np.median(times)) * 1e6
+            steps = fill_steps_us(drv, 50)
             print(
                 f"{name:<10} {'yes' if noisy else 'no':<6} {us:8.2f} {us / ref_us:6.1f} "
-                f"{1e6 / us:9.0f} {refill_us:9.0f} us/{drv.block_ticks} ticks"
+                f"{1e6 / us:9.0f} {refill_us:11.0f} us {len(steps) / 50:6.0f} "
+                f"{np.median(steps):9.1f} us {np.max(steps):6.1f} us"
             )
     return 0
 

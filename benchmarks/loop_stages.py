@@ -8,6 +8,9 @@ the loop's own buffers (reading, record, command), with a clock read between sta
     read -> fault check -> supervisor -> controller -> amplifier -> write ->
     bookkeeping (the record fields every tick writes) -> hand-off (push_tick)
 
+and, after the body as in the loop, the driver's ``between_ticks`` step (the sim driver's
+next excitation block, a few numpy calls at a time), timed on its own (``between_ns``).
+
 With the compiled kernel (rt/kernel.c; ``HILRT_KERNEL=0`` turns it off) the stages run
 it as the loop does: the fault check is one C call, the controller stage one C call for
 controller + output guard + scale + amplifier (the amplifier stage then only sets the
@@ -129,12 +132,14 @@ def measure(
     active_ticks = round(seconds * cfg.rate_hz)
     out = np.zeros((active_ticks, len(STAGES)), dtype=np.int64)
     body = np.zeros(active_ticks, dtype=np.int64)
+    after = np.zeros(active_ticks, dtype=np.int64)
     gc_guard = GcGuard()
     driver.activate()
     compiled_io = getattr(driver, "use_compiled_io", None)
     if tk is not None and compiled_io is not None:
         compiled_io()  # as Loop._choose_path: the sim driver's read/write in C too
     read, write = driver.read, driver.write  # after activate: the lifecycle unshadows them
+    between = driver.between_ticks
     try:
         ctrl.reset()
         sup.event(0, sv.ARM)
@@ -197,12 +202,16 @@ def measure(
             if push_tick is not None:
                 push_tick(rec_buf)
             t8 = mono()
+            if between is not None:
+                between()
+            t9 = mono()
             k += 1
             if sup.state == sv.ACTIVE and fault == 0:
                 row = out[n]
                 row[0], row[1], row[2], row[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
                 row[4], row[5], row[6], row[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
                 body[n] = t8 - t0
+                after[n] = t9 - t8
                 n += 1
     finally:
         gc_guard.restore()
@@ -213,7 +222,7 @@ def measure(
         driver.close()
         if rt is not None:
             rt.close()
-    return out[:n], body[:n]
+    return out[:n], body[:n], after[:n]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -222,11 +231,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="ACTIVE seconds measured")
     p.add_argument("--rate", type=float, default=None, help="loop rate override (Hz)")
     p.add_argument("--no-log", action="store_true", help="no logger process, no hand-off")
-    p.add_argument("--out", required=True, help=".npz: stages_ns, body_ns, clock_ns")
+    p.add_argument("--out", required=True, help=".npz: stages_ns, body_ns, between_ns, clock_ns")
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hilrt-stages-") as tmp:
-        stages, body = measure(a.config, a.seconds, not a.no_log, tmp, a.rate)
-    np.savez(a.out, stages_ns=stages, body_ns=body, clock_ns=clock_overhead_ns())
+        stages, body, after = measure(a.config, a.seconds, not a.no_log, tmp, a.rate)
+    np.savez(a.out, stages_ns=stages, body_ns=body, between_ns=after, clock_ns=clock_overhead_ns())
     return 0
 
 

@@ -342,6 +342,14 @@ class DaqDriver(ABC):
         """Send ``command`` for tick ``tick`` (started at ``t_ns``). Real-time path; only
         while active."""
 
+    between_ticks: ClassVar[Callable[[DaqDriver], None] | None] = None
+    """Optional ``between_ticks(self)``: a short, bounded step of the driver's own
+    background work (the sim driver's next excitation block), called by the loop once
+    per tick after the tick's command is written and its record handed off, outside the
+    body's timing and before the next wake-up. Never for I/O the tick depends on: a
+    driver must stay correct when it is not called (the batch path, a free run, a test
+    calling read and write alone). None (the default): not called at all."""
+
     def set_live_parameter(self, name: str, value: float) -> float:
         """Change one online parameter between two ticks (the loop's thread; the live view's
         ``excitation.*`` names, hilrt.rt.live.params); returns the value applied. Raise

@@ -440,6 +440,7 @@ class Loop:
         # Every per-tick callable is bound here, once: the body does no attribute lookup
         # on the common path (a subclass's or a test's override is bound the same way).
         read, write, wait = driver.read, driver.write, keeper.wait
+        between = driver.between_ticks  # the driver's background step, or None
         log = self.log
         push_tick = None  # a free run waits for the logger: no deadline, nothing dropped
         if log is not None:
@@ -628,6 +629,8 @@ class Loop:
             comp[k & comp_mask] = c
             if push_tick is not None:
                 push_tick(rec_buf)
+            if between is not None:  # in the slack before the next wake-up, not the body
+                between()
             k += 1
             if k >= next_status:
                 next_status = k + status_every

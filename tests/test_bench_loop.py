@@ -43,12 +43,13 @@ def test_proc_counters_of_a_gone_process_is_none():
 def test_stages_cover_the_body_and_count_active_ticks(tmp_path):
     """Free-running, no log: exactly the asked ACTIVE ticks, every stage timed, and the
     stages tile the body (no gap, no overlap between the clock reads)."""
-    stages, body = loop_stages.measure(
+    stages, body, after = loop_stages.measure(
         str(ROOT / "config" / "bench.yaml"), 0.05, False, str(tmp_path), free_run=True
     )
     assert stages.shape == (250, len(loop_stages.STAGES))
     assert np.all(stages[:, :6] > 0)  # read .. write each take time (hand-off: none here)
     np.testing.assert_array_equal(stages.sum(axis=1), body)
+    assert after.shape == (250,) and np.all(after > 0)  # the driver's step, timed apart
 
 
 def test_ten_khz_stand_in_is_the_same_tustin_controller_at_half_the_period(tmp_path, monkeypatch):

@@ -172,6 +172,20 @@ def test_random_rms_band_and_determinism():
     assert np.max(np.abs(other.generate(5000) - exc.generate(5000))) > 0.1
 
 
+def test_random_is_the_butterworth_cascade_of_its_seeded_white_noise():
+    """Against scipy's own sosfilt of the same PCG64 stream (the generator filters one
+    section per step, carried state across blocks): equal to rounding."""
+    exc = make({"type": "random", "f0_hz": 5, "f1_hz": 100, "rms_mps2": 0.3, "ramp_s": 0}, seed=7)
+    n = 6000
+    got = exc.generate(n, block_ticks=128)
+    sos = scipy.signal.butter(4, [5, 100], btype="bandpass", fs=FS, output="sos")
+    white = np.random.Generator(np.random.PCG64(7)).standard_normal(n)
+    h = scipy.signal.sosfilt(sos, np.r_[1.0, np.zeros((1 << 16) - 1)])
+    want = scipy.signal.sosfilt(sos, white) * (0.3 / math.sqrt(h @ h))
+    np.testing.assert_allclose(got[:, 2], want, rtol=0, atol=1e-12)
+    assert np.all(got[:, :2] == 0.0)
+
+
 # ---------------------------------------------------------------- replay
 
 

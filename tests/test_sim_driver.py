@@ -464,6 +464,71 @@ def test_per_tick_path_calls_no_array_constructor_and_retains_nothing():
     assert current - before < 256  # nothing retained per tick
 
 
+@pytest.mark.parametrize(
+    "excitation",
+    [
+        {"type": "random"},
+        {"type": "sweep", "f0_hz": 5, "f1_hz": 200, "duration_s": 0.05, "end": "stop"},
+    ],
+    ids=["random", "sweep_stop"],
+)
+def test_blocks_filled_between_ticks_give_the_same_samples_in_bounded_steps(excitation):
+    """The double-buffered fill: with ``between_ticks`` after every tick (the loop) or
+    never (the batch path, a bare read/write), the readings are the same to the bit and
+    equal the generator's own one-shot output; each step makes a few C calls, and the
+    next block is always ready before ``read`` reaches it."""
+    cfg = dict(
+        excitation=excitation,
+        sensor_noise={"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.001},
+        block_ticks=100,  # noise steps of 32 rows: the last one short
+    )
+    n = 1050
+    currents = np.random.default_rng(5).normal(scale=0.05, size=(n, 6))
+    bare = make_driver(**cfg)
+    bare.configure(CONTEXT)
+    bare.activate()
+    want = run(bare, n, currents)
+
+    drv = make_driver(**cfg)
+    drv.configure(CONTEXT)
+    drv.activate()
+    reading, command = Reading(), Command()
+    vals, exc = np.zeros((n, N_READING)), np.zeros(n)
+    step_calls, steps_with_work = [], 0
+    calls = collections.Counter()
+
+    def profile(frame, event, arg):
+        if event == "c_call":
+            calls["c"] += 1
+
+    for k in range(n):
+        drv.read(reading, k, drv.context.clock_ns())
+        vals[k], exc[k] = reading.values, reading.excitation_mps2
+        command.enable = True
+        command.current_a[:] = currents[k]
+        drv.write(command, k, 0)
+        busy = drv._pending is not None
+        calls.clear()
+        sys.setprofile(profile)
+        drv.between_ticks()
+        sys.setprofile(None)
+        if busy:
+            steps_with_work += 1
+            step_calls.append(calls["c"] - 1)  # less the setprofile call itself
+    np.testing.assert_array_equal(vals, want[0])
+    np.testing.assert_array_equal(exc, want[2])
+    blocks = n // 100 - 1  # block 0 and 1 are filled at activate
+    assert bare.counters["sim_blocks_finished_in_read"] == blocks
+    assert drv.counters["sim_blocks_finished_in_read"] == 0
+    # a few numpy calls per step (scipy's lfilter wrapper, one filter section, makes 17
+    # builtin calls itself), never a whole block's fill: that is 80+ in one step
+    assert max(step_calls) <= 20, step_calls
+    assert steps_with_work <= 20 * blocks  # about ten steps fill a block of 100 ticks
+    # the samples are the generator's, filled in one call from tick 0
+    gen = drv.excitation.generate(n, block_ticks=n)
+    np.testing.assert_array_equal(exc, gen[:, 2])
+
+
 # ---------------------------------------------------------------- configuration
 
 

@@ -15,9 +15,14 @@ clock):
   then :meth:`DiscretePlant.step` (the same as ``advance``).
 
 So the driver is identical whether the loop paces it in real time or runs it
-free. Excitation and noise are generated ``block_ticks`` at a time into
-preallocated arrays; the per-tick path is a handful of numpy calls into
-preallocated buffers. ``activate`` restarts the run: plant at rest, tick 0, the
+free. Excitation and noise are generated ``block_ticks`` at a time into two
+preallocated blocks, double-buffered: while the ticks read one block, the next one is
+filled a few numpy calls at a time in the slack after each tick
+(:meth:`SimDriver.between_ticks`, which the loop calls after the tick's record is handed
+off), and a ``read`` that reaches a block not yet finished (no ``between_ticks`` calls:
+the batch path, a test) finishes it itself. Either way the samples are the same, bit for
+bit. The per-tick path is a handful of numpy calls (or one C call) into preallocated
+buffers. ``activate`` restarts the run: plant at rest, tick 0, the
 seeded streams from the start - the same config and seed give the same samples.
 
 Config keys (docs/sim-driver.md): ``plant`` (path, relative to the run config's
@@ -60,8 +65,12 @@ from hilrt.rt.validate import Fields, finite_number
 
 _copyto, _multiply = np.copyto, np.multiply
 DEFAULT_BLOCK_TICKS = 128
-"""Ticks per refill: small enough that one refill (excitation + noise, 10-60 us) fits
-well inside a 200 us period; large enough to amortise numpy overheads (< 0.5 us/tick)."""
+"""Ticks per block of excitation and noise. A block is filled over several ticks
+(:meth:`SimDriver.between_ticks`, about ten steps for a sweep), so it bounds how soon a
+live ``excitation.*`` change is heard (within two blocks: 51 ms at 5 kHz), not the tick."""
+NOISE_STEP_ROWS = 32
+"""Rows of sensor noise one ``between_ticks`` step draws (384 normals, a few us)."""
+_FILLED = object()
 FAULT_KINDS = ("nan", "stale", "interlock_open")
 INTERLOCK = -1
 """The channel of an ``interlock_open`` schedule entry (the interlock input, no sensor)."""
@@ -107,7 +116,10 @@ class SimDriver(DaqDriver):
         self.tick = 0
         """Index of the next tick ``read`` will produce."""
         self.t0_ns = 0
-        self.counters = {"sim_faults_injected": 0}
+        self.counters = {"sim_faults_injected": 0, "sim_blocks_finished_in_read": 0}
+        """``sim_blocks_finished_in_read``: blocks whose fill ``read`` had to finish because
+        ``between_ticks`` had not (always in batch runs; in real time, a sign of too little
+        slack)."""
         self._force_n = np.zeros(len(LEG_FORCE))
         """Leg forces in N held over the current period."""
         self.realism: Realism | None = None
@@ -240,13 +252,20 @@ class SimDriver(DaqDriver):
         self.live_excitation = LiveExcitation(
             self.period_s, np.random.SeedSequence([self.seed, 13])
         )
-        b = self.block_ticks
-        self._block = np.zeros((b, N_EXOGENOUS))  # [base xyz, wrench = 0] per tick
+        b = self.block_ticks  # two blocks: rows [0, b) and [b, 2b), read in turn
+        self._block = np.zeros((2 * b, N_EXOGENOUS))  # [base xyz, wrench = 0] per tick
         self._rows = list(self._block)  # row views: indexing a list allocates nothing
-        self._z: list[float] = [0.0] * b
-        self._noise = np.zeros((b, N_READING))
+        self._z: list[float] = [0.0] * (2 * b)
+        self._noise = np.zeros((2 * b, N_READING))
         self._noise_rows = list(self._noise)
-        self._i = b  # next read refills
+        self._i = 0
+        """The next row ``read`` uses (0 .. 2 block_ticks)."""
+        self._edge = b
+        """The row where the block being read ends (block_ticks or 2 block_ticks)."""
+        self._pending = None
+        """The generator filling the other block (:meth:`_fill_steps`), or None: filled."""
+        self._fill_tick = 0
+        """The driver tick the next block to fill starts at."""
         # reading = M @ [x; w; u_held]: plant rows for legs + payload, then w's base accel,
         # pre-divided by the ADC step when quantizing (read then only rounds and rescales)
         P = self.plant
@@ -327,7 +346,12 @@ class SimDriver(DaqDriver):
             self.realism.reset()
         self._force_n[:] = 0.0
         self.tick = 0
-        self._i = self.block_ticks
+        b = self.block_ticks
+        self._pending, self._fill_tick = None, 0
+        for lo in (0, b):  # both blocks filled before the first tick (not in real time)
+            for _ in self._fill_steps(lo):
+                pass
+        self._i, self._edge = 0, b
         self._stale, self._nan = [], []
         self._prev[:] = 0.0
         self._next_edge = min((f.start for f in self._faults), default=-1)
@@ -344,7 +368,7 @@ class SimDriver(DaqDriver):
 
     def set_live_parameter(self, name: str, value: float) -> float:
         """The online ``excitation.*`` parameters (drivers/sim/live_excitation.py), from
-        the next block of ``block_ticks`` ticks on."""
+        the next block filled on: within two blocks of ``block_ticks`` ticks."""
         try:
             return self.live_excitation.set(name, value)
         except KeyError:
@@ -372,16 +396,45 @@ class SimDriver(DaqDriver):
 
     # ------------------------------------------------------------ real-time path
 
-    def _refill(self) -> None:
-        """Next block of excitation and noise (once per ``block_ticks`` ticks)."""
+    def _fill_steps(self, lo: int):
+        """Fill the block at rows ``[lo, lo + block_ticks)`` with the next
+        ``block_ticks`` ticks of excitation, the live overlay and sensor noise; a
+        generator yielding between its numpy calls (a few per step)."""
         assert self.excitation is not None
-        self.excitation.fill(self.tick, self._block[:, :3])
-        self.live_excitation.add(self._block[:, 2])
-        self._z = self._block[:, 2].tolist()
-        self.sensors.fill(self._noise)
-        if self.sensors.quantized and self.sensors.noisy:
-            self._noise *= 1.0 / self.sensors.quantization_step_mps2
-        self._i = 0
+        hi = lo + self.block_ticks
+        block, noise, sensors = self._block[lo:hi], self._noise[lo:hi], self.sensors
+        start, self._fill_tick = self._fill_tick, self._fill_tick + self.block_ticks
+        yield from self.excitation.fill_steps(start, block[:, :3])
+        yield
+        for a in range(lo, hi, NOISE_STEP_ROWS):
+            sensors.fill(self._noise[a : min(a + NOISE_STEP_ROWS, hi)])  # one seeded stream
+            yield
+        if sensors.quantized and sensors.noisy:
+            noise *= 1.0 / sensors.quantization_step_mps2
+            yield
+        self.live_excitation.add(block[:, 2])  # last: a live change is heard soonest
+        self._z[lo:hi] = block[:, 2].tolist()
+
+    def between_ticks(self) -> None:
+        """One step of the next block's fill (a few numpy calls; nothing once it is
+        filled). The loop calls it after each tick's record is handed off."""
+        g = self._pending
+        if g is not None and next(g, _FILLED) is _FILLED:
+            self._pending = None
+
+    def _next_block(self) -> int:
+        """Switch to the other block (finishing its fill first when ``between_ticks``
+        has not) and start filling the one just read; returns its first row."""
+        if self._pending is not None:
+            for _ in self._pending:
+                pass
+            self._pending = None
+            self.counters["sim_blocks_finished_in_read"] += 1
+        b = self.block_ticks
+        done = self._edge - b  # the block just read
+        self._edge = b if done else 2 * b
+        self._pending = self._fill_steps(done)
+        return self._edge - b
 
     def _bind(self, reading: Reading) -> None:
         """Cache views of a new reading buffer (only when the buffer changes)."""
@@ -484,10 +537,10 @@ class SimDriver(DaqDriver):
             return 0, k, 0
         if self._has_faults and k == self._next_edge:
             return 0, k, 0  # a fault edge: read's own fault bookkeeping runs it
-        if self._i == self.block_ticks:
-            self._refill()
+        if self._i == self._edge:
+            self._i = self._next_block()
         i = self._i
-        n = self.block_ticks - i
+        n = self._edge - i
         if self._has_faults and self._next_edge >= 0:
             n = min(n, self._next_edge - k)
         return i, k, n
@@ -505,9 +558,8 @@ class SimDriver(DaqDriver):
         counts its own ticks, so a free run and a paced run are identical). Real-time path:
         two numpy calls (exogenous row in, one product out) plus the configured sensor path."""
         i = self._i
-        if i == self.block_ticks:
-            self._refill()
-            i = 0
+        if i == self._edge:
+            i = self._next_block()
         v = reading.values
         if v is not self._bound:
             self._bind(reading)

@@ -12,8 +12,8 @@ Types (``excitation: {type: ...}`` in the driver config, see docs/sim-driver.md)
 * ``sweep``  - phase-continuous sine sweep, ``log`` or ``linear`` law; the phase is
   the analytic integral of :func:`sweep_frequency_hz`;
 * ``sine``   - fixed frequency;
-* ``random`` - band-limited Gaussian noise (Butterworth band-pass, ``sosfilt`` with
-  carried state), seeded, scaled to the requested RMS;
+* ``random`` - band-limited Gaussian noise (Butterworth band-pass, second-order
+  sections filtered in turn with carried state), seeded, scaled to the requested RMS;
 * ``replay`` - a recorded base acceleration from a CSV file or a hilrt MCAP log,
   linearly interpolated at the loop rate;
 * ``none``   - zero.
@@ -37,7 +37,7 @@ from __future__ import annotations
 import copy
 import csv
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -134,7 +134,8 @@ def sweep_phase_rad(
 
 
 class Excitation:
-    """Base acceleration generator; subclasses implement :meth:`_scalar` or :meth:`_fill3`.
+    """Base acceleration generator; subclasses implement :meth:`_scalar` or :meth:`_fill3`
+    (generators that yield between their numpy calls: see :meth:`fill_steps`).
 
     ``direction`` is the unit vector scalar excitations act along; ``period_s`` the
     tick period; ``ramp_s`` the cosine start ramp (0 = none).
@@ -161,6 +162,15 @@ class Excitation:
         Blocks must follow each other (``start_tick`` = previous end); ``reset``
         first to start over.
         """
+        for _ in self.fill_steps(start_tick, out):
+            pass
+
+    def fill_steps(self, start_tick: int, out: np.ndarray) -> Iterator[None]:
+        """:meth:`fill` as a generator that yields between its numpy calls (a few per
+        step), so a driver can spread one block over the slack after several ticks
+        (drivers/sim/driver.py). Exhausting it is :meth:`fill`, the same samples bit
+        for bit; the block counts as filled (the next one may start) once exhausted.
+        """
         n = out.shape[0]
         if start_tick != self._next_tick:
             raise ValueError(f"blocks must be consecutive: expected tick {self._next_tick}")
@@ -170,8 +180,10 @@ class Excitation:
         t = self._t
         np.add(np.arange(n, dtype=float), float(start_tick), out=t)
         t *= self.period_s
-        self._fill3(t, out)
+        yield
+        yield from self._fill3(t, out)
         if self.ramp_s > 0.0 and t[0] < self.ramp_s:
+            yield
             r = 0.5 * (1.0 - np.cos(np.pi * np.minimum(t, self.ramp_s) / self.ramp_s))
             out *= r[:, None]
         self._next_tick = start_tick + n
@@ -201,13 +213,18 @@ class Excitation:
     def _where(self) -> str:
         return ", axis [" + ", ".join(f"{v:.6g}" for v in self.direction) + "]"
 
-    def _fill3(self, t: np.ndarray, out: np.ndarray) -> None:
+    def _fill3(self, t: np.ndarray, out: np.ndarray) -> Iterator[None]:
+        """``out`` (n, 3) at times ``t``; a generator yielding between numpy calls."""
         s = self._s
-        self._scalar(t, s)
+        yield from self._scalar(t, s)
+        yield
         np.multiply(s[:, None], self.direction, out=out)
 
-    def _scalar(self, t: np.ndarray, out: np.ndarray) -> None:
+    def _scalar(self, t: np.ndarray, out: np.ndarray) -> Iterator[None]:
+        """The scalar signal along ``direction`` at ``t`` into ``out``; a generator
+        yielding between numpy calls."""
         out[:] = 0.0
+        yield
 
 
 class NoExcitation(Excitation):
@@ -240,6 +257,7 @@ class SineExcitation(Excitation):
     def _scalar(self, t, out):
         np.multiply(t, 2.0 * math.pi * self.frequency_hz_, out=out)
         out += self.phase_rad
+        yield
         np.sin(out, out=out)
         out *= self.amplitude_mps2
 
@@ -283,10 +301,12 @@ class SweepExcitation(Excitation):
 
     def _scalar(self, t, out):
         out[:] = self.phase(t)
+        yield
         out += self.phase_rad
         np.sin(out, out=out)
         out *= self.amplitude_mps2
         if self.end == "stop":
+            yield
             out[t > self.duration_s] = 0.0
 
 
@@ -323,6 +343,8 @@ class RandomExcitation(Excitation):
         n_imp = int(max(1 << 16, 200.0 * fs / self.f0_hz))
         impulse = np.zeros(n_imp)
         impulse[0] = 1.0
+        self._sections = [(np.array(row[:3]), np.array(row[3:])) for row in self.sos]
+        """``(b, a)`` of each second-order section (a[0] = 1), filtered in turn."""
         h = scipy.signal.sosfilt(self.sos, impulse)
         self._gain = self.rms_mps2 / math.sqrt(float(np.dot(h, h)))
         self.reset()
@@ -339,9 +361,14 @@ class RandomExcitation(Excitation):
         )
 
     def _scalar(self, t, out):
+        # the cascade one section (one lfilter, ~10 us) per step: sosfilt's argument
+        # checks alone cost ~60 us per call, too long for the slack after one tick
         self._rng.standard_normal(out=out)
-        y, self._zi = scipy.signal.sosfilt(self.sos, out, zi=self._zi)
-        np.multiply(y, self._gain, out=out)
+        zi, lfilter = self._zi, scipy.signal.lfilter
+        for j, (b, a) in enumerate(self._sections):
+            yield
+            out[:], zi[j] = lfilter(b, a, out, zi=zi[j])
+        out *= self._gain
 
 
 class ReplayExcitation(Excitation):
@@ -376,10 +403,12 @@ class ReplayExcitation(Excitation):
     def _fill3(self, t, out):
         tr = self._times(t)
         if self.values.ndim == 1:
+            yield
             s = np.interp(tr, self.t_s, self.values, left=0.0, right=0.0)
             np.multiply(s[:, None], self.direction, out=out)
         else:
             for j in range(3):
+                yield
                 out[:, j] = np.interp(tr, self.t_s, self.values[:, j], left=0.0, right=0.0)
 
 
