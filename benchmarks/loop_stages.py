@@ -129,6 +129,7 @@ def measure(
         rec.compute_ns,
     )
     mono = time.monotonic_ns
+    slept = not keeper.free_running
     active_ticks = round(seconds * cfg.rate_hz)
     out = np.zeros((active_ticks, len(STAGES)), dtype=np.int64)
     body = np.zeros(active_ticks, dtype=np.int64)
@@ -150,7 +151,7 @@ def measure(
         limit = active_ticks + round(30 * cfg.rate_hz)  # arming can never take this long
         while n < active_ticks and k < limit:
             lat = wait()
-            t0 = mono()
+            t0 = keeper.woke_ns if slept else mono()  # as the loop: from the wake-up
             read(reading, k, t0)
             t1 = mono()
             fault = reading.fault

@@ -19,9 +19,11 @@
  * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
  * mirrored in rt/kernel.py.
  */
+#include <errno.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#include <time.h>
 
 typedef void (*dgemv_fn)(int order, int trans, int64_t m, int64_t n, double alpha,
                          const double *a, int64_t lda, const double *x, int64_t incx,
@@ -230,6 +232,21 @@ int64_t hilrt_kernel_tick(void **p, double scale) {
 void hilrt_kernel_read(void **p, int64_t i) {
     plant_read((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, i, p[P_VTMP]);
     memset(p[P_VALID], 1, N_READING);
+}
+
+/* The loop's sleep: clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) to deadline_ns, then
+ * the wake-up time read at once, as cyclictest reads it (CLOCK_MONOTONIC, ns); a
+ * negative error number when the sleep fails (-EINTR: interrupted, for the caller to run
+ * its signal handlers and sleep on; -EINVAL: a bad deadline). */
+int64_t hilrt_sleep_until(int64_t deadline_ns) {
+    struct timespec ts, now;
+    int rc;
+    ts.tv_sec = (time_t)(deadline_ns / 1000000000);
+    ts.tv_nsec = (long)(deadline_ns % 1000000000);
+    rc = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
+    if (rc != 0) return -(int64_t)rc;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
 }
 
 /* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */

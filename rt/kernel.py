@@ -3,6 +3,8 @@
 One library, one copy of the arithmetic, three users: the free-running batch path
 (hilrt.rt.batch, ``run``), the tick loop (rt/loop.py, :class:`TickStep`: ``check`` and
 ``tick``) and the sim driver's read and write (drivers/sim/driver.py: ``read``, ``write``).
+The real-time loop also sleeps through it (``sleep_until``: the wake-up time is read in C
+right after the sleep, as cyclictest reads it; :class:`hilrt.rt.realtime.CompiledSleeper`).
 
 :func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
 -ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
@@ -85,6 +87,11 @@ class Kernel:
         self.write = lib.hilrt_kernel_write
         """``write(p, enable)``: the sim driver's held force and plant step."""
         self.write.argtypes, self.write.restype = (ctypes.c_void_p, ctypes.c_int64), None
+        self.sleep_until = lib.hilrt_sleep_until
+        """``sleep_until(deadline_ns)`` -> the wake-up time (ns, CLOCK_MONOTONIC, read right
+        after ``clock_nanosleep`` returns), or -errno (see kernel.c and
+        :class:`hilrt.rt.realtime.CompiledSleeper`)."""
+        self.sleep_until.argtypes, self.sleep_until.restype = (ctypes.c_int64,), ctypes.c_int64
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt import kernel as kn
 from hilrt.rt import supervisor as sv
 from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
 from hilrt.rt.console import logger as console_logger
@@ -46,7 +47,7 @@ from hilrt.rt.formats.channels import LEG_ACCEL
 from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.prepare import Prepared, prepare  # noqa: F401 (the run API's names)
 from hilrt.rt.ratekeeper import RateKeeper, ring_in_order
-from hilrt.rt.realtime import SpinFinishSleeper
+from hilrt.rt.realtime import CompiledSleeper, SpinFinishSleeper
 from hilrt.rt.sensor_offsets import OffsetAccumulator, check_offsets
 
 # Loop fault codes (above logschema.LOOP_FAULT_BASE) and stop reasons.
@@ -185,11 +186,7 @@ class Loop:
             # A hardware-timed driver (paces_loop) blocks in read() on its sample clock: the
             # keeper then does not sleep, and late samples are the driver's to detect.
             free_running=cfg.free_run or parts.driver.paces_loop,
-            sleep_until=(
-                SpinFinishSleeper(round(cfg.spin_us * 1e3)).sleep_until
-                if cfg.spin_us > 0 and not (cfg.free_run or parts.driver.paces_loop)
-                else None
-            ),
+            sleep_until=self._sleeper(),
             record=1 << 16,
         )
         self.stop_request = 0
@@ -259,6 +256,26 @@ class Loop:
         notifier = SdNotifier()
         self.notifier = notifier if notifier.enabled else None
         """systemd notify (READY=1 once ticking, STOPPING=1 on the way down), or None."""
+
+    def _sleeper(self):
+        """The keeper's sleep: None for a free run or a hardware-paced driver (no sleep)
+        and for ctypes ``clock_nanosleep`` where the kernel is not built; the spin-finish
+        sleeper with ``realtime.spin_us``; else the compiled sleep, which reads the
+        wake-up time in C as cyclictest does (rt/kernel.c, ``HILRT_KERNEL=0`` turns it
+        off). Sets :attr:`sleep_line`."""
+        cfg = self.parts.config
+        if cfg.free_run or self.parts.driver.paces_loop:
+            self.sleep_line = "sleep: none (free run or hardware-paced driver)"
+            return None
+        if cfg.spin_us > 0:
+            self.sleep_line = f"sleep: clock_nanosleep, then spin {cfg.spin_us:g} us"
+            return SpinFinishSleeper(round(cfg.spin_us * 1e3)).sleep_until
+        k = kn.load()
+        if k is None:
+            self.sleep_line = f"sleep: clock_nanosleep via ctypes (kernel {kn.unavailable_reason})"
+            return None
+        self.sleep_line = "sleep: clock_nanosleep, wake-up time read in C (rt/kernel.c)"
+        return CompiledSleeper(k.sleep_until).sleep_until
 
     def _place_helpers(self, loop_cpus, fifo: bool) -> None:
         """Before the first tick of a real-time run (pinned or SCHED_FIFO): the logger and
@@ -469,6 +486,7 @@ class Loop:
         amp_convert = amp.converter(force, current)
         scale_force = np.multiply
         mono = time.monotonic_ns
+        slept = not keeper.free_running  # the body starts at the keeper's wake-up time
         comp = self.compute_record
         comp_mask = len(comp) - 1
         sup = self.supervisor
@@ -506,7 +524,7 @@ class Loop:
         next_status = (k // status_every + 1) * status_every
         while k != end:
             lat = wait()
-            t_start = mono()
+            t_start = keeper.woke_ns if slept else mono()
             read(reading, k, t_start)
             fault = reading.fault
             if tk_check is not None:  # bit 0: a leg NaN/inf or invalid; bit 1: any invalid
@@ -683,7 +701,7 @@ class Loop:
         compiled_io = getattr(self.parts.driver, "use_compiled_io", None)
         if why is None and compiled_io is not None and compiled_io():
             self.tick_line += ", driver read/write compiled"
-        console_logger("hilrt run").info("%s", self.tick_line)
+        console_logger("hilrt run").info("%s; %s", self.tick_line, self.sleep_line)
         if not self.parts.config.free_run:
             return self._run_ticks
 

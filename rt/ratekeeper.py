@@ -88,6 +88,7 @@ class RateKeeper:
         "stop_after",
         "t0_ns",
         "tick",
+        "woke_ns",
         "worst_latency_ns",
         "worst_lateness_ns",
     )
@@ -103,7 +104,7 @@ class RateKeeper:
         free_running: bool = False,
         record: int = 0,
         clock: Callable[[], int] | None = None,
-        sleep_until: Callable[[int], None] | None = None,
+        sleep_until: Callable[[int], int | None] | None = None,
     ) -> None:
         if int(period_ns) <= 0:
             raise ValueError(f"period_ns must be > 0, got {period_ns}")
@@ -122,7 +123,9 @@ class RateKeeper:
             virtual = VirtualClock()
             clock, sleep_until = virtual, virtual.sleep_until
         self._clock: Callable[[], int] = clock or monotonic_ns
-        self._sleep: Callable[[int], None] = sleep_until or sleep_until_ns
+        self._sleep: Callable[[int], int | None] = sleep_until or sleep_until_ns
+        """Returns None (then the wake-up time is ``clock()`` right after it) or the
+        wake-up time it read itself (:class:`hilrt.rt.realtime.CompiledSleeper`)."""
         self._record_n = int(record)
         self.latencies_ns = np.zeros(self._record_n, dtype=np.int64)
         self.started = False
@@ -145,6 +148,8 @@ class RateKeeper:
         self.last_latency_ns = 0
         self.last_slack_ns = 0
         self.last_missed = 0
+        self.woke_ns = self.t0_ns
+        """The last wake-up time (ns, the keeper's clock): where the loop's body starts."""
         self.must_stop = False
         self._grace_left = self.grace_cycles
 
@@ -190,8 +195,11 @@ class RateKeeper:
             self.consecutive_overruns = 0
             if slack < self.min_slack_ns:
                 self.min_slack_ns = slack
-        self._sleep(deadline)
-        latency = self._clock() - deadline
+        woke = self._sleep(deadline)
+        if woke is None:
+            woke = self._clock()
+        self.woke_ns = woke
+        latency = woke - deadline
         if self._grace_left > 0:
             self._grace_left -= 1
         elif latency > self.worst_latency_ns:

@@ -27,7 +27,7 @@ import os
 import resource
 import struct
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 CLOCK_MONOTONIC = 1
@@ -97,6 +97,34 @@ class AbsoluteSleeper:
                 raise OSError(rc, f"clock_nanosleep: {os.strerror(rc)}")
             # EINTR: Python runs pending signal handlers between these lines (a handler
             # that raises ends the sleep); then sleep on to the same absolute deadline.
+            self.interruptions += 1
+
+
+class CompiledSleeper:
+    """:class:`AbsoluteSleeper` through the compiled kernel (rt/kernel.c
+    ``hilrt_sleep_until``): ``clock_nanosleep`` and the wake-up time's clock read in one C
+    call, so the wake-up latency is measured where cyclictest measures it, before the
+    return into Python (which the loop then counts in its body). ``sleep_until`` returns
+    that wake-up time (CLOCK_MONOTONIC, ns); EINTR and errors as :class:`AbsoluteSleeper`.
+    """
+
+    __slots__ = ("_c", "interruptions")
+
+    def __init__(self, compiled: Callable[[int], int]) -> None:
+        self._c = compiled
+        self.interruptions = 0
+
+    def sleep_until(self, deadline_ns: int) -> int:
+        """Sleep to ``deadline_ns`` (CLOCK_MONOTONIC, ns); the wake-up time (ns)."""
+        c = self._c
+        while True:
+            woke = c(deadline_ns)
+            if woke >= 0:
+                return woke
+            if woke != -errno.EINTR:
+                raise OSError(-woke, f"clock_nanosleep: {os.strerror(-woke)}")
+            # EINTR: Python runs pending signal handlers here (one that raises ends the
+            # sleep); then sleep on to the same absolute deadline.
             self.interruptions += 1
 
 

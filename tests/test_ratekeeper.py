@@ -208,3 +208,22 @@ def test_stats_reports_the_counters():
     assert s["overruns"] == 2 and s["must_stop"] is True and s["cycles"] == 2
     assert s["tick"] == 4 and s["policy"] == "stop"
     assert isinstance(keeper.latencies_ns, np.ndarray)
+
+
+def test_a_sleeper_that_reads_its_wake_up_time_sets_the_latency_and_the_body_start():
+    """A sleep that returns the wake-up time it read (the compiled sleep) is taken as is:
+    the latency is that time minus the deadline, and ``woke_ns`` (where the loop's body
+    starts) is it; the keeper's own clock, read later, does not count."""
+    clock = VirtualClock(0)
+
+    def sleep_reading_its_wake_up(deadline: int) -> int:
+        clock.now_ns = deadline + 5_000  # the clock read after the return: later still
+        return deadline + 1_200
+
+    keeper = RateKeeper(P, record=4, clock=clock, sleep_until=sleep_reading_its_wake_up)
+    keeper.start(0)
+    for k in range(1, 4):
+        assert keeper.wait() == 1_200
+        assert keeper.woke_ns == k * P + 1_200
+    assert keeper.worst_latency_ns == 1_200
+    assert list(keeper.latencies_ns[:3]) == [1_200] * 3

@@ -16,8 +16,10 @@ import time
 
 import pytest
 
+from hilrt.rt import kernel as kn
 from hilrt.rt.realtime import (
     AbsoluteSleeper,
+    CompiledSleeper,
     GcGuard,
     RealtimeReport,
     configure_realtime,
@@ -29,6 +31,20 @@ from hilrt.rt.realtime import (
 pytestmark = pytest.mark.realtime
 
 IS_ROOT = os.geteuid() == 0
+
+
+@pytest.fixture(params=["ctypes", "compiled"])
+def make_sleeper(request):
+    """Both sleepers the loop uses: ctypes clock_nanosleep, and the compiled kernel's
+    (which also returns the wake-up time it read)."""
+    if request.param == "ctypes":
+        return AbsoluteSleeper
+    k = kn.load()
+    if k is None:
+        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
+    return lambda: CompiledSleeper(k.sleep_until)
+
+
 SETPRIV = shutil.which("setpriv")
 PRLIMIT = shutil.which("prlimit")
 
@@ -47,24 +63,24 @@ def test_sleep_until_returns_at_or_after_the_deadline():
         assert monotonic_ns() >= deadline
 
 
-def test_past_deadline_returns_without_error():
-    sleeper = AbsoluteSleeper()
+def test_past_deadline_returns_without_error(make_sleeper):
+    sleeper = make_sleeper()
     sleeper.sleep_until(0)  # CLOCK_MONOTONIC 0 is long past
     sleeper.sleep_until(monotonic_ns() - 1_000_000)
     assert sleeper.interruptions == 0
 
 
-def test_invalid_deadline_raises_the_returned_error_number():
+def test_invalid_deadline_raises_the_returned_error_number(make_sleeper):
     # A negative absolute time is EINVAL, returned (not in errno) by clock_nanosleep.
     with pytest.raises(OSError) as info:
-        AbsoluteSleeper().sleep_until(-5)
+        make_sleeper().sleep_until(-5)
     assert info.value.errno == errno.EINVAL
 
 
-def test_eintr_is_retried_to_the_same_deadline_and_handlers_run():
+def test_eintr_is_retried_to_the_same_deadline_and_handlers_run(make_sleeper):
     hits = []
     old = signal.signal(signal.SIGALRM, lambda *_: hits.append(monotonic_ns()))
-    sleeper = AbsoluteSleeper()
+    sleeper = make_sleeper()
     try:
         signal.setitimer(signal.ITIMER_REAL, 0.01, 0.01)
         deadline = monotonic_ns() + 150_000_000
@@ -98,8 +114,23 @@ def test_a_raising_signal_handler_ends_the_sleep():
     assert monotonic_ns() < deadline
 
 
-def test_sleep_creates_no_lasting_objects():
-    sleeper = AbsoluteSleeper()
+def test_compiled_sleep_returns_its_wake_up_time():
+    """The wake-up time the compiled sleep reads in C lies between the deadline and the
+    clock read after it returns (it is CLOCK_MONOTONIC, as monotonic_ns)."""
+    k = kn.load()
+    if k is None:
+        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
+    sleeper = CompiledSleeper(k.sleep_until)
+    for delay_ns in (-1_000_000, 0, 50_000, 2_000_000):
+        before = monotonic_ns()
+        deadline = before + delay_ns
+        woke = sleeper.sleep_until(deadline)
+        after = monotonic_ns()
+        assert max(before, deadline) <= woke <= after
+
+
+def test_sleep_creates_no_lasting_objects(make_sleeper):
+    sleeper = make_sleeper()
     sleep = sleeper.sleep_until
     for _ in range(100):
         sleep(0)
