@@ -19,8 +19,16 @@ The load averages are printed with each section (the machine may be shared).
 
 Missed deadlines against the floor: a tick misses its deadline when wake-up latency plus
 body exceeds the period. The OS's share is cyclictest's wake-ups later than (period - the
-logging-on body median) in the same run; hilrt's missed deadlines (the RateKeeper's
-overruns) are reported per 100k ticks and as a ratio to that floor.
+logging-on body median) in the same run. Both sides skip the deadlines a late wake-up
+passes (cyclictest's ``while (now > next) next += interval``, the RateKeeper's skip
+policy), so a stall of several periods is one late sample in cyclictest but several
+missed deadlines in hilrt's count: the floor in missed deadlines charges each late
+cyclictest wake-up the deadlines it would cost a loop with the median body,
+``ceil((latency + body - period) / period)``. hilrt's missed deadlines (the RateKeeper's
+overruns) are reported per 100k ticks and as a ratio to that floor (the target), and
+beside it, events against events: hilrt's late ticks (``overrun_cycles``) against
+cyclictest's late wake-ups, and the issue's literal ratio (missed deadlines against late
+wake-ups).
 
 Page faults (minflt/majflt of /proc/PID/stat) and context switches
 (voluntary/nonvoluntary_ctxt_switches of /proc/PID/status) of the ``hilrt run``
@@ -386,29 +394,53 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     body_med = float(np.median(comp_on))
     floor_at = period_ns - body_med
     print(
-        f"wake-up latency (us; hilrt rows: the last 65,536 ticks of each run at most); missed = "
-        f"deadlines missed per 100k ticks over the whole measured run (cyclictest: wake-ups "
-        f"later than period - body median = {floor_at / 1e3:.1f} us, the OS's floor)"
+        f"wake-up latency (us; hilrt rows: the last 65,536 ticks of each run at most); late = "
+        f"ticks that ended after the next deadline, missed = deadlines missed, both per 100k "
+        f"ticks over the whole measured run. cyclictest (the OS's floor): late = wake-ups "
+        f"later than period - body median = {floor_at / 1e3:.1f} us; missed = the deadlines "
+        f"each of those would cost a loop whose body is the median, ceil((latency + body - "
+        f"period) / period) (cyclictest skips the deadlines a late wake-up passes, as the "
+        f"loop does, so one 1 ms stall is one sample there but 5 missed deadlines at 5 kHz)"
     )
-    head = f"{'row':<24} {'n':>7} " + " ".join(f"{k:>9}" for k in KEYS) + "  overruns  missed"
+    head = f"{'row':<24} {'n':>7} " + " ".join(f"{k:>9}" for k in KEYS)
+    head += f"  {'late':>6} {'/100k':>6}  {'missed':>6} {'/100k':>6}"
     print(head)
     print("-" * len(head))
-    stats, per100k = {}, {}
-    overruns = {"hilrt run, logging on": sum(int(r["overruns"]) for r in on)}
-    overruns["hilrt run, --no-log"] = sum(int(r["overruns"]) for r in off)
-    measured = {"hilrt run, logging on": sum(r["measured_ticks"] for r in on)}
-    measured["hilrt run, --no-log"] = sum(r["measured_ticks"] for r in off)
+    stats, per100k, late100k, counts = {}, {}, {}, {}
+    for label, rows_ in (("hilrt run, logging on", on), ("hilrt run, --no-log", off)):
+        counts[label] = (
+            sum(int(r.get("overrun_cycles", r["overruns"])) for r in rows_),
+            sum(int(r["overruns"]) for r in rows_),
+            sum(r["measured_ticks"] for r in rows_),
+        )
     for name, a in lat.items():
         if a is None:
             print(f"{name:<24} not available (apt-get install rt-tests)")
             continue
         st = stats[name] = summarize_ns(a)
-        o = overruns.get(name, int(np.count_nonzero(a > floor_at)))
-        per100k[name] = 1e5 * o / measured.get(name, len(a))  # over every measured tick
+        if name == "cyclictest":
+            late = a[a > floor_at]
+            cost = np.ceil((late + body_med - period_ns) / period_ns)
+            counts[name] = (len(late), int(cost.sum()), len(a))
+        n_late, n_missed, n_ticks = counts[name]
+        late100k[name] = 1e5 * n_late / n_ticks  # over every measured tick
+        per100k[name] = 1e5 * n_missed / n_ticks
         print(
             f"{name:<24} {int(st['n']):>7} "
             + " ".join(fmt_us(st[k]) for k in KEYS)
-            + f"  {o:>8}  {per100k[name]:6.1f}"
+            + f"  {n_late:>6} {late100k[name]:6.1f}  {n_missed:>6} {per100k[name]:6.1f}"
+        )
+    if len(cyc) > 1:  # per repeat: how much the same row moves between its own runs
+        per = [int(np.count_nonzero(c > floor_at)) for c in cyc]
+        print(f"  late wake-ups per cyclictest repeat (the noise floor of these counts): {per}")
+        print(
+            "  late ticks per hilrt repeat: logging on "
+            f"{[int(r.get('overrun_cycles', r['overruns'])) for r in on]}"
+            + (
+                f", --no-log {[int(r.get('overrun_cycles', r['overruns'])) for r in off]}"
+                if off
+                else ""
+            )
         )
     print("loop body (read -> controller -> write -> log hand-off), us")
     for name, a in (("logging on", comp_on), ("--no-log", comp_off)):
@@ -436,6 +468,17 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
             floor, mine = per100k["cyclictest"], per100k[f"hilrt run, {name}"]
             got = f"{mine / floor:.2f}" if floor > 0 else ("0 / 0" if mine == 0 else "> 0 / 0")
             rows.append((f"{tag} missed deadlines {name} / floor", got, "<= 2", mine <= 2 * floor))
+            lf, lm = late100k["cyclictest"], late100k[f"hilrt run, {name}"]
+            literal = per100k[f"hilrt run, {name}"]
+            print(
+                f"  {name}: late ticks / late wake-ups "
+                + (f"{lm / lf:.2f}" if lf > 0 else "n/a (0 late wake-ups)")
+                + "; missed deadlines / late wake-ups (the issue's wording, deadlines against "
+                + "wake-ups) "
+                + (f"{literal / lf:.2f}" if lf > 0 else "n/a")
+                + f"; counts: hilrt {counts[f'hilrt run, {name}'][:2]}, cyclictest "
+                + f"{counts['cyclictest'][:2]} (late, missed)"
+            )
     med, p99 = body_med / 1e3, np.percentile(comp_on, 99) / 1e3
     rows.append((f"{tag} loop body median (logging on)", f"{med:.2f} us", "<= 8 us", med <= 8))
     rows.append((f"{tag} loop body p99 (logging on)", f"{p99:.2f} us", "<= 25 us", p99 <= 25))

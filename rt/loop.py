@@ -138,6 +138,9 @@ class LoopResult:
     ticks: int = 0
     stop_reason: int = STOP_DONE
     overruns: int = 0
+    """Missed deadlines (every deadline that passed while a tick ran)."""
+    overrun_cycles: int = 0
+    """Ticks that ended after the next deadline (one per late tick, however late)."""
     worst_latency_ns: int = 0
     latency_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     compute_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -823,6 +826,7 @@ class Loop:
         result.ticks = self.ticks
         result.stop_reason = reason
         result.overruns = self.keeper.overruns
+        result.overrun_cycles = self.keeper.overrun_cycles
         result.worst_latency_ns = self.keeper.worst_latency_ns
         result.latency_ns = self.keeper.recorded_latencies_ns()  # one wait per tick
         result.compute_ns = ring_in_order(self.compute_record, self.ticks)

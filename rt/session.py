@@ -321,6 +321,7 @@ def save_timing(path: str, result) -> None:
         ticks=result.ticks,
         wall_s=result.wall_s,
         overruns=result.overruns,
+        overrun_cycles=result.overrun_cycles,
     )
 
 

@@ -285,6 +285,7 @@ def test_overrun_policy_skip_counts_and_keeps_going(tmp_path):
     result = Loop(parts).run(0.02)  # 100 ticks of 200 us, each 1 ms long
     assert result.stop_reason == STOP_DONE and result.ticks == 100
     assert result.overruns >= 4 * 100 - 10  # >= 4 missed deadlines per 1 ms tick
+    assert 100 - 10 <= result.overrun_cycles <= 100  # but one late tick each
     assert np.all(result.latency_ns >= 0) and len(result.compute_ns) == 100
     assert np.median(result.compute_ns) >= 1_000_000  # the sleep is inside the body
 

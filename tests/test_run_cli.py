@@ -412,4 +412,4 @@ def test_timing_out_saves_the_loop_result_arrays(tmp_path, capsys):
     d = np.load(out)
     assert int(d["ticks"]) == 1000 and len(d["compute_ns"]) == 1000 and len(d["latency_ns"]) == 1000
     assert np.all(d["compute_ns"] > 0) and not d["latency_ns"].any()  # free-running: no waits
-    assert float(d["wall_s"]) > 0 and int(d["overruns"]) == 0
+    assert float(d["wall_s"]) > 0 and int(d["overruns"]) == 0 == int(d["overrun_cycles"])
