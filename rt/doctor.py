@@ -204,6 +204,55 @@ def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: st
     return Check("isolated CPUs", OK, value)
 
 
+def device_irqs_on(cpu: int, interrupts_text: str, affinity: Mapping[int, str]) -> list[str]:
+    """Device interrupts (numbered lines of /proc/interrupts) delivered to ``cpu``: their
+    ``effective_affinity_list`` (``affinity``, by IRQ number) holds it and they have fired
+    there. Returned as ``"NAME (N on CPU cpu)"``, busiest first."""
+    lines = interrupts_text.splitlines()
+    if not lines:
+        return []
+    n_cpus = len(lines[0].split())
+    found = []
+    for line in lines[1:]:
+        head, _, rest = line.partition(":")
+        if not head.strip().isdigit() or cpu >= n_cpus:
+            continue
+        irq, fields = int(head), rest.split()
+        counts = fields[:n_cpus]
+        if len(counts) < n_cpus or not all(c.isdigit() for c in counts):
+            continue
+        if cpu in parse_cpu_list(affinity.get(irq)) and int(counts[cpu]) > 0:
+            found.append((int(counts[cpu]), f"{fields[-1]} ({counts[cpu]} on CPU {cpu})"))
+    return [name for _, name in sorted(found, reverse=True)]
+
+
+def check_irq_affinity(loop_cpu: int | None, interrupts_text: str | None, affinity) -> Check:
+    """Device interrupts on the loop's CPU: each one delays the wake-up it lands on (a
+    disk's completions while the logger writes, a network card's)."""
+    cpu = loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+    if interrupts_text is None:
+        return Check("device IRQs on loop CPU", INFO, "no /proc/interrupts")
+    on = device_irqs_on(cpu, interrupts_text, affinity)
+    if not on:
+        return Check("device IRQs on loop CPU", OK, f"none on CPU {cpu}")
+    others = ",".join(str(c) for c in range(os.cpu_count() or 1) if c != cpu) or "0"
+    return Check(
+        "device IRQs on loop CPU",
+        FIX,
+        "; ".join(on[:3]) + (f"; +{len(on) - 3} more" if len(on) > 3 else ""),
+        f"boot with irqaffinity={others}, or echo {others} > /proc/irq/N/smp_affinity_list",
+    )
+
+
+def _irq_affinities(root: str = "/proc/irq") -> dict[int, str]:
+    out = {}
+    for d in Path(root).glob("[0-9]*"):
+        text = _read(str(d / "effective_affinity_list")) or _read(str(d / "smp_affinity_list"))
+        if text is not None:
+            out[int(d.name)] = text
+    return out
+
+
 def check_smt(active_text: str | None) -> Check:
     active = (active_text or "").strip()
     if active == "1":
@@ -318,6 +367,7 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
         check_isolation(
             loop_cpu, _read("/sys/devices/system/cpu/isolated"), _read("/proc/cmdline") or ""
         ),
+        check_irq_affinity(loop_cpu, _read("/proc/interrupts"), _irq_affinities()),
         check_smt(_read("/sys/devices/system/cpu/smt/active")),
         check_rt_throttling(_read("/proc/sys/kernel/sched_rt_runtime_us")),
         check_stale_shm(),

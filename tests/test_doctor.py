@@ -18,10 +18,12 @@ from hilrt.rt.doctor import (
     INFO,
     OK,
     Check,
+    check_irq_affinity,
     check_isolation,
     check_memlock,
     check_rtprio,
     check_smt,
+    device_irqs_on,
     driver_checks,
     exit_status,
     format_table,
@@ -285,3 +287,31 @@ def test_doctor_takes_the_loop_figures_from_a_run_config(tmp_path):
     done = doctor("--config", str(bad), "--seconds", "0")
     assert done.returncode == 2 and "loop.rate_hz" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+INTERRUPTS = """\
+           CPU0       CPU1
+ 26:          0          1  IO-APIC   4-edge      ttyS0
+ 36:          0      73041 PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0
+ 39:       4800          0 PCI-MSIX-0000:00:03.0   2-edge      virtio2-output.0
+ 42:          0       3259 PCI-MSIX-0000:00:04.0   2-edge      virtio3-tx
+NMI:          0          0   Non-maskable interrupts
+LOC:    1121591    9368454   Local timer interrupts
+"""
+
+
+def test_irq_check_names_the_device_interrupts_delivered_to_the_loop_cpu():
+    """From /proc/interrupts (this machine's, as seen) and the effective affinities: the
+    disk's and the network's IRQs fire on CPU 1; the timer (LOC) is not a device IRQ."""
+    affinity = {26: "0-1", 36: "1", 39: "0", 42: "1"}
+    assert device_irqs_on(1, INTERRUPTS, affinity) == [
+        "virtio1-req.0 (73041 on CPU 1)",
+        "virtio3-tx (3259 on CPU 1)",
+        "ttyS0 (1 on CPU 1)",
+    ]
+    row = check_irq_affinity(1, INTERRUPTS, affinity)
+    assert row.status == FIX and row.value.startswith("virtio1-req.0") and "irqaffinity=" in row.fix
+    moved = {26: "0", 36: "0", 39: "0", 42: "0"}  # after irqaffinity=0
+    assert check_irq_affinity(1, INTERRUPTS, moved).status == OK
+    assert device_irqs_on(0, INTERRUPTS, affinity) == ["virtio2-output.0 (4800 on CPU 0)"]
+    assert check_irq_affinity(1, None, {}).status == INFO
