@@ -195,6 +195,14 @@ class RateKeeper:
             self.consecutive_overruns = 0
             if slack < self.min_slack_ns:
                 self.min_slack_ns = slack
+        # what does not depend on the wake-up is kept before the sleep: after it, only
+        # the latency's own bookkeeping stands between the wake-up and the loop's body
+        cycle = self.cycles
+        self.cycles = cycle + 1
+        self.tick = tick
+        self.deadline_ns = deadline
+        self.last_slack_ns = slack
+        self.last_missed = missed
         woke = self._sleep(deadline)
         if woke is None:
             woke = self._clock()
@@ -205,13 +213,8 @@ class RateKeeper:
         elif latency > self.worst_latency_ns:
             self.worst_latency_ns = latency
         if self._record_n:
-            self.latencies_ns[self.cycles % self._record_n] = latency
-        self.cycles += 1
-        self.tick = tick
-        self.deadline_ns = deadline
+            self.latencies_ns[cycle % self._record_n] = latency
         self.last_latency_ns = latency
-        self.last_slack_ns = slack
-        self.last_missed = missed
         return latency
 
     def advance_free(self, n: int) -> None:
