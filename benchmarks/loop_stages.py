@@ -93,8 +93,7 @@ def measure(
         loop._place_helpers(cfg.cpus, rt.sched_fifo_priority is not None)
     rec, reading, command = loop.rec, loop.reading, loop.command
     driver, keeper, amp, ctrl = parts.driver, loop.keeper, parts.amplifier, parts.controller
-    push_tick = handle.push_tick_buffer if handle is not None else None
-    rec_buf = rec.buf
+    push_tick = handle.tick_pusher(rec.buf) if handle is not None else None  # as the loop
     leg, valid, force, current = (
         reading.leg_accel_mps2,
         reading.valid,
@@ -201,7 +200,7 @@ def measure(
             t7 = mono()
             r_comp[0] = t7 - t0
             if push_tick is not None:
-                push_tick(rec_buf)
+                push_tick()
             t8 = mono()
             if between is not None:
                 between()

@@ -249,6 +249,30 @@ int64_t hilrt_sleep_until(int64_t deadline_ns) {
     return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
 }
 
+/* The logger ring's push (hilrt.rt.log.ring.ShmRing.push, the same protocol): p = [header
+ * (uint64 words), slots, record, state]; state = [capacity, record_size, producer's last
+ * view of the read index, word index of write_index, of dropped, of read_index]. Copies
+ * the record into slot write_index % capacity, then publishes write_index + 1 (a release
+ * store: the record's bytes are visible first); a full ring counts a drop and returns 0. */
+int64_t hilrt_ring_push(void **p) {
+    uint64_t *h = p[0];
+    uint8_t *slots = p[1];
+    const uint8_t *record = p[2];
+    int64_t *st = p[3];
+    const uint64_t cap = (uint64_t)st[0], size = (uint64_t)st[1];
+    const uint64_t w = h[st[3]];
+    if (w - (uint64_t)st[2] >= cap) {
+        st[2] = (int64_t)__atomic_load_n(&h[st[5]], __ATOMIC_ACQUIRE);
+        if (w - (uint64_t)st[2] >= cap) {
+            h[st[4]] += 1;
+            return 0;
+        }
+    }
+    memcpy(slots + (w % cap) * size, record, (size_t)size);
+    __atomic_store_n(&h[st[3]], w + 1, __ATOMIC_RELEASE);
+    return 1;
+}
+
 /* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
 void hilrt_kernel_write(void **p, int64_t enable) {
     plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);

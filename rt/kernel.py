@@ -3,7 +3,8 @@
 One library, one copy of the arithmetic, three users: the free-running batch path
 (hilrt.rt.batch, ``run``), the tick loop (rt/loop.py, :class:`TickStep`: ``check`` and
 ``tick``) and the sim driver's read and write (drivers/sim/driver.py: ``read``, ``write``).
-The real-time loop also sleeps through it (``sleep_until``: the wake-up time is read in C
+The real-time loop also hands its tick records to the logger's ring through it
+(``ring_push``) and sleeps through it (``sleep_until``: the wake-up time is read in C
 right after the sleep, as cyclictest reads it; :class:`hilrt.rt.realtime.CompiledSleeper`).
 
 :func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
@@ -87,6 +88,10 @@ class Kernel:
         self.write = lib.hilrt_kernel_write
         """``write(p, enable)``: the sim driver's held force and plant step."""
         self.write.argtypes, self.write.restype = (ctypes.c_void_p, ctypes.c_int64), None
+        self.ring_push = lib.hilrt_ring_push
+        """``ring_push(p)`` -> 1, or 0 (full: a drop counted): the log ring's push in C
+        (:meth:`hilrt.rt.log.ring.ShmRing.compiled_push` builds ``p``)."""
+        self.ring_push.argtypes, self.ring_push.restype = (ctypes.c_void_p,), ctypes.c_int64
         self.sleep_until = lib.hilrt_sleep_until
         """``sleep_until(deadline_ns)`` -> the wake-up time (ns, CLOCK_MONOTONIC, read right
         after ``clock_nanosleep`` returns), or -errno (see kernel.c and

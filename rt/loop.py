@@ -462,11 +462,12 @@ class Loop:
         read, write, wait = driver.read, driver.write, keeper.wait
         between = driver.between_ticks  # the driver's background step, or None
         log = self.log
-        push_tick = None  # a free run waits for the logger: no deadline, nothing dropped
-        if log is not None:
-            free = self.parts.config.free_run
-            push_tick = log.push_tick_buffer_waiting if free else log.push_tick_buffer
         rec_buf = rec.buf
+        # one C call where the kernel is built; a free run waits for the logger (no
+        # deadline, nothing dropped)
+        push_tick = (
+            None if log is None else log.tick_pusher(rec_buf, wait=self.parts.config.free_run)
+        )
         push_event = log.push_event if log is not None else None
         counters = self.counters
         leg = reading.leg_accel_mps2
@@ -649,7 +650,7 @@ class Loop:
             r_comp[0] = c
             comp[k & comp_mask] = c
             if push_tick is not None:
-                push_tick(rec_buf)
+                push_tick()
             if between is not None:  # in the slack before the next wake-up, not the body
                 between()
             k += 1

@@ -42,6 +42,9 @@ class Capture:
 
     push_tick_buffer_waiting = push_tick_buffer  # what a free run calls (LogHandle's twin)
 
+    def tick_pusher(self, buf, *, wait=False):  # LogHandle's per-tick hand-off
+        return lambda: self.push_tick_buffer(buf)
+
     def push_tick(self, record) -> bool:
         return True
 

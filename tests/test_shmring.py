@@ -185,3 +185,97 @@ def test_push_waiting_waits_for_room_and_drops_only_after_the_timeout():
     finally:
         r.close()
         r.unlink()
+
+
+def _compiled_kernel():
+    from hilrt.rt import kernel as kn
+
+    k = kn.load()
+    if k is None:
+        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
+    return k
+
+
+def test_compiled_push_is_the_same_protocol_and_mixes_with_the_python_push(ring):
+    """The C push (rt/kernel.c) beside the Python one on one ring: order, wrap-around,
+    a full ring drops without overwriting, counters and heartbeat, read back by the
+    consumer's own read."""
+    k = _compiled_kernel()
+    buf = np.zeros(16, dtype=np.uint8)
+    c_push = ring.compiled_push(buf, k.ring_push)
+    rng = np.random.default_rng(3)
+    k_push = k_read = 0
+    beats = ring.heartbeat
+    for _ in range(300):
+        for _ in range(int(rng.integers(0, 9))):
+            buf[:] = record(k_push, 16)
+            ok = c_push() if rng.random() < 0.7 else ring.push(buf)
+            k_push += bool(ok)
+        for row in ring.read(int(rng.integers(1, 9))):
+            assert np.array_equal(row, record(k_read, 16))
+            k_read += 1
+    for row in ring.read():
+        assert np.array_equal(row, record(k_read, 16))
+        k_read += 1
+    assert k_read == k_push > 300 and ring.write_index == ring.read_index == k_push
+    assert ring.heartbeat - beats == k_push + ring.dropped  # every push, kept or dropped
+    dropped = ring.dropped
+    for j in range(7):
+        buf[:] = record(1000 + j, 16)
+        assert c_push() == 1
+    buf[:] = record(99, 16)
+    assert c_push() == 0 and not ring.push(buf)
+    assert ring.dropped == dropped + 2 and ring.pending() == 7
+    assert [int(r[0]) for r in ring.read()] == [int(record(1000 + j, 16)[0]) for j in range(7)]
+
+
+def test_compiled_push_to_a_real_second_process_consumer():
+    """The loop's side in C, the logger's side in another process (attach, read): every
+    record arrives intact and in order, or is counted as dropped."""
+    k = _compiled_kernel()
+    n, size = 50000, 272
+    prod = ShmRing.create(capacity=1024, record_size=size)
+    code = textwrap.dedent(
+        f"""
+        import numpy as np, sys
+        from hilrt.rt.log.ring import ShmRing
+        r = ShmRing.attach({prod.name!r})
+        out = np.empty((512, {size}), dtype=np.uint8)
+        seq = []
+        while True:
+            stop = r.stop_requested
+            k = r.read_into(out)
+            if k:
+                words = out[:k].view("<u8")
+                assert np.all(words == words[:, :1]), "torn record"
+                seq.extend(int(v) for v in words[:, 0])
+            elif stop:
+                break
+        assert all(b > a for a, b in zip(seq, seq[1:])), "out of order"
+        print(len(seq))
+        r.close()
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        rec = np.zeros(size, dtype=np.uint8)
+        words = rec.view("<u8")
+        push = prod.compiled_push(rec, k.ring_push)
+        for j in range(n):
+            words[:] = j
+            push()
+        prod.request_stop()
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0
+        assert int(out) + prod.dropped == n and int(out) > 0
+    finally:
+        prod.close()
+        prod.unlink()
+
+
+def test_compiled_push_refuses_a_buffer_of_another_shape(ring):
+    k = _compiled_kernel()
+    with pytest.raises(ValueError):
+        ring.compiled_push(np.zeros(15, dtype=np.uint8), k.ring_push)
+    with pytest.raises(ValueError):
+        ring.compiled_push(np.zeros(32, dtype=np.uint8)[::2], k.ring_push)

@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import multiprocessing as mp
 import multiprocessing.util  # its atexit hook must be registered before ours
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from hilrt.rt import kernel
 from hilrt.rt.children import signals_ignored
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
@@ -124,6 +127,18 @@ class LogHandle:
         """:meth:`push_tick` for a record's uint8 buffer (``TickRecord.buf``), the loop's
         per-tick call, with no type dispatch."""
         return self._push(buf)  # a push (written or dropped) advances the heartbeat
+
+    def tick_pusher(self, buf: np.ndarray, *, wait: bool = False) -> Callable[[], object]:
+        """The loop's per-tick hand-off of this one record buffer, as a call with no
+        arguments: the ring's push in C (rt/kernel.c ``hilrt_ring_push``, one call, no
+        Python frame) where the compiled kernel is built, else :meth:`push_tick_buffer`;
+        ``wait`` (free runs): :meth:`push_tick_buffer_waiting`, always in Python."""
+        if wait:
+            return functools.partial(self.push_tick_buffer_waiting, buf)
+        k = kernel.load()
+        if k is None:
+            return functools.partial(self.push_tick_buffer, buf)
+        return self._ticks.compiled_push(buf, k.ring_push)
 
     def push_tick_buffer_waiting(self, buf: np.ndarray) -> bool:
         """:meth:`push_tick_buffer` for free runs: a full ring is waited on (up to

@@ -36,8 +36,10 @@ for aligned words on x86-64).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import time
+from collections.abc import Callable
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -92,6 +94,8 @@ class ShmRing:
         )
         self._w = int(h[_WRITE])  # producer's own copy of the write index
         self._r_seen = int(h[_READ])  # producer's last view of the read index
+        self._compiled: tuple = ()
+        """The compiled push's argument arrays (:meth:`compiled_push`), once bound."""
 
     # ------------------------------------------------------------------ lifecycle
     @classmethod
@@ -146,6 +150,8 @@ class ShmRing:
 
         Never blocks, allocates no array. Producer process only.
         """
+        if self._compiled:  # pushes in C keep the write index in the header alone
+            self._w = int(self.header[_WRITE])
         w = self._w
         if w - self._r_seen >= self.capacity:
             self._r_seen = int(self.header[_READ])
@@ -158,10 +164,37 @@ class ShmRing:
         self.header[_WRITE] = w  # publish after the record is written
         return True
 
+    def compiled_push(self, record: np.ndarray, ring_push) -> Callable[[], int]:
+        """:meth:`push` of this one ``record`` buffer (uint8[record_size], contiguous) in
+        C: ``ring_push`` is the compiled kernel's (hilrt.rt.kernel, ``Kernel.ring_push``),
+        the same protocol, the write index kept in the header; returns the call, ``() ->
+        1`` or 0 (full, a drop counted), one C call and no Python frame. Producer only;
+        :meth:`push` stays usable beside it."""
+        if record.dtype != np.uint8 or record.shape != (self.record_size,):
+            raise ValueError(f"the record must be uint8[{self.record_size}]")
+        if not record.flags.c_contiguous:
+            raise ValueError("the record buffer must be contiguous")
+        state = np.array(
+            [self.capacity, self.record_size, self._r_seen, _WRITE, _DROPPED, _READ], np.int64
+        )
+        ptrs = np.array(
+            [
+                self.header.ctypes.data,
+                self.slots.ctypes.data,
+                record.ctypes.data,
+                state.ctypes.data,
+            ],
+            dtype=np.uintp,
+        )
+        self._compiled = (ptrs, state, record)  # the buffers the pointers name
+        return functools.partial(ring_push, int(ptrs.ctypes.data))
+
     def push_waiting(self, record: np.ndarray, timeout_s: float, poll_s: float = 1e-4) -> bool:
         """:meth:`push`, but when the ring is full first wait up to ``timeout_s`` for the
         consumer to make room (polling every ``poll_s``). For free runs, which have no
         deadline and so no reason to drop; False (drop counted) if still full after."""
+        if self._compiled:
+            self._w = int(self.header[_WRITE])
         w = self._w
         if w - self._r_seen >= self.capacity:
             deadline = time.monotonic() + timeout_s
