@@ -31,6 +31,12 @@ push and the logger's read make it very unlikely but not impossible. Only one
 process may push and only one may read; the header words other than the
 indices are advisory counters and flags (single writer each, torn reads impossible
 for aligned words on x86-64).
+
+:meth:`ShmRing.compiled_push` is the same push in C (rt/kernel.c ``hilrt_ring_push``, the
+loop's per-tick hand-off where the kernel is built): there the index is published with a
+release store and the consumer's index read with an acquire load, so the ordering holds
+on weakly ordered CPUs too. It keeps the write index in the header alone; the Python push
+re-reads it from there once a compiled push is bound, so both can push to one ring.
 """
 
 from __future__ import annotations
