@@ -140,6 +140,7 @@ def measure(
         compiled_io()  # as Loop._choose_path: the sim driver's read/write in C too
     read, write = driver.read, driver.write  # after activate: the lifecycle unshadows them
     between = driver.between_ticks
+    between_by = cfg.period_ns // 2  # as the loop: only in a tick with half its period left
     try:
         ctrl.reset()
         sup.event(0, sv.ARM)
@@ -202,7 +203,7 @@ def measure(
             if push_tick is not None:
                 push_tick()
             t8 = mono()
-            if between is not None:
+            if between is not None and lat + t7 - t0 < between_by:
                 between()
             t9 = mono()
             k += 1

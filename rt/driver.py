@@ -344,9 +344,10 @@ class DaqDriver(ABC):
 
     between_ticks: ClassVar[Callable[[DaqDriver], None] | None] = None
     """Optional ``between_ticks(self)``: a short, bounded step of the driver's own
-    background work (the sim driver's next excitation block), called by the loop once
-    per tick after the tick's command is written and its record handed off, outside the
-    body's timing and before the next wake-up. Never for I/O the tick depends on: a
+    background work (the sim driver's next excitation block), called by the loop after a
+    tick's command is written and its record handed off, outside the body's timing and
+    before the next wake-up, in every tick that has used less than half its period (wake-up
+    latency + body): a late tick skips it. Never for I/O the tick depends on: a
     driver must stay correct when it is not called (the batch path, a free run, a test
     calling read and write alone). None (the default): not called at all."""
 

@@ -461,6 +461,8 @@ class Loop:
         # on the common path (a subclass's or a test's override is bound the same way).
         read, write, wait = driver.read, driver.write, keeper.wait
         between = driver.between_ticks  # the driver's background step, or None
+        between_by = self.parts.config.period_ns // 2  # ... run only in a tick that
+        # has used less than half its period (wake-up latency + body): never on a late one
         log = self.log
         rec_buf = rec.buf
         # one C call where the kernel is built; a free run waits for the logger (no
@@ -651,7 +653,7 @@ class Loop:
             comp[k & comp_mask] = c
             if push_tick is not None:
                 push_tick()
-            if between is not None:  # in the slack before the next wake-up, not the body
+            if between is not None and lat + c < between_by:  # in the slack, not the body
                 between()
             k += 1
             if k >= next_status:

@@ -332,3 +332,36 @@ def test_timing_arrays_are_the_last_ticks_in_order_past_the_ring(tmp_path):
     logged = read_mcap(log)["ticks"]["compute_ns"][: result.ticks]
     assert np.array_equal(result.compute_ns, logged[-(1 << 16) :])
     assert len(result.latency_ns) == 1 << 16
+
+
+class SlowSimStepping(SlowSim):
+    """SlowSim with the sim's between-ticks step, counting the loop's calls of it."""
+
+    name = "slow-sim-stepping"
+
+    def __init__(self, inner: SimDriver, sleep_s: float):
+        super().__init__(inner, sleep_s)
+        self.steps = 0
+
+    def between_ticks(self):
+        self.steps += 1
+        self.inner.between_ticks()
+
+
+def test_the_between_ticks_step_runs_after_every_timely_tick_and_never_after_a_late_one(
+    tmp_path,
+):
+    """The driver's background step runs in the slack of exactly the ticks that used less
+    than half their period (wake-up latency + body, as the loop recorded them) and never
+    after a late one (a 1 ms body at 5 kHz)."""
+    quick = SlowSimStepping(_sim(), sleep_s=0.0)
+    quick.configure(SLOW_CONTEXT)
+    result = Loop(_prepared(tmp_path, quick, free_run=True)).run(0.2)  # 1000 ticks
+    used_ns = result.latency_ns + result.compute_ns  # per tick: wake-up latency + body
+    assert result.ticks == 1000 == len(used_ns)
+    assert quick.steps == np.count_nonzero(used_ns < 100_000) > 900  # half of 200 us
+    slow = SlowSimStepping(_sim(), sleep_s=0.001)
+    slow.configure(SLOW_CONTEXT)
+    result = Loop(_prepared(tmp_path, slow, overrun_grace_s=0.0)).run(0.12)
+    assert result.ticks > 0 and result.overruns > 0
+    assert slow.steps == 0  # every tick's body is 1 ms: no slack, no step

@@ -116,18 +116,54 @@ def sweep_phase_rad(
 
     With ``repeat`` the phase restarts at 0 at every ``t = n T``.
     """
-    t = _sweep_time(np.asarray(t_s, dtype=float), duration_s, end)
+    t = np.asarray(t_s, dtype=float)
+    out = np.zeros(t.shape)
+    for _ in sweep_phase_steps(t, out, f0_hz, f1_hz, duration_s, law, end):
+        pass
+    return out if out.ndim else out[()]
+
+
+def sweep_phase_steps(
+    t_s: np.ndarray,
+    out: np.ndarray,
+    f0_hz: float,
+    f1_hz: float,
+    duration_s: float,
+    law: str = "log",
+    end: str = "hold",
+) -> Iterator[None]:
+    """:func:`sweep_phase_rad` of ``t_s`` into ``out`` (same shape, float), a generator
+    that yields after every numpy call, so a block's fill can be spread over the slack
+    of several ticks (:meth:`Excitation.fill_steps`); exhausted, it is the closed form."""
+    if law not in SWEEP_LAWS:
+        raise ValueError(f"unknown sweep law {law!r}")
+    t = _sweep_time(t_s, duration_s, end)
     tt = np.minimum(t, duration_s)
+    yield
     if law == "log":
         k = math.log(f1_hz / f0_hz) / duration_s  # 1/s
-        phase = 2.0 * math.pi * f0_hz * np.expm1(k * tt) / k
-    elif law == "linear":
-        c = (f1_hz - f0_hz) / duration_s  # Hz/s
-        phase = 2.0 * math.pi * (f0_hz * tt + 0.5 * c * tt * tt)
+        np.multiply(k, tt, out=out)
+        yield
+        np.expm1(out, out=out)
+        yield
+        np.multiply(2.0 * math.pi * f0_hz, out, out=out)
+        np.divide(out, k, out=out)
     else:
-        raise ValueError(f"unknown sweep law {law!r}")
+        c = (f1_hz - f0_hz) / duration_s  # Hz/s
+        np.multiply(f0_hz, tt, out=out)  # 2 pi (f0 tt + 0.5 c tt tt)
+        yield
+        tt2 = 0.5 * c * tt
+        tt2 *= tt
+        yield
+        out += tt2
+        out *= 2.0 * math.pi
+    yield
     # beyond T (hold, stop): continue at f1 (stop zeroes the signal separately)
-    return phase + 2.0 * math.pi * f1_hz * np.maximum(t - duration_s, 0.0)
+    beyond = np.subtract(t, duration_s)
+    np.maximum(beyond, 0.0, out=beyond)
+    yield
+    beyond *= 2.0 * math.pi * f1_hz
+    out += beyond
 
 
 # ---------------------------------------------------------------- generators
@@ -300,7 +336,9 @@ class SweepExcitation(Excitation):
         )
 
     def _scalar(self, t, out):
-        out[:] = self.phase(t)
+        yield from sweep_phase_steps(
+            t, out, self.f0_hz, self.f1_hz, self.duration_s, self.law, self.end
+        )
         yield
         out += self.phase_rad
         np.sin(out, out=out)
