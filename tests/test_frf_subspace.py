@@ -52,8 +52,22 @@ def test_iv_recovers_a_feedback_loop_where_h1_is_biased():
     assert err_h1 > 3 * err_iv
 
 
+def _random_system(seed: int):
+    """control.drss (which draws from numpy's global RNG) with a fixed seed, the global
+    state restored after. Unseeded, drss sometimes repeats a pole on purpose; a mode that
+    is then neither distinct nor excited can come back anywhere, so the test was flaky."""
+    saved = np.random.get_state()
+    try:
+        np.random.seed(seed)
+        return control.drss(6, 3, 2, strictly_proper=False)
+    finally:
+        np.random.set_state(saved)
+
+
 def test_subspace_finds_a_known_system_and_its_poles():
-    sys = control.drss(6, 3, 2, strictly_proper=False)
+    sys = _random_system(2)
+    poles = np.linalg.eigvals(sys.A)
+    assert min(abs(a - b) for i, a in enumerate(poles) for b in poles[i + 1 :]) > 0.1
     A = sys.A * 0.95 / max(1.0, np.max(np.abs(np.linalg.eigvals(sys.A))))
     sys = control.ss(A, sys.B, sys.C, sys.D, True)
     z = np.exp(1j * np.linspace(0.02, 3.1, 300))
