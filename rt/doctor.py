@@ -188,6 +188,11 @@ def check_governor(sysfs_glob: str = GOVERNOR_GLOB) -> Check:
     )
 
 
+def _loop_cpu_or_last(loop_cpu: int | None) -> int:
+    """The loop's CPU, or (none given) the last CPU: where the fixes suggest putting it."""
+    return loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+
+
 def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: str) -> Check:
     isolated = parse_cpu_list(isolated_text)
     args = {a.split("=", 1)[0]: a.split("=", 1)[-1] for a in cmdline.split()}
@@ -195,7 +200,7 @@ def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: st
     value = f"isolated {sorted(isolated) or 'none'}"
     if extra:
         value += f"; {', '.join(extra)} set"
-    cpu = loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+    cpu = _loop_cpu_or_last(loop_cpu)
     fix = f"boot with isolcpus={cpu} nohz_full={cpu} rcu_nocbs={cpu} and run the loop on CPU {cpu}"
     if not isolated:
         return Check("isolated CPUs", FIX, value, fix)
@@ -209,13 +214,13 @@ def device_irqs_on(cpu: int, interrupts_text: str, affinity: Mapping[int, str]) 
     ``effective_affinity_list`` (``affinity``, by IRQ number) holds it and they have fired
     there. Returned as ``"NAME (N on CPU cpu)"``, busiest first."""
     lines = interrupts_text.splitlines()
-    if not lines:
+    n_cpus = len(lines[0].split()) if lines else 0
+    if cpu >= n_cpus:
         return []
-    n_cpus = len(lines[0].split())
     found = []
     for line in lines[1:]:
         head, _, rest = line.partition(":")
-        if not head.strip().isdigit() or cpu >= n_cpus:
+        if not head.strip().isdigit():
             continue
         irq, fields = int(head), rest.split()
         counts = fields[:n_cpus]
@@ -229,7 +234,7 @@ def device_irqs_on(cpu: int, interrupts_text: str, affinity: Mapping[int, str]) 
 def check_irq_affinity(loop_cpu: int | None, interrupts_text: str | None, affinity) -> Check:
     """Device interrupts on the loop's CPU: each one delays the wake-up it lands on (a
     disk's completions while the logger writes, a network card's)."""
-    cpu = loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+    cpu = _loop_cpu_or_last(loop_cpu)
     if interrupts_text is None:
         return Check("device IRQs on loop CPU", INFO, "no /proc/interrupts")
     on = device_irqs_on(cpu, interrupts_text, affinity)
