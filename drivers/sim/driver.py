@@ -406,8 +406,8 @@ class SimDriver(DaqDriver):
         start, self._fill_tick = self._fill_tick, self._fill_tick + self.block_ticks
         yield from self.excitation.fill_steps(start, block[:, :3])
         yield
-        for a in range(lo, hi, NOISE_STEP_ROWS):
-            sensors.fill(self._noise[a : min(a + NOISE_STEP_ROWS, hi)])  # one seeded stream
+        for a in range(0, self.block_ticks, NOISE_STEP_ROWS):
+            sensors.fill(noise[a : a + NOISE_STEP_ROWS])  # one seeded stream, row by row
             yield
         if sensors.quantized and sensors.noisy:
             noise *= 1.0 / sensors.quantization_step_mps2
