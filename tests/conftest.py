@@ -22,6 +22,18 @@ import pytest
 
 
 @pytest.fixture
+def compiled_kernel():
+    """The compiled kernel (hilrt.rt.kernel, rt/kernel.c), or the test skips, saying why
+    it is not built (no C compiler, HILRT_KERNEL=0)."""
+    from hilrt.rt import kernel
+
+    k = kernel.load()
+    if k is None:
+        pytest.skip(f"compiled kernel: {kernel.unavailable_reason}")
+    return k
+
+
+@pytest.fixture
 def run_config(tmp_path: Path) -> Callable[..., Path]:
     """``run_config(changes=None, name="run.yaml")``: the bench demo run config with
     ``changes`` deep-merged, written into the test's tmp folder (file paths absolute)."""

@@ -16,7 +16,6 @@ import time
 
 import pytest
 
-from hilrt.rt import kernel as kn
 from hilrt.rt.realtime import (
     AbsoluteSleeper,
     CompiledSleeper,
@@ -39,9 +38,7 @@ def make_sleeper(request):
     (which also returns the wake-up time it read)."""
     if request.param == "ctypes":
         return AbsoluteSleeper
-    k = kn.load()
-    if k is None:
-        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
+    k = request.getfixturevalue("compiled_kernel")
     return lambda: CompiledSleeper(k.sleep_until)
 
 
@@ -114,13 +111,10 @@ def test_a_raising_signal_handler_ends_the_sleep():
     assert monotonic_ns() < deadline
 
 
-def test_compiled_sleep_returns_its_wake_up_time():
+def test_compiled_sleep_returns_its_wake_up_time(compiled_kernel):
     """The wake-up time the compiled sleep reads in C lies between the deadline and the
     clock read after it returns (it is CLOCK_MONOTONIC, as monotonic_ns)."""
-    k = kn.load()
-    if k is None:
-        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
-    sleeper = CompiledSleeper(k.sleep_until)
+    sleeper = CompiledSleeper(compiled_kernel.sleep_until)
     for delay_ns in (-1_000_000, 0, 50_000, 2_000_000):
         before = monotonic_ns()
         deadline = before + delay_ns

@@ -187,20 +187,11 @@ def test_push_waiting_waits_for_room_and_drops_only_after_the_timeout():
         r.unlink()
 
 
-def _compiled_kernel():
-    from hilrt.rt import kernel as kn
-
-    k = kn.load()
-    if k is None:
-        pytest.skip(f"compiled kernel: {kn.unavailable_reason}")
-    return k
-
-
-def test_compiled_push_is_the_same_protocol_and_mixes_with_the_python_push(ring):
+def test_compiled_push_is_the_same_protocol_and_mixes_with_the_python_push(ring, compiled_kernel):
     """The C push (rt/kernel.c) beside the Python one on one ring: order, wrap-around,
     a full ring drops without overwriting, counters and heartbeat, read back by the
     consumer's own read."""
-    k = _compiled_kernel()
+    k = compiled_kernel
     buf = np.zeros(16, dtype=np.uint8)
     c_push = ring.compiled_push(buf, k.ring_push)
     rng = np.random.default_rng(3)
@@ -229,10 +220,10 @@ def test_compiled_push_is_the_same_protocol_and_mixes_with_the_python_push(ring)
     assert [int(r[0]) for r in ring.read()] == [int(record(1000 + j, 16)[0]) for j in range(7)]
 
 
-def test_compiled_push_to_a_real_second_process_consumer():
+def test_compiled_push_to_a_real_second_process_consumer(compiled_kernel):
     """The loop's side in C, the logger's side in another process (attach, read): every
     record arrives intact and in order, or is counted as dropped."""
-    k = _compiled_kernel()
+    k = compiled_kernel
     n, size = 50000, 272
     prod = ShmRing.create(capacity=1024, record_size=size)
     code = textwrap.dedent(
@@ -273,8 +264,8 @@ def test_compiled_push_to_a_real_second_process_consumer():
         prod.unlink()
 
 
-def test_compiled_push_refuses_a_buffer_of_another_shape(ring):
-    k = _compiled_kernel()
+def test_compiled_push_refuses_a_buffer_of_another_shape(ring, compiled_kernel):
+    k = compiled_kernel
     with pytest.raises(ValueError):
         ring.compiled_push(np.zeros(15, dtype=np.uint8), k.ring_push)
     with pytest.raises(ValueError):
