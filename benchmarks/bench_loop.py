@@ -407,9 +407,13 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     print(head)
     print("-" * len(head))
     stats, per100k, late100k, counts = {}, {}, {}, {}
+    late_per_run = {  # late ticks of each repeat (hilrt run's --timing-out overrun_cycles)
+        label: [int(r["overrun_cycles"]) for r in rows_]
+        for label, rows_ in (("hilrt run, logging on", on), ("hilrt run, --no-log", off))
+    }
     for label, rows_ in (("hilrt run, logging on", on), ("hilrt run, --no-log", off)):
         counts[label] = (
-            sum(int(r.get("overrun_cycles", r["overruns"])) for r in rows_),
+            sum(late_per_run[label]),
             sum(int(r["overruns"]) for r in rows_),
             sum(r["measured_ticks"] for r in rows_),
         )
@@ -434,13 +438,8 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
         per = [int(np.count_nonzero(c > floor_at)) for c in cyc]
         print(f"  late wake-ups per cyclictest repeat (the noise floor of these counts): {per}")
         print(
-            "  late ticks per hilrt repeat: logging on "
-            f"{[int(r.get('overrun_cycles', r['overruns'])) for r in on]}"
-            + (
-                f", --no-log {[int(r.get('overrun_cycles', r['overruns'])) for r in off]}"
-                if off
-                else ""
-            )
+            f"  late ticks per hilrt repeat: logging on {late_per_run['hilrt run, logging on']}"
+            + (f", --no-log {late_per_run['hilrt run, --no-log']}" if off else "")
         )
     print("loop body (read -> controller -> write -> log hand-off), us")
     for name, a in (("logging on", comp_on), ("--no-log", comp_off)):
