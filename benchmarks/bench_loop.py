@@ -13,9 +13,11 @@ The load averages are printed with each section (the machine may be shared).
 * `hilrt run CONFIG` in real time with logging on, and (5 kHz) with ``--no-log``
   (a real process each; arrays from ``--timing-out``; dropped tick records from its summary);
 * `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second);
-* the body's stages (benchmarks/loop_stages.py, a child process on the objects
-  ``hilrt.rt.loop.prepare()`` builds, logging on): median / p99 per stage, their sum
-  beside the body median of the logging-on row.
+* the share of ticks the loop ran as one fused C call (rt/kernel.c ``hilrt_tick_fused``,
+  ``fused_ticks`` of ``--timing-out``);
+* the Python tick's stages (benchmarks/loop_stages.py, a child process on the objects
+  ``hilrt.rt.loop.prepare()`` builds, logging on; what runs when a tick is not fused):
+  median / p99 per stage, their sum beside the body median of the logging-on row.
 
 Missed deadlines against the floor: a tick misses its deadline when wake-up latency plus
 body exceeds the period. The OS's share is cyclictest's wake-ups later than (period - the
@@ -273,8 +275,9 @@ def print_stages(stages: list[dict], body_median_ns: float) -> None:
     clock = float(np.median([float(r["clock_ns"]) for r in stages]))
     print()
     print(
-        f"tick body by stage, in-process on the loop's objects (logging on, {len(s)} ACTIVE "
-        f"ticks; each includes one clock read, {clock / 1e3:.3f} us), us"
+        f"the Python tick (what runs when a tick is not fused) by stage, in-process on the "
+        f"loop's objects (logging on, {len(s)} ACTIVE ticks; each includes one clock read, "
+        f"{clock / 1e3:.3f} us), us"
     )
     print(f"  {'stage':<18} {'median':>7} {'p99':>7} {'p99.9':>7}")
     for j, name in enumerate(STAGES):
@@ -447,6 +450,14 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
             print(
                 f"  {name:<12} median {np.median(a) / 1e3:6.2f}  p99 "
                 f"{np.percentile(a, 99) / 1e3:6.2f}  max {a.max() / 1e3:8.1f}"
+            )
+    for name, rows_ in (("logging on", on), ("--no-log", off)):
+        if rows_ and all("fused_ticks" in r for r in rows_):
+            fused = sum(int(r["fused_ticks"]) for r in rows_)
+            ticks = sum(int(r["ticks"]) for r in rows_)
+            print(
+                f"  {name:<12} {fused / max(ticks, 1):.2%} of ticks fused (one C call, read to"
+                " hand-off); the rest ran the Python tick of the stage table below"
             )
     dropped = sum(_dropped(r) for r in on)
     print(f"tick records dropped by the logger (logging-on rows): {dropped}")

@@ -1,4 +1,10 @@
-"""Per-stage timing of the loop's tick body, on the very objects ``hilrt.rt.loop`` builds.
+"""Per-stage timing of the loop's Python tick, on the very objects ``hilrt.rt.loop`` builds.
+
+The loop runs a quiet tick as one fused C call (rt/kernel.c ``hilrt_tick_fused``; its
+share of ticks is ``fused_ticks`` in ``hilrt run --timing-out``); this is the tick it runs
+otherwise (the supervisor not quiet, a fault, a clipped leg, a block edge the driver's
+between-ticks step has not switched, the first tick after anything between ticks) and
+wherever the fused tick is not available.
 
 :func:`measure` loads a run config, calls :func:`hilrt.rt.loop.prepare`, opens the log as
 ``hilrt run`` does (a real logger process, unless ``log`` is False) and builds a

@@ -70,6 +70,13 @@ class PlantBatch:
     on: to the block's end or the next fault edge; 0 while it may not)."""
     advance: Callable[[int], None]
     """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
+    counters: np.ndarray | None = None
+    """int64[3], the driver's own counters (hilrt.rt.kernel C_ROW, C_EDGE, C_TICK): the
+    next row of ``exogenous_rows``, the row where the block being read ends, the driver's
+    next tick; the fused tick (rt/kernel.c ``hilrt_tick_fused``) advances them as the
+    driver's read does. None: no fused tick for this driver."""
+    faults_scheduled: bool = False
+    """Injected faults change readings at scheduled ticks: no fused tick."""
 
 
 def _step_refusal(parts) -> str | None:
@@ -145,6 +152,38 @@ def tick_step(loop) -> kn.TickStep:
     )
 
 
+def fused_refusal(loop) -> str | None:
+    """Why this run's quiet ticks cannot be one fused C call each (hilrt.rt.kernel
+    ``TickStep.fused``; None: they can). Needs the compiled per-tick step
+    (:func:`tick_refusal`) and a driver whose view has counters and no fault schedule;
+    the slew and thermal limits are Python calls, so they keep every tick in Python."""
+    if loop.slew is not None or loop.thermal is not None:
+        return "slew or thermal limit"
+    driver = loop.parts.driver
+    view = getattr(driver, "batch_view", None)
+    if view is None or not driver.batch_capable():
+        return f"driver {driver.name!r} has no batch view for this config"
+    if loop.reading.values.ctypes.data != loop.rec.buf.ctypes.data + ls.READING_OFFSET:
+        return "the reading is not the record's"
+    v = view(loop.reading)
+    if v.counters is None:
+        return f"driver {driver.name!r} keeps no counters for the fused tick"
+    if v.faults_scheduled:
+        return "injected faults"
+    if loop.log is not None and getattr(loop.log, "tick_ring_args", None) is None:
+        return "the log has no ring for a push in C"
+    return None
+
+
+def bind_fused(loop, step: kn.TickStep) -> None:
+    """Bind ``step``'s fused tick to this loop's driver, compute record and log ring
+    (after the driver's activation: its t0; see :func:`fused_refusal` first)."""
+    log = loop.log
+    ring = 0 if log is None else log.tick_ring_args(loop.rec.buf)
+    view = loop.parts.driver.batch_view(loop.reading)
+    step.bind_fused(view, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
+
+
 def run_batched(loop, n_ticks: int, status_every: int) -> int:
     """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop._run_ticks` would, the
     quiet stretches in the kernel. Returns the stop reason."""
@@ -164,20 +203,8 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     p[kn.P_CM], p[kn.P_CV], p[kn.P_CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
     p[kn.P_PHASE], p[kn.P_REC] = phase_word.ctypes.data, rec.buf.ctypes.data
     p[kn.P_SATCOUNT], p[kn.P_VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
-    w[kn.I_NC], w[kn.I_RECSIZE] = ctrl.n_states, ls.RECORD_SIZE
-    offsets = ls.FIELD_OFFSETS
-    for slot, name in (
-        (kn.I_OFF_TICK, "tick"),
-        (kn.I_OFF_T, "t_ns"),
-        (kn.I_OFF_READ, "leg_accel_mps2"),
-        (kn.I_OFF_EXC, "excitation_mps2"),
-        (kn.I_OFF_FORCE, "force_cmd_n"),
-        (kn.I_OFF_CUR, "current_cmd_a"),
-        (kn.I_OFF_SAT, "saturated_mask"),
-        (kn.I_OFF_LAT, "wake_latency_ns"),
-        (kn.I_OFF_COMP, "compute_ns"),
-    ):
-        w[slot] = offsets[name]
+    w[kn.I_NC] = ctrl.n_states
+    kn.set_record_offsets(w)
     f[kn.F_INVKM], f[kn.F_LIMIT] = amp.inv_km, amp.limit_a
     f[kn.F_LIMIT2] = amp.limit_a * amp.limit_a  # the Amplifier's own fast-path bound
     norm2_max = -1.0 if loop.state_norm_max is None else loop.state_norm_max**2

@@ -14,7 +14,8 @@
  * steps one tick at a time: hilrt_kernel_check (the leg readings' NaN/inf and valid flags)
  * before the supervisor, hilrt_kernel_tick (controller, output guard, scale, amplifier)
  * after it; the sim driver (drivers/sim/driver.py) its read (hilrt_kernel_read) and
- * write (hilrt_kernel_write).
+ * write (hilrt_kernel_write). A quiet real-time tick is all of these in one call,
+ * hilrt_tick_fused, with the record's fields and the log ring's push.
  *
  * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
  * mirrored in rt/kernel.py.
@@ -38,18 +39,23 @@ enum { N_READING = 12, N_LEGS = 6 };
 enum {
     P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
     P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES,
-    P_CURRENT, P_COUNT
+    P_CURRENT, P_COUNTS, P_OFFSETS, P_COMP, P_RING, P_COUNT
 };
 /* int64 words */
 enum {
     I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM, I_RUNNING,
     I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON, I_OFF_TICK, I_OFF_T,
-    I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT, I_OFF_LAT, I_OFF_COMP, I_COUNT
+    I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT, I_OFF_LAT, I_OFF_COMP,
+    I_COMPMASK, I_RINGWAIT, I_FUSED, I_COUNT
 };
 /* doubles */
 enum { F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT };
 /* I_REASON */
 enum { R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED };
+/* hilrt_tick_fused's results besides the tick's compute time */
+enum { FUSED_NOT_RUN = -1, FUSED_NOT_PUSHED = -2 };
+/* P_COUNTS: the sim driver's counters */
+enum { C_ROW, C_EDGE, C_TICK };
 
 int64_t hilrt_kernel_abi(void) { return (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT; }
 
@@ -253,8 +259,9 @@ int64_t hilrt_sleep_until(int64_t deadline_ns) {
  * (uint64 words), slots, record, state]; state = [capacity, record_size, producer's last
  * view of the read index, word index of write_index, of dropped, of read_index]. Copies
  * the record into slot write_index % capacity, then publishes write_index + 1 (a release
- * store: the record's bytes are visible first); a full ring counts a drop and returns 0. */
-int64_t hilrt_ring_push(void **p) {
+ * store: the record's bytes are visible first); a full ring returns 0, counting a drop when
+ * count_drop (else the caller waits for room and pushes again). */
+static int64_t ring_put(void **p, int count_drop) {
     uint64_t *h = p[0];
     uint8_t *slots = p[1];
     const uint8_t *record = p[2];
@@ -264,7 +271,7 @@ int64_t hilrt_ring_push(void **p) {
     if (w - (uint64_t)st[2] >= cap) {
         st[2] = (int64_t)__atomic_load_n(&h[st[5]], __ATOMIC_ACQUIRE);
         if (w - (uint64_t)st[2] >= cap) {
-            h[st[4]] += 1;
+            if (count_drop) h[st[4]] += 1;
             return 0;
         }
     }
@@ -273,7 +280,79 @@ int64_t hilrt_ring_push(void **p) {
     return 1;
 }
 
+/* The ring push as a call of its own: 1, or 0 (full, a drop counted). */
+int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
+
 /* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
 void hilrt_kernel_write(void **p, int64_t enable) {
     plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);
+}
+
+static int64_t now_ns(void) {
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
+}
+
+/* One whole quiet real-time tick k in one call, for the sim driver (rt/loop.py runs it
+ * while nothing in the tick needs Python: the supervisor quiet and its scale steady, no
+ * fault, no saturation, no limit, no test force; hilrt.rt.kernel.TickStep.bind_fused).
+ * The same arithmetic as the tick's own calls, in their order: the driver's read of row
+ * P_COUNTS[C_ROW] into the record (hilrt_kernel_read), the leg check (hilrt_kernel_check),
+ * the measured offsets subtracted (P_OFFSETS, or NULL), then with I_ENABLE the controller,
+ * output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else 0 N and 0 A; the
+ * driver's write (hilrt_kernel_write) and its counters advanced; the record's tick, sample
+ * time (I_T0 + driver tick * I_PERIOD), excitation, wake-up latency lat_ns and compute
+ * time (now - t_start_ns, also into P_COMP[k & I_COMPMASK]); the record to the log ring
+ * (P_RING, or NULL: no log). Returns the compute time (ns), or
+ *   FUSED_NOT_RUN: nothing changed (no state, no counter; the record's fields are
+ *     rewritten by the tick that runs instead): the block's edge (the driver refills), a
+ *     leg reading not finite, a controller output not finite, a leg clipped - the
+ *     Python tick runs this tick, with its faults, events and counts;
+ *   FUSED_NOT_PUSHED: the tick done but the ring full with I_RINGWAIT (a free run: the
+ *     caller waits for room and pushes). */
+int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns) {
+    int64_t *w = p[P_WORDS], *cnt = p[P_COUNTS];
+    const double *f = p[P_DOUBLES];
+    dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
+    uint8_t *rec = p[P_REC];
+    const int64_t i = cnt[C_ROW], nc = w[I_NC];
+    double *v = (double *)(rec + w[I_OFF_READ]);
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    const double *off = p[P_OFFSETS], *exo = p[P_EXO];
+    int64_t c, dt;
+    if (i == cnt[C_EDGE]) return FUSED_NOT_RUN;
+    plant_read(dgemv, w, f, p, i, v);
+    memset(p[P_VALID], 1, N_READING);
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(v[c])) return FUSED_NOT_RUN;
+    if (off)
+        for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];
+    if (w[I_ENABLE]) {
+        double *src = p[P_CV], *dst = p[P_CW];
+        int64_t scratch[N_LEGS] = {0};
+        if (!controller_step(dgemv, p[P_CM], nc, src, dst, v)) return FUSED_NOT_RUN;
+        memcpy(force, dst + nc, N_LEGS * sizeof(double));
+        if (amplifier((ddot_fn)p[P_DDOT], force, current, f[F_GATE], f[F_INVKM], f[F_LIMIT],
+                      f[F_LIMIT2], scratch))
+            return FUSED_NOT_RUN;
+        memcpy(src, dst, (size_t)nc * sizeof(double));  /* x[k+1]: committed */
+        plant_write(dgemv, w, f, p, current);
+    } else {
+        memset(force, 0, N_LEGS * sizeof(double));
+        memset(current, 0, N_LEGS * sizeof(double));
+        plant_write(dgemv, w, f, p, NULL);
+    }
+    put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
+    put_i64(rec, w[I_OFF_T], w[I_T0] + cnt[C_TICK] * w[I_PERIOD]);
+    put_f64(rec, w[I_OFF_EXC], exo[i * w[I_NE] + 2]);
+    put_i64(rec, w[I_OFF_LAT], lat_ns);
+    cnt[C_ROW] = i + 1;
+    cnt[C_TICK] += 1;
+    w[I_FUSED] += 1;
+    dt = now_ns() - t_start_ns;
+    put_i64(rec, w[I_OFF_COMP], dt);
+    ((int64_t *)p[P_COMP])[k & w[I_COMPMASK]] = dt;
+    if (p[P_RING] && !ring_put(p[P_RING], !w[I_RINGWAIT])) return w[I_RINGWAIT] ? FUSED_NOT_PUSHED : dt;
+    return dt;
 }

@@ -6,6 +6,8 @@ One library, one copy of the arithmetic, three users: the free-running batch pat
 The real-time loop also hands its tick records to the logger's ring through it
 (``ring_push``) and sleeps through it (``sleep_until``: the wake-up time is read in C
 right after the sleep, as cyclictest reads it; :class:`hilrt.rt.realtime.CompiledSleeper`).
+With the sim driver a quiet tick is one call, read to push (``fused``,
+:meth:`TickStep.bind_fused`).
 
 :func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
 -ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
@@ -33,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hilrt.rt.formats import logschema as ls
+
 SOURCE = Path(__file__).with_name("kernel.c")
 CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared")
 DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
@@ -43,15 +47,22 @@ DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
     11
 )
 (P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES) = range(11, 20)
-P_CURRENT, P_COUNT = 20, 21
+(P_CURRENT, P_COUNTS, P_OFFSETS, P_COMP, P_RING, P_COUNT) = range(20, 26)
 (I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM) = range(10)
 (I_RUNNING, I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON) = range(10, 18)
 (I_OFF_TICK, I_OFF_T, I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT) = range(18, 25)
-(I_OFF_LAT, I_OFF_COMP, I_COUNT) = range(25, 28)
+(I_OFF_LAT, I_OFF_COMP, I_COMPMASK, I_RINGWAIT, I_FUSED, I_COUNT) = range(25, 31)
 (F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT) = range(9)
 R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED = range(5)
 """Why a batch ended: all ticks run; a non-finite leg reading or controller output (that
 tick left to Python); the state-norm watchdog tripped or a leg saturated (that tick done)."""
+
+FUSED_NOT_RUN, FUSED_NOT_PUSHED = -1, -2
+"""``hilrt_tick_fused``'s results besides a compute time: nothing done (the Python tick
+runs it); done but not pushed (a free run's full ring: push and wait)."""
+C_ROW, C_EDGE, C_TICK = range(3)
+"""The sim driver's counters (``P_COUNTS``, int64): next block row, the block's edge row,
+the driver's tick."""
 
 unavailable_reason = ""
 """Why :func:`load` returned None (empty once it has loaded)."""
@@ -97,6 +108,11 @@ class Kernel:
         after ``clock_nanosleep`` returns), or -errno (see kernel.c and
         :class:`hilrt.rt.realtime.CompiledSleeper`)."""
         self.sleep_until.argtypes, self.sleep_until.restype = (ctypes.c_int64,), ctypes.c_int64
+        self.fused = lib.hilrt_tick_fused
+        """``fused(p, k, t_start_ns, lat_ns)`` -> the compute time (ns), FUSED_NOT_RUN or
+        FUSED_NOT_PUSHED: one whole quiet tick (see kernel.c, :meth:`TickStep.bind_fused`)."""
+        self.fused.argtypes = (ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64)
+        self.fused.restype = ctypes.c_int64
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""
@@ -148,7 +164,55 @@ class TickStep:
         f[F_LIMIT2] = limit_a * limit_a  # the Amplifier's own fast-path bound
         self.ptr = int(p.ctypes.data)
         self.check, self.tick = kernel.check, kernel.tick
+        self._kernel = kernel
+        self.fused = None
+        """``fused(ptr, k, t_start_ns, lat_ns)`` once :meth:`bind_fused` ran (else None)."""
         self._ctrl: tuple = ()
+
+    def bind_fused(
+        self,
+        view,
+        compute_record: np.ndarray,
+        ring_args: int,
+        ring_wait: bool,
+    ) -> None:
+        """Set up :attr:`fused` (``hilrt_tick_fused``) on a driver's view
+        (:class:`hilrt.rt.batch.PlantBatch` with ``counters``), the record's field offsets,
+        the compute-time ring (int64, a power of two long) and the log ring's push arguments
+        (:meth:`hilrt.rt.log.handle.LogHandle.tick_ring_args`; 0: no log). ``ring_wait``
+        (free runs): a full ring returns FUSED_NOT_PUSHED instead of dropping."""
+        n = len(compute_record)
+        if compute_record.dtype != np.int64 or n & (n - 1) or view.counters is None:
+            raise ValueError("the fused tick needs int64 counters and a 2**n compute ring")
+        p, w, f = self.p, self.w, self.f
+        self._fused_keep = (view, compute_record)
+        p[P_STACKED], p[P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
+        p[P_STEPM], p[P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
+        p[P_EXO] = view.exogenous_rows.ctypes.data
+        p[P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+        p[P_COUNTS], p[P_COMP] = view.counters.ctypes.data, compute_record.ctypes.data
+        p[P_RING] = ring_args
+        w[I_NS], w[I_NP], w[I_NE] = len(view.stacked), view.n_states, view.n_exogenous
+        w[I_QUANT], w[I_NOISY] = int(view.quantization_step > 0), int(view.noise_rows is not None)
+        w[I_T0], w[I_PERIOD], w[I_COMPMASK] = view.t0_ns, view.period_ns, n - 1
+        w[I_RINGWAIT] = int(ring_wait)
+        f[F_Q], f[F_KM] = view.quantization_step, view.force_constant_n_per_a
+        set_record_offsets(w)
+        self.fused = self._kernel.fused
+
+    def set_fused_mode(self, enable: bool, gate: float, offsets: np.ndarray | None) -> None:
+        """What the fused tick applies until the next call: the output on (``enable``) at
+        scale ``gate``, and the leg offsets subtracted (float64[6], m/s^2; None: none)."""
+        if offsets is not None and (offsets.dtype != np.float64 or not offsets.flags.c_contiguous):
+            raise ValueError("the offsets must be contiguous float64")
+        self._offsets_keep = offsets
+        self.w[I_ENABLE], self.f[F_GATE] = int(enable), gate
+        self.p[P_OFFSETS] = 0 if offsets is None else offsets.ctypes.data
+
+    @property
+    def fused_ticks(self) -> int:
+        """Ticks the fused tick has run (all of them, not only completed ones: counted in C)."""
+        return int(self.w[I_FUSED])
 
     def bind_controller(
         self, m: np.ndarray, v: np.ndarray, w: np.ndarray, phase: list[int], n_states: int
@@ -159,6 +223,24 @@ class TickStep:
         p = self.p
         p[P_CM], p[P_CV], p[P_CW] = m.ctypes.data, src.ctypes.data, dst.ctypes.data
         self.w[I_NC] = n_states
+
+
+def set_record_offsets(w: np.ndarray) -> None:
+    """The tick record's field offsets (hilrt.rt.formats.logschema) into the words."""
+    offsets = ls.FIELD_OFFSETS
+    for slot, name in (
+        (I_OFF_TICK, "tick"),
+        (I_OFF_T, "t_ns"),
+        (I_OFF_READ, "leg_accel_mps2"),
+        (I_OFF_EXC, "excitation_mps2"),
+        (I_OFF_FORCE, "force_cmd_n"),
+        (I_OFF_CUR, "current_cmd_a"),
+        (I_OFF_SAT, "saturated_mask"),
+        (I_OFF_LAT, "wake_latency_ns"),
+        (I_OFF_COMP, "compute_ns"),
+    ):
+        w[slot] = offsets[name]
+    w[I_RECSIZE] = ls.RECORD_SIZE
 
 
 def _cache_dir() -> Path:

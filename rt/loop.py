@@ -5,7 +5,9 @@ parts (nothing activated, no log file); :class:`Loop` runs them; free runs go in
 through :mod:`hilrt.rt.batch` where it supports the run. Where the compiled kernel is built
 (rt/kernel.c; ``HILRT_KERNEL=0`` turns it off) the tick's fault check and its controller +
 output guard + scale + amplifier are one C call each (:class:`hilrt.rt.kernel.TickStep`,
-:func:`hilrt.rt.batch.tick_refusal` says when not), with the same records to the bit.
+:func:`hilrt.rt.batch.tick_refusal` says when not), with the same records to the bit; with
+the sim driver a quiet tick is one fused C call from the read to the log hand-off
+(``hilrt_tick_fused``, :func:`hilrt.rt.batch.fused_refusal`; docs/architecture.md).
 The per-tick body (:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
 (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
 command, so handing a tick to the logger is one copy into shared memory. No logging call,
@@ -141,6 +143,9 @@ class LoopResult:
     """Missed deadlines (every deadline that passed while a tick ran)."""
     overrun_cycles: int = 0
     """Ticks that ended after the next deadline (one per late tick, however late)."""
+    fused_ticks: int = 0
+    """Ticks run as one fused C call (rt/kernel.c ``hilrt_tick_fused``); the rest ran the
+    Python tick (with its compiled steps where built)."""
     worst_latency_ns: int = 0
     latency_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     compute_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -489,6 +494,14 @@ class Loop:
         if tk is not None:
             tk.bind_controller(*ctrl.kernel_view(), ctrl.n_states)
             tk_check, tk_tick, tk_ptr = tk.check, tk.tick, tk.ptr
+        # the fused tick (rt/kernel.c hilrt_tick_fused): a whole quiet tick in one C call,
+        # read to push, run while ``fast`` (set by the Python tick when nothing in the next
+        # one needs Python; cleared by anything between ticks) and the supervisor is quiet
+        fused = None if tk is None else tk.fused
+        fast, fused_mode = False, None
+        NOT_RUN, NOT_PUSHED = kn.FUSED_NOT_RUN, kn.FUSED_NOT_PUSHED
+        t_item = rec.t_ns.item  # the record's sample time as a Python int
+        live_scale = self.live_scale
         amp_convert = amp.converter(force, current)
         scale_force = np.multiply
         mono = time.monotonic_ns
@@ -531,128 +544,153 @@ class Loop:
         while k != end:
             lat = wait()
             t_start = keeper.woke_ns if slept else mono()
-            read(reading, k, t_start)
-            fault = reading.fault
-            if tk_check is not None:  # bit 0: a leg NaN/inf or invalid; bit 1: any invalid
-                chk = tk_check(tk_ptr)
-                all_valid = chk < 2
-                if chk & 1:
-                    fault = fault or FAULT_SENSOR
-            else:  # one dot checks the six legs for NaN/inf; one bytes compare the flags
-                all_valid = valid_bytes() == all12
-                if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
-                    fault = fault or FAULT_SENSOR
-            scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
-            if offsets is not None:  # a calibration window is configured
-                if sup.state == CALIBRATING:
-                    offsets.add(leg)  # raw readings at 0 A
-                elif offsets.measured:
-                    offsets.subtract(leg)
-            gate = scale  # the supervisor's: > 0 in ARMING, ACTIVE, STOPPING
-            if live_step is not None:  # the live view's output scale, ramped, on top
-                scale = scale * live_step()
-            on = fault == 0 and gate != 0.0  # ARMING, ACTIVE, STOPPING (scale > 0)
-            if on:
-                if tk_tick is not None:  # controller, guard, scale, amplifier: one C call
-                    sat = tk_tick(tk_ptr, scale)
-                    if sat < 0:  # NaN or inf force: never to the amplifiers
-                        fault = FAULT_OUTPUT
-                        scale = 0.0
-                        on = False
-                elif run_ctrl:
-                    ctrl_step()
-                    if finite0(force) != 0.0:  # NaN or inf force: never to the amplifiers
-                        fault = FAULT_OUTPUT
-                        scale = 0.0
-                        on = False
-                else:  # open-loop identification: the test force alone
-                    force.fill(0.0)
-            if on:
-                if tk_tick is None:
-                    if scale != 1.0:
-                        scale_force(force, scale, out=force)
-                    if test is not None:  # r_test = scale * F_test[k]; force += r_test
-                        test.add(k, scale, force, r_test)
-                    sat = amp_convert()
-                if limits:
-                    if thermal is not None:
-                        thermal.apply(current)
-                    if slew is not None:
-                        slew.apply(current)
-                command.enable = True
-            else:
-                force.fill(0.0)
-                current.fill(0.0)
-                r_test.fill(0.0)
-                sat = 0
-                command.enable = False
-            write(command, k, t_start)
-            # ---- bookkeeping (after the command is out)
-            if old_ctrl is not None:  # the tick after a reload: the jump it caused
-                self._report_reload_jump(old_ctrl, reload_event, fault or scale == 0.0, scale)
-                old_ctrl = None
-            r_tick[0] = k
-            r_t[0] = reading.timestamp_ns
-            r_exc[0] = reading.excitation_mps2
-            r_lat[0] = lat
-            if scale != prev_scale:
-                r_scale[0] = prev_scale = scale
-            state = sup.state
-            if state != prev_state:
-                r_sup[0] = prev_state = state
-                mode = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
-                if mode != r_mode[0]:
-                    r_mode[0] = mode
-                    if push_event is not None:
-                        push_event(reading.timestamp_ns, ls.EV_MODE, mode, 0.0)
-            if not all_valid:
-                r_valid[0] = int(np.dot(valid, _VALID_BITS))
-            elif not prev_all_valid:
-                r_valid[0] = ALL_VALID
-            prev_all_valid = all_valid
-            if fault:
-                if fault == FAULT_SENSOR:
-                    self.sensor_fault_ticks += 1
-                elif fault == FAULT_OUTPUT:
-                    self.output_fault_ticks += 1
-                    sup.event(k, sv.STATE_NORM, math.inf)  # the controller diverged: latch FAULT
-                else:
-                    self.driver_fault_ticks += 1
-            if fault != prev_fault:
-                r_fault[0] = fault
-            if fault != prev_fault and push_event is not None:
-                if fault:
-                    push_event(reading.timestamp_ns, ls.EV_FAULT, fault, 0.0)
-                    if fault == FAULT_SENSOR:
-                        push_event(
-                            reading.timestamp_ns,
-                            ls.EV_INVALID_CHANNELS,
-                            int(np.dot(~valid | ~np.isfinite(reading.values), _VALID_BITS)),
-                            0.0,
-                        )
-                else:
-                    push_event(reading.timestamp_ns, ls.EV_FAULT_CLEARED, prev_fault, 0.0)
-            prev_fault = fault
-            if sat != prev_sat:
-                r_sat[0] = sat
-                if sat and push_event is not None:
-                    push_event(reading.timestamp_ns, ls.EV_SATURATION, sat, 0.0)
-                prev_sat = sat
-            if keeper.last_missed:
+            missed = keeper.last_missed
+            if missed:  # entered wait() after its deadline
                 r_over[0] = keeper.overruns
-                if push_event is not None and not keeper.in_grace:
-                    # entered wait() after its deadline: lateness = -slack (s), total overruns
-                    push_event(
-                        reading.timestamp_ns,
-                        ls.EV_OVERRUN,
-                        keeper.overruns,
-                        keeper.last_slack_ns * -1e-9,
-                    )
-            c = mono() - t_start
-            r_comp[0] = c
-            comp[k & comp_mask] = c
-            if push_tick is not None:
+            c = fused(tk_ptr, k, t_start, lat) if fast and sup._quiet else NOT_RUN
+            if c >= 0:  # the whole tick in one C call, the record pushed
+                reading.timestamp_ns = t_item(0)
+            elif c == NOT_PUSHED:  # a free run's full ring: wait for room
+                reading.timestamp_ns = t_item(0)
                 push_tick()
+                c = comp[k & comp_mask]
+            else:
+                read(reading, k, t_start)
+                fault = reading.fault
+                if tk_check is not None:  # bit 0: a leg NaN/inf or invalid; bit 1: any invalid
+                    chk = tk_check(tk_ptr)
+                    all_valid = chk < 2
+                    if chk & 1:
+                        fault = fault or FAULT_SENSOR
+                else:  # one dot checks the six legs for NaN/inf; one bytes compare the flags
+                    all_valid = valid_bytes() == all12
+                    if finite0(leg) != 0.0 or not (all_valid or valid_legs_bytes() == all6):
+                        fault = fault or FAULT_SENSOR
+                scale = sup_step(k, reading.interlock_closed, fault, prev_sat)
+                if offsets is not None:  # a calibration window is configured
+                    if sup.state == CALIBRATING:
+                        offsets.add(leg)  # raw readings at 0 A
+                    elif offsets.measured:
+                        offsets.subtract(leg)
+                gate = scale  # the supervisor's: > 0 in ARMING, ACTIVE, STOPPING
+                if live_step is not None:  # the live view's output scale, ramped, on top
+                    scale = scale * live_step()
+                on = fault == 0 and gate != 0.0  # ARMING, ACTIVE, STOPPING (scale > 0)
+                if on:
+                    if tk_tick is not None:  # controller, guard, scale, amplifier: one C call
+                        sat = tk_tick(tk_ptr, scale)
+                        if sat < 0:  # NaN or inf force: never to the amplifiers
+                            fault = FAULT_OUTPUT
+                            scale = 0.0
+                            on = False
+                    elif run_ctrl:
+                        ctrl_step()
+                        if finite0(force) != 0.0:  # NaN or inf force: never to the amplifiers
+                            fault = FAULT_OUTPUT
+                            scale = 0.0
+                            on = False
+                    else:  # open-loop identification: the test force alone
+                        force.fill(0.0)
+                if on:
+                    if tk_tick is None:
+                        if scale != 1.0:
+                            scale_force(force, scale, out=force)
+                        if test is not None:  # r_test = scale * F_test[k]; force += r_test
+                            test.add(k, scale, force, r_test)
+                        sat = amp_convert()
+                    if limits:
+                        if thermal is not None:
+                            thermal.apply(current)
+                        if slew is not None:
+                            slew.apply(current)
+                    command.enable = True
+                else:
+                    force.fill(0.0)
+                    current.fill(0.0)
+                    r_test.fill(0.0)
+                    sat = 0
+                    command.enable = False
+                write(command, k, t_start)
+                # ---- bookkeeping (after the command is out)
+                if old_ctrl is not None:  # the tick after a reload: the jump it caused
+                    self._report_reload_jump(old_ctrl, reload_event, fault or scale == 0.0, scale)
+                    old_ctrl = None
+                r_tick[0] = k
+                r_t[0] = reading.timestamp_ns
+                r_exc[0] = reading.excitation_mps2
+                r_lat[0] = lat
+                if scale != prev_scale:
+                    r_scale[0] = prev_scale = scale
+                state = sup.state
+                if state != prev_state:
+                    r_sup[0] = prev_state = state
+                    mode = ls.MODE_ACTIVE if sup.running else ls.MODE_OFF
+                    if mode != r_mode[0]:
+                        r_mode[0] = mode
+                        if push_event is not None:
+                            push_event(reading.timestamp_ns, ls.EV_MODE, mode, 0.0)
+                if not all_valid:
+                    r_valid[0] = int(np.dot(valid, _VALID_BITS))
+                elif not prev_all_valid:
+                    r_valid[0] = ALL_VALID
+                prev_all_valid = all_valid
+                if fault:
+                    if fault == FAULT_SENSOR:
+                        self.sensor_fault_ticks += 1
+                    elif fault == FAULT_OUTPUT:
+                        self.output_fault_ticks += 1
+                        sup.event(
+                            k, sv.STATE_NORM, math.inf
+                        )  # the controller diverged: latch FAULT
+                    else:
+                        self.driver_fault_ticks += 1
+                if fault != prev_fault:
+                    r_fault[0] = fault
+                if fault != prev_fault and push_event is not None:
+                    if fault:
+                        push_event(reading.timestamp_ns, ls.EV_FAULT, fault, 0.0)
+                        if fault == FAULT_SENSOR:
+                            push_event(
+                                reading.timestamp_ns,
+                                ls.EV_INVALID_CHANNELS,
+                                int(np.dot(~valid | ~np.isfinite(reading.values), _VALID_BITS)),
+                                0.0,
+                            )
+                    else:
+                        push_event(reading.timestamp_ns, ls.EV_FAULT_CLEARED, prev_fault, 0.0)
+                prev_fault = fault
+                if sat != prev_sat:
+                    r_sat[0] = sat
+                    if sat and push_event is not None:
+                        push_event(reading.timestamp_ns, ls.EV_SATURATION, sat, 0.0)
+                    prev_sat = sat
+                c = mono() - t_start
+                r_comp[0] = c
+                comp[k & comp_mask] = c
+                if push_tick is not None:
+                    push_tick()
+                # the next tick fused when nothing in it needs Python (the supervisor's
+                # quiet state is checked per tick; anything between ticks clears this)
+                fast = (
+                    fused is not None
+                    and fault == 0
+                    and sat == 0
+                    and all_valid
+                    and (live_scale is None or live_scale.value == live_scale.target)
+                )
+                if fast:
+                    want = (on, scale, offsets is not None and offsets.measured)
+                    if want != fused_mode:
+                        fused_mode = want
+                        tk.set_fused_mode(on, scale, offsets.offsets if want[2] else None)
+            if missed and push_event is not None and not keeper.in_grace:
+                # lateness = -slack (s), total overruns
+                push_event(
+                    reading.timestamp_ns,
+                    ls.EV_OVERRUN,
+                    keeper.overruns,
+                    keeper.last_slack_ns * -1e-9,
+                )
             if between is not None and lat + c < between_by:  # in the slack, not the body
                 between()
             k += 1
@@ -660,15 +698,19 @@ class Loop:
                 next_status = k + status_every
                 self.ticks = k
                 self._status_update(k, counters)
+                fast = False
             if k == next_norm:  # the divergence watchdog, every 16 ticks
                 next_norm = k + 16
                 x = ctrl.state
                 if sup.running and np.dot(x, x) > norm2_max:
                     sup.event(k, sv.STATE_NORM, float(np.sqrt(np.dot(x, x))))
-            if live_service is not None:  # at most one live command; one compare when none
-                live_service(k)
+                    fast = False
+            # at most one live command; one compare when none
+            if live_service is not None and live_service(k):
+                fast = False
             if self.reload_request:
                 self.reload_request = False
+                fast = False
                 old_ctrl = ctrl
                 ctrl, reload_event = self._reload_controller(leg, force, reading.timestamp_ns)
                 if reload_event is None:
@@ -679,17 +721,20 @@ class Loop:
                         tk.bind_controller(*ctrl.kernel_view(), ctrl.n_states)
             if self.arm_request >= 0:  # SIGUSR1 / SIGUSR2 / control channel, next tick on
                 ev, self.arm_request = self.arm_request, -1
+                fast = False
                 if ev == sv.ARM and ctrl is None:
                     console_logger("hilrt run").warning("arm refused: no controller file")
                 else:
                     sup.event(k, ev)
             if keeper.must_stop:
+                fast = False
                 sup.event(k, sv.OVERRUNS, float(keeper.overruns))
                 self.stop_request = self.stop_request or STOP_OVERRUNS
             if self.stop_request:
                 break
         self.ticks = k
         self.last_sat = prev_sat
+        reading.excitation_mps2 = float(r_exc[0])  # the last tick's, fused or not
         return self.stop_request
 
     def _choose_path(self):
@@ -707,6 +752,12 @@ class Loop:
         compiled_io = getattr(self.parts.driver, "use_compiled_io", None)
         if why is None and compiled_io is not None and compiled_io():
             self.tick_line += ", driver read/write compiled"
+            fused_why = batch.fused_refusal(self)
+            if fused_why is None:
+                batch.bind_fused(self, self.tick_kernel)
+                self.tick_line += ", quiet ticks fused"
+            else:
+                self.tick_line += f", no fused tick ({fused_why})"
         console_logger("hilrt run").info("%s; %s", self.tick_line, self.sleep_line)
         if not self.parts.config.free_run:
             return self._run_ticks
@@ -830,6 +881,8 @@ class Loop:
         result.stop_reason = reason
         result.overruns = self.keeper.overruns
         result.overrun_cycles = self.keeper.overrun_cycles
+        tk = self.tick_kernel
+        result.fused_ticks = 0 if tk is None or tk.fused is None else tk.fused_ticks
         result.worst_latency_ns = self.keeper.worst_latency_ns
         result.latency_ns = self.keeper.recorded_latencies_ns()  # one wait per tick
         result.compute_ns = ring_in_order(self.compute_record, self.ticks)

@@ -322,6 +322,7 @@ def save_timing(path: str, result) -> None:
         wall_s=result.wall_s,
         overruns=result.overruns,
         overrun_cycles=result.overrun_cycles,
+        fused_ticks=result.fused_ticks,
     )
 
 

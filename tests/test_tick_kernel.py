@@ -29,12 +29,16 @@ TIMING = ("wake_latency_ns", "compute_ns")
 
 def _run(cfg, log, compiled: bool):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", HILRT_KERNEL="1" if compiled else "0")
-    argv = hilrt_run_argv(str(cfg), "--free-run", "--log", str(log), "--quiet", "--no-live")
+    timing = log.with_suffix(".npz")
+    argv = hilrt_run_argv(
+        str(cfg), "--free-run", "--log", str(log), "--quiet", "--no-live", "--timing-out", timing
+    )
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode in (0, 3), done.stderr  # 3: a supervisor fault stop is fine
     ticks = read_log(log).ticks.copy()
     for name in TIMING:
         ticks[name] = 0
+    done.fused_ticks = int(np.load(timing)["fused_ticks"])
     return done, ticks
 
 
@@ -69,6 +73,9 @@ def _same(tmp_path, cfg):
     assert py.returncode == c.returncode
     assert len(py_ticks) == len(c_ticks) > 1000
     assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit
+    assert py.fused_ticks == 0
+    _same.fused_ticks = c.fused_ticks
+    _same.stderr = c.stderr
     return py_ticks
 
 
@@ -95,6 +102,29 @@ def test_calibration_slew_thermal_and_watchdog_give_the_same_records(tmp_path):
     assert np.count_nonzero(on) > 1000  # the output was on, after the calibration window
     assert np.any(ticks["supervisor_state"] == sv.CALIBRATING)  # it ran (offsets subtracted)
     assert np.any(np.diff(ticks["output_scale"]) != 0)  # the soft start ran
+
+
+@needs_kernel
+def test_fused_ticks_give_the_same_records_through_calibration_saturation_and_fault(tmp_path):
+    """The fused tick (rt/kernel.c hilrt_tick_fused: read to push in one call) runs the
+    quiet ticks: ACTIVE with the measured offsets subtracted, FAULT at 0 A. The ticks it
+    hands back (a clipped leg), the calibration, the soft start and the saturation count
+    run in Python. The records are the Python path's bit for bit, and every tick is logged
+    (the free run's full ring waited on)."""
+    supervisor = {
+        "calibrate_s": 0.05,
+        "calibration": {"max_offset_mps2": 100.0, "max_noise_rms_mps2": 100.0},
+        "limits": {"saturation_s": 0.2},
+    }
+    cfg = _config(tmp_path, amplitude=2.0, supervisor=supervisor, faults=False)
+    ticks = _same(tmp_path, cfg)
+    assert "quiet ticks fused" in _same.stderr
+    n = len(ticks)
+    assert _same.fused_ticks > n // 2  # most ticks fused, none in the Python run
+    state = ticks["supervisor_state"][:-1]
+    for s in (sv.CALIBRATING, sv.ARMING, sv.ACTIVE, sv.FAULT):
+        assert np.count_nonzero(state == s) > 100
+    assert np.count_nonzero(ticks["saturated_mask"]) > 100  # handed back to Python
 
 
 @needs_kernel

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from array import array
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
@@ -60,6 +61,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.formats.excitation import Excitation, parse_excitation
 from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
+from hilrt.rt.kernel import C_EDGE, C_ROW, C_TICK
 from hilrt.rt.sampled import N_EXOGENOUS
 from hilrt.rt.validate import Fields, finite_number
 
@@ -113,8 +115,10 @@ class SimDriver(DaqDriver):
         self.plant_file: PlantFile | None = None
         self.plant_path: Path | None = None
         self.plant_sha256 = ""
-        self.tick = 0
-        """Index of the next tick ``read`` will produce."""
+        self._counts = array("q", [0, 0, 0])
+        """[next row ``read`` uses (0 .. 2 block_ticks), the row where the block being read
+        ends (block_ticks or 2 block_ticks), the next tick]: int64 words that the compiled
+        fused tick (rt/kernel.c, :attr:`PlantBatch.counters`) advances as ``read`` does."""
         self.t0_ns = 0
         self.counters = {"sim_faults_injected": 0, "sim_blocks_finished_in_read": 0}
         """``sim_blocks_finished_in_read``: blocks whose fill ``read`` had to finish because
@@ -258,10 +262,7 @@ class SimDriver(DaqDriver):
         self._z: list[float] = [0.0] * (2 * b)
         self._noise = np.zeros((2 * b, N_READING))
         self._noise_rows = list(self._noise)
-        self._i = 0
-        """The next row ``read`` uses (0 .. 2 block_ticks)."""
-        self._edge = b
-        """The row where the block being read ends (block_ticks or 2 block_ticks)."""
+        self._i, self._edge = 0, b
         self._pending = None
         """The generator filling the other block (:meth:`_fill_steps`), or None: filled."""
         self._fill_tick = 0
@@ -309,6 +310,33 @@ class SimDriver(DaqDriver):
         """``(write, address, current_a)``: the compiled write bound to a command's current
         buffer, or None."""
         self._reset_run()
+
+    @property
+    def tick(self) -> int:
+        """Index of the next tick ``read`` will produce."""
+        return self._counts[C_TICK]
+
+    @tick.setter
+    def tick(self, k: int) -> None:
+        self._counts[C_TICK] = k
+
+    @property
+    def _i(self) -> int:
+        """The next row ``read`` uses (0 .. 2 block_ticks)."""
+        return self._counts[C_ROW]
+
+    @_i.setter
+    def _i(self, i: int) -> None:
+        self._counts[C_ROW] = i
+
+    @property
+    def _edge(self) -> int:
+        """The row where the block being read ends (block_ticks or 2 block_ticks)."""
+        return self._counts[C_EDGE]
+
+    @_edge.setter
+    def _edge(self, i: int) -> None:
+        self._counts[C_EDGE] = i
 
     def use_compiled_io(self) -> bool:
         """From the next tick, ``read`` and ``write`` as one C call each (rt/kernel.c; the
@@ -416,11 +444,16 @@ class SimDriver(DaqDriver):
         self._z[lo:hi] = block[:, 2].tolist()
 
     def between_ticks(self) -> None:
-        """One step of the next block's fill (a few numpy calls; nothing once it is
-        filled). The loop calls it after each tick's record is handed off."""
+        """One step of the next block's fill (a few numpy calls); once it is filled and
+        the block being read is used up, the switch to it (so the next ``read``, or the
+        fused tick, finds its row ready). The loop calls it after each tick's record is
+        handed off."""
         g = self._pending
-        if g is not None and next(g, _FILLED) is _FILLED:
-            self._pending = None
+        if g is not None:
+            if next(g, _FILLED) is _FILLED:
+                self._pending = None
+        elif self._counts[C_ROW] == self._counts[C_EDGE]:
+            self._counts[C_ROW] = self._next_block()
 
     def _next_block(self) -> int:
         """Switch to the other block (finishing its fill first when ``between_ticks``
@@ -526,6 +559,8 @@ class SimDriver(DaqDriver):
             period_ns=self._period_ns,
             window=lambda: self._batch_window(reading),
             advance=lambda done: self._batch_advance(done, reading),
+            counters=np.frombuffer(self._counts, dtype=np.int64),
+            faults_scheduled=self._has_faults,
         )
 
     def _batch_window(self, reading: Reading) -> tuple[int, int, int]:
@@ -557,8 +592,9 @@ class SimDriver(DaqDriver):
         """The driver's next tick's sample into ``reading`` (see module docstring; the sim
         counts its own ticks, so a free run and a paced run are identical). Real-time path:
         two numpy calls (exogenous row in, one product out) plus the configured sensor path."""
-        i = self._i
-        if i == self._edge:
+        counts = self._counts
+        i = counts[C_ROW]
+        if i == counts[C_EDGE]:
             i = self._next_block()
         v = reading.values
         if v is not self._bound:
@@ -577,14 +613,14 @@ class SimDriver(DaqDriver):
             if post is not None:
                 post(v, i)
             reading.valid.fill(True)
-        k = self.tick
+        k = counts[C_TICK]
         if self._has_faults:
             self._apply_faults(reading, k)
         reading.timestamp_ns = self.t0_ns + k * self._period_ns
         reading.excitation_mps2 = self._z[i]
         reading.fault = FAULT_NONE
-        self._i = i + 1
-        self.tick = k + 1
+        counts[C_ROW] = i + 1
+        counts[C_TICK] = k + 1
 
     def _bind_write(self, current_a: np.ndarray) -> None:
         """Point the compiled write at this command's current buffer (from the next tick)."""

@@ -140,6 +140,12 @@ class LogHandle:
             return functools.partial(self.push_tick_buffer, buf)
         return self._ticks.compiled_push(buf, k.ring_push)
 
+    def tick_ring_args(self, buf: np.ndarray) -> int:
+        """The tick ring's push arguments for this record buffer, for the fused tick in C
+        (rt/kernel.c ``hilrt_tick_fused``, ``P_RING``): an address, kept alive with the
+        ring. Its pushes and this handle's mix on the ring."""
+        return self._ticks.compiled_push_args(buf)
+
     def push_tick_buffer_waiting(self, buf: np.ndarray) -> bool:
         """:meth:`push_tick_buffer` for free runs: a full ring is waited on (up to
         :data:`FREE_RUN_WAIT_S`) instead of dropping the record, since a simulation has no

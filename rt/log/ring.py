@@ -101,7 +101,7 @@ class ShmRing:
         self._w = int(h[_WRITE])  # producer's own copy of the write index
         self._r_seen = int(h[_READ])  # producer's last view of the read index
         self._compiled: tuple = ()
-        """The compiled push's argument arrays (:meth:`compiled_push`), once bound."""
+        """The compiled pushes' argument arrays (:meth:`compiled_push_args`), once bound."""
 
     # ------------------------------------------------------------------ lifecycle
     @classmethod
@@ -176,6 +176,13 @@ class ShmRing:
         the same protocol, the write index kept in the header; returns the call, ``() ->
         1`` or 0 (full, a drop counted), one C call and no Python frame. Producer only;
         :meth:`push` stays usable beside it."""
+        return functools.partial(ring_push, self.compiled_push_args(record))
+
+    def compiled_push_args(self, record: np.ndarray) -> int:
+        """The address of the argument array rt/kernel.c's ring push takes for this
+        ``record`` buffer (``hilrt_ring_push``; the fused tick's ``P_RING``), kept alive
+        with the ring. From then on :meth:`push` reads the write index from the header,
+        so pushes in C and in Python mix on the ring. Producer only."""
         if record.dtype != np.uint8 or record.shape != (self.record_size,):
             raise ValueError(f"the record must be uint8[{self.record_size}]")
         if not record.flags.c_contiguous:
@@ -192,8 +199,8 @@ class ShmRing:
             ],
             dtype=np.uintp,
         )
-        self._compiled = (ptrs, state, record)  # the buffers the pointers name
-        return functools.partial(ring_push, int(ptrs.ctypes.data))
+        self._compiled = (*self._compiled, (ptrs, state, record))  # what the pointers name
+        return int(ptrs.ctypes.data)
 
     def push_waiting(self, record: np.ndarray, timeout_s: float, poll_s: float = 1e-4) -> bool:
         """:meth:`push`, but when the ring is full first wait up to ``timeout_s`` for the
