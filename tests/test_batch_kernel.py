@@ -210,3 +210,43 @@ def test_hilrt_kernel_0_keeps_the_python_path(tmp_path, monkeypatch):
         parts.driver.close()
     assert res.ticks == 250
     assert loop.kernel_line == "free run: Python tick path (kernel disabled (HILRT_KERNEL=0))"
+
+
+@needs_kernel
+def test_fused_ticks_through_a_full_log_ring_log_every_record_once(tmp_path):
+    """A free run logging through a real logger whose tick ring holds 1,024 records and
+    which reads it every 50 ms: the fused tick (rt/kernel.c hilrt_tick_fused) finds the
+    ring full, hands the push back (FUSED_NOT_PUSHED) and the loop waits for room. The log
+    holds every tick once, in order, equal to the batch kernel's records bit for bit."""
+    from hilrt.rt.formats.logread import read_log
+    from hilrt.rt.log.config import LogConfig
+    from hilrt.rt.log.handle import LogHandle
+
+    cfg = _config(tmp_path, 4.0, amplitude=0.5, faults=False)
+    _, ref_result, ref = _run(cfg, batched=True)
+    parts = prepare(cfg)
+    out = tmp_path / "fused.mcap"
+    lc = LogConfig(
+        output=str(out),
+        period_ns=cfg.period_ns,
+        counter_names=COUNTER_NAMES,
+        poll_interval_s=0.05,
+    )
+    handle = LogHandle(lc, tick_capacity=1024)
+    loop = Loop(parts, handle)
+    try:
+        result = loop.run(cfg.duration_s)
+    finally:
+        summary = handle.stop()
+        parts.driver.close()
+    assert "quiet ticks fused" in loop.tick_line
+    assert result.ticks == ref_result.ticks == len(ref)
+    assert result.fused_ticks > result.ticks * 0.9
+    log = read_log(out)
+    assert max(s["ring_fill_max"] for s in log.stats) == 1024  # the ring was full
+    assert summary["ticks_dropped"] == 0 and summary["finished"]
+    ticks = log.ticks[:-1].copy()  # the stop record last
+    assert np.array_equal(ticks["tick"], np.arange(result.ticks))
+    for name in TIMING:
+        ticks[name] = 0
+    assert ticks.tobytes() == ref.tobytes()
