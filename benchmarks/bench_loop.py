@@ -227,6 +227,28 @@ def _open_client():
     return c
 
 
+def late_tick_causes(log_path: Path, period_ns: int, skip: int) -> dict[str, int]:
+    """What made each late tick late, from the run's log (every tick's record, ticks from
+    ``skip`` on): a tick is late when the wait after it was entered past its deadline (its
+    successor's ``overruns`` rose). ``wake-up`` alone exceeded the period; ``wake-up + body``
+    did together; ``after the body``: neither, so the work between the record's hand-off
+    and the next sleep (the driver's between-ticks step, the status interval, the
+    watchdog, a live command) pushed it past."""
+    from hilrt.rt.formats.logread import read_log
+
+    t = read_log(log_path).ticks[:-1]  # the stop record last
+    over = t["overruns"].astype(np.int64)
+    late = np.flatnonzero(np.diff(over) > 0)  # tick j ran late: tick j+1 records it
+    late = late[late >= skip]
+    lat = t["wake_latency_ns"][late].astype(np.int64)
+    used = lat + t["compute_ns"][late].astype(np.int64)
+    return {
+        "wake-up": int(np.count_nonzero(lat > period_ns)),
+        "wake-up + body": int(np.count_nonzero((used > period_ns) & (lat <= period_ns))),
+        "after the body": int(np.count_nonzero(used <= period_ns)),
+    }
+
+
 def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate_hz: float):
     extra = ["--log", str(log_dir / "bench.mcap"), "--overwrite"] if log else ["--no-log"]
     # sampled from the warm-up's end to 0.3 s before the loop's own end
@@ -239,6 +261,8 @@ def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate
     skip = round(warmup_s * rate_hz)
     ticks = int(r["ticks"])
     r["measured_ticks"] = ticks - skip
+    if log:
+        r["late_causes"] = late_tick_causes(log_dir / "bench.mcap", round(1e9 / rate_hz), skip)
     # the timing arrays hold the last 65,536 ticks (the loop's rings): past that the
     # warm-up is no longer in them
     kept = len(r["latency_ns"])
@@ -459,6 +483,15 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
                 f"  {name:<12} {fused / max(ticks, 1):.2%} of ticks fused (one C call, read to"
                 " hand-off); the rest ran the Python tick of the stage table below"
             )
+    causes: dict[str, int] = {}
+    for r in on:
+        for what, n in r.get("late_causes", {}).items():
+            causes[what] = causes.get(what, 0) + n
+    if causes:
+        print(
+            "late ticks (logging on) by what made them late, from the logs' tick records: "
+            + ", ".join(f"{what} {n}" for what, n in causes.items())
+        )
     dropped = sum(_dropped(r) for r in on)
     print(f"tick records dropped by the logger (logging-on rows): {dropped}")
     print_stages(stages, body_med)

@@ -78,6 +78,7 @@ def measure(
     """Stage durations (ns), shape (ticks, len(STAGES)), and the body (ns, read start to
     hand-off end) of ``seconds`` of ACTIVE ticks; ``free_run``: no pacing, no real time."""
     from hilrt.rt import supervisor as sv
+    from hilrt.rt.driver import between_ticks_by
     from hilrt.rt.loop import Loop, prepare
     from hilrt.rt.realtime import GcGuard, configure_realtime
     from hilrt.rt.session import load_config, open_log
@@ -146,7 +147,7 @@ def measure(
         compiled_io()  # as Loop._choose_path: the sim driver's read/write in C too
     read, write = driver.read, driver.write  # after activate: the lifecycle unshadows them
     between = driver.between_ticks
-    between_by = cfg.period_ns // 2  # as the loop: only in a tick with half its period left
+    between_by = between_ticks_by(cfg.period_ns)  # as the loop
     try:
         ctrl.reset()
         sup.event(0, sv.ARM)

@@ -191,6 +191,15 @@ def _refuse(what: str, state_of: Callable[[], DriverState], allowed: str) -> Cal
     return refused
 
 
+def between_ticks_by(period_ns: int) -> int:
+    """The time into a tick (ns, wake-up latency + body) before which the loop runs the
+    driver's ``between_ticks`` step: a quarter of the period. A step right after the body
+    runs on cold caches, at several times its warm cost (the sim driver's largest: 40-80 us
+    on a shared VM against 9 us warm), so it must fit in the rest of the period even at
+    10 kHz; a skipped step only delays the background work."""
+    return period_ns // 4
+
+
 class DaqDriver(ABC):
     """Base class of DAQ drivers; found by name through :mod:`hilrt.rt.driver_registry`.
 
@@ -346,8 +355,9 @@ class DaqDriver(ABC):
     """Optional ``between_ticks(self)``: a short, bounded step of the driver's own
     background work (the sim driver's next excitation block), called by the loop after a
     tick's command is written and its record handed off, outside the body's timing and
-    before the next wake-up, in every tick that has used less than half its period (wake-up
-    latency + body): a late tick skips it. Never for I/O the tick depends on: a
+    before the next wake-up, in every tick that has used less than
+    :func:`between_ticks_by` (wake-up latency + body): a late tick skips it. Never for
+    I/O the tick depends on: a
     driver must stay correct when it is not called (the batch path, a free run, a test
     calling read and write alone). None (the default): not called at all."""
 

@@ -42,7 +42,7 @@ from hilrt.rt import supervisor as sv
 from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
 from hilrt.rt.console import logger as console_logger
 from hilrt.rt.controller import DiscreteController
-from hilrt.rt.driver import Command, Reading
+from hilrt.rt.driver import Command, Reading, between_ticks_by
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.channels import LEG_ACCEL
@@ -466,8 +466,8 @@ class Loop:
         # on the common path (a subclass's or a test's override is bound the same way).
         read, write, wait = driver.read, driver.write, keeper.wait
         between = driver.between_ticks  # the driver's background step, or None
-        between_by = self.parts.config.period_ns // 2  # ... run only in a tick that
-        # has used less than half its period (wake-up latency + body): never on a late one
+        between_by = between_ticks_by(self.parts.config.period_ns)  # ... run only in a
+        # tick that has used less than that (wake-up latency + body): never on a late one
         log = self.log
         rec_buf = rec.buf
         # one C call where the kernel is built; a free run waits for the logger (no

@@ -1,4 +1,5 @@
-"""benchmarks/bench_loop.py's /proc sampling and benchmarks/loop_stages.py's stage split."""
+"""benchmarks/bench_loop.py's /proc sampling and late-tick causes; benchmarks/loop_stages.py's
+stage split."""
 
 from __future__ import annotations
 
@@ -80,3 +81,31 @@ def test_ten_khz_stand_in_is_the_same_tustin_controller_at_half_the_period(tmp_p
         want = response(k5, np.exp(1j * w * T))
         got = response(k10, np.exp(1j * big_w * T / 2))
         assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max()
+
+
+def test_late_ticks_are_told_apart_by_what_made_them_late(tmp_path):
+    """Crafted records through a real logger: a tick whose wake-up alone passed the
+    period, one whose wake-up + body did, one whose work after the body did (its
+    successor's overrun count rose, its own times were short); the warm-up is skipped."""
+    from hilrt.rt.log.config import LogConfig
+    from hilrt.rt.log.handle import LogHandle
+
+    period = 100_000
+    out = tmp_path / "late.mcap"
+    handle = LogHandle(LogConfig(output=str(out), period_ns=period))
+    rec = handle.tick_record
+    # tick: (wake-up latency, body) ns; the tick after a late one records one more overrun
+    times = {1: (200_000, 1_000), 3: (150_000, 1_000), 5: (60_000, 50_000), 7: (10_000, 5_000)}
+    overruns = 0
+    for k in range(10):
+        lat, comp = times.get(k, (5_000, 3_000))
+        if k - 1 in times:
+            overruns += 1
+        rec.tick[0], rec.t_ns[0] = k, 10**9 + k * period
+        rec.wake_latency_ns[0], rec.compute_ns[0], rec.overruns[0] = lat, comp, overruns
+        assert handle.push_tick(rec)
+    rec.tick[0] = 10  # the stop record
+    handle.push_tick(rec)
+    assert handle.stop()["finished"]
+    got = bench_loop.late_tick_causes(out, period, skip=2)  # tick 1: the warm-up
+    assert got == {"wake-up": 1, "wake-up + body": 1, "after the body": 1}

@@ -18,7 +18,7 @@ from loop_support import (
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import DaqDriver, DriverContext, DriverState
+from hilrt.rt.driver import DaqDriver, DriverContext, DriverState, between_ticks_by
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.runconfig import RunConfig, load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, zero_controller
@@ -217,7 +217,8 @@ class SlowSim(DaqDriver):
         self.inner.activate()
 
     def read(self, reading, tick, t_ns):
-        time.sleep(self.sleep_s)
+        if self.sleep_s:  # time.sleep(0) is still a system call (tens of us when loaded)
+            time.sleep(self.sleep_s)
         self.inner.read(reading, tick, t_ns)
 
     def write(self, command, tick, t_ns):
@@ -352,14 +353,16 @@ def test_the_between_ticks_step_runs_after_every_timely_tick_and_never_after_a_l
     tmp_path,
 ):
     """The driver's background step runs in the slack of exactly the ticks that used less
-    than half their period (wake-up latency + body, as the loop recorded them) and never
-    after a late one (a 1 ms body at 5 kHz)."""
+    than a quarter of their period (wake-up latency + body, as the loop recorded them) and
+    never after a late one (a 1 ms body at 5 kHz)."""
     quick = SlowSimStepping(_sim(), sleep_s=0.0)
     quick.configure(SLOW_CONTEXT)
     result = Loop(_prepared(tmp_path, quick, free_run=True)).run(0.2)  # 1000 ticks
     used_ns = result.latency_ns + result.compute_ns  # per tick: wake-up latency + body
     assert result.ticks == 1000 == len(used_ns)
-    assert quick.steps == np.count_nonzero(used_ns < 100_000) > 900  # half of 200 us
+    by = between_ticks_by(200_000)
+    assert by == 50_000  # a quarter of the 5 kHz period
+    assert quick.steps == np.count_nonzero(used_ns < by) > 900
     slow = SlowSimStepping(_sim(), sleep_s=0.001)
     slow.configure(SLOW_CONTEXT)
     result = Loop(_prepared(tmp_path, slow, overrun_grace_s=0.0)).run(0.12)

@@ -432,6 +432,7 @@ class SimDriver(DaqDriver):
         hi = lo + self.block_ticks
         block, noise, sensors = self._block[lo:hi], self._noise[lo:hi], self.sensors
         start, self._fill_tick = self._fill_tick, self._fill_tick + self.block_ticks
+        yield
         yield from self.excitation.fill_steps(start, block[:, :3])
         yield
         for a in range(0, self.block_ticks, NOISE_STEP_ROWS):
@@ -441,6 +442,7 @@ class SimDriver(DaqDriver):
             noise *= 1.0 / sensors.quantization_step_mps2
             yield
         self.live_excitation.add(block[:, 2])  # last: a live change is heard soonest
+        yield
         self._z[lo:hi] = block[:, 2].tolist()
 
     def between_ticks(self) -> None:

@@ -185,6 +185,7 @@ class Excitation:
         self.ramp_s = float(ramp_s)
         self._t = np.zeros(0)
         self._s = np.zeros(0)
+        self._ticks = np.zeros(0)  # 0, 1, .. n - 1: a block's tick offsets
         self._next_tick = 0
 
     # -- public
@@ -213,8 +214,10 @@ class Excitation:
         if self._t.shape[0] != n:
             self._t = np.zeros(n)
             self._s = np.zeros(n)
+            self._ticks = np.arange(n, dtype=float)
         t = self._t
-        np.add(np.arange(n, dtype=float), float(start_tick), out=t)
+        np.add(self._ticks, float(start_tick), out=t)
+        yield
         t *= self.period_s
         yield
         yield from self._fill3(t, out)
