@@ -240,19 +240,25 @@ void hilrt_kernel_read(void **p, int64_t i) {
     memset(p[P_VALID], 1, N_READING);
 }
 
+/* CLOCK_MONOTONIC now, ns. */
+static int64_t now_ns(void) {
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
+}
+
 /* The loop's sleep: clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) to deadline_ns, then
  * the wake-up time read at once, as cyclictest reads it (CLOCK_MONOTONIC, ns); a
  * negative error number when the sleep fails (-EINTR: interrupted, for the caller to run
  * its signal handlers and sleep on; -EINVAL: a bad deadline). */
 int64_t hilrt_sleep_until(int64_t deadline_ns) {
-    struct timespec ts, now;
+    struct timespec ts;
     int rc;
     ts.tv_sec = (time_t)(deadline_ns / 1000000000);
     ts.tv_nsec = (long)(deadline_ns % 1000000000);
     rc = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
     if (rc != 0) return -(int64_t)rc;
-    clock_gettime(CLOCK_MONOTONIC, &now);
-    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
+    return now_ns();
 }
 
 /* The logger ring's push (hilrt.rt.log.ring.ShmRing.push, the same protocol): p = [header
@@ -286,12 +292,6 @@ int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
 /* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
 void hilrt_kernel_write(void **p, int64_t enable) {
     plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);
-}
-
-static int64_t now_ns(void) {
-    struct timespec now;
-    clock_gettime(CLOCK_MONOTONIC, &now);
-    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
 }
 
 /* One whole quiet real-time tick k in one call, for the sim driver (rt/loop.py runs it
@@ -353,6 +353,7 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
     dt = now_ns() - t_start_ns;
     put_i64(rec, w[I_OFF_COMP], dt);
     ((int64_t *)p[P_COMP])[k & w[I_COMPMASK]] = dt;
-    if (p[P_RING] && !ring_put(p[P_RING], !w[I_RINGWAIT])) return w[I_RINGWAIT] ? FUSED_NOT_PUSHED : dt;
+    if (p[P_RING] && !ring_put(p[P_RING], !w[I_RINGWAIT]) && w[I_RINGWAIT])
+        return FUSED_NOT_PUSHED;  /* else pushed, or dropped and counted */
     return dt;
 }

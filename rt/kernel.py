@@ -211,7 +211,7 @@ class TickStep:
 
     @property
     def fused_ticks(self) -> int:
-        """Ticks the fused tick has run (all of them, not only completed ones: counted in C)."""
+        """Ticks the fused call ran to the end (counted in C; those it handed back are not)."""
         return int(self.w[I_FUSED])
 
     def bind_controller(

@@ -732,9 +732,10 @@ class Loop:
                 self.stop_request = self.stop_request or STOP_OVERRUNS
             if self.stop_request:
                 break
+        if k != self.ticks:  # the last tick's (a fused tick leaves it to the record)
+            reading.excitation_mps2 = float(r_exc[0])
         self.ticks = k
         self.last_sat = prev_sat
-        reading.excitation_mps2 = float(r_exc[0])  # the last tick's, fused or not
         return self.stop_request
 
     def _choose_path(self):

@@ -68,7 +68,7 @@ from hilrt.rt.validate import Fields, finite_number
 _copyto, _multiply = np.copyto, np.multiply
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per block of excitation and noise. A block is filled over several ticks
-(:meth:`SimDriver.between_ticks`, about ten steps for a sweep), so it bounds how soon a
+(:meth:`SimDriver.between_ticks`, about seventeen steps for a sweep), so it bounds how soon a
 live ``excitation.*`` change is heard (within two blocks: 51 ms at 5 kHz), not the tick."""
 NOISE_STEP_ROWS = 32
 """Rows of sensor noise one ``between_ticks`` step draws (384 normals, a few us)."""
