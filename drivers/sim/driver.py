@@ -90,6 +90,21 @@ class _Fault:
         self.channel, self.kind, self.start, self.stop = channel, kind, start, stop
 
 
+class _Counter:
+    """One of the sim driver's int64 counter words (``_counts``) as an attribute."""
+
+    __slots__ = ("index",)
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, driver, owner=None):
+        return self if driver is None else driver._counts[self.index]
+
+    def __set__(self, driver, value: int) -> None:
+        driver._counts[self.index] = value
+
+
 class SimDriver(DaqDriver):
     """Simulated DAQ: replays a plant file under a shaker-like base excitation."""
 
@@ -311,32 +326,12 @@ class SimDriver(DaqDriver):
         buffer, or None."""
         self._reset_run()
 
-    @property
-    def tick(self) -> int:
-        """Index of the next tick ``read`` will produce."""
-        return self._counts[C_TICK]
-
-    @tick.setter
-    def tick(self, k: int) -> None:
-        self._counts[C_TICK] = k
-
-    @property
-    def _i(self) -> int:
-        """The next row ``read`` uses (0 .. 2 block_ticks)."""
-        return self._counts[C_ROW]
-
-    @_i.setter
-    def _i(self, i: int) -> None:
-        self._counts[C_ROW] = i
-
-    @property
-    def _edge(self) -> int:
-        """The row where the block being read ends (block_ticks or 2 block_ticks)."""
-        return self._counts[C_EDGE]
-
-    @_edge.setter
-    def _edge(self, i: int) -> None:
-        self._counts[C_EDGE] = i
+    tick = _Counter(C_TICK)
+    """Index of the next tick ``read`` will produce."""
+    _i = _Counter(C_ROW)
+    """The next row ``read`` uses (0 .. 2 block_ticks)."""
+    _edge = _Counter(C_EDGE)
+    """The row where the block being read ends (block_ticks or 2 block_ticks)."""
 
     def use_compiled_io(self) -> bool:
         """From the next tick, ``read`` and ``write`` as one C call each (rt/kernel.c; the
