@@ -38,8 +38,7 @@ def _run(cfg, log, compiled: bool):
     ticks = read_log(log).ticks.copy()
     for name in TIMING:
         ticks[name] = 0
-    done.fused_ticks = int(np.load(timing)["fused_ticks"])
-    return done, ticks
+    return done, ticks, int(np.load(timing)["fused_ticks"])
 
 
 def _config(tmp_path, amplitude, supervisor=None, faults=True):
@@ -66,22 +65,21 @@ def _config(tmp_path, amplitude, supervisor=None, faults=True):
 
 
 def _same(tmp_path, cfg):
-    py, py_ticks = _run(cfg, tmp_path / "python.mcap", compiled=False)
-    c, c_ticks = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
+    """Both runs' records equal: (the records, the compiled run's stderr, its fused ticks)."""
+    py, py_ticks, py_fused = _run(cfg, tmp_path / "python.mcap", compiled=False)
+    c, c_ticks, c_fused = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
     assert "tick: Python (kernel disabled (HILRT_KERNEL=0))" in py.stderr
     assert "tick: compiled step (rt/kernel.c), driver read/write compiled" in c.stderr
     assert py.returncode == c.returncode
     assert len(py_ticks) == len(c_ticks) > 1000
     assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit
-    assert py.fused_ticks == 0
-    _same.fused_ticks = c.fused_ticks
-    _same.stderr = c.stderr
-    return py_ticks
+    assert py_fused == 0
+    return py_ticks, c.stderr, c_fused
 
 
 @needs_kernel
 def test_faults_noise_and_saturation_to_fault_give_the_same_records(tmp_path):
-    ticks = _same(tmp_path, _config(tmp_path, amplitude=30.0))
+    ticks, _, _ = _same(tmp_path, _config(tmp_path, amplitude=30.0))
     sat = ticks["saturated_mask"]
     assert np.count_nonzero(sat) > 100  # the clip ran in both
     assert np.any(ticks["fault_code"] != 0)  # sensor faults: 0 A those ticks
@@ -97,7 +95,7 @@ def test_calibration_slew_thermal_and_watchdog_give_the_same_records(tmp_path):
         "calibration": {"max_offset_mps2": 100.0, "max_noise_rms_mps2": 100.0},
         "limits": {"slew_a_per_ms": 0.05, "rms_limit_a": 0.05, "rms_window_s": 0.2},
     }
-    ticks = _same(tmp_path, _config(tmp_path, amplitude=8.0, supervisor=supervisor))
+    ticks, _, _ = _same(tmp_path, _config(tmp_path, amplitude=8.0, supervisor=supervisor))
     on = np.abs(ticks["current_cmd_a"]).max(axis=1) > 0
     assert np.count_nonzero(on) > 1000  # the output was on, after the calibration window
     assert np.any(ticks["supervisor_state"] == sv.CALIBRATING)  # it ran (offsets subtracted)
@@ -109,18 +107,16 @@ def test_fused_ticks_give_the_same_records_through_calibration_saturation_and_fa
     """The fused tick (rt/kernel.c hilrt_tick_fused: read to push in one call) runs the
     quiet ticks: ACTIVE with the measured offsets subtracted, FAULT at 0 A. The ticks it
     hands back (a clipped leg), the calibration, the soft start and the saturation count
-    run in Python. The records are the Python path's bit for bit, and every tick is logged
-    (the free run's full ring waited on)."""
+    run in Python. The records are the Python path's bit for bit."""
     supervisor = {
         "calibrate_s": 0.05,
         "calibration": {"max_offset_mps2": 100.0, "max_noise_rms_mps2": 100.0},
         "limits": {"saturation_s": 0.2},
     }
     cfg = _config(tmp_path, amplitude=2.0, supervisor=supervisor, faults=False)
-    ticks = _same(tmp_path, cfg)
-    assert "quiet ticks fused" in _same.stderr
-    n = len(ticks)
-    assert _same.fused_ticks > n // 2  # most ticks fused, none in the Python run
+    ticks, stderr, fused = _same(tmp_path, cfg)
+    assert "quiet ticks fused" in stderr
+    assert fused > len(ticks) // 2  # most ticks fused, none in the Python run
     state = ticks["supervisor_state"][:-1]
     for s in (sv.CALIBRATING, sv.ARMING, sv.ACTIVE, sv.FAULT):
         assert np.count_nonzero(state == s) > 100
@@ -132,7 +128,8 @@ def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
     """A small state bound trips the watchdog (reading the controller state the compiled
     step advanced in place) at the same tick in both: FAULT, 0 A from then on."""
     cfg = _config(tmp_path, 2.0, supervisor={"limits": {"state_norm_max": 1e-3}}, faults=False)
-    ticks = _same(tmp_path, cfg)
+    ticks, _, fused = _same(tmp_path, cfg)
+    assert fused > 0  # the watchdog read a state the fused ticks advanced
     fault = np.flatnonzero(ticks["supervisor_state"][:-1] == sv.FAULT)
     assert len(fault) > 0 and np.abs(ticks["current_cmd_a"][:-1]).max() > 0
     assert np.all(ticks["current_cmd_a"][fault] == 0.0)
