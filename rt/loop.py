@@ -673,6 +673,7 @@ class Loop:
                 # quiet state is checked per tick; anything between ticks clears this)
                 fast = (
                     fused is not None
+                    and sup._quiet  # else the next tick's supervisor step has work
                     and fault == 0
                     and sat == 0
                     and all_valid
