@@ -357,9 +357,9 @@ class DaqDriver(ABC):
     tick's command is written and its record handed off, outside the body's timing and
     before the next wake-up, in every tick that has used less than
     :func:`between_ticks_by` (wake-up latency + body): a late tick skips it. Never for
-    I/O the tick depends on: a
-    driver must stay correct when it is not called (the batch path, a free run, a test
-    calling read and write alone). None (the default): not called at all."""
+    I/O the tick depends on: a driver must stay correct when it is not called (the batch
+    path, a free run, a test calling read and write alone). None (the default): not
+    called at all."""
 
     def set_live_parameter(self, name: str, value: float) -> float:
         """Change one online parameter between two ticks (the loop's thread; the live view's
