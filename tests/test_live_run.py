@@ -111,7 +111,10 @@ def live_run(tmp_path_factory):
     url = f"ws://127.0.0.1:{port}"
     seen = {}
     try:
-        a, b, slow = LiveClient(url), LiveClient(url), LiveClient(url)
+        # the stalled client's receive buffer fixed small: with the kernel's autotuning
+        # (up to net.ipv4.tcp_rmem's max, 32 MB here) a 10 s stall may fit in it, lossless
+        a, b = LiveClient(url), LiveClient(url)
+        slow = LiveClient(url, recv_buffer_bytes=64 * 1024)
         for c in (a, b):
             for topic in (TICK, ls.EVENTS_TOPIC, ls.SCOPE_TOPIC):
                 c.subscribe(topic)

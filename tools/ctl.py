@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import queue
+import socket
 import struct
 import sys
 import threading
@@ -34,15 +35,33 @@ class LiveClient:
     """A connection to a live server (``ws://HOST:PORT``)."""
 
     def __init__(
-        self, url: str, timeout_s: float = 5.0, read: bool = True, keep: bool = True
+        self,
+        url: str,
+        timeout_s: float = 5.0,
+        read: bool = True,
+        keep: bool = True,
+        recv_buffer_bytes: int | None = None,
     ) -> None:
-        """``keep`` False: data messages are counted (:attr:`received`), not queued."""
+        """``keep`` False: data messages are counted (:attr:`received`), not queued.
+        ``recv_buffer_bytes``: a fixed socket receive buffer (SO_RCVBUF, set before the
+        connection, so the kernel does not grow it); None: the kernel's autotuned one."""
         from websockets.sync.client import connect
 
         self.url = url
         self.timeout_s = timeout_s
+        sock = None
+        if recv_buffer_bytes is not None:
+            host, _, port = url.split("://", 1)[-1].split("/", 1)[0].rpartition(":")
+            sock = socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
+            sock.settimeout(timeout_s)
+            sock.connect((host.strip("[]"), int(port)))
         self.ws = connect(
-            url, subprotocols=list(SUBPROTOCOLS), open_timeout=timeout_s, max_size=None
+            url,
+            sock=sock,
+            subprotocols=list(SUBPROTOCOLS),
+            open_timeout=timeout_s,
+            max_size=None,
         )
         self.server_info: dict = {}
         self.channels: dict[str, dict] = {}  # topic -> channel
