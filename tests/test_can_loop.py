@@ -71,6 +71,9 @@ def _config(folder, name, driver, controller, log):
         "loop": {"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ, "free_run": True},
         "driver": driver,
         "log": {"path": str(log)},
+        # latch, not stop: a rig thread starved by the machine's load for sensor_loss_s
+        # faults the run (0 A, checked below) but the run still completes
+        "supervisor": {"on_fault": "latch"},
     }
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
