@@ -230,14 +230,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         next_status = (k // status_every + 1) * status_every
 
     view = driver.batch_view(reading)
-    p[kn.P_STACKED], p[kn.P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
-    p[kn.P_STEPM], p[kn.P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
-    p[kn.P_EXO] = view.exogenous_rows.ctypes.data
-    p[kn.P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
-    w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(view.stacked), view.n_states, view.n_exogenous
-    w[kn.I_PERIOD], w[kn.I_QUANT] = view.period_ns, int(view.quantization_step > 0)
-    w[kn.I_NOISY] = int(view.noise_rows is not None)
-    f[kn.F_Q], f[kn.F_KM] = view.quantization_step, view.force_constant_n_per_a
+    kn.set_plant_view(p, w, f, view)
     period, exo, window = view.period_ns, view.exogenous_rows, view.window
     run = kernel.bind(p, w, f)
     while k != end and not loop.stop_request:

@@ -186,17 +186,11 @@ class TickStep:
             raise ValueError("the fused tick needs int64 counters and a 2**n compute ring")
         p, w, f = self.p, self.w, self.f
         self._fused_keep = (view, compute_record)
-        p[P_STACKED], p[P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
-        p[P_STEPM], p[P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
-        p[P_EXO] = view.exogenous_rows.ctypes.data
-        p[P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+        set_plant_view(p, w, f, view)
         p[P_COUNTS], p[P_COMP] = view.counters.ctypes.data, compute_record.ctypes.data
         p[P_RING] = ring_args
-        w[I_NS], w[I_NP], w[I_NE] = len(view.stacked), view.n_states, view.n_exogenous
-        w[I_QUANT], w[I_NOISY] = int(view.quantization_step > 0), int(view.noise_rows is not None)
-        w[I_T0], w[I_PERIOD], w[I_COMPMASK] = view.t0_ns, view.period_ns, n - 1
+        w[I_T0], w[I_COMPMASK] = view.t0_ns, n - 1
         w[I_RINGWAIT] = int(ring_wait)
-        f[F_Q], f[F_KM] = view.quantization_step, view.force_constant_n_per_a
         set_record_offsets(w)
         self.fused = self._kernel.fused
 
@@ -223,6 +217,19 @@ class TickStep:
         p = self.p
         p[P_CM], p[P_CV], p[P_CW] = m.ctypes.data, src.ctypes.data, dst.ctypes.data
         self.w[I_NC] = n_states
+
+
+def set_plant_view(p: np.ndarray, w: np.ndarray, f: np.ndarray, view) -> None:
+    """A driver's plant buffers and shapes (hilrt.rt.batch.PlantBatch) into the arguments:
+    what the batch kernel and the fused tick read and step the plant with."""
+    p[P_STACKED], p[P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
+    p[P_STEPM], p[P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
+    p[P_EXO] = view.exogenous_rows.ctypes.data
+    p[P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+    w[I_NS], w[I_NP], w[I_NE] = len(view.stacked), view.n_states, view.n_exogenous
+    w[I_PERIOD], w[I_QUANT] = view.period_ns, int(view.quantization_step > 0)
+    w[I_NOISY] = int(view.noise_rows is not None)
+    f[F_Q], f[F_KM] = view.quantization_step, view.force_constant_n_per_a
 
 
 def set_record_offsets(w: np.ndarray) -> None:
