@@ -122,18 +122,13 @@ def live_run(tmp_path_factory):
         slow.subscribe(TICK)
         slow.subscribe(ls.EVENTS_TOPIC)
         seen["addr"] = {"a": a.address, "b": b.address, "slow": slow.address}
-        a.next_json(TICK, 20)
-        slow.next_json(TICK, 20)
-        # rate: count a's and b's messages over 3 s of wall time; the ticks they span
-        seen["tick0"] = _drain(a, TICK, 0.05)[-1]["tick"]
-        n0 = {"a": a.received[TICK], "b": b.received[TICK]}
-        t0 = time.monotonic()
+        for c in (a, b, slow):
+            c.next_json(TICK, 20)
+        # a window of 3 s: what a and b received, judged in loop time (ticks), never
+        # against the wall clock (a loaded host may run the loop slower than real time)
         time.sleep(3.0)
-        n1 = {"a": a.received[TICK], "b": b.received[TICK]}
-        wall = time.monotonic() - t0
-        seen["rate_wall"] = {k: (n1[k] - n0[k]) / wall for k in n0}
-        seen["wall"] = wall
-        seen["window"] = _drain(a, TICK, 0.0)
+        seen["window"] = {"a": _drain(a, TICK, 0.0), "b": _drain(b, TICK, 0.0)}
+        seen["window_lost"] = {"a": a.lost.get(TICK, 0), "b": b.lost.get(TICK, 0)}
         seen["readonly"] = b.get_parameters(["controller.name", "controller.margins", "driver"])
         seen["refusals"] = []
         for service, req in (
@@ -197,23 +192,22 @@ def live_run(tmp_path_factory):
 
 
 def test_decimated_channel_at_the_configured_rate_for_two_clients(live_run):
-    window = live_run["window"]
-    ticks = np.array([m["tick"] for m in window])
-    # in loop time the rate is exact by construction (+-5 % allows the window's ends)
-    loop_rate = (len(ticks) - 1) / ((ticks[-1] - ticks[0]) / RATE_HZ)
-    assert abs(loop_rate - LIVE_HZ) <= 0.05 * LIVE_HZ, loop_rate
-    # in wall time the channel keeps pace with the loop: the configured rate times the
-    # loop's own progress (a loaded machine skips cycles: fewer ticks per second)
-    progress = (ticks[-1] - live_run["tick0"]) / RATE_HZ / live_run["wall"]
-    assert progress > 0.5, progress
-    for who, r in live_run["rate_wall"].items():
-        assert abs(r - LIVE_HZ * progress) <= 0.05 * LIVE_HZ * progress, (who, r, progress)
-    m = window[-1]
-    assert all(
-        lo <= x <= hi
-        for lo, x, hi in zip(m["min"]["leg_accel_mps2"], m["last"]["leg_accel_mps2"],
-                             m["max"]["leg_accel_mps2"], strict=True)
-    )  # fmt: skip
+    stride = RATE_HZ / LIVE_HZ  # ticks between two live messages, exact in loop time
+    for who, window in live_run["window"].items():
+        ticks = np.array([m["tick"] for m in window])
+        assert len(ticks) >= 2, who
+        steps = np.diff(ticks)
+        # decimated exactly: every step a whole number of strides; a step of more than
+        # one stride is a message the server dropped for this client, counted by seq
+        assert np.all(steps % stride == 0) and np.all(steps >= stride), (who, steps)
+        missing = int(np.sum(steps / stride - 1))
+        assert missing <= live_run["window_lost"][who], (who, missing)
+        m = window[-1]
+        assert all(
+            lo <= x <= hi
+            for lo, x, hi in zip(m["min"]["leg_accel_mps2"], m["last"]["leg_accel_mps2"],
+                                 m["max"]["leg_accel_mps2"], strict=True)
+        ), who  # fmt: skip
 
 
 def test_controller_margins_published_read_only(live_run):

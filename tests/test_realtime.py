@@ -186,6 +186,15 @@ def test_configure_realtime_warns_with_the_fix_when_not_permitted():
     drop = [PRLIMIT, "--rtprio=0:0", "--memlock=65536:65536", SETPRIV]
     drop += ["--reuid=65534", "--regid=65534", "--clear-groups", "--inh-caps=-all"]
     drop += ["--bounding-set=-all", "--"]
+    # the child runs as nobody: it must be able to reach this interpreter and this
+    # checkout (a clone in a 0700 folder, as `mktemp -d` makes, is out of its reach)
+    probe = subprocess.run(
+        [*drop, sys.executable, "-c", "import hilrt.rt.realtime"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    if probe.returncode != 0:
+        last = (probe.stderr.strip().splitlines() or ["no output"])[-1]
+        pytest.skip(f"uid 65534 cannot import hilrt from here: {last}")
     out = _run_child(drop, 80, [10_000])
     assert not out["ok"]
     text = " ".join(out["warnings"])
