@@ -10,7 +10,7 @@ would be: identify is single-threaded, OPENBLAS_NUM_THREADS=1); the wall time an
 load average are printed beside it, since helpers share this 2-core machine. The CPU time
 includes the `hilrt check` identify runs on the shipped controller (its tolerance sweep).
 
-It also prints each group's largest |error| / 1-sigma (tools/idtolerances.py's
+It also prints each group's largest |error| / 1-sigma (tools/identification/tolerances.py's
 SIGMA_ACTUAL_RATIO must cover them), and then closes the loop on the closed-loop log
 (issue 14's second "done when"): `hilrt synth` on the identified platform, `hilrt check`
 of that controller against the TRUE perturbed rig (tests/identify_support.py
@@ -37,7 +37,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import identify_support as rig
 
-from hilrt.tools.idtolerances import SIGMA_ACTUAL_RATIO
+from hilrt.tools.identification.tolerances import SIGMA_ACTUAL_RATIO
 
 LIMIT_S = 30.0
 
@@ -60,7 +60,15 @@ def main() -> int:
             t0 = time.monotonic()
             ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run(
-                [sys.executable, "-m", "hilrt.tools.cli", "identify", str(log), "--out", str(out)],
+                [
+                    sys.executable,
+                    "-m",
+                    "hilrt.tools.cli.main",
+                    "identify",
+                    str(log),
+                    "--out",
+                    str(out),
+                ],
                 capture_output=True,
                 text=True,
                 env=dict(os.environ, OPENBLAS_NUM_THREADS="1"),

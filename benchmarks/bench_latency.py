@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hilrt.rt.latency import (
+from hilrt.rt.ops.latency import (
     fifo_permitted,
     measure_cyclictest,
     measure_ratekeeper,

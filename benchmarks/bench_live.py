@@ -5,7 +5,7 @@ interleaved phases (none, two, none, two, ...), and the live server's CPU share.
 One real-time ``hilrt run config/bench.yaml`` (5 kHz, sim driver, live view on a free
 port, decimated channel at ``--live-rate`` Hz): the loop pinned to ``--cpu`` at SCHED_FIFO
 ``--priority``; the logger, the live server (every thread), this script and its two
-client processes (hilrt's protocol client, tools/ctl.py) on the other CPUs. Per-tick
+client processes (hilrt's protocol client, tools/ops/ctl.py) on the other CPUs. Per-tick
 wake-up latencies and the overrun counter come from the run's MCAP log (the loop's own
 tick records), split by CLOCK_MONOTONIC phase boundaries taken here; CPU times from
 /proc/PID/stat (all threads). Each two-client phase is compared with the mean of the
@@ -80,7 +80,7 @@ def load() -> str:
 # ------------------------------------------------------------------ client process
 def client_main(url: str) -> int:
     """A client process: commands on stdin (open, count, close), answers on stdout."""
-    from hilrt.tools.ctl import LiveClient
+    from hilrt.tools.ops.ctl import LiveClient
 
     c = None
     for line in sys.stdin:
@@ -136,7 +136,7 @@ def start(tmp: Path, live_rate: int, cpu: int, priority: int) -> tuple[subproces
     cfg = tmp / "run.yaml"
     cfg.write_text(yaml.safe_dump(data, sort_keys=False))
     log = tmp / "run.mcap"
-    argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--log", str(log)]
+    argv = [sys.executable, "-m", "hilrt.tools.cli.main", "run", str(cfg), "--log", str(log)]
     proc = subprocess.Popen(
         [*argv, "--quiet", "--live", "127.0.0.1:0"],
         stdout=subprocess.PIPE,
@@ -161,7 +161,7 @@ def wake_times_ns(ticks: np.ndarray, period_ns: int) -> np.ndarray:
     """CLOCK_MONOTONIC wake-up time of each logged tick, ns.
 
     The sim driver stamps tick k at t0 + k periods, but a missed deadline makes the loop
-    skip cycles (rt/ratekeeper.py: tick k wakes at deadline t0 + (k + 1 + missed so far)
+    skip cycles (rt/core/ratekeeper.py: tick k wakes at deadline t0 + (k + 1 + missed so far)
     periods, + its wake-up latency); without that the phases would slide against the
     log by the run's missed periods (seconds on a loaded machine). The start-up grace
     cycles' misses are not in the record's counter: a constant offset of a few periods."""

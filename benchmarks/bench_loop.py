@@ -9,14 +9,14 @@ config/bench.yaml) and 10 kHz (``--config-10khz``, config/bench-10khz.yaml; wher
 not shipped, a stand-in: --config at 10 kHz with its controller re-discretised by Tustin).
 The load averages are printed with each section (the machine may be shared).
 
-* cyclictest (rt-tests), via hilrt.rt.latency.measure_cyclictest (as bench_latency.py);
+* cyclictest (rt-tests), via hilrt.rt.ops.latency.measure_cyclictest (as bench_latency.py);
 * `hilrt run CONFIG` in real time with logging on, and (5 kHz) with ``--no-log``
   (a real process each; arrays from ``--timing-out``; dropped tick records from its summary);
 * `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second);
-* the share of ticks the loop ran as one fused C call (rt/kernel.c ``hilrt_tick_fused``,
+* the share of ticks the loop ran as one fused C call (rt/core/kernel.c ``hilrt_tick_fused``,
   ``fused_ticks`` of ``--timing-out``);
 * the Python tick's stages (benchmarks/loop_stages.py, a child process on the objects
-  ``hilrt.rt.loop.prepare()`` builds, logging on; what runs when a tick is not fused):
+  ``hilrt.rt.core.loop.prepare()`` builds, logging on; what runs when a tick is not fused):
   median / p99 per stage, their sum beside the body median of the logging-on row.
 
 Missed deadlines against the floor: a tick misses its deadline when wake-up latency plus
@@ -65,7 +65,7 @@ import yaml
 
 from hilrt.rt.formats.runconfig import load_run_config, with_absolute_paths
 from hilrt.rt.formats.yamlio import load_yaml_mapping
-from hilrt.rt.latency import fifo_permitted, measure_cyclictest, summarize_ns
+from hilrt.rt.ops.latency import fifo_permitted, measure_cyclictest, summarize_ns
 from hilrt.rt.paths import BENCH_CONFIG
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -169,7 +169,14 @@ def hilrt_run(
     ``env_extra``: more environment (e.g. HILRT_KERNEL=0)."""
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-loop-") as tmp:
         npz = Path(tmp) / "t.npz"
-        argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(_config(Path(tmp))), "--quiet"]
+        argv = [
+            sys.executable,
+            "-m",
+            "hilrt.tools.cli.main",
+            "run",
+            str(_config(Path(tmp))),
+            "--quiet",
+        ]
         argv += ["--duration", repr(seconds), "--timing-out", str(npz), *_rate_args(), *extra]
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", **(env_extra or {}))
         sock = None

@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.driver import Command, DriverContext, Reading
-from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.driver.interface import Command, DriverContext, Reading
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import PLANTS_DIR
+from hilrt.rt.signals.excitation import parse_excitation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 

@@ -113,7 +113,7 @@ def soak(minutes: float, sample_s: float, rotate_s: float, keep: Path | None) ->
     cfg = soak_config(tmp, seconds, rotate_s)
     logs = tmp / "logs"
     npz = tmp / "timing.npz"
-    argv = [sys.executable, "-m", "hilrt.tools.cli", "run", str(cfg), "--quiet"]
+    argv = [sys.executable, "-m", "hilrt.tools.cli.main", "run", str(cfg), "--quiet"]
     argv += ["--log-dir", str(logs), "--timing-out", str(npz)]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     t0 = time.monotonic()

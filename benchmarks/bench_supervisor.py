@@ -1,4 +1,4 @@
-"""Per-tick cost of the safety supervisor (hilrt.rt.supervisor.Supervisor.step) and of the
+"""Per-tick cost of the safety supervisor (hilrt.rt.core.supervisor.Supervisor.step) and of the
 amplifier stage limits, beside an empty method call, in one run on this machine.
 
 Rows (median over ``--repeat`` blocks of ``--ticks`` calls each, ns per call):
@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from hilrt.rt import supervisor as sv
-from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
+from hilrt.rt.core import supervisor as sv
+from hilrt.rt.core.amplifier_limits import SlewLimit, ThermalLimit
 
 PERIOD_NS = 200_000
 

@@ -1,14 +1,14 @@
-"""Per-stage timing of the loop's Python tick, on the very objects ``hilrt.rt.loop`` builds.
+"""Per-stage timing of the loop's Python tick, on the very objects ``hilrt.rt.core.loop`` builds.
 
-The loop runs a quiet tick as one fused C call (rt/kernel.c ``hilrt_tick_fused``; its
+The loop runs a quiet tick as one fused C call (rt/core/kernel.c ``hilrt_tick_fused``; its
 share of ticks is ``fused_ticks`` in ``hilrt run --timing-out``); this is the tick it runs
 otherwise (the supervisor not quiet, a fault, a clipped leg, a block edge the driver's
 between-ticks step has not switched, the first tick after anything between ticks) and
 wherever the fused tick is not available.
 
-:func:`measure` loads a run config, calls :func:`hilrt.rt.loop.prepare`, opens the log as
+:func:`measure` loads a run config, calls :func:`hilrt.rt.core.loop.prepare`, opens the log as
 ``hilrt run`` does (a real logger process, unless ``log`` is False) and builds a
-:class:`hilrt.rt.loop.Loop`; then it runs the tick body's stages in the body's order, on
+:class:`hilrt.rt.core.loop.Loop`; then it runs the tick body's stages in the body's order, on
 the loop's own buffers (reading, record, command), with a clock read between stages:
 
     read -> fault check -> supervisor -> controller -> amplifier -> write ->
@@ -17,7 +17,7 @@ the loop's own buffers (reading, record, command), with a clock read between sta
 and, after the body as in the loop, the driver's ``between_ticks`` step (the sim driver's
 next excitation block, a few numpy calls at a time), timed on its own (``between_ns``).
 
-With the compiled kernel (rt/kernel.c; ``HILRT_KERNEL=0`` turns it off) the stages run
+With the compiled kernel (rt/core/kernel.c; ``HILRT_KERNEL=0`` turns it off) the stages run
 it as the loop does: the fault check is one C call, the controller stage one C call for
 controller + output guard + scale + amplifier (the amplifier stage then only sets the
 enable flag), and the sim driver's read and write one C call each.
@@ -54,7 +54,7 @@ STAGES = (
     "bookkeeping",
     "record hand-off",
 )
-"""The body's stages, in the body's order (rt/loop.py Loop._run_ticks)."""
+"""The body's stages, in the body's order (rt/core/loop.py Loop._run_ticks)."""
 
 
 def clock_overhead_ns(n: int = 20000) -> float:
@@ -77,11 +77,11 @@ def measure(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stage durations (ns), shape (ticks, len(STAGES)), and the body (ns, read start to
     hand-off end) of ``seconds`` of ACTIVE ticks; ``free_run``: no pacing, no real time."""
-    from hilrt.rt import supervisor as sv
-    from hilrt.rt.driver import between_ticks_by
-    from hilrt.rt.loop import Loop, prepare
-    from hilrt.rt.realtime import GcGuard, configure_realtime
-    from hilrt.rt.session import load_config, open_log
+    from hilrt.rt.core import supervisor as sv
+    from hilrt.rt.core.loop import Loop, prepare
+    from hilrt.rt.core.realtime import GcGuard, configure_realtime
+    from hilrt.rt.driver.interface import between_ticks_by
+    from hilrt.rt.run.session import load_config, open_log
 
     cfg = load_config(
         config,
@@ -107,7 +107,7 @@ def measure(
         rec.force_cmd_n,
         rec.current_cmd_a,
     )
-    from hilrt.rt import batch
+    from hilrt.rt.core import batch
 
     tk = batch.tick_step(loop) if batch.tick_refusal(loop) is None else None
     if tk is not None:

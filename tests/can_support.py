@@ -12,10 +12,10 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
-from hilrt.rt.driver import DriverContext
+from hilrt.rt.driver.interface import DriverContext
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
-from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.ssfile import PlantFile, parse_plant
+from hilrt.rt.signals.excitation import parse_excitation
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "config" / "can" / "stewart.dbc"

@@ -23,9 +23,9 @@ import pytest
 
 @pytest.fixture
 def compiled_kernel():
-    """The compiled kernel (hilrt.rt.kernel, rt/kernel.c), or the test skips, saying why
+    """The compiled kernel (hilrt.rt.core.kernel, rt/core/kernel.c), or the test skips, saying why
     it is not built (no C compiler, HILRT_KERNEL=0)."""
-    from hilrt.rt import kernel
+    from hilrt.rt.core import kernel
 
     k = kernel.load()
     if k is None:
@@ -70,7 +70,7 @@ def sim_driver() -> Iterator[Callable[..., Any]]:
     """``sim_driver(config, period_ns=200_000, **context)``: a configured SimDriver (closed at
     the end of the test); ``context`` are further DriverContext fields."""
     from hilrt.drivers.sim import SimDriver
-    from hilrt.rt.driver import DriverContext
+    from hilrt.rt.driver.interface import DriverContext
 
     drivers = []
 

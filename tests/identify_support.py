@@ -10,8 +10,8 @@ import yaml
 
 from hilrt.rt.formats.ssfile import save_plant
 from hilrt.rt.paths import CONTROLLERS_DIR, PLATFORM_FILE
-from hilrt.tools.platform import load_platform
-from hilrt.tools.rigmodel import RigParameters, rig_plant
+from hilrt.tools.design.platform import load_platform
+from hilrt.tools.identification.rigmodel import RigParameters, rig_plant
 
 STIFFNESS_FACTORS = np.array([1.15, 0.85, 1.10, 0.90, 1.05, 0.95])
 """Per-leg stiffness spread, +-15 %."""
@@ -77,7 +77,7 @@ def run_config(folder: Path, mode: str, duration_s: float, amplitude_n: float) -
 
 def run(folder: Path, mode: str, duration_s: float, amplitude_n: float) -> Path:
     """Run the identification on the simulated rig; the log's path."""
-    from hilrt.rt.session import execute, load_config
+    from hilrt.rt.run.session import execute, load_config
 
     cfg = load_config(str(run_config(folder, mode, duration_s, amplitude_n)))
     execute(cfg, status=False)
@@ -131,7 +131,7 @@ def can_run(folder: Path, duration_s: float, period_s: float, channel: str):
 
     import hilrt.drivers.can.driver as can_driver
     from hilrt.drivers.can.rigsim_cli import rig_from_run_config
-    from hilrt.rt.session import execute, load_config
+    from hilrt.rt.run.session import execute, load_config
 
     path = can_run_config(folder, duration_s, period_s, channel)
     rig = rig_from_run_config(path)
@@ -176,7 +176,7 @@ def can_run(folder: Path, duration_s: float, period_s: float, channel: str):
 def write_true_platform(folder: Path, identified: Path) -> tuple[Path, Path]:
     """The perturbed rig as a hilrt.platform/3 file (the identified file's requirements and
     tolerance set, the TRUE per-leg values) and its undamped plant; (platform, plant) paths."""
-    from hilrt.tools.stewart import build_plant
+    from hilrt.tools.design.stewart import build_plant
 
     platform, truth, _ = perturbed_rig()
     data = yaml.safe_load(identified.read_text())
@@ -200,11 +200,11 @@ def margins_on(controller: Path, platform_path: Path, plant_path: Path):
     """(Margins, Requirements) of ``controller`` as `hilrt check` computes them."""
     from hilrt.rt.formats.ssfile import load_controller, load_plant
     from hilrt.rt.formats.yamlio import load_yaml_mapping
-    from hilrt.tools.check import nominal_latency
-    from hilrt.tools.margins import compute_margins, parse_requirements, parse_tolerances
-    from hilrt.tools.platform import parse_platform
-    from hilrt.tools.stewart import for_controller_k_m
-    from hilrt.tools.synthesis import parse_settings
+    from hilrt.tools.design.check import nominal_latency
+    from hilrt.tools.design.margins import compute_margins, parse_requirements, parse_tolerances
+    from hilrt.tools.design.platform import parse_platform
+    from hilrt.tools.design.stewart import for_controller_k_m
+    from hilrt.tools.design.synthesis import parse_settings
 
     ctrl = load_controller(controller)
     data = load_yaml_mapping(platform_path)
@@ -229,7 +229,7 @@ def margins_on(controller: Path, platform_path: Path, plant_path: Path):
 def stepped_sine_run(folder: Path, steps: int, dwell_s: float) -> Path:
     """An open-loop stepped sine at 1 kHz on the perturbed rig (sim driver): ``steps``
     frequencies, every leg in turn, then the log's path."""
-    from hilrt.rt.session import execute, load_config
+    from hilrt.rt.run.session import execute, load_config
 
     n = steps * 6 * dwell_s
     path = run_config(folder, "open_loop", 1.5 + n, 1.5)
@@ -257,7 +257,7 @@ def redesign_and_check(out: Path, folder: Path):
     import sys
 
     ctrl = out / "ctl" / "controller.yaml"
-    cli = [sys.executable, "-m", "hilrt.tools.cli"]
+    cli = [sys.executable, "-m", "hilrt.tools.cli.main"]
     identified = out / "identified_platform.yaml"
     synth = subprocess.run(
         [*cli, "synth", str(identified), "-o", str(ctrl), "--accept-failures"],

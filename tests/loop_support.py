@@ -62,7 +62,7 @@ def hilrt_run_argv(*args: str) -> list[str]:
     """`hilrt run ARGS`; the live view on a free port unless ARGS choose (parallel runs
     must not compete for 8765)."""
     live = () if any(a.startswith(("--live", "--no-live")) for a in args) else ("--live", LIVE_ANY)
-    return [sys.executable, "-m", "hilrt.tools.cli", "run", *args, *live]
+    return [sys.executable, "-m", "hilrt.tools.cli.main", "run", *args, *live]
 
 
 def run_hilrt(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:

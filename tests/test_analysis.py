@@ -9,8 +9,8 @@ import pytest
 import scipy.signal
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.excitation import sweep_frequency_hz, sweep_phase_rad
-from hilrt.tools import analysis as an
+from hilrt.rt.signals.excitation import sweep_frequency_hz, sweep_phase_rad
+from hilrt.tools.analysis import fits as an
 
 FS = 5000.0
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from synthlog import PERIOD_NS, empty_ticks, write_log
 
-from hilrt.rt.formats.excitation import parse_excitation
-from hilrt.tools.cli import main
+from hilrt.rt.signals.excitation import parse_excitation
+from hilrt.tools.cli.main import main
 
 PERIOD_S = PERIOD_NS * 1e-9
 SWEEP = {
@@ -221,7 +221,7 @@ def test_export_parquet_when_pyarrow_present(sweep_log, tmp_path):
 
 def _run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", *args],
         capture_output=True,
         text=True,
         check=False,

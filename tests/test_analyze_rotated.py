@@ -14,8 +14,8 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import with_absolute_paths
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import BENCH_CONFIG
-from hilrt.tools.report import analyze_log
-from hilrt.tools.runlog import load_run, load_runs
+from hilrt.tools.analysis.report import analyze_log
+from hilrt.tools.analysis.runlog import load_run, load_runs
 
 
 def _run(tmp_path: Path, name: str, log: str, rotate_mb: float | None) -> None:
@@ -35,7 +35,7 @@ def _run(tmp_path: Path, name: str, log: str, rotate_mb: float | None) -> None:
         [
             sys.executable,
             "-m",
-            "hilrt.tools.cli",
+            "hilrt.tools.cli.main",
             "run",
             str(cfg),
             "--free-run",

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 from synthlog import PERIOD_NS, empty_ticks, write_log
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats.excitation import parse_excitation
-from hilrt.tools.analysis import supervisor_summary
-from hilrt.tools.cli import main
+from hilrt.rt.signals.excitation import parse_excitation
+from hilrt.tools.analysis.fits import supervisor_summary
+from hilrt.tools.cli.main import main
 
 PERIOD_S = PERIOD_NS * 1e-9
 SINE = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5, "ramp_s": 0.0}
@@ -52,7 +52,7 @@ def test_summary_counts_each_state_and_plots_show_the_timeline(tmp_path, capsys)
         (int(starts[i]), int(starts[i + 1]), sv.STATE_NAMES[s]) for i, (s, _) in enumerate(SEGMENTS)
     ]
     # the leg-current figure grows a state strip (8 x 5 in instead of 8 x 4 in)
-    from hilrt.tools import plots
+    from hilrt.tools.analysis import plots
 
     t = np.arange(n) * PERIOD_S
     plots.leg_currents(t, ticks["current_cmd_a"], 0.42, tmp_path / "plain.png")

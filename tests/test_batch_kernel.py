@@ -1,4 +1,4 @@
-"""The free-running batch kernel (hilrt.rt.batch, rt/kernel.c) against the loop's own
+"""The free-running batch kernel (hilrt.rt.core.batch, rt/core/kernel.c) against the loop's own
 Python tick: every tick record bit for bit over long runs with sensor noise, quantization,
 injected faults, saturation until FAULT, and the state-norm watchdog; plus what the
 kernel refuses, RateKeeper.advance_free against real waits, and the watchdog itself."""
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from loop_support import write_config
 
-from hilrt.rt import kernel
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import kernel
+from hilrt.rt.core import supervisor as sv
+from hilrt.rt.core.loop import COUNTER_NAMES, Loop, prepare
+from hilrt.rt.core.ratekeeper import RateKeeper
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.loop import COUNTER_NAMES, Loop, prepare
-from hilrt.rt.ratekeeper import RateKeeper
-from hilrt.rt.session import load_config
+from hilrt.rt.run.session import load_config
 
 needs_kernel = pytest.mark.skipif(
     kernel.load() is None, reason=f"batch kernel unavailable: {kernel.unavailable_reason}"
@@ -161,7 +161,7 @@ def test_the_watchdog_latches_fault_at_the_first_check_past_the_bound(tmp_path):
 
 
 def test_the_kernel_refuses_what_it_lacks(tmp_path):
-    from hilrt.rt import batch
+    from hilrt.rt.core import batch
 
     cfg = _config(tmp_path, 0.1, amplitude=0.5, faults=False)
     cfg.driver["realism"] = {"force_constant_rel": 0.05}
@@ -215,7 +215,7 @@ def test_hilrt_kernel_0_keeps_the_python_path(tmp_path, monkeypatch):
 @needs_kernel
 def test_fused_ticks_through_a_full_log_ring_log_every_record_once(tmp_path):
     """A free run logging through a real logger whose tick ring holds 1,024 records and
-    which reads it every 50 ms: the fused tick (rt/kernel.c hilrt_tick_fused) finds the
+    which reads it every 50 ms: the fused tick (rt/core/kernel.c hilrt_tick_fused) finds the
     ring full, hands the push back (FUSED_NOT_PUSHED) and the loop waits for room. The log
     holds every tick once, in order, equal to the batch kernel's records bit for bit."""
     from hilrt.rt.formats.logread import read_log

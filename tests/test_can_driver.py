@@ -26,7 +26,8 @@ from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
 from hilrt.drivers.sim.plant import DiscretePlant
-from hilrt.rt.driver import (
+from hilrt.rt.core.sampled import N_EXOGENOUS
+from hilrt.rt.driver.interface import (
     FAULT_BUS_ERROR,
     FAULT_BUS_OFF,
     FAULT_NONE,
@@ -37,7 +38,6 @@ from hilrt.rt.driver import (
 )
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
-from hilrt.rt.sampled import N_EXOGENOUS
 
 STEP_MPS2 = 0.001  # the shipped DBC's acceleration step (checked in test_can_dbc)
 TOL = STEP_MPS2 / 2 + 1e-9

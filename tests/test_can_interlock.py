@@ -31,12 +31,12 @@ from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
 from hilrt.drivers.can.rigsim import RigSimulator
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.excitation import parse_excitation
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant
-from hilrt.rt.session import execute
+from hilrt.rt.run.session import execute
+from hilrt.rt.signals.excitation import parse_excitation
 
 _channels = itertools.count()
 

@@ -1,4 +1,4 @@
-"""The full loop over CAN (issue 5): `hilrt.rt.session.execute()` with the CAN driver on
+"""The full loop over CAN (issue 5): `hilrt.rt.run.session.execute()` with the CAN driver on
 python-can's real virtual bus against the rig simulator (a thread of this process, as
 the virtual bus is in-process only), compared tick for tick with the same run on the
 simulated driver.
@@ -36,13 +36,13 @@ from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.driver import Command, DriverContext, Reading
-from hilrt.rt.formats.excitation import parse_excitation
+from hilrt.rt.core.loop import FAULT_SENSOR
+from hilrt.rt.core.sampled import FORCE_SLICE, zoh
+from hilrt.rt.driver.interface import Command, DriverContext, Reading
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant, save_controller
-from hilrt.rt.loop import FAULT_SENSOR
-from hilrt.rt.sampled import FORCE_SLICE, zoh
-from hilrt.rt.session import execute
+from hilrt.rt.run.session import execute
+from hilrt.rt.signals.excitation import parse_excitation
 
 DBC = REPO / "config" / "can" / "stewart.dbc"
 RATE_HZ = 1000

@@ -12,7 +12,7 @@ from can_support import DBC, EXCITATION, K_M, PERIOD_NS, new_channel, synthetic_
 from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.harness import run_ticks
 from hilrt.drivers.can.rigsim_cli import rig_from_run_config
-from hilrt.rt.driver import DriverContext
+from hilrt.rt.driver.interface import DriverContext
 from hilrt.rt.formats.ssfile import save_plant
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from loop_support import BENCH, REPO
 
-from hilrt.rt.session import MATH_THREADS_ENV
+from hilrt.rt.run.session import MATH_THREADS_ENV
 
 HEAVY = ("numpy", "scipy", "matplotlib", "control", "yaml", "mcap", "can", "cantools")
 """Modules `hilrt --help` must not load (numpy alone is ~0.1 s and pins nothing)."""
@@ -37,7 +37,7 @@ def _loaded_after(argv: list[str]) -> tuple[int, str, list[str]]:
     """(exit status, stdout, heavy modules loaded) of ``hilrt ARGV`` in a fresh process."""
     code = f"""
 import contextlib, io, json, sys
-from hilrt.tools.cli import main
+from hilrt.tools.cli.main import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     try:
@@ -54,7 +54,7 @@ print(json.dumps([rc, out.getvalue(), heavy]))
 
 
 def _commands() -> list[str]:
-    from hilrt.tools.cli import build_parser
+    from hilrt.tools.cli.main import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     return list(sub.choices)
@@ -85,7 +85,7 @@ def test_every_command_registers():
 
 def test_version_prints_the_installed_version():
     done = subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", "--version"],
+        [sys.executable, "-m", "hilrt.tools.cli.main", "--version"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -106,7 +106,7 @@ class Spy(importlib.abc.MetaPathFinder):
             seen.update({{k: os.environ.get(k) for k in {MATH_THREADS_ENV!r}}})
         return None
 sys.meta_path.insert(0, Spy())
-from hilrt.tools.cli import main
+from hilrt.tools.cli.main import main
 rc = main(["run", {str(BENCH)!r}, "--free-run", "--duration", "0.01", "--no-log", "--quiet"])
 print(json.dumps([rc, seen]))
 """
@@ -164,8 +164,8 @@ def test_no_import_cycle_among_tools_modules_and_no_logic_imports_a_cli():
 def test_experiment_cli_passes_the_given_options_only():
     """`hilrt experiment` passes exactly the options given, under the parameter names of
     experiment.sweep / fixed (so left-out options take the functions' defaults)."""
-    from hilrt.tools import experiment
-    from hilrt.tools.cli import build_parser
+    from hilrt.tools.analysis import experiment
+    from hilrt.tools.cli.main import build_parser
 
     calls: dict[str, dict] = {}
     real = {n: inspect.signature(getattr(experiment, n)) for n in ("sweep", "fixed")}

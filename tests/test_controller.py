@@ -9,8 +9,8 @@ import pytest
 import scipy.signal
 from loop_support import CONTROLLER_5KHZ
 
-import hilrt.rt.controller as controller_module
-from hilrt.rt.controller import Amplifier, DiscreteController
+import hilrt.rt.core.controller as controller_module
+from hilrt.rt.core.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
 from hilrt.rt.formats.ssfile import ControllerFile, load_controller
@@ -83,7 +83,7 @@ def test_sample_time_must_match_the_loop_period(cf):
 
 
 def test_steps_keep_no_memory(cf):
-    """2000 steps leave no memory held by rt/controller.py (a leak check; transient
+    """2000 steps leave no memory held by rt/core/controller.py (a leak check; transient
     views are not measured)."""
     ctrl = DiscreteController(cf, PERIOD_NS)
     amp = Amplifier(4.95, 0.42)
@@ -98,7 +98,7 @@ def test_steps_keep_no_memory(cf):
         amp.convert(u, i)
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
-    # memory attributed to rt/controller.py's lines (numpy's C allocations included),
+    # memory attributed to rt/core/controller.py's lines (numpy's C allocations included),
     # not to whatever else this test process runs meanwhile
     only = [tracemalloc.Filter(True, controller_module.__file__)]
     diff = after.filter_traces(only).compare_to(before.filter_traces(only), "lineno")

@@ -17,7 +17,7 @@ from loop_support import popen_hilrt, run_hilrt, write_config
 
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.log.ring import ShmRing
-from hilrt.rt.session import summary_lines
+from hilrt.rt.run.session import summary_lines
 from hilrt.rt.shmnames import SHM_DIR, owner_pid, remove_stale, segment_name
 
 

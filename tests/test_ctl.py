@@ -11,7 +11,7 @@ from test_live_server import producer
 
 def _ctl(url, *args):
     p = subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", "ctl", "--url", url, *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", "ctl", "--url", url, *args],
         capture_output=True,
         text=True,
         timeout=60,
@@ -21,7 +21,7 @@ def _ctl(url, *args):
 
 def test_default_url_is_the_servers_default_bind():
     from hilrt.rt.live.config import DEFAULT_HOST, DEFAULT_PORT
-    from hilrt.tools.ctl import DEFAULT_URL
+    from hilrt.tools.ops.ctl import DEFAULT_URL
 
     assert f"ws://{DEFAULT_HOST}:{DEFAULT_PORT}" == DEFAULT_URL
 

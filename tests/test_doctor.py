@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hilrt.rt.doctor import (
+from hilrt.rt.driver.interface import DaqDriver, DriverContext
+from hilrt.rt.errors import InputError
+from hilrt.rt.ops.doctor import (
     FIX,
     INFO,
     OK,
@@ -31,9 +33,7 @@ from hilrt.rt.doctor import (
     parse_cpu_list,
     preempt_model,
 )
-from hilrt.rt.driver import DaqDriver, DriverContext
-from hilrt.rt.errors import InputError
-from hilrt.rt.latency import measure_cyclictest, measure_ratekeeper, summarize_ns
+from hilrt.rt.ops.latency import measure_cyclictest, measure_ratekeeper, summarize_ns
 
 IS_ROOT = os.geteuid() == 0
 
@@ -206,7 +206,7 @@ def test_table_has_every_row_and_exit_status_follows_fix_rows():
 
 def doctor(*args: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [*prefix, sys.executable, "-m", "hilrt.tools.cli", "doctor", *args],
+        [*prefix, sys.executable, "-m", "hilrt.tools.cli.main", "doctor", *args],
         capture_output=True,
         text=True,
         timeout=120,

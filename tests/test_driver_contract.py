@@ -1,4 +1,4 @@
-"""The DAQ driver contract (hilrt.rt.driver): lifecycle order, key checking, the context's
+"""The DAQ driver contract (hilrt.rt.driver.interface): lifecycle order, key checking, the context's
 current limit reaching every registered driver, and the registry's built-in table."""
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ from can_support import DBC, new_channel
 from test_nidaq_config import config as nidaq_section
 
 from hilrt.drivers.nidaq.config import parse_config
-from hilrt.rt import driver_registry
-from hilrt.rt.driver import (
+from hilrt.rt.core.loop import prepare
+from hilrt.rt.driver import registry as driver_registry
+from hilrt.rt.driver.interface import (
     Command,
     DaqDriver,
     DriverContext,
@@ -24,11 +25,10 @@ from hilrt.rt.driver import (
     LifecycleError,
     Reading,
 )
-from hilrt.rt.driver_registry import BUILTIN_DRIVERS, available_drivers, driver_class
+from hilrt.rt.driver.registry import BUILTIN_DRIVERS, available_drivers, driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller
-from hilrt.rt.loop import prepare
 from hilrt.rt.paths import CONFIG_DIR, PLANTS_DIR
 
 CONTEXT = DriverContext(period_ns=1_000_000, source="run.yaml")
@@ -311,7 +311,7 @@ def test_unknown_driver_is_input_error_listing_the_available(monkeypatch):
 def test_a_real_driver_refuses_write_until_active_and_after_deactivate(sim_driver):
     """The lifecycle guard on a shipped driver, not only on a test subclass: the sim plant
     holds 0 N whenever write is refused."""
-    from hilrt.rt.driver import Command, DriverState, LifecycleError, Reading
+    from hilrt.rt.driver.interface import Command, DriverState, LifecycleError, Reading
     from hilrt.rt.paths import PLANTS_DIR
 
     drv = sim_driver({"plant": str(PLANTS_DIR / "stewart_undamped.yaml")}, 200_000)

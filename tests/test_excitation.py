@@ -11,7 +11,7 @@ import scipy.interpolate
 import scipy.signal
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.excitation import (
+from hilrt.rt.signals.excitation import (
     parse_excitation,
     sweep_duration_s,
     sweep_frequency_hz,

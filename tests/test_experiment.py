@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hilrt.rt.driver import DriverContext
+from hilrt.rt.driver.interface import DriverContext
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import (
     AXES,
@@ -26,13 +26,13 @@ from hilrt.rt.formats.channels import (
     index_of,
 )
 from hilrt.rt.formats.ssfile import zero_controller
-from hilrt.tools import experiment
+from hilrt.tools.analysis import experiment
 
 
 def _missing() -> str | None:
     missing = [str(p) for p in experiment.missing_files()]
-    if importlib.util.find_spec("hilrt.rt.run_cli") is None:
-        missing.append("hilrt.rt.run_cli (hilrt run)")
+    if importlib.util.find_spec("hilrt.rt.run.cli") is None:
+        missing.append("hilrt.rt.run.cli (hilrt run)")
     return ", ".join(missing) if missing else None
 
 
@@ -46,8 +46,8 @@ def _exact_response(
 ) -> np.ndarray:
     """|payload accel / base accel along ``base_axis``| (len(f), 3) of the sampled closed
     loop (plant.closed_loop)."""
+    from hilrt.rt.core.sampled import closed_loop
     from hilrt.rt.formats.ssfile import load_controller, load_plant
-    from hilrt.rt.sampled import closed_loop
 
     plant = load_plant(case.plant)
     ctrl = load_controller(case.controller) if case.controller else zero_controller(period_s)
@@ -115,8 +115,8 @@ def _band_and_duration(case: experiment.Case, period_s: float, band=None):
 @needs_loop
 def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
     """H∞ case: the tracked payload amplitudes match |T(e^{jωT})| within 0.5 dB at the peak."""
-    from hilrt.tools.report import analyze_log
-    from hilrt.tools.runlog import load_run
+    from hilrt.tools.analysis.report import analyze_log
+    from hilrt.tools.analysis.runlog import load_run
 
     period = _period_s()
     undamped, _, hinf = experiment.cases()
@@ -162,7 +162,7 @@ def load_yaml_mapping_bench():
 def test_experiment_sweep_reductions_and_currents(tmp_path, capsys):
     """`hilrt experiment sweep`: H∞ reductions at least the paper's in every axis whose
     undamped response has a resonance above 0 dB; every leg current within 0.42 A."""
-    from hilrt.tools.cli import main
+    from hilrt.tools.cli.main import main
 
     period = _period_s()
     undamped = experiment.cases()[0]
@@ -227,7 +227,7 @@ def test_experiment_sweep_reductions_and_currents(tmp_path, capsys):
 
 @needs_loop
 def test_experiment_fixed_15hz_currents_within_limit(tmp_path, capsys):
-    from hilrt.tools.cli import main
+    from hilrt.tools.cli.main import main
 
     out = tmp_path / "fixed"
     assert (
@@ -285,13 +285,13 @@ def test_sim_driver_sweep_of_platform_plant_matches_exact_response(tmp_path):
     from synthlog import empty_ticks, write_log
 
     from hilrt.drivers.sim.driver import SimDriver
-    from hilrt.rt.driver import Command, Reading
+    from hilrt.rt.driver.interface import Command, Reading
     from hilrt.rt.formats.ssfile import save_plant
     from hilrt.rt.paths import PLATFORM_FILE
-    from hilrt.tools.platform import load_platform
-    from hilrt.tools.report import analyze_log
-    from hilrt.tools.runlog import load_run
-    from hilrt.tools.stewart import build_plant
+    from hilrt.tools.analysis.report import analyze_log
+    from hilrt.tools.analysis.runlog import load_run
+    from hilrt.tools.design.platform import load_platform
+    from hilrt.tools.design.stewart import build_plant
 
     plant_path = tmp_path / "stewart_undamped.yaml"
     save_plant(build_plant(load_platform(PLATFORM_FILE), "undamped"), plant_path)
@@ -353,7 +353,7 @@ def test_experiment_config_flag_runs_every_case_on_that_config(tmp_path, capsys)
 
     from hilrt.rt.formats.logread import read_log
     from hilrt.rt.paths import CONFIG_DIR
-    from hilrt.tools.cli import main
+    from hilrt.tools.cli.main import main
 
     cfg = yaml.safe_load((CONFIG_DIR / "bench-10khz.yaml").read_text())
     cfg["controller"] = str(CONFIG_DIR / "controllers" / "hinf_10khz.yaml")
@@ -375,7 +375,7 @@ def test_experiment_config_flag_runs_every_case_on_that_config(tmp_path, capsys)
 def test_experiment_fixed_horizontal_base_motion_is_predicted_and_exact(tmp_path, capsys):
     """`--axis x`: the base moves along x; payload amplitudes equal the exact sampled loop's
     response to base x, and no paper figure is printed beside them (the paper has no such test)."""
-    from hilrt.tools.cli import main
+    from hilrt.tools.cli.main import main
 
     out, f_hz = tmp_path / "fixed-x", 30.0
     assert main(["experiment", "fixed", "--axis", "x", "--freq", str(f_hz), "--duration", "3",

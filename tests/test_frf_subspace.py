@@ -1,5 +1,5 @@
-"""FRF estimation (hilrt.tools.frf) against scipy.signal.csd / freqz, and the subspace fit
-(hilrt.tools.subspace) against a known system from python-control."""
+"""FRF estimation (hilrt.tools.identification.frf) against scipy.signal.csd / freqz, and the
+subspace fit (hilrt.tools.identification.subspace) against a known system from python-control."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import control
 import numpy as np
 import scipy.signal
 
-from hilrt.tools import frf, subspace
+from hilrt.tools.identification import frf, subspace
 
 FS = 1000.0
 

@@ -124,7 +124,7 @@ def test_fuzz_plant(data):
 @FUZZ
 @given(mutated(PLATFORM))
 def test_fuzz_platform(data):
-    from hilrt.tools.platform import parse_platform
+    from hilrt.tools.design.platform import parse_platform
 
     _input_error_or_value(lambda: parse_platform(data, "platform.yaml"))
 
@@ -204,8 +204,8 @@ def small_log(tmp_path_factory) -> bytes:
     tail=st.binary(max_size=64),
 )
 def test_fuzz_mcap_read_analyze_recover(small_log, cut, flips, tail):
-    from hilrt.tools.recover import recover
-    from hilrt.tools.runlog import load_run
+    from hilrt.tools.analysis.recover import recover
+    from hilrt.tools.analysis.runlog import load_run
 
     raw = bytearray(small_log[: cut % (len(small_log) + 1)])
     for pos, x in flips:
@@ -244,9 +244,9 @@ FLAG_VALUES = st.one_of(
 def test_fuzz_run_flags(options, switches):
     """Parse the flags as `hilrt run` does and load the config with them (the run itself
     is not started: a valid combination returns a RunConfig)."""
-    from hilrt.rt.run_cli import overrides
-    from hilrt.rt.session import load_config
-    from hilrt.tools.cli import build_parser
+    from hilrt.rt.run.cli import overrides
+    from hilrt.rt.run.session import load_config
+    from hilrt.tools.cli.main import build_parser
 
     argv = ["run", str(BENCH)]
     for flag, value in options:

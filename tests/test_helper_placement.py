@@ -1,5 +1,5 @@
 """The loop's helper processes (logger, live server) off the loop's CPUs and at lower
-priority: hilrt.rt.realtime.place_helpers on a real child process, and a real run whose
+priority: hilrt.rt.core.realtime.place_helpers on a real child process, and a real run whose
 logger is read back from /proc while the loop ticks."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 import pytest
 from loop_support import write_config
 
-from hilrt.rt.realtime import place_helpers
+from hilrt.rt.core.realtime import place_helpers
 
 ALLOWED = sorted(os.sched_getaffinity(0))
 two_cpus = pytest.mark.skipif(len(ALLOWED) < 2, reason="needs two CPUs in this process's set")
@@ -78,8 +78,8 @@ def test_a_process_gone_is_skipped_without_error():
 
 @two_cpus
 def test_a_pinned_run_places_its_logger_before_the_first_tick(tmp_path):
-    from hilrt.rt.loop import Loop, prepare
-    from hilrt.rt.session import load_config, open_log
+    from hilrt.rt.core.loop import Loop, prepare
+    from hilrt.rt.run.session import load_config, open_log
 
     loop_cpu = ALLOWED[0]
     path = write_config(

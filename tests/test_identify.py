@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 import yaml
 
-from hilrt.rt.formats import testsignal
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.paths import CONTROLLERS_DIR, PLATFORM_FILE
-from hilrt.tools.idtolerances import ROUND_TRIP_BOUND
-from hilrt.tools.margins import parse_tolerances
-from hilrt.tools.platform import load_platform
+from hilrt.rt.signals import testsignal
+from hilrt.tools.design.margins import parse_tolerances
+from hilrt.tools.design.platform import load_platform
+from hilrt.tools.identification.tolerances import ROUND_TRIP_BOUND
 
 DURATION_S = 13.0
 STEPPED_STEPS, STEPPED_DWELL_S = 10, 1.0
@@ -41,7 +41,7 @@ def logs(tmp_path_factory):
 
 def identify_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", "identify", *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", "identify", *args],
         capture_output=True,
         text=True,
         timeout=300,
@@ -89,8 +89,8 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
     assert np.linalg.norm(ident.payload_com_m - truth.payload_com_m) < b["payload_com_m"]
     assert "IDENTIFIED from" in text
     # the model of the identified file is the rig: its plant is the sim's (per-leg) plant
-    from hilrt.tools.rigmodel import rig_plant
-    from hilrt.tools.stewart import build_plant, for_controller_k_m
+    from hilrt.tools.design.stewart import build_plant, for_controller_k_m
+    from hilrt.tools.identification.rigmodel import rig_plant
 
     _, seen, r = for_controller_k_m(
         ident, build_plant(ident, "undamped"), platform.force_constant_n_per_a
@@ -124,8 +124,8 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
 
 def dc_compliance(plant) -> np.ndarray:
     """Static leg stroke per commanded leg force (6x6, m/N) of a continuous plant."""
+    from hilrt.rt.core.sampled import FORCE_SLICE
     from hilrt.rt.formats.channels import LEG_STROKE, PLANT_OUTPUTS, index_of
-    from hilrt.rt.sampled import FORCE_SLICE
 
     st = index_of(PLANT_OUTPUTS, LEG_STROKE)
     return plant.D[st, FORCE_SLICE] - plant.C[st] @ np.linalg.solve(
@@ -162,7 +162,7 @@ def _decimated_copy(src, dst):
 def _short_run(folder, changes):
     import yaml as _yaml
 
-    from hilrt.rt.session import execute, load_config
+    from hilrt.rt.run.session import execute, load_config
 
     path = rig.run_config(folder, "open_loop", 3.0, 1.0)
     data = _yaml.safe_load(path.read_text())

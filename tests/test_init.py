@@ -30,7 +30,7 @@ def _hilrt(cwd: Path, *args: str, env: dict | None = None) -> subprocess.Complet
     if env is None:  # the caller's systemd LOGS_DIRECTORY must not leak in
         env = {k: v for k, v in os.environ.items() if k != "LOGS_DIRECTORY"}
     return subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", *args],
         cwd=cwd,
         capture_output=True,
         text=True,

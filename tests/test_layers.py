@@ -47,12 +47,12 @@ def test_the_tree_keeps_every_contract():
 @pytest.mark.parametrize(
     ("module", "line", "contract"),
     [
-        ("rt/controller.py", "import hilrt.tools.cli", "Layers"),
-        ("rt/loop.py", "from hilrt.drivers.sim import SimDriver", "Layers"),
+        ("rt/core/controller.py", "import hilrt.tools.cli.main", "Layers"),
+        ("rt/core/loop.py", "from hilrt.drivers.sim import SimDriver", "Layers"),
         ("drivers/sim/plant.py", "from hilrt.tools import design", "Layers"),
-        ("rt/formats/ssfile.py", "import hilrt.rt.loop", "File formats"),
-        ("rt/formats/logschema.py", "import hilrt.rt.driver", "File formats"),
-        ("rt/controller.py", "import argparse", "argparse only in CLI modules"),
+        ("rt/formats/ssfile.py", "import hilrt.rt.core.loop", "File formats"),
+        ("rt/formats/logschema.py", "import hilrt.rt.driver.interface", "File formats"),
+        ("rt/core/controller.py", "import argparse", "argparse only in CLI modules"),
     ],
 )
 def test_a_backward_import_breaks_its_contract(tmp_path, module, line, contract):
@@ -75,13 +75,15 @@ def test_the_argparse_allowlist_is_exactly_the_cli_modules():
         "contracts"
     ]
     (argparse_contract,) = [c for c in contracts if "argparse" in c.get("forbidden_modules", ())]
-    allowed = {line.split(" -> ")[0] for line in argparse_contract["ignore_imports"]}
+    allowed = {line.split(" -> ")[0] for line in argparse_contract["ignored_imports"]}
     cli_files = {
         "hilrt." + ".".join(p.relative_to(ROOT).with_suffix("").parts)
         for layer in LAYERS
         for p in (ROOT / layer).rglob("*_cli.py")
     }
-    assert allowed == cli_files | {"hilrt.tools.cli"}
+    # the command line's own folder (tools/cli/) and the run command (rt/run/cli.py)
+    assert allowed == cli_files | {"hilrt.tools.cli.**", "hilrt.rt.run.cli"}
+    assert not (ROOT / "tools" / "cli" / "__init__.py").read_text("utf-8").count("import")
 
 
 def test_the_formats_contract_forbids_every_other_rt_module():

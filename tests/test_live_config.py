@@ -11,7 +11,7 @@ import pytest
 from loop_support import bench_data, merge
 
 from hilrt.drivers.sim.live_excitation import LiveExcitation
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import (
     LIVE_DEFAULT_HOST,
@@ -23,9 +23,9 @@ from hilrt.rt.formats.runconfig import (
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live import params as pr
 from hilrt.rt.live.session import bind_loop, live_config, parse_host_port
-from hilrt.rt.run_cli import overrides
-from hilrt.rt.session import effective_config_text, load_config
-from hilrt.tools.cli import build_parser
+from hilrt.rt.run.cli import overrides
+from hilrt.rt.run.session import effective_config_text, load_config
+from hilrt.tools.cli.main import build_parser
 
 BASE = Path("/tmp")
 CONTROLLER = object()

@@ -1,5 +1,5 @@
 """The live view against a real ``hilrt run`` (sim driver, real time, live server on a free
-port): hilrt's protocol client (tools/ctl.py, written from the Foxglove WebSocket spec)
+port): hilrt's protocol client (tools/ops/ctl.py, written from the Foxglove WebSocket spec)
 subscribes, sets, arms, captures; two clients at once and a third that stops reading for
 10 s. The MCAP file is read back and checked against what the clients received and
 against an independent controller reference (scipy dlsim)."""
@@ -26,11 +26,11 @@ from loop_support import (
     run_metadata,
 )
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
-from hilrt.tools.ctl import CallFailedError, LiveClient
+from hilrt.tools.ops.ctl import CallFailedError, LiveClient
 
 pytestmark = pytest.mark.realtime
 

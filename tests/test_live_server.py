@@ -1,5 +1,5 @@
 """The live server end to end: a real loop stand-in process (tests/liveproducer.py) with the
-real logger and live processes, real protocol clients: hilrt's own (tools/ctl.py, written
+real logger and live processes, real protocol clients: hilrt's own (tools/ops/ctl.py, written
 from the Foxglove WebSocket spec on ``websockets``) and the npm ``@foxglove/ws-protocol``
 client under Node (skipped when node/npm or the package cannot be had). The MCAP file is
 read back with hilrt's reader and compared with what the clients received."""
@@ -22,7 +22,7 @@ from liveproducer import PERIOD_NS
 
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
-from hilrt.tools.ctl import CallFailedError, LiveClient
+from hilrt.tools.ops.ctl import CallFailedError, LiveClient
 
 PRODUCER = Path(__file__).with_name("liveproducer.py")
 TICK = "/hilrt/live/tick"

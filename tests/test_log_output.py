@@ -78,7 +78,7 @@ def test_embedded_run_config_is_the_effective_one(tmp_path):
 def test_default_log_names_never_collide(tmp_path, monkeypatch):
     import datetime as dt
 
-    from hilrt.rt import session
+    from hilrt.rt.run import session
 
     fixed = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
 

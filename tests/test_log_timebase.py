@@ -10,8 +10,8 @@ import numpy as np
 from loop_support import run_hilrt, write_config
 
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats.excitation import DEFAULT_RAMP_S
 from hilrt.rt.formats.logread import read_log
+from hilrt.rt.signals.excitation import DEFAULT_RAMP_S
 
 SWEEP = {
     "type": "sweep",

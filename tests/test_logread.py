@@ -20,8 +20,8 @@ from mcap_ros2.decoder import DecoderFactory
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import TICK_MSG_LEN, read_base_accel, read_log, read_logs
-from hilrt.tools import cli
-from hilrt.tools.recover import recover
+from hilrt.tools.analysis.recover import recover
+from hilrt.tools.cli import main as cli
 
 PRODUCER = Path(__file__).with_name("logproducer.py")
 

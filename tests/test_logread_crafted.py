@@ -11,7 +11,7 @@ from loop_support import run_hilrt, write_config
 from mcap.writer import Writer
 
 from hilrt.rt.formats.logread import read_log
-from hilrt.tools import cli
+from hilrt.tools.cli import main as cli
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_CHUNK = 0x01, 0x06

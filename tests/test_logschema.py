@@ -11,7 +11,7 @@ import pytest
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, PAYLOAD_SLICE, Reading
+from hilrt.rt.driver.interface import BASE_SLICE, LEG_SLICE, PAYLOAD_SLICE, Reading
 from hilrt.rt.formats import logschema as ls
 
 # The message as a ROS 2 developer would write it, packed by hand (little-endian CDR).

@@ -17,12 +17,8 @@ from loop_support import (
 )
 
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.controller import Amplifier, DiscreteController
-from hilrt.rt.driver import DaqDriver, DriverContext, DriverState, between_ticks_by
-from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats.runconfig import RunConfig, load_run_config
-from hilrt.rt.formats.ssfile import load_controller, load_plant, zero_controller
-from hilrt.rt.loop import (
+from hilrt.rt.core.controller import Amplifier, DiscreteController
+from hilrt.rt.core.loop import (
     FAULT_SENSOR,
     STOP_DONE,
     STOP_OVERRUNS,
@@ -32,8 +28,12 @@ from hilrt.rt.loop import (
     Prepared,
     prepare,
 )
-from hilrt.rt.session import execute
-from hilrt.tools.cli import main
+from hilrt.rt.driver.interface import DaqDriver, DriverContext, DriverState, between_ticks_by
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.runconfig import RunConfig, load_run_config
+from hilrt.rt.formats.ssfile import load_controller, load_plant, zero_controller
+from hilrt.rt.run.session import execute
+from hilrt.tools.cli.main import main
 
 PERIOD_S = 2e-4
 
@@ -49,7 +49,7 @@ def _cfg(folder: Path, changes: dict) -> RunConfig:
 
 def _exact_z_peak(controller) -> tuple[float, float]:
     """Max over 5-100 Hz of |payload z / base z| of rt.sampled.closed_loop."""
-    from hilrt.rt.sampled import closed_loop
+    from hilrt.rt.core.sampled import closed_loop
 
     if controller is None:  # controller off: a zero-order controller with D = 0
         controller = zero_controller(PERIOD_S)
@@ -74,8 +74,8 @@ def _exact_z_peak(controller) -> tuple[float, float]:
 def test_hinf_reduces_the_z_resonance_by_14_db(tmp_path):
     """Log sweep 11-18 Hz over 35 s (0.2 Hz/s at the 14.3 Hz mode, below the 0.6 B^2 of
     docs/analysis.md) at 0.5 m/s^2, on the undamped plant: mode off vs the H-inf loop."""
-    from hilrt.tools.report import analyze_log
-    from hilrt.tools.runlog import load_run
+    from hilrt.tools.analysis.report import analyze_log
+    from hilrt.tools.analysis.runlog import load_run
 
     sweep = {
         "type": "sweep",

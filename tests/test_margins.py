@@ -1,4 +1,5 @@
-"""Margins on the sampled loop (tools/margins.py, rt/sampled.py's perturbed closed loop).
+"""Margins on the sampled loop (tools/design/margins.py, rt/core/sampled.py's perturbed closed
+loop).
 
 Independent references: fine-grid integration of the continuous plant (fractional delay),
 python-control's own interconnection of the ZOH plant, a z^-1 delay and the controller
@@ -15,12 +16,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from hilrt.rt.core.sampled import FORCE_SLICE, closed_loop, delayed_zoh
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_controller, load_plant
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
-from hilrt.rt.sampled import FORCE_SLICE, closed_loop, delayed_zoh
-from hilrt.tools.margins import (
+from hilrt.tools.design.margins import (
     Requirements,
     Sample,
     Tolerances,
@@ -31,8 +32,8 @@ from hilrt.tools.margins import (
     parse_tolerances,
     perturbed_plant,
 )
-from hilrt.tools.platform import load_platform
-from hilrt.tools.stewart import build_plant
+from hilrt.tools.design.platform import load_platform
+from hilrt.tools.design.stewart import build_plant
 
 PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
 C5 = load_controller(CONTROLLERS_DIR / "hinf_5khz.yaml")

@@ -1,4 +1,4 @@
-"""The linearized Stewart-platform model (tools/stewart.py) against independent physics.
+"""The linearized Stewart-platform model (tools/design/stewart.py) against independent physics.
 
 Every expected value is computed here from the platform file's numbers: closed-form
 vertical mode, finite differences of leg lengths, kinetic energy of rigid bodies,
@@ -20,8 +20,8 @@ from hilrt.rt.formats.channels import LEG_ACCEL, LEG_FORCE, LEG_STROKE, PLANT_IN
 from hilrt.rt.formats.ssfile import load_plant, to_statespace
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
-from hilrt.tools.platform import parse_platform
-from hilrt.tools.stewart import build_plant, inertia_matrices, jacobian, plant_matrices
+from hilrt.tools.design.platform import parse_platform
+from hilrt.tools.design.stewart import build_plant, inertia_matrices, jacobian, plant_matrices
 
 F_GRID_HZ = np.geomspace(5.0, 100.0, 6000)
 

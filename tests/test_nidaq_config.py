@@ -11,7 +11,7 @@ import pytest
 
 from hilrt.drivers.nidaq import NidaqDriver
 from hilrt.drivers.nidaq.config import parse_config
-from hilrt.rt.driver import DriverContext, DriverState
+from hilrt.rt.driver.interface import DriverContext, DriverState
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_ACCEL, LEG_CURRENT, PAYLOAD_ACCEL
 

@@ -8,7 +8,7 @@ import scipy.stats
 
 from hilrt.drivers.nidaq.driver import loopback_verdict
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, contiguous_runs, fit_gain_offset
-from hilrt.rt.driver import Reading
+from hilrt.rt.driver.interface import Reading
 
 
 def test_contiguous_runs():

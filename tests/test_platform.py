@@ -16,7 +16,7 @@ import pytest
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLATFORM_FILE
-from hilrt.tools.platform import load_platform, parse_platform
+from hilrt.tools.design.platform import load_platform, parse_platform
 
 SRC = "my_platform.yaml"
 
@@ -188,7 +188,7 @@ def test_platform_3_plant_has_the_per_leg_facts(data):
         PLANT_OUTPUTS,
         index_of,
     )
-    from hilrt.tools.stewart import build_plant
+    from hilrt.tools.design.stewart import build_plant
 
     p = parse_platform(_v3(data), SRC)
     plant = build_plant(p, "undamped")

@@ -10,7 +10,7 @@ import pytest
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLATFORM_FILE
-from hilrt.tools.platform import parse_platform
+from hilrt.tools.design.platform import parse_platform
 
 BASE = load_yaml_mapping(PLATFORM_FILE)
 

@@ -1,4 +1,4 @@
-"""hilrt.rt.ratekeeper: deadline, skip and stop arithmetic (exact, on a virtual clock),
+"""hilrt.rt.core.ratekeeper: deadline, skip and stop arithmetic (exact, on a virtual clock),
 and the same logic on real sleeps with a deliberately slow body. No speed claims."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from hilrt.rt.ratekeeper import RateKeeper, VirtualClock
-from hilrt.rt.realtime import monotonic_ns
+from hilrt.rt.core.ratekeeper import RateKeeper, VirtualClock
+from hilrt.rt.core.realtime import monotonic_ns
 
 P = 1_000_000  # 1 ms
 

@@ -8,11 +8,11 @@ import pytest
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.realism import N_SENSED, parse_realism
-from hilrt.rt.driver import N_READING, Command, DriverContext, Reading
+from hilrt.rt.core.sampled import sampled_plant
+from hilrt.rt.driver.interface import N_READING, Command, DriverContext, Reading
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import PLANTS_DIR
-from hilrt.rt.sampled import sampled_plant
 
 PERIOD_NS = 1_000_000
 T = 1e-3

@@ -15,10 +15,10 @@ from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import command_latency_ticks, rig_from_run_config
 from hilrt.drivers.sim.antialias import N_FILTERED, with_anti_alias
 from hilrt.drivers.sim.realism import N_SENSED, parse_realism
+from hilrt.rt.core.sampled import FORCE_SLICE, sampled_plant
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
 from hilrt.rt.paths import CONFIG_DIR, PLANTS_DIR
-from hilrt.rt.sampled import FORCE_SLICE, sampled_plant
 
 PLANT = load_plant(PLANTS_DIR / "stewart_undamped.yaml")
 

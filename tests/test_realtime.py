@@ -1,4 +1,4 @@
-"""hilrt.rt.realtime: absolute sleeps with real signals, configure_realtime in real
+"""hilrt.rt.core.realtime: absolute sleeps with real signals, configure_realtime in real
 child processes (privileged and dropped to an unprivileged user), the GC guard."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from hilrt.rt.realtime import (
+from hilrt.rt.core.realtime import (
     AbsoluteSleeper,
     CompiledSleeper,
     GcGuard,
@@ -144,7 +144,7 @@ def test_priority_out_of_range_is_rejected():
 CHILD = textwrap.dedent(
     """
     import json, os, sys
-    from hilrt.rt.realtime import configure_realtime
+    from hilrt.rt.core.realtime import configure_realtime
     prio, cpus = json.loads(sys.argv[1])
     r = configure_realtime(prio, cpus, lock_memory=True)
     vmlck = [l.split()[1] for l in open("/proc/self/status") if l.startswith("VmLck:")][0]
@@ -189,7 +189,7 @@ def test_configure_realtime_warns_with_the_fix_when_not_permitted():
     # the child runs as nobody: it must be able to reach this interpreter and this
     # checkout (a clone in a 0700 folder, as `mktemp -d` makes, is out of its reach)
     probe = subprocess.run(
-        [*drop, sys.executable, "-c", "import hilrt.rt.realtime"],
+        [*drop, sys.executable, "-c", "import hilrt.rt.core.realtime"],
         capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
     if probe.returncode != 0:
@@ -241,7 +241,7 @@ def test_gc_guard_keeps_a_disabled_collector_disabled():
 
 
 def test_spin_finish_sleeper_never_returns_before_the_deadline():
-    from hilrt.rt.realtime import SpinFinishSleeper, monotonic_ns
+    from hilrt.rt.core.realtime import SpinFinishSleeper, monotonic_ns
 
     sleeper = SpinFinishSleeper(50_000)
     for offset_ns in (-10_000, 0, 20_000, 200_000, 1_000_000):

@@ -25,7 +25,7 @@ from loop_support import (
 )
 
 from hilrt.rt.formats.ssfile import load_controller
-from hilrt.tools.cli import main
+from hilrt.tools.cli.main import main
 
 LIMIT_A = 0.42
 RATE_HZ = 5000

@@ -32,7 +32,7 @@ def _start_under_notify(tmp_path, watchdog_usec: int, duration_s: float, timeout
     argv = [
         sys.executable,
         "-m",
-        "hilrt.tools.cli",
+        "hilrt.tools.cli.main",
         "run",
         str(BENCH),
         "--duration",

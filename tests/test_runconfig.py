@@ -10,9 +10,9 @@ from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
-from hilrt.rt.run_cli import overrides
-from hilrt.rt.session import effective_config_text, load_config
-from hilrt.tools.cli import build_parser
+from hilrt.rt.run.cli import overrides
+from hilrt.rt.run.session import effective_config_text, load_config
+from hilrt.tools.cli.main import build_parser
 
 MINIMAL = {"format": "hilrt.run/1", "driver": {"name": "sim", "plant": "p.yaml"}}
 

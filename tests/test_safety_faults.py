@@ -12,13 +12,13 @@ import pytest
 import yaml
 from loop_support import CONTROLLER_5KHZ, write_config
 
-from hilrt.rt import loop as loop_mod
-from hilrt.rt.controller import DiscreteController
+from hilrt.rt.core import loop as loop_mod
+from hilrt.rt.core.controller import DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import INPUT_BOUND_MPS2, load_controller, parse_controller
-from hilrt.rt.session import EXIT_SAFETY_STOP, execute, exit_status
+from hilrt.rt.run.session import EXIT_SAFETY_STOP, execute, exit_status
 
 
 def _cfg(tmp_path: Path, changes: dict | None = None, duration_s: float = 0.2):
@@ -236,7 +236,7 @@ def test_static_gain_reload_reports_the_measured_step(tmp_path, monkeypatch):
 
 
 def test_nan_force_from_the_compiled_step_never_reaches_the_amplifiers(tmp_path, monkeypatch):
-    """The compiled per-tick step (rt/kernel.c) has its own output guard: a controller state
+    """The compiled per-tick step (rt/core/kernel.c) has its own output guard: a controller state
     turned NaN after the 5th driven tick gives a NaN force on the next, which must be 0 A,
     FAULT_OUTPUT that tick, and a latched FAULT, as on the Python path."""
     cfg, log = _cfg(tmp_path)

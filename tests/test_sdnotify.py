@@ -1,4 +1,4 @@
-"""hilrt.rt.sdnotify: the test plays systemd — a real AF_UNIX datagram socket as
+"""hilrt.rt.core.sdnotify: the test plays systemd — a real AF_UNIX datagram socket as
 NOTIFY_SOCKET, WATCHDOG_USEC/WATCHDOG_PID, and a real child process (the "logger")
 that pets the watchdog while the heartbeat in shared memory (bumped here, playing
 the loop) advances."""
@@ -17,7 +17,7 @@ import uuid
 
 import pytest
 
-from hilrt.rt.sdnotify import (
+from hilrt.rt.core.sdnotify import (
     Heartbeat,
     HeartbeatWatchdog,
     SdNotifier,
@@ -88,7 +88,7 @@ def test_heartbeat_counts_in_a_shared_buffer():
 LOGGER = textwrap.dedent(
     """
     import mmap, signal, sys, time
-    from hilrt.rt.sdnotify import Heartbeat, HeartbeatWatchdog, SdNotifier
+    from hilrt.rt.core.sdnotify import Heartbeat, HeartbeatWatchdog, SdNotifier
     f = open(sys.argv[1], "r+b")
     hb = Heartbeat(mmap.mmap(f.fileno(), 8))
     stop = []

@@ -1,4 +1,4 @@
-"""rt/sensor_offsets.py: the arm-time offset window, against numpy's mean and std."""
+"""rt/core/sensor_offsets.py: the arm-time offset window, against numpy's mean and std."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from hilrt.rt.sensor_offsets import OffsetAccumulator, check_offsets
+from hilrt.rt.core.sensor_offsets import OffsetAccumulator, check_offsets
 
 NAMES = tuple(f"leg{i}_accel" for i in range(1, 7))
 

@@ -15,11 +15,10 @@ import pytest
 import yaml
 from loop_support import bench_data, merge
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.runconfig import load_run_config
-from hilrt.rt.paths import PROJECT_ROOT
-from hilrt.rt.service import (
+from hilrt.rt.ops.service import (
     ARM_STEP,
     CONFIG_DIR,
     RUN_CONFIG_NAME,
@@ -27,6 +26,7 @@ from hilrt.rt.service import (
     parse_unit,
     unit_setting,
 )
+from hilrt.rt.paths import PROJECT_ROOT
 
 VENV_HILRT = Path(sys.executable).parent / "hilrt"
 SHIPPED = PROJECT_ROOT / "config"

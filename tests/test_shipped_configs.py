@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from hilrt.rt.driver import DriverContext
-from hilrt.rt.driver_registry import driver_class
+from hilrt.rt.driver.interface import DriverContext
+from hilrt.rt.driver.registry import driver_class
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller
 

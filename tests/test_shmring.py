@@ -188,7 +188,7 @@ def test_push_waiting_waits_for_room_and_drops_only_after_the_timeout():
 
 
 def test_compiled_push_is_the_same_protocol_and_mixes_with_the_python_push(ring, compiled_kernel):
-    """The C push (rt/kernel.c) beside the Python one on one ring: order, wrap-around,
+    """The C push (rt/core/kernel.c) beside the Python one on one ring: order, wrap-around,
     a full ring drops without overwriting, counters and heartbeat, read back by the
     consumer's own read."""
     k = compiled_kernel

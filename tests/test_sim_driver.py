@@ -19,7 +19,7 @@ import scipy.signal
 
 from hilrt.drivers.sim import SimDriver
 from hilrt.drivers.sim.plant import DiscretePlant
-from hilrt.rt.driver import (
+from hilrt.rt.driver.interface import (
     N_READING,
     Command,
     DriverContext,
@@ -27,7 +27,7 @@ from hilrt.rt.driver import (
     LifecycleError,
     Reading,
 )
-from hilrt.rt.driver_registry import driver_class
+from hilrt.rt.driver.registry import driver_class
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.formats.ssfile import PlantFile, load_plant, save_plant, to_statespace

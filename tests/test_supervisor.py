@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from loop_support import CONTROLLER_5KHZ
 
-from hilrt.rt import supervisor as sv
-from hilrt.rt.controller import Amplifier, DiscreteController
+from hilrt.rt.core import supervisor as sv
+from hilrt.rt.core.controller import Amplifier, DiscreteController
 from hilrt.rt.formats.ssfile import load_controller
 
 PERIOD_NS = 200_000

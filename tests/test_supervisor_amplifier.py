@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import scipy.signal
 
-from hilrt.rt.amplifier_limits import SlewLimit, ThermalLimit
+from hilrt.rt.core.amplifier_limits import SlewLimit, ThermalLimit
 
 PERIOD_NS = 200_000
 T_S = PERIOD_NS * 1e-9

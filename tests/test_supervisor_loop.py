@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from loop_support import read_mcap, run_hilrt, write_config
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 
 pytestmark = pytest.mark.realtime

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "supervisor.md"
 PERIOD_NS = 1_000_000  # 1 ms: the windows below are whole ticks

@@ -19,7 +19,7 @@ from test_platform import edited
 from hilrt.rt.formats.ssfile import to_statespace
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
-from hilrt.tools.calibrate import (
+from hilrt.tools.design.calibrate import (
     PARAMETERS,
     calibrate,
     cost_of,
@@ -33,7 +33,7 @@ from hilrt.tools.calibrate import (
 
 def hilrt(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", *args],
         capture_output=True,
         text=True,
         cwd=PROJECT_ROOT,
@@ -109,7 +109,7 @@ def test_synth_refuses_bad_flags(tmp_path, flags, field):
     proc = hilrt("synth", str(PLATFORM_FILE), "-o", str(out / "hinf.yaml"), *flags)
     line = _assert_refused(proc, "synth", f"{field}: ")
     if flags[1] == "100":  # the full order: plant 12 + 6 copies of the weights + 6 Pade
-        from hilrt.tools.synthesis import parse_settings
+        from hilrt.tools.design.synthesis import parse_settings
 
         settings = parse_settings(yaml.safe_load(PLATFORM_FILE.read_text()), None)
         nw = sum(len(settings.weights[k].den) - 1 for k in ("W1", "Wu", "Wn"))

@@ -1,4 +1,4 @@
-"""The H-infinity design: the shipped controller checked independently of tools/design.py
+"""The H-infinity design: the shipped controller checked independently of tools/design/pipeline.py
 (python-control, scipy), the synthesis helpers on small known systems, and one real
 `hilrt synth` run that must reproduce the shipped files.
 """
@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from hilrt.rt.core.sampled import closed_loop
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import file_sha256, load_controller, load_plant, to_statespace
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE, PROJECT_ROOT
-from hilrt.rt.sampled import closed_loop
-from hilrt.tools.platform import parse_platform
-from hilrt.tools.synthesis import (
+from hilrt.tools.design.platform import parse_platform
+from hilrt.tools.design.synthesis import (
     check_rate,
     generalized_plant,
     parse_settings,
@@ -299,7 +299,7 @@ def synth_run(tmp_path_factory):
     target = out / "hinf_5khz.yaml"
     cmd = ["synth", str(PLATFORM_FILE), "-o", str(target)]  # refused if a requirement is missed
     proc = subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", *cmd],
+        [sys.executable, "-m", "hilrt.tools.cli.main", *cmd],
         capture_output=True,
         text=True,
         cwd=PROJECT_ROOT,

@@ -18,8 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from hilrt.rt.paths import PROJECT_ROOT
-from hilrt.rt.service import (
+from hilrt.rt.ops.service import (
     ENABLE_STEP,
     UNIT_TEMPLATE,
     _world_traversable,
@@ -27,6 +26,7 @@ from hilrt.rt.service import (
     render_unit,
     unit_launch_argv,
 )
+from hilrt.rt.paths import PROJECT_ROOT
 
 IS_ROOT = os.geteuid() == 0
 VENV_HILRT = Path(sys.executable).parent / "hilrt"
@@ -130,7 +130,7 @@ def test_systemd_analyze_verify_does_catch_a_broken_unit(tmp_path):
 
 def hilrt_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hilrt.tools.cli", *args],
+        [sys.executable, "-m", "hilrt.tools.cli.main", *args],
         capture_output=True,
         text=True,
         timeout=120,

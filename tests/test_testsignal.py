@@ -1,4 +1,4 @@
-"""Identification test signals (hilrt.rt.formats.testsignal): the config, the closed-form
+"""Identification test signals (hilrt.rt.signals.testsignal): the config, the closed-form
 signals checked against numpy's FFT, the current bound, and older log versions reading."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
-from hilrt.rt.formats import testsignal as ts
+from hilrt.rt.signals import testsignal as ts
 
 RATE = 5000.0
 

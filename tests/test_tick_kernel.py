@@ -1,5 +1,5 @@
-"""The compiled per-tick step (rt/kernel.c hilrt_kernel_check / hilrt_kernel_tick, bound by
-hilrt.rt.kernel.TickStep; the sim driver's hilrt_kernel_read / _write) against the Python
+"""The compiled per-tick step (rt/core/kernel.c hilrt_kernel_check / hilrt_kernel_tick, bound by
+hilrt.rt.core.kernel.TickStep; the sim driver's hilrt_kernel_read / _write) against the Python
 calls: two real ``hilrt run`` processes, ``HILRT_KERNEL=0`` and the default, logging every
 tick; the logs (read with hilrt.rt.formats.logread) hold the same tick records byte for
 byte apart from the two measured times, with sensor noise, quantization, NaN / stale /
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from loop_support import hilrt_run_argv, write_config
 
-from hilrt.rt import kernel
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import kernel
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
 
@@ -69,7 +69,7 @@ def _same(tmp_path, cfg):
     py, py_ticks, py_fused = _run(cfg, tmp_path / "python.mcap", compiled=False)
     c, c_ticks, c_fused = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
     assert "tick: Python (kernel disabled (HILRT_KERNEL=0))" in py.stderr
-    assert "tick: compiled step (rt/kernel.c), driver read/write compiled" in c.stderr
+    assert "tick: compiled step (rt/core/kernel.c), driver read/write compiled" in c.stderr
     assert py.returncode == c.returncode
     assert len(py_ticks) == len(c_ticks) > 1000
     assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit
@@ -104,7 +104,7 @@ def test_calibration_slew_thermal_and_watchdog_give_the_same_records(tmp_path):
 
 @needs_kernel
 def test_fused_ticks_give_the_same_records_through_calibration_saturation_and_fault(tmp_path):
-    """The fused tick (rt/kernel.c hilrt_tick_fused: read to push in one call) runs the
+    """The fused tick (rt/core/kernel.c hilrt_tick_fused: read to push in one call) runs the
     quiet ticks: ACTIVE with the measured offsets subtracted, FAULT at 0 A. The ticks it
     hands back (a clipped leg), the calibration, the soft start and the saturation count
     run in Python. The records are the Python path's bit for bit."""
@@ -137,9 +137,9 @@ def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
 
 @needs_kernel
 def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
-    from hilrt.rt.batch import tick_refusal
-    from hilrt.rt.loop import Loop, prepare
-    from hilrt.rt.session import load_config
+    from hilrt.rt.core.batch import tick_refusal
+    from hilrt.rt.core.loop import Loop, prepare
+    from hilrt.rt.run.session import load_config
 
     cfg = load_config(_config(tmp_path, 0.5, faults=False), free_run=True, log_enabled=False)
     cfg.driver["realism"] = {"force_constant_rel": 0.05}

@@ -12,7 +12,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats import yamlio
 from hilrt.rt.formats.runconfig import load_run_config
 from hilrt.rt.formats.ssfile import load_controller, load_plant
-from hilrt.tools.platform import load_platform
+from hilrt.tools.design.platform import load_platform
 
 BOMB = "\n".join(
     ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']

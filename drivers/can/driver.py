@@ -13,8 +13,9 @@ Run config (``driver:`` section)::
       interlock_timeout_s: 0.03      # status frame older than this: interlock open
 
 Relative paths resolve against the run config's folder and the per-leg current clip is the
-controller file's (both from :class:`~hilrt.rt.driver.DriverContext`); a ``current_limit_a``
-in the driver section may only lower it (an amplifier rated below the controller's limit).
+controller file's (both from
+:class:`~hilrt.rt.driver.interface.DriverContext`); a ``current_limit_a`` in the driver
+section may only lower it (an amplifier rated below the controller's limit).
 
 Per tick: :meth:`read` sends SYNC (counter k mod 2^w), then receives sensor frames
 until every one is fresh or the deadline passes; :meth:`write` sends the current
@@ -51,7 +52,7 @@ from hilrt.drivers.can.dbc import (
     load_layout,
 )
 from hilrt.drivers.can.faults import ERROR_BUS_OFF, ERROR_RESTARTED, classify_error_frame
-from hilrt.rt.driver import (
+from hilrt.rt.driver.interface import (
     FAULT_BUS_ERROR,
     FAULT_BUS_OFF,
     FAULT_NONE,

@@ -1,5 +1,5 @@
 """Run a DAQ driver for N ticks with a command callback (tests, benchmarks, the lead's
-full-loop comparisons). Works for any :class:`~hilrt.rt.driver.DaqDriver`."""
+full-loop comparisons). Works for any :class:`~hilrt.rt.driver.interface.DaqDriver`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hilrt.rt.driver import N_READING, Command, DaqDriver, Reading
+from hilrt.rt.driver.interface import N_READING, Command, DaqDriver, Reading
 
 CommandFn = Callable[[int, Reading, Command], None]
 """``fn(k, reading, command)``: fill ``command`` (A, enable) for tick k from the reading."""

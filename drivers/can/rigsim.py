@@ -10,7 +10,7 @@ sends it first in its answer to a SYNC: at the first SYNC, whenever its cycle ti
 passed since the last one (in SYNCs of ``period_s``), and at once when the interlock
 changes (``interlock_open`` in the fault schedule, or :attr:`interlock_closed`).
 Same plant file, same excitation
-(:func:`hilrt.rt.formats.excitation.parse_excitation`, same seed derivation as
+(:func:`hilrt.rt.signals.excitation.parse_excitation`, same seed derivation as
 the sim driver) -> the same readings as the ``sim`` driver, within the DBC
 quantization.
 
@@ -81,12 +81,12 @@ from hilrt.drivers.can.faults import (
 )
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.realism import Realism, parse_realism
+from hilrt.rt.core.sampled import N_EXOGENOUS
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS, READING_CHANNELS
-from hilrt.rt.formats.excitation import Excitation, parse_excitation
 from hilrt.rt.formats.ssfile import DEFAULT_CURRENT_LIMIT_A, PlantFile, load_plant
 from hilrt.rt.formats.yamlio import load_yaml_mapping
-from hilrt.rt.sampled import N_EXOGENOUS
+from hilrt.rt.signals.excitation import Excitation, parse_excitation
 from hilrt.rt.validate import Fields, positive
 
 N_MEASURED = 9
@@ -100,7 +100,7 @@ class RigSimulator:
 
     ``bus`` is an open python-can bus; ``layout`` the validated DBC layout;
     ``plant`` a PlantFile stepped at ``period_s``; ``excitation`` a generator from
-    :mod:`hilrt.rt.formats.excitation` (None: no base motion).
+    :mod:`hilrt.rt.signals.excitation` (None: no base motion).
     """
 
     def __init__(

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilrt.drivers.nidaq.interlock import InterlockConfig, parse_interlock
-from hilrt.rt.driver import DriverContext
+from hilrt.rt.driver.interface import DriverContext
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import (
     BASE_ACCEL,

@@ -29,7 +29,7 @@ import numpy as np
 from hilrt.drivers.nidaq.config import CONFIG_KEYS, NidaqConfig, parse_config
 from hilrt.drivers.nidaq.interlock import InterlockInput
 from hilrt.drivers.nidaq.scaling import AiScaling, AoScaling, fit_gain_offset
-from hilrt.rt.driver import (
+from hilrt.rt.driver.interface import (
     FAULT_HARDWARE,
     FAULT_NONE,
     Command,

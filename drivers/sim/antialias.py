@@ -4,7 +4,7 @@ A real DAQ channel low-passes the accelerometer signal before it is sampled (sig
 conditioner or ADC front end). Here each measured channel (legs and payload, the first
 :data:`N_FILTERED` plant outputs) passes a Butterworth low-pass of ``order`` with its
 -3 dB point at ``cutoff_hz``; the filter's states are appended to the plant's, so the
-loop's exact ZOH discretisation (:mod:`hilrt.rt.sampled`) samples the *filtered* signal
+loop's exact ZOH discretisation (:mod:`hilrt.rt.core.sampled`) samples the *filtered* signal
 exactly, with no per-tick cost beyond the larger state vector. The stroke outputs and
 the base reference channels (the excitation itself) are not filtered.
 

@@ -47,9 +47,11 @@ from hilrt.drivers.sim.live_excitation import LiveExcitation
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
-from hilrt.rt import kernel as kn
-from hilrt.rt.batch import PlantBatch
-from hilrt.rt.driver import (
+from hilrt.rt.core import kernel as kn
+from hilrt.rt.core.batch import PlantBatch
+from hilrt.rt.core.kernel import C_EDGE, C_ROW, C_TICK
+from hilrt.rt.core.sampled import N_EXOGENOUS
+from hilrt.rt.driver.interface import (
     BASE_SLICE,
     FAULT_NONE,
     N_READING,
@@ -59,10 +61,8 @@ from hilrt.rt.driver import (
 )
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
-from hilrt.rt.formats.excitation import Excitation, parse_excitation
 from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
-from hilrt.rt.kernel import C_EDGE, C_ROW, C_TICK
-from hilrt.rt.sampled import N_EXOGENOUS
+from hilrt.rt.signals.excitation import Excitation, parse_excitation
 from hilrt.rt.validate import Fields, finite_number
 
 _copyto, _multiply = np.copyto, np.multiply
@@ -133,7 +133,7 @@ class SimDriver(DaqDriver):
         self._counts = array("q", [0, 0, 0])
         """[next row ``read`` uses (0 .. 2 block_ticks), the row where the block being read
         ends (block_ticks or 2 block_ticks), the next tick]: int64 words that the compiled
-        fused tick (rt/kernel.c, :attr:`PlantBatch.counters`) advances as ``read`` does."""
+        fused tick (rt/core/kernel.c, :attr:`PlantBatch.counters`) advances as ``read`` does."""
         self.t0_ns = 0
         self.counters = {"sim_faults_injected": 0, "sim_blocks_finished_in_read": 0}
         """``sim_blocks_finished_in_read``: blocks whose fill ``read`` had to finish because
@@ -319,7 +319,7 @@ class SimDriver(DaqDriver):
         self._kernel = None
         """The compiled read/write's arguments (:meth:`use_compiled_io`), or None."""
         self._kread = None
-        """``(read, pointer array address)`` of the compiled read (rt/kernel.c), bound to
+        """``(read, pointer array address)`` of the compiled read (rt/core/kernel.c), bound to
         the reading buffer (:meth:`_bind`), or None: the numpy calls."""
         self._kwrite = None
         """``(write, address, current_a)``: the compiled write bound to a command's current
@@ -334,7 +334,7 @@ class SimDriver(DaqDriver):
     """The row where the block being read ends (block_ticks or 2 block_ticks)."""
 
     def use_compiled_io(self) -> bool:
-        """From the next tick, ``read`` and ``write`` as one C call each (rt/kernel.c; the
+        """From the next tick, ``read`` and ``write`` as one C call each (rt/core/kernel.c; the
         same arithmetic bit for bit) when the kernel supports this config; the loop asks
         when its own tick is compiled. Returns whether they are."""
         self._kernel = self._kernel_args()
@@ -538,7 +538,7 @@ class SimDriver(DaqDriver):
         return self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
 
     def batch_view(self, reading: Reading) -> PlantBatch:
-        """The buffers for the batch kernel (hilrt.rt.batch), valid for this activation."""
+        """The buffers for the batch kernel (hilrt.rt.core.batch), valid for this activation."""
         P, sensors = self.plant, self.sensors
         assert P is not None
         return PlantBatch(

@@ -1,15 +1,15 @@
 """Exact discrete replay of a continuous hilrt.plant/1 at the loop period.
 
 The timing convention and the ZOH discretization are the loop's, defined once in
-:mod:`hilrt.rt.sampled`; :class:`DiscretePlant` steps them tick by tick.
+:mod:`hilrt.rt.core.sampled`; :class:`DiscretePlant` steps them tick by tick.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from hilrt.rt.core.sampled import N_EXOGENOUS, zoh
 from hilrt.rt.formats.ssfile import PlantFile
-from hilrt.rt.sampled import N_EXOGENOUS, zoh
 
 
 class DiscretePlant:

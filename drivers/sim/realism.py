@@ -19,7 +19,7 @@ driver's noise and quantization (``sensor_noise``). The k_M spread multiplies ea
 applied force. The latency is exact: a command u[j] applied from (j + d) T on gives
 ``x[k+1] = Ad x + Bw w + Gamma(T) u_old + B0 (u_new - u_old)`` with
 ``u_new = u[k-m]``, ``u_old = u[k-m-1]``, ``B0 = Gamma((1-f) T)``
-(:func:`hilrt.rt.sampled.delayed_zoh`, the same model the margins use), and the sample
+(:func:`hilrt.rt.core.sampled.delayed_zoh`, the same model the margins use), and the sample
 at kT sees the force then in effect. With one latency per leg, each leg's column of
 ``B0`` and its ``m`` are its own. The anti-alias filter is folded into the continuous
 plant before discretisation (:mod:`hilrt.drivers.sim.antialias`), so it is exact too.
@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 
 from hilrt.drivers.sim.antialias import MAX_ORDER, with_anti_alias
-from hilrt.rt.driver import N_READING
+from hilrt.rt.core.sampled import FORCE_SLICE, delayed_zoh
+from hilrt.rt.driver.interface import N_READING
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import N_LEGS
 from hilrt.rt.formats.ssfile import PlantFile
-from hilrt.rt.sampled import FORCE_SLICE, delayed_zoh
 from hilrt.rt.validate import Fields, number
 
 REALISM_KEYS = (

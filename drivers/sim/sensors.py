@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.driver import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
+from hilrt.rt.driver.interface import BASE_SLICE, LEG_SLICE, N_READING, PAYLOAD_SLICE
 from hilrt.rt.validate import Fields, number
 
 NOISE_KEYS = ("legs_rms_mps2", "payload_rms_mps2", "base_rms_mps2", "quantization_step_mps2")

@@ -42,7 +42,7 @@ PLANT_OUTPUTS = (*LEG_ACCEL, *PAYLOAD_ACCEL, *LEG_STROKE)
 CONTROLLER_INPUTS = LEG_ACCEL
 CONTROLLER_OUTPUTS = LEG_FORCE
 
-# Reading channel order (see hilrt.rt.driver.Reading): legs, payload, base.
+# Reading channel order (see hilrt.rt.driver.interface.Reading): legs, payload, base.
 READING_CHANNELS = (*LEG_ACCEL, *PAYLOAD_ACCEL, *BASE_ACCEL)
 
 

@@ -66,7 +66,9 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("wake_latency_ns", "int64", 1, "actual wake-up minus deadline, ns"),
     Field("compute_ns", "int64", 1, "read -> write -> hand-off duration, ns"),
     Field("overruns", "uint64", 1, "cumulative overrun count"),
-    Field("supervisor_state", "uint64", 1, "hilrt.rt.supervisor state (0 DISARMED .. 5 FAULT)"),
+    Field(
+        "supervisor_state", "uint64", 1, "hilrt.rt.core.supervisor state (0 DISARMED .. 5 FAULT)"
+    ),
     Field("output_scale", "float64", 1, "force scale 0..1: supervisor's x live output_scale"),
     Field("test_force_n", "float64", 6, "identification test force added to force_cmd_n, N"),
 )
@@ -136,7 +138,7 @@ class TickRecord:
     their length, scalar fields 1-element arrays (``rec.tick[0] = k``). Writing
     through the views costs no allocation. ``reading_values`` is the float64[12]
     view over leg, payload and base accelerations (the order of
-    :class:`hilrt.rt.driver.Reading`), to pass as ``Reading(values=...)``.
+    :class:`hilrt.rt.driver.interface.Reading`), to pass as ``Reading(values=...)``.
     ``buf`` is what goes into the ring.
     """
 
@@ -252,7 +254,7 @@ EV_SATURATION = 8
 EV_INVALID_CHANNELS = 9
 EV_INFO = 10
 EV_SUPERVISOR = 11
-"""A supervisor record: int arg hilrt.rt.supervisor.pack(...), float arg its value."""
+"""A supervisor record: int arg hilrt.rt.core.supervisor.pack(...), float arg its value."""
 # Logger events (made by the logger process itself).
 EV_TICKS_DROPPED = 100
 EV_EVENTS_DROPPED = 101

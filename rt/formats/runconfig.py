@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt.formats.testsignal import TestSignalConfig, parse_identification
+from hilrt.rt.formats.identification import TestSignalConfig, parse_identification
 from hilrt.rt.formats.yamlio import load_yaml_document
 from hilrt.rt.validate import Fields, number
 
@@ -277,7 +277,7 @@ class RunConfig:
     """Sleep to this long before each deadline, then spin (0: plain absolute sleep)."""
     helper_cpus: str | list[int] | None = "auto"
     """CPUs of the logger and live-server processes: "auto" (those the loop is not pinned
-    to), a list, or None (as spawned); hilrt.rt.realtime.place_helpers."""
+    to), a list, or None (as spawned); hilrt.rt.core.realtime.place_helpers."""
     helper_nice: int | None = HELPER_NICE
     """Their niceness (with SCHED_BATCH) while the loop runs real time; None: as spawned."""
     log_enabled: bool = True
@@ -292,7 +292,7 @@ class RunConfig:
     supervisor: SupervisorConfig = field(default_factory=lambda: SupervisorConfig())
     live: LiveSection = field(default_factory=LiveSection)
     identification: TestSignalConfig | None = None
-    """The ``identification:`` test signal (hilrt.rt.formats.testsignal), or None."""
+    """The ``identification:`` test signal (hilrt.rt.signals.testsignal), or None."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property

@@ -3,7 +3,7 @@
 ``EV_SUPERVISOR`` event record (docs/log-format.md, docs/supervisor.md).
 
 Part of the log format, so a reader decodes any log without the runtime; the state
-machine itself is :mod:`hilrt.rt.supervisor`.
+machine itself is :mod:`hilrt.rt.core.supervisor`.
 """
 
 from __future__ import annotations

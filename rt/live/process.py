@@ -20,7 +20,6 @@ import time
 import traceback
 from typing import Any
 
-from hilrt.rt.children import CHILD_IGNORED_SIGNALS, signals_ignored
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live.config import LiveConfig
@@ -28,6 +27,7 @@ from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
 from hilrt.rt.log.stats import StatsWindow
+from hilrt.rt.run.children import CHILD_IGNORED_SIGNALS, signals_ignored
 
 LIVE_NICE = 10
 """The live process's niceness increment: on a busy machine (a free run, 2 cores) the

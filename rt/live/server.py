@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt import supervisor as sv
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live import params as pr
@@ -363,7 +363,7 @@ class LiveServer:
         """The loop reloaded the controller file: publish that file's margins (read again
         here; unchanged, with a warning, when it no longer reads)."""
         from hilrt.rt.formats.ssfile import load_controller
-        from hilrt.rt.session import controller_metadata
+        from hilrt.rt.run.session import controller_metadata
 
         path = self.cfg.controller_path
         if not path:

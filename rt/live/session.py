@@ -13,8 +13,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from hilrt.rt import supervisor as sv
-from hilrt.rt.console import logger as console_logger
+from hilrt.rt.core import supervisor as sv
+from hilrt.rt.core.console import logger as console_logger
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import LiveSection, check_live_bind
 from hilrt.rt.live import mailbox as mb
@@ -51,9 +51,9 @@ def live_config(cfg, controller_file=None) -> Any:
     ``controller.margins`` is the controller file's design margins as the log's run
     metadata carries them (the same JSON text, ``controller_margins``); "" without. The
     loop's event codes and fault names go along, so the live events read as the log's."""
+    from hilrt.rt.core.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
     from hilrt.rt.live.config import LiveConfig
-    from hilrt.rt.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
-    from hilrt.rt.session import controller_metadata
+    from hilrt.rt.run.session import controller_metadata
 
     sec = cfg.live
     tls = {}

@@ -62,7 +62,7 @@ class LogConfig:
     node_name: str = "hilrt"
     systemd_watchdog: bool = True
     """Pet systemd's watchdog from the logger while the loop's heartbeat advances
-    (``hilrt.rt.sdnotify.HeartbeatWatchdog``; a no-op outside systemd)."""
+    (``hilrt.rt.core.sdnotify.HeartbeatWatchdog``; a no-op outside systemd)."""
 
     def validate(self) -> None:
         """InputError for settings that cannot work (before anything starts)."""

@@ -22,13 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt import kernel
-from hilrt.rt.children import signals_ignored
+from hilrt.rt.core import kernel
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.log.config import LogConfig
 from hilrt.rt.log.process import logger_main
 from hilrt.rt.log.ring import ShmRing
+from hilrt.rt.run.children import signals_ignored
 
 FREE_RUN_WAIT_S = 5.0
 """Longest a free run waits for room in the tick ring before it drops a record, s."""
@@ -130,7 +130,7 @@ class LogHandle:
 
     def tick_pusher(self, buf: np.ndarray, *, wait: bool = False) -> Callable[[], object]:
         """The loop's per-tick hand-off of this one record buffer, as a call with no
-        arguments: the ring's push in C (rt/kernel.c ``hilrt_ring_push``, one call, no
+        arguments: the ring's push in C (rt/core/kernel.c ``hilrt_ring_push``, one call, no
         Python frame) where the compiled kernel is built, else :meth:`push_tick_buffer`;
         ``wait`` (free runs): :meth:`push_tick_buffer_waiting`, always in Python."""
         if wait:
@@ -142,7 +142,7 @@ class LogHandle:
 
     def tick_ring_args(self, buf: np.ndarray) -> int:
         """The tick ring's push arguments for this record buffer, for the fused tick in C
-        (rt/kernel.c ``hilrt_tick_fused``, ``P_RING``): an address, kept alive with the
+        (rt/core/kernel.c ``hilrt_tick_fused``, ``P_RING``): an address, kept alive with the
         ring. Its pushes and this handle's mix on the ring."""
         return self._ticks.compiled_push_args(buf)
 

@@ -19,10 +19,10 @@ statistics :mod:`hilrt.rt.log.stats`'. The logger process:
 - guards free disk space (``min_free_bytes``): policy ``stop_logging`` (finish the
   file, discard and count what follows) or ``stop_loop`` (set the loop-stop flag
   in the ring header, keep logging until the loop stops);
-- pets systemd's watchdog (:class:`hilrt.rt.sdnotify.HeartbeatWatchdog`) only while
+- pets systemd's watchdog (:class:`hilrt.rt.core.sdnotify.HeartbeatWatchdog`) only while
   the loop's heartbeat counter advances, and logs a ``heartbeat_stall`` event when
   it stops for ``heartbeat_timeout_s``;
-- reports warnings and faults on the console (rate-limited, :mod:`hilrt.rt.console`).
+- reports warnings and faults on the console (rate-limited, :mod:`hilrt.rt.core.console`).
 
 The file format is described in docs/log-format.md.
 """
@@ -42,9 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.children import CHILD_IGNORED_SIGNALS
-from hilrt.rt.console import FOXGLOVE_TO_LOGGING, RateLimited
-from hilrt.rt.console import logger as console_logger
+from hilrt.rt.core.console import FOXGLOVE_TO_LOGGING, RateLimited
+from hilrt.rt.core.console import logger as console_logger
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.log.config import LogConfig
@@ -58,6 +57,7 @@ from hilrt.rt.log.ring import (
     ShmRing,
 )
 from hilrt.rt.log.stats import StatsWindow
+from hilrt.rt.run.children import CHILD_IGNORED_SIGNALS
 
 """Signals the logger process ignores (inherited as "ignore" from its start on)."""
 
@@ -128,11 +128,11 @@ class LoggerProcess:
         self.watchdog = None
         self.notifier = None
         if cfg.systemd_watchdog:
-            from hilrt.rt.sdnotify import SdNotifier
+            from hilrt.rt.core.sdnotify import SdNotifier
 
             n = SdNotifier()
             self.notifier = n if n.enabled else None
-            from hilrt.rt.sdnotify import HeartbeatWatchdog
+            from hilrt.rt.core.sdnotify import HeartbeatWatchdog
 
             wd = HeartbeatWatchdog(lambda: self.ticks_ring.heartbeat)
             self.watchdog = wd if wd.enabled else None

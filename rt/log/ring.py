@@ -32,7 +32,7 @@ process may push and only one may read; the header words other than the
 indices are advisory counters and flags (single writer each, torn reads impossible
 for aligned words on x86-64).
 
-:meth:`ShmRing.compiled_push` is the same push in C (rt/kernel.c ``hilrt_ring_push``, the
+:meth:`ShmRing.compiled_push` is the same push in C (rt/core/kernel.c ``hilrt_ring_push``, the
 loop's per-tick hand-off where the kernel is built): there the index is published with a
 release store and the consumer's index read with an acquire load, so the ordering holds
 on weakly ordered CPUs too. It keeps the write index in the header alone; the Python push
@@ -172,14 +172,14 @@ class ShmRing:
 
     def compiled_push(self, record: np.ndarray, ring_push) -> Callable[[], int]:
         """:meth:`push` of this one ``record`` buffer (uint8[record_size], contiguous) in
-        C: ``ring_push`` is the compiled kernel's (hilrt.rt.kernel, ``Kernel.ring_push``),
+        C: ``ring_push`` is the compiled kernel's (hilrt.rt.core.kernel, ``Kernel.ring_push``),
         the same protocol, the write index kept in the header; returns the call, ``() ->
         1`` or 0 (full, a drop counted), one C call and no Python frame. Producer only;
         :meth:`push` stays usable beside it."""
         return functools.partial(ring_push, self.compiled_push_args(record))
 
     def compiled_push_args(self, record: np.ndarray) -> int:
-        """The address of the argument array rt/kernel.c's ring push takes for this
+        """The address of the argument array rt/core/kernel.c's ring push takes for this
         ``record`` buffer (``hilrt_ring_push``; the fused tick's ``P_RING``), kept alive
         with the ring. From then on :meth:`push` reads the write index from the header,
         so pushes in C and in Python mix on the ring. Producer only."""

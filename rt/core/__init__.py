@@ -1,0 +1,1 @@
+"""The loop process core: the tick, its controller, supervisor, pacing and kernel."""

@@ -1,0 +1,286 @@
+"""The free-running batch path: quiet stretches of ticks in the compiled kernel, the rest
+tick by tick in Python, with the same records to the bit.
+
+``hilrt run --free-run --no-log`` (offline studies) runs here when :func:`refusal` finds
+nothing the kernel (rt/core/kernel.c, :mod:`hilrt.rt.core.kernel`) lacks. Between batches the loop's
+own Python tick (:meth:`hilrt.rt.core.loop.Loop._run_ticks`) runs every tick the kernel must
+not: while the supervisor is not quiet (arming ramp, stopping, a fault or saturation
+being counted), at an injected fault, on a request (signal, reload, arm), and any tick
+with a non-finite reading or controller output. A batch ends at the driver's next block
+refill or fault edge, at the status interval, after a saturated tick and when the
+state-norm watchdog trips (the supervisor hears of both on the next Python tick).
+
+Supported (else :func:`refusal` names what is not, and the Python path runs it all): the
+sim driver without ``realism`` (sensor noise, quantization, excitation, injected faults are
+fine), a :class:`~hilrt.rt.core.controller.DiscreteController`, no identification test force,
+no slew or thermal limit, no calibration window, no log, no live view.
+
+:func:`tick_refusal` and :func:`tick_step` serve the loop's own tick (real time too): the
+same kernel's per-tick step, with wider support (calibration, live scale, slew and thermal
+limits, a log, realism all stay Python around it).
+
+Records: per tick the kernel writes what the Python tick writes; ``wake_latency_ns`` and
+``compute_ns`` are 0 in batched ticks (the compute record gets each batch's mean).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hilrt.rt.core import kernel as kn
+from hilrt.rt.core.controller import Amplifier, DiscreteController
+from hilrt.rt.core.supervisor import STATE_NORM
+from hilrt.rt.formats import logschema as ls
+
+PYTHON_CHUNK = 16
+"""Ticks the Python path runs at a time while the kernel may not (a tick at a time when
+records are kept)."""
+
+
+@dataclass
+class PlantBatch:
+    """A driver's view for the kernel (``driver.batch_view(reading)``): its buffers, and
+    how far the kernel may run from its next tick."""
+
+    stacked: np.ndarray
+    """[x; w; u_held] (float64, contiguous): the plant state, exogenous input, held force."""
+    n_states: int
+    n_exogenous: int
+    read_matrix: np.ndarray
+    """(12, len(stacked)): reading = read_matrix @ stacked (in ADC steps when quantized)."""
+    step_matrix: np.ndarray
+    """(n_states, len(stacked)): x[k+1] = step_matrix @ stacked."""
+    next_state: np.ndarray
+    exogenous_rows: np.ndarray
+    """(block, n_exogenous) rows of w, from ``block_index`` on; column 2 is the excitation."""
+    noise_rows: np.ndarray | None
+    """(block, 12) noise added to the reading, or None."""
+    quantization_step: float
+    """The ADC step the reading is rounded to (0: none)."""
+    force_constant_n_per_a: float
+    t0_ns: int
+    """The driver's tick 0 time; tick j's sample time is ``t0_ns + j * period_ns``."""
+    period_ns: int
+    window: Callable[[], tuple[int, int, int]]
+    """``window()``: (block index, driver tick, ticks the kernel may run from the next tick
+    on: to the block's end or the next fault edge; 0 while it may not)."""
+    advance: Callable[[int], None]
+    """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
+    counters: np.ndarray | None = None
+    """int64[3], the driver's own counters (hilrt.rt.core.kernel C_ROW, C_EDGE, C_TICK): the
+    next row of ``exogenous_rows``, the row where the block being read ends, the driver's
+    next tick; the fused tick (rt/core/kernel.c ``hilrt_tick_fused``) advances them as the
+    driver's read does. None: no fused tick for this driver."""
+    faults_scheduled: bool = False
+    """Injected faults change readings at scheduled ticks: no fused tick."""
+
+
+def _step_refusal(parts) -> str | None:
+    """What both compiled paths lack in the run's parts (None: nothing)."""
+    if type(parts.controller) is not DiscreteController:
+        return "no controller, or not the plain DiscreteController"
+    if type(parts.amplifier) is not Amplifier:
+        return "not the plain Amplifier"
+    if parts.test_force is not None:
+        return "identification test force"
+    return None
+
+
+def refusal(loop) -> str | None:
+    """Why this run cannot use the batch kernel (None: it can)."""
+    parts = loop.parts
+    if not parts.config.free_run:
+        return "paced run"
+    if loop.log is not None:
+        return "logging on"
+    if loop.live_commands is not None or loop.live_scale is not None:
+        return "live view"
+    why = _step_refusal(parts)
+    if why is not None:
+        return why
+    if loop.slew is not None or loop.thermal is not None:
+        return "slew or thermal limit"
+    if loop.offsets is not None:
+        return "calibration window"
+    view = getattr(parts.driver, "batch_view", None)
+    if view is None or not parts.driver.batch_capable():
+        return f"driver {parts.driver.name!r} has no batch view for this config"
+    rec, reading = loop.rec, loop.reading
+    if reading.values.ctypes.data != rec.buf.ctypes.data + ls.READING_OFFSET:
+        return "the reading is not the record's"
+    if kn.load() is None:
+        return f"kernel {kn.unavailable_reason}"
+    return None
+
+
+def tick_refusal(loop) -> str | None:
+    """Why this run's tick cannot use the compiled per-tick step (None: it can). The
+    calibration window, live scale, slew and thermal limits stay Python calls around it."""
+    rec, reading = loop.rec, loop.reading
+    why = _step_refusal(loop.parts)
+    if why is not None:
+        return why
+    for name, a in (("force_cmd_n", rec.force_cmd_n), ("current_cmd_a", rec.current_cmd_a)):
+        if a.ctypes.data != rec.buf.ctypes.data + ls.FIELD_OFFSETS[name]:
+            return f"the record's {name} is not in its buffer"
+    if not (reading.leg_accel_mps2.flags.c_contiguous and reading.valid.flags.c_contiguous):
+        return "the reading's buffers are not contiguous"
+    if kn.load() is None:
+        return f"kernel {kn.unavailable_reason}"
+    return None
+
+
+def tick_step(loop) -> kn.TickStep:
+    """The compiled per-tick step bound to this loop's reading, record and amplifier (the
+    controller is bound by the tick loop; see :func:`tick_refusal` first)."""
+    kernel, rec, amp = kn.load(), loop.rec, loop.parts.amplifier
+    assert kernel is not None
+    return kn.TickStep(
+        kernel,
+        loop.reading.leg_accel_mps2,
+        loop.reading.valid,
+        rec.buf,
+        ls.FIELD_OFFSETS["force_cmd_n"],
+        ls.FIELD_OFFSETS["current_cmd_a"],
+        amp.saturations,
+        amp.inv_km,
+        amp.limit_a,
+    )
+
+
+def fused_refusal(loop) -> str | None:
+    """Why this run's quiet ticks cannot be one fused C call each (hilrt.rt.core.kernel
+    ``TickStep.fused``; None: they can). Needs the compiled per-tick step
+    (:func:`tick_refusal`) and a driver whose view has counters and no fault schedule;
+    the slew and thermal limits are Python calls, so they keep every tick in Python."""
+    if loop.slew is not None or loop.thermal is not None:
+        return "slew or thermal limit"
+    driver = loop.parts.driver
+    view = getattr(driver, "batch_view", None)
+    if view is None or not driver.batch_capable():
+        return f"driver {driver.name!r} has no batch view for this config"
+    if loop.reading.values.ctypes.data != loop.rec.buf.ctypes.data + ls.READING_OFFSET:
+        return "the reading is not the record's"
+    v = view(loop.reading)
+    if v.counters is None:
+        return f"driver {driver.name!r} keeps no counters for the fused tick"
+    if v.faults_scheduled:
+        return "injected faults"
+    if loop.log is not None and getattr(loop.log, "tick_ring_args", None) is None:
+        return "the log has no ring for a push in C"
+    return None
+
+
+def bind_fused(loop, step: kn.TickStep) -> None:
+    """Bind ``step``'s fused tick to this loop's driver, compute record and log ring
+    (after the driver's activation: its t0; see :func:`fused_refusal` first)."""
+    log = loop.log
+    ring = 0 if log is None else log.tick_ring_args(loop.rec.buf)
+    view = loop.parts.driver.batch_view(loop.reading)
+    step.bind_fused(view, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
+
+
+def run_batched(loop, n_ticks: int, status_every: int) -> int:
+    """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop._run_ticks` would, the
+    quiet stretches in the kernel. Returns the stop reason."""
+    kernel = kn.load()
+    assert kernel is not None
+    from hilrt.rt.core.loop import next_norm_check
+
+    parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
+    ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
+    records = loop.batch_records
+    if records is not None and (n_ticks < 0 or loop.ticks + n_ticks > len(records)):
+        raise ValueError("batch_records must have a row for every tick of the run")
+    M, cv, cw, phase = ctrl.kernel_view()
+    phase_word = np.zeros(1, dtype=np.int64)
+    vtmp = np.zeros(len(reading.values))
+    p, w, f = kernel.args()
+    p[kn.P_CM], p[kn.P_CV], p[kn.P_CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
+    p[kn.P_PHASE], p[kn.P_REC] = phase_word.ctypes.data, rec.buf.ctypes.data
+    p[kn.P_SATCOUNT], p[kn.P_VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
+    w[kn.I_NC] = ctrl.n_states
+    kn.set_record_offsets(w)
+    f[kn.F_INVKM], f[kn.F_LIMIT] = amp.inv_km, amp.limit_a
+    f[kn.F_LIMIT2] = amp.limit_a * amp.limit_a  # the Amplifier's own fast-path bound
+    norm2_max = -1.0 if loop.state_norm_max is None else loop.state_norm_max**2
+    w[kn.I_NORMON], f[kn.F_NORM2MAX] = int(norm2_max >= 0), norm2_max
+    counters = loop.counters
+    comp, comp_mask = loop.compute_record, len(loop.compute_record) - 1
+    mono = time.monotonic_ns
+    loop._init_record()
+    k = loop.ticks
+    end = -1 if n_ticks < 0 else k + n_ticks
+    next_status = (k // status_every + 1) * status_every
+
+    def python_ticks(limit: int) -> None:
+        """The loop's own tick for up to ``limit`` ticks (one at a time when keeping records)."""
+        nonlocal k, next_status
+        if records is not None:
+            limit = 1
+        k0 = k
+        loop._run_ticks(limit, status_every)
+        k = loop.ticks
+        if records is not None and k > k0:
+            records[k0] = rec.buf
+        next_status = (k // status_every + 1) * status_every
+
+    view = driver.batch_view(reading)
+    kn.set_plant_view(p, w, f, view)
+    period, exo, window = view.period_ns, view.exogenous_rows, view.window
+    run = kernel.bind(p, w, f)
+    while k != end and not loop.stop_request:
+        left = PYTHON_CHUNK if end < 0 else min(PYTHON_CHUNK, end - k)
+        n = 0
+        if (
+            sup._quiet  # the supervisor's fast path: nothing to evaluate per tick
+            and loop.last_sat == 0
+            and not loop.reload_request
+            and loop.arm_request < 0
+            and reading.interlock_closed
+            and reading.valid.all()
+        ):
+            i0, tick, n = window()
+        if n <= 0:
+            python_ticks(left)
+            continue
+        n = min(n, next_status - k)
+        if end >= 0:
+            n = min(n, end - k)
+        loop._init_record()  # the state, scale and mode a Python tick would record now
+        p[kn.P_RECOUT] = 0 if records is None else records[k:].ctypes.data
+        t0 = view.t0_ns + (tick - k) * period  # the driver counts its own ticks
+        w[kn.I_I0], w[kn.I_K0], w[kn.I_T0] = i0, k, t0
+        gate = sup.scale
+        w[kn.I_ENABLE], f[kn.F_GATE] = int(gate != 0.0), gate
+        w[kn.I_RUNNING] = int(sup.running)
+        w[kn.I_NEXTNORM] = next_norm_check(k)
+        phase_word[0] = phase[0]
+        t = mono()
+        done = run(n)
+        dt = mono() - t
+        phase[0] = int(phase_word[0])
+        if done:
+            view.advance(done)
+            keeper.advance_free(done)
+            comp[np.arange(k, k + done) & comp_mask] = dt // done
+            reading.timestamp_ns = t0 + (k + done - 1) * period
+            reading.excitation_mps2 = float(exo[i0 + done - 1, 2])
+            loop.command.enable = gate != 0.0
+            k += done
+            loop.ticks = k
+        reason = int(w[kn.I_REASON])
+        loop.last_sat = int(w[kn.I_LASTSAT]) if reason == kn.R_SATURATED else 0
+        if reason == kn.R_NORM:  # as the Python tick: the next tick's index, the norm
+            sup.event(k, STATE_NORM, float(np.sqrt(f[kn.F_NORM2])))
+        if k >= next_status:
+            next_status = k + status_every
+            loop._status_update(k, counters)
+        if reason in (kn.R_SENSOR, kn.R_OUTPUT):  # that tick is the Python tick's
+            python_ticks(1)
+    loop.ticks = k
+    return loop.stop_request

@@ -1,0 +1,359 @@
+/* The free-running batch kernel of hilrt (hilrt.rt.core.kernel, hilrt.rt.core.batch).
+ *
+ * Runs up to n quiet ticks of the closed loop "sim plant -> controller -> amplifier clip ->
+ * plant" with exactly the arithmetic of the Python tick (rt/core/loop.py, rt/core/controller.py,
+ * drivers/sim/driver.py): every matrix-vector product and every dot product is the same BLAS
+ * call numpy makes (the cblas_dgemv / cblas_ddot numpy itself is linked to, passed in as
+ * function pointers), every elementwise step one IEEE operation in the same order (built
+ * with -ffp-contract=off: no fused multiply-add). A tick the kernel cannot finish the way
+ * Python would (a non-finite leg reading or controller output) is left undone, with no
+ * persistent state changed, for the Python tick to run; a tick that saturates or trips the
+ * state-norm watchdog is finished and ends the batch (the supervisor reacts next tick).
+ *
+ * The real-time tick (rt/core/loop.py, hilrt.rt.core.kernel.TickStep) calls the same controller and amplifier
+ * steps one tick at a time: hilrt_kernel_check (the leg readings' NaN/inf and valid flags)
+ * before the supervisor, hilrt_kernel_tick (controller, output guard, scale, amplifier)
+ * after it; the sim driver (drivers/sim/driver.py) its read (hilrt_kernel_read) and
+ * write (hilrt_kernel_write). A quiet real-time tick is all of these in one call,
+ * hilrt_tick_fused, with the record's fields and the log ring's push.
+ *
+ * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
+ * mirrored in rt/core/kernel.py.
+ */
+#include <errno.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#include <time.h>
+
+typedef void (*dgemv_fn)(int order, int trans, int64_t m, int64_t n, double alpha,
+                         const double *a, int64_t lda, const double *x, int64_t incx,
+                         double beta, double *y, int64_t incy);
+typedef double (*ddot_fn)(int64_t n, const double *x, int64_t incx, const double *y,
+                          int64_t incy);
+
+enum { ROW_MAJOR = 101, NO_TRANS = 111 };
+enum { N_READING = 12, N_LEGS = 6 };
+
+/* pointers */
+enum {
+    P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
+    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES,
+    P_CURRENT, P_COUNTS, P_OFFSETS, P_COMP, P_RING, P_COUNT
+};
+/* int64 words */
+enum {
+    I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM, I_RUNNING,
+    I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON, I_OFF_TICK, I_OFF_T,
+    I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT, I_OFF_LAT, I_OFF_COMP,
+    I_COMPMASK, I_RINGWAIT, I_FUSED, I_COUNT
+};
+/* doubles */
+enum { F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT };
+/* I_REASON */
+enum { R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED };
+/* hilrt_tick_fused's results besides the tick's compute time */
+enum { FUSED_NOT_RUN = -1, FUSED_NOT_PUSHED = -2 };
+/* P_COUNTS: the sim driver's counters */
+enum { C_ROW, C_EDGE, C_TICK };
+
+int64_t hilrt_kernel_abi(void) { return (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT; }
+
+/* The controller: [x'; u] = M [x; y] from src into dst; 0 when u is not finite. */
+static int controller_step(dgemv_fn dgemv, const double *cm, int64_t nc, double *src,
+                           double *dst, const double *y) {
+    const int64_t nm = nc + N_LEGS;
+    int c;
+    memcpy(src + nc, y, N_LEGS * sizeof(double));
+    dgemv(ROW_MAJOR, NO_TRANS, nm, nm, 1.0, cm, nm, src, 1, 0.0, dst, 1);
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(dst[nc + c])) return 0;
+    return 1;
+}
+
+/* force *= gate (unless 1); the amplifier: current = force / k_M clipped at +-limit, with
+ * rt/core/controller.py Amplifier's fast-path test; returns the clipped legs' bit mask. */
+static int64_t amplifier(ddot_fn ddot, double *force, double *current, double gate,
+                         double inv_km, double limit, double limit2, int64_t *satcount) {
+    int64_t sat = 0;
+    int c;
+    if (gate != 1.0)
+        for (c = 0; c < N_LEGS; c++) force[c] = force[c] * gate;
+    for (c = 0; c < N_LEGS; c++) current[c] = force[c] * inv_km;
+    if (!(ddot(N_LEGS, current, 1, current, 1) <= limit2)) {
+        double mx = 0.0;
+        for (c = 0; c < N_LEGS; c++) {
+            double a = fabs(current[c]);
+            if (a > mx || c == 0) mx = a;
+        }
+        if (!(mx <= limit))
+            for (c = 0; c < N_LEGS; c++) {
+                if (fabs(current[c]) > limit) {
+                    sat |= (int64_t)1 << c;
+                    satcount[c] += 1;
+                }
+                current[c] = current[c] < -limit ? -limit
+                             : (current[c] > limit ? limit : current[c]);
+            }
+    }
+    return sat;
+}
+
+/* The sim driver's read: w = row i of the exogenous block, out = M [x; w; u] (in ADC
+ * steps when quantized), + noise row i, then rint(.) * q. */
+static void plant_read(dgemv_fn dgemv, const int64_t *w, const double *f, void **p, int64_t i,
+                       double *out) {
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    const double *noise = p[P_NOISE], *exo = p[P_EXO];
+    double *stacked = p[P_STACKED];
+    const double q = f[F_Q];
+    int c;
+    memcpy(stacked + np_, exo + i * ne, (size_t)ne * sizeof(double));
+    dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, p[P_READM], ns, stacked, 1, 0.0, out, 1);
+    if (w[I_NOISY])
+        for (c = 0; c < N_READING; c++) out[c] = out[c] + noise[i * N_READING + c];
+    if (w[I_QUANT])
+        for (c = 0; c < N_READING; c++) out[c] = rint(out[c]) * q;
+}
+
+/* The sim driver's write: u_held = k_M current (0 when off), x[k+1] = [Ad Bd] [x; w; u]. */
+static void plant_write(dgemv_fn dgemv, const int64_t *w, const double *f, void **p,
+                        const double *current) {
+    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    double *stacked = p[P_STACKED], *xnext = p[P_XNEXT], *u_held = stacked + np_ + ne;
+    const double km = f[F_KM];
+    int c;
+    if (current)
+        for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
+    else
+        for (c = 0; c < N_LEGS; c++) u_held[c] = 0.0;
+    dgemv(ROW_MAJOR, NO_TRANS, np_, ns, 1.0, p[P_STEPM], ns, stacked, 1, 0.0, xnext, 1);
+    memcpy(stacked, xnext, (size_t)np_ * sizeof(double));
+}
+
+static void put_u64(uint8_t *rec, int64_t off, uint64_t v) { memcpy(rec + off, &v, 8); }
+static void put_i64(uint8_t *rec, int64_t off, int64_t v) { memcpy(rec + off, &v, 8); }
+static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v, 8); }
+
+int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
+    dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
+    ddot_fn ddot = (ddot_fn)p[P_DDOT];
+    const double *exo = p[P_EXO], *cm = p[P_CM];
+    double *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
+    int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
+    uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
+    const int64_t ne = w[I_NE], nc = w[I_NC];
+    const int64_t i0 = w[I_I0], k0 = w[I_K0], t0 = w[I_T0], period = w[I_PERIOD];
+    const int enable = (int)w[I_ENABLE];
+    const int normon = (int)w[I_NORMON], running = (int)w[I_RUNNING];
+    const double inv_km = f[F_INVKM], limit = f[F_LIMIT];
+    const double limit2 = f[F_LIMIT2], gate = f[F_GATE], norm2max = f[F_NORM2MAX];
+    double *v = (double *)(rec + w[I_OFF_READ]);
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    int64_t next_norm = w[I_NEXTNORM];
+    int64_t j, sat = 0, reason = R_ALL;
+    for (j = 0; j < n; j++) {
+        const int64_t i = i0 + j, k = k0 + j;
+        int64_t c;
+        /* driver read: exogenous row in, reading = M [x; w; u] (+ noise, quantization) */
+        plant_read(dgemv, w, f, p, i, vtmp);
+        for (c = 0; c < N_LEGS; c++)
+            if (!isfinite(vtmp[c])) { reason = R_SENSOR; goto out; }
+        memcpy(v, vtmp, N_READING * sizeof(double));
+        sat = 0;
+        if (enable) {
+            /* controller: [x'; u] = M [x; y] into the other buffer */
+            double *src = phase[0] ? cw : cv, *dst = phase[0] ? cv : cw;
+            if (!controller_step(dgemv, cm, nc, src, dst, v)) { reason = R_OUTPUT; goto out; }
+            memcpy(force, dst + nc, N_LEGS * sizeof(double));
+            phase[0] ^= 1;
+            sat = amplifier(ddot, force, current, gate, inv_km, limit, limit2, satcount);
+        }
+        /* driver write: held force k_M i (0 when off), plant step */
+        plant_write(dgemv, w, f, p, enable ? current : NULL);
+        if (!enable)
+            for (c = 0; c < N_LEGS; c++) force[c] = current[c] = 0.0;
+        /* the record of tick k */
+        put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
+        put_i64(rec, w[I_OFF_T], t0 + k * period);
+        put_f64(rec, w[I_OFF_EXC], exo[i * ne + 2]);
+        put_u64(rec, w[I_OFF_SAT], (uint64_t)sat);
+        put_i64(rec, w[I_OFF_LAT], 0);
+        put_i64(rec, w[I_OFF_COMP], 0);
+        if (recout) memcpy(recout + j * w[I_RECSIZE], rec, (size_t)w[I_RECSIZE]);
+        if (normon && k + 1 == next_norm) {
+            next_norm = k + 1 + 16;
+            if (running) {
+                const double *xs = phase[0] ? cw : cv;
+                double d = ddot(nc, xs, 1, xs, 1);
+                if (d > norm2max) { f[F_NORM2] = d; reason = R_NORM; j++; goto out; }
+            }
+        }
+        if (sat) { reason = R_SATURATED; j++; goto out; }
+    }
+out:
+    w[I_DONE] = j;
+    w[I_LASTSAT] = sat;
+    w[I_REASON] = reason;
+    w[I_NEXTNORM] = next_norm;
+    return j;
+}
+
+/* Before the supervisor: bit 0 when a leg reading is NaN or inf or a leg channel invalid
+ * (the loop's sensor fault), bit 1 when any of the 12 channels is invalid. */
+int64_t hilrt_kernel_check(void **p) {
+    const double *leg = p[P_LEG];
+    const uint8_t *valid = p[P_VALID];
+    int64_t r = 0;
+    int c;
+    for (c = 0; c < N_READING; c++)
+        if (valid[c] != 1) r = 2;
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(leg[c]) || valid[c] != 1) r |= 1;
+    return r;
+}
+
+/* One real-time tick's output with the output on (no fault, supervisor scale > 0): the
+ * controller steps from the P_CV buffer (state x[k] and input y) into P_CW, x[k+1] copied
+ * back (so the controller's phase never changes); u to the record's force; -1 when u is
+ * not finite (the state advanced, as in Python; the loop writes 0 A); else u * scale
+ * through the amplifier into the record's current, the clipped legs' mask returned. */
+int64_t hilrt_kernel_tick(void **p, double scale) {
+    const int64_t *w = p[P_WORDS];
+    const double *f = p[P_DOUBLES];
+    uint8_t *rec = p[P_REC];
+    const int64_t nc = w[I_NC];
+    double *src = p[P_CV], *dst = p[P_CW];
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    int ok = controller_step((dgemv_fn)p[P_DGEMV], p[P_CM], nc, src, dst, p[P_LEG]);
+    memcpy(src, dst, (size_t)nc * sizeof(double));
+    memcpy(force, dst + nc, N_LEGS * sizeof(double));
+    if (!ok) return -1;
+    return amplifier((ddot_fn)p[P_DDOT], force, current, scale, f[F_INVKM], f[F_LIMIT],
+                     f[F_LIMIT2], p[P_SATCOUNT]);
+}
+
+/* The sim driver's read of block row i into P_VTMP (the reading's values); its 12 valid
+ * flags (P_VALID) set. */
+void hilrt_kernel_read(void **p, int64_t i) {
+    plant_read((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, i, p[P_VTMP]);
+    memset(p[P_VALID], 1, N_READING);
+}
+
+/* CLOCK_MONOTONIC now, ns. */
+static int64_t now_ns(void) {
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (int64_t)now.tv_sec * 1000000000 + (int64_t)now.tv_nsec;
+}
+
+/* The loop's sleep: clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) to deadline_ns, then
+ * the wake-up time read at once, as cyclictest reads it (CLOCK_MONOTONIC, ns); a
+ * negative error number when the sleep fails (-EINTR: interrupted, for the caller to run
+ * its signal handlers and sleep on; -EINVAL: a bad deadline). */
+int64_t hilrt_sleep_until(int64_t deadline_ns) {
+    struct timespec ts;
+    int rc;
+    ts.tv_sec = (time_t)(deadline_ns / 1000000000);
+    ts.tv_nsec = (long)(deadline_ns % 1000000000);
+    rc = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
+    if (rc != 0) return -(int64_t)rc;
+    return now_ns();
+}
+
+/* The logger ring's push (hilrt.rt.log.ring.ShmRing.push, the same protocol): p = [header
+ * (uint64 words), slots, record, state]; state = [capacity, record_size, producer's last
+ * view of the read index, word index of write_index, of dropped, of read_index]. Copies
+ * the record into slot write_index % capacity, then publishes write_index + 1 (a release
+ * store: the record's bytes are visible first); a full ring returns 0, counting a drop when
+ * count_drop (else the caller waits for room and pushes again). */
+static int64_t ring_put(void **p, int count_drop) {
+    uint64_t *h = p[0];
+    uint8_t *slots = p[1];
+    const uint8_t *record = p[2];
+    int64_t *st = p[3];
+    const uint64_t cap = (uint64_t)st[0], size = (uint64_t)st[1];
+    const uint64_t w = h[st[3]];
+    if (w - (uint64_t)st[2] >= cap) {
+        st[2] = (int64_t)__atomic_load_n(&h[st[5]], __ATOMIC_ACQUIRE);
+        if (w - (uint64_t)st[2] >= cap) {
+            if (count_drop) h[st[4]] += 1;
+            return 0;
+        }
+    }
+    memcpy(slots + (w % cap) * size, record, (size_t)size);
+    __atomic_store_n(&h[st[3]], w + 1, __ATOMIC_RELEASE);
+    return 1;
+}
+
+/* The ring push as a call of its own: 1, or 0 (full, a drop counted). */
+int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
+
+/* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
+void hilrt_kernel_write(void **p, int64_t enable) {
+    plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);
+}
+
+/* One whole quiet real-time tick k in one call, for the sim driver (rt/core/loop.py runs it
+ * while nothing in the tick needs Python: the supervisor quiet and its scale steady, no
+ * fault, no saturation, no limit, no test force; hilrt.rt.core.kernel.TickStep.bind_fused).
+ * The same arithmetic as the tick's own calls, in their order: the driver's read of row
+ * P_COUNTS[C_ROW] into the record (hilrt_kernel_read), the leg check (hilrt_kernel_check),
+ * the measured offsets subtracted (P_OFFSETS, or NULL), then with I_ENABLE the controller,
+ * output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else 0 N and 0 A; the
+ * driver's write (hilrt_kernel_write) and its counters advanced; the record's tick, sample
+ * time (I_T0 + driver tick * I_PERIOD), excitation, wake-up latency lat_ns and compute
+ * time (now - t_start_ns, also into P_COMP[k & I_COMPMASK]); the record to the log ring
+ * (P_RING, or NULL: no log). Returns the compute time (ns), or
+ *   FUSED_NOT_RUN: nothing changed (no state, no counter; the record's fields are
+ *     rewritten by the tick that runs instead): the block's edge (the driver refills), a
+ *     leg reading not finite, a controller output not finite, a leg clipped - the
+ *     Python tick runs this tick, with its faults, events and counts;
+ *   FUSED_NOT_PUSHED: the tick done but the ring full with I_RINGWAIT (a free run: the
+ *     caller waits for room and pushes). */
+int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns) {
+    int64_t *w = p[P_WORDS], *cnt = p[P_COUNTS];
+    const double *f = p[P_DOUBLES];
+    dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
+    uint8_t *rec = p[P_REC];
+    const int64_t i = cnt[C_ROW], nc = w[I_NC];
+    double *v = (double *)(rec + w[I_OFF_READ]);
+    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    const double *off = p[P_OFFSETS], *exo = p[P_EXO];
+    int64_t c, dt;
+    if (i == cnt[C_EDGE]) return FUSED_NOT_RUN;
+    plant_read(dgemv, w, f, p, i, v);
+    memset(p[P_VALID], 1, N_READING);
+    for (c = 0; c < N_LEGS; c++)
+        if (!isfinite(v[c])) return FUSED_NOT_RUN;
+    if (off)
+        for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];
+    if (w[I_ENABLE]) {
+        double *src = p[P_CV], *dst = p[P_CW];
+        int64_t scratch[N_LEGS] = {0};
+        if (!controller_step(dgemv, p[P_CM], nc, src, dst, v)) return FUSED_NOT_RUN;
+        memcpy(force, dst + nc, N_LEGS * sizeof(double));
+        if (amplifier((ddot_fn)p[P_DDOT], force, current, f[F_GATE], f[F_INVKM], f[F_LIMIT],
+                      f[F_LIMIT2], scratch))
+            return FUSED_NOT_RUN;
+        memcpy(src, dst, (size_t)nc * sizeof(double));  /* x[k+1]: committed */
+        plant_write(dgemv, w, f, p, current);
+    } else {
+        memset(force, 0, N_LEGS * sizeof(double));
+        memset(current, 0, N_LEGS * sizeof(double));
+        plant_write(dgemv, w, f, p, NULL);
+    }
+    put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
+    put_i64(rec, w[I_OFF_T], w[I_T0] + cnt[C_TICK] * w[I_PERIOD]);
+    put_f64(rec, w[I_OFF_EXC], exo[i * w[I_NE] + 2]);
+    put_i64(rec, w[I_OFF_LAT], lat_ns);
+    cnt[C_ROW] = i + 1;
+    cnt[C_TICK] += 1;
+    w[I_FUSED] += 1;
+    dt = now_ns() - t_start_ns;
+    put_i64(rec, w[I_OFF_COMP], dt);
+    ((int64_t *)p[P_COMP])[k & w[I_COMPMASK]] = dt;
+    if (p[P_RING] && !ring_put(p[P_RING], !w[I_RINGWAIT]) && w[I_RINGWAIT])
+        return FUSED_NOT_PUSHED;  /* else pushed, or dropped and counted */
+    return dt;
+}

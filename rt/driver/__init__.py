@@ -1,0 +1,1 @@
+"""The DAQ driver interface and the registry that finds drivers by name."""

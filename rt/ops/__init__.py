@@ -1,0 +1,1 @@
+"""The operations side: readiness checks, latency measurement, the systemd service."""

@@ -1,0 +1,1 @@
+"""The run session: ``hilrt run`` from its command line to its helper processes."""

@@ -1,0 +1,1 @@
+"""Runtime signal generators: the base excitation and identification test forces."""

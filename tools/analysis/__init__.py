@@ -1,0 +1,1 @@
+"""Analysis of logged runs: fits, reports, plots, exports, experiments."""

@@ -1,0 +1,1 @@
+"""The ``hilrt`` command line: one module per sub-command (argument parsing only)."""

@@ -1,0 +1,77 @@
+"""hilrt runs an H-infinity vibration-isolation controller on a VCM Stewart platform in a
+fixed-rate real-time loop, with the tools to design it, simulate it and analyse the logs."""
+
+# How it works: one sub-command per module in COMMANDS. Each defines
+# ``register(subparsers)``, which adds its parser and sets ``func`` (called with the parsed
+# args, returning the exit status). Command modules import nothing heavy (no numpy) at
+# import time, so ``hilrt --help`` is fast and ``hilrt run`` can pin the math libraries'
+# threads before numpy loads. Bad input anywhere surfaces as InputError: one line on
+# stderr, exit status 2.
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from hilrt.rt.errors import EXIT_BAD_INPUT, InputError
+
+COMMANDS = (
+    "hilrt.tools.cli.synth",  # hilrt synth
+    "hilrt.tools.cli.check",  # hilrt check
+    "hilrt.tools.cli.calibrate",  # hilrt calibrate
+    "hilrt.rt.run.cli",  # hilrt run
+    "hilrt.tools.cli.analyze",  # hilrt analyze / compare / export
+    "hilrt.tools.cli.experiment",  # hilrt experiment
+    "hilrt.tools.cli.recover",  # hilrt recover
+    "hilrt.rt.ops.doctor_cli",  # hilrt doctor / install-service
+    "hilrt.tools.cli.ctl",  # hilrt ctl
+    "hilrt.tools.cli.init",  # hilrt init
+    "hilrt.tools.cli.identify",  # hilrt identify
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # usage errors: one line, exit 2
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from hilrt.rt.paths import hilrt_version
+
+        sys.stdout.write(f"hilrt {hilrt_version()}\n")
+        parser.exit(0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="hilrt", description=__doc__.replace("\n", " ").strip())
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in COMMANDS:
+        if importlib.util.find_spec(module) is None:  # command not built yet in this checkout
+            continue
+        importlib.import_module(module).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"hilrt {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"hilrt {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The offline design: platform, model, H-infinity synthesis, margins, checks."""

@@ -1,0 +1,582 @@
+"""Robustness margins of a controller as design checks, on the exact sampled loop.
+
+Every figure is computed on :func:`hilrt.rt.core.sampled.closed_loop` (the loop's timing
+model, one definition) with its perturbation arguments, at the loop's nominal actuation
+latency ``nominal_latency_ticks`` (0 for the DAQ/sim loop; the CAN bus's landing time for
+the CAN loop):
+
+* **stable**: all closed-loop eigenvalues inside the unit circle.
+* **uniform gain margin** up and down: the same gain g on all six applied leg forces
+  (k_M, amplifier or accelerometer scale); the loop is stable for every g in
+  [g_down, g_up]. The closed-loop matrix is a quadratic in g (g once in the force, once
+  in the accelerometers' direct feedthrough of it), A(g) = A0 + g A1 + g^2 A2, built
+  from three loops, so each trial is one eigenvalue computation; scanned on a grid of
+  GAIN_STEP_DB (up) and 1/GAIN_STEPS_DOWN (down), refined by bisection at the first
+  unstable point (an instability window narrower than a grid step could be missed).
+* **disk margin** (simultaneous, multivariable, at the plant input): the balanced
+  (skew sigma = 0) disk margin alpha of the loop L = -K P_d broken at the commanded leg
+  forces, alpha = min over frequency of 1 / mu(S - I/2), S = (I + L)^-1, mu over
+  independent complex perturbations of the six channels (python-control
+  ``disk_margins``, SLICOT AB13MD's upper bound on mu: alpha is a guaranteed lower bound).
+  All six legs may change gain and phase at once, each within the disk: gain in
+  [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)] and phase +-2 atan(alpha / 2).
+* **latency**: the largest D such that the loop is stable for every actuation latency
+  in [0, nominal + D] ticks (fractional delay, exact modified-z discretization), so the
+  loop must also survive commands landing earlier than nominal; scanned in
+  LATENCY_STEP_TICKS, refined by bisection.
+* **sensor offset**: steady-state leg current (A, worst leg) when one accelerometer
+  reads ``offset_mps2`` too much (worst channel), u_ss = (I - K(1) P(1))^-1 K(1) n.
+* **z reduction**: peak |payload z / base z| over the band, open loop minus sampled
+  closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction").
+* **robustness sweep** over the platform file's ``tolerances:``: every corner of the
+  seven grouped tolerances (each group at its two bounds, 128 corners) plus ``samples``
+  seeded Monte Carlo draws (uniform within the bounds, every leg independent): the
+  stable fraction over all of them, the z reduction's 5th and 50th percentiles over the
+  Monte Carlo draws (the corners are extremes, not a distribution) and its minimum over
+  all; each sample's reduction is against its own open-loop plant.
+
+Size: the requirements, the tolerance set, the perturbed plants and the margins share
+one loop (``rt.sampled.closed_loop``) and one table; split, each part would re-import
+the others' types.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hilrt.rt.core.sampled import closed_loop, loop_at_plant_input, sampled_plant
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS
+from hilrt.rt.formats.ssfile import ControllerFile, PlantFile
+from hilrt.rt.validate import finite_number
+from hilrt.tools.design.freqresp import peak, peak_of, points
+from hilrt.tools.design.platform import Platform
+
+G_MPS2 = 9.80665
+GAIN_STEP_DB = 0.1
+GAIN_SCAN_MAX_DB = 20.0
+GAIN_STEPS_DOWN = 50
+LATENCY_STEP_TICKS = 0.1
+LATENCY_SCAN_MAX_TICKS = 3.0
+DISK_POINTS = 600
+PEAK_POINTS = 600
+_PAYLOAD_Z = PLANT_OUTPUTS.index(next(s for s in PLANT_OUTPUTS if s.name == "payload_accel_z"))
+_BASE_Z = 2  # plant input base_accel_z
+
+
+# ---------------------------------------------------------------- requirements, tolerances
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """The platform file's ``requirements:`` (defaults: issue 11's acceptance figures)."""
+
+    gain_margin_up_db: float = 6.0
+    gain_down_to: float = 0.0
+    latency_ticks: float = 1.5
+    offset_mps2: float = 0.01 * G_MPS2
+    offset_current_fraction: float = 0.1
+    z_reduction_db: float = 14.0
+    z_reduction_p5_db: float = 12.8
+    stable_fraction: float = 1.0
+    disk_margin: float = 0.0
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """The platform file's ``tolerances:``: relative half-widths, factor ranges, seed."""
+
+    force_constant_rel: float = 0.2
+    leg_stiffness_rel: float = 0.15
+    damping_factor: tuple[float, float] = (0.8, 1.25)
+    payload_mass_rel: float = 0.1
+    payload_com_m: float = 0.01
+    accel_sensitivity_rel: float = 0.05
+    latency_spread_ticks: float = 0.2
+    samples: int = 200
+    seed: int = 11
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["damping_factor"] = list(self.damping_factor)
+        return d
+
+
+def _fields_from(section, cls, src: str | None, where: str) -> dict[str, Any]:
+    if section is None:
+        return {}
+    if not isinstance(section, Mapping):
+        raise InputError(src, where, "must be a mapping")
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in section.items():
+        if key not in names:
+            raise InputError(src, f"{where}.{key}", f"unknown key (allowed: {', '.join(names)})")
+        out[key] = value
+    return out
+
+
+def parse_requirements(data: Mapping[str, Any], src: str | None) -> Requirements:
+    """``requirements:`` (optional; hilrt.platform/1 files get the defaults)."""
+    raw = _fields_from(data.get("requirements"), Requirements, src, "requirements")
+    vals = {}
+    for k, v in raw.items():
+        x = finite_number(v, src, f"requirements.{k}")
+        if x < 0 or (k in ("stable_fraction", "offset_current_fraction", "gain_down_to") and x > 1):
+            raise InputError(src, f"requirements.{k}", f"out of range: {x:g}")
+        vals[k] = x
+    return Requirements(**vals)
+
+
+def parse_tolerances(data: Mapping[str, Any], src: str | None) -> Tolerances:
+    """``tolerances:`` (optional; hilrt.platform/1 files get the defaults)."""
+    raw = _fields_from(data.get("tolerances"), Tolerances, src, "tolerances")
+    vals: dict[str, Any] = {}
+    for k, v in raw.items():
+        where = f"tolerances.{k}"
+        if k == "damping_factor":
+            if not (isinstance(v, list) and len(v) == 2):
+                raise InputError(src, where, "must be [low, high]")
+            lo, hi = (finite_number(x, src, where) for x in v)
+            if not 0 < lo <= 1 <= hi:
+                raise InputError(src, where, "needs 0 < low <= 1 <= high")
+            vals[k] = (lo, hi)
+        elif k in ("samples", "seed"):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InputError(src, where, f"must be a non-negative integer, got {v!r}")
+            vals[k] = v
+        else:
+            x = finite_number(v, src, where)
+            top = 1.0 if k.endswith("_rel") else 5.0 if k.endswith("_ticks") else 0.1
+            if not 0 <= x < top:
+                raise InputError(src, where, f"out of range: {x:g}")
+            vals[k] = x
+    return Tolerances(**vals)
+
+
+# ---------------------------------------------------------------- perturbed plants
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One member of the tolerance set (factors are relative to nominal, 1 = nominal)."""
+
+    force_constant: np.ndarray  # (6,) k_M factor per leg
+    stiffness: np.ndarray  # (6,) spring factor per leg
+    damping: float
+    payload_mass: float
+    payload_com_shift_m: np.ndarray  # (3,)
+    sensitivity: np.ndarray  # (6,) accelerometer sensitivity factor per leg
+    latency_delta_ticks: float = 0.0  # added to the nominal latency (total clamped at 0)
+
+
+def nominal_sample() -> Sample:
+    one = np.ones(6)
+    return Sample(one, one, 1.0, 1.0, np.zeros(3), one)
+
+
+def perturbed_plant(platform: Platform, s: Sample) -> PlantFile:
+    """The undamped plant of ``platform`` with ``s``'s mass, CoM, damping and leg springs.
+
+    Payload mass and inertia scale together (same shape, other density); the springs are
+    the platform's (per leg for a hilrt.platform/3 file) times ``s.stiffness``.
+    """
+    from hilrt.tools.design.stewart import build_plant
+
+    p = dataclasses.replace(
+        platform,
+        payload_mass_kg=platform.payload_mass_kg * s.payload_mass,
+        payload_inertia_kgm2=platform.payload_inertia_kgm2 * s.payload_mass,
+        payload_com_m=platform.payload_com_m + s.payload_com_shift_m,
+        damping_n_s_per_m={k: v * s.damping for k, v in platform.damping_n_s_per_m.items()},
+        leg_stiffness_n_per_m=platform.leg_stiffnesses * s.stiffness,
+    )
+    return build_plant(p, "undamped")
+
+
+def corner_samples(t: Tolerances, com_direction: np.ndarray) -> list[Sample]:
+    """Every combination of the seven groups at their bounds (2^7 = 128 samples).
+
+    Groups: k_M (all legs), springs (all legs), damping, payload mass, payload CoM
+    (shifted by +-``payload_com_m`` along ``com_direction``, a unit vector), accelerometer
+    sensitivity (all legs), actuation latency (nominal +- spread). Per-leg spread is the
+    Monte Carlo set's job.
+    """
+    one = np.ones(6)
+    out = []
+    for km, k, c, m, com, se, lat in itertools.product((-1, 1), repeat=7):
+        out.append(
+            Sample(
+                one * (1 + km * t.force_constant_rel),
+                one * (1 + k * t.leg_stiffness_rel),
+                t.damping_factor[0 if c < 0 else 1],
+                1 + m * t.payload_mass_rel,
+                com * t.payload_com_m * com_direction,
+                one * (1 + se * t.accel_sensitivity_rel),
+                lat * t.latency_spread_ticks,
+            )
+        )
+    return out
+
+
+def monte_carlo_samples(t: Tolerances) -> list[Sample]:
+    """``t.samples`` seeded draws, uniform within the bounds, legs independent."""
+    rng = np.random.Generator(np.random.PCG64(t.seed))
+    lo, hi = np.log(t.damping_factor[0]), np.log(t.damping_factor[1])
+    out = []
+    for _ in range(t.samples):
+        out.append(
+            Sample(
+                1 + t.force_constant_rel * rng.uniform(-1, 1, 6),
+                1 + t.leg_stiffness_rel * rng.uniform(-1, 1, 6),
+                float(np.exp(rng.uniform(lo, hi))),
+                1 + t.payload_mass_rel * float(rng.uniform(-1, 1)),
+                t.payload_com_m * rng.uniform(-1, 1, 3),
+                1 + t.accel_sensitivity_rel * rng.uniform(-1, 1, 6),
+                t.latency_spread_ticks * float(rng.uniform(-1, 1)),
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------- the margins
+
+
+def _rho(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def _first_unstable(stable, grid: np.ndarray, iters: int = 30) -> float | None:
+    """Along ``grid`` (grid[0] stable), the boundary where ``stable`` first fails, or None."""
+    prev = grid[0]
+    for x in grid[1:]:
+        if not stable(x):
+            lo, hi = prev, x
+            for _ in range(iters):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+            return float(lo)
+        prev = x
+    return None
+
+
+def z_reduction_db(
+    plant: PlantFile, controller: ControllerFile, band_hz, delay_ticks: float = 0.0, **gains
+) -> tuple[float, float]:
+    """(open-loop minus sampled closed-loop peak of |payload z / base z| in dB, closed rho)."""
+    cl = closed_loop(plant, controller, delay_ticks=delay_ticks, **gains)
+    rho = _rho(cl.A)
+    if rho >= 1.0:
+        return -math.inf, rho
+    ol = _peak_db(plant.A, plant.B, plant.C, plant.D, band_hz, 0.0)
+    return ol - _peak_db(cl.A, cl.B, cl.C, cl.D, band_hz, controller.sample_time_s), rho
+
+
+def _peak_db(A, B, C, D, band_hz, dt_s: float) -> float:
+    """Peak |payload z / base z| in dB over the band (modal form computed once)."""
+    b, c, d = B[:, _BASE_Z], C[_PAYLOAD_Z], D[_PAYLOAD_Z, _BASE_Z]
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) > 1e8:  # badly conditioned: the general evaluation
+        return peak(A, B, C, D, _PAYLOAD_Z, _BASE_Z, *band_hz, dt_s).db
+    bm, cm = np.linalg.solve(V, b), c @ V
+
+    def gain(f):
+        s = points(f, dt_s)
+        return np.abs((cm * bm) @ (1.0 / (s[None, :] - lam[:, None])) + d)
+
+    return peak_of(gain, *band_hz, n=PEAK_POINTS).db
+
+
+@dataclass
+class Robustness:
+    """The sweep's result: counts, stable fraction, z-reduction percentiles (dB)."""
+
+    corners: int
+    monte_carlo: int
+    stable_fraction: float
+    z_reduction_p5_db: float
+    z_reduction_p50_db: float
+    z_reduction_min_db: float
+    corner_stable_fraction: float
+
+
+@dataclass
+class Margins:
+    """All figures of one controller against one plant (see module docstring)."""
+
+    nominal_latency_ticks: float
+    stable: bool
+    spectral_radius: float
+    gain_up_db: float  # inf: stable up to GAIN_SCAN_MAX_DB
+    gain_down_to: float  # lowest uniform gain factor down to which the loop is stable
+    disk_margin: float
+    disk_gain_db: float
+    disk_phase_deg: float
+    latency_ticks: float  # stable for extra latency [0, latency_ticks]; inf beyond the scan
+    offset_current_a: float
+    offset_channel: int
+    current_limit_a: float
+    z_reduction_db: float
+    robustness: Robustness | None = None
+    failures: list[str] = field(default_factory=list)
+
+    def provenance(self) -> dict[str, Any]:
+        """Plain values for the controller file's provenance and the log's metadata."""
+        d = dataclasses.asdict(self)
+        del d["current_limit_a"]  # the file's saturation section has it (one place)
+        for k, v in list(d.items()):
+            if isinstance(v, float) and not math.isfinite(v):
+                d[k] = "inf" if v > 0 else "-inf"
+        return d
+
+
+def _gain_margins(plant, controller, delay):
+    Ag = {
+        g: closed_loop(plant, controller, delay_ticks=delay, actuator_gain=g).A for g in (-1, 0, 1)
+    }
+    A0, A1, A2 = Ag[0], (Ag[1] - Ag[-1]) / 2, (Ag[1] + Ag[-1]) / 2 - Ag[0]
+
+    def stable(g: float) -> bool:
+        return _rho(A0 + g * A1 + g * g * A2) < 1.0
+
+    up_grid = 10 ** (np.arange(0.0, GAIN_SCAN_MAX_DB + 1e-9, GAIN_STEP_DB) / 20)
+    g_up = _first_unstable(stable, up_grid)
+    up_db = math.inf if g_up is None else 20 * math.log10(g_up)
+    down_grid = np.linspace(1.0, 0.0, GAIN_STEPS_DOWN + 1)
+    g_dn = _first_unstable(stable, down_grid)
+    return up_db, 0.0 if g_dn is None else g_dn
+
+
+def _disk_margin(plant, controller, delay) -> tuple[float, float, float]:
+    import control
+
+    L = loop_at_plant_input(plant, controller, delay)
+    ts = controller.sample_time_s
+    w = np.geomspace(2 * math.pi * 0.05, math.pi / ts * 0.999, DISK_POINTS)
+    alpha, dgm, dpm = control.disk_margins(L, w, skew=0.0)
+    return float(alpha), float(dgm), float(dpm)
+
+
+def _latency_margin(plant, controller, nominal):
+    """Extra latency D beyond ``nominal`` such that every total latency in [0, nominal + D]
+    is stable (so a shorter-than-nominal latency must be stable too); negative if not."""
+
+    def stable(d: float) -> bool:
+        return _rho(closed_loop(plant, controller, delay_ticks=d).A) < 1.0
+
+    grid = np.arange(0.0, nominal + LATENCY_SCAN_MAX_TICKS + 1e-9, LATENCY_STEP_TICKS)
+    if nominal not in grid:
+        grid = np.sort(np.append(grid, nominal))
+    d = _first_unstable(stable, grid, iters=12)
+    return math.inf if d is None else d - nominal
+
+
+def offset_current(plant, controller, delay, offset_mps2: float, k_m: float):
+    """(worst leg's steady current in A, worst channel) for ``offset_mps2`` on one sensor."""
+    Aa, _, Bu, Ca, _ = sampled_plant(plant, controller.sample_time_s, delay)
+    nu = len(LEG_FORCE)
+    n = Aa.shape[0]
+    P1 = Ca[:nu] @ np.linalg.solve(np.eye(n) - Aa, Bu)
+    Ak, Bk, Ck, Dk = controller.A, controller.B, controller.C, controller.D
+    K1 = Dk + (Ck @ np.linalg.solve(np.eye(Ak.shape[0]) - Ak, Bk) if Ak.size else 0.0)
+    T = np.linalg.solve(np.eye(nu) - K1 @ P1, K1) * offset_mps2 / k_m  # A per channel
+    per_channel = np.max(np.abs(T), axis=0)
+    j = int(np.argmax(per_channel))
+    return float(per_channel[j]), j
+
+
+def robustness(
+    platform: Platform, controller: ControllerFile, band_hz, nominal: float, t: Tolerances
+) -> Robustness:
+    """The corner + Monte Carlo sweep (see module docstring)."""
+    horiz = np.array([*platform.payload_com_m[:2], 0.0])
+    direction = horiz / np.linalg.norm(horiz) if np.any(horiz) else np.array([1.0, 0.0, 0.0])
+    corners, mc = corner_samples(t, direction), monte_carlo_samples(t)
+    red, stable = [], []
+    for s in [*corners, *mc]:
+        plant = perturbed_plant(platform, s)
+        r, rho = z_reduction_db(
+            plant,
+            controller,
+            band_hz,
+            max(0.0, nominal + s.latency_delta_ticks),
+            actuator_gain=s.force_constant,
+            sensor_gain=s.sensitivity,
+        )
+        red.append(r)
+        stable.append(rho < 1.0)
+    red_a, st = np.array(red), np.array(stable)
+    nc = len(corners)
+    mc_red = red_a[nc:] if len(mc) else red_a
+    return Robustness(
+        corners=nc,
+        monte_carlo=len(mc),
+        stable_fraction=float(np.mean(st)),
+        z_reduction_p5_db=float(np.percentile(mc_red, 5, method="inverted_cdf")),
+        z_reduction_p50_db=float(np.percentile(mc_red, 50, method="inverted_cdf")),
+        z_reduction_min_db=float(np.min(red_a)),
+        corner_stable_fraction=float(np.mean(st[:nc])),
+    )
+
+
+def compute_margins(
+    plant: PlantFile,
+    controller: ControllerFile,
+    *,
+    band_hz: tuple[float, float],
+    requirements: Requirements,
+    nominal_latency_ticks: float = 0.0,
+    platform: Platform | None = None,
+    tolerances: Tolerances | None = None,
+) -> Margins:
+    """Every margin of ``controller`` on ``plant``; the sweep only with a platform."""
+    if controller.saturation is None:
+        raise ValueError("the controller file has no saturation (k_M, current limit)")
+    k_m = controller.saturation.force_constant_n_per_a
+    limit = controller.saturation.current_limit_a
+    d0 = nominal_latency_ticks
+    rho = _rho(closed_loop(plant, controller, delay_ticks=d0).A)
+    stable = rho < 1.0
+    if stable:
+        up_db, down = _gain_margins(plant, controller, d0)
+        alpha, dgm, dpm = _disk_margin(plant, controller, d0)
+        lat = _latency_margin(plant, controller, d0)
+        red, _ = z_reduction_db(plant, controller, band_hz, d0)
+    else:
+        up_db, down, alpha, dgm, dpm, lat, red = 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -math.inf
+    i_off, ch = offset_current(plant, controller, d0, requirements.offset_mps2, k_m)
+    rob = (
+        robustness(platform, controller, band_hz, d0, tolerances)
+        if stable and platform is not None and tolerances is not None
+        else None
+    )
+    m = Margins(d0, stable, rho, up_db, down, alpha, dgm, dpm, lat, i_off, ch, limit, red, rob)
+    m.failures = failures(m, requirements)
+    return m
+
+
+def failures(m: Margins, r: Requirements) -> list[str]:
+    """The requirements ``m`` misses, each as 'name: value vs required'."""
+    out = []
+    if not m.stable:
+        return [
+            f"stability: the sampled loop is unstable (spectral radius {m.spectral_radius:.6f})"
+        ]
+    if m.gain_up_db < r.gain_margin_up_db:
+        out.append(f"gain margin up: {m.gain_up_db:.2f} dB < {r.gain_margin_up_db:g} dB")
+    if m.gain_down_to > r.gain_down_to + 1e-12:
+        out.append(
+            f"gain margin down: unstable below x{m.gain_down_to:.3f} (need x{r.gain_down_to:g})"
+        )
+    if m.latency_ticks < r.latency_ticks:
+        out.append(f"latency: unstable at +{m.latency_ticks:.2f} ticks < {r.latency_ticks:g}")
+    lim = r.offset_current_fraction * m.current_limit_a
+    if m.offset_current_a > lim:
+        out.append(
+            f"sensor offset: {r.offset_mps2:.4g} m/s^2 on leg{m.offset_channel + 1}_accel costs "
+            f"{m.offset_current_a:.3f} A > {lim:.3f} A"
+        )
+    if m.disk_margin < r.disk_margin:
+        out.append(f"disk margin: {m.disk_margin:.3f} < {r.disk_margin:g}")
+    if m.z_reduction_db < r.z_reduction_db:
+        out.append(f"z reduction: {m.z_reduction_db:.2f} dB < {r.z_reduction_db:g} dB")
+    rb = m.robustness
+    if rb is not None:
+        if rb.stable_fraction < r.stable_fraction:
+            out.append(
+                f"robustness: {100 * rb.stable_fraction:.1f} % of the tolerance set stable "
+                f"< {100 * r.stable_fraction:g} %"
+            )
+        if rb.z_reduction_p5_db < r.z_reduction_p5_db:
+            out.append(
+                f"robustness: z reduction p5 {rb.z_reduction_p5_db:.2f} dB < "
+                f"{r.z_reduction_p5_db:g} dB"
+            )
+    return out
+
+
+def table(m: Margins, r: Requirements) -> list[str]:
+    """The margins as printed lines: figure, value, requirement, pass/FAIL."""
+
+    def row(name, value, req, ok):
+        return f"  {name:<34} {value:>16} {req:>16}  {'ok' if ok else 'FAIL'}"
+
+    def fmt(x, unit, prec=2):
+        return ("inf" if x > 0 else "-inf") if not math.isfinite(x) else f"{x:.{prec}f}{unit}"
+
+    def scanned(x, scan_max, unit):  # a scan that found no limit up to scan_max
+        return f"> {scan_max:g} {unit} (scan)" if math.isinf(x) else fmt(x, f" {unit}")
+
+    lim = r.offset_current_fraction * m.current_limit_a
+    lines = [
+        f"margins (sampled loop, nominal latency {m.nominal_latency_ticks:g} ticks):",
+        f"  {'figure':<34} {'value':>16} {'required':>16}",
+        row("stable", f"rho {m.spectral_radius:.6f}", "rho < 1", m.stable),
+        row(
+            "uniform gain margin up",
+            scanned(m.gain_up_db, GAIN_SCAN_MAX_DB, "dB"),
+            f">= {r.gain_margin_up_db:g} dB",
+            m.gain_up_db >= r.gain_margin_up_db,
+        ),
+        row(
+            "uniform gain margin down (stable to)",
+            f"x{m.gain_down_to:.3f}",
+            f"x{r.gain_down_to:g}",
+            m.gain_down_to <= r.gain_down_to + 1e-12,
+        ),
+        row(
+            "disk margin alpha (6 legs at once)",
+            f"{m.disk_margin:.3f}",
+            f">= {r.disk_margin:g}",
+            m.disk_margin >= r.disk_margin,
+        ),
+        row(
+            "  disk gain / phase margin",
+            f"{m.disk_gain_db:.2f} dB/{m.disk_phase_deg:.1f}deg",
+            "",
+            True,
+        ),
+        row(
+            "extra actuation latency",
+            scanned(m.latency_ticks, LATENCY_SCAN_MAX_TICKS, "ticks"),
+            f">= {r.latency_ticks:g} ticks",
+            m.latency_ticks >= r.latency_ticks,
+        ),
+        row(
+            f"{r.offset_mps2 / G_MPS2 * 1000:g} mg offset, one sensor",
+            f"{m.offset_current_a:.4f} A",
+            f"<= {lim:.3f} A",
+            m.offset_current_a <= lim,
+        ),
+        row(
+            "z reduction vs undamped",
+            fmt(m.z_reduction_db, " dB"),
+            f">= {r.z_reduction_db:g} dB",
+            m.z_reduction_db >= r.z_reduction_db,
+        ),
+    ]
+    rb = m.robustness
+    if rb is not None:
+        n = rb.corners + rb.monte_carlo
+        lines += [
+            row(
+                f"tolerance set stable ({n} samples)",
+                f"{100 * rb.stable_fraction:.1f} %",
+                f">= {100 * r.stable_fraction:g} %",
+                rb.stable_fraction >= r.stable_fraction,
+            ),
+            row(
+                "  z reduction p5 / p50",
+                f"{rb.z_reduction_p5_db:.2f}/{rb.z_reduction_p50_db:.2f} dB",
+                f"p5 >= {r.z_reduction_p5_db:g} dB",
+                rb.z_reduction_p5_db >= r.z_reduction_p5_db,
+            ),
+        ]
+    return lines

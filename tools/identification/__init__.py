@@ -1,0 +1,1 @@
+"""Rig identification: FRFs from logs, fits, identified platform files."""

@@ -1,0 +1,1 @@
+"""Driving and setting up a lab: the live-protocol client, working sets."""
