@@ -1,4 +1,4 @@
-"""The optional compiled kernel (rt/core/kernel.c): build, cache, bind, self-check.
+"""The compiled tick (rt/core/kernel.c, built at install): find, validate, bind, self-check.
 
 One library, one copy of the arithmetic, three users: the free-running batch path
 (hilrt.rt.core.batch, ``run``), the tick loop (rt/core/loop.py, :class:`TickStep`: ``check`` and
@@ -9,36 +9,58 @@ right after the sleep, as cyclictest reads it; :class:`hilrt.rt.core.realtime.Co
 With the sim driver a quiet tick is one call, read to push (``fused``,
 :meth:`TickStep.bind_fused`).
 
-:func:`load` compiles ``kernel.c`` with the system C compiler (``cc -O2
--ffp-contract=off``, no fused multiply-add), caches the shared object by the hash of the
-source and the compiler's version (``$XDG_CACHE_HOME/hilrt`` or ``~/.cache/hilrt``), and
-binds it with ctypes. The kernel's products must be numpy's to the last bit, so it calls
-the very BLAS numpy is linked to: the ILP64 ``scipy_cblas_dgemv64_`` / ``scipy_cblas_ddot64_``
-of numpy's bundled OpenBLAS, found among the libraries this process has loaded. Before it
-is used, :func:`load` checks that these calls reproduce ``ndarray.dot`` bit for bit on
-random products of the shapes the loop uses; any failure (no compiler, another BLAS, a
-mismatch) makes :func:`load` return None with the reason in :data:`unavailable_reason`,
-and the loop keeps its pure-Python path (the default wherever the kernel is not built).
+The package's build (setup.py) compiles ``kernel.c`` into the extension module
+:data:`MODULE` (``-O2 -ffp-contract=off -fno-fast-math``: no fused multiply-add), installed
+with the package; nothing is compiled or cached at run time. :func:`load` finds the module's
+file without importing it, checks that it is a whole ELF shared object, loads it first in a
+child process (a bad file kills the child, never the loop), then binds it with ctypes. The
+kernel's products must be numpy's to the last bit, so it calls the very BLAS numpy is linked
+to: the ILP64 ``scipy_cblas_dgemv64_`` / ``scipy_cblas_ddot64_`` of numpy's bundled OpenBLAS,
+found among the libraries this process has loaded, checked against ``ndarray.dot`` on random
+products of the shapes the loop uses. Any failure makes :func:`load` return None with the
+reason in :data:`unavailable_reason`, and the loop runs the Python tick (slower). Before a
+run drives anything, :func:`hilrt.rt.core.kernel_check.verify` compares the kernel's own
+arithmetic with the Python tick's on the run's controller and limits (:func:`refuse` on a
+mismatch).
 
-``HILRT_KERNEL=0`` in the environment disables the kernel (the Python path only).
+``HILRT_KERNEL=0`` in the environment disables the kernel (the Python tick only).
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
+import importlib.util
 import os
-import shutil
+import struct
 import subprocess
-import tempfile
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from hilrt.rt.formats import logschema as ls
 
-SOURCE = Path(__file__).with_name("kernel.c")
-CFLAGS = ("-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared")
+MODULE = "hilrt.rt.core._kernel"
+"""The compiled tick's extension module (setup.py builds it from kernel.c at install)."""
+FIX = (
+    "install a C compiler and the Python headers (Debian: apt install gcc python3-dev), "
+    "then reinstall hilrt"
+)
+"""What makes the compiled tick available where it was not built."""
+SYMBOLS = (
+    "hilrt_kernel_abi",
+    "hilrt_kernel_run",
+    "hilrt_kernel_check",
+    "hilrt_kernel_tick",
+    "hilrt_kernel_read",
+    "hilrt_kernel_write",
+    "hilrt_ring_push",
+    "hilrt_sleep_until",
+    "hilrt_tick_fused",
+)
+"""The functions the kernel file must export."""
+PROBE_TIMEOUT_S = 60.0
+"""Bound on the child process that loads the kernel file first (a loaded 2-core machine)."""
 DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
 """The CBLAS entry points of numpy's bundled OpenBLAS (64-bit integers)."""
 
@@ -250,29 +272,60 @@ def set_record_offsets(w: np.ndarray) -> None:
     w[I_RECSIZE] = ls.RECORD_SIZE
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "hilrt"
+def module_path() -> Path | None:
+    """The installed kernel module's file (found without importing it), or None: not built."""
+    spec = importlib.util.find_spec(MODULE)
+    return None if spec is None or spec.origin is None else Path(spec.origin)
 
 
-def _build(cc: str) -> Path:
-    """The cached shared object for this source and compiler (compiled when missing)."""
-    version = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True)
-    key = hashlib.sha256(SOURCE.read_bytes() + version.stdout.encode() + " ".join(CFLAGS).encode())
-    out = _cache_dir() / f"kernel-{key.hexdigest()[:16]}.so"
-    if out.is_file():
-        return out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
-        so = Path(tmp) / out.name
-        subprocess.run(
-            [cc, *CFLAGS, "-o", str(so), str(SOURCE), "-lm"],
-            check=True,
+def check_file(path: Path) -> None:
+    """OSError unless ``path`` is a whole 64-bit little-endian ELF shared object: its
+    program and section header tables and every segment lie inside the file (a truncated
+    file mapped by the dynamic loader faults with SIGBUS when a missing page is touched)."""
+    data = path.read_bytes()
+    if len(data) < 64 or data[:4] != b"\x7fELF" or data[4] != 2 or data[5] != 1:
+        raise OSError(f"{path}: not a 64-bit little-endian ELF file")
+    if struct.unpack_from("<H", data, 16)[0] != 3:  # ET_DYN
+        raise OSError(f"{path}: not a shared object")
+    phoff, shoff = struct.unpack_from("<QQ", data, 32)
+    phentsize, phnum, shentsize, shnum = struct.unpack_from("<HHHH", data, 54)
+    size = len(data)
+    if phoff + phnum * phentsize > size or shoff + shnum * shentsize > size:
+        raise OSError(f"{path}: truncated ({size} bytes; its header tables reach further)")
+    for i in range(phnum):
+        offset, _, _, filesz = struct.unpack_from("<QQQQ", data, phoff + i * phentsize + 8)
+        if offset + filesz > size:
+            raise OSError(f"{path}: truncated ({size} bytes; a segment ends at {offset + filesz})")
+
+
+_PROBE = """import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1])
+missing = [s for s in sys.argv[2:] if not hasattr(lib, s)]
+if missing:
+    sys.exit("not the hilrt kernel: no " + ", ".join(missing))
+lib.hilrt_kernel_abi.restype = ctypes.c_int64
+print(lib.hilrt_kernel_abi())
+"""
+
+
+def probe(path: Path) -> None:
+    """Load ``path`` in a child process first and look up :data:`SYMBOLS`: OSError when the
+    child fails or dies (a bad file kills the child, not this process)."""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-I", "-S", "-c", _PROBE, str(path), *SYMBOLS],
             capture_output=True,
             text=True,
+            timeout=PROBE_TIMEOUT_S,
+            check=False,
         )
-        os.replace(so, out)  # atomic: a concurrent build leaves one good file
-    return out
+    except subprocess.TimeoutExpired as exc:
+        raise OSError(f"{path}: loading it did not finish in {PROBE_TIMEOUT_S:g} s") from exc
+    if done.returncode < 0:
+        raise OSError(f"{path}: loading it killed a test process (signal {-done.returncode})")
+    if done.returncode != 0:
+        lines = done.stderr.strip().splitlines() or ["no output"]
+        raise OSError(f"{path}: cannot be loaded: {lines[-1]}")
 
 
 def _numpy_blas() -> ctypes.CDLL:
@@ -307,23 +360,25 @@ def _self_check(kernel: Kernel, lib: ctypes.CDLL) -> None:
             raise ArithmeticError(f"BLAS ddot of {n} differs from numpy's dot")
 
 
-def load() -> Kernel | None:
-    """The kernel, built and checked once per process; None when not available (see
-    :data:`unavailable_reason`)."""
+def load(path: Path | None = None) -> Kernel | None:
+    """The kernel, found, validated, bound and checked once per process; None when not
+    available (see :data:`unavailable_reason`). ``path``: load that file instead of the
+    installed module (a fresh attempt; for tests and ``hilrt doctor``)."""
     global _loaded, _tried, unavailable_reason
-    if _tried:
+    if _tried and path is None:
         return _loaded
-    _tried = True
-    if os.environ.get("HILRT_KERNEL", "1") == "0":
+    _tried, _loaded, unavailable_reason = True, None, ""
+    if path is None and os.environ.get("HILRT_KERNEL", "1") == "0":
         unavailable_reason = "disabled (HILRT_KERNEL=0)"
         return None
-    cc = shutil.which(os.environ.get("CC", "cc"))
-    if cc is None:
-        unavailable_reason = "no C compiler (cc)"
+    path = module_path() if path is None else path
+    if path is None:
+        unavailable_reason = f"not built at install; fix: {FIX}"
         return None
     try:
+        check_file(path)
+        probe(path)
         blas = _numpy_blas()
-        path = _build(cc)
         lib = ctypes.CDLL(str(path))
         lib.hilrt_kernel_abi.restype = ctypes.c_int64
         if lib.hilrt_kernel_abi() != (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT:
@@ -332,9 +387,14 @@ def load() -> Kernel | None:
         daddr = ctypes.cast(getattr(blas, DDOT), ctypes.c_void_p).value
         kernel = Kernel(lib, addr, daddr, path)
         _self_check(kernel, blas)
-    except (OSError, subprocess.CalledProcessError, ArithmeticError) as exc:
-        detail = getattr(exc, "stderr", "") or str(exc)
-        unavailable_reason = f"not built: {detail.strip().splitlines()[-1] if detail else exc}"
+    except (OSError, ArithmeticError) as exc:
+        unavailable_reason = f"unusable: {exc}"
         return None
     _loaded = kernel
     return kernel
+
+
+def refuse(reason: str) -> None:
+    """No kernel for the rest of this process (:func:`load` returns None), ``reason`` why."""
+    global _loaded, _tried, unavailable_reason
+    _loaded, _tried, unavailable_reason = None, True, reason
