@@ -50,7 +50,15 @@ def _compare(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from hilrt.tools.analysis.export import export_log
 
-    n = export_log(args.log, args.channels, args.format, args.output, progress=args.progress)
+    n = export_log(
+        args.log,
+        args.channels,
+        args.format,
+        args.output,
+        start_s=args.start,
+        end_s=args.end,
+        progress=args.progress,
+    )
     sys.stdout.write(f"wrote {n} rows to {args.output}\n")
     return 0
 
@@ -91,18 +99,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     progress_flags(p)
     p.set_defaults(func=_compare)
 
-    p = subparsers.add_parser("export", help="export tick fields of a log as CSV or Parquet")
+    p = subparsers.add_parser(
+        "export",
+        help="export tick fields of a log as CSV, Parquet, MATLAB MAT or ASAM MDF4",
+        description="Write tick fields of a run log for other tools: csv, parquet (needs "
+        "pyarrow), mat (the ControlDesk recording struct: X.Data time in s, Y(k).Name and "
+        "Y(k).Data per signal) or mf4 (ASAM MDF 4, needs the mdf extra). The file is written "
+        "atomically; bad input leaves nothing behind.",
+    )
     p.add_argument("log", metavar="LOG.mcap")
     p.add_argument(
         "--channels",
-        required=True,
-        help="comma-separated tick fields, e.g. leg_accel_mps2,current_cmd_a",
+        help="comma-separated tick fields, e.g. leg_accel_mps2,current_cmd_a "
+        "(default: every field)",
     )
     p.add_argument(
         "--format",
-        choices=("csv", "parquet"),
         default="csv",
-        help="parquet needs the optional dependency pyarrow",
+        help="csv (default), parquet (needs pyarrow), mat (MATLAB, ControlDesk struct) "
+        "or mf4 (ASAM MDF 4, needs asammdf)",
+    )
+    p.add_argument(
+        "--start",
+        type=float,
+        metavar="S",
+        help="first time kept, s of run time (tick x period; default: the first tick)",
+    )
+    p.add_argument(
+        "--end",
+        type=float,
+        metavar="S",
+        help="last time kept, s of run time (default: the last tick)",
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE")
     progress_flags(p)
