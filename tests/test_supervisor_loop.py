@@ -86,3 +86,60 @@ def test_a_version_1_log_still_reads(tmp_path):
         assert np.array_equal(got[name], full[name]), name
     assert np.array_equal(got["supervisor_state"], np.where(full["mode"] == 1, 3, 0))
     assert np.array_equal(got["output_scale"], full["mode"].astype(float))
+
+
+def test_start_armed_with_the_interlock_open_from_tick_0_refuses_arming(tmp_path):
+    """`start: armed` with the interlock open at tick 0: the arm is refused (recorded),
+    the supervisor never leaves DISARMED, every tick is 0 A, and the run ends normally."""
+    cfg = write_config(
+        tmp_path,
+        {
+            "mode": "<delete>",
+            "loop": {"duration_s": 0.3, "free_run": True},
+            "supervisor": {"start": "armed", "ramp_s": 0.05, "calibrate_s": 0.02},
+            "driver": {"faults": [{"kind": "interlock_open", "at_s": 0.0, "duration_s": 0.1}]},
+        },
+    )
+    log = tmp_path / "run.mcap"
+    done = run_hilrt(str(cfg), "--log", str(log), "--quiet")
+    assert done.returncode == 0, done.stderr
+    data = read_mcap(log)
+    t = data["ticks"]
+    assert len(t["tick"]) == round(0.3 * RATE) + 1  # every tick and the stop record
+    assert np.all(t["supervisor_state"] == sv.DISARMED)
+    assert np.all(t["current_cmd_a"] == 0.0) and np.all(t["output_scale"] == 0.0)
+    sup_msgs = [e["message"] for e in data["events"] if e.get("event") == "supervisor"]
+    assert not [m for m in sup_msgs if "->" in m], sup_msgs  # no transition at all
+    refused = [m for m in sup_msgs if "arm" in m and "interlock open" in m]
+    assert len(refused) == 1, sup_msgs
+    line = next(x for x in done.stdout.splitlines() if x.startswith("supervisor ticks:"))
+    assert line.endswith("final state DISARMED"), line
+
+
+def test_the_stop_record_after_a_safety_stop_carries_the_fault_state(tmp_path):
+    """A state-norm fault latched between ticks with ``on_fault: stop``: the log's last
+    record (the stop record) says FAULT, as the summary's final state does."""
+    cfg = write_config(
+        tmp_path,
+        {
+            "mode": "<delete>",
+            "loop": {"duration_s": 0.5, "free_run": True},
+            "supervisor": {
+                "start": "armed",
+                "ramp_s": 0.01,
+                "on_fault": "stop",
+                "limits": {"state_norm_max": 1e-12},
+            },
+        },
+    )
+    log = tmp_path / "run.mcap"
+    done = run_hilrt(str(cfg), "--log", str(log), "--quiet")
+    assert done.returncode == 3, done.stderr
+    line = next(x for x in done.stdout.splitlines() if x.startswith("supervisor ticks:"))
+    assert line.endswith("final state FAULT (latched: state_norm)"), line
+    t = read_mcap(log)["ticks"]
+    n = len(t["tick"]) - 1  # ticks run; the last record is the stop record
+    assert 0 < n < round(0.5 * RATE)
+    assert int(t["tick"][-1]) == n and int(t["valid_mask"][-1]) == 0  # the stop record
+    assert int(t["supervisor_state"][-1]) == sv.FAULT
+    assert float(np.abs(t["current_cmd_a"][-1]).max()) == 0.0

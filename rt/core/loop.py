@@ -811,7 +811,7 @@ class Loop:
         rec = self.rec
         period = self.parts.config.period_ns
         t_ns = int(rec.t_ns[0]) + period if self.ticks else time.monotonic_ns()
-        _stop_record_fields(rec, self.ticks, t_ns, self.keeper.overruns)
+        _stop_record_fields(rec, self.ticks, t_ns, self.keeper.overruns, self.supervisor.state)
         self.log.push_tick(rec)
 
     # ---------------------------------------------------------------- lifecycle
@@ -842,12 +842,11 @@ class Loop:
             now = time.monotonic_ns()
             if self.log is not None:
                 self.log.push_event(now, ls.EV_RUN_START, 0, 0.0)
-            armed = cfg.supervisor.start == "armed" and self.parts.controller is not None
-            if self.log is not None:
-                self.log.push_event(now, ls.EV_MODE, ls.MODE_ACTIVE if armed else 0, 0.0)
-            if armed:
-                self.reading.timestamp_ns = now  # the records' time until the first sample
-                self.supervisor.event(0, sv.ARM)  # soft start from the first tick
+            if self.log is not None:  # DISARMED: the tick that arms logs its mode change
+                self.log.push_event(now, ls.EV_MODE, ls.MODE_OFF, 0.0)
+            if cfg.supervisor.start == "armed" and self.parts.controller is not None:
+                # soft start from the first tick, once its interlock level is read
+                self.supervisor.arm_on_next_step()
             run = self._choose_path()
             gc_guard.freeze()
             # prefault the per-tick records (np.zeros pages are mapped lazily on first write)
@@ -906,8 +905,11 @@ def next_norm_check(ticks: int) -> int:
     return (ticks // 16 + 1) * 16
 
 
-def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int) -> None:
-    """Fill ``rec`` as the stop record: tick ``tick`` at ``t_ns``, no sample, 0 A, mode off."""
+def _stop_record_fields(
+    rec: ls.TickRecord, tick: int, t_ns: int, overruns: int, state: int
+) -> None:
+    """Fill ``rec`` as the stop record: tick ``tick`` at ``t_ns``, no sample, 0 A, mode off,
+    the supervisor in ``state`` (the summary's final state, e.g. FAULT after a safety stop)."""
     rec.tick[0] = tick
     rec.t_ns[0] = t_ns
     rec.reading_values[:] = math.nan
@@ -923,6 +925,7 @@ def _stop_record_fields(rec: ls.TickRecord, tick: int, t_ns: int, overruns: int)
     rec.wake_latency_ns[0] = 0
     rec.compute_ns[0] = 0
     rec.overruns[0] = overruns
+    rec.supervisor_state[0] = state
 
 
 def install_stop_signals(loop: Loop) -> dict:

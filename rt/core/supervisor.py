@@ -168,6 +168,7 @@ class Supervisor:
     """
 
     __slots__ = (
+        "_arm_pending",
         "_bad_run",
         "_inv_ramp",
         "_inv_stop",
@@ -236,7 +237,14 @@ class Supervisor:
         self._s0 = 0.0
         self._bad_run = 0
         self._sat_run = 0
+        self._arm_pending = False
         self._quiet = True
+
+    def arm_on_next_step(self) -> None:
+        """ARM at the next :meth:`step`, once its interlock level is known (``start:
+        armed``): refused and recorded, never a FAULT, when the interlock is open then."""
+        self._arm_pending = True
+        self._quiet = False
 
     # ------------------------------------------------------------------ hot path
     def step(self, k: int, closed: bool, fault: int, sat: int) -> float:
@@ -250,6 +258,9 @@ class Supervisor:
         if closed != self.interlock_closed:
             self.interlock_closed = closed
             self.event(k, INTERLOCK_CLOSED if closed else INTERLOCK_OPEN)
+        if self._arm_pending:
+            self._arm_pending = False
+            self.event(k, ARM)
         if fault:
             self._bad_run += 1
             if self._bad_run >= self.sensor_loss_ticks:
@@ -288,6 +299,7 @@ class Supervisor:
             and self._bad_run == 0
             and self._sat_run == 0
             and self.interlock_closed
+            and not self._arm_pending
         )
 
     # ------------------------------------------------------------------ events
