@@ -100,10 +100,13 @@ def context(period_ns: int = PERIOD_NS, **kw) -> DriverContext:
     return DriverContext(period_ns=period_ns, source="run.yaml", **kw)
 
 
-def make_driver(channel: str, period_ns: int = PERIOD_NS, **extra) -> CanDriver:
-    """A configured, active driver on the virtual ``channel``."""
+def make_driver(
+    channel: str, period_ns: int = PERIOD_NS, *, free_run: bool = False, **extra
+) -> CanDriver:
+    """A configured, active driver on the virtual ``channel``; ``free_run``: in lockstep
+    with the rig (each read waits for the whole answer), else the real-time deadline."""
     d = CanDriver(driver_config(channel, **extra))
-    d.configure(context(period_ns))
+    d.configure(context(period_ns, free_run=free_run))
     d.activate()
     return d
 

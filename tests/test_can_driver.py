@@ -1,15 +1,19 @@
 """CAN driver against the rig simulator over python-can's real virtual bus, real cantools.
 
-The rig runs in a thread of the test process (the virtual bus is in-process only).
+The rig runs in a thread of the test process (the virtual bus is in-process only). The
+comparisons with independent references run the driver in lockstep (a free run's context),
+so they hold however loaded the machine; the fault tests run it with its real-time deadline.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from can_support import (
+    DBC,
     K_M,
     PERIOD_NS,
     REPO,
@@ -23,8 +27,11 @@ from can_support import (
 )
 
 from hilrt.drivers.can import CanDriver
+from hilrt.drivers.can.bus import open_bus
+from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
+from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.rt.core.sampled import N_EXOGENOUS
 from hilrt.rt.driver.interface import (
@@ -85,7 +92,7 @@ def run_case(plant, n):
     ch = new_channel()
     rig = make_rig(ch, plant)
     rig.start_thread()
-    drv = make_driver(ch)
+    drv = make_driver(ch, free_run=True)
     try:
         currents = current_sequence(n)
         log = run_ticks(drv, n, feed(currents))
@@ -110,7 +117,106 @@ def test_readings_equal_direct_plant_run_within_quantization():
     # and the quantization is really there (not a float passthrough)
     assert err.max() > 1e-6
     assert drv.counters["frames_ok"] == 3 * 300
-    assert drv.counters["missing_frames"] == 0
+    assert drv.counters["missing_frames"] == drv.counters["lockstep_timeouts"] == 0
+
+
+class SlowRig(RigSimulator):
+    """A rig that answers the SYNCs of ``slow_ticks`` ``delay_s`` late (a starved process)."""
+
+    def __init__(self, *args, slow_ticks: set[int], delay_s: float, **kw):
+        super().__init__(*args, **kw)
+        self.slow_ticks, self.delay_s = slow_ticks, delay_s
+
+    def _respond(self, k: int, counter: int) -> None:
+        if k in self.slow_ticks:
+            time.sleep(self.delay_s)
+        super()._respond(k, counter)
+
+
+def _slow_rig(channel: str, plant, **kw) -> SlowRig:
+    bus = open_bus({"interface": "virtual", "channel": channel}, "test")
+    period_s = PERIOD_NS * 1e-9
+    return SlowRig(
+        bus,
+        load_layout(DBC, current_limit_a=0.42),
+        plant,
+        period_s=period_s,
+        force_constant_n_per_a=K_M,
+        excitation=excitation(period_s),
+        **kw,
+    )
+
+
+SLOW = {3, 9}
+"""Ticks the slow rig answers 1.5 periods late (0.6 period past the 0.9-period deadline);
+it then answers the next SYNC at once, within that tick's deadline."""
+
+
+@pytest.mark.parametrize("free_run", [True, False])
+def test_a_late_rig_is_waited_for_in_a_free_run_and_counted_in_real_time(free_run):
+    """Free run: the driver waits for the late answers, every reading is the hand-stepped
+    plant's. Real time: each late cycle (and any other the loaded machine makes late) is
+    3 missing frames counted, its channels invalid; the late frames are dropped as stale
+    the next tick; every complete tick is exact."""
+    plant, n = synthetic_plant(), 14
+    ch = new_channel()
+    rig = _slow_rig(ch, plant, slow_ticks=SLOW, delay_s=1.5 * PERIOD_NS * 1e-9)
+    rig.start_thread()
+    drv = make_driver(ch, free_run=free_run, free_run_timeout_s=5.0)
+    currents = current_sequence(n)
+    try:
+        log = run_ticks(drv, n, feed(currents))
+    finally:
+        drv.close()
+        rig.close()
+    ref = direct_run(plant, currents)
+    late = np.isin(np.arange(n), sorted(SLOW))
+    complete = log.valid.all(axis=1)
+    if free_run:
+        assert complete.all()
+    else:
+        assert not complete[late].any()
+        assert drv.counters["stale_counter"] >= 3 * len(SLOW)
+    holes = sum(
+        int(np.count_nonzero(~log.valid[:, _frame_channels(f)].all(axis=1))) for f in range(3)
+    )
+    assert drv.counters["missing_frames"] == holes  # every missing frame counted
+    assert (log.fault == FAULT_NONE).all()
+    assert np.abs(log.values[complete] - ref[complete]).max() <= TOL
+    assert drv.counters["lockstep_timeouts"] == 0
+    assert rig.counters["syncs"] == n
+
+
+def test_a_silent_rig_in_a_free_run_is_one_timeout_fault_then_the_deadline():
+    """The rig stops answering at tick AT for 3 SYNCs: the first waits the timeout and is a
+    bus fault; the next two wait only the real-time deadline (missing, invalid); the first
+    complete cycle restores lockstep, so a late answer after it is waited for again."""
+    plant, n, at = synthetic_plant(), 12, 4
+    ch = new_channel()
+    rig = _slow_rig(
+        ch,
+        plant,
+        slow_ticks={at + 5},
+        delay_s=1.5 * PERIOD_NS * 1e-9,
+        faults=[RigFault("silence", at_tick=at, ticks=3)],
+    )
+    rig.start_thread()
+    drv = make_driver(ch, free_run=True, free_run_timeout_s=0.2)
+    try:
+        log = run_ticks(drv, n, feed(current_sequence(n)))
+    finally:
+        drv.close()
+        rig.close()
+    want_fault = np.full(n, FAULT_NONE)
+    want_fault[at] = FAULT_BUS_ERROR
+    assert log.fault.tolist() == want_fault.tolist()
+    assert drv.counters["lockstep_timeouts"] == 1
+    assert not log.valid[at : at + 3].any()
+    assert log.valid[:at].all() and log.valid[at + 3 :].all()  # incl. the late tick at + 5
+    assert drv.counters["missing_frames"] == 3 * 3
+    # the timeout tick's read waited the timeout; the two after it only the deadline
+    t = log.timestamp_ns
+    assert t[at + 1] - t[at] >= 0.2e9
 
 
 def test_readings_equal_sim_driver():

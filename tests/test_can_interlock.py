@@ -219,9 +219,9 @@ def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_pat
                     "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
                     "dbc": str(DBC),
                     "deadline_fraction": 0.95,
-                    "interlock_timeout_s": 1.0,  # the rig thread may starve on a loaded box
                 },
                 "log": {"path": str(log)},
+                "live": {"enabled": False},  # no port shared with other runs
             }
         )
     )
@@ -233,14 +233,13 @@ def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_pat
     t = read_mcap(log)["ticks"]
     run = t["tick"] < N
     state, cur, fault = t["supervisor_state"][run], t["current_cmd_a"][run], t["fault_code"][run]
-    # The rig thread shares a loaded machine: single ticks may miss the frame deadline
-    # (fault_code set, 0 A that tick; far fewer in a row than sensor_loss_s). The status
-    # frame goes out first in the rig's answer to SYNC K_OPEN, so it is read in tick
-    # K_OPEN - or, if the rig was late with that whole answer, in the next tick.
-    k_f = K_OPEN + int(np.argmax(state[K_OPEN:] == sv.FAULT))
+    # A free run steps in lockstep with the rig (the driver waits for each answer): no
+    # tick misses a frame, however loaded the machine. The status frame goes out first in
+    # the rig's answer to SYNC K_OPEN, so the supervisor latches FAULT in tick K_OPEN.
+    assert not fault.any()
+    k_f = K_OPEN
     assert not (state[:K_OPEN] == sv.FAULT).any()
     assert state[K_OPEN - 1] == sv.ACTIVE
-    assert k_f == K_OPEN if fault[K_OPEN] == 0 else k_f <= K_OPEN + 1
     assert np.all(state[k_f:] == sv.FAULT)  # latched to the end
     assert np.all(cur[k_f:] == 0.0)
     assert np.abs(cur[:K_OPEN]).max() > 0.0
@@ -250,6 +249,7 @@ def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_pat
     # what the amplifier received: currents before, 0 A and enable off from K_OPEN on
     got = {k: (c, en) for k, c, en in rig.received}
     assert any(en.all() and np.abs(c).max() > 0.0 for k, (c, en) in got.items() if k < K_OPEN)
+    # lockstep: the rig took each tick's commands before it answered the next SYNC
+    assert all(k in got for k in range(k_f, N - 1))
     after = [got[k] for k in range(k_f, N) if k in got]
-    assert len(after) > 0.5 * (N - k_f)
     assert all(not en.any() and not c.any() for c, en in after)

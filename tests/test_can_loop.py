@@ -6,18 +6,17 @@ simulated driver.
 At the CAN budget's rate, 1 kHz (the shipped DBC's cycle is 740 bits worst case plus a
 65-bit status frame every 10 ms: 1072 Hz at 80 % of 1 Mbit/s), with the shipped H-infinity
 design re-discretized at 1 ms.
-Free-running: each tick waits only for the rig's answer. The rig thread shares two
-loaded cores with everything else, so a tick can miss its 0.95 ms frame deadline; the
-loop then commands 0 A and holds the controller state, exactly as on hardware. The
-comparisons account for that instead of hoping it never happens:
+Free-running, the driver and the rig step in lockstep: each tick waits for the rig's whole
+answer (up to the driver's ``free_run_timeout_s``, a fault), so however loaded the machine,
+no frame is missed and the run is the same tick for tick:
 
-* the CAN run's forces are the controller file run on the CAN run's own readings
-  (held state on fault ticks), within 1e-9;
+* no tick of either run is a fault tick, and the rig answered every SYNC;
+* the CAN run's forces are the controller file run on the CAN run's own readings,
+  within 1e-9;
 * the CAN run's readings are the simulated driver's readings under the same
   (DBC-quantized) currents, within half the DBC's acceleration step;
-* the CAN run's forces equal the simulated driver's closed loop - run with sensor
-  faults injected at the CAN run's fault ticks - within the worst-case effect of the
-  DBC's quantization (acceleration step 0.001 m/s^2, current step 2e-5 A) through the
+* the CAN run's forces equal the simulated driver's closed loop within the worst-case
+  effect of the DBC's quantization (acceleration step 0.001 m/s^2, current step 2e-5 A) through the
   exact sampled, fault-switched closed loop (the l1 norm of its impulse response up to
   that tick), checked at the ticks where the difference is largest.
 """
@@ -36,7 +35,6 @@ from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim import SimDriver
-from hilrt.rt.core.loop import FAULT_SENSOR
 from hilrt.rt.core.sampled import FORCE_SLICE, zoh
 from hilrt.rt.driver.interface import Command, DriverContext, Reading
 from hilrt.rt.formats.runconfig import load_run_config
@@ -71,9 +69,7 @@ def _config(folder, name, driver, controller, log):
         "loop": {"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ, "free_run": True},
         "driver": driver,
         "log": {"path": str(log)},
-        # latch, not stop: a rig thread starved by the machine's load for sensor_loss_s
-        # faults the run (0 A, checked below) but the run still completes
-        "supervisor": {"on_fault": "latch"},
+        "live": {"enabled": False},  # no port shared with other runs
     }
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -111,23 +107,11 @@ def runs(tmp_path_factory):
         can_result = execute(_config(tmp, "can", can_driver, ctrl_path, tmp / "can.mcap"), False)
     finally:
         rig.close()
-    can_ticks = read_mcap(tmp / "can.mcap")["ticks"]
-    bad = np.flatnonzero(can_ticks["fault_code"][:N])
-    faults = [
-        {"at_s": float(k) * PERIOD_S, "channel": 0, "kind": "stale", "duration_s": PERIOD_S}
-        for k in bad
-    ]
-    sim_driver = {
-        "name": "sim",
-        "plant": str(PLANT_UNDAMPED),
-        "seed": SEED,
-        "excitation": SWEEP,
-        "faults": faults or None,
-    }
+    sim_driver = {"name": "sim", "plant": str(PLANT_UNDAMPED), "seed": SEED, "excitation": SWEEP}
     sim_result = execute(_config(tmp, "sim", sim_driver, ctrl_path, tmp / "sim.mcap"), False)
     return {
         "cf": cf,
-        "can": can_ticks,
+        "can": read_mcap(tmp / "can.mcap")["ticks"],
         "sim": read_mcap(tmp / "sim.mcap")["ticks"],
         "can_result": can_result,
         "sim_result": sim_result,
@@ -135,53 +119,32 @@ def runs(tmp_path_factory):
     }
 
 
-STARVED_FRACTION = 0.05
-"""Above this share of missed frames the rig thread was starved (a loaded machine): its
-replies can then lag the free-running loop by a whole counter period (16 ticks) and pass
-the rolling-counter check as fresh, so the tick-for-tick comparisons no longer describe the
-loop. They are skipped, with the count, instead of failing on the machine's load."""
-
-
-def _require_rig_kept_up(runs) -> None:
-    missed = int(np.count_nonzero(runs["can"]["fault_code"][:N]))
-    if missed > STARVED_FRACTION * N:
-        pytest.skip(f"rig thread starved: {missed} of {N} frames missed their deadline")
-
-
-def _held_state_forces(cf, leg: np.ndarray, bad: np.ndarray) -> np.ndarray:
+def _controller_forces(cf, leg: np.ndarray) -> np.ndarray:
+    """The controller file stepped by hand on the leg readings (m/s^2): forces, N."""
     x = np.zeros(cf.n_states)
     out = np.zeros_like(leg)
     for k in range(len(leg)):
-        if bad[k]:
-            continue
         out[k] = cf.C @ x + cf.D @ leg[k]
         x = cf.A @ x + cf.B @ leg[k]
     return out
 
 
-def test_both_runs_complete_and_every_missed_frame_is_counted(runs):
-    """How many frames miss their deadline depends on the machine's load (the rig is a
-    thread on the same two cores); what the loop guarantees is that each one is a counted,
-    logged sensor-fault tick at 0 A (checked below), and that the run completes."""
+def test_both_runs_complete_in_lockstep_without_a_fault_tick(runs):
+    """The rig is a thread on the same loaded cores, yet the free run waits for each of its
+    answers: not one frame missed, so no fault tick in the log or the run's counts."""
     can, sim = runs["can_result"], runs["sim_result"]
     assert can.ticks == N and sim.ticks == N
-    assert can.driver_fault_ticks == 0
-    logged = int(np.count_nonzero(runs["can"]["fault_code"][:N]))
-    assert can.sensor_fault_ticks == logged
-    assert sim.sensor_fault_ticks == logged  # the sim run injects the same fault ticks
-    _require_rig_kept_up(runs)
+    assert can.driver_fault_ticks == can.sensor_fault_ticks == 0
+    assert sim.driver_fault_ticks == sim.sensor_fault_ticks == 0
+    assert not runs["can"]["fault_code"][:N].any() and not runs["sim"]["fault_code"][:N].any()
     assert max(can.saturations) == 0 and max(sim.saturations) == 0  # linear runs
     assert runs["rig"].counters["syncs"] >= N and runs["rig"].counters["command_timeouts"] == 0
 
 
 def test_can_forces_are_the_controller_on_the_can_readings(runs):
-    _require_rig_kept_up(runs)
     t, cf = runs["can"], runs["cf"]
     leg = t["leg_accel_mps2"][:N]
-    bad = t["fault_code"][:N] != 0
-    assert np.all(t["fault_code"][:N][bad] == FAULT_SENSOR)
-    assert not t["current_cmd_a"][:N][bad].any()
-    want = _held_state_forces(cf, leg, bad)
+    want = _controller_forces(cf, leg)
     assert np.abs(want).max() > 0.2
     assert np.abs(t["force_cmd_n"][:N] - want).max() <= 1e-9
     k_m = cf.saturation.force_constant_n_per_a
@@ -189,12 +152,10 @@ def test_can_forces_are_the_controller_on_the_can_readings(runs):
 
 
 def test_can_readings_are_the_sim_plant_under_the_same_currents(runs):
-    _require_rig_kept_up(runs)
     t = runs["can"]
     k_m = runs["cf"].saturation.force_constant_n_per_a
     applied = np.round(np.clip(t["current_cmd_a"][:N], -LIMIT_A, LIMIT_A) / CURRENT_STEP)
     applied *= CURRENT_STEP
-    enabled = t["fault_code"][:N] == 0
     sim = SimDriver(
         {
             "plant": str(PLANT_UNDAMPED),
@@ -212,7 +173,7 @@ def test_can_readings_are_the_sim_plant_under_the_same_currents(runs):
         sim.read(reading, k, k * period_ns)
         ref[k] = reading.values
         command.current_a[:] = applied[k]
-        command.enable = bool(enabled[k])
+        command.enable = True
         sim.write(command, k, k * period_ns)
     sim.deactivate()
     got = np.column_stack(
@@ -233,47 +194,36 @@ def _error_system(plant, cf):
     Bu = Bd[:, FORCE_SLICE]
     Cy, Dyu = plant.C[:6], plant.D[:6, FORCE_SLICE]
     Ak, Bk, Ck, Dk = cf.A, cf.B, cf.C, cf.D
-    n, nk = plant.n_states, cf.n_states
+    nk = cf.n_states
     Ux, Uup = Dk @ Cy, Dk @ Dyu
     A = np.block([[Ad + Bu @ Ux, Bu @ Uup, Bu @ Ck], [Ux, Uup, Ck], [Bk @ Cy, Bk @ Dyu, Ak]])
     B = np.hstack([np.vstack([Bu @ Dk, Dk, Bk]), np.vstack([Bu, np.eye(6), np.zeros((nk, 6))])])
     C = np.hstack([Ux, Uup, Ck])
     D = np.hstack([Dk, np.zeros((6, 6))])
-    # a fault tick: u = 0 in both runs (no force error), controller state held
-    Af = np.zeros_like(A)
-    Af[:n, :n] = Ad
-    Af[n + 6 :, n + 6 :] = np.eye(nk)
-    return A, B, C, D, Af
+    return A, B, C, D
 
 
-def _bound_at(k: int, sys, bad: np.ndarray, err: np.ndarray) -> np.ndarray:
+def _bound_at(k: int, sys, err: np.ndarray) -> np.ndarray:
     """Worst |force difference| per leg at tick k: sum over m <= k of |H(k, m)| err."""
-    A, B, C, D, Af = sys
+    A, B, C, D = sys
     total = np.abs(D) @ err
     G = C.copy()
-    for m in range(k - 1, -1, -1):
-        if bad[m]:
-            G = G @ Af
-        else:
-            total += np.abs(G @ B) @ err
-            G = G @ A
+    for _ in range(k):
+        total += np.abs(G @ B) @ err
+        G = G @ A
     return total
 
 
 def test_can_forces_equal_the_sim_run_within_the_dbc_quantization(runs):
-    _require_rig_kept_up(runs)
     can, sim, cf = runs["can"], runs["sim"], runs["cf"]
-    bad = can["fault_code"][:N] != 0
-    assert np.array_equal(sim["fault_code"][:N] != 0, bad)  # the same fault ticks
     diff = np.abs(can["force_cmd_n"][:N] - sim["force_cmd_n"][:N])
-    assert not diff[bad].any()
     k_m = cf.saturation.force_constant_n_per_a
     err = np.r_[np.full(6, ACCEL_STEP / 2), np.full(6, k_m * CURRENT_STEP / 2)]
     system = _error_system(load_plant(PLANT_UNDAMPED), cf)
     worst = np.argsort(diff.max(axis=1))[-12:]
     checks = np.unique(np.r_[worst, np.linspace(1, N - 1, 4).astype(int)])
     for k in checks:
-        bound = _bound_at(int(k), system, bad, err)
+        bound = _bound_at(int(k), system, err)
         assert np.all(diff[k] <= bound + 1e-9), (k, diff[k], bound)
     assert diff.max() > 0  # quantization is there: not the same floats
     assert diff.max() < 0.05 * np.abs(sim["force_cmd_n"][:N]).max()

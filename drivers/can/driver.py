@@ -11,6 +11,7 @@ Run config (``driver:`` section)::
       reopen_after_s: 0.2            # bus-off: first re-open attempt, then doubling
       reopen_max_s: 5.0
       interlock_timeout_s: 0.03      # status frame older than this: interlock open
+      free_run_timeout_s: 1.0        # free run: wait this long for the rig's answer
 
 Relative paths resolve against the run config's folder and the per-leg current clip is the
 controller file's (both from
@@ -26,6 +27,13 @@ frame, and when no frame with a new ``status_counter`` arrived for
 ``self.counters``; channels without a fresh frame are ``valid = False``. Error
 frames give FAULT_BUS_ERROR, bus-off FAULT_BUS_OFF (0 A sent, re-open with
 back-off); nothing raises out of read/write. See docs/can-driver.md.
+
+Free run (``DriverContext.free_run``): the driver and the rig step in lockstep. ``read``
+waits for every frame of the cycle up to ``free_run_timeout_s`` instead of the deadline,
+so a free run is the same tick for tick however loaded the machine is. A rig silent that
+long is a fault: FAULT_BUS_ERROR that tick (``lockstep_timeouts``), the missing channels
+invalid, and from then on the real-time deadline until a cycle is complete again - a dead
+rig costs one timeout, not one per tick.
 
 Size: the per-tick protocol (SYNC, receive until deadline, decode, stale/duplicate checks,
 error frames, bus-off and re-open) is one state machine over shared per-tick state; it is
@@ -90,6 +98,7 @@ COUNTER_NAMES = (
     "status_stale",
     "status_bad",
     "status_timeouts",
+    "lockstep_timeouts",
 )
 """Keys of CanDriver.counters (all monotonic)."""
 
@@ -116,6 +125,7 @@ class CanDriver(DaqDriver):
         "budget_bitrate",
         "status_message",
         "interlock_timeout_s",
+        "free_run_timeout_s",
         "rig",
     )
     """Keys of the driver section (``rig`` is read by the rig simulator only)."""
@@ -155,6 +165,8 @@ class CanDriver(DaqDriver):
         if self._interlock_timeout is not None:
             self._interlock_timeout = in_range("interlock_timeout_s", 0.0, 60.0)
         self.bitrate_bps = budget_bitrate_bps(c, self._bus_kwargs, source)
+        self.free_run_timeout_s = in_range("free_run_timeout_s", 1.0, 60.0)
+        """Free run: how long read() waits for the rig's answer before it is a fault, s."""
 
     @property
     def current_limit_a(self) -> float:
@@ -232,6 +244,11 @@ class CanDriver(DaqDriver):
         self._can = can
         self._modulo = layout.counter_modulo
         self._deadline_ns = int(self.deadline_fraction * self.period_ns)
+        self._free_run = self.context.free_run
+        self._period_ns = self.period_ns
+        self._lockstep = self._free_run
+        """Free run and the rig answering: read() waits up to ``free_run_timeout_s``."""
+        self._lockstep_ns = int(self.free_run_timeout_s * 1e9)
         self._sync_def = layout.sync
         self._sync_values = {SYNC_COUNTER: 0}
         for s in layout.sync.signals:  # a SYNC may carry other (constant 0) signals
@@ -413,13 +430,16 @@ class CanDriver(DaqDriver):
         for i in range(n_frames):
             fresh[i] = False
         n_fresh = 0
-        deadline = t0 + self._deadline_ns
+        lockstep = self._lockstep
+        deadline = t0 + (self._lockstep_ns if lockstep else self._deadline_ns)
+        timed_out = False
         bus = self._bus
         values = reading.values
         valid = reading.valid
         while (n_fresh < n_frames or self._status_wait) and bus is not None:
             remaining_ns = deadline - time.monotonic_ns()
             if remaining_ns <= 0:
+                timed_out = True
                 break
             try:
                 msg = bus.recv(remaining_ns * 1e-9)
@@ -428,6 +448,7 @@ class CanDriver(DaqDriver):
                 self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
                 break
             if msg is None:
+                timed_out = True
                 break
             if msg.is_error_frame:
                 self._on_error_frame(msg.arbitration_id)
@@ -474,6 +495,12 @@ class CanDriver(DaqDriver):
             fresh[slot] = True
             n_fresh += 1
         self.counters["frames_ok"] += n_fresh
+        if lockstep and timed_out:
+            self._lockstep = False  # the rig is silent: a fault, then real-time deadlines
+            self.counters["lockstep_timeouts"] += 1
+            self._tick_fault = max(self._tick_fault, FAULT_BUS_ERROR)
+        elif n_fresh == n_frames and self._free_run:
+            self._lockstep = True  # a complete cycle: the rig answers again
         if n_fresh < n_frames:
             self.counters["missing_frames"] += n_frames - n_fresh
             for i in range(n_frames):
@@ -494,7 +521,7 @@ class CanDriver(DaqDriver):
             self.counters["fault_ticks"] += 1
         reading.fault = self._tick_fault
         if self._status_def is not None:
-            reading.interlock_closed = self._interlock_closed(time.monotonic_ns())
+            reading.interlock_closed = self._interlock_closed(self._status_now_ns())
 
     def _on_status(self, msg) -> None:
         """A status frame: a new counter refreshes the interlock level and its timer."""
@@ -510,11 +537,17 @@ class CanDriver(DaqDriver):
             self.counters["status_stale"] += 1
             return
         self._status_counter = d[STATUS_COUNTER]
-        self._status_t_ns = time.monotonic_ns()
+        self._status_t_ns = self._status_now_ns()
         self._status_closed = d[INTERLOCK_CLOSED] == 1
         self._status_wait = False
         self._status_timed_out = False
         self.counters["status_frames"] += 1
+
+    def _status_now_ns(self) -> int:
+        """The interlock timer's clock, ns: CLOCK_MONOTONIC in real time; in a free run the
+        simulated time of this tick (ticks x period), so the interlock does not depend on
+        how fast the machine runs the lockstep."""
+        return self._tick * self._period_ns if self._free_run else time.monotonic_ns()
 
     def _interlock_closed(self, now_ns: int) -> bool:
         """The interlock level for this tick: closed only while the last fresh status

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hilrt.rt.core.controller import Amplifier, DiscreteController
+from hilrt.rt.core.kernel_check import verify_for_run
 from hilrt.rt.driver.interface import DaqDriver, DriverContext
 from hilrt.rt.driver.registry import driver_class
 from hilrt.rt.errors import InputError
@@ -45,6 +46,7 @@ def prepare(cfg: RunConfig) -> Prepared:
         amp = Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
     else:
         amp = Amplifier(1.0, 0.0)  # no controller: every command is 0 A
+    verify_for_run(cf, amp, cfg)  # the compiled tick checked before any driver exists
     cls = driver_class(cfg.driver["name"], cfg.source)
     # The amplifier facts come from the controller file; with no controller every command
     # is 0 A, and the driver keeps the default clip.
@@ -55,6 +57,7 @@ def prepare(cfg: RunConfig) -> Prepared:
         base_dir=cfg.base_dir,
         current_limit_a=sat.current_limit_a,
         force_constant_n_per_a=sat.force_constant_n_per_a,
+        free_run=cfg.free_run,
     )
     test = testsignal.build(
         cfg.identification, cfg.rate_hz, sat.force_constant_n_per_a, amp.limit_a, cfg.source

@@ -160,7 +160,10 @@ class DriverContext:
     None: the current directory); ``current_limit_a`` (per-leg clip, A) and
     ``force_constant_n_per_a`` (VCM k_M, N/A) come from the controller file — with no
     controller every command is 0 A and k_M is 1; ``clock_ns`` is the loop's tick clock
-    (CLOCK_MONOTONIC, ns).
+    (CLOCK_MONOTONIC, ns). ``free_run`` is True in a free run (``--free-run``: simulated
+    time, no deadline): a driver whose answers come from a peer (a rig on a bus) may then
+    wait for each answer, bounded by its own timeout, instead of the real-time deadline.
+    Default False: real time.
     """
 
     period_ns: int
@@ -169,6 +172,7 @@ class DriverContext:
     current_limit_a: float = DEFAULT_CURRENT_LIMIT_A
     force_constant_n_per_a: float = 1.0
     clock_ns: Callable[[], int] = time.monotonic_ns
+    free_run: bool = False
 
     def resolve(self, path: str | Path) -> Path:
         """``path`` as given when absolute, else relative to :attr:`base_dir`."""
