@@ -21,6 +21,7 @@ realtime:
                              # logger process is then kept on the other CPUs
   lock_memory: true          # mlockall when permitted
   cpu_dma_latency_us: 0      # hold /dev/cpu_dma_latency (no deep C-states), as cyclictest does
+  require_kernel: true       # refuse to start without the compiled tick (built at install)
 driver:
   name: sim
   plant: plants/stewart_undamped.yaml

@@ -209,7 +209,9 @@ def test_hilrt_kernel_0_keeps_the_python_path(tmp_path, monkeypatch):
     finally:
         parts.driver.close()
     assert res.ticks == 250
-    assert loop.kernel_line == "free run: Python tick path (kernel disabled (HILRT_KERNEL=0))"
+    assert loop.kernel_line == (
+        "free run: Python tick path (the compiled tick is disabled (HILRT_KERNEL=0))"
+    )
 
 
 @needs_kernel

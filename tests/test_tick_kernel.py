@@ -68,8 +68,8 @@ def _same(tmp_path, cfg):
     """Both runs' records equal: (the records, the compiled run's stderr, its fused ticks)."""
     py, py_ticks, py_fused = _run(cfg, tmp_path / "python.mcap", compiled=False)
     c, c_ticks, c_fused = _run(cfg, tmp_path / "compiled.mcap", compiled=True)
-    assert "tick: Python (kernel disabled (HILRT_KERNEL=0))" in py.stderr
-    assert "tick: compiled step (rt/core/kernel.c), driver read/write compiled" in c.stderr
+    assert "tick: Python tick (slower: the compiled tick is disabled (HILRT_KERNEL=0))" in py.stderr
+    assert "tick: compiled tick, driver read/write compiled" in c.stderr
     assert py.returncode == c.returncode
     assert len(py_ticks) == len(c_ticks) > 1000
     assert py_ticks.tobytes() == c_ticks.tobytes()  # every field of every tick, bit for bit

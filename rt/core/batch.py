@@ -113,7 +113,7 @@ def refusal(loop) -> str | None:
     if reading.values.ctypes.data != rec.buf.ctypes.data + ls.READING_OFFSET:
         return "the reading is not the record's"
     if kn.load() is None:
-        return f"kernel {kn.unavailable_reason}"
+        return f"the compiled tick is {kn.unavailable_reason}"
     return None
 
 
@@ -130,7 +130,7 @@ def tick_refusal(loop) -> str | None:
     if not (reading.leg_accel_mps2.flags.c_contiguous and reading.valid.flags.c_contiguous):
         return "the reading's buffers are not contiguous"
     if kn.load() is None:
-        return f"kernel {kn.unavailable_reason}"
+        return f"the compiled tick is {kn.unavailable_reason}"
     return None
 
 

@@ -280,7 +280,7 @@ class Loop:
             return SpinFinishSleeper(round(cfg.spin_us * 1e3)).sleep_until
         k = kn.load()
         if k is None:
-            self.sleep_line = f"sleep: clock_nanosleep via ctypes (kernel {kn.unavailable_reason})"
+            self.sleep_line = "sleep: clock_nanosleep via ctypes (no compiled tick)"
             return None
         self.sleep_line = "sleep: clock_nanosleep, wake-up time read in C (rt/core/kernel.c)"
         return CompiledSleeper(k.sleep_until).sleep_until
@@ -749,7 +749,7 @@ class Loop:
         why = batch.tick_refusal(self)
         self.tick_kernel = batch.tick_step(self) if why is None else None
         self.tick_line = (
-            "tick: compiled step (rt/core/kernel.c)" if why is None else f"tick: Python ({why})"
+            "tick: compiled tick" if why is None else f"tick: Python tick (slower: {why})"
         )
         compiled_io = getattr(self.parts.driver, "use_compiled_io", None)
         if why is None and compiled_io is not None and compiled_io():
@@ -760,7 +760,10 @@ class Loop:
                 self.tick_line += ", quiet ticks fused"
             else:
                 self.tick_line += f", no fused tick ({fused_why})"
-        console_logger("hilrt run").info("%s; %s", self.tick_line, self.sleep_line)
+        say = console_logger("hilrt run")
+        (say.info if kn.load() is not None else say.warning)(
+            "%s; %s", self.tick_line, self.sleep_line
+        )
         if not self.parts.config.free_run:
             return self._run_ticks
 

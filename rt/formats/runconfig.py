@@ -47,6 +47,7 @@ REALTIME_KEYS = (
     "spin_us",
     "helper_cpus",
     "helper_nice",
+    "require_kernel",
 )
 HELPER_NICE = 5
 """Default ``realtime.helper_nice``: the logger and live server at SCHED_BATCH, nice 5 -
@@ -280,6 +281,9 @@ class RunConfig:
     to), a list, or None (as spawned); hilrt.rt.core.realtime.place_helpers."""
     helper_nice: int | None = HELPER_NICE
     """Their niceness (with SCHED_BATCH) while the loop runs real time; None: as spawned."""
+    require_kernel: bool = False
+    """Refuse to start (exit 2) unless the compiled tick is built and passes its known-answer
+    check (hilrt.rt.core.kernel_check); false: run the Python tick instead, with a warning."""
     log_enabled: bool = True
     log_path: str | None = None
     log_rotate_s: float | None = None
@@ -367,6 +371,7 @@ def parse_run_config(
         spin_us=spin_us,
         helper_cpus=helper_cpus,
         helper_nice=_nullable_number(rt, "helper_nice", HELPER_NICE, lo=0, hi=19, integer=True),
+        require_kernel=rt.flag("require_kernel", False),
         cpu_dma_latency_us=_nullable_number(
             rt, "cpu_dma_latency_us", 0, lo=0, hi=(1 << 31) - 1, integer=True
         ),

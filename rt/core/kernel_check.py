@@ -1,0 +1,148 @@
+"""The compiled tick's known-answer check, run before a run's driver exists.
+
+:func:`known_answer` steps a short sequence of ticks through the compiled tick
+(:class:`hilrt.rt.core.kernel.TickStep`: the leg check, then controller + output guard + scale
++ amplifier clip) and through the Python tick's own calls (``DiscreteController.stepper``,
+``Amplifier.converter``), each on a fresh copy of the run's controller and amplifier, and
+compares them record for record: force (N), current (A), clipped-leg mask, controller state,
+saturation counts, to the bit. The inputs span 1e-3 to 1e9 m/s^2 so that legs clip and
+saturate; the last tick is a NaN reading (the output guard). :func:`verify_for_run` refuses
+the kernel for the whole process on any difference (the run uses the Python tick and says
+why), and turns ``realtime.require_kernel: true`` without a verified kernel into an
+InputError.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from hilrt.rt.core import kernel as kn
+from hilrt.rt.core.controller import Amplifier, DiscreteController
+from hilrt.rt.errors import InputError
+from hilrt.rt.formats import logschema as ls
+from hilrt.rt.formats.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from hilrt.rt.formats.runconfig import RunConfig
+from hilrt.rt.formats.ssfile import ControllerFile
+
+N_LEGS = 6
+KNOWN_ANSWER_TICKS = 48
+"""Ticks compared (the last one a NaN reading)."""
+SCALES = (1.0, 1.0, 0.5, 0.125)
+"""Output scales cycled through (the soft start's and the stop ramp's gate)."""
+
+
+def reference_controller(sample_time_s: float) -> tuple[ControllerFile, Amplifier]:
+    """A 4-state controller and a 0.42 A amplifier for a run with no controller of its own."""
+    rng = np.random.default_rng(26)
+    a = rng.standard_normal((4, 4))
+    a *= 0.9 / max(abs(np.linalg.eigvals(a)))  # stable: the state stays bounded
+    cf = ControllerFile(
+        a,
+        rng.standard_normal((4, N_LEGS)),
+        rng.standard_normal((N_LEGS, 4)),
+        rng.standard_normal((N_LEGS, N_LEGS)),
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        name="known-answer reference",
+        sample_time_s=sample_time_s,
+    )
+    return cf, Amplifier(10.0, 0.42)
+
+
+def _leg_checks(kernel: kn.Kernel) -> str | None:
+    """The compiled leg check against the rule it implements, on a few fault patterns."""
+    leg, valid, rec = np.zeros(N_LEGS), np.ones(12, dtype=np.bool_), ls.TickRecord()
+    step = kn.TickStep(kernel, leg, valid, rec.buf, 0, 0, np.zeros(N_LEGS, np.int64), 1.0, 1.0)
+    for bad_leg, value, invalid in ((None, 0.0, None), (3, np.nan, None), (0, np.inf, None),
+                                    (None, 0.0, 8), (None, 0.0, 2)):  # fmt: skip
+        leg[:], valid[:] = 1.5, True
+        if bad_leg is not None:
+            leg[bad_leg] = value
+        if invalid is not None:
+            valid[invalid] = False
+        want = (0 if valid.all() else 2) | int(not (np.isfinite(leg).all() and valid[:6].all()))
+        got = step.check(step.ptr)
+        if got != want:
+            return f"leg check {got}, the Python tick {want} (leg {bad_leg}, invalid {invalid})"
+    return None
+
+
+def known_answer(
+    kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
+) -> str | None:
+    """The first difference between the compiled and the Python tick (None: identical)."""
+    why = _leg_checks(kernel)
+    if why is not None:
+        return why
+    ctrl_c, ctrl_p = DiscreteController(cf, period_ns), DiscreteController(cf, period_ns)
+    amp_c, amp_p = copy.deepcopy(amplifier), copy.deepcopy(amplifier)
+    amp_c.saturations[:] = amp_p.saturations[:] = 0
+    rec = ls.TickRecord()
+    leg, valid = np.zeros(N_LEGS), np.ones(12, dtype=np.bool_)
+    off = ls.FIELD_OFFSETS
+    step = kn.TickStep(
+        kernel, leg, valid, rec.buf, off["force_cmd_n"], off["current_cmd_a"],
+        amp_c.saturations, amp_c.inv_km, amp_c.limit_a,
+    )  # fmt: skip
+    step.bind_controller(*ctrl_c.kernel_view(), ctrl_c.n_states)
+    leg_p, force_p, current_p = np.zeros(N_LEGS), np.zeros(N_LEGS), np.zeros(N_LEGS)
+    ctrl_step, convert = ctrl_p.stepper(leg_p, force_p), amp_p.converter(force_p, current_p)
+    rng = np.random.default_rng(1)
+    clipped = 0
+    for k in range(KNOWN_ANSWER_TICKS):
+        if k == KNOWN_ANSWER_TICKS - 1:
+            y = np.full(N_LEGS, np.nan)  # the output guard: a NaN force never reaches a leg
+        else:
+            y = rng.standard_normal(N_LEGS) * 10.0 ** (k % 13 - 3)
+        scale = SCALES[k % len(SCALES)]
+        leg[:], leg_p[:] = y, y
+        sat_c = step.tick(step.ptr, scale)
+        ctrl_step()
+        if not np.isfinite(force_p).all():
+            sat_p = -1
+        else:
+            if scale != 1.0:
+                np.multiply(force_p, scale, out=force_p)
+            sat_p = convert()
+            clipped += sat_p != 0
+        if sat_c != sat_p:
+            return f"tick {k}: clipped legs {sat_c:#x}, the Python tick {sat_p:#x}"
+        for name, got, want in (
+            ("force_cmd_n", rec.force_cmd_n, force_p),
+            ("state", ctrl_c.state, ctrl_p.state),
+        ) + ((("current_cmd_a", rec.current_cmd_a, current_p),) if sat_p >= 0 else ()):
+            if got.tobytes() != want.tobytes():
+                return f"tick {k}: {name} {got.tolist()}, the Python tick {want.tolist()}"
+    if not np.array_equal(amp_c.saturations, amp_p.saturations):
+        return f"saturation counts {amp_c.saturations}, the Python tick {amp_p.saturations}"
+    if clipped == 0 and amplifier.limit_a > 0:
+        return "no tick clipped: the check did not reach the amplifier's clip"
+    return None
+
+
+def verify(cf: ControllerFile | None, amplifier: Amplifier, period_ns: int) -> str | None:
+    """The known-answer check on the loaded kernel (none loaded: nothing to check, None);
+    on a difference the kernel is refused for this process and the difference returned."""
+    kernel = kn.load()
+    if kernel is None:
+        return None
+    if cf is None:  # no controller of the run's own: the reference one
+        cf, amplifier = reference_controller(period_ns * 1e-9)
+    why = known_answer(kernel, cf, amplifier, period_ns)
+    if why is not None:
+        kn.refuse(f"failed its known-answer check ({why})")
+    return why
+
+
+def verify_for_run(cf: ControllerFile | None, amplifier: Amplifier, cfg: RunConfig) -> None:
+    """Before the run's driver exists: :func:`verify`; InputError when the run config
+    requires the compiled tick (``realtime.require_kernel``) and it is not available."""
+    verify(cf, amplifier, cfg.period_ns)
+    if cfg.require_kernel and kn.load() is None:
+        raise InputError(
+            cfg.source,
+            "realtime.require_kernel",
+            f"true, but the compiled tick is {kn.unavailable_reason}",
+        )
