@@ -20,6 +20,7 @@ from hilrt.rt.ops.doctor import (
     INFO,
     OK,
     Check,
+    check_compiled_tick,
     check_irq_affinity,
     check_isolation,
     check_memlock,
@@ -315,3 +316,30 @@ def test_irq_check_names_the_device_interrupts_delivered_to_the_loop_cpu():
     assert check_irq_affinity(1, INTERRUPTS, moved).status == OK
     assert device_irqs_on(0, INTERRUPTS, affinity) == ["virtio2-output.0 (4800 on CPU 0)"]
     assert check_irq_affinity(1, None, {}).status == INFO
+
+
+def test_compiled_tick_row_says_built_verified_or_what_to_fix(tmp_path):
+    from hilrt.rt.core import kernel
+
+    k = kernel.load()
+    row = check_compiled_tick(k, kernel.unavailable_reason)
+    if k is None:
+        assert row.status in (FIX, INFO) and row.value
+    else:
+        assert (row.status, row.value) == (OK, f"built at install and verified ({k.path.name})")
+    row = check_compiled_tick(None, f"not built at install; fix: {kernel.FIX}")
+    assert row.status == FIX and "Python tick runs (slower)" in row.value
+    assert row.fix == kernel.FIX
+    assert check_compiled_tick(None, "disabled (HILRT_KERNEL=0)").status == INFO
+    if k is not None:  # a file cut short: refused before it is loaded, reinstall to fix
+        cut = tmp_path / "cut.so"
+        cut.write_bytes(k.path.read_bytes()[:4096])
+        assert kernel.load(cut) is None
+        row = check_compiled_tick(None, kernel.unavailable_reason)
+        assert row.status == FIX and "truncated" in row.value and "reinstall" in row.fix
+        assert kernel.load(kernel.module_path()) is not None
+
+
+def test_doctor_cli_has_the_compiled_tick_row():
+    done = doctor()
+    assert "compiled tick" in _status_column(done.stdout), done.stdout

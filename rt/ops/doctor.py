@@ -357,6 +357,36 @@ def driver_checks(
     return rows or [Check(f"driver {name}", INFO, "self-test returned no rows")]
 
 
+# --------------------------------------------------------------------------- compiled tick
+
+
+def check_compiled_tick(kernel, unavailable_reason: str) -> Check:
+    """The compiled tick (hilrt.rt.core.kernel.load's result and reason): built at install,
+    loadable and passing its known-answer check on the reference controller, or why not."""
+    from hilrt.rt.core import kernel as kn
+    from hilrt.rt.core import kernel_check
+
+    name = "compiled tick"
+    if kernel is None:
+        if unavailable_reason.startswith("disabled"):
+            return Check(name, INFO, f"{unavailable_reason}: the Python tick runs (slower)")
+        if unavailable_reason.startswith("not built"):
+            return Check(name, FIX, "not built at install: the Python tick runs (slower)", kn.FIX)
+        return Check(
+            name, FIX, unavailable_reason, "reinstall hilrt (pip install --force-reinstall)"
+        )
+    cf, amp = kernel_check.reference_controller(1e-4)
+    why = kernel_check.known_answer(kernel, cf, amp, 100_000)
+    if why is not None:
+        return Check(
+            name,
+            FIX,
+            f"failed its known-answer check ({why})",
+            "reinstall hilrt (pip install --force-reinstall)",
+        )
+    return Check(name, OK, f"built at install and verified ({kernel.path.name})")
+
+
 # --------------------------------------------------------------------------- all
 
 
@@ -365,6 +395,7 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
     cap_eff = capability_mask("CapEff")
     return [
         check_kernel(),
+        _compiled_tick_row(),
         check_rtprio(priority, cap_eff),
         check_memlock(cap_eff),
         check_capabilities(cap_eff),
@@ -377,6 +408,12 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
         check_rt_throttling(_read("/proc/sys/kernel/sched_rt_runtime_us")),
         check_stale_shm(),
     ]
+
+
+def _compiled_tick_row() -> Check:
+    from hilrt.rt.core import kernel as kn
+
+    return check_compiled_tick(kn.load(), kn.unavailable_reason)
 
 
 def check_stale_shm() -> Check:
