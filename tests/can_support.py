@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,24 @@ def current_sequence(n: int, seed: int = 3) -> np.ndarray:
     i = 0.2 * np.sin(2 * np.pi * np.array([0.5, 0.7, 1.1, 1.3, 1.7, 2.3]) * t)
     i += rng.normal(0.0, 0.02, i.shape)
     return np.round(np.clip(i, -0.42, 0.42) / 2e-5) * 2e-5
+
+
+class SlowRig(RigSimulator):
+    """A rig that answers the SYNCs of ``slow_ticks`` ``delay_s`` late (a starved process)."""
+
+    def __init__(self, *args, slow_ticks: set[int], delay_s: float, **kw):
+        super().__init__(*args, **kw)
+        self.slow_ticks, self.delay_s = slow_ticks, delay_s
+        self.received: list[tuple[int, np.ndarray, np.ndarray]] = []
+        """Every accepted command as (rig tick, currents A, enable flags)."""
+
+    def handle(self, msg) -> None:
+        n = self.counters["commands"]
+        super().handle(msg)
+        if self.counters["commands"] != n:
+            self.received.append((self.tick, self.current_a.copy(), self.enabled.copy()))
+
+    def _respond(self, k: int, counter: int) -> None:
+        if k in self.slow_ticks:
+            time.sleep(self.delay_s)
+        super()._respond(k, counter)

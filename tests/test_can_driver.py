@@ -7,7 +7,6 @@ so they hold however loaded the machine; the fault tests run it with its real-ti
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from can_support import (
     K_M,
     PERIOD_NS,
     REPO,
+    SlowRig,
     context,
     current_sequence,
     excitation,
@@ -31,7 +31,6 @@ from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
-from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.rt.core.sampled import N_EXOGENOUS
 from hilrt.rt.driver.interface import (
@@ -120,24 +119,10 @@ def test_readings_equal_direct_plant_run_within_quantization():
     assert drv.counters["missing_frames"] == drv.counters["lockstep_timeouts"] == 0
 
 
-class SlowRig(RigSimulator):
-    """A rig that answers the SYNCs of ``slow_ticks`` ``delay_s`` late (a starved process)."""
-
-    def __init__(self, *args, slow_ticks: set[int], delay_s: float, **kw):
-        super().__init__(*args, **kw)
-        self.slow_ticks, self.delay_s = slow_ticks, delay_s
-
-    def _respond(self, k: int, counter: int) -> None:
-        if k in self.slow_ticks:
-            time.sleep(self.delay_s)
-        super()._respond(k, counter)
-
-
 def _slow_rig(channel: str, plant, **kw) -> SlowRig:
-    bus = open_bus({"interface": "virtual", "channel": channel}, "test")
     period_s = PERIOD_NS * 1e-9
     return SlowRig(
-        bus,
+        open_bus({"interface": "virtual", "channel": channel}, "test"),
         load_layout(DBC, current_limit_a=0.42),
         plant,
         period_s=period_s,
