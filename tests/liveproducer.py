@@ -43,12 +43,13 @@ def main() -> int:
     ap.add_argument("--rate-hz", type=int, default=500)
     ap.add_argument("--stop-file", default="")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--token", default="", help="the live server's credential (none: open)")
     args = ap.parse_args()
     handle = LogHandle(
         LogConfig(output=args.out, period_ns=PERIOD_NS, run_config_yaml="period_s: 0.0002\n")
     )
     live = LiveHandle(
-        LiveConfig(period_ns=PERIOD_NS, port=0, rate_hz=args.rate_hz),
+        LiveConfig(period_ns=PERIOD_NS, port=0, rate_hz=args.rate_hz, token=args.token),
         handle._ticks.name,
         handle._events.name,
     )

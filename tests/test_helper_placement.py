@@ -11,7 +11,7 @@ import sys
 import pytest
 from loop_support import write_config
 
-from hilrt.rt.core.realtime import place_helpers
+from hilrt.rt.core.realtime import LIVE_NICE_OFFSET, place_helpers
 
 ALLOWED = sorted(os.sched_getaffinity(0))
 two_cpus = pytest.mark.skipif(len(ALLOWED) < 2, reason="needs two CPUs in this process's set")
@@ -65,8 +65,16 @@ def test_unpinned_loop_leaves_the_cpus_and_null_leaves_everything(child):
     placed = place_helpers({"live": child.pid}, loop_cpus=None, cpus="auto", nice=None)
     assert _proc(child.pid) == before and placed.cpus is None
     assert "as spawned" in placed.line()
-    place_helpers({"live": child.pid}, loop_cpus=None, cpus="auto", nice=3)
+    place_helpers({"logger": child.pid}, loop_cpus=None, cpus="auto", nice=3)
     assert all(t["cpus"] == before[0]["cpus"] and t["nice"] == 3 for t in _proc(child.pid))
+
+
+def test_the_live_process_stays_below_the_logger(child):
+    """The live helper runs nicer than the logger by the offset (the /proc nice, read back),
+    not at the logger's absolute nice."""
+    place_helpers({"live": child.pid}, loop_cpus=None, cpus="auto", nice=5)
+    assert all(t["nice"] == 5 + LIVE_NICE_OFFSET for t in _proc(child.pid))
+    assert all(t["policy"] == SCHED_BATCH for t in _proc(child.pid))
 
 
 def test_a_process_gone_is_skipped_without_error():

@@ -109,7 +109,7 @@ def live_run(tmp_path_factory):
     ctrl.write_text(CONTROLLER_5KHZ.read_text("utf-8"), "utf-8")
     proc, log, port = _start(tmp, changes={"controller": str(ctrl)})
     url = f"ws://127.0.0.1:{port}"
-    seen = {}
+    seen = {"ctrl": ctrl}
     try:
         # the stalled client's receive buffer fixed small: with the kernel's autotuning
         # (up to net.ipv4.tcp_rmem's max, 32 MB here) a 10 s stall may fit in it, lossless
@@ -144,7 +144,7 @@ def live_run(tmp_path_factory):
         data = yaml.safe_load(ctrl.read_text("utf-8"))
         data["provenance"]["margins"]["gain_up_db"] = 1.25
         ctrl.write_text(yaml.safe_dump(data, sort_keys=False), "utf-8")
-        seen["reload"] = a.call("reload_controller", {"path": str(ctrl)})["applied"]
+        seen["reload"] = a.call("reload_controller", {"path": str(ctrl)})["path"]
         deadline = time.monotonic() + 10
         while True:
             ev = a.next_json(ls.EVENTS_TOPIC, 10)
@@ -156,7 +156,7 @@ def live_run(tmp_path_factory):
         seen["margins_after"] = json.loads(
             b.get_parameters(["controller.margins"])["controller.margins"]
         )
-        seen["arm"] = a.call("arm")["applied"]
+        seen["arm"] = a.call("arm")["state"]
         _wait_state(b, "ACTIVE")
         time.sleep(0.5)
         seen["scale"] = a.set("output_scale", 0.5)
@@ -171,7 +171,7 @@ def live_run(tmp_path_factory):
         slow.paused.set()  # stops reading its socket for 10 s
         time.sleep(10.0)
         slow.paused.clear()
-        seen["disarm"] = b.call("disarm")["applied"]
+        seen["disarm"] = b.call("disarm")["state"]
         _wait_state(a, "DISARMED")
         time.sleep(0.3)
         seen["slow_seqs"] = [m["seq"] for m in _drain(slow, TICK, 0.5)]
@@ -223,7 +223,7 @@ def test_controller_margins_published_read_only(live_run):
 
 
 def test_margins_follow_a_reload_and_loop_events_read_as_in_the_log(live_run):
-    assert live_run["reload"] == 1.0
+    assert live_run["reload"] == str(live_run["ctrl"])
     assert live_run["margins_after"]["gain_up_db"] == 1.25
     ev = live_run["reload_event"]
     logged = [e for e in live_run["log"].events if e.get("event") == ev["event"]]
@@ -261,9 +261,9 @@ def test_refused_commands_name_the_reason(live_run):
 
 def test_output_scale_arm_disarm_applied_in_the_log(live_run):
     assert live_run["rc"] == 0, live_run["stderr"]
-    assert live_run["arm"] in (float(sv.ARMING), float(sv.ACTIVE))
+    assert live_run["arm"] in ("ARMING", "ACTIVE")
     assert live_run["scale"] == 0.5
-    assert live_run["disarm"] == float(sv.STOPPING)
+    assert live_run["disarm"] == "STOPPING"
     t = live_run["log"].ticks
     state, scale = t["supervisor_state"], t["output_scale"]
     # the states the loop went through after the clients' arm and disarm
@@ -331,20 +331,18 @@ def test_a_stalled_client_costs_the_log_nothing(live_run):
     lost = live_run["lost"]
     # the stalled client lost the most (a loaded machine may cost the others a few too)
     assert lost["slow"] > max(lost["a"], lost["b"]), lost
-    # a loss is an event in the log naming a client (its address) that did lose messages;
-    # the SDK reports once per 30 s for all clients together, so one report may be all
+    # the run's per-client counts, as the live process's last event in the log: the
+    # server dropped at least what each client saw missing, the stalled one the most
     texts = [e["message"] for e in live_run["log"].events if e.get("name") == "hilrt.live"]
-    named = set(re.findall(r"live client (\S+): outbox full", "\n".join(texts)))
     addr = live_run["addr"]
-    losers = {addr[k] for k in addr if lost[k] > 0}
-    assert named and named <= losers, (named, addr, lost)
-    # the run's per-client counts, as the live process's last event in the log
     summary = [t for t in texts if t.startswith("live view summary: ")]
     assert len(summary) == 1
     report = json.loads(summary[0].removeprefix("live view summary: "))
-    assert named <= set(report["outbox_full_reports"]) <= losers
-    offered = sorted(c["messages_offered"] for c in report["clients"])
-    assert len(offered) == 3 and offered[0] > 0
+    rows = {c["address"]: c for c in report["clients"]}
+    for k in addr:
+        assert rows[addr[k]]["messages_dropped"] >= lost[k], (k, rows, lost)
+        assert rows[addr[k]]["messages_offered"] > 0
+    assert rows[addr["slow"]]["messages_dropped"] > 0
 
 
 def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from liveproducer import PERIOD_NS
 
+from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
 from hilrt.tools.ops.ctl import CallFailedError, LiveClient
@@ -29,7 +30,7 @@ TICK = "/hilrt/live/tick"
 
 
 @contextlib.contextmanager
-def producer(tmp_path, seconds=30.0, rate_hz=500):
+def producer(tmp_path, seconds=30.0, rate_hz=500, token=""):
     out = tmp_path / "run.mcap"
     stop = tmp_path / "STOP"
     p = subprocess.Popen(
@@ -44,6 +45,8 @@ def producer(tmp_path, seconds=30.0, rate_hz=500):
             str(rate_hz),
             "--stop-file",
             str(stop),
+            "--token",
+            token,
         ],
         stdout=subprocess.PIPE,
         text=True,
@@ -106,7 +109,7 @@ def test_two_clients_rate_commands_capture_and_log(tmp_path):
         r100 = _rate(b, TICK, 3.0)
         assert abs(r100 - 100) <= 5, r100
         # arm / disarm, output scale: the loop's applied values come back
-        assert a.call("arm")["applied"] == 1.0
+        assert a.call("arm")["state"] == sv.STATE_NAMES[1]  # the stand-in acks mode 1
         assert a.set("output_scale", 0.25) == 0.25
         assert b.get_parameters(["output_scale"])["output_scale"] == 0.25
         assert b.get_parameters(["state"])["state"] == "ACTIVE"
@@ -125,7 +128,7 @@ def test_two_clients_rate_commands_capture_and_log(tmp_path):
         fa = a.next_json("/hilrt/scope", 10)
         fb = b.next_json("/hilrt/scope", 10)
         assert fa == fb and fa["n"] == 1000
-        assert a.call("disarm")["applied"] == 0.0
+        assert a.call("disarm")["state"] == "DISARMED"
         assert a.call("mark", {"text": "bookmark one"})["ok"]
         time.sleep(0.3)
         events = []
@@ -168,7 +171,7 @@ def _collect_refusals(c):
         ("set", {"name": "output_scale", "value": True}, "finite number"),
         ("set", {"name": "output_scale", "value": -0.5}, "below the minimum"),
         ("set", {"name": "output_scale", "value": 1.5}, "above the maximum"),
-        ("set", {"name": "excitation.amplitude_mps2", "value": 1.5}, "step"),
+        ("set", {"name": "excitation.amplitude_mps2", "value": 1.5}, "would exceed"),
         ("set", {"name": "excitation.kind", "value": "square"}, "one of"),
         ("set", {"name": "excitation.on", "value": 1}, "true or false"),
         ("set", {"name": "live.rate_hz", "value": 2000}, "above the maximum"),
@@ -183,7 +186,7 @@ def _collect_refusals(c):
         ("mark", {"text": ""}, "non-empty"),
         ("mark", {"text": 5}, "non-empty"),
         ("reload_controller", {}, "path"),
-        ("reload_controller", {"path": "/nonexistent.yaml"}, "loop refused"),
+        ("reload_controller", {"path": "/nonexistent.yaml"}, "no controller file"),
         ("arm", [1, 2], "JSON object"),
         ("arm", b"{not json", "not JSON"),
     ]
@@ -271,15 +274,14 @@ def test_stalled_client_costs_the_log_nothing(tmp_path):
     assert s["ticks_written"] == s["pushed"]
     assert len(read_log(run["out"]).ticks) == s["pushed"]
     # the slow client lost messages (gaps in seq, counted by the client), the other none;
-    # the server's only per-client drop signal (the SDK's outbox-full report) names the
-    # slow client's address and not the other's
+    # the server counts what it dropped from each client's full queue, per address
     assert np.any(np.diff(seqs) > 1)
     assert slow.lost[TICK] >= np.sum(np.diff(seqs)[np.diff(seqs) > 1] - 1) > 0
     assert slow.lost[TICK] > ok.lost.get(TICK, 0) and ok.received[TICK] > 0
-    # the SDK's reports (once per 30 s for all clients) name only clients that lost some
-    reports = s["live"]["outbox_full_reports"]
-    losers = {addr[k] for k, c in (("slow", slow), ("ok", ok)) if c.lost.get(TICK, 0)}
-    assert reports and set(reports) <= losers, (reports, addr)
+    dropped = {c["address"]: c["messages_dropped"] for c in s["live"]["clients"]}
+    assert dropped[addr["slow"]] >= slow.lost[TICK] > 0, (dropped, addr)
+    assert dropped[addr["ok"]] <= ok.lost.get(TICK, 0), (dropped, addr)
+    assert s["live"]["messages_dropped"] == sum(dropped.values())
 
 
 NODE_SCRIPT = r"""
@@ -364,8 +366,8 @@ def test_node_ws_protocol_client(tmp_path, node_client):
             )
             return json.loads(out.stdout.strip().splitlines()[-1])
 
-        old = node("foxglove.websocket.v1")  # the package's default name: the SDK refuses it
-        assert "error" in old or old.get("closed")
+        old = node("foxglove.websocket.v1")  # the package's default name: accepted too
+        assert "error" not in old and old["n"] > 0, old
         r = node("foxglove.sdk.v1")
         # in loop time the rate is exact (+-5 %: the window's ends); in wall time it keeps
         # pace with the loop's progress (the producer and the live process share a loaded
@@ -374,4 +376,4 @@ def test_node_ws_protocol_client(tmp_path, node_client):
         assert abs(loop_rate - 500) <= 25, r
         progress = r["ticks"] * PERIOD_NS * 1e-9 / r["wall_s"]
         assert progress > 0.5 and abs(r["rate"] - 500 * progress) <= 25 * progress, r
-        assert r["arm"]["applied"] == 1.0
+        assert r["arm"]["state"] == sv.STATE_NAMES[1]

@@ -339,7 +339,7 @@ def test_registry_refusals_change_nothing():
         ("output_scale", math.nan, "finite number"),
         ("output_scale", -0.1, "below"),
         ("output_scale", 1.5, "above"),
-        ("excitation.amplitude_mps2", 1.0, "step"),
+        ("excitation.amplitude_mps2", 1.0, "would exceed"),
         ("excitation.kind", "square", "one of"),
         ("excitation.on", 1, "true or false"),
         ("live.rate_hz", 500.5, "integer"),

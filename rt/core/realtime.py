@@ -423,6 +423,13 @@ def helper_cpus(setting: str | list[int] | None, loop_cpus: Iterable[int] | None
     return tuple(others) or None
 
 
+LIVE_NICE_OFFSET = 10
+"""How much nicer than the logger the live process runs: on a busy machine the logger, which
+must write every tick, gets the CPU first; a starved live view drops frames, never records."""
+HELPER_NICE_OFFSETS = {"live": LIVE_NICE_OFFSET}
+"""Per helper name, niceness added to ``nice`` (relative: the order between helpers stays)."""
+
+
 def place_helpers(
     pids: dict[str, int],
     *,
@@ -431,8 +438,9 @@ def place_helpers(
     nice: int | None,
 ) -> HelperPlacement:
     """Move every thread of each helper process (logger, live server) off the loop's CPUs
-    (:func:`helper_cpus`) and to SCHED_BATCH at ``nice`` (None: leave). Never raises; a
-    step not permitted becomes a warning (a process gone meanwhile is skipped)."""
+    (:func:`helper_cpus`) and to SCHED_BATCH at ``nice`` plus the helper's
+    :data:`HELPER_NICE_OFFSETS` (the live process below the logger; None: leave). Never
+    raises; a step not permitted becomes a warning (a process gone meanwhile is skipped)."""
     loop_cpus = None if loop_cpus is None else sorted(loop_cpus)
     placed = HelperPlacement(dict(pids), nice=nice)
     for name, pid in pids.items():
@@ -448,7 +456,8 @@ def place_helpers(
                     placed.cpus = want
                 if nice is not None:
                     os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
-                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+                    own = min(19, nice + HELPER_NICE_OFFSETS.get(name, 0))
+                    os.setpriority(os.PRIO_PROCESS, tid, own)
             except ProcessLookupError:
                 continue  # the thread ended meanwhile
             except OSError as exc:

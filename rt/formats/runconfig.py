@@ -174,9 +174,14 @@ LIVE_KEYS = (
     "rate_hz",
     "tls_cert",
     "tls_key",
+    "allowed_origins",
 )
 LIVE_DEFAULT_HOST = "127.0.0.1"
 LIVE_DEFAULT_PORT = 8765
+LIVE_DEFAULT_ORIGINS = ("file://",)
+"""Browser origins admitted by default: the Foxglove and Lichtblick desktop apps (Electron,
+their pages served from file:// URLs). No web page can send this origin; ``null`` (which
+sandboxed frames of any web page send) is never a safe addition."""
 LIVE_RATE_MIN_HZ = 50
 LIVE_RATE_MAX_HZ = 1000
 LIVE_RATE_DEFAULT_HZ = 500
@@ -211,6 +216,8 @@ class LiveSection:
     rate_hz: int = LIVE_RATE_DEFAULT_HZ
     tls_cert: Path | None = None
     tls_key: Path | None = None
+    allowed_origins: tuple[str, ...] = LIVE_DEFAULT_ORIGINS
+    """browser ``Origin`` values whose WebSocket handshake is accepted (exact match)"""
 
 
 def check_live_bind(host: str, allow_remote: bool, source: str | None, field: str) -> None:
@@ -235,10 +242,17 @@ def parse_live(data: Mapping[str, Any], source: str | None, base_dir: Path) -> L
     cert, key = sec.text("tls_cert", None), sec.text("tls_key", None)
     if (cert is None) != (key is None):
         raise sec.error("tls_cert" if cert is None else "tls_key", "give both tls_cert and tls_key")
+    origins = sec.raw("allowed_origins", list(LIVE_DEFAULT_ORIGINS))
+    if not isinstance(origins, list) or not all(isinstance(o, str) and o for o in origins):
+        raise sec.error("allowed_origins", 'must be a list of origins ("https://host")')
+    port = 0 if sec.raw("port", None) == "auto" else None
     return LiveSection(
         enabled=sec.flag("enabled", True),
         host=host,
-        port=sec.number("port", LIVE_DEFAULT_PORT, lo=0, hi=65535, integer=True),
+        port=port
+        if port is not None
+        else sec.number("port", LIVE_DEFAULT_PORT, lo=0, hi=65535, integer=True),
+        allowed_origins=tuple(origins),
         allow_remote=allow_remote,
         remote_control=sec.flag("remote_control", False),
         hold_to_run=sec.flag("hold_to_run", False),

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hilrt.rt.formats.runconfig import LIVE_DEFAULT_HOST as DEFAULT_HOST
+from hilrt.rt.formats.runconfig import LIVE_DEFAULT_ORIGINS, is_loopback
 from hilrt.rt.formats.runconfig import LIVE_DEFAULT_PORT as DEFAULT_PORT
-from hilrt.rt.formats.runconfig import is_loopback
 from hilrt.rt.live import decimate
 
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LiveConfig", "is_loopback"]
@@ -35,6 +35,10 @@ class LiveConfig:
     """how long a set or call waits for the loop's acknowledgement"""
     client_rate_hz: float = 50.0
     """sets + calls per second one client may make (more are refused as too fast)"""
+    allowed_origins: tuple[str, ...] = LIVE_DEFAULT_ORIGINS
+    """browser ``Origin`` values whose handshake is accepted (none carried: accepted)"""
+    token: str = ""
+    """the run's credential: only a client presenting it may command ("" : every client)"""
     tls_cert: bytes | None = None
     tls_key: bytes | None = None
     info: dict[str, str] = field(default_factory=dict)

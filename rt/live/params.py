@@ -40,7 +40,7 @@ class ParamSpec:
     maximum: float | None = None
     choices: tuple[str, ...] = ()
     max_step: float | None = None
-    """largest change in one set (None: any)"""
+    """largest total change within any STEP_WINDOW_S, however many sets (None: any)"""
     min_interval_s: float = 0.05
     """sets of this parameter closer than this are refused as too fast"""
     unit: str = ""
@@ -48,6 +48,14 @@ class ParamSpec:
 
 
 EXCITATION_KINDS = ("sine", "noise")
+STEP_WINDOW_S = 1.0
+"""The window of ``ParamSpec.max_step``: changes are limited per second, not per set."""
+
+
+def _bound(v: float, unit: str) -> str:
+    """A bound as text, with its unit unless dimensionless."""
+    return f"{v:g} {unit}" if unit and unit != "1" else f"{v:g}"
+
 
 LOOP_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
@@ -129,11 +137,11 @@ READONLY_PARAMS: tuple[ParamSpec, ...] = (
         "counters.tap_lost", "int", "readonly", 0, doc="tick records the live view never saw"
     ),
     ParamSpec(
-        "counters.outbox_full_reports",
+        "counters.messages_dropped",
         "int",
         "readonly",
         0,
-        doc="the SDK's 'client outbox full' reports (a client lost messages; throttled)",
+        doc="live messages dropped from clients' full queues (all clients, exact)",
     ),
     ParamSpec("scope.state", "str", "readonly", "idle"),
     ParamSpec("scope.captures", "int", "readonly", 0),
@@ -148,6 +156,8 @@ class Registry:
         self.specs = {p.name: p for p in specs}
         self.values: dict[str, Any] = {p.name: p.default for p in specs}
         self._last_set: dict[str, float] = {}
+        self._changes: dict[str, list[tuple[float, float]]] = {}
+        """per parameter with max_step: (time s, |change|) of the last STEP_WINDOW_S"""
 
     def check(self, name: str, value: Any, now_s: float) -> Any:
         """The value to apply (float, int, bool or str); RefusedError with the reason."""
@@ -159,15 +169,22 @@ class Registry:
         v = typed(spec, value)
         if spec.kind in ("float", "int"):
             if spec.minimum is not None and v < spec.minimum:
-                raise RefusedError(f"{name}: {v!r} below the minimum {spec.minimum:g} {spec.unit}")
-            if spec.maximum is not None and v > spec.maximum:
-                raise RefusedError(f"{name}: {v!r} above the maximum {spec.maximum:g} {spec.unit}")
-            cur = self.values.get(name)
-            if spec.max_step is not None and cur is not None and abs(v - cur) > spec.max_step:
                 raise RefusedError(
-                    f"{name}: step {abs(v - cur):g} from {cur:g} larger than {spec.max_step:g}"
-                    f" {spec.unit} per set"
+                    f"{name}: {v!r} below the minimum {_bound(spec.minimum, spec.unit)}"
                 )
+            if spec.maximum is not None and v > spec.maximum:
+                raise RefusedError(
+                    f"{name}: {v!r} above the maximum {_bound(spec.maximum, spec.unit)}"
+                )
+            cur = self.values.get(name)
+            if spec.max_step is not None and cur is not None:
+                recent = sum(d for t, d in self._changes.get(name, []) if now_s - t < STEP_WINDOW_S)
+                if recent + abs(v - cur) > spec.max_step + 1e-12:
+                    raise RefusedError(
+                        f"{name}: change {abs(v - cur):g} from {cur:g} would exceed "
+                        f"{_bound(spec.max_step, spec.unit)} within {STEP_WINDOW_S:g} s "
+                        f"({recent:g} already)"
+                    )
         last = self._last_set.get(name)
         if last is not None and now_s - last < spec.min_interval_s:
             raise RefusedError(f"{name}: too fast (sets at least {spec.min_interval_s:g} s apart)")
@@ -180,6 +197,11 @@ class Registry:
 
     def accepted(self, name: str, value: Any, now_s: float) -> None:
         """Record an applied value (after the loop's ack for loop parameters)."""
+        spec = self.specs[name]
+        if spec.max_step is not None and self.values.get(name) is not None:
+            window = [c for c in self._changes.get(name, []) if now_s - c[0] < STEP_WINDOW_S]
+            window.append((now_s, abs(value - self.values[name])))
+            self._changes[name] = window
         self.values[name] = value
         self._last_set[name] = now_s
 

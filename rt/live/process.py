@@ -20,19 +20,20 @@ import time
 import traceback
 from typing import Any
 
+from hilrt.rt.core.realtime import LIVE_NICE_OFFSET
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live.config import LiveConfig
+from hilrt.rt.live.runtime import RunEntry, unregister
 from hilrt.rt.live.server import LiveServer, Sink
 from hilrt.rt.live.tap import RingTap
 from hilrt.rt.log.ring import ShmRing
 from hilrt.rt.log.stats import StatsWindow
 from hilrt.rt.run.children import CHILD_IGNORED_SIGNALS, signals_ignored
 
-LIVE_NICE = 10
-"""The live process's niceness increment: on a busy machine (a free run, 2 cores) the
-logger, which must write every tick, gets the CPU first; a starved live view only loses
-tap records (counted), never log records."""
+LIVE_NICE = LIVE_NICE_OFFSET
+"""The live process's own niceness increment at start (``place_helpers`` keeps it below
+the logger when it places the helpers)."""
 
 
 RELOADED_EVENTS = ("controller_reloaded", "controller_reloaded_jump")
@@ -192,6 +193,8 @@ class LiveHandle:
             raise
         child.close()
         self.summary: dict[str, Any] | None = None
+        self.registration: RunEntry | None = None
+        """this run's entry in the runtime folder (removed by :meth:`stop`)"""
         self.port = 0
         msg = self._conn.recv() if self._conn.poll(start_timeout_s) else ("error", "no answer")
         if msg[0] != "ready":
@@ -209,6 +212,9 @@ class LiveHandle:
 
     def stop(self, timeout: float = 10.0) -> dict[str, Any]:
         """Stop the server (clients are disconnected); its client report."""
+        if self.registration is not None:
+            unregister(self.registration)
+            self.registration = None
         if self.summary is not None:
             return self.summary
         with contextlib.suppress(OSError):

@@ -1,9 +1,12 @@
-"""The live server: Foxglove WebSocket protocol (``foxglove-sdk``) over the tick stream.
+"""The live server: Foxglove WebSocket protocol (:mod:`~hilrt.rt.live.wsserver`) over the ticks.
 
 Runs in a non-real-time process (never the loop's): its host feeds it tick
 batches (:meth:`LiveServer.feed_ticks`) and events, and calls :meth:`LiveServer.poll`
-between batches. The SDK's own threads serve the sockets; a slow client loses its
-oldest data messages (``LiveConfig.message_backlog`` per client) and nothing else.
+between batches. The protocol server's thread serves the sockets; a slow client loses its
+oldest data messages (``LiveConfig.message_backlog`` per client, counted) and nothing else.
+Who may connect and command: a handshake with an ``Origin`` not in
+``LiveConfig.allowed_origins`` is refused (HTTP 403, an event); a client that did not
+present the run's token may watch everything but each set or call is refused (an event).
 
 Channels (JSON; the schemas are :data:`SCHEMAS`): ``/hilrt/live/tick`` (min/max/last
 envelope per interval, ``seq`` counts messages so a client sees its own drops),
@@ -17,7 +20,7 @@ Loop parameters and arm/disarm/reset/reload go to the loop through the command
 mailbox and wait for its acknowledgement; the value returned is the one applied.
 Every accepted or refused set or call is an event naming the client.
 
-Size: one class per protocol role would split the state the SDK callbacks share (the
+Size: one class per protocol role would split the state the listener callbacks share (the
 client table, parameter registry, pending mailbox acks and the scope); the pure parts —
 decimation, scope trigger, parameters, mailbox — are modules of their own.
 """
@@ -25,12 +28,11 @@ decimation, scope trigger, parameters, mailbox — are modules of their own.
 from __future__ import annotations
 
 import json
-import logging
-import re
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,14 +44,20 @@ from hilrt.rt.live import params as pr
 from hilrt.rt.live import scope as sc
 from hilrt.rt.live.config import LiveConfig
 from hilrt.rt.live.decimate import EnvelopeDecimator
+from hilrt.rt.live.wsserver import (
+    STATUS_WARNING,
+    ChannelSpec,
+    Client,
+    FoxgloveServer,
+    Policy,
+    ServiceError,
+    ServiceSpec,
+)
 
 TICK_TOPIC = "/hilrt/live/tick"
 STATE_TOPIC = "/hilrt/live/state"
 CLIENTS_TOPIC = "/hilrt/live/clients"
 SCOPE_TOPIC = ls.SCOPE_TOPIC
-SUBPROTOCOL = "foxglove.sdk.v1"
-"""The only WebSocket subprotocol foxglove-sdk 0.30 accepts (``foxglove.websocket.v1``
-under its new name; a client offering only the old name gets HTTP 400)."""
 
 SCHEMAS: dict[str, tuple[str, dict]] = {
     TICK_TOPIC: (
@@ -72,8 +80,52 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
             },
         },
     ),
-    STATE_TOPIC: ("hilrt.LiveState", {"type": "object"}),
-    CLIENTS_TOPIC: ("hilrt.LiveClients", {"type": "object"}),
+    STATE_TOPIC: (
+        "hilrt.LiveState",
+        {
+            "type": "object",
+            "properties": {
+                "state": {"type": "string"},
+                "armed_by": {"type": ["integer", "null"]},
+                "ticks": {"type": "integer"},
+                "overruns": {"type": "integer"},
+                "scope": {"type": "string"},
+                "captures": {"type": "integer"},
+                "read_only": {"type": "boolean"},
+                "params": {
+                    "type": "object",
+                    "properties": {k: {} for k in pr.LOOP_TARGETS},
+                },
+            },
+        },
+    ),
+    CLIENTS_TOPIC: (
+        "hilrt.LiveClients",
+        {
+            "type": "object",
+            "properties": {
+                "clients": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "properties": {
+                            "id": {"type": "integer"},
+                            "address": {"type": "string"},
+                            "origin": {"type": ["string", "null"]},
+                            "token": {"type": "boolean"},
+                            "connected": {"type": "boolean"},
+                            "subscriptions": {"type": "array", "items": {"type": "string"}},
+                            "messages_offered": {"type": "integer"},
+                            "messages_dropped": {"type": "integer"},
+                        },
+                    },
+                },
+                "messages_dropped": {"type": "integer"},
+                "live_messages": {"type": "integer"},
+                "tap_lost": {"type": "integer"},
+            },
+        },
+    ),
     SCOPE_TOPIC: (ls.SCOPE_SCHEMA_NAME, ls.SCOPE_SCHEMA),
     ls.STATS_TOPIC: ("hilrt.Stats", ls.STATS_SCHEMA),
 }
@@ -99,6 +151,34 @@ SERVICES: dict[str, dict] = {
     "set": {"type": "object", "properties": {"name": {"type": "string"}, "value": {}}},
     "heartbeat": {"type": "object", "properties": {}},
 }
+_COMMAND_RESPONSE = {
+    "type": "object",
+    "properties": {
+        "ok": {"type": "boolean"},
+        "service": {"type": "string"},
+        "state": {"type": "string"},
+        "note": {"type": "string"},
+        "path": {"type": "string"},
+    },
+}
+RESPONSES: dict[str, dict] = {
+    **{k: _COMMAND_RESPONSE for k in ("arm", "disarm", "reset_fault", "reload_controller")},
+    "capture": {
+        "type": "object",
+        "properties": {
+            "ok": {"type": "boolean"},
+            "state": {"type": "string"},
+            "settings": {"type": "object"},
+        },
+    },
+    "mark": {
+        "type": "object",
+        "properties": {"ok": {"type": "boolean"}, "text": {"type": "string"}},
+    },
+    "set": {"type": "object", "properties": {"name": {"type": "string"}, "applied": {}}},
+    "heartbeat": {"type": "object", "properties": {"ok": {"type": "boolean"}}},
+}
+"""Response schema of each service (JSON)."""
 _OPS = {
     "arm": mb.OP_ARM,
     "disarm": mb.OP_DISARM,
@@ -120,8 +200,33 @@ except ImportError:  # pragma: no cover - orjson is optional
         return json.dumps(obj, separators=(",", ":")).encode()
 
     NUMPY_JSON = False
-_LOSSY_LOGGER = "foxglove.websocket.connected_client.send_lossy"
-_ADDR = re.compile(r"client (\S+)")
+NO_TOKEN = (
+    "this client holds no token: it may watch but not command (connect with ?token=TOKEN, "
+    "the run's token file in its runtime folder; docs/live-view.md)"
+)
+MARK_MAX_CHARS = 1000
+"""Longest ``mark`` text accepted (after escaping control characters)."""
+
+
+class _LoggedRefusal(pr.RefusedError):
+    """A refusal already written as an event (a set: not logged again by its call)."""
+
+
+def state_name(code: int) -> str:
+    """The supervisor state's name (the code as text when unknown)."""
+    names = sv.STATE_NAMES
+    return names[code] if 0 <= code < len(names) else str(code)
+
+
+def mark_text(text: Any) -> str:
+    """A bookmark text as logged: control characters (NUL, ESC, newlines) escaped as
+    ``\\xNN``/``\\uNNNN``; RefusedError when not a non-empty string or too long."""
+    if not isinstance(text, str) or not text.strip():
+        raise pr.RefusedError("mark: text must be a non-empty string")
+    out = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    if len(out) > MARK_MAX_CHARS:
+        raise pr.RefusedError(f"mark: text longer than {MARK_MAX_CHARS} characters")
+    return out
 
 
 class Sink:
@@ -132,32 +237,6 @@ class Sink:
 
     def scope(self, log_time_ns: int, frame: dict) -> None:
         """One scope frame (``hilrt.ScopeFrame``) for ``/hilrt/scope``."""
-
-
-class _DropCounter(logging.Handler):
-    """Counts the SDK's 'outbox for client ADDR full' reports per client address.
-
-    They are the only drop signal foxglove-sdk 0.30 gives: its per-client sink drops the
-    oldest queued data message and discards the count (``connected_client.rs``,
-    ``Sink::log`` ignores ``send_data_lossy``'s ``SendLossyResult::SentLossy(dropped)``),
-    and ``send_lossy.rs`` logs the report through a process-wide throttler of 30 s, so a
-    report means "this client lost messages", never how many (docs/live-view.md)."""
-
-    def __init__(self) -> None:
-        super().__init__(logging.INFO)
-        self.by_addr: dict[str, int] = {}
-        self.pending: list[str] = []
-        """addresses reported since :meth:`take` (the SDK's thread appends)"""
-
-    def emit(self, record: logging.LogRecord) -> None:
-        m = _ADDR.search(record.getMessage())
-        if m:
-            self.by_addr[m.group(1)] = self.by_addr.get(m.group(1), 0) + 1
-            self.pending.append(m.group(1))
-
-    def take(self) -> list[str]:
-        out, self.pending = self.pending, []
-        return out
 
 
 class LiveServer:
@@ -184,100 +263,63 @@ class LiveServer:
         self.offset_ns = time.time_ns() - time.monotonic_ns()
         self._lock = threading.Lock()  # mailbox and registry: SDK callbacks come on its threads
         self._client_times: dict[int, list[float]] = {}
-        self._subs: dict[int, set[str]] = {}
-        self._sent: dict[int, int] = {}
+        self._gone: list[dict] = []
+        """report rows of clients that disconnected"""
         self.seq = 0
         self.ticks_seen = 0
         self.last_mode: int | None = None
         self.armed_by: int | None = None
         self.last_heartbeat = 0.0
         self._next_clients = 0.0
-        self.server = None
-        self.channels: dict[str, Any] = {}
-        self.drops = _DropCounter()
+        self.server: FoxgloveServer | None = None
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> int:
-        """Start listening; the bound port."""
-        import foxglove
-        from foxglove.websocket import Capability
-
-        self.ctx = foxglove.Context()
-        for topic, (name, schema) in SCHEMAS.items():
-            self.channels[topic] = foxglove.Channel(
-                topic,
-                message_encoding="json",
-                schema=foxglove.Schema(
-                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()
-                ),
-                context=self.ctx,
+        """Start listening; the bound port (OSError when the port cannot be bound)."""
+        channels = [
+            ChannelSpec(t, name, json.dumps(schema)) for t, (name, schema) in SCHEMAS.items()
+        ]
+        channels.append(
+            ChannelSpec(
+                ls.EVENTS_TOPIC, "foxglove.Log", ls.schema_bytes(ls.FOXGLOVE_LOG_SCHEMA).decode()
             )
-        self.channels[ls.EVENTS_TOPIC] = foxglove.Channel(
-            ls.EVENTS_TOPIC,
-            message_encoding="json",
-            schema=foxglove.Schema(
-                name="foxglove.Log",
-                encoding="jsonschema",
-                data=ls.schema_bytes(ls.FOXGLOVE_LOG_SCHEMA),
-            ),
-            context=self.ctx,
         )
         services = [
-            foxglove.Service(
-                name,
-                schema=foxglove.ServiceSchema(
-                    name=f"hilrt.{name}",
-                    request=foxglove.MessageSchema(
-                        encoding="json",
-                        schema=foxglove.Schema(
-                            name=f"hilrt.{name}.Request",
-                            encoding="jsonschema",
-                            data=json.dumps(schema).encode(),
-                        ),
-                    ),
-                ),
-                handler=self._service_handler(name),
-            )
-            for name, schema in SERVICES.items()
+            ServiceSpec(name, json.dumps(req), json.dumps(RESPONSES[name]))
+            for name, req in SERVICES.items()
         ]
-        lossy = logging.getLogger(_LOSSY_LOGGER)
-        lossy.setLevel(logging.INFO)  # its 'outbox full' reports are INFO
-        lossy.addHandler(self.drops)
-        self.server = foxglove.start_server(
+        self.server = FoxgloveServer(
             name=self.cfg.name,
             host=self.cfg.host,
             port=self.cfg.port,
-            capabilities=[Capability.Parameters, Capability.Services],
-            supported_encodings=["json"],
+            channels=channels,
             services=services,
-            server_listener=self,
-            context=self.ctx,
-            message_backlog_size=self.cfg.message_backlog,
+            listener=self,
+            policy=Policy(tuple(self.cfg.allowed_origins), self.cfg.token),
+            backlog=self.cfg.message_backlog,
             tls_cert=self.cfg.tls_cert,
             tls_key=self.cfg.tls_key,
+            metadata={
+                "hold_to_run": "true" if self.cfg.hold_to_run else "false",
+                "heartbeat_timeout_s": f"{self.cfg.heartbeat_timeout_s:g}",
+            },
         )
-        return self.server.port
+        return self.server.start()
 
     def stop(self) -> None:
         if self.server is not None:
             self.server.stop()
             self.server = None
-        logging.getLogger(_LOSSY_LOGGER).removeHandler(self.drops)
 
     # ------------------------------------------------------------ data path
     def _subscribed(self, topic: str) -> bool:
         """Some client is subscribed to ``topic`` (nothing to encode otherwise)."""
-        ch = self.channels.get(topic)
-        return ch is not None and ch.has_sinks()
+        return self.server is not None and self.server.has_subscribers(topic)
 
-    def _log(self, topic: str, obj: dict, log_time_ns: int) -> None:
-        ch = self.channels.get(topic)
-        if ch is None or not ch.has_sinks():
-            return
-        for cid, subs in list(self._subs.items()):
-            if topic in subs:
-                self._sent[cid] = self._sent.get(cid, 0) + 1
-        ch.log(encode_json(obj), log_time=log_time_ns)
+    def _log(self, topic: str, obj: dict, log_time_ns: int, only: Client | None = None) -> None:
+        if self._subscribed(topic):
+            assert self.server is not None
+            self.server.log(topic, encode_json(obj), log_time_ns, only)
 
     def feed_ticks(self, st: np.ndarray) -> int:
         """Add a batch of tick records (TICK_DTYPE, tick order); messages published."""
@@ -317,8 +359,7 @@ class LiveServer:
         v["counters.overruns"] = int(st["overruns"][-1])
         if state != self.last_mode:
             self.last_mode = state
-            names = sv.STATE_NAMES
-            v["state"] = names[state] if 0 <= state < len(names) else str(state)
+            v["state"] = state_name(state)
             self.publish_state()
         with self._lock:
             caps = self.scope.feed(st, time.monotonic_ns())
@@ -375,7 +416,8 @@ class LiveServer:
             return
         self.registry.values["controller.margins"] = meta.get("controller_margins", "")
 
-    def publish_state(self) -> None:
+    def publish_state(self, only: Client | None = None) -> None:
+        """The state message to every subscriber (or only to ``only``, a new one)."""
         v = self.registry.values
         obj = {
             "state": v["state"],
@@ -387,7 +429,7 @@ class LiveServer:
             "read_only": self.cfg.read_only,
             "params": {k: v[k] for k in pr.LOOP_TARGETS},
         }
-        self._log(STATE_TOPIC, obj, time.time_ns())
+        self._log(STATE_TOPIC, obj, time.time_ns(), only)
 
     def poll(self) -> None:
         """Periodic work (from the host's loop): hold-to-run, client statistics."""
@@ -408,75 +450,96 @@ class LiveServer:
                 )
             except pr.RefusedError as exc:
                 self.event(ls.LEVEL_ERROR, f"hold-to-run disarm failed: {exc}", "hilrt.live")
-        for addr in self.drops.take():
-            self.event(
-                ls.LEVEL_WARNING,
-                f"live client {addr}: outbox full, it loses its oldest live messages (the "
-                f"SDK reports this at most once per 30 s and not how many; a client counts "
-                f"its own losses from {TICK_TOPIC} seq)",
-                "hilrt.live",
-            )
         if now >= self._next_clients:
             self._next_clients = now + 1.0
             self.publish_clients()
 
     def client_report(self) -> dict:
-        """Per client: subscriptions and the data messages offered to it (exact); per
-        client address: the SDK's outbox-full reports (throttled, see _DropCounter)."""
+        """Per client (connected or gone): address, origin, token held, subscriptions, data
+        messages offered and dropped from its full queue (both exact); the totals."""
+        live = [] if self.server is None else list(self.server.clients.values())
+        rows = sorted(self._gone + [_client_row(c, True) for c in live], key=lambda r: r["id"])
         return {
-            "clients": [
-                {"id": cid, "subscriptions": sorted(s), "messages_offered": self._sent.get(cid, 0)}
-                for cid, s in sorted(self._subs.items())
-            ],
-            "outbox_full_reports": dict(self.drops.by_addr),
+            "clients": rows,
+            "messages_dropped": sum(r["messages_dropped"] for r in rows),
             "live_messages": self.seq,
             "tap_lost": self.registry.values["counters.tap_lost"],
         }
 
     def publish_clients(self) -> None:
-        v = self.registry.values
-        v["counters.outbox_full_reports"] = sum(self.drops.by_addr.values())
-        self._log(CLIENTS_TOPIC, self.client_report(), time.time_ns())
+        report = self.client_report()
+        self.registry.values["counters.messages_dropped"] = report["messages_dropped"]
+        self._log(CLIENTS_TOPIC, report, time.time_ns())
 
-    # ------------------------------------------------------------ SDK listener
-    def on_subscribe(self, client, channel) -> None:
-        self._subs.setdefault(client.id, set()).add(channel.topic)
-        if channel.topic == STATE_TOPIC:
-            self.publish_state()
+    # ------------------------------------------------------------ protocol listener
+    def on_handshake_refused(self, address: str, origin: str, reason: str) -> None:
+        self.event(
+            ls.LEVEL_WARNING,
+            f"connection from {address} refused: {reason}: origin {origin}",
+            "hilrt.live",
+        )
 
-    def on_unsubscribe(self, client, channel) -> None:
-        self._subs.get(client.id, set()).discard(channel.topic)
+    def on_connect(self, client: Client) -> None:
+        self.event(ls.LEVEL_INFO, f"{client.describe()}: connected", "hilrt.live")
 
-    def on_get_parameters(self, client, param_names, request_id=None):
-        names = param_names or list(self.registry.specs)
+    def on_disconnect(self, client: Client) -> None:
+        self._gone.append(_client_row(client, False))
+        self.event(
+            ls.LEVEL_INFO,
+            f"{client.describe()}: disconnected ({client.offered} messages offered, "
+            f"{client.dropped} dropped from its full queue)",
+            "hilrt.live",
+        )
+
+    def on_subscribe(self, client: Client, topic: str) -> None:
+        if topic == STATE_TOPIC:
+            self.publish_state(only=client)
+
+    def on_unsubscribe(self, client: Client, topic: str) -> None:
+        pass
+
+    def on_get_parameters(self, client: Client, names: list[str]) -> list[dict]:
+        names = names or list(self.registry.specs)
         return [self._param(n) for n in names if n in self.registry.specs]
 
-    def on_set_parameters(self, client, parameters, request_id=None):
-        import foxglove
-
+    def on_set_parameters(self, client: Client, params: list[dict]) -> list[dict]:
         out = []
-        for p in parameters:
+        for p in params:
+            name = p.get("name") if isinstance(p, dict) else None
+            if not isinstance(name, str):
+                continue
             try:
-                self.set_parameter(client.id, p.name, p.get_value())
+                self.set_parameter(client, name, p.get("value"))
             except pr.RefusedError as exc:
                 if self.server is not None:
-                    self.server.publish_status(
-                        f"refused: {exc}", foxglove.StatusLevel.Warning, f"refused-{p.name}"
+                    self.server.send_status(
+                        client, STATUS_WARNING, f"refused: {exc}", f"refused-{name}"
                     )
-            if p.name in self.registry.specs:
-                out.append(self._param(p.name))
-        if out and self.server is not None:
-            self.server.publish_parameter_values(out)
+            if name in self.registry.specs:
+                out.append(self._param(name))
         return out
 
-    def _param(self, name: str):
-        import foxglove
+    def on_service_call(self, client: Client, service: str, payload: bytes) -> bytes:
+        try:
+            req = json.loads(payload or b"{}")
+        except (ValueError, UnicodeDecodeError):
+            self.event(
+                ls.LEVEL_WARNING,
+                f"{client.describe()}: {service} refused: request is not JSON",
+                f"client {client.id}",
+            )
+            raise ServiceError(f"{service}: the request is not JSON") from None
+        try:
+            return json.dumps(self.call(client, service, req)).encode()
+        except pr.RefusedError as exc:
+            raise ServiceError(str(exc)) from None
 
+    def _param(self, name: str) -> dict:
         spec = self.registry.specs[name]
         v = self.registry.values[name]
         if spec.kind == "float":
-            return foxglove.Parameter(name, value=float(v), type=foxglove.ParameterType.Float64)
-        return foxglove.Parameter(name, value=v)
+            return {"name": name, "value": float(v), "type": "float64"}
+        return {"name": name, "value": v}
 
     # ------------------------------------------------------------ commands
     def _rate_check(self, client: int, now: float) -> None:
@@ -486,33 +549,39 @@ class LiveServer:
             raise pr.RefusedError(f"too fast: more than {self.cfg.client_rate_hz:g} commands/s")
         times.append(now)
 
-    def _writable(self) -> None:
+    def _writable(self, client: Client) -> None:
         if self.cfg.read_only:
             raise pr.RefusedError("read-only: remote control is off (live.remote_control)")
+        if not client.authorized:
+            raise pr.RefusedError(NO_TOKEN)
 
-    def set_parameter(self, client: int, name: str, value: Any) -> Any:
-        """Check and apply one set; the value applied. RefusedError (and logged) otherwise."""
-        who = f"client {client}"
+    def set_parameter(self, client: Client, name: str, value: Any) -> Any:
+        """Check and apply one set; the value applied. RefusedError (logged once) otherwise."""
+        who = f"client {client.id}"
         try:
             with self._lock:
-                self._writable()
+                self._writable(client)
                 now = self.clock()
-                self._rate_check(client, now)
+                self._rate_check(client.id, now)
                 v = self.registry.check(name, value, now)
                 spec = self.registry.specs[name]
                 if spec.where == "loop":
                     target = pr.LOOP_TARGETS.index(name)
                     x = self._loop_command_locked(
-                        mb.OP_SET, target, pr.loop_value(spec, v), client, ""
+                        mb.OP_SET, target, pr.loop_value(spec, v), client.id, ""
                     )
                     applied = pr.from_loop_value(spec, x)
                 else:
                     applied = self._apply_server(name, v)
                 self.registry.accepted(name, applied, self.clock())  # the interval runs from here
         except pr.RefusedError as exc:
-            self.event(ls.LEVEL_WARNING, f"{who}: set {name} = {value!r} refused: {exc}", who)
-            raise
-        self.event(ls.LEVEL_INFO, f"{who}: set {name} = {applied!r} (applied)", who)
+            self.event(
+                ls.LEVEL_WARNING,
+                f"{client.describe()}: set {name} = {value!r} refused: {exc}",
+                who,
+            )
+            raise _LoggedRefusal(str(exc)) from None
+        self.event(ls.LEVEL_INFO, f"{client.describe()}: set {name} = {applied!r} (applied)", who)
         if spec.where == "loop":
             self.publish_state()
         return applied
@@ -557,60 +626,77 @@ class LiveServer:
             time.sleep(0.0005)
         raise pr.RefusedError(f"no answer from the loop within {self.cfg.ack_timeout_s:g} s")
 
-    def call(self, client: int, service: str, request: Any) -> dict:
-        """One service call (already decoded JSON); the response object. RefusedError otherwise."""
-        who = f"client {client}"
+    def call(self, client: Client, service: str, request: Any) -> dict:
+        """One service call (already decoded JSON); the response object. RefusedError otherwise
+        (each refusal is one event naming the client, its address, origin and token)."""
+        who = f"client {client.id}"
         try:
             resp = self._call(client, service, request)
+        except _LoggedRefusal:
+            raise
         except pr.RefusedError as exc:
-            self.event(ls.LEVEL_WARNING, f"{who}: {service} refused: {exc}", who)
+            self.event(ls.LEVEL_WARNING, f"{client.describe()}: {service} refused: {exc}", who)
             raise
         if service not in ("heartbeat", "set", "mark"):
-            self.event(ls.LEVEL_INFO, f"{who}: {service} {json.dumps(resp)}", who)
+            self.event(ls.LEVEL_INFO, f"{client.describe()}: {service} {json.dumps(resp)}", who)
         return resp
 
-    def _call(self, client: int, service: str, req: Any) -> dict:
+    def _call(self, client: Client, service: str, req: Any) -> dict:
         if not isinstance(req, dict):
             raise pr.RefusedError(f"{service}: the request must be a JSON object")
-        known = SERVICES.get(service, {}).get("properties", {})
-        extra = sorted(set(req) - set(known))
+        if service not in SERVICES:
+            raise pr.RefusedError(f"unknown service {service!r}")
+        extra = sorted(set(req) - set(SERVICES[service]["properties"]))
         if extra:
             raise pr.RefusedError(f"{service}: unknown field(s) {', '.join(extra)}")
+        self._writable(client)
         if service == "set":
             if not isinstance(req.get("name"), str) or "value" not in req:
                 raise pr.RefusedError("set: needs {name: string, value}")
             applied = self.set_parameter(client, req["name"], req["value"])
             return {"name": req["name"], "applied": applied}
-        self._writable()
         now = self.clock()
         if service == "heartbeat":
             self.last_heartbeat = now
             return {"ok": True}
         with self._lock:
-            self._rate_check(client, now)
+            self._rate_check(client.id, now)
         if service == "mark":
-            text = req.get("text")
-            if not isinstance(text, str) or not text.strip() or len(text) > 1000:
-                raise pr.RefusedError("mark: text must be a non-empty string of at most 1000 chars")
-            self.event(ls.LEVEL_INFO, f"mark: {text}", f"client {client}")
+            text = mark_text(req.get("text"))
+            self.event(ls.LEVEL_INFO, f"mark: {text}", f"client {client.id}")
             return {"ok": True, "text": text}
         if service == "capture":
             return self._capture(req)
-        if service in _OPS:
-            text = ""
-            if service == "reload_controller":
-                text = req.get("path")
-                if not isinstance(text, str) or not text:
-                    raise pr.RefusedError("reload_controller: path must be a non-empty string")
-            if service == "arm" and self.cfg.hold_to_run:
-                self.last_heartbeat = now
-            applied = self._loop_command(_OPS[service], 0, 0.0, client, text)
-            if service == "arm":
-                self.armed_by = client
-            elif service == "disarm":
-                self.armed_by = None
-            return {"ok": True, "service": service, "applied": applied}
-        raise pr.RefusedError(f"unknown service {service!r}")
+        state = self.registry.values["state"]
+        if service == "arm" and state == "ACTIVE":
+            return {"ok": True, "service": service, "state": state, "note": "already ACTIVE"}
+        if service == "reset_fault" and state != "FAULT":
+            return {"ok": True, "service": service, "state": state, "note": "nothing to reset"}
+        text = ""
+        if service == "reload_controller":
+            text = req.get("path")
+            if not isinstance(text, str) or not text:
+                raise pr.RefusedError("reload_controller: path must be a non-empty string")
+            if not self.cfg.controller_path:
+                raise pr.RefusedError("reload_controller: this run has no controller file")
+            if Path(text).resolve() != Path(self.cfg.controller_path).resolve():
+                raise pr.RefusedError(
+                    f"reload_controller: {text} is not this run's controller file "
+                    f"({self.cfg.controller_path}); only that file can be reloaded"
+                )
+        if service == "arm" and self.cfg.hold_to_run:
+            self.last_heartbeat = now
+        applied = self._loop_command(_OPS[service], 0, 0.0, client.id, text)
+        if service == "arm":
+            self.armed_by = client.id
+        elif service == "disarm":
+            self.armed_by = None
+        resp: dict[str, Any] = {"ok": True, "service": service}
+        if service == "reload_controller":
+            resp["path"] = text
+        else:
+            resp["state"] = state_name(int(applied))
+        return resp
 
     def _capture(self, req: dict) -> dict:
         fields = {k: req[k] for k in req if k not in ("arm", "force")}
@@ -645,20 +731,15 @@ class LiveServer:
                 self.scope.force()
         return {"ok": True, "state": self.scope.state, "settings": self.scope.settings.as_dict()}
 
-    def _service_handler(self, name: str):
-        def handler(request) -> bytes:
-            try:
-                req = json.loads(request.payload or b"{}")
-            except (ValueError, UnicodeDecodeError):
-                self.event(
-                    ls.LEVEL_WARNING,
-                    f"client {request.client_id}: {name} refused: request is not JSON",
-                    f"client {request.client_id}",
-                )
-                raise ValueError(f"{name}: the request is not JSON") from None
-            try:
-                return json.dumps(self.call(request.client_id, name, req)).encode()
-            except pr.RefusedError as exc:
-                raise ValueError(str(exc)) from None
 
-        return handler
+def _client_row(c: Client, connected: bool) -> dict:
+    return {
+        "id": c.id,
+        "address": c.address,
+        "origin": c.origin,
+        "token": c.authorized,
+        "connected": connected,
+        "subscriptions": sorted(set(c.subscriptions.values())),
+        "messages_offered": c.offered,
+        "messages_dropped": c.dropped,
+    }

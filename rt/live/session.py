@@ -27,9 +27,16 @@ OUTPUT_SCALE_RATE_PER_S = 1.0
 
 
 def parse_host_port(text: str, option: str = "--live") -> tuple[str, int]:
-    """``HOST:PORT`` (``[v6]:PORT`` too) as (host, port); InputError naming ``option``."""
+    """``HOST:PORT`` (``[v6]:PORT`` too) as (host, port), ``auto`` or ``HOST:auto`` a free
+    port (0); InputError naming ``option``."""
+    from hilrt.rt.formats.runconfig import LIVE_DEFAULT_HOST
+
+    if text == "auto":
+        return LIVE_DEFAULT_HOST, 0
     host, sep, port = text.rpartition(":")
     host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if sep and host and port == "auto":
+        return host, 0
     if not sep or not host or not port.isdigit():
         raise InputError(None, option, f"must be HOST:PORT, got {text!r}")
     return host, number(int(port), None, option, lo=0, hi=65535, integer=True)
@@ -72,6 +79,7 @@ def live_config(cfg, controller_file=None) -> Any:
         allow_remote=sec.allow_remote,
         remote_control=sec.remote_control,
         hold_to_run=sec.hold_to_run,
+        allowed_origins=tuple(sec.allowed_origins),
         controller_path=str(cfg.controller_path or ""),
         event_types=dict(LOOP_EVENT_TYPES),
         fault_names=dict(LOOP_FAULT_NAMES),
@@ -87,6 +95,28 @@ def live_config(cfg, controller_file=None) -> Any:
     )
 
 
+def check_live_port(cfg) -> None:
+    """InputError (exit 2, before anything starts) when the run's fixed live port is taken:
+    ``hilrt ctl`` would otherwise address the run that holds it."""
+    import socket
+
+    sec = cfg.live
+    if not sec.enabled or sec.port == 0 or not cfg.log_enabled:
+        return
+    family = socket.AF_INET6 if ":" in sec.host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((sec.host, sec.port))
+        except OSError as exc:
+            raise InputError(
+                cfg.source,
+                "live.port",
+                f"{sec.host}:{sec.port} is not free ({exc.strerror}; another run? see "
+                "`hilrt ctl list`); live.port: auto or --live auto picks a free port",
+            ) from None
+
+
 def open_live(cfg, log, loop):
     """Start the live process and bind ``loop`` to its mailbox; the LiveHandle, or None
     (live view off, or it could not start: one warning, the run goes on)."""
@@ -96,11 +126,15 @@ def open_live(cfg, log, loop):
     if log is None:
         say.warning("live view off: it reads the logger's rings, and logging is off")
         return None
+    from hilrt.rt.live import runtime
     from hilrt.rt.live.process import LiveHandle
 
     try:
+        token = runtime.new_token()
+        runtime.runtime_dir()  # unsafe folder: no live view rather than a public token
+        lcfg = dataclasses.replace(live_config(cfg, loop.parts.controller_file), token=token)
         handle = LiveHandle(
-            live_config(cfg, loop.parts.controller_file),
+            lcfg,
             log.tick_ring_name,
             log.event_ring_name,
             out_queue=log.side,
@@ -109,11 +143,17 @@ def open_live(cfg, log, loop):
         say.warning("live view off (the run goes on without it): %s", exc)
         return None
     bind_loop(loop, handle.mailbox, cfg.period_ns * 1e-9)
+    host = f"[{cfg.live.host}]" if ":" in cfg.live.host else cfg.live.host
+    scheme = "wss" if lcfg.tls_cert else "ws"
+    url = f"{scheme}://{host}:{handle.port}"
+    handle.registration = runtime.register(
+        token, str(cfg.source or ""), str(log.config.output), url
+    )
     say.info(
-        "live view: ws://%s:%d (process %s; Foxglove: Open connection -> Foxglove WebSocket)%s",
-        cfg.live.host,
-        handle.port,
+        "live view: %s (process %s; token in %s: control needs ?token=...; viewing does not)%s",
+        url,
         handle.pid,
+        handle.registration.token_file,
         ", read-only for clients" if handle.cfg.read_only else "",
     )
     return handle

@@ -1,7 +1,9 @@
 """``hilrt ctl``: drive a running loop from a shell, over its live server (Foxglove protocol).
 
-Sub-commands: status, arm, disarm, reset, get [NAME...], set NAME VALUE, capture [...],
-mark TEXT, watch FIELD. A refusal prints its reason and exits 1; no server, exit 3.
+Sub-commands: list, status, arm, disarm, reset, get [NAME...], set NAME VALUE, capture [...],
+mark TEXT, watch FIELD. Without --url it addresses the one registered run (and presents
+its token); with several it refuses to guess (exit 2). A refusal prints its reason and
+exits 1; no server, exit 3.
 """
 
 from __future__ import annotations
@@ -15,10 +17,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ctl", help="control a running loop over its live server", description=__doc__
     )
-    p.add_argument("--url", default=DEFAULT_URL, help="live server URL")
+    p.add_argument(
+        "--url",
+        default=None,
+        help=f"live server URL (default: the one running run, else {DEFAULT_URL})",
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
     cmds = p.add_subparsers(dest="ctl_command", required=True)
-    cmds.add_parser("status", help="state, counters and parameters")
+    cmds.add_parser("list", help="the running runs: pid, URL, config, log")
+    cmds.add_parser("status", help="state, controller, driver, pid, log, clients, faults")
     cmds.add_parser("arm", help="arm: the supervisor soft-starts the controller")
     cmds.add_parser("disarm", help="disarm: controlled stop to 0 A")
     cmds.add_parser("reset", help="reset a latched fault")

@@ -20,11 +20,23 @@ import struct
 import sys
 import threading
 import time
+import urllib.parse
 from typing import Any
+
+from hilrt.rt.live.runtime import RunEntry, running
 
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 DEFAULT_URL = "ws://127.0.0.1:8765"
 """The live server's default bind (rt/live/config.py), literal: ``hilrt --help`` loads no numpy."""
+
+
+def _headers(token: str | None, origin: str | None) -> dict[str, str]:
+    h = {}
+    if token:
+        h["Authorization"] = f"Bearer {token}"
+    if origin:
+        h["Origin"] = origin
+    return h
 
 
 class CallFailedError(Exception):
@@ -41,6 +53,8 @@ class LiveClient:
         read: bool = True,
         keep: bool = True,
         recv_buffer_bytes: int | None = None,
+        token: str | None = None,
+        origin: str | None = None,
     ) -> None:
         """``keep`` False: data messages are counted (:attr:`received`), not queued.
         ``recv_buffer_bytes``: a fixed socket receive buffer (SO_RCVBUF, set before the
@@ -62,6 +76,7 @@ class LiveClient:
             subprotocols=list(SUBPROTOCOLS),
             open_timeout=timeout_s,
             max_size=None,
+            additional_headers=_headers(token, origin),
         )
         self.server_info: dict = {}
         self.channels: dict[str, dict] = {}  # topic -> channel
@@ -130,7 +145,7 @@ class LiveClient:
             q = self._calls.get(m["callId"])
             if q is not None:
                 msg = m.get("message", "failed")
-                q.put(CallFailedError(msg.removeprefix("ValueError: ")))
+                q.put(CallFailedError(msg))
 
     def _binary(self, b: bytes) -> None:
         if b[0] == 1:
@@ -247,7 +262,9 @@ class LiveClient:
 
 # ------------------------------------------------------------------ hilrt ctl
 EXIT_REFUSED = 1
+EXIT_USAGE = 2
 EXIT_NO_SERVER = 3
+CLIENTS_TOPIC = "/hilrt/live/clients"
 
 
 def _value(text: str) -> Any:
@@ -262,19 +279,57 @@ def _field(name: str) -> tuple[str, int | None]:
     return base, int(rest.rstrip("]")) if rest else None
 
 
-def run_command(url: str, command: str, a: dict, timeout_s: float = 5.0, out=None) -> int:
+class TargetError(Exception):
+    """``hilrt ctl`` cannot tell which run to address."""
+
+
+def target(url: str | None) -> tuple[str, RunEntry | None]:
+    """The URL to address and its registered run (whose token ctl presents)."""
+    runs = running()
+    if url is None:
+        if len(runs) > 1:
+            listing = "; ".join(f"pid {e.pid} {e.url}" for e in runs)
+            raise TargetError(f"{len(runs)} runs are live ({listing}): name one with --url")
+        if not runs:
+            return DEFAULT_URL, None
+        return runs[0].url, runs[0]
+    key = _host_port(url)
+    return url, next((e for e in runs if _host_port(e.url) == key), None)
+
+
+def _host_port(url: str) -> tuple[str, int]:
+    p = urllib.parse.urlsplit(url)
+    return (p.hostname or "", p.port or 0)
+
+
+def run_command(url: str | None, command: str, a: dict, timeout_s: float = 5.0, out=None) -> int:
     """One ``hilrt ctl`` command; its exit status. Prints to ``out`` (stdout)."""
     out = out or sys.stdout
+    if command == "list":
+        for e in running():
+            print(f"pid {e.pid}  {e.url}  config {e.config or '-'}  log {e.log}", file=out)
+        return 0
     try:
-        c = LiveClient(url, timeout_s=timeout_s)
+        url, entry = target(url)
+    except TargetError as exc:
+        print(f"hilrt ctl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    token = None
+    if entry is not None:
+        try:
+            token = entry.token()
+        except OSError as exc:
+            print(f"hilrt ctl: cannot read the run's token: {exc}", file=sys.stderr)
+    try:
+        c = LiveClient(url, timeout_s=timeout_s, token=token)
     except (OSError, TimeoutError) as exc:
         print(f"hilrt ctl: no live server at {url}: {exc}", file=sys.stderr)
         return EXIT_NO_SERVER
-    except Exception as exc:  # websockets' handshake errors (e.g. HTTP 400)
+    except Exception as exc:  # websockets' handshake errors (e.g. HTTP 403)
         print(f"hilrt ctl: cannot talk to {url}: {exc}", file=sys.stderr)
         return EXIT_NO_SERVER
     try:
-        return _command(c, command, a, out)
+        return _command(c, command, a, out, entry)
     except CallFailedError as exc:
         print(f"hilrt ctl: refused: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -282,13 +337,43 @@ def run_command(url: str, command: str, a: dict, timeout_s: float = 5.0, out=Non
         c.close()
 
 
-def _command(c: LiveClient, command: str, a: dict, out) -> int:
+def _status(c: LiveClient, entry: RunEntry | None, out) -> None:
+    """A short summary: state, controller, driver, pid, log, clients, faults."""
+    v = c.get_parameters(["state", "controller.name", "driver", "counters.ticks"])
+    q = c.subscribe(CLIENTS_TOPIC)
+    try:
+        clients = json.loads(q.get(timeout=c.timeout_s)[1])["clients"]
+        n = str(sum(1 for r in clients if r["connected"]))
+    except queue.Empty:
+        n = "?"
+    print(f"state       {v['state']}", file=out)
+    print(f"controller  {v['controller.name']}", file=out)
+    print(f"driver      {v['driver']}", file=out)
+    print(f"url         {c.url}", file=out)
+    if entry is not None:
+        print(f"pid         {entry.pid}", file=out)
+        print(f"config      {entry.config or '-'}", file=out)
+        print(f"log         {entry.log}", file=out)
+    print(f"clients     {n}", file=out)
+    print(f"ticks       {v['counters.ticks']}", file=out)
+    fault = v["state"] == "FAULT"
+    print(f"faults      {'latched (hilrt ctl reset)' if fault else 'none'}", file=out)
+
+
+def _command(c: LiveClient, command: str, a: dict, out, entry: RunEntry | None = None) -> int:
     if command == "status":
-        for k, v in sorted(c.get_parameters().items()):
-            print(f"{k} = {json.dumps(v)}", file=out)
+        _status(c, entry, out)
+    elif command == "arm" and c.server_info.get("metadata", {}).get("hold_to_run") == "true":
+        print(
+            "hilrt ctl: refused: this run is hold_to_run (live.hold_to_run): arm from a "
+            "client that keeps sending heartbeats; ctl would be disarmed within "
+            f"{c.server_info['metadata'].get('heartbeat_timeout_s', '?')} s",
+            file=sys.stderr,
+        )
+        return EXIT_REFUSED
     elif command in ("arm", "disarm", "reset"):
         r = c.call("reset_fault" if command == "reset" else command)
-        print(f"{command}: ok (applied {r.get('applied')})", file=out)
+        print(f"{command}: {r.get('note') or r.get('state')}", file=out)
     elif command == "get":
         vals = c.get_parameters(a.get("names") or None)
         for name in a.get("names") or sorted(vals):
