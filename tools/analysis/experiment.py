@@ -461,13 +461,17 @@ def run_experiment(
         )
         for r in results:
             log = load_run(r.log_path, progress=False)
-            write_report(r.report, log, tmp, stem=r.case.name)
+            paper = PAPER.get(r.case.name) if kind == "sweep" and axis == "z" else None
+            write_report(r.report, log, tmp, stem=r.case.name, label=r.case.label, paper=paper)
             if not keep_logs:
                 r.log_path.unlink()
         if kind == "sweep":
             plots.overlay_curves(
                 [(r.case.label, r.report.curves) for r in results],
                 tmp / "compare.png",
-                title="payload amplitude, three configurations",
+                title="payload acceleration re excitation amplitude, three configurations",
+                paper={r.case.label: PAPER[r.case.name] for r in results if r.case.name in PAPER}
+                if axis == "z"
+                else None,
             )
     return text + f"\nwrote {folder}/\n"

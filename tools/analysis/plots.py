@@ -6,7 +6,7 @@ result objects of :mod:`hilrt.tools.analysis.fits` and plain numpy arrays in SI 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -18,12 +18,32 @@ import numpy as np
 from hilrt.tools.analysis.fits import Resonance, SweepCurves
 
 AXIS_COLOURS = {"x": "tab:blue", "y": "tab:purple", "z": "tab:red"}
+LEG_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+"""One colour per leg, the same in every figure."""
+DB_LABEL = "magnification (dB re excitation amplitude)"
+"""y label of the amplitude-frequency plots: ``20 log10(amplitude / A)``, as the tables."""
+PaperPeaks = Mapping[str, tuple[float, float, float]]
+"""Per axis the paper's (resonance Hz, amplitude m/s^2, magnification dB)."""
 
 
-def _save(fig, path: str | Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def new_figure(width_in: float, height_in: float, **kw):
+    """A figure with constrained layout (titles, labels and outside legends fit)."""
+    return plt.figure(figsize=(width_in, height_in), layout="constrained", **kw)
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
+    """Write ``fig`` as PNG to ``path`` and close it."""
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
+
+
+def _db(amplitude_mps2: np.ndarray, reference_mps2: float) -> np.ndarray:
+    return 20 * np.log10(np.asarray(amplitude_mps2) / reference_mps2)
+
+
+def _legend_outside(ax, ncol: int = 1) -> None:
+    """The legend of ``ax`` to the right of the axes, where it covers no data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, ncol=ncol)
 
 
 def amplitude_frequency(
@@ -31,51 +51,94 @@ def amplitude_frequency(
     resonances: Sequence[Resonance],
     path: str | Path,
     title: str = "",
+    paper: PaperPeaks | None = None,
 ) -> None:
-    """Payload acceleration amplitude against frequency per axis, with the base
-    excitation amplitude (as in the paper's Figure 11), peaks marked."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    """Payload acceleration per axis and the tracked base acceleration against frequency
+    (log axis), in dB relative to the nominal excitation amplitude (the paper's Figure 11,
+    in the tables' unit); this run's peaks as filled markers, ``paper``'s as open ones."""
+    a_ref = curves.excitation_amplitude_mps2
+    fig = new_figure(9, 4.5)
+    ax = fig.add_subplot()
     order = np.argsort(curves.freq_hz, kind="stable")
     f = curves.freq_hz[order]
-    ax.plot(f, np.abs(curves.reference[order]), color="k", lw=1.0, label="base (excitation)")
+    base = _db(np.abs(curves.reference[order]), a_ref)
+    ax.semilogx(f, base, color="k", lw=1.0, label="base (excitation)")
     for j, name in enumerate(curves.names):
-        ax.plot(f, curves.amplitude_mps2[order, j], color=AXIS_COLOURS.get(name), label=name)
-    for r in resonances:
-        ax.plot(r.freq_hz, r.peak_mps2, "o", color=AXIS_COLOURS.get(r.axis), ms=5)
-        ax.annotate(
-            f"{r.axis}: {r.freq_hz:.2f} Hz, {r.peak_mps2:.3g} m/s²",
-            (r.freq_hz, r.peak_mps2),
-            textcoords="offset points",
-            xytext=(6, 4),
-            fontsize=8,
+        ax.semilogx(
+            f, _db(curves.amplitude_mps2[order, j], a_ref), color=AXIS_COLOURS.get(name), label=name
         )
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("acceleration amplitude (m/s²)")
+    for r in resonances:
+        ax.plot(
+            r.freq_hz,
+            r.magnification_db,
+            "o",
+            color=AXIS_COLOURS.get(r.axis),
+            ms=6,
+            label=f"{r.axis} peak: {r.freq_hz:.2f} Hz, {r.magnification_db:.1f} dB",
+        )
+    for axis, (hz, _, db) in (paper or {}).items():
+        if np.isfinite(hz) and np.isfinite(db):
+            ax.plot(
+                hz,
+                db,
+                "D",
+                mfc="none",
+                color=AXIS_COLOURS.get(axis),
+                ms=8,
+                label=f"{axis} paper: {hz:.2f} Hz, {db:.1f} dB",
+            )
+    ax.set_xlabel("base excitation frequency (Hz)")
+    ax.set_ylabel(DB_LABEL)
     ax.set_xlim(float(np.nanmin(f)), float(np.nanmax(f)))
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title or "payload acceleration amplitude vs frequency")
-    _save(fig, path)
+    ax.grid(True, which="both", alpha=0.3)
+    _legend_outside(ax)
+    ax.set_title(title or "payload acceleration against base excitation frequency")
+    save_figure(fig, path)
 
 
 def overlay_curves(
-    runs: Sequence[tuple[str, SweepCurves]], path: str | Path, title: str = ""
+    runs: Sequence[tuple[str, SweepCurves]],
+    path: str | Path,
+    title: str = "",
+    paper: Mapping[str, PaperPeaks] | None = None,
 ) -> None:
-    """One panel per axis; each run's amplitude curve overlaid (log frequency axis)."""
+    """One panel per axis: each run's payload curve in dB relative to its excitation
+    amplitude on a log frequency axis, the first run's base level, and ``paper`` (per run
+    label, the paper's peaks) as open markers in the run's colour."""
     names = runs[0][1].names
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), sharex=True)
-    axes = np.atleast_1d(axes)
-    for label, c in runs:
+    fig = new_figure(9, 2.4 * len(names) + 0.6)
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    colours = [f"C{i}" for i in range(len(runs))]
+    c0 = runs[0][1]
+    o0 = np.argsort(c0.freq_hz, kind="stable")
+    for ax in axes:
+        ax.semilogx(
+            c0.freq_hz[o0],
+            _db(np.abs(c0.reference[o0]), c0.excitation_amplitude_mps2),
+            color="k",
+            lw=0.8,
+            ls="--",
+            label="base (excitation)",
+        )
+    for (label, c), colour in zip(runs, colours, strict=True):
         order = np.argsort(c.freq_hz, kind="stable")
         for j, ax in enumerate(axes):
-            ax.semilogy(c.freq_hz[order], c.amplitude_mps2[order, j], label=label)
+            ax.semilogx(
+                c.freq_hz[order],
+                _db(c.amplitude_mps2[order, j], c.excitation_amplitude_mps2),
+                color=colour,
+                label=label,
+            )
+            hz, _, db = (paper or {}).get(label, {}).get(names[j], (np.nan,) * 3)
+            if np.isfinite(hz) and np.isfinite(db):
+                ax.plot(hz, db, "D", mfc="none", color=colour, ms=7, label=f"{label}, paper")
     for j, ax in enumerate(axes):
-        ax.set_ylabel(f"{names[j]} (m/s²)")
+        ax.set_ylabel(f"payload {names[j]} (dB)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(title or "payload acceleration amplitude, runs compared")
-    axes[-1].set_xlabel("frequency (Hz)")
-    _save(fig, path)
+        _legend_outside(ax)
+    fig.suptitle(title or "payload acceleration re excitation amplitude, runs compared")
+    axes[-1].set_xlabel("base excitation frequency (Hz)")
+    save_figure(fig, path)
 
 
 STATE_COLOURS = {
@@ -90,8 +153,8 @@ STATE_COLOURS = {
 
 
 def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int) -> None:
-    """The supervisor state timeline: one coloured band per state run, labelled, and
-    the output scale (0..1) over it."""
+    """The supervisor state timeline: one coloured band per state run, and the output
+    scale (0..1) over it; the legend to the right of the strip."""
     from hilrt.rt.formats.supervisor_codes import STATE_NAMES
 
     end_t = t_s[-1] + (t_s[1] - t_s[0] if t_s.size > 1 else 0.0)
@@ -111,11 +174,22 @@ def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int
         ax.plot(t_s[::step], np.asarray(scale)[::step], color="k", lw=0.8, label="output scale")
     ax.set_ylim(-0.05, 1.1)
     ax.set_yticks([0, 1])
-    ax.set_ylabel("scale")
+    ax.set_ylabel("scale (1)")
+    ax.set_title("supervisor state and output scale", fontsize=9)
     order = {n: i for i, n in enumerate(STATE_NAMES)}
     h, labels = ax.get_legend_handles_labels()
     pairs = sorted(zip(labels, h, strict=True), key=lambda p: order.get(p[0], 99))
-    ax.legend([p[1] for p in pairs], [p[0] for p in pairs], fontsize=7, ncol=7, loc="upper left")
+    ax.legend(
+        [p[1] for p in pairs],
+        [p[0] for p in pairs],
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+    )
+
+
+LEG_ROWS, LEG_COLS = 3, 2
+"""The leg-current small multiples: legs 1-3 in the left column, 4-6 in the right."""
 
 
 def leg_currents(
@@ -128,29 +202,61 @@ def leg_currents(
     spans=None,
     scale: np.ndarray | None = None,
 ) -> None:
-    """The six leg currents over time with the ±limit lines (the paper's Figure 12);
-    with ``spans`` (:class:`~hilrt.tools.analysis.fits.SupervisorSummary` spans) a strip
-    below shows the supervisor state timeline and the output scale."""
+    """The six leg current commands over time, one small panel per leg, with the ±limit
+    lines (the paper's Figure 12); with ``spans``
+    (:class:`~hilrt.tools.analysis.fits.SupervisorSummary` spans) a strip below shows the
+    supervisor state timeline and the output scale."""
     step = max(1, t_s.size // max_points)
+    height = 6.0
     if spans:
-        fig, (ax, strip) = plt.subplots(
-            2, 1, figsize=(8, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
-        )
+        fig = new_figure(9, height * 5 / 4)
+        grid = fig.add_gridspec(LEG_ROWS + 1, LEG_COLS, height_ratios=[1] * LEG_ROWS + [0.75])
+        strip = fig.add_subplot(grid[LEG_ROWS, :])
+    else:
+        fig = new_figure(9, height)
+        grid = fig.add_gridspec(LEG_ROWS, LEG_COLS)
+        strip = None
+    first = None
+    axes = []
+    for leg in range(current_a.shape[1]):
+        col, row = divmod(leg, LEG_ROWS)
+        ax = fig.add_subplot(grid[row, col], sharex=first, sharey=first)
+        first = first or ax
+        axes.append(ax)
+        ax.plot(t_s[::step], current_a[::step, leg], lw=0.7, color=LEG_COLOURS[leg % 6])
+        for s in (1, -1):
+            ax.axhline(s * limit_a, color="k", ls="--", lw=0.9)
+        ax.set_title(f"leg {leg + 1}", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        if col == 0:
+            ax.set_ylabel("current (A)")
+        if row == LEG_ROWS - 1 and strip is None:
+            ax.set_xlabel("time (s)")
+        else:
+            ax.tick_params(labelbottom=False)
+        if col > 0:
+            ax.tick_params(labelleft=False)
+    first.set_ylim(-1.25 * limit_a, 1.25 * limit_a)
+    first.set_yticks([-limit_a, 0.0, limit_a])
+    first.set_yticklabels([f"−{limit_a:g} limit", "0", f"+{limit_a:g} limit"])
+    if strip is not None:
+        strip.sharex(first)
         _state_strip(strip, t_s, spans, scale, step)
         strip.set_xlabel("time (s)")
-    else:
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.set_xlabel("time (s)")
-    for leg in range(current_a.shape[1]):
-        ax.plot(t_s[::step], current_a[::step, leg], lw=0.7, label=f"leg {leg + 1}")
-    for s in (1, -1):
-        ax.axhline(s * limit_a, color="k", ls="--", lw=1.0)
-    ax.text(t_s[0], limit_a, f" ±{limit_a:g} A limit", va="bottom", fontsize=8)
-    ax.set_ylabel("current command (A)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=6, loc="lower center")
-    ax.set_title(title or "leg currents")
-    _save(fig, path)
+    fig.suptitle(title or "leg current commands against the amplifier limit")
+    save_figure(fig, path)
+
+
+def _envelope(t_s: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per block of samples its maximum (times and values), so no peak is decimated away."""
+    step = max(1, int(np.ceil(t_s.size / max_points)))
+    n = t_s.size // step * step
+    if step == 1 or n == 0:
+        return t_s, y
+    idx = y[:n].reshape(-1, step).argmax(axis=1) + np.arange(0, n, step)
+    if n < t_s.size:
+        idx = np.append(idx, n + int(np.argmax(y[n:])))
+    return t_s[idx], y[idx]
 
 
 def timing(
@@ -161,34 +267,63 @@ def timing(
     path: str | Path,
     title: str = "",
     spans=None,
+    max_points: int = 20000,
 ) -> None:
-    """Wake-latency histogram (log counts) and latency over time with overruns marked;
-    with ``spans`` the latency plot is shaded by supervisor state."""
+    """Wake-up latency histogram (log counts) and latency over time (the maximum of each
+    block of ticks, so the true maximum shows), the maximum and the period marked, the
+    ticks where the overrun count rose marked along the top; with ``spans`` the latency
+    plot is shaded by supervisor state."""
     lat_us = np.asarray(wake_latency_ns, dtype=float) / 1e3
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    period_us = period_ns / 1e3
+    fig = new_figure(12, 4.2)
+    a1, a2 = fig.subplots(1, 2, width_ratios=[1, 1.6])
+    i_max = int(np.argmax(lat_us))
     a1.hist(lat_us, bins=100, log=True, color="tab:blue")
-    a1.axvline(period_ns / 1e3, color="tab:red", ls="--", lw=1, label="one period")
+    a1.axvline(period_us, color="tab:red", ls="--", lw=1)
+    a1.axvline(lat_us[i_max], color="k", ls=":", lw=1, label="maximum (distribution)")
     a1.set_xlabel("wake-up latency (µs)")
-    a1.set_ylabel("ticks")
-    a1.legend(fontsize=8)
-    step = max(1, t_s.size // 20000)
-    a2.plot(t_s[::step], lat_us[::step], lw=0.5)
+    a1.set_ylabel("ticks per bin (count)")
+    a1.set_title("distribution", fontsize=10)
+    te, le = _envelope(t_s, lat_us, max_points)
+    a2.plot(te, le, lw=0.5, color="tab:blue", label="latency (max per block)")
+    a2.plot(t_s[i_max], lat_us[i_max], "kv", ms=6, label=f"maximum ({lat_us[i_max]:.4g} µs)")
+    a2.axhline(period_us, color="tab:red", ls="--", lw=1, label=f"one period ({period_us:g} µs)")
     ov = np.asarray(overruns)
     new = np.flatnonzero(np.diff(ov, prepend=ov[:1]) > 0)
     if new.size:
-        a2.plot(t_s[new], lat_us[new], "rx", ms=5, label=f"overruns ({int(ov.max())})")
-        a2.legend(fontsize=8)
+        a2.plot(
+            t_s[new],
+            np.ones(new.size),
+            "|",
+            color="tab:red",
+            ms=8,
+            transform=a2.get_xaxis_transform(),
+            label=f"overrun: a deadline missed ({int(ov.max())} in all)",
+        )
     if spans:
         end_t = t_s[-1] if t_s.size else 0.0
+        seen = set()
         for a, b, name in spans:
             t1 = t_s[b] if b < t_s.size else end_t
-            a2.axvspan(t_s[a], t1, color=STATE_COLOURS.get(name, "0.5"), alpha=0.15, lw=0)
+            a2.axvspan(
+                t_s[a],
+                t1,
+                color=STATE_COLOURS.get(name, "0.5"),
+                alpha=0.15,
+                lw=0,
+                label=None if name in seen else f"state {name}",
+            )
+            seen.add(name)
     a2.set_xlabel("time (s)")
     a2.set_ylabel("wake-up latency (µs)")
+    a2.set_title("over time", fontsize=10)
+    h1, l1 = a1.get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    a2.legend(h2 + h1, l2 + l1, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
-    fig.suptitle(title or "loop timing")
-    _save(fig, path)
+    fig.suptitle(title or "loop timing: wake-up latency")
+    save_figure(fig, path)
 
 
 def fixed_sine(
@@ -201,27 +336,29 @@ def fixed_sine(
 ) -> None:
     """Time traces of a fixed-sine run (payload accelerations)."""
     step = max(1, t_s.size // max_points)
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig = new_figure(9, 3.5)
+    ax = fig.add_subplot()
     for j, name in enumerate(names):
         ax.plot(t_s[::step], signals[::step, j], lw=0.7, label=name, color=AXIS_COLOURS.get(name))
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("acceleration (m/s²)")
+    ax.set_ylabel("payload acceleration (m/s²)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
-    _save(fig, path)
+    _legend_outside(ax)
+    ax.set_title(title or "payload acceleration under a fixed sine")
+    save_figure(fig, path)
 
 
 def h1_magnitude(freq_hz: np.ndarray, h: np.ndarray, names: Sequence[str], path, title=""):
     """|H1| in dB against frequency per response."""
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = new_figure(9, 4)
+    ax = fig.add_subplot()
     for j, name in enumerate(names):
         ax.semilogx(
             freq_hz[1:], 20 * np.log10(np.abs(h[1:, j])), label=name, color=AXIS_COLOURS.get(name)
         )
     ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("|H1| (dB)")
+    ax.set_ylabel("|H1| (dB re 1 (m/s²)/(m/s²))")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title or "H1 estimate, base z to payload")
-    _save(fig, path)
+    _legend_outside(ax)
+    ax.set_title(title or "H1 estimate, base z acceleration to payload acceleration")
+    save_figure(fig, path)

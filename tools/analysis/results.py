@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +31,22 @@ from hilrt.tools.staging import staged_output
 from hilrt.tools.tables import csv_text, fmt, markdown_table, text_table
 
 
-def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[Path]:
-    """results.csv, results.md, curves.csv (sweep), plots; returns the paths written."""
+def write_report(
+    report: RunReport,
+    log,
+    folder: Path,
+    stem: str = "",
+    *,
+    label: str = "",
+    paper: Mapping[str, tuple[float, float, float]] | None = None,
+) -> list[Path]:
+    """results.csv, results.md, curves.csv (sweep), plots; returns the paths written.
+    ``label`` names the run in plot titles (default: the log's file name); ``paper``
+    (per axis resonance Hz, amplitude m/s^2, magnification dB) is marked on the sweep plot."""
     from hilrt.tools.analysis import plots
 
     p = folder
+    name = label or Path(report.path).name
     pre = f"{stem}_" if stem else ""
     written = []
     header = [*TABLE_HEADER, "notes"]
@@ -106,11 +117,21 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
             for r in report.rows
         ]
         plots.amplitude_frequency(
-            cv, res, p / f"{pre}amplitude_frequency.png", title=Path(report.path).name
+            cv,
+            res,
+            p / f"{pre}amplitude_frequency.png",
+            title=f"payload acceleration against base excitation frequency: {name}",
+            paper=paper,
         )
         written.append(p / f"{pre}amplitude_frequency.png")
     elif report.kind == "random":
-        plots.h1_magnitude(report.curves.freq_hz, report.curves.h, AXES, p / f"{pre}h1.png")
+        plots.h1_magnitude(
+            report.curves.freq_hz,
+            report.curves.h,
+            AXES,
+            p / f"{pre}h1.png",
+            title=f"H1, base z acceleration to payload acceleration: {name}",
+        )
         written.append(p / f"{pre}h1.png")
     else:
         plots.fixed_sine(
@@ -118,7 +139,7 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
             log.ticks["payload_accel_mps2"],
             AXES,
             p / f"{pre}payload.png",
-            title=report.excitation,
+            title=f"payload acceleration, {report.excitation}: {name}",
         )
         written.append(p / f"{pre}payload.png")
     spans = report.supervisor.spans if report.supervisor is not None else None
@@ -127,7 +148,7 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
         log.ticks["current_cmd_a"],
         c.limit_a,
         p / f"{pre}leg_currents.png",
-        title=f"leg currents — {Path(report.path).name}",
+        title=f"leg current commands against the ±{c.limit_a:g} A limit: {name}",
         spans=spans,
         scale=log.ticks["output_scale"],
     )
@@ -137,7 +158,7 @@ def write_report(report: RunReport, log, folder: Path, stem: str = "") -> list[P
         log.ticks["overruns"],
         log.period_s * 1e9,
         p / f"{pre}timing.png",
-        title=Path(report.path).name,
+        title=f"loop timing, wake-up latency: {name}",
         spans=spans,
     )
     written += [p / f"{pre}leg_currents.png", p / f"{pre}timing.png"]
@@ -205,7 +226,12 @@ def compare(logs: Sequence[str], out: str, *, progress: bool | None = None) -> s
     ]
     folder = Path(out)
     with staged_output(folder) as tmp:
-        plots.overlay_curves(curves, tmp / "compare.png")
+        plots.overlay_curves(
+            curves,
+            tmp / "compare.png",
+            title="payload acceleration re excitation amplitude: "
+            + ", ".join(c[0] for c in curves),
+        )
         (tmp / "compare.csv").write_text(csv_text(header, rows))
         (tmp / "compare.md").write_text(
             markdown_table(header, rows)

@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import AXES
 from hilrt.rt.formats.ssfile import save_plant
 from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
 from hilrt.tools.design.calibrate import replace_values
@@ -338,64 +339,72 @@ def parameters_csv(result: Result) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_input_names(result: Result) -> list[str]:
+    """Column titles of the Bode grids: 'leg N force', then each base input by direction."""
+    names = [f"leg {j} force" for j in range(1, 7)]
+    for d in result.estimate.base_dirs.T:
+        axis = [a for a, v in zip(AXES, d, strict=True) if abs(v) > 1e-9]
+        if len(axis) == 1:
+            names.append(f"base {axis[0]} accel")
+        else:
+            names.append("base (" + ", ".join(f"{v:.2g}" for v in d) + ") accel")
+    return names
+
+
 def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
     """Bode magnitude and phase (force block 6x6, base columns), payload magnitude and
     coherence PNGs: measured, prior and identified model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.ticker import NullLocator
+
+    from hilrt.tools.analysis.plots import LEG_COLOURS, new_figure, save_figure
 
     est = result.estimate
     f = est.f_band_hz
     ph = result.physical
-    names = input_names(result)
+    names = plot_input_names(result)
     paths = {}
     legs = (est.G_iv, *(model_bands(result, platform, q) for q in (ph.params, ph.prior)))
     pay = (
         est.G_payload,
         *(model_bands(result, platform, q, PAYLOAD_ROWS) for q in (ph.params, ph.prior)),
     )
-    leg_names = [f"leg{i + 1}" for i in range(6)]
+    leg_names = [f"leg {i + 1} accel" for i in range(6)]
+    n_in = est.G_iv.shape[2]
+    accel = "m/s²"
     panels = (
-        ("forces", "leg accelerometers", legs, leg_names, list(range(6)), ("magnitude", "phase")),
+        ("forces", "leg forces to leg accelerations", legs, leg_names, [*range(6)], f"{accel}/N"),
         (
             "base",
-            "leg accelerometers",
+            "base acceleration to leg accelerations",
             legs,
             leg_names,
-            list(range(6, est.G_iv.shape[2])),
-            ("magnitude", "phase"),
+            list(range(6, n_in)),
+            f"{accel}/({accel})",
         ),
         (
             "payload",
-            "payload accelerometers",
+            "leg forces and base to payload accelerations",
             pay,
-            [f"payload {a}" for a in "xyz"],
-            list(range(est.G_iv.shape[2])),
-            ("magnitude",),
+            [f"payload {a} accel" for a in AXES],
+            list(range(n_in)),
+            f"{accel}/N, {accel}/({accel})",
         ),
     )
-    for what, target, (G, Gm, Gp), out_names, cols, kinds in panels:
+    kinds = {"forces": ("magnitude", "phase"), "base": ("magnitude", "phase")}
+    for what, title, (G, Gm, Gp), out_names, cols, unit in panels:
         if not cols:
             continue
         n_out = len(out_names)
-        for kind in kinds:
-            fig, axes = plt.subplots(
-                n_out,
-                len(cols),
-                figsize=(2.6 * len(cols) + 1, 2 * n_out),
-                sharex=True,
-                squeeze=False,
-            )
+        for kind in kinds.get(what, ("magnitude",)):
+            fig = new_figure(1.9 * len(cols) + 2.6, 1.5 * n_out + 1.2)
+            axes = fig.subplots(n_out, len(cols), sharex=True, squeeze=False)
             for i in range(n_out):
                 for c, j in enumerate(cols):
                     ax = axes[i, c]
                     for data, style, label in (
                         (G, "k-", "measured"),
-                        (Gp, "c--", "prior"),
-                        (Gm, "r:", "identified"),
+                        (Gp, "c--", "prior model"),
+                        (Gm, "r:", "identified model"),
                     ):
                         v = data[:, i, j]
                         y = (
@@ -409,32 +418,33 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
                     if i == 0:
                         ax.set_title(names[j], fontsize=8)
                     if c == 0:
-                        ax.set_ylabel(
-                            f"{out_names[i]}\n" + ("dB" if kind == "magnitude" else "deg"),
-                            fontsize=8,
-                        )
+                        ax.set_ylabel(out_names[i], fontsize=8)
+                    if i < n_out - 1:
+                        ax.tick_params(labelbottom=False)
                     ax.tick_params(labelsize=6)
-            axes[0, 0].legend(fontsize=6)
-            for ax in axes[-1]:
-                ax.set_xlabel("Hz", fontsize=8)
-            fig.suptitle(f"FRF {what} -> {target}, {kind}")
-            fig.subplots_adjust(left=0.07, right=0.99, bottom=0.05, top=0.93, wspace=0.3)
+            handles, labels = axes[0, 0].get_legend_handles_labels()
+            fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8)
+            fig.supxlabel("frequency (Hz)", fontsize=9)
+            fig.supylabel(
+                f"magnitude (dB re 1 {unit})" if kind == "magnitude" else "phase (deg)",
+                fontsize=9,
+            )
+            fig.suptitle(f"FRF {kind}, {title}", fontsize=10)
             key = f"bode_{what}_{kind}"
             paths[key] = out / f"{key}.png"
-            fig.savefig(paths[key], dpi=90)
-            plt.close(fig)
-    fig, ax = plt.subplots(figsize=(8, 4))
+            save_figure(fig, paths[key], dpi=90)
+    fig = new_figure(9, 4)
+    ax = fig.add_subplot()
     for i in range(6):
-        ax.semilogx(f, est.coherence[:, i], lw=0.8, label=f"leg{i + 1}")
+        ax.semilogx(f, est.coherence[:, i], lw=0.8, color=LEG_COLOURS[i], label=f"leg {i + 1}")
     ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("multiple coherence")
+    ax.set_ylabel("multiple coherence (1)")
     ax.set_ylim(0, 1.02)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("multiple coherence of each leg accelerometer with all inputs")
     paths["coherence"] = out / "coherence.png"
-    fig.savefig(paths["coherence"], dpi=100)
-    plt.close(fig)
+    save_figure(fig, paths["coherence"], dpi=100)
     return paths
 
 
