@@ -376,4 +376,5 @@ def test_node_ws_protocol_client(tmp_path, node_client):
         assert abs(loop_rate - 500) <= 25, r
         progress = r["ticks"] * PERIOD_NS * 1e-9 / r["wall_s"]
         assert progress > 0.5 and abs(r["rate"] - 500 * progress) <= 25 * progress, r
-        assert r["arm"]["state"] == sv.STATE_NAMES[1]
+        assert old["arm"]["state"] == sv.STATE_NAMES[1]  # the stand-in acks mode 1
+        assert r["arm"]["ok"] and "error" not in r  # armed already by the first client
