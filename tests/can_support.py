@@ -15,7 +15,7 @@ from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.rt.driver.interface import DriverContext
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
-from hilrt.rt.formats.ssfile import PlantFile, parse_plant
+from hilrt.rt.formats.ssfile import PlantFile, load_plant, parse_plant
 from hilrt.rt.signals.excitation import parse_excitation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -121,14 +121,12 @@ def current_sequence(n: int, seed: int = 3) -> np.ndarray:
     return np.round(np.clip(i, -0.42, 0.42) / 2e-5) * 2e-5
 
 
-class SlowRig(RigSimulator):
-    """A rig that answers the SYNCs of ``slow_ticks`` ``delay_s`` late (a starved process)."""
+class RecordingRig(RigSimulator):
+    """The rig simulator, keeping every accepted command as (rig tick, currents A, enable)."""
 
-    def __init__(self, *args, slow_ticks: set[int], delay_s: float, **kw):
+    def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
-        self.slow_ticks, self.delay_s = slow_ticks, delay_s
         self.received: list[tuple[int, np.ndarray, np.ndarray]] = []
-        """Every accepted command as (rig tick, currents A, enable flags)."""
 
     def handle(self, msg) -> None:
         n = self.counters["commands"]
@@ -136,7 +134,33 @@ class SlowRig(RigSimulator):
         if self.counters["commands"] != n:
             self.received.append((self.tick, self.current_a.copy(), self.enabled.copy()))
 
+
+class SlowRig(RecordingRig):
+    """A rig that answers the SYNCs of ``slow_ticks`` ``delay_s`` late (a starved process)."""
+
+    def __init__(self, *args, slow_ticks: set[int], delay_s: float, **kw):
+        super().__init__(*args, **kw)
+        self.slow_ticks, self.delay_s = slow_ticks, delay_s
+
     def _respond(self, k: int, counter: int) -> None:
         if k in self.slow_ticks:
             time.sleep(self.delay_s)
         super()._respond(k, counter)
+
+
+def stewart_rig(cls: type[RecordingRig], channel: str, rate_hz: float, k_m: float, **kw):
+    """A ``cls`` rig playing the shipped undamped Stewart plant at ``rate_hz`` under a 10 Hz,
+    0.3 m/s^2 base sine, k_M ``k_m`` N/A, on the virtual ``channel``."""
+    from loop_support import PLANT_UNDAMPED
+
+    return cls(
+        open_bus({"interface": "virtual", "channel": channel}, "rig"),
+        load_layout(DBC, current_limit_a=0.42),
+        load_plant(PLANT_UNDAMPED),
+        period_s=1.0 / rate_hz,
+        force_constant_n_per_a=k_m,
+        excitation=parse_excitation(
+            {"type": "sine", "frequency_hz": 10.0, "amplitude_mps2": 0.3}, period_s=1.0 / rate_hz
+        ),
+        **kw,
+    )

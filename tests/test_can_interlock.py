@@ -16,27 +16,26 @@ import yaml
 from can_support import (
     DBC,
     PERIOD_NS,
+    RecordingRig,
     context,
     driver_config,
     make_driver,
     make_rig,
     new_channel,
+    stewart_rig,
     synthetic_plant,
 )
-from loop_support import PLANT_UNDAMPED, REPO, read_mcap
+from loop_support import REPO, read_mcap
 
 from hilrt.drivers.can import CanDriver
-from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.faults import RigFault
 from hilrt.drivers.can.harness import run_ticks
-from hilrt.drivers.can.rigsim import RigSimulator
 from hilrt.rt.core import supervisor as sv
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config
-from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.run.session import execute
-from hilrt.rt.signals.excitation import parse_excitation
 
 _channels = itertools.count()
 
@@ -176,34 +175,12 @@ K_OPEN = 300
 N = 600
 
 
-class RecordingRig(RigSimulator):
-    """The rig simulator, keeping every accepted command as (rig tick, currents, enable)."""
-
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
-        self.received: list[tuple[int, np.ndarray, np.ndarray]] = []
-
-    def handle(self, msg) -> None:
-        n = self.counters["commands"]
-        super().handle(msg)
-        if self.counters["commands"] != n:
-            self.received.append((self.tick, self.current_a.copy(), self.enabled.copy()))
-
-
 def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_path):
     ctrl = REPO / "config" / "controllers" / "hinf_1khz.yaml"
     k_m = load_controller(ctrl).saturation.force_constant_n_per_a
     channel = f"hilrt-interlock-{os.getpid()}-{next(_channels)}"
-    rig = RecordingRig(
-        open_bus({"interface": "virtual", "channel": channel}, "rig"),
-        load_layout(DBC, current_limit_a=0.42),
-        load_plant(PLANT_UNDAMPED),
-        period_s=1.0 / RATE_HZ,
-        force_constant_n_per_a=k_m,
-        excitation=parse_excitation(
-            {"type": "sine", "frequency_hz": 10.0, "amplitude_mps2": 0.3}, period_s=1.0 / RATE_HZ
-        ),
-        faults=[RigFault("interlock_open", at_tick=K_OPEN)],
+    rig = stewart_rig(
+        RecordingRig, channel, RATE_HZ, k_m, faults=[RigFault("interlock_open", at_tick=K_OPEN)]
     )
     log = tmp_path / "run.mcap"
     cfg = tmp_path / "run.yaml"

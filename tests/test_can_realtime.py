@@ -14,16 +14,13 @@ import os
 
 import numpy as np
 import yaml
-from can_support import DBC, SlowRig
-from loop_support import PLANT_UNDAMPED, REPO, read_mcap
+from can_support import DBC, SlowRig, stewart_rig
+from loop_support import REPO, read_mcap
 
-from hilrt.drivers.can.bus import open_bus
-from hilrt.drivers.can.dbc import load_layout
 from hilrt.rt.core.loop import FAULT_SENSOR
 from hilrt.rt.formats.runconfig import load_run_config
-from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.run.session import execute
-from hilrt.rt.signals.excitation import parse_excitation
 
 RATE_HZ = 1000
 N = 1000
@@ -35,18 +32,7 @@ def test_every_missed_frame_is_a_counted_zero_amp_tick(tmp_path):
     ctrl = REPO / "config" / "controllers" / "hinf_1khz.yaml"
     k_m = load_controller(ctrl).saturation.force_constant_n_per_a
     channel = f"hilrt-canrt-{os.getpid()}-{next(_channels)}"
-    rig = SlowRig(
-        open_bus({"interface": "virtual", "channel": channel}, "rig"),
-        load_layout(DBC, current_limit_a=0.42),
-        load_plant(PLANT_UNDAMPED),
-        period_s=1.0 / RATE_HZ,
-        force_constant_n_per_a=k_m,
-        excitation=parse_excitation(
-            {"type": "sine", "frequency_hz": 10.0, "amplitude_mps2": 0.3}, period_s=1.0 / RATE_HZ
-        ),
-        slow_ticks=SLOW,
-        delay_s=1.5 / RATE_HZ,
-    )
+    rig = stewart_rig(SlowRig, channel, RATE_HZ, k_m, slow_ticks=SLOW, delay_s=1.5 / RATE_HZ)
     log = tmp_path / "run.mcap"
     cfg = tmp_path / "run.yaml"
     cfg.write_text(
