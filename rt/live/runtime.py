@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hilrt.rt.errors import InputError
+from hilrt.rt.shmnames import _alive as pid_alive
 
 TOKEN_BYTES = 32
 """Random bytes in a token (URL-safe base64 text)."""
@@ -92,16 +93,6 @@ def unregister(entry: RunEntry) -> None:
         (d / name).unlink(missing_ok=True)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def running() -> list[RunEntry]:
     """The registered runs whose process is alive, by pid."""
     try:
@@ -114,6 +105,6 @@ def running() -> list[RunEntry]:
             e = RunEntry(**json.loads(f.read_text("utf-8")))
         except (OSError, ValueError, TypeError):
             continue
-        if _alive(e.pid):
+        if pid_alive(e.pid):
             out.append(e)
     return sorted(out, key=lambda e: e.pid)
