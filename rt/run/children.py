@@ -18,17 +18,19 @@ CHILD_IGNORED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 @contextlib.contextmanager
 def signals_ignored(signals: tuple[int, ...] = CHILD_IGNORED_SIGNALS) -> Iterator[None]:
-    """Ignore ``signals`` in this process while the block runs, then restore the handlers.
+    """Keep ``signals`` from a child started inside until it ignores them itself: blocked
+    in this process while the block runs, then the mask restored.
 
-    A child started inside inherits "ignore" across exec. Only the main thread may change
-    handlers; elsewhere this is a no-op.
+    A child started inside inherits them blocked across exec, so none can kill it before
+    its own start-up ignores them. In this process a signal that arrives meanwhile is kept
+    pending and reaches its handler afterwards; none is lost (setting "ignore" here would
+    discard one already pending, e.g. a SIGHUP held during start-up). Only the main thread's
+    mask matters for delivery; elsewhere this is a no-op.
     """
     main = threading.current_thread() is threading.main_thread()
-    old = {s: signal.getsignal(s) for s in signals} if main else {}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signals) if main else None
     try:
-        for s in old:
-            signal.signal(s, signal.SIG_IGN)
         yield
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)

@@ -242,21 +242,27 @@ def summary_lines(cfg, result) -> list[str]:
 def execute(cfg, status: bool = True) -> Any:
     """Prepare, open the log, run, finish. Returns the LoopResult (Python API).
 
-    SIGHUP/SIGUSR1/SIGUSR2 would end the process by default: they are held blocked from
-    the start until the loop's handlers are in place (then delivered), and the handlers stay
-    until the log is finished.
+    Signals during start-up (hilrt.rt.run.startup_signals): SIGTERM/SIGINT raise
+    ``StartupStopError`` before anything is activated; SIGHUP/SIGUSR1/SIGUSR2 are held until
+    the loop's handlers are in place (then delivered), and those stay until the log is
+    finished.
     """
     import signal
 
     from hilrt.rt.core.console import logger as console_logger
     from hilrt.rt.core.loop import Loop, install_stop_signals, prepare, restore_signals
+    from hilrt.rt.run import startup_signals
 
-    held = {signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2}
-    signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    took_hold = startup_signals.hold()  # False when hilrt run's entry point holds them
     old = {}
     try:
+        startup_signals.check_stop()
+        from hilrt.rt.live.session import check_live_port
+
+        check_live_port(cfg)  # a taken live port: exit 2, so ctl never drives another run
         parts = prepare(cfg)  # all validation: nothing activated, no log file yet
         try:
+            startup_signals.check_stop()
             log = open_log(
                 cfg,
                 parts,
@@ -282,8 +288,9 @@ def execute(cfg, status: bool = True) -> Any:
             ", free-running" if cfg.free_run else "",
         )
         old = install_stop_signals(loop)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+        startup_signals.unblock_held()
         try:
+            startup_signals.check_stop()  # the last start-up step: then the loop's handlers
             result = loop.run(cfg.duration_s)
         finally:
             # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
@@ -295,8 +302,10 @@ def execute(cfg, status: bool = True) -> Any:
                 summary = log.stop()
             parts.driver.close()
     finally:
+        startup_signals.block_held()  # until release: no default action (death) meanwhile
         restore_signals(old)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+        if took_hold:
+            startup_signals.release()
     if status and sys.stderr.isatty():
         sys.stderr.write("\n")
     if log is not None and not summary.get("finished"):
@@ -343,13 +352,25 @@ def run(
     """``hilrt run``: pin the math threads, load ``config`` with ``overrides`` (the keyword
     arguments of :func:`load_config`), run, print the summary, save the timing arrays to
     ``timing_out`` (.npz) if given; returns the exit status."""
-    pin_math_threads()  # first: before anything imports numpy
-    cfg = load_config(config, **overrides)
-    if timing_out:  # checked now, not after the whole run
-        from hilrt.rt.log.output import check_output_file
+    from hilrt.rt.run import startup_signals
 
-        check_output_file(Path(timing_out), "--timing-out", overwrite=True, inputs=_inputs(cfg))
-    result = execute(cfg, status=not quiet)
+    took_hold = startup_signals.hold()  # first: signals during start-up (see the module)
+    pin_math_threads()  # before anything imports numpy
+    try:
+        cfg = load_config(config, **overrides)
+        if timing_out:  # checked now, not after the whole run
+            from hilrt.rt.log.output import check_output_file
+
+            check_output_file(Path(timing_out), "--timing-out", overwrite=True, inputs=_inputs(cfg))
+        result = execute(cfg, status=not quiet)
+    except startup_signals.StartupStopError as stop:
+        from hilrt.rt.core.console import logger as console_logger
+
+        console_logger("hilrt run").info("%s: nothing activated", stop)
+        return 0
+    finally:
+        if took_hold:
+            startup_signals.release()
     for line in summary_lines(cfg, result):
         print(line)
     if timing_out:

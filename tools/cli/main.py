@@ -62,15 +62,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    service = argv[:1] == ["run"]
+    if service:  # first: a signal during start-up must not kill the service
+        from hilrt.rt.run import startup_signals
+
+        startup_signals.hold()
     try:
-        return int(args.func(args) or 0)
-    except InputError as exc:
-        print(f"hilrt {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"hilrt {args.command}: interrupted", file=sys.stderr)
-        return 130
+        args = build_parser().parse_args(argv)
+        try:
+            return int(args.func(args) or 0)
+        except InputError as exc:
+            print(f"hilrt {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            print(f"hilrt {args.command}: interrupted", file=sys.stderr)
+            return 130
+    finally:
+        if service:
+            startup_signals.release()
 
 
 if __name__ == "__main__":
