@@ -103,23 +103,6 @@ def test_mat_round_trips_every_sample(which, request, tmp_path):
     assert sig["t_ns"][1] == "ns" and sig["mode"][1] == ""
 
 
-def test_mat_time_window_and_channels(demo_log, tmp_path):
-    out = tmp_path / "win.mat"
-    args = ["export", str(demo_log), "--format", "mat", "-o", str(out)]
-    args += ["--channels", "current_cmd_a,excitation_mps2", "--start", "0.25", "--end", "0.5"]
-    assert main(args) == 0
-    ticks, period_s = _read(demo_log)
-    t = ticks["tick"] * period_s
-    kept = ticks[(t >= 0.25) & (t <= 0.5)]
-    assert 0 < kept.size < ticks.size
-    time, sig = _mat_signals(out)
-    assert _same(time, kept["tick"] * period_s)
-    want = _expected(kept, ["tick", "t_ns", "current_cmd_a", "excitation_mps2"])
-    assert list(sig) == list(want)
-    for name, v in want.items():
-        assert _same(sig[name][0], v), name
-
-
 def _mf4_reader(path: Path):
     """(signal -> samples, signal -> unit, time) through mdfreader, an MDF reader that
     shares no code with the writer; else asammdf opening the file afresh."""
@@ -163,18 +146,36 @@ def test_mf4_round_trips_every_sample(which, request, tmp_path):
     assert units["force_cmd_n_2"] == "N" and units["base_accel_mps2_z"] == "m/s^2"
 
 
-def test_mf4_time_window_and_channels(demo_log, tmp_path):
-    pytest.importorskip("asammdf")
-    out = tmp_path / "win.mf4"
-    args = ["export", str(demo_log), "--format", "mf4", "-o", str(out)]
-    args += ["--channels", "payload_accel_mps2", "--start", "0.1", "--end", "0.3"]
+def _read_back(fmt: str, path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(time in s, signal -> samples) of an exported file, read by another reader."""
+    if fmt == "mat":
+        time, sig = _mat_signals(path)
+        return time, {n: v[0] for n, v in sig.items()}
+    data, _, time = _mf4_reader(path)
+    return time, data
+
+
+@pytest.mark.parametrize(
+    ("fmt", "fields", "start", "end"),
+    [
+        ("mat", ["current_cmd_a", "excitation_mps2"], 0.25, 0.5),
+        ("mf4", ["payload_accel_mps2"], 0.1, 0.3),
+    ],
+)
+def test_time_window_and_channels(demo_log, tmp_path, fmt, fields, start, end):
+    if fmt == "mf4":
+        pytest.importorskip("asammdf")
+    out = tmp_path / f"win.{fmt}"
+    args = ["export", str(demo_log), "--format", fmt, "-o", str(out)]
+    args += ["--channels", ",".join(fields), "--start", str(start), "--end", str(end)]
     assert main(args) == 0
     ticks, period_s = _read(demo_log)
     t = ticks["tick"] * period_s
-    kept = ticks[(t >= 0.1) & (t <= 0.3)]
-    data, _, time = _mf4_reader(out)
+    kept = ticks[(t >= start) & (t <= end)]
+    assert 0 < kept.size < ticks.size
+    time, data = _read_back(fmt, out)
     assert _same(time, kept["tick"] * period_s)
-    want = _expected(kept, ["tick", "t_ns", "payload_accel_mps2"])
+    want = _expected(kept, ["tick", "t_ns", *fields])
     assert sorted(data) == sorted(want)
     for name, v in want.items():
         assert _same(data[name], v), name

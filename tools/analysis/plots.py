@@ -152,11 +152,9 @@ STATE_COLOURS = {
 """Colour of each supervisor state in the timeline strip and the shading."""
 
 
-def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int) -> None:
-    """The supervisor state timeline: one coloured band per state run, and the output
-    scale (0..1) over it; the legend to the right of the strip."""
-    from hilrt.rt.formats.supervisor_codes import STATE_NAMES
-
+def shade_states(ax, t_s: np.ndarray, spans, alpha: float, prefix: str = "") -> None:
+    """One band per supervisor state run (``spans``: (first tick, end tick, name)), each
+    state labelled once for the legend as ``prefix + name``."""
     end_t = t_s[-1] + (t_s[1] - t_s[0] if t_s.size > 1 else 0.0)
     seen = set()
     for a, b, name in spans:
@@ -165,11 +163,19 @@ def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int
             t_s[a],
             t1,
             color=STATE_COLOURS.get(name, "0.5"),
-            alpha=0.6,
+            alpha=alpha,
             lw=0,
-            label=None if name in seen else name,
+            label=None if name in seen else prefix + name,
         )
         seen.add(name)
+
+
+def _state_strip(ax, t_s: np.ndarray, spans, scale: np.ndarray | None, step: int) -> None:
+    """The supervisor state timeline: one coloured band per state run, and the output
+    scale (0..1) over it; the legend to the right of the strip."""
+    from hilrt.rt.formats.supervisor_codes import STATE_NAMES
+
+    shade_states(ax, t_s, spans, alpha=0.6)
     if scale is not None:
         ax.plot(t_s[::step], np.asarray(scale)[::step], color="k", lw=0.8, label="output scale")
     ax.set_ylim(-0.05, 1.1)
@@ -301,19 +307,7 @@ def timing(
             label=f"overrun: a deadline missed ({int(ov.max())} in all)",
         )
     if spans:
-        end_t = t_s[-1] if t_s.size else 0.0
-        seen = set()
-        for a, b, name in spans:
-            t1 = t_s[b] if b < t_s.size else end_t
-            a2.axvspan(
-                t_s[a],
-                t1,
-                color=STATE_COLOURS.get(name, "0.5"),
-                alpha=0.15,
-                lw=0,
-                label=None if name in seen else f"state {name}",
-            )
-            seen.add(name)
+        shade_states(a2, t_s, spans, alpha=0.15, prefix="state ")
     a2.set_xlabel("time (s)")
     a2.set_ylabel("wake-up latency (µs)")
     a2.set_title("over time", fontsize=10)

@@ -418,7 +418,8 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
                     if i == 0:
                         ax.set_title(names[j], fontsize=8)
                     if c == 0:
-                        ax.set_ylabel(out_names[i], fontsize=8)
+                        unit_short = "dB" if kind == "magnitude" else "deg"
+                        ax.set_ylabel(f"{out_names[i]}\n({unit_short})", fontsize=8)
                     if i < n_out - 1:
                         ax.tick_params(labelbottom=False)
                     ax.tick_params(labelsize=6)
