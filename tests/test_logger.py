@@ -428,3 +428,65 @@ def test_logger_pets_systemd_watchdog_while_heartbeat_advances(tmp_path):
     assert res["_rc"] == 0, res["_stderr"]
     pings = json.loads(res["SUMMARY"])["watchdog_pings"]
     assert msgs.count(b"WATCHDOG=1") == pings >= 3  # 1.5 s of ticks, a ping due every 0.1 s
+
+
+def test_concurrent_creators_of_one_time_name_each_take_a_distinct_file(tmp_path):
+    """Eight writers at once on one second's name: each gets its own file (O_EXCL), none is
+    refused or shares one; a file already there is kept as it was."""
+    import threading
+
+    from hilrt.rt.log.process import create_first_free
+
+    base = "hilrt-20250101T000000Z"
+    (tmp_path / f"{base}.mcap").write_bytes(b"earlier run")
+    barrier = threading.Barrier(8)
+    got: list[Path] = []
+    errors: list[BaseException] = []
+
+    def writer(i: int) -> None:
+        def create(p: Path):
+            f = open(p, "xb")  # noqa: SIM115
+            f.write(f"writer {i}".encode())
+            f.close()
+            return i
+
+        barrier.wait(timeout=30)
+        try:
+            path, who = create_first_free(tmp_path, base, create)
+            assert who == i
+            got.append(path)
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert errors == []
+    assert sorted(p.name for p in got) == [f"{base}_{k:02d}.mcap" for k in range(1, 9)]
+    assert (tmp_path / f"{base}.mcap").read_bytes() == b"earlier run"
+    assert sorted(p.read_text() for p in got) == sorted(f"writer {i}" for i in range(8))
+
+
+def test_two_runs_started_together_into_one_log_dir_both_log(tmp_path):
+    """Two `hilrt run --log-dir D` started at the same moment: both exit 0, each with its
+    own finished file (the same second's name taken by one, the next free one by the other)."""
+    from loop_support import popen_hilrt, read_mcap
+
+    from hilrt.rt.paths import BENCH_CONFIG
+
+    out = tmp_path / "logs"
+    procs = [
+        popen_hilrt(
+            str(BENCH_CONFIG), "--free-run", "--duration", "0.2", "--log-dir", str(out), "--quiet"
+        )
+        for _ in range(2)
+    ]
+    results = [p.communicate(timeout=180) for p in procs]
+    for p, (_, err) in zip(procs, results, strict=True):
+        assert p.returncode == 0, err
+    files = sorted(out.glob("hilrt-*.mcap"))
+    assert len(files) == 2
+    for f in files:
+        assert len(read_mcap(f)["ticks"]["tick"]) == round(0.2 * 5000) + 1

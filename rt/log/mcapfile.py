@@ -127,7 +127,9 @@ class McapLogFile:
         comp = CompressionType[cfg.compression.upper()]
         self.compression = cfg.compression
         self.path = path
-        self.file = open(path, "wb" if cfg.overwrite else "xb")  # noqa: SIM115
+        # a time-named file is always new (O_EXCL): a concurrent run's name is never reused
+        replace = cfg.overwrite and not cfg.directory_mode
+        self.file = open(path, "wb" if replace else "xb")  # noqa: SIM115
         self.writer = Writer(self.file, chunk_size=cfg.chunk_bytes, compression=comp)
         w = self.writer
         w.start(profile="", library=f"hilrt/{cfg.hilrt_version}")

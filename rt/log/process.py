@@ -30,15 +30,17 @@ The file format is described in docs/log-format.md.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import signal
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -61,6 +63,10 @@ from hilrt.rt.run.children import CHILD_IGNORED_SIGNALS
 
 """Signals the logger process ignores (inherited as "ignore" from its start on)."""
 
+T = TypeVar("T")
+MAX_SAME_NAME = 100
+"""Time-named files of one second in one folder (``_01`` .. ``_99``) before a refusal."""
+
 
 def mono_to_realtime_offset_ns(samples: int = 7) -> tuple[int, int]:
     """(CLOCK_REALTIME - CLOCK_MONOTONIC, uncertainty) in ns, from the tightest of a few reads."""
@@ -77,6 +83,20 @@ def mono_to_realtime_offset_ns(samples: int = 7) -> tuple[int, int]:
 
 def _utc_name(wall_ns: int) -> str:
     return datetime.fromtimestamp(wall_ns / 1e9, tz=UTC).strftime("hilrt-%Y%m%dT%H%M%SZ")
+
+
+def create_first_free(folder: Path, base: str, create: Callable[[Path], T]) -> tuple[Path, T]:
+    """The first of ``base.mcap``, ``base_01.mcap``, ... in ``folder`` that ``create`` makes
+    (it opens with O_EXCL, raising FileExistsError for a taken name): a name another run
+    takes at the same moment is skipped atomically, never shared or refused."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(MAX_SAME_NAME):
+        path = folder / (f"{base}.mcap" if k == 0 else f"{base}_{k:02d}.mcap")
+        try:
+            return path, create(path)
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, f"{MAX_SAME_NAME} files named {base}*", str(folder))
 
 
 class LoggerProcess:
@@ -138,22 +158,8 @@ class LoggerProcess:
             self.watchdog = wd if wd.enabled else None
 
     # ------------------------------------------------------------------ files
-    def _new_path(self, wall_ns: int) -> Path:
-        if not self.cfg.directory_mode:
-            return Path(self.cfg.output)
-        folder = Path(self.cfg.output)
-        base = _utc_name(wall_ns)
-        path = folder / f"{base}.mcap"
-        k = 0
-        while path.exists() or str(path) in self.files:
-            k += 1
-            path = folder / f"{base}_{k:02d}.mcap"
-        return path
-
     def open_file(self) -> None:
         wall = time.time_ns()
-        path = self._new_path(wall)
-        path.parent.mkdir(parents=True, exist_ok=True)
         meta = run_metadata(
             self.cfg,
             wall_ns=wall,
@@ -162,7 +168,16 @@ class LoggerProcess:
             file_index=self.file_index,
             previous_file=os.path.basename(self.files[-1]) if self.files else "",
         )
-        self.file = McapLogFile(path, self.cfg, meta, self.attachments, wall)
+
+        def create(p: Path) -> McapLogFile:
+            return McapLogFile(p, self.cfg, meta, self.attachments, wall)
+
+        if self.cfg.directory_mode:
+            path, self.file = create_first_free(Path(self.cfg.output), _utc_name(wall), create)
+        else:
+            path = Path(self.cfg.output)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.file = create(path)
         self.file_opened_mono = time.monotonic()
         self.files.append(str(path))
         self.file_index += 1
