@@ -4,6 +4,7 @@ decoder, the controller outputs against scipy.signal.dlsim, real signals, bad in
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -413,3 +414,18 @@ def test_timing_out_saves_the_loop_result_arrays(tmp_path, capsys):
     assert int(d["ticks"]) == 1000 and len(d["compute_ns"]) == 1000 and len(d["latency_ns"]) == 1000
     assert np.all(d["compute_ns"] > 0) and not d["latency_ns"].any()  # free-running: no waits
     assert float(d["wall_s"]) > 0 and int(d["overruns"]) == 0 == int(d["overrun_cycles"])
+
+
+def test_a_run_shorter_than_the_grace_reports_a_max_not_below_its_p99(tmp_path):
+    """A 0.2 s real-time run lies inside the overrun grace (0.5 s): the summary's max
+    wake-up latency is still at least its p99, and matches the saved latency array's max."""
+    timing = tmp_path / "t.npz"
+    done = run_hilrt(
+        str(BENCH), "--duration", "0.2", "--no-log", "--quiet", "--timing-out", str(timing)
+    )
+    assert done.returncode == 0, done.stderr
+    line = next(x for x in done.stdout.splitlines() if x.startswith("wake-up latency:"))
+    p99, mx = (float(v) for v in re.findall(r"(?:p99|max) ([0-9.]+) us", line))
+    assert mx >= p99 > 0.0, line
+    lat = np.load(timing)["latency_ns"]
+    assert mx == pytest.approx(lat.max() / 1e3, abs=0.051)  # all inside the grace

@@ -208,9 +208,12 @@ def summary_lines(cfg, result) -> list[str]:
         f"{result.ticks / max(result.wall_s, 1e-9):,.0f} ticks/s)",
     ]
     if not cfg.free_run:
+        # the percentiles cover the last recorded ticks, start-up grace included; the worst
+        # counts every tick after the grace: the max is the larger, never below the p99
+        worst_ns = max(result.worst_latency_ns, lat["max"] if lat["n"] else 0)
         lines.append(
             f"wake-up latency: p50 {lat['p50'] / 1e3:.1f} us, "
-            f"p99 {lat['p99'] / 1e3:.1f} us, max {result.worst_latency_ns / 1e3:.1f} us; "
+            f"p99 {lat['p99'] / 1e3:.1f} us, max {worst_ns / 1e3:.1f} us; "
             f"overruns {result.overruns}"
         )
     lines.append(f"loop body: median {comp['p50'] / 1e3:.1f} us, p99 {comp['p99'] / 1e3:.1f} us")
