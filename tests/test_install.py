@@ -23,6 +23,7 @@ pytestmark = pytest.mark.slow
 
 RATE_HZ = 5000  # config/bench.yaml's loop.rate_hz
 IGNORED = (".venv", ".git", "build", "dist", "logs", "out", "__pycache__", "*.egg-info", ".*cache")
+IGNORED += ("_kernel*.so",)  # the editable install's in-place build: the wheel builds its own
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
@@ -73,8 +74,11 @@ def _site_hilrt(venv: Path) -> Path:
     return path
 
 
-def _hilrt(venv: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("LOGS_DIRECTORY", "PYTHONPATH")}
+def _hilrt(
+    venv: Path, cwd: Path, *args: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    env = dict(os.environ if env is None else env)
+    env = {k: v for k, v in env.items() if k not in ("LOGS_DIRECTORY", "PYTHONPATH")}
     return subprocess.run(
         [str(venv / "bin" / "hilrt"), *args],
         cwd=cwd,
@@ -143,3 +147,28 @@ def test_installed_synth_help_and_install_service(venv, tmp_path):
     assert f"ExecStart={venv / 'bin' / 'hilrt'} run /etc/hilrt/run.yaml" in unit
     installed = yaml.safe_load((root / "etc/hilrt/run.yaml").read_text())
     assert installed["controller"] == str((tmp_path / "ws/controllers/hinf_5khz.yaml").resolve())
+
+
+def test_wheel_carries_the_compiled_tick_and_a_run_compiles_and_caches_nothing(
+    wheel, venv, tmp_path
+):
+    with zipfile.ZipFile(wheel) as z:
+        built = [n for n in z.namelist() if re.fullmatch(r"hilrt/rt/core/_kernel\..+\.so", n)]
+        assert len(built) == 1, sorted(z.namelist())
+    home, cache, work = tmp_path / "home", tmp_path / "cache", tmp_path / "work"
+    for folder in (home, cache, work):
+        folder.mkdir()
+    home.chmod(0o555)
+    cache.chmod(0o555)
+    env = {  # no compiler on PATH, nothing writable at home
+        "PATH": str(venv / "bin"),
+        "HOME": str(home),
+        "XDG_CACHE_HOME": str(cache),
+        "CC": "/nonexistent/cc",
+        "OPENBLAS_NUM_THREADS": "1",
+    }
+    done = _hilrt(venv, work, "run", "--duration", "1", "--free-run", "--no-log", env=env)
+    assert done.returncode == 0, done.stderr
+    assert "tick: compiled tick, driver read/write compiled" in done.stderr
+    assert "free run: compiled batch kernel" in done.stderr
+    assert os.listdir(home) == [] and os.listdir(cache) == [] and os.listdir(work) == []
