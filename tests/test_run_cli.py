@@ -63,7 +63,8 @@ def test_free_run_logs_one_record_per_tick_and_a_stop_record(free_run_log):
     assert t["valid_mask"][n] == 0 and np.isnan(t["leg_accel_mps2"][n]).all()
     names = event_names(log["events"])
     names = [n for n in names if n != "supervisor"]  # stamped with the sample times
-    assert names[:2] == ["run_start", "mode"] and "run_stop" in names
+    # run_start and the start's mode (off), with the first tick's arming (a sample time)
+    assert sorted(names[:3]) == ["mode", "mode", "run_start"] and "run_stop" in names
 
 
 def test_free_run_forces_equal_dlsim_of_the_controller_file(free_run_log):
