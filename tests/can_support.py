@@ -1,4 +1,5 @@
-"""Shared pieces of the CAN driver tests: a small synthetic plant, a rig on a virtual bus."""
+"""Shared pieces of the CAN driver tests: a small synthetic plant, a rig on a virtual bus,
+the checks that hold however late a loaded machine makes the rig, and a CAN run config."""
 
 from __future__ import annotations
 
@@ -8,24 +9,28 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.bus import open_bus
 from hilrt.drivers.can.dbc import load_layout
 from hilrt.drivers.can.rigsim import RigSimulator
-from hilrt.rt.driver.interface import DriverContext
+from hilrt.rt.driver.interface import DriverContext, Reading
 from hilrt.rt.formats.channels import PLANT_INPUTS, PLANT_OUTPUTS
-from hilrt.rt.formats.ssfile import PlantFile, load_plant, parse_plant
+from hilrt.rt.formats.ssfile import PlantFile, load_controller, load_plant, parse_plant
 from hilrt.rt.signals.excitation import parse_excitation
 
 REPO = Path(__file__).resolve().parents[1]
 DBC = REPO / "config" / "can" / "stewart.dbc"
+CONTROLLER_1KHZ = REPO / "config" / "controllers" / "hinf_1khz.yaml"
 K_M = 10.0  # N/A
 PERIOD_NS = 50_000_000
 """50 ms: the rig runs in a thread of this (shared, 2-core) test process, so the read
 deadline (0.9 period) must be long enough for thread wake-ups under load. The
 timing convention and the exact plant replay do not depend on the rate."""
 EXCITATION = {"type": "sine", "frequency_hz": 3.0, "amplitude_mps2": 0.5, "ramp_s": 0.05}
+STEP_MPS2 = 0.001  # the shipped DBC's acceleration step (checked in test_can_dbc)
+TOL = STEP_MPS2 / 2 + 1e-9
 _channels = itertools.count()
 
 
@@ -70,10 +75,10 @@ def excitation(period_s: float, seed: int = 0):
     return parse_excitation(EXCITATION, period_s=period_s, seed=exc_seed)
 
 
-def make_rig(channel: str, plant: PlantFile, *, faults=(), dbc: Path = DBC) -> RigSimulator:
+def make_rig(channel: str, plant: PlantFile, *, faults=(), dbc: Path = DBC) -> RecordingRig:
     bus = open_bus({"interface": "virtual", "channel": channel}, "test")
     layout = load_layout(dbc, current_limit_a=0.42)
-    rig = RigSimulator(
+    rig = RecordingRig(
         bus,
         layout,
         plant,
@@ -122,17 +127,82 @@ def current_sequence(n: int, seed: int = 3) -> np.ndarray:
 
 
 class RecordingRig(RigSimulator):
-    """The rig simulator, keeping every accepted command as (rig tick, currents A, enable)."""
+    """The rig simulator, keeping every accepted command as (rig tick, currents A, enable)
+    and the reading it sampled at each SYNC (``samples[tick]``, before encoding)."""
 
     def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
         self.received: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.samples: dict[int, np.ndarray] = {}
 
     def handle(self, msg) -> None:
         n = self.counters["commands"]
         super().handle(msg)
         if self.counters["commands"] != n:
             self.received.append((self.tick, self.current_a.copy(), self.enabled.copy()))
+
+    def _respond(self, k: int, counter: int) -> None:
+        self.samples[k] = self.reading.copy()
+        super()._respond(k, counter)
+
+    def commands_by_tick(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """What the amplifier held after each tick's commands: tick -> (currents A, enable)."""
+        return {k: (c, en) for k, c, en in self.received}
+
+
+RECEIVED_COUNTERS = (
+    "frames_ok",
+    "unknown_id",
+    "bad_dlc",
+    "decode_error",
+    "stale_counter",
+    "duplicate",
+    "error_frames",
+    "status_frames",
+    "status_stale",
+    "status_bad",
+)
+"""The driver counters of which every frame it receives increments exactly one."""
+
+
+def settle(drv: CanDriver, rig: RigSimulator, max_ticks: int = 50) -> None:
+    """Read (0 A, nothing logged) until one SYNC is answered with every frame, at most
+    ``max_ticks`` times: the rig answers in order, so every frame it sent before has then
+    been received and counted. Then wait for the rig to finish that answer."""
+    reading = Reading()
+    for _ in range(max_ticks):
+        missing = drv.counters["missing_frames"]
+        drv.read(reading, 0, drv.context.clock_ns())
+        if drv.counters["missing_frames"] == missing:
+            break
+    else:
+        raise AssertionError(f"the rig did not answer one SYNC in {max_ticks} ticks")
+    with rig._lock:  # the rig holds it while it answers a SYNC
+        pass
+
+
+def assert_counted_and_safe(log, drv: CanDriver, rig: RecordingRig, frames: int = 3) -> None:
+    """What holds however late the machine made the rig (after :func:`settle`): every frame
+    the rig sent is counted once; every missing frame of a tick is counted and its
+    channels are invalid; every valid channel carries the rig's own sample of that tick
+    (a late frame is never taken for a later tick's); every fault tick sent 0 A, disabled."""
+    sent = rig.counters["frames_sent"]
+    assert sum(drv.counters[c] for c in RECEIVED_COUNTERS) == sent, drv.counters
+    width = log.valid.shape[1] // frames
+    holes = sum(
+        int(np.count_nonzero(~log.valid[:, width * f : width * (f + 1)].all(axis=1)))
+        for f in range(frames)
+    )
+    assert drv.counters["missing_frames"] == holes
+    samples = np.array([rig.samples[k] for k in range(len(log.valid))])
+    err = np.where(log.valid, np.abs(log.values - samples), 0.0)
+    assert err.max() <= TOL, f"a valid channel off the rig's sample by {err.max()} m/s^2"
+    assert drv.counters["fault_ticks"] >= int(np.count_nonzero(log.fault))
+    got = rig.commands_by_tick()
+    for k in np.flatnonzero(log.fault):
+        if int(k) in got:
+            c, en = got[int(k)]
+            assert not en.any() and not c.any(), f"tick {k}: {c} A, enable {en}"
 
 
 class SlowRig(RecordingRig):
@@ -164,3 +234,31 @@ def stewart_rig(cls: type[RecordingRig], channel: str, rate_hz: float, k_m: floa
         ),
         **kw,
     )
+
+
+def can_run_config(
+    tmp_path: Path, channel: str, *, loop: dict, supervisor: dict, driver=None, **sections
+) -> tuple[Path, Path]:
+    """A ``hilrt.run/1`` file in ``tmp_path`` for a run of the shipped 1 kHz controller over
+    the virtual ``channel`` with the shipped DBC, live server off (no port shared with
+    other runs); ``driver`` adds keys to the driver section. Returns (config, log path)."""
+    log = tmp_path / "run.mcap"
+    cfg = tmp_path / "run.yaml"
+    bus = {"interface": "virtual", "channel": channel, "bitrate": 1_000_000}
+    doc = {
+        "format": "hilrt.run/1",
+        "controller": str(CONTROLLER_1KHZ),
+        "loop": loop,
+        "supervisor": supervisor,
+        "driver": {"name": "can", "bus": bus, "dbc": str(DBC), "deadline_fraction": 0.95}
+        | (driver or {}),
+        "log": {"path": str(log)},
+        "live": {"enabled": False},
+    }
+    cfg.write_text(yaml.safe_dump(doc | sections))
+    return cfg, log
+
+
+def controller_k_m() -> float:
+    """k_M of the shipped 1 kHz controller file, N/A."""
+    return load_controller(CONTROLLER_1KHZ).saturation.force_constant_n_per_a

@@ -1,23 +1,27 @@
-"""The CAN interlock (issue 12): the rig's HILRT_STATUS frame on python-can's virtual bus,
-decoded into ``Reading.interlock_closed``; its counter and timeout fail safe; in a full
-`hilrt run` the rig opening the interlock faults the supervisor in the tick of the frame,
-0 A reaches the rig from that tick on, and the fault stays latched."""
+"""The CAN interlock: the rig's HILRT_STATUS frame on python-can's virtual bus, decoded into
+``Reading.interlock_closed``; its counter and timeout fail safe; in a full `hilrt run` the
+rig opening the interlock faults the supervisor in the tick of the frame, 0 A reaches the
+rig from that tick on, and the fault stays latched.
+
+Which tick a level is seen in is a property of content, so those tests run the driver in
+lockstep with the rig (a free run's context: every answer waited for, the interlock timer
+in simulated time) and hold exactly at any load; the real-time timer is checked with
+bounds that hold however late the machine makes the rig."""
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from can_support import (
     DBC,
     PERIOD_NS,
     RecordingRig,
+    can_run_config,
     context,
+    controller_k_m,
     driver_config,
     make_driver,
     make_rig,
@@ -25,7 +29,7 @@ from can_support import (
     stewart_rig,
     synthetic_plant,
 )
-from loop_support import REPO, read_mcap
+from loop_support import read_mcap
 
 from hilrt.drivers.can import CanDriver
 from hilrt.drivers.can.dbc import load_layout
@@ -34,17 +38,15 @@ from hilrt.drivers.can.harness import run_ticks
 from hilrt.rt.core import supervisor as sv
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config
-from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.run.session import execute
 
-_channels = itertools.count()
 
-
-def _rig_and_driver(faults, **extra):
+def _rig_and_driver(faults, *, free_run=True, **extra):
+    """A rig with ``faults`` and a driver on a fresh channel; by default in lockstep."""
     ch = new_channel()
     rig = make_rig(ch, synthetic_plant(), faults=faults)
     rig.start_thread()
-    return rig, make_driver(ch, **extra)
+    return rig, make_driver(ch, free_run=free_run, **extra)
 
 
 def _levels(drv: CanDriver, n: int, pace_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -85,31 +87,53 @@ def test_interlock_open_from_the_schedule_lasts_to_the_end_by_default():
 @pytest.mark.parametrize("kind", ["status_silence", "status_stale"])
 def test_missing_or_repeated_status_opens_after_the_timeout(kind):
     """Frames stop (or repeat their counter) from tick 3: the level stays as last seen
-    until the timeout, then open. Bounds from the read-start times: the frame of tick 2
-    arrived after t[2] and the one of tick 3 (if any) before t[4]."""
-    timeout_s = 0.2
+    until the timeout, then open. In lockstep the timer runs in simulated time: the last
+    fresh frame is read at tick 2 (time 3 periods), so the interlock is closed while
+    (k + 1 - 3) periods <= the timeout and open from the next tick to the end."""
+    timeout_s, n = 0.2, 14
     rig, drv = _rig_and_driver([RigFault(kind, at_tick=3, ticks=10**6)], interlock_timeout_s=0.2)
     try:
-        closed, t = _levels(drv, 14, pace_s=0.03)
+        closed, _ = _levels(drv, n)
     finally:
         drv.close()
         rig.close()
-    assert closed[:3].all()
-    first_open = int(np.argmin(closed))
-    assert not closed[first_open:].any()  # open to the end
-    assert first_open < 13
-    last_seen = 2  # a stale frame repeats the counter of tick 2's: that was the last fresh
-    assert t[first_open + 1] - t[last_seen] > timeout_s * 1e9
-    assert t[first_open - 1] - t[last_seen + 1] <= timeout_s * 1e9
+    first_open = 3 + round(timeout_s * 1e9 / PERIOD_NS)  # tick 7: 5 periods > 0.2 s
+    want = np.arange(n) < first_open
+    assert closed.tolist() == want.tolist()
     assert drv.counters["status_timeouts"] == 1
-    if kind == "status_stale":
-        assert drv.counters["status_stale"] >= first_open - 3
-    else:
-        assert drv.counters["status_stale"] == 0
+    assert drv.counters["status_frames"] == 3  # ticks 0..2
+    assert drv.counters["status_stale"] == (n - 3 if kind == "status_stale" else 0)
+    assert drv.counters["lockstep_timeouts"] == 0
+
+
+def test_in_real_time_a_silent_status_opens_on_the_monotonic_clock():
+    """Real time: the last status frame (answer to SYNC 2) is read no earlier than tick 2's
+    read started, so the interlock can open only once the timeout has passed since t[2];
+    it opens once, and stays open. The ticks are paced so the timeout passes well before
+    the end even when the load delays that frame."""
+    timeout_s, n = 0.2, 20
+    rig, drv = _rig_and_driver(
+        [RigFault("status_silence", at_tick=3, ticks=10**6)],
+        free_run=False,
+        interlock_timeout_s=timeout_s,
+    )
+    try:
+        closed, t = _levels(drv, n, pace_s=0.03)
+    finally:
+        drv.close()
+        rig.close()
+    assert closed.any()
+    first_open = int(np.flatnonzero(closed)[-1]) + 1
+    assert first_open < n - 1 and not closed[first_open:].any()  # open to the end
+    assert t[first_open + 1] - t[2] > timeout_s * 1e9  # seen by the end of that tick's read
+    assert drv.counters["status_timeouts"] == 1
+    assert drv.counters["status_frames"] == 3  # ticks 0..2
 
 
 def test_no_status_frame_yet_means_open():
-    rig, drv = _rig_and_driver([RigFault("status_silence", at_tick=0, ticks=10**6)])
+    rig, drv = _rig_and_driver(
+        [RigFault("status_silence", at_tick=0, ticks=10**6)], free_run=False
+    )
     try:
         closed, _ = _levels(drv, 3)
     finally:
@@ -176,31 +200,19 @@ N = 600
 
 
 def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_path):
-    ctrl = REPO / "config" / "controllers" / "hinf_1khz.yaml"
-    k_m = load_controller(ctrl).saturation.force_constant_n_per_a
-    channel = f"hilrt-interlock-{os.getpid()}-{next(_channels)}"
+    channel = new_channel()
     rig = stewart_rig(
-        RecordingRig, channel, RATE_HZ, k_m, faults=[RigFault("interlock_open", at_tick=K_OPEN)]
+        RecordingRig,
+        channel,
+        RATE_HZ,
+        controller_k_m(),
+        faults=[RigFault("interlock_open", at_tick=K_OPEN)],
     )
-    log = tmp_path / "run.mcap"
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(
-        yaml.safe_dump(
-            {
-                "format": "hilrt.run/1",
-                "controller": str(ctrl),
-                "loop": {"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ, "free_run": True},
-                "supervisor": {"start": "armed", "ramp_s": 0.05, "stop_ramp_s": 0.05},
-                "driver": {
-                    "name": "can",
-                    "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
-                    "dbc": str(DBC),
-                    "deadline_fraction": 0.95,
-                },
-                "log": {"path": str(log)},
-                "live": {"enabled": False},  # no port shared with other runs
-            }
-        )
+    cfg, log = can_run_config(
+        tmp_path,
+        channel,
+        loop={"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ, "free_run": True},
+        supervisor={"start": "armed", "ramp_s": 0.05, "stop_ramp_s": 0.05},
     )
     rig.start_thread()
     try:
@@ -224,7 +236,7 @@ def test_interlock_open_at_the_rig_faults_in_that_tick_zero_amps_latched(tmp_pat
     msgs = [e["message"] for e in events if e.get("event") == "supervisor"]
     assert "ACTIVE -> FAULT: interlock_open" in msgs
     # what the amplifier received: currents before, 0 A and enable off from K_OPEN on
-    got = {k: (c, en) for k, c, en in rig.received}
+    got = rig.commands_by_tick()
     assert any(en.all() and np.abs(c).max() > 0.0 for k, (c, en) in got.items() if k < K_OPEN)
     # lockstep: the rig took each tick's commands before it answered the next SYNC
     assert all(k in got for k in range(k_f, N - 1))

@@ -9,52 +9,32 @@ logged, counted and commanded 0 A with the amplifiers disabled, and the run comp
 
 from __future__ import annotations
 
-import itertools
-import os
-
 import numpy as np
-import yaml
-from can_support import DBC, SlowRig, stewart_rig
-from loop_support import REPO, read_mcap
+from can_support import SlowRig, can_run_config, controller_k_m, new_channel, stewart_rig
+from loop_support import read_mcap
 
 from hilrt.rt.core.loop import FAULT_SENSOR
 from hilrt.rt.formats.runconfig import load_run_config
-from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.run.session import execute
 
 RATE_HZ = 1000
 N = 1000
 SLOW = {300, 700}
-_channels = itertools.count()
 
 
 def test_every_missed_frame_is_a_counted_zero_amp_tick(tmp_path):
-    ctrl = REPO / "config" / "controllers" / "hinf_1khz.yaml"
-    k_m = load_controller(ctrl).saturation.force_constant_n_per_a
-    channel = f"hilrt-canrt-{os.getpid()}-{next(_channels)}"
-    rig = stewart_rig(SlowRig, channel, RATE_HZ, k_m, slow_ticks=SLOW, delay_s=1.5 / RATE_HZ)
-    log = tmp_path / "run.mcap"
-    cfg = tmp_path / "run.yaml"
-    cfg.write_text(
-        yaml.safe_dump(
-            {
-                "format": "hilrt.run/1",
-                "controller": str(ctrl),
-                "loop": {"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ},
-                "realtime": {"priority": None, "lock_memory": False},  # the test process
-                # latch: a rig starved by the load for sensor_loss_s still completes the run
-                "supervisor": {"start": "armed", "ramp_s": 0.05, "on_fault": "latch"},
-                "driver": {
-                    "name": "can",
-                    "bus": {"interface": "virtual", "channel": channel, "bitrate": 1_000_000},
-                    "dbc": str(DBC),
-                    "deadline_fraction": 0.95,
-                    "interlock_timeout_s": 10.0,  # the interlock is not under test here
-                },
-                "log": {"path": str(log)},
-                "live": {"enabled": False},
-            }
-        )
+    channel = new_channel()
+    rig = stewart_rig(
+        SlowRig, channel, RATE_HZ, controller_k_m(), slow_ticks=SLOW, delay_s=1.5 / RATE_HZ
+    )
+    cfg, log = can_run_config(
+        tmp_path,
+        channel,
+        loop={"rate_hz": RATE_HZ, "duration_s": N / RATE_HZ},
+        realtime={"priority": None, "lock_memory": False},  # the test process
+        # latch: a rig starved by the load for sensor_loss_s still completes the run
+        supervisor={"start": "armed", "ramp_s": 0.05, "on_fault": "latch"},
+        driver={"interlock_timeout_s": 10.0},  # the interlock is not under test here
     )
     rig.start_thread()
     try:
@@ -75,7 +55,7 @@ def test_every_missed_frame_is_a_counted_zero_amp_tick(tmp_path):
     assert not cur[bad].any()  # 0 A on every fault tick
     assert np.abs(cur[~bad]).max() > 0.0
     # what the amplifier got for a fault tick: 0 A, disabled
-    got = {k: (c, en) for k, c, en in rig.received}
+    got = rig.commands_by_tick()
     for k in np.flatnonzero(bad):
         if int(k) in got:
             c, en = got[int(k)]
