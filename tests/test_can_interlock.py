@@ -131,9 +131,7 @@ def test_in_real_time_a_silent_status_opens_on_the_monotonic_clock():
 
 
 def test_no_status_frame_yet_means_open():
-    rig, drv = _rig_and_driver(
-        [RigFault("status_silence", at_tick=0, ticks=10**6)], free_run=False
-    )
+    rig, drv = _rig_and_driver([RigFault("status_silence", at_tick=0, ticks=10**6)], free_run=False)
     try:
         closed, _ = _levels(drv, 3)
     finally:
