@@ -11,6 +11,12 @@ the same words everywhere and every message names the file and the field:
 
 All of them raise :class:`~hilrt.rt.errors.InputError`; none of them returns a value that
 is not finite. YAML's ``true``/``false`` are never numbers.
+
+Every number also gets the bound of its unit, read from the field's SI suffix
+(:data:`UNIT_BOUNDS`: ``_s`` durations up to :data:`MAX_DURATION_S`, ``_hz`` rates, ``_mb``
+sizes, ``_mps2`` accelerations), and any other number the bound :data:`MAX_MAGNITUDE`: a huge
+finite value (``1e308``) is refused naming the field, never carried into a product that
+overflows.
 """
 
 from __future__ import annotations
@@ -25,6 +31,50 @@ from hilrt.rt.errors import InputError
 Source = str | PathLike[str] | None
 REQUIRED: Any = object()
 """Default marker: the key must be present."""
+
+MAX_DURATION_NS = 1 << 62
+"""Longest duration any field may give, ns: half of what the int64 ns clock holds, so a
+deadline ``now + duration`` never overflows (while ``now`` is below 146 years)."""
+MAX_DURATION_S = MAX_DURATION_NS / 1e9
+""":data:`MAX_DURATION_NS` in seconds (about 4.6e9 s)."""
+MAX_FREQUENCY_HZ = 1e9
+"""Largest frequency or rate any field may give, Hz: far above any sampled signal here
+(loop rates have their own, tighter bound)."""
+MAX_SIZE_MB = 1e9
+"""Largest size any field may give, MB (10^6 bytes): a petabyte."""
+MAX_ACCELERATION_MPS2 = 1e4
+"""Largest acceleration any field may give, m/s^2 (about 1000 g): beyond any accelerometer's
+range, and the input bound a controller must handle without overflowing a float."""
+MAX_MAGNITUDE = float(1 << 53)
+"""Largest magnitude of any other number (about 9.0e15): integers up to it are exact in a
+float64, and its square cannot overflow."""
+UNIT_BOUNDS: tuple[tuple[str, float], ...] = (
+    ("_ns", float(MAX_DURATION_NS)),
+    ("_us", MAX_DURATION_S * 1e6),
+    ("_ms", MAX_DURATION_S * 1e3),
+    ("_s", MAX_DURATION_S),
+    ("_hz", MAX_FREQUENCY_HZ),
+    ("_mb", MAX_SIZE_MB),
+    ("_mps2", MAX_ACCELERATION_MPS2),
+)
+"""The magnitude bound of a number by the SI suffix of its field (``loop.duration_s``,
+``driver.faults[0].at_s``); a compound unit (``slew_a_per_ms``) gets :data:`MAX_MAGNITUDE`."""
+
+
+def unit_bound(field: str | None, unit: str | None = None) -> float:
+    """The largest magnitude a number in ``unit`` (default: the suffix of ``field``'s last
+    key, e.g. ``"s"`` for ``supervisor.ramp_s``) may have: :data:`UNIT_BOUNDS`, else
+    :data:`MAX_MAGNITUDE`."""
+    if unit is not None:
+        name = f"_{unit}"
+    else:
+        name = (field or "").rsplit(".", 1)[-1].split("[", 1)[0].lower()
+        if "_per_" in name:
+            return MAX_MAGNITUDE
+    for suffix, bound in UNIT_BOUNDS:
+        if name.endswith(suffix):
+            return bound
+    return MAX_MAGNITUDE
 
 
 def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
@@ -50,11 +100,17 @@ def number(
     hi_open: bool = False,
     integer: bool = False,
     what: str = "a finite number",
+    unit: str | None = None,
 ) -> float:
     """``value`` as a float (an int when ``integer``) if it is a finite number within the
-    bounds; else ``InputError(source, field, "must be ..., got VALUE")``. ``what`` names
+    bounds and within the bound of its unit (:func:`unit_bound`, ``unit`` or the field's
+    suffix); else ``InputError(source, field, "must be ..., got VALUE")``. ``what`` names
     the expected value in the type message (e.g. ``"a number (N/A)"``)."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(source, field, f"must be {what}, got {value!r}")
+    if isinstance(value, int) and abs(value) > 1 << 64:  # float() of it may overflow
+        raise InputError(source, field, f"must be {what}, got an integer of {_digits(value)}")
+    if not math.isfinite(value):
         raise InputError(source, field, f"must be {what}, got {value!r}")
     if integer and value != int(value):
         raise InputError(source, field, f"must be an integer, got {value!r}")
@@ -65,7 +121,15 @@ def number(
         raise InputError(
             source, field, f"must be {_range_text(lo, hi, lo_open, hi_open)}, got {value!r}"
         )
+    bound = unit_bound(field, unit)
+    if abs(v) > bound:
+        raise InputError(source, field, f"must be at most {bound:.4g} in magnitude, got {value!r}")
     return int(value) if integer else v
+
+
+def _digits(value: int) -> str:
+    """``"N digits"`` of a (huge) integer, without converting it to text."""
+    return f"about {int(abs(value).bit_length() * math.log10(2)) + 1} digits"
 
 
 def finite_number(value: Any, source: Source, field: str, what: str = "a finite number") -> float:

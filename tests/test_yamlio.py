@@ -51,12 +51,12 @@ def test_loaders_refuse_undecodable_binary_and_aliased_yaml(tmp_path, loader, co
 
 def test_oversized_file_is_refused_before_parsing(tmp_path, monkeypatch):
     path = tmp_path / "big.yaml"
-    path.write_text("a: 1\n" * 300)  # 1500 bytes
+    path.write_text("".join(f"a{i:03d}: 1\n" for i in range(150)))  # 1500 bytes
     monkeypatch.setattr(yamlio, "MAX_INPUT_BYTES", 1000)
     with pytest.raises(InputError, match="larger than"):
         yamlio.load_yaml_mapping(path)
     monkeypatch.setattr(yamlio, "MAX_INPUT_BYTES", 2000)
-    assert yamlio.load_yaml_mapping(path) == {"a": 1}
+    assert yamlio.load_yaml_mapping(path) == {f"a{i:03d}": 1 for i in range(150)}
 
 
 def test_anchors_without_aliases_and_the_shipped_files_still_load():

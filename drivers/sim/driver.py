@@ -63,7 +63,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
 from hilrt.rt.signals.excitation import Excitation, parse_excitation
-from hilrt.rt.validate import Fields, finite_number
+from hilrt.rt.validate import MAX_DURATION_S, Fields, finite_number
 
 _copyto, _multiply = np.copyto, np.multiply
 DEFAULT_BLOCK_TICKS = 128
@@ -228,7 +228,7 @@ class SimDriver(DaqDriver):
                 )
             times = []
             # an open interlock stays open to the end of the run unless a duration is given
-            lasting = 1e12 if kind == "interlock_open" else self.period_s
+            lasting = MAX_DURATION_S if kind == "interlock_open" else self.period_s
             for key, default in (("at_s", None), ("duration_s", lasting)):
                 v = entry.get(key, default)
                 s = finite_number(v, src, f"{fld}.{key}", "a number (s)")

@@ -37,7 +37,11 @@ def prepare(cfg: RunConfig) -> Prepared:
     period_ns = cfg.period_ns
     cf = ctrl = None
     if cfg.controller_path is not None:
-        if not cfg.controller_path.is_file():
+        try:
+            found = cfg.controller_path.is_file()
+        except OSError:  # a path the system refuses (too long): load_controller says why
+            found = True
+        if not found:
             raise InputError(
                 cfg.source, "controller", f"controller file not found: {cfg.controller_path}"
             )

@@ -42,7 +42,7 @@ from hilrt.rt.formats.channels import (
     Signal,
 )
 from hilrt.rt.formats.yamlio import atomic_write_text, load_yaml_mapping
-from hilrt.rt.validate import known_keys, positive
+from hilrt.rt.validate import MAX_ACCELERATION_MPS2, known_keys, positive
 
 PLANT_FORMAT = "hilrt.plant/1"
 CONTROLLER_FORMAT = "hilrt.controller/1"
@@ -237,13 +237,33 @@ def parse_plant(data: Mapping[str, Any], source: str | None = None) -> PlantFile
     )
 
 
-INPUT_BOUND_MPS2 = 1e4
-"""The largest leg acceleration (m/s^2, about 1000 g) a controller must handle without
-overflowing a float: beyond any accelerometer's range."""
+INPUT_BOUND_MPS2 = MAX_ACCELERATION_MPS2
+"""The largest leg acceleration a controller must handle without overflowing a float."""
 OVERFLOW_MARGIN = 1e300
 """A state or output magnitude (SI) above which the next product may overflow float64."""
 _GAIN_HORIZON = 4096
 """Ticks of the impulse response summed for the peak-gain bound."""
+_NEGLIGIBLE = 1e-17
+"""A tick's term this small relative to the sum so far ends the sum early (below float64's
+resolution of 2.2e-16)."""
+
+
+MAX_ENTRY = 1e100
+"""The largest magnitude of a controller matrix entry: products of two such entries and
+an input stay far from float64's overflow, and the design checks stay computable."""
+
+
+def _check_entries(A, B, C, D, source: str | None) -> None:
+    """Refuse an entry beyond :data:`MAX_ENTRY`, naming it."""
+    for key, m in zip("ABCD", (A, B, C, D), strict=True):
+        big = np.argwhere(np.abs(m) > MAX_ENTRY)
+        if big.size:
+            r, c = big[0]
+            raise InputError(
+                source,
+                f"{key}[{r}][{c}]",
+                f"must be at most {MAX_ENTRY:g} in magnitude, got {m[r, c]:g}",
+            )
 
 
 def _check_no_overflow(A, B, C, D, source: str | None) -> None:
@@ -261,13 +281,18 @@ def _check_no_overflow(A, B, C, D, source: str | None) -> None:
         out_gain = np.abs(D).sum(axis=1)
         P = B.astype(float)
         for _ in range(_GAIN_HORIZON if A.size else 0):
-            state_gain = state_gain + np.abs(P).sum(axis=1)
-            out_gain = out_gain + np.abs(C @ P).sum(axis=1)
+            step_x, step_u = np.abs(P).sum(axis=1), np.abs(C @ P).sum(axis=1)
+            state_gain = state_gain + step_x
+            out_gain = out_gain + step_u
             if not (np.all(np.isfinite(state_gain)) and np.all(np.isfinite(out_gain))):
                 break
-            P = A @ P
-            if not np.any(P):
+            # the terms left no longer change a float sum: stop (a decaying A gets there
+            # long before the horizon)
+            if step_x.sum() <= _NEGLIGIBLE * state_gain.sum() and (
+                step_u.sum() <= _NEGLIGIBLE * out_gain.sum()
+            ):
                 break
+            P = A @ P
         for key, what, g in (("B", "x", state_gain), ("C", "u", out_gain)):
             worst = float(np.max(g, initial=0.0)) * y if np.all(np.isfinite(g)) else math.inf
             if not worst < OVERFLOW_MARGIN:
@@ -279,6 +304,59 @@ def _check_no_overflow(A, B, C, D, source: str | None) -> None:
                 )
 
 
+TICK_MACS_PER_S = 1e9
+"""The declared speed of the loop's controller step, multiply-adds per second: one
+``(n + outputs) x (n + inputs)`` matrix-vector product per tick (numpy's dgemv). A
+conservative figure: an order-1200 step measured about 2.3e9/s on the lab's 2-core PC."""
+TICK_SHARE = 0.5
+"""The share of the period the controller step may take; the rest is the driver's I/O,
+the supervisor and the log."""
+
+
+@dataclass(frozen=True)
+class TickCost:
+    """The estimated per-tick work of a controller at its sample time."""
+
+    n_states: int
+    n_inputs: int
+    n_outputs: int
+    period_s: float
+
+    @property
+    def multiply_adds(self) -> int:
+        """Multiply-adds of one tick's product."""
+        return (self.n_states + self.n_outputs) * (self.n_states + self.n_inputs)
+
+    @property
+    def estimate_s(self) -> float:
+        """Estimated time of one tick's product at :data:`TICK_MACS_PER_S`, s."""
+        return self.multiply_adds / TICK_MACS_PER_S
+
+    @property
+    def budget_s(self) -> float:
+        """:data:`TICK_SHARE` of the period, s."""
+        return TICK_SHARE * self.period_s
+
+    @property
+    def fits(self) -> bool:
+        return self.estimate_s <= self.budget_s
+
+    def describe(self) -> str:
+        """One line: order, work, estimate against the budget."""
+        return (
+            f"order {self.n_states}: {self.multiply_adds:.3g} multiply-adds per tick, about "
+            f"{self.estimate_s * 1e6:.3g} us at {TICK_MACS_PER_S:.3g}/s against "
+            f"{TICK_SHARE:.0%} of the {self.period_s * 1e6:.4g} us period "
+            f"({self.budget_s * 1e6:.4g} us)"
+        )
+
+
+def tick_cost(n_states: int, sample_time_s: float) -> TickCost:
+    """The :class:`TickCost` of a controller of ``n_states`` states with the six leg
+    accelerations in and the six leg forces out, at ``sample_time_s``."""
+    return TickCost(n_states, len(CONTROLLER_INPUTS), len(CONTROLLER_OUTPUTS), sample_time_s)
+
+
 def parse_controller(data: Mapping[str, Any], source: str | None = None) -> ControllerFile:
     """Validate a ``hilrt.controller/1`` mapping (dimensions, finiteness, |eig(A)| < 1)."""
     _check_format(data, CONTROLLER_FORMAT, source)
@@ -288,11 +366,17 @@ def parse_controller(data: Mapping[str, Any], source: str | None = None) -> Cont
     _check_signals(inputs, CONTROLLER_INPUTS, "inputs", source)
     _check_signals(outputs, CONTROLLER_OUTPUTS, "outputs", source)
     A, B, C, D = _matrices(data, source, len(inputs), len(outputs))
+    cost = tick_cost(A.shape[0], ts)
+    if not cost.fits:  # before the checks whose work grows as n^3
+        raise InputError(
+            source, "A", f"too large for the loop: {cost.describe()}; reduce the order or the rate"
+        )
     if A.size:
         rho = float(np.max(np.abs(np.linalg.eigvals(A))))
         if rho >= 1.0:
             raise InputError(source, "A", f"controller is not stable (max |eig(A)| = {rho:.9g})")
     _check_no_overflow(A, B, C, D, source)
+    _check_entries(A, B, C, D, source)
     sat = data.get("saturation")
     if not isinstance(sat, Mapping):
         raise InputError(

@@ -13,8 +13,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.ssfile import load_controller, load_plant
+from hilrt.rt.formats.ssfile import load_controller, load_plant, tick_cost
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
 from hilrt.tools.design.margins import compute_margins, parse_requirements, parse_tolerances, table
@@ -58,16 +60,22 @@ def check(
     latency = nominal_latency(controller, settings, latency_ticks)
     k_c = controller.saturation.force_constant_n_per_a
     platform, plant, ratio = for_controller_k_m(platform, plant, k_c)
-    m = compute_margins(
-        plant,
-        controller,
-        band_hz=settings.band_hz,
-        requirements=requirements,
-        nominal_latency_ticks=latency,
-        platform=platform if robustness else None,
-        tolerances=tolerances if robustness else None,
-    )
+    try:
+        m = compute_margins(
+            plant,
+            controller,
+            band_hz=settings.band_hz,
+            requirements=requirements,
+            nominal_latency_ticks=latency,
+            platform=platform if robustness else None,
+            tolerances=tolerances if robustness else None,
+        )
+    except np.linalg.LinAlgError as exc:  # e.g. gains so large the loop is singular
+        raise InputError(
+            controller_path, None, f"the closed loop cannot be computed with it ({exc})"
+        ) from None
     print(f"{controller_path} on {plant_path} ({1.0 / controller.sample_time_s:g} Hz):")
+    print(f"tick cost: {tick_cost(controller.n_states, controller.sample_time_s).describe()}")
     if ratio != 1.0:
         print(
             f"k_M: platform {platform.force_constant_n_per_a * ratio:.4g} N/A, controller "

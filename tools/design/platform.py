@@ -118,8 +118,10 @@ def _per_leg(section, key: str, where: str, src, per_leg_ok: bool) -> float | np
 
 def _section(data: Mapping[str, Any], key: str, src) -> Mapping[str, Any]:
     s = data.get(key)
-    if not isinstance(s, Mapping):
+    if s is None:
         raise InputError(src, key, "missing section")
+    if not isinstance(s, Mapping):
+        raise InputError(src, key, f"must be a mapping of its fields, got a {type(s).__name__}")
     return s
 
 

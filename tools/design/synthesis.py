@@ -243,7 +243,14 @@ def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[fl
 def check_rate(
     rate_hz: float, band_hz: tuple[float, float], source: str | None, field: str
 ) -> None:
-    """The loop rate must be at least twice the band's upper edge."""
+    """The loop rate must be at least twice the band's upper edge, and one the loop runs
+    (at most MAX_RATE_HZ)."""
+    from hilrt.rt.formats.runconfig import MAX_RATE_HZ
+
+    if rate_hz > MAX_RATE_HZ:
+        raise InputError(
+            source, field, f"rate {rate_hz:g} Hz is above the loop's largest, {MAX_RATE_HZ:g} Hz"
+        )
     if not math.isfinite(rate_hz) or rate_hz < 2 * band_hz[1]:
         raise InputError(
             source,
