@@ -29,7 +29,7 @@ from hilrt.rt.paths import PLATFORM_FILE
 
 FUZZ = settings(
     max_examples=120,
-    deadline=5000,  # ms per example: generous for a loaded 2-core machine
+    deadline=None,  # a loaded 2-core machine: bounded by max_examples, not by time
     derandomize=True,
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
@@ -42,6 +42,7 @@ SCALARS = st.one_of(
     st.integers(min_value=-(2**70), max_value=2**70),
     st.floats(allow_nan=True, allow_infinity=True),
     st.sampled_from([0, -1, 1e-300, 1e300, "six", "", "nan", "1e400", ".inf", "-0"]),
+    st.sampled_from([1e308, -1e308, 2**63, -(2**64), 10**30, 1.7976931348623157e308]),
     st.text(max_size=12),
 )
 VALUES = st.recursive(
@@ -164,6 +165,45 @@ def test_fuzz_raw_yaml_bytes(raw):
             lambda p: parse_controller(load_yaml_mapping(p), str(p)),
         ):
             _input_error_or_value(lambda loader=loader: loader(path))
+
+
+BENCH_TEXT = (
+    BENCH.read_text()
+    .replace("controllers/", f"{REPO}/config/controllers/")
+    .replace("plants/", f"{REPO}/config/plants/")
+)
+HUGE_LITERALS = st.sampled_from(
+    ["9" * 5000, "-" + "7" * 4400, "0x" + "f" * 5000, "1e308", "-1e308"]
+)
+
+
+@FUZZ
+@given(
+    st.integers(0, 10_000),
+    st.sampled_from(["duplicate", "huge", "nest", "list"]),
+    HUGE_LITERALS,
+)
+def test_fuzz_run_config_text(line_pick, action, literal):
+    """Edits only text can make: a key given twice, a 5000-digit integer, a value moved
+    one level deeper, a section turned into a list."""
+    lines = BENCH_TEXT.splitlines()
+    keyed = [i for i, ln in enumerate(lines) if ":" in ln and not ln.lstrip().startswith("#")]
+    i = keyed[line_pick % len(keyed)]
+    key, _, value = lines[i].partition(":")
+    if action == "duplicate":
+        lines.insert(i + 1, lines[i])
+    elif action == "huge":
+        lines[i] = f"{key}: {literal}"
+    elif action == "nest":
+        lines[i] = f"{key}:\n{' ' * (len(key) - len(key.lstrip()) + 2)}x:{value}"
+    else:
+        lines[i] = f"{key}: [{value.strip() or 1}]"
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "run.yaml"
+        path.write_text("\n".join(lines) + "\n")
+        cfg = _input_error_or_value(lambda: load_run_config(path))
+    if action == "duplicate" and not lines[i].lstrip().startswith("-"):
+        assert cfg is None  # a duplicate key is never accepted
 
 
 # ---------------------------------------------------------------- DBC
