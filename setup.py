@@ -53,6 +53,7 @@ setup(
         Extension(
             "hilrt.rt.core._kernel",
             sources=["rt/core/kernel.c", "rt/core/_kernel_module.c"],
+            depends=["rt/core/kernel_args.h"],
             extra_compile_args=KERNEL_CFLAGS,
             libraries=["m"],
         )

@@ -22,6 +22,7 @@ from hilrt.rt.core.controller import Amplifier
 from hilrt.rt.formats.ssfile import load_controller
 
 SOURCE = REPO / "rt" / "core" / "kernel.c"
+HEADER = REPO / "rt" / "core" / "kernel_args.h"
 CONTROLLER = REPO / "config" / "controllers" / "hinf_5khz.yaml"
 PERIOD_NS = 200_000  # hinf_5khz's sample time
 CLIP = """                current[c] = current[c] < -limit ? -limit
@@ -42,10 +43,14 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
-def _build(tmp_path: Path, source: str, name: str) -> Path:
-    """``source`` compiled as the kernel is at install (setup.py's flags)."""
-    c = tmp_path / f"{name}.c"
+def _build(tmp_path: Path, source: str, name: str, header: str | None = None) -> Path:
+    """``source`` compiled as the kernel is at install (setup.py's flags), with ``header`` as
+    its kernel_args.h (None: the checkout's)."""
+    folder = tmp_path / name
+    folder.mkdir()
+    c = folder / "kernel.c"
     c.write_text(source)
+    (folder / HEADER.name).write_text(HEADER.read_text() if header is None else header)
     so = tmp_path / f"{name}.so"
     flags = ["-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared"]
     subprocess.run(["cc", *flags, "-o", str(so), str(c), "-lm"], check=True, timeout=120)
@@ -115,6 +120,40 @@ def test_a_wrong_kernel_never_commands_more_than_the_limit(tmp_path):
     assert np.any(np.stack(ticks["saturated_mask"]) != 0)  # the clip was reached: and held
 
 
+@needs_cc
+@pytest.mark.parametrize(
+    ("pair", "where"),
+    [("X(CM) X(CV)", "POINTERS slot 8 is CV"), ("X(LIMIT) X(LIMIT2)", "DOUBLES slot 3 is LIMIT2")],
+)
+def test_a_kernel_built_with_two_slots_swapped_is_refused_at_load(tmp_path, pair, where):
+    text = HEADER.read_text()
+    assert text.count(pair) == 1  # the pair this test swaps
+    first, second = pair.split()
+    swapped = _build(
+        tmp_path, SOURCE.read_text(), "swapped", text.replace(pair, f"{second} {first}")
+    )
+    assert kernel.load(swapped) is None
+    assert "another argument layout" in kernel.unavailable_reason
+    assert where in kernel.unavailable_reason, kernel.unavailable_reason
+    assert kernel.load(_build(tmp_path, SOURCE.read_text(), "same")) is not None  # the control
+    kernel.load(kernel.module_path())
+
+
+def test_the_layout_is_read_from_the_lists_of_the_header(tmp_path):
+    header = tmp_path / "args.h"
+    header.write_text(
+        "/* #define HILRT_NOT(X) X(A) */\n#define HILRT_KERNEL_ARGS_H\n"
+        "#define HILRT_ONE(X) \\\n    X(A) X(B) \\\n    X(C)\n#define HILRT_TWO(X) X(D)\n"
+    )
+    assert kernel.read_layout(header) == {"ONE": ("A", "B", "C"), "TWO": ("D",)}
+    assert kernel.parse_layout("ONE A B C\nTWO D\n") == kernel.read_layout(header)
+    assert {s.name: int(s) for s in kernel.P} == {
+        n: i for i, n in enumerate(kernel.LAYOUT["POINTERS"])
+    }
+    assert [int(r) for r in kernel.FUSED] == [-1, -2]
+    assert all(len(set(entries)) == len(entries) > 0 for entries in kernel.LAYOUT.values())
+
+
 def _truncated(tmp_path: Path) -> Path:
     src = kernel.module_path()
     if src is None:
@@ -141,7 +180,7 @@ def test_a_foreign_library_is_refused_with_a_reason(tmp_path):
     if not found:
         pytest.skip("no system library file to try")
     assert kernel.load(Path(found[0], name)) is None
-    assert "not the hilrt kernel: no hilrt_kernel_abi" in kernel.unavailable_reason
+    assert "not the hilrt kernel: no hilrt_kernel_layout" in kernel.unavailable_reason
     kernel.load(kernel.module_path())
 
 

@@ -49,7 +49,6 @@ from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
 from hilrt.rt.core import kernel as kn
 from hilrt.rt.core.batch import PlantBatch
-from hilrt.rt.core.kernel import C_EDGE, C_ROW, C_TICK
 from hilrt.rt.core.sampled import N_EXOGENOUS
 from hilrt.rt.driver.interface import (
     BASE_SLICE,
@@ -66,6 +65,8 @@ from hilrt.rt.signals.excitation import Excitation, parse_excitation
 from hilrt.rt.validate import MAX_DURATION_S, Fields, finite_number
 
 _copyto, _multiply = np.copyto, np.multiply
+C_ROW, C_EDGE, C_TICK = int(kn.C.ROW), int(kn.C.EDGE), int(kn.C.TICK)
+"""The compiled read and write's counters (kernel_args.h), as plain ints: read per tick."""
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per block of excitation and noise. A block is filled over several ticks
 (:meth:`SimDriver.between_ticks`, about seventeen steps for a sweep), so it bounds how soon a
@@ -350,13 +351,13 @@ class SimDriver(DaqDriver):
         if k is None or P is None:
             return None
         p, w, f = k.args()
-        p[kn.P_STACKED], p[kn.P_READM] = P.stacked.ctypes.data, self._M.ctypes.data
-        p[kn.P_STEPM], p[kn.P_XNEXT] = P.step_matrix.ctypes.data, P.next_state.ctypes.data
-        p[kn.P_EXO], p[kn.P_NOISE] = self._block.ctypes.data, self._noise.ctypes.data
-        w[kn.I_NS], w[kn.I_NP], w[kn.I_NE] = len(P.stacked), P.n_states, N_EXOGENOUS
-        w[kn.I_QUANT], w[kn.I_NOISY] = int(self.sensors.quantized), int(self.sensors.noisy)
-        f[kn.F_Q] = self.sensors.quantization_step_mps2 if self.sensors.quantized else 0.0
-        f[kn.F_KM] = self.force_constant_n_per_a
+        p[kn.P.STACKED], p[kn.P.READM] = P.stacked.ctypes.data, self._M.ctypes.data
+        p[kn.P.STEPM], p[kn.P.XNEXT] = P.step_matrix.ctypes.data, P.next_state.ctypes.data
+        p[kn.P.EXO], p[kn.P.NOISE] = self._block.ctypes.data, self._noise.ctypes.data
+        w[kn.W.NS], w[kn.W.NP], w[kn.W.NE] = len(P.stacked), P.n_states, N_EXOGENOUS
+        w[kn.W.QUANT], w[kn.W.NOISY] = int(self.sensors.quantized), int(self.sensors.noisy)
+        f[kn.F.Q] = self.sensors.quantization_step_mps2 if self.sensors.quantized else 0.0
+        f[kn.F.KM] = self.force_constant_n_per_a
         return k, p, w, f
 
     def _reset_run(self) -> None:
@@ -474,7 +475,7 @@ class SimDriver(DaqDriver):
         valid = reading.valid
         if self._kernel is not None and self._direct and valid.flags.c_contiguous:
             k, p = self._kernel[0], self._kernel[1]
-            p[kn.P_VTMP], p[kn.P_VALID] = reading.values.ctypes.data, valid.ctypes.data
+            p[kn.P.VTMP], p[kn.P.VALID] = reading.values.ctypes.data, valid.ctypes.data
             self._kread = (k.read, int(p.ctypes.data))
             self._kread_keep = (reading.values, valid)  # the buffers the pointers name
 
@@ -622,7 +623,7 @@ class SimDriver(DaqDriver):
     def _bind_write(self, current_a: np.ndarray) -> None:
         """Point the compiled write at this command's current buffer (from the next tick)."""
         k, p = self._kernel[0], self._kernel[1]
-        p[kn.P_CURRENT] = current_a.ctypes.data
+        p[kn.P.CURRENT] = current_a.ctypes.data
         self._kwrite = (k.write, int(p.ctypes.data), current_a)
 
     def write(self, command: Command, tick: int, t_ns: int) -> None:

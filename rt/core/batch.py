@@ -200,15 +200,15 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     phase_word = np.zeros(1, dtype=np.int64)
     vtmp = np.zeros(len(reading.values))
     p, w, f = kernel.args()
-    p[kn.P_CM], p[kn.P_CV], p[kn.P_CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
-    p[kn.P_PHASE], p[kn.P_REC] = phase_word.ctypes.data, rec.buf.ctypes.data
-    p[kn.P_SATCOUNT], p[kn.P_VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
-    w[kn.I_NC] = ctrl.n_states
+    p[kn.P.CM], p[kn.P.CV], p[kn.P.CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
+    p[kn.P.PHASE], p[kn.P.REC] = phase_word.ctypes.data, rec.buf.ctypes.data
+    p[kn.P.SATCOUNT], p[kn.P.VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
+    w[kn.W.NC] = ctrl.n_states
     kn.set_record_offsets(w)
-    f[kn.F_INVKM], f[kn.F_LIMIT] = amp.inv_km, amp.limit_a
-    f[kn.F_LIMIT2] = amp.limit_a * amp.limit_a  # the Amplifier's own fast-path bound
+    f[kn.F.INVKM], f[kn.F.LIMIT] = amp.inv_km, amp.limit_a
+    f[kn.F.LIMIT2] = amp.limit_a * amp.limit_a  # the Amplifier's own fast-path bound
     norm2_max = -1.0 if loop.state_norm_max is None else loop.state_norm_max**2
-    w[kn.I_NORMON], f[kn.F_NORM2MAX] = int(norm2_max >= 0), norm2_max
+    w[kn.W.NORMON], f[kn.F.NORM2MAX] = int(norm2_max >= 0), norm2_max
     counters = loop.counters
     comp, comp_mask = loop.compute_record, len(loop.compute_record) - 1
     mono = time.monotonic_ns
@@ -252,13 +252,13 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         if end >= 0:
             n = min(n, end - k)
         loop._init_record()  # the state, scale and mode a Python tick would record now
-        p[kn.P_RECOUT] = 0 if records is None else records[k:].ctypes.data
+        p[kn.P.RECOUT] = 0 if records is None else records[k:].ctypes.data
         t0 = view.t0_ns + (tick - k) * period  # the driver counts its own ticks
-        w[kn.I_I0], w[kn.I_K0], w[kn.I_T0] = i0, k, t0
+        w[kn.W.I0], w[kn.W.K0], w[kn.W.T0] = i0, k, t0
         gate = sup.scale
-        w[kn.I_ENABLE], f[kn.F_GATE] = int(gate != 0.0), gate
-        w[kn.I_RUNNING] = int(sup.running)
-        w[kn.I_NEXTNORM] = next_norm_check(k)
+        w[kn.W.ENABLE], f[kn.F.GATE] = int(gate != 0.0), gate
+        w[kn.W.RUNNING] = int(sup.running)
+        w[kn.W.NEXTNORM] = next_norm_check(k)
         phase_word[0] = phase[0]
         t = mono()
         done = run(n)
@@ -273,14 +273,14 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             loop.command.enable = gate != 0.0
             k += done
             loop.ticks = k
-        reason = int(w[kn.I_REASON])
-        loop.last_sat = int(w[kn.I_LASTSAT]) if reason == kn.R_SATURATED else 0
-        if reason == kn.R_NORM:  # as the Python tick: the next tick's index, the norm
-            sup.event(k, STATE_NORM, float(np.sqrt(f[kn.F_NORM2])))
+        reason = int(w[kn.W.REASON])
+        loop.last_sat = int(w[kn.W.LASTSAT]) if reason == kn.R.SATURATED else 0
+        if reason == kn.R.NORM:  # as the Python tick: the next tick's index, the norm
+            sup.event(k, STATE_NORM, float(np.sqrt(f[kn.F.NORM2])))
         if k >= next_status:
             next_status = k + status_every
             loop._status_update(k, counters)
-        if reason in (kn.R_SENSOR, kn.R_OUTPUT):  # that tick is the Python tick's
+        if reason in (kn.R.SENSOR, kn.R.OUTPUT):  # that tick is the Python tick's
             python_ticks(1)
     loop.ticks = k
     return loop.stop_request

@@ -17,14 +17,16 @@
  * write (hilrt_kernel_write). A quiet real-time tick is all of these in one call,
  * hilrt_tick_fused, with the record's fields and the log ring's push.
  *
- * Arguments: three arrays (pointers, int64 words, doubles) indexed by the constants below,
- * mirrored in rt/core/kernel.py.
+ * Arguments: three arrays (pointers, int64 words, doubles) indexed by the slots declared
+ * once in kernel_args.h (hilrt.rt.core.kernel reads the same file).
  */
 #include <errno.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
 #include <time.h>
+
+#include "kernel_args.h"
 
 typedef void (*dgemv_fn)(int order, int trans, int64_t m, int64_t n, double alpha,
                          const double *a, int64_t lda, const double *x, int64_t incx,
@@ -35,29 +37,33 @@ typedef double (*ddot_fn)(int64_t n, const double *x, int64_t incx, const double
 enum { ROW_MAJOR = 101, NO_TRANS = 111 };
 enum { N_READING = 12, N_LEGS = 6 };
 
-/* pointers */
-enum {
-    P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW,
-    P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES,
-    P_CURRENT, P_COUNTS, P_OFFSETS, P_COMP, P_RING, P_COUNT
-};
-/* int64 words */
-enum {
-    I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM, I_RUNNING,
-    I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON, I_OFF_TICK, I_OFF_T,
-    I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT, I_OFF_LAT, I_OFF_COMP,
-    I_COMPMASK, I_RINGWAIT, I_FUSED, I_COUNT
-};
-/* doubles */
-enum { F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT };
-/* I_REASON */
-enum { R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED };
-/* hilrt_tick_fused's results besides the tick's compute time */
-enum { FUSED_NOT_RUN = -1, FUSED_NOT_PUSHED = -2 };
-/* P_COUNTS: the sim driver's counters */
-enum { C_ROW, C_EDGE, C_TICK };
+/* The argument slots and returned values, from their one declaration (kernel_args.h). */
+#define ENUM_P(name) P_##name,
+#define ENUM_W(name) W_##name,
+#define ENUM_F(name) F_##name,
+#define ENUM_R(name) R_##name,
+#define ENUM_C(name) C_##name,
+#define ENUM_FUSED_INDEX(name) FUSED_INDEX_##name,
+#define ENUM_FUSED(name) FUSED_##name = -1 - FUSED_INDEX_##name,
+enum { HILRT_POINTERS(ENUM_P) P_COUNT };
+enum { HILRT_WORDS(ENUM_W) W_COUNT };
+enum { HILRT_DOUBLES(ENUM_F) F_COUNT };
+enum { HILRT_REASONS(ENUM_R) R_COUNT };
+enum { HILRT_COUNTERS(ENUM_C) C_COUNT };
+enum { HILRT_FUSED(ENUM_FUSED_INDEX) FUSED_INDEX_COUNT };
+enum { HILRT_FUSED(ENUM_FUSED) };
 
-int64_t hilrt_kernel_abi(void) { return (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT; }
+/* The layout this file was compiled with, for hilrt.rt.core.kernel to compare with the
+ * kernel_args.h it reads: one line per list, its name then its entries in slot order. */
+#define LAYOUT_NAME(name) " " #name
+static const char layout[] = "POINTERS" HILRT_POINTERS(LAYOUT_NAME) "\n"
+                             "WORDS" HILRT_WORDS(LAYOUT_NAME) "\n"
+                             "DOUBLES" HILRT_DOUBLES(LAYOUT_NAME) "\n"
+                             "REASONS" HILRT_REASONS(LAYOUT_NAME) "\n"
+                             "COUNTERS" HILRT_COUNTERS(LAYOUT_NAME) "\n"
+                             "FUSED" HILRT_FUSED(LAYOUT_NAME) "\n";
+
+const char *hilrt_kernel_layout(void) { return layout; }
 
 /* The controller: [x'; u] = M [x; y] from src into dst; 0 when u is not finite. */
 static int controller_step(dgemv_fn dgemv, const double *cm, int64_t nc, double *src,
@@ -103,23 +109,23 @@ static int64_t amplifier(ddot_fn ddot, double *force, double *current, double ga
  * steps when quantized), + noise row i, then rint(.) * q. */
 static void plant_read(dgemv_fn dgemv, const int64_t *w, const double *f, void **p, int64_t i,
                        double *out) {
-    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    const int64_t ns = w[W_NS], np_ = w[W_NP], ne = w[W_NE];
     const double *noise = p[P_NOISE], *exo = p[P_EXO];
     double *stacked = p[P_STACKED];
     const double q = f[F_Q];
     int c;
     memcpy(stacked + np_, exo + i * ne, (size_t)ne * sizeof(double));
     dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, p[P_READM], ns, stacked, 1, 0.0, out, 1);
-    if (w[I_NOISY])
+    if (w[W_NOISY])
         for (c = 0; c < N_READING; c++) out[c] = out[c] + noise[i * N_READING + c];
-    if (w[I_QUANT])
+    if (w[W_QUANT])
         for (c = 0; c < N_READING; c++) out[c] = rint(out[c]) * q;
 }
 
 /* The sim driver's write: u_held = k_M current (0 when off), x[k+1] = [Ad Bd] [x; w; u]. */
 static void plant_write(dgemv_fn dgemv, const int64_t *w, const double *f, void **p,
                         const double *current) {
-    const int64_t ns = w[I_NS], np_ = w[I_NP], ne = w[I_NE];
+    const int64_t ns = w[W_NS], np_ = w[W_NP], ne = w[W_NE];
     double *stacked = p[P_STACKED], *xnext = p[P_XNEXT], *u_held = stacked + np_ + ne;
     const double km = f[F_KM];
     int c;
@@ -142,15 +148,15 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     double *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
     int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
     uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
-    const int64_t ne = w[I_NE], nc = w[I_NC];
-    const int64_t i0 = w[I_I0], k0 = w[I_K0], t0 = w[I_T0], period = w[I_PERIOD];
-    const int enable = (int)w[I_ENABLE];
-    const int normon = (int)w[I_NORMON], running = (int)w[I_RUNNING];
+    const int64_t ne = w[W_NE], nc = w[W_NC];
+    const int64_t i0 = w[W_I0], k0 = w[W_K0], t0 = w[W_T0], period = w[W_PERIOD];
+    const int enable = (int)w[W_ENABLE];
+    const int normon = (int)w[W_NORMON], running = (int)w[W_RUNNING];
     const double inv_km = f[F_INVKM], limit = f[F_LIMIT];
     const double limit2 = f[F_LIMIT2], gate = f[F_GATE], norm2max = f[F_NORM2MAX];
-    double *v = (double *)(rec + w[I_OFF_READ]);
-    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
-    int64_t next_norm = w[I_NEXTNORM];
+    double *v = (double *)(rec + w[W_OFF_READ]);
+    double *force = (double *)(rec + w[W_OFF_FORCE]), *current = (double *)(rec + w[W_OFF_CUR]);
+    int64_t next_norm = w[W_NEXTNORM];
     int64_t j, sat = 0, reason = R_ALL;
     for (j = 0; j < n; j++) {
         const int64_t i = i0 + j, k = k0 + j;
@@ -174,13 +180,13 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
         if (!enable)
             for (c = 0; c < N_LEGS; c++) force[c] = current[c] = 0.0;
         /* the record of tick k */
-        put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
-        put_i64(rec, w[I_OFF_T], t0 + k * period);
-        put_f64(rec, w[I_OFF_EXC], exo[i * ne + 2]);
-        put_u64(rec, w[I_OFF_SAT], (uint64_t)sat);
-        put_i64(rec, w[I_OFF_LAT], 0);
-        put_i64(rec, w[I_OFF_COMP], 0);
-        if (recout) memcpy(recout + j * w[I_RECSIZE], rec, (size_t)w[I_RECSIZE]);
+        put_u64(rec, w[W_OFF_TICK], (uint64_t)k);
+        put_i64(rec, w[W_OFF_T], t0 + k * period);
+        put_f64(rec, w[W_OFF_EXC], exo[i * ne + 2]);
+        put_u64(rec, w[W_OFF_SAT], (uint64_t)sat);
+        put_i64(rec, w[W_OFF_LAT], 0);
+        put_i64(rec, w[W_OFF_COMP], 0);
+        if (recout) memcpy(recout + j * w[W_RECSIZE], rec, (size_t)w[W_RECSIZE]);
         if (normon && k + 1 == next_norm) {
             next_norm = k + 1 + 16;
             if (running) {
@@ -192,10 +198,10 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
         if (sat) { reason = R_SATURATED; j++; goto out; }
     }
 out:
-    w[I_DONE] = j;
-    w[I_LASTSAT] = sat;
-    w[I_REASON] = reason;
-    w[I_NEXTNORM] = next_norm;
+    w[W_DONE] = j;
+    w[W_LASTSAT] = sat;
+    w[W_REASON] = reason;
+    w[W_NEXTNORM] = next_norm;
     return j;
 }
 
@@ -222,9 +228,9 @@ int64_t hilrt_kernel_tick(void **p, double scale) {
     const int64_t *w = p[P_WORDS];
     const double *f = p[P_DOUBLES];
     uint8_t *rec = p[P_REC];
-    const int64_t nc = w[I_NC];
+    const int64_t nc = w[W_NC];
     double *src = p[P_CV], *dst = p[P_CW];
-    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    double *force = (double *)(rec + w[W_OFF_FORCE]), *current = (double *)(rec + w[W_OFF_CUR]);
     int ok = controller_step((dgemv_fn)p[P_DGEMV], p[P_CM], nc, src, dst, p[P_LEG]);
     memcpy(src, dst, (size_t)nc * sizeof(double));
     memcpy(force, dst + nc, N_LEGS * sizeof(double));
@@ -299,26 +305,26 @@ void hilrt_kernel_write(void **p, int64_t enable) {
  * fault, no saturation, no limit, no test force; hilrt.rt.core.kernel.TickStep.bind_fused).
  * The same arithmetic as the tick's own calls, in their order: the driver's read of row
  * P_COUNTS[C_ROW] into the record (hilrt_kernel_read), the leg check (hilrt_kernel_check),
- * the measured offsets subtracted (P_OFFSETS, or NULL), then with I_ENABLE the controller,
+ * the measured offsets subtracted (P_OFFSETS, or NULL), then with W_ENABLE the controller,
  * output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else 0 N and 0 A; the
  * driver's write (hilrt_kernel_write) and its counters advanced; the record's tick, sample
- * time (I_T0 + driver tick * I_PERIOD), excitation, wake-up latency lat_ns and compute
- * time (now - t_start_ns, also into P_COMP[k & I_COMPMASK]); the record to the log ring
+ * time (W_T0 + driver tick * W_PERIOD), excitation, wake-up latency lat_ns and compute
+ * time (now - t_start_ns, also into P_COMP[k & W_COMPMASK]); the record to the log ring
  * (P_RING, or NULL: no log). Returns the compute time (ns), or
  *   FUSED_NOT_RUN: nothing changed (no state, no counter; the record's fields are
  *     rewritten by the tick that runs instead): the block's edge (the driver refills), a
  *     leg reading not finite, a controller output not finite, a leg clipped - the
  *     Python tick runs this tick, with its faults, events and counts;
- *   FUSED_NOT_PUSHED: the tick done but the ring full with I_RINGWAIT (a free run: the
+ *   FUSED_NOT_PUSHED: the tick done but the ring full with W_RINGWAIT (a free run: the
  *     caller waits for room and pushes). */
 int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns) {
     int64_t *w = p[P_WORDS], *cnt = p[P_COUNTS];
     const double *f = p[P_DOUBLES];
     dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
     uint8_t *rec = p[P_REC];
-    const int64_t i = cnt[C_ROW], nc = w[I_NC];
-    double *v = (double *)(rec + w[I_OFF_READ]);
-    double *force = (double *)(rec + w[I_OFF_FORCE]), *current = (double *)(rec + w[I_OFF_CUR]);
+    const int64_t i = cnt[C_ROW], nc = w[W_NC];
+    double *v = (double *)(rec + w[W_OFF_READ]);
+    double *force = (double *)(rec + w[W_OFF_FORCE]), *current = (double *)(rec + w[W_OFF_CUR]);
     const double *off = p[P_OFFSETS], *exo = p[P_EXO];
     int64_t c, dt;
     if (i == cnt[C_EDGE]) return FUSED_NOT_RUN;
@@ -328,7 +334,7 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
         if (!isfinite(v[c])) return FUSED_NOT_RUN;
     if (off)
         for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];
-    if (w[I_ENABLE]) {
+    if (w[W_ENABLE]) {
         double *src = p[P_CV], *dst = p[P_CW];
         int64_t scratch[N_LEGS] = {0};
         if (!controller_step(dgemv, p[P_CM], nc, src, dst, v)) return FUSED_NOT_RUN;
@@ -343,17 +349,17 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
         memset(current, 0, N_LEGS * sizeof(double));
         plant_write(dgemv, w, f, p, NULL);
     }
-    put_u64(rec, w[I_OFF_TICK], (uint64_t)k);
-    put_i64(rec, w[I_OFF_T], w[I_T0] + cnt[C_TICK] * w[I_PERIOD]);
-    put_f64(rec, w[I_OFF_EXC], exo[i * w[I_NE] + 2]);
-    put_i64(rec, w[I_OFF_LAT], lat_ns);
+    put_u64(rec, w[W_OFF_TICK], (uint64_t)k);
+    put_i64(rec, w[W_OFF_T], w[W_T0] + cnt[C_TICK] * w[W_PERIOD]);
+    put_f64(rec, w[W_OFF_EXC], exo[i * w[W_NE] + 2]);
+    put_i64(rec, w[W_OFF_LAT], lat_ns);
     cnt[C_ROW] = i + 1;
     cnt[C_TICK] += 1;
-    w[I_FUSED] += 1;
+    w[W_FUSED] += 1;
     dt = now_ns() - t_start_ns;
-    put_i64(rec, w[I_OFF_COMP], dt);
-    ((int64_t *)p[P_COMP])[k & w[I_COMPMASK]] = dt;
-    if (p[P_RING] && !ring_put(p[P_RING], !w[I_RINGWAIT]) && w[I_RINGWAIT])
+    put_i64(rec, w[W_OFF_COMP], dt);
+    ((int64_t *)p[P_COMP])[k & w[W_COMPMASK]] = dt;
+    if (p[P_RING] && !ring_put(p[P_RING], !w[W_RINGWAIT]) && w[W_RINGWAIT])
         return FUSED_NOT_PUSHED;  /* else pushed, or dropped and counted */
     return dt;
 }

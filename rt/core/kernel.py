@@ -31,9 +31,11 @@ from __future__ import annotations
 import ctypes
 import importlib.util
 import os
+import re
 import struct
 import subprocess
 import sys
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +50,7 @@ FIX = (
 )
 """What makes the compiled tick available where it was not built."""
 SYMBOLS = (
-    "hilrt_kernel_abi",
+    "hilrt_kernel_layout",
     "hilrt_kernel_run",
     "hilrt_kernel_check",
     "hilrt_kernel_tick",
@@ -64,27 +66,49 @@ PROBE_TIMEOUT_S = 60.0
 DGEMV, DDOT = "scipy_cblas_dgemv64_", "scipy_cblas_ddot64_"
 """The CBLAS entry points of numpy's bundled OpenBLAS (64-bit integers)."""
 
-# Argument slots, mirrored from rt/core/kernel.c (checked against hilrt_kernel_abi()).
-(P_DGEMV, P_DDOT, P_STACKED, P_READM, P_STEPM, P_XNEXT, P_EXO, P_NOISE, P_CM, P_CV, P_CW) = range(
-    11
-)
-(P_PHASE, P_REC, P_SATCOUNT, P_RECOUT, P_VTMP, P_LEG, P_VALID, P_WORDS, P_DOUBLES) = range(11, 20)
-(P_CURRENT, P_COUNTS, P_OFFSETS, P_COMP, P_RING, P_COUNT) = range(20, 26)
-(I_NS, I_NP, I_NE, I_NC, I_I0, I_K0, I_T0, I_PERIOD, I_RECSIZE, I_NEXTNORM) = range(10)
-(I_RUNNING, I_QUANT, I_NOISY, I_ENABLE, I_NORMON, I_DONE, I_LASTSAT, I_REASON) = range(10, 18)
-(I_OFF_TICK, I_OFF_T, I_OFF_READ, I_OFF_EXC, I_OFF_FORCE, I_OFF_CUR, I_OFF_SAT) = range(18, 25)
-(I_OFF_LAT, I_OFF_COMP, I_COMPMASK, I_RINGWAIT, I_FUSED, I_COUNT) = range(25, 31)
-(F_Q, F_KM, F_INVKM, F_LIMIT, F_LIMIT2, F_GATE, F_NORM2MAX, F_NORM2, F_COUNT) = range(9)
-R_ALL, R_SENSOR, R_OUTPUT, R_NORM, R_SATURATED = range(5)
-"""Why a batch ended: all ticks run; a non-finite leg reading or controller output (that
-tick left to Python); the state-norm watchdog tripped or a leg saturated (that tick done)."""
+ARGS_HEADER = Path(__file__).with_name("kernel_args.h")
+"""The argument layout, declared once (kernel.c includes it; shipped beside this module)."""
 
-FUSED_NOT_RUN, FUSED_NOT_PUSHED = -1, -2
-"""``hilrt_tick_fused``'s results besides a compute time: nothing done (the Python tick
-runs it); done but not pushed (a free run's full ring: push and wait)."""
-C_ROW, C_EDGE, C_TICK = range(3)
-"""The sim driver's counters (``P_COUNTS``, int64): next block row, the block's edge row,
+
+def read_layout(header: Path = ARGS_HEADER) -> dict[str, tuple[str, ...]]:
+    """The lists of ``header`` (``#define HILRT_<LIST>(X)`` with entries ``X(NAME)``): list
+    name -> its entries in slot order (kernel.c's ``hilrt_kernel_layout`` in the same form)."""
+    lists: dict[str, tuple[str, ...]] = {}
+    for block in re.findall(r"^#define HILRT_(\w+)\(X\)((?:.*\\\n)*.*)$", header.read_text(), re.M):
+        lists[block[0]] = tuple(re.findall(r"X\((\w+)\)", block[1]))
+    return lists
+
+
+def parse_layout(text: str) -> dict[str, tuple[str, ...]]:
+    """``hilrt_kernel_layout()``'s text (a line per list: its name, then its entries)."""
+    return {name: tuple(entries) for name, *entries in (ln.split() for ln in text.splitlines())}
+
+
+LAYOUT = read_layout()
+"""This side's argument layout, from :data:`ARGS_HEADER`."""
+
+
+def _slots(name: str, of: str, first: int = 0, step: int = 1) -> type[IntEnum]:
+    """The entries of :data:`LAYOUT`'s list ``of`` as ints: ``first``, ``first + step``, ..."""
+    return IntEnum(name, [(n, first + step * i) for i, n in enumerate(LAYOUT[of])])
+
+
+P = _slots("P", "POINTERS")
+"""Pointer slots (``p[P.CM]``; kernel.c's ``P_CM``)."""
+W = _slots("W", "WORDS")
+"""int64 word slots (``w[W.NC]``; kernel.c's ``W_NC``)."""
+F = _slots("F", "DOUBLES")
+"""Double slots (``f[F.LIMIT]``; kernel.c's ``F_LIMIT``)."""
+R = _slots("R", "REASONS")
+"""Why a batch ended (``w[W.REASON]``): all ticks run; a non-finite leg reading or controller
+output (that tick left to Python); the state-norm watchdog tripped or a leg saturated (that
+tick done)."""
+C = _slots("C", "COUNTERS")
+"""The sim driver's counters (``p[P.COUNTS]``, int64): next block row, the block's edge row,
 the driver's tick."""
+FUSED = _slots("FUSED", "FUSED", -1, -1)
+"""``hilrt_tick_fused``'s results besides a compute time: NOT_RUN, nothing done (the Python
+tick runs it); NOT_PUSHED, done but not pushed (a free run's full ring: push and wait)."""
 
 unavailable_reason = ""
 """Why :func:`load` returned None (empty once it has loaded)."""
@@ -131,17 +155,17 @@ class Kernel:
         :class:`hilrt.rt.core.realtime.CompiledSleeper`)."""
         self.sleep_until.argtypes, self.sleep_until.restype = (ctypes.c_int64,), ctypes.c_int64
         self.fused = lib.hilrt_tick_fused
-        """``fused(p, k, t_start_ns, lat_ns)`` -> the compute time (ns), FUSED_NOT_RUN or
-        FUSED_NOT_PUSHED: one whole quiet tick (see kernel.c, :meth:`TickStep.bind_fused`)."""
+        """``fused(p, k, t_start_ns, lat_ns)`` -> the compute time (ns), FUSED.NOT_RUN or
+        FUSED.NOT_PUSHED: one whole quiet tick (see kernel.c, :meth:`TickStep.bind_fused`)."""
         self.fused.argtypes = (ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64)
         self.fused.restype = ctypes.c_int64
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh argument arrays (pointers as uintp, int64 words, doubles), the BLAS set."""
-        p = np.zeros(P_COUNT, dtype=np.uintp)
-        w, f = np.zeros(I_COUNT, dtype=np.int64), np.zeros(F_COUNT)
-        p[P_DGEMV], p[P_DDOT] = self.dgemv, self.ddot
-        p[P_WORDS], p[P_DOUBLES] = w.ctypes.data, f.ctypes.data
+        p = np.zeros(len(P), dtype=np.uintp)
+        w, f = np.zeros(len(W), dtype=np.int64), np.zeros(len(F))
+        p[P.DGEMV], p[P.DDOT] = self.dgemv, self.ddot
+        p[P.WORDS], p[P.DOUBLES] = w.ctypes.data, f.ctypes.data
         return p, w, f
 
     def bind(self, p: np.ndarray, w: np.ndarray, f: np.ndarray):
@@ -179,11 +203,11 @@ class TickStep:
         self.p, self.w, self.f = kernel.args()
         p, w, f = self.p, self.w, self.f
         self._keep = (leg, valid, rec_buf, saturations)  # the buffers the pointers name
-        p[P_LEG], p[P_VALID], p[P_REC] = leg.ctypes.data, valid.ctypes.data, rec_buf.ctypes.data
-        p[P_SATCOUNT] = saturations.ctypes.data
-        w[I_OFF_FORCE], w[I_OFF_CUR] = force_offset, current_offset
-        f[F_INVKM], f[F_LIMIT] = inv_km, limit_a
-        f[F_LIMIT2] = limit_a * limit_a  # the Amplifier's own fast-path bound
+        p[P.LEG], p[P.VALID], p[P.REC] = leg.ctypes.data, valid.ctypes.data, rec_buf.ctypes.data
+        p[P.SATCOUNT] = saturations.ctypes.data
+        w[W.OFF_FORCE], w[W.OFF_CUR] = force_offset, current_offset
+        f[F.INVKM], f[F.LIMIT] = inv_km, limit_a
+        f[F.LIMIT2] = limit_a * limit_a  # the Amplifier's own fast-path bound
         self.ptr = int(p.ctypes.data)
         self.check, self.tick = kernel.check, kernel.tick
         self._kernel = kernel
@@ -202,17 +226,17 @@ class TickStep:
         (:class:`hilrt.rt.core.batch.PlantBatch` with ``counters``), the record's field offsets,
         the compute-time ring (int64, a power of two long) and the log ring's push arguments
         (:meth:`hilrt.rt.log.handle.LogHandle.tick_ring_args`; 0: no log). ``ring_wait``
-        (free runs): a full ring returns FUSED_NOT_PUSHED instead of dropping."""
+        (free runs): a full ring returns FUSED.NOT_PUSHED instead of dropping."""
         n = len(compute_record)
         if compute_record.dtype != np.int64 or n & (n - 1) or view.counters is None:
             raise ValueError("the fused tick needs int64 counters and a 2**n compute ring")
         p, w, f = self.p, self.w, self.f
         self._fused_keep = (view, compute_record)
         set_plant_view(p, w, f, view)
-        p[P_COUNTS], p[P_COMP] = view.counters.ctypes.data, compute_record.ctypes.data
-        p[P_RING] = ring_args
-        w[I_T0], w[I_COMPMASK] = view.t0_ns, n - 1
-        w[I_RINGWAIT] = int(ring_wait)
+        p[P.COUNTS], p[P.COMP] = view.counters.ctypes.data, compute_record.ctypes.data
+        p[P.RING] = ring_args
+        w[W.T0], w[W.COMPMASK] = view.t0_ns, n - 1
+        w[W.RINGWAIT] = int(ring_wait)
         set_record_offsets(w)
         self.fused = self._kernel.fused
 
@@ -222,13 +246,13 @@ class TickStep:
         if offsets is not None and (offsets.dtype != np.float64 or not offsets.flags.c_contiguous):
             raise ValueError("the offsets must be contiguous float64")
         self._offsets_keep = offsets
-        self.w[I_ENABLE], self.f[F_GATE] = int(enable), gate
-        self.p[P_OFFSETS] = 0 if offsets is None else offsets.ctypes.data
+        self.w[W.ENABLE], self.f[F.GATE] = int(enable), gate
+        self.p[P.OFFSETS] = 0 if offsets is None else offsets.ctypes.data
 
     @property
     def fused_ticks(self) -> int:
         """Ticks the fused call ran to the end (counted in C; those it handed back are not)."""
-        return int(self.w[I_FUSED])
+        return int(self.w[W.FUSED])
 
     def bind_controller(
         self, m: np.ndarray, v: np.ndarray, w: np.ndarray, phase: list[int], n_states: int
@@ -237,39 +261,39 @@ class TickStep:
         src, dst = (v, w) if phase[0] == 0 else (w, v)
         self._ctrl = (m, src, dst)
         p = self.p
-        p[P_CM], p[P_CV], p[P_CW] = m.ctypes.data, src.ctypes.data, dst.ctypes.data
-        self.w[I_NC] = n_states
+        p[P.CM], p[P.CV], p[P.CW] = m.ctypes.data, src.ctypes.data, dst.ctypes.data
+        self.w[W.NC] = n_states
 
 
 def set_plant_view(p: np.ndarray, w: np.ndarray, f: np.ndarray, view) -> None:
     """A driver's plant buffers and shapes (hilrt.rt.core.batch.PlantBatch) into the arguments:
     what the batch kernel and the fused tick read and step the plant with."""
-    p[P_STACKED], p[P_READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
-    p[P_STEPM], p[P_XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
-    p[P_EXO] = view.exogenous_rows.ctypes.data
-    p[P_NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
-    w[I_NS], w[I_NP], w[I_NE] = len(view.stacked), view.n_states, view.n_exogenous
-    w[I_PERIOD], w[I_QUANT] = view.period_ns, int(view.quantization_step > 0)
-    w[I_NOISY] = int(view.noise_rows is not None)
-    f[F_Q], f[F_KM] = view.quantization_step, view.force_constant_n_per_a
+    p[P.STACKED], p[P.READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
+    p[P.STEPM], p[P.XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
+    p[P.EXO] = view.exogenous_rows.ctypes.data
+    p[P.NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
+    w[W.NS], w[W.NP], w[W.NE] = len(view.stacked), view.n_states, view.n_exogenous
+    w[W.PERIOD], w[W.QUANT] = view.period_ns, int(view.quantization_step > 0)
+    w[W.NOISY] = int(view.noise_rows is not None)
+    f[F.Q], f[F.KM] = view.quantization_step, view.force_constant_n_per_a
 
 
 def set_record_offsets(w: np.ndarray) -> None:
     """The tick record's field offsets (hilrt.rt.formats.logschema) into the words."""
     offsets = ls.FIELD_OFFSETS
     for slot, name in (
-        (I_OFF_TICK, "tick"),
-        (I_OFF_T, "t_ns"),
-        (I_OFF_READ, "leg_accel_mps2"),
-        (I_OFF_EXC, "excitation_mps2"),
-        (I_OFF_FORCE, "force_cmd_n"),
-        (I_OFF_CUR, "current_cmd_a"),
-        (I_OFF_SAT, "saturated_mask"),
-        (I_OFF_LAT, "wake_latency_ns"),
-        (I_OFF_COMP, "compute_ns"),
+        (W.OFF_TICK, "tick"),
+        (W.OFF_T, "t_ns"),
+        (W.OFF_READ, "leg_accel_mps2"),
+        (W.OFF_EXC, "excitation_mps2"),
+        (W.OFF_FORCE, "force_cmd_n"),
+        (W.OFF_CUR, "current_cmd_a"),
+        (W.OFF_SAT, "saturated_mask"),
+        (W.OFF_LAT, "wake_latency_ns"),
+        (W.OFF_COMP, "compute_ns"),
     ):
         w[slot] = offsets[name]
-    w[I_RECSIZE] = ls.RECORD_SIZE
+    w[W.RECSIZE] = ls.RECORD_SIZE
 
 
 def module_path() -> Path | None:
@@ -303,9 +327,24 @@ lib = ctypes.CDLL(sys.argv[1])
 missing = [s for s in sys.argv[2:] if not hasattr(lib, s)]
 if missing:
     sys.exit("not the hilrt kernel: no " + ", ".join(missing))
-lib.hilrt_kernel_abi.restype = ctypes.c_int64
-print(lib.hilrt_kernel_abi())
+lib.hilrt_kernel_layout.restype = ctypes.c_char_p
+print(lib.hilrt_kernel_layout().decode())
 """
+
+
+def check_layout(compiled: dict[str, tuple[str, ...]]) -> None:
+    """OSError unless the kernel was compiled with :data:`LAYOUT`: every list, every slot's
+    name at its index (two swapped slots would hand the kernel each other's values)."""
+    for name in sorted(LAYOUT.keys() | compiled.keys()):
+        ours, theirs = LAYOUT.get(name, ()), compiled.get(name, ())
+        for i in range(max(len(ours), len(theirs))):
+            want = ours[i] if i < len(ours) else "nothing"
+            got = theirs[i] if i < len(theirs) else "nothing"
+            if want != got:
+                raise OSError(
+                    f"compiled with another argument layout: {name} slot {i} is {got}, "
+                    f"{ARGS_HEADER.name} says {want}"
+                )
 
 
 def probe(path: Path) -> None:
@@ -380,9 +419,8 @@ def load(path: Path | None = None) -> Kernel | None:
         probe(path)
         blas = _numpy_blas()
         lib = ctypes.CDLL(str(path))
-        lib.hilrt_kernel_abi.restype = ctypes.c_int64
-        if lib.hilrt_kernel_abi() != (P_COUNT << 16) | (I_COUNT << 8) | F_COUNT:
-            raise OSError("kernel.c and kernel.py disagree on the argument slots")
+        lib.hilrt_kernel_layout.restype = ctypes.c_char_p
+        check_layout(parse_layout(lib.hilrt_kernel_layout().decode()))
         addr = ctypes.cast(getattr(blas, DGEMV), ctypes.c_void_p).value
         daddr = ctypes.cast(getattr(blas, DDOT), ctypes.c_void_p).value
         kernel = Kernel(lib, addr, daddr, path)

@@ -499,7 +499,7 @@ class Loop:
         # one needs Python; cleared by anything between ticks) and the supervisor is quiet
         fused = None if tk is None else tk.fused
         fast, fused_mode = False, None
-        NOT_RUN, NOT_PUSHED = kn.FUSED_NOT_RUN, kn.FUSED_NOT_PUSHED
+        NOT_RUN, NOT_PUSHED = int(kn.FUSED.NOT_RUN), int(kn.FUSED.NOT_PUSHED)
         t_item = rec.t_ns.item  # the record's sample time as a Python int
         live_scale = self.live_scale
         amp_convert = amp.converter(force, current)
