@@ -347,7 +347,8 @@ def test_missing_run_config(tmp_path, capsys, logdir):
         (["--rate", "200000"], "--rate: must be in [1, 100000], got 200000"),
         (["--rate", "1e-300"], "--rate: must be in [1, 100000], got 1e-300"),
         (["--duration", "-1"], "--duration: must be positive"),
-        (["--duration", "inf"], "--duration: must be positive and finite, got inf"),
+        (["--duration", "inf"], "--duration: must be a finite number, got inf"),
+        (["--duration", "1e308"], "--duration: must be at most 4.612e+09 in magnitude"),
     ],
 )
 def test_bad_command_line(tmp_path, capsys, logdir, args, expected):

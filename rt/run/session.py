@@ -11,7 +11,6 @@ run, summary printed, exit status). This module imports nothing heavy at import 
 from __future__ import annotations
 
 import datetime as _dt
-import math
 import os
 import sys
 from pathlib import Path
@@ -78,9 +77,7 @@ def load_config(
                 f"{cfg.rate_hz:g} Hz",
             )
     if duration_s is not None:
-        if not 0 < duration_s < math.inf:
-            raise InputError(None, "--duration", f"must be positive and finite, got {duration_s:g}")
-        cfg.duration_s = float(duration_s)
+        cfg.duration_s = number(duration_s, None, "--duration", lo=0.0, lo_open=True, unit="s")
     if free_run:
         cfg.free_run = True
     if not log_enabled:
