@@ -182,10 +182,13 @@ def settle(drv: CanDriver, rig: RigSimulator, max_ticks: int = 50) -> None:
 
 
 def assert_counted_and_safe(log, drv: CanDriver, rig: RecordingRig, frames: int = 3) -> None:
-    """What holds however late the machine made the rig (after :func:`settle`): every frame
-    the rig sent is counted once; every missing frame of a tick is counted and its
-    channels are invalid; every valid channel carries the rig's own sample of that tick
-    (a late frame is never taken for a later tick's); every fault tick sent 0 A, disabled."""
+    """What holds however late the machine made the rig, checked after :func:`settle`:
+    every frame the rig sent is counted once; every missing frame of a tick is counted and
+    its channels are invalid; every valid channel carries the rig's own sample of that tick
+    (a late frame is never taken for a later tick's); every fault tick is counted and the
+    amplifier got 0 A, disabled, for it."""
+    missing, fault_ticks = drv.counters["missing_frames"], drv.counters["fault_ticks"]
+    settle(drv, rig)
     sent = rig.counters["frames_sent"]
     assert sum(drv.counters[c] for c in RECEIVED_COUNTERS) == sent, drv.counters
     width = log.valid.shape[1] // frames
@@ -193,11 +196,11 @@ def assert_counted_and_safe(log, drv: CanDriver, rig: RecordingRig, frames: int 
         int(np.count_nonzero(~log.valid[:, width * f : width * (f + 1)].all(axis=1)))
         for f in range(frames)
     )
-    assert drv.counters["missing_frames"] == holes
+    assert missing == holes
     samples = np.array([rig.samples[k] for k in range(len(log.valid))])
     err = np.where(log.valid, np.abs(log.values - samples), 0.0)
     assert err.max() <= TOL, f"a valid channel off the rig's sample by {err.max()} m/s^2"
-    assert drv.counters["fault_ticks"] >= int(np.count_nonzero(log.fault))
+    assert fault_ticks == int(np.count_nonzero(log.fault))
     got = rig.commands_by_tick()
     for k in np.flatnonzero(log.fault):
         if int(k) in got:

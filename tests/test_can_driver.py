@@ -1,8 +1,12 @@
 """CAN driver against the rig simulator over python-can's real virtual bus, real cantools.
 
-The rig runs in a thread of the test process (the virtual bus is in-process only). The
-comparisons with independent references run the driver in lockstep (a free run's context),
-so they hold however loaded the machine; the fault tests run it with its real-time deadline.
+The rig runs in a thread of the test process (the virtual bus is in-process only). What is
+about content - readings against independent references, which tick a fault lands on, what
+the amplifier got - runs the driver in lockstep (a free run's context), so it holds exactly
+however loaded the machine. What is about the real-time deadline (a bad or missing frame is
+validity, not a bus fault; bus-off and recovery) runs with the deadline and asserts what
+holds whatever the load makes late: every frame counted once, every missing frame a counted
+hole, every valid channel the rig's own sample of that tick, 0 A on every fault tick.
 """
 
 from __future__ import annotations
@@ -16,13 +20,16 @@ from can_support import (
     K_M,
     PERIOD_NS,
     REPO,
+    TOL,
     SlowRig,
+    assert_counted_and_safe,
     context,
     current_sequence,
     excitation,
     make_driver,
     make_rig,
     new_channel,
+    settle,
     synthetic_plant,
 )
 
@@ -44,9 +51,6 @@ from hilrt.rt.driver.interface import (
 )
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_plant
-
-STEP_MPS2 = 0.001  # the shipped DBC's acceleration step (checked in test_can_dbc)
-TOL = STEP_MPS2 / 2 + 1e-9
 
 
 def direct_run(plant, currents: np.ndarray) -> np.ndarray:
@@ -73,14 +77,28 @@ def feed(currents):
     return fn
 
 
+def _rig_and_driver(channel, faults=(), **driver_kw):
+    rig = make_rig(channel, synthetic_plant(), faults=[RigFault(**f) for f in faults])
+    rig.start_thread()
+    return rig, make_driver(channel, **driver_kw)
+
+
 @pytest.fixture
 def rig_and_driver(request, can_channel):
-    """(rig, driver) on a fresh virtual channel; ``request.param`` = rig faults."""
-    faults = getattr(request, "param", ())
-    ch = can_channel
-    rig = make_rig(ch, synthetic_plant(), faults=[RigFault(**f) for f in faults])
-    rig.start_thread()
-    drv = make_driver(ch, reopen_after_s=0.001, reopen_max_s=0.004)
+    """(rig, driver) on a fresh virtual channel, the driver on its real-time deadline;
+    ``request.param`` = rig faults."""
+    rig, drv = _rig_and_driver(can_channel, request.param, reopen_after_s=0.001, reopen_max_s=0.004)
+    yield rig, drv
+    drv.deactivate()
+    drv.close()
+    rig.close()
+
+
+@pytest.fixture
+def lockstep_rig_and_driver(request, can_channel):
+    """(rig, driver) as :func:`rig_and_driver`, the driver in lockstep with the rig (each
+    read waits up to 1 s for the whole answer)."""
+    rig, drv = _rig_and_driver(can_channel, request.param, free_run=True, free_run_timeout_s=1.0)
     yield rig, drv
     drv.deactivate()
     drv.close()
@@ -151,6 +169,7 @@ def test_a_late_rig_is_waited_for_in_a_free_run_and_counted_in_real_time(free_ru
     currents = current_sequence(n)
     try:
         log = run_ticks(drv, n, feed(currents))
+        assert_counted_and_safe(log, drv, rig)
     finally:
         drv.close()
         rig.close()
@@ -162,33 +181,32 @@ def test_a_late_rig_is_waited_for_in_a_free_run_and_counted_in_real_time(free_ru
     else:
         assert not complete[late].any()
         assert drv.counters["stale_counter"] >= 3 * len(SLOW)
-    holes = sum(
-        int(np.count_nonzero(~log.valid[:, _frame_channels(f)].all(axis=1))) for f in range(3)
-    )
-    assert drv.counters["missing_frames"] == holes  # every missing frame counted
     assert (log.fault == FAULT_NONE).all()
     assert np.abs(log.values[complete] - ref[complete]).max() <= TOL
     assert drv.counters["lockstep_timeouts"] == 0
-    assert rig.counters["syncs"] == n
+    assert rig.counters["sync_gaps"] == 0  # every SYNC reached the rig, in order
 
 
 def test_a_silent_rig_in_a_free_run_is_one_timeout_fault_then_the_deadline():
     """The rig stops answering at tick AT for 3 SYNCs: the first waits the timeout and is a
     bus fault; the next two wait only the real-time deadline (missing, invalid); the first
-    complete cycle restores lockstep, so a late answer after it is waited for again."""
-    plant, n, at = synthetic_plant(), 12, 4
+    complete cycle after them restores lockstep, so every later answer is waited for again,
+    the one 1.5 periods late included. (Until that cycle the deadline applies, which the
+    load may make the rig miss: those are counted holes, not faults.)"""
+    plant, n, at, slow = synthetic_plant(), 14, 4, 12
     ch = new_channel()
     rig = _slow_rig(
         ch,
         plant,
-        slow_ticks={at + 5},
+        slow_ticks={slow},
         delay_s=1.5 * PERIOD_NS * 1e-9,
         faults=[RigFault("silence", at_tick=at, ticks=3)],
     )
     rig.start_thread()
-    drv = make_driver(ch, free_run=True, free_run_timeout_s=0.2)
+    drv = make_driver(ch, free_run=True, free_run_timeout_s=1.0)
     try:
         log = run_ticks(drv, n, feed(current_sequence(n)))
+        assert_counted_and_safe(log, drv, rig)
     finally:
         drv.close()
         rig.close()
@@ -196,12 +214,13 @@ def test_a_silent_rig_in_a_free_run_is_one_timeout_fault_then_the_deadline():
     want_fault[at] = FAULT_BUS_ERROR
     assert log.fault.tolist() == want_fault.tolist()
     assert drv.counters["lockstep_timeouts"] == 1
-    assert not log.valid[at : at + 3].any()
-    assert log.valid[:at].all() and log.valid[at + 3 :].all()  # incl. the late tick at + 5
-    assert drv.counters["missing_frames"] == 3 * 3
-    # the timeout tick's read waited the timeout; the two after it only the deadline
+    complete = log.valid.all(axis=1)
+    assert complete[:at].all() and not log.valid[at : at + 3].any()
+    back = at + 3 + int(np.argmax(complete[at + 3 :]))
+    assert back < slow and complete[back:].all()  # lockstep again, the late tick waited for
+    # the timeout tick's read waited the timeout
     t = log.timestamp_ns
-    assert t[at + 1] - t[at] >= 0.2e9
+    assert t[at + 1] - t[at] >= 1.0e9
 
 
 def test_readings_equal_sim_driver():
@@ -234,8 +253,11 @@ def test_readings_equal_direct_run_stewart_undamped():
     assert np.abs(log.values - ref).max() <= TOL
 
 
-def test_rig_applies_commands_with_enable(rig_and_driver):
-    rig, drv = rig_and_driver
+@pytest.mark.parametrize("lockstep_rig_and_driver", [()], indirect=True)
+def test_rig_applies_commands_with_enable(lockstep_rig_and_driver):
+    """Lockstep: each read returns once the rig has answered, so it has taken the commands
+    sent before that SYNC."""
+    rig, drv = lockstep_rig_and_driver
     reading, command = Reading(), Command()
     k = 0
 
@@ -302,7 +324,9 @@ def test_clip_is_the_lower_of_controller_and_section_limits(
         cfg["current_limit_a"] = section_limit_a
     drv = CanDriver(cfg)
     try:
-        drv.configure(DriverContext(period_ns=PERIOD_NS, current_limit_a=context_limit_a))
+        drv.configure(
+            DriverContext(period_ns=PERIOD_NS, current_limit_a=context_limit_a, free_run=True)
+        )
         assert drv.current_limit_a == clip_a
         drv.activate()
         reading, command = Reading(), Command()
@@ -334,53 +358,90 @@ def _frame_channels(frame):
     return slice(4 * frame, 4 * frame + 4)  # shipped DBC: 4 channels per sensor frame
 
 
+BAD_FRAMES = [
+    ([{"kind": "drop", "at_tick": AT, "frame": 1}], "missing_frames", 1),
+    ([{"kind": "bad_dlc", "at_tick": AT, "frame": 2}], "bad_dlc", 2),
+    ([{"kind": "bad_payload", "at_tick": AT, "frame": 0}], "decode_error", 0),
+    ([{"kind": "late", "at_tick": AT, "frame": 1}], "stale_counter", 1),
+]
+"""(rig faults, the counter the bad frame lands in, its sensor frame)."""
+MALFORMED = ("bad_dlc", "decode_error")
+"""Counters a frame lands in whenever it arrives; a drop or a late frame is counted in
+``missing_frames`` / ``stale_counter``, which the load may add to."""
+
+
 @pytest.mark.parametrize(
-    ("rig_and_driver", "counter", "frame"),
-    [
-        ([{"kind": "drop", "at_tick": AT, "frame": 1}], "missing_frames", 1),
-        ([{"kind": "bad_dlc", "at_tick": AT, "frame": 2}], "bad_dlc", 2),
-        ([{"kind": "bad_payload", "at_tick": AT, "frame": 0}], "decode_error", 0),
-        ([{"kind": "late", "at_tick": AT, "frame": 1}], "stale_counter", 1),
-    ],
-    indirect=["rig_and_driver"],
+    ("rig_and_driver", "counter", "frame"), BAD_FRAMES, indirect=["rig_and_driver"]
 )
 def test_bad_frame_is_dropped_counted_and_channels_invalid(rig_and_driver, counter, frame):
+    """Real time: the bad frame's channels are invalid on its tick, it is counted, and no
+    tick is a bus fault (data faults are validity)."""
     rig, drv = rig_and_driver
     log = _run(drv)
-    assert drv.counters[counter] == 1
-    bad = np.zeros_like(log.valid)
-    bad[AT, _frame_channels(frame)] = True
-    assert (log.valid == ~bad).all(), "exactly the frame's channels on that tick are invalid"
-    assert (log.fault == FAULT_NONE).all()  # data faults are validity, not bus faults
-    if counter != "missing_frames":
-        assert drv.counters["missing_frames"] == 1  # the dropped frame left a hole
-    # the good ticks carry the rig's own samples
-    assert np.abs(log.values[-1] - rig.reading).max() <= TOL
+    assert_counted_and_safe(log, drv, rig)
+    assert rig.counters["faults_injected"] == 1
+    assert not log.valid[AT, _frame_channels(frame)].any()
+    assert (log.fault == FAULT_NONE).all()
+    if counter in MALFORMED:
+        assert drv.counters[counter] == 1
+    else:
+        assert drv.counters[counter] >= 1
+    assert drv.counters["missing_frames"] >= 1  # the dropped frame left a hole
 
 
 @pytest.mark.parametrize(
-    "rig_and_driver",
+    ("lockstep_rig_and_driver", "counter", "frame"),
+    BAD_FRAMES,
+    indirect=["lockstep_rig_and_driver"],
+)
+def test_in_lockstep_a_bad_frame_invalidates_exactly_its_channels(
+    lockstep_rig_and_driver, counter, frame
+):
+    """Lockstep, exact up to the fault: on its tick exactly the frame's channels are
+    invalid and it is counted once; the good frame never comes, so the read waits out the
+    timeout - a lockstep timeout, one bus-fault tick at 0 A."""
+    rig, drv = lockstep_rig_and_driver
+    log = _run(drv)
+    assert_counted_and_safe(log, drv, rig)
+    bad = np.zeros_like(log.valid[: AT + 1])
+    bad[AT, _frame_channels(frame)] = True
+    assert (log.valid[: AT + 1] == ~bad).all(), "exactly the frame's channels invalid"
+    want = [FAULT_NONE] * AT + [FAULT_BUS_ERROR]
+    assert log.fault[: AT + 1].tolist() == want
+    assert drv.counters["lockstep_timeouts"] == 1
+    if counter in MALFORMED:
+        assert drv.counters[counter] == 1
+    else:  # after the timeout the deadline applies until a complete cycle: may add to it
+        assert drv.counters[counter] >= 1
+    # the good ticks carry the rig's own samples
+    assert np.abs(log.values[AT - 1] - rig.samples[AT - 1]).max() <= TOL
+
+
+@pytest.mark.parametrize(
+    "lockstep_rig_and_driver",
     [[{"kind": "duplicate", "at_tick": AT, "frame": 0}]],
     indirect=True,
 )
-def test_duplicate_frame_counted_and_ignored(rig_and_driver):
-    _rig, drv = rig_and_driver
+def test_duplicate_frame_counted_and_ignored(lockstep_rig_and_driver):
+    rig, drv = lockstep_rig_and_driver
     log = _run(drv)
+    assert_counted_and_safe(log, drv, rig)
     # the copy follows the original on the bus, before the cycle's other frames
     assert drv.counters["duplicate"] == 1
     assert drv.counters["stale_counter"] == 0
-    assert log.valid.all()
+    assert log.valid.all() and (log.fault == FAULT_NONE).all()
 
 
 @pytest.mark.parametrize(
-    "rig_and_driver",
+    "lockstep_rig_and_driver",
     [[{"kind": "out_of_order", "at_tick": AT, "ticks": 3}, {"kind": "unknown_id", "at_tick": AT}]],
     indirect=True,
 )
-def test_out_of_order_accepted_unknown_id_counted(rig_and_driver):
-    _rig, drv = rig_and_driver
+def test_out_of_order_accepted_unknown_id_counted(lockstep_rig_and_driver):
+    rig, drv = lockstep_rig_and_driver
     log = _run(drv)
-    assert log.valid.all()
+    assert_counted_and_safe(log, drv, rig)
+    assert log.valid.all() and (log.fault == FAULT_NONE).all()
     assert drv.counters["unknown_id"] == 1
     assert drv.counters["missing_frames"] == 0
 
@@ -389,75 +450,74 @@ def test_out_of_order_accepted_unknown_id_counted(rig_and_driver):
     "rig_and_driver", [[{"kind": "silence", "at_tick": AT, "ticks": 2}]], indirect=True
 )
 def test_silence_marks_everything_invalid(rig_and_driver):
-    _rig, drv = rig_and_driver
+    """Real time: both silent ticks are all invalid and counted, not bus faults."""
+    rig, drv = rig_and_driver
     log = _run(drv)
+    assert_counted_and_safe(log, drv, rig)
     assert not log.valid[AT : AT + 2].any()
-    assert log.valid[:AT].all() and log.valid[AT + 2 :].all()
-    assert drv.counters["missing_frames"] == 2 * 3
+    assert drv.counters["missing_frames"] >= 2 * 3
+    assert (log.fault == FAULT_NONE).all()
 
 
 @pytest.mark.parametrize(
-    "rig_and_driver", [[{"kind": "error_frame", "at_tick": AT}]], indirect=True
+    "lockstep_rig_and_driver", [[{"kind": "error_frame", "at_tick": AT}]], indirect=True
 )
-def test_error_frame_faults_one_tick_and_commands_zero(rig_and_driver):
-    rig, drv = rig_and_driver
-    seen = []
-
-    def fn(k, reading, command):
-        command.current_a[:] = 0.1
-        command.enable = True
-        seen.append((k, rig.enabled.copy()))  # what the rig applied before this SYNC
-
-    log = run_ticks(drv, N, fn)
-    assert list(np.nonzero(log.fault)[0]) == [AT]
+def test_error_frame_faults_one_tick_and_commands_zero(lockstep_rig_and_driver):
+    rig, drv = lockstep_rig_and_driver
+    log = run_ticks(drv, N, feed(np.full((N, 6), 0.1)))
+    assert_counted_and_safe(log, drv, rig)  # incl. 0 A, disabled, at the rig for tick AT
+    assert np.flatnonzero(log.fault).tolist() == [AT]
     assert log.fault[AT] == FAULT_BUS_ERROR
     assert drv.counters["error_frames"] == 1
-    assert drv.counters["fault_ticks"] == 1
-    # the write of the faulted tick sent 0 A disabled: the rig saw it at SYNC AT+1
-    assert not seen[AT + 1][1].any()
-    assert seen[AT + 2][1].all()
+    got = rig.commands_by_tick()
+    assert not got[AT][1].any() and got[AT + 1][1].all()  # the next tick enables again
 
 
 @pytest.mark.parametrize(
     "rig_and_driver", [[{"kind": "bus_off", "at_tick": AT, "ticks": 4}]], indirect=True
 )
 def test_bus_off_faults_zero_amps_and_recovers(rig_and_driver):
+    """Real time: the rig reports bus-off at SYNC AT, is silent (ignoring commands) through
+    AT+3 and restarts at AT+4. The driver is bus-off from the tick it reads the report,
+    through the restart, until the first clean complete tick; each of those ticks is
+    counted and sends 0 A, disabled; then the rig gets the commands again. (Re-opening the
+    bus drops what the old one held, so a load-delayed answer may be lost: the block's
+    length depends on the load, its shape and counts do not.)"""
     rig, drv = rig_and_driver
-    applied = []
-
-    def fn(k, reading, command):
-        applied.append((rig.current_a.copy(), rig.enabled.copy()))
-        command.current_a[:] = 0.2
-        command.enable = True
-
-    log = run_ticks(drv, N + 4, fn)
-    off = np.nonzero(log.fault == FAULT_BUS_OFF)[0]
-    assert off[0] == AT and drv.counters["bus_off"] == 1
-    # bus-off until the rig's controller restarts (AT+4) and a clean tick arrives
-    assert list(off) == list(range(AT, AT + 5)), off
-    assert (log.fault[AT + 5 :] == FAULT_NONE).all() and log.valid[AT + 5 :].all()
-    assert drv.counters["recoveries"] == 1
-    assert drv.counters["restarted"] == 1
-    assert drv.counters["bus_off_ticks"] == 5
+    n = AT + 30
+    log = run_ticks(drv, n, feed(np.full((n, 6), 0.2)))
+    settle(drv, rig)  # the rig has taken the last tick's commands
+    off = np.flatnonzero(log.fault == FAULT_BUS_OFF)
+    first, last = int(off[0]), int(off[-1])
+    assert off.tolist() == list(range(first, last + 1))  # one block
+    assert first >= AT and last >= AT + 4 and last < n - 1
+    assert (log.fault[:first] == FAULT_NONE).all() and (log.fault[last + 1 :] == FAULT_NONE).all()
+    assert log.valid[last + 1].all()  # recovery is a clean complete tick
+    assert drv.counters["bus_off"] == 1 and drv.counters["recoveries"] == 1
+    assert drv.counters["bus_off_ticks"] == drv.counters["fault_ticks"] == len(off)
+    assert drv.counters["restarted"] <= 1
     assert drv.counters["reopens"] >= 1  # back-off 1 ms < the 50 ms tick
-    # 0 A at the amplifier while off: the rig applied 0 A, disabled, after the restart
-    cur, en = applied[AT + 5]
-    assert not en.any() and not cur.any()
-    cur, en = applied[-1]
+    got = rig.commands_by_tick()
+    assert all(not got[k][0].any() and not got[k][1].any() for k in off if k in got)
+    cur, en = got[n - 1]
     assert en.all() and np.allclose(cur, 0.2, atol=1e-5)
 
 
-def test_no_exception_when_bus_dies_under_the_driver(rig_and_driver):
-    _rig, drv = rig_and_driver
-    reading, command = Reading(), Command()
-    drv.read(reading, 0, drv.context.clock_ns())
-    drv._bus.shutdown()  # the adapter vanishes (unplugged USB, interface down)
-    command.enable = True
-    for k in range(1, 6):
-        t_ns = drv.context.clock_ns()
-        drv.read(reading, k, t_ns)
-        drv.write(command, k, t_ns)
-        assert reading.fault != FAULT_NONE
+def test_no_exception_when_bus_dies_under_the_driver(can_channel):
+    rig, drv = _rig_and_driver(can_channel, reopen_after_s=60.0)  # no re-open in the test
+    try:
+        reading, command = Reading(), Command()
+        drv.read(reading, 0, drv.context.clock_ns())
+        drv._bus.shutdown()  # the adapter vanishes (unplugged USB, interface down)
+        command.enable = True
+        for k in range(1, 6):
+            t_ns = drv.context.clock_ns()
+            drv.read(reading, k, t_ns)
+            drv.write(command, k, t_ns)
+            assert reading.fault != FAULT_NONE
+    finally:
+        drv.close()
+        rig.close()
     assert drv.counters["send_errors"] > 0
     assert drv.counters["bus_off"] == 1  # repeated send failures -> bus-off handling
     assert not reading.valid.any()
@@ -553,24 +613,33 @@ def test_dbc_path_relative_to_run_config_folder(tmp_path: Path):
 
 
 def test_self_test_rows_with_and_without_rig():
+    """The self-test waits for the rig's whole answer (as a free run does), so its rows say
+    whether the rig is there and speaks the DBC, whatever the load; the answer time is an
+    info row beside the real-time deadline."""
     from can_support import driver_config
 
     ch = new_channel()
-    rows = list(CanDriver.self_test(driver_config(ch), context()))
+    rows = list(CanDriver.self_test(driver_config(ch, free_run_timeout_s=0.2), context()))
     assert [r[1] for r in rows] == ["ok", "ok", "fix", "fix"]  # nobody answers the SYNC
+    assert rows[2][2].startswith("0/12 channels fresh")
     assert rows[3][2].startswith("no status frame")
     rig = make_rig(ch, synthetic_plant())
     rig.start_thread()
     try:
-        rows = list(CanDriver.self_test(driver_config(ch), context()))
+        rows = list(CanDriver.self_test(driver_config(ch, free_run_timeout_s=5.0), context()))
         rig.interlock_closed = False  # the e-stop pressed
-        opened = list(CanDriver.self_test(driver_config(ch), context()))
+        opened = list(CanDriver.self_test(driver_config(ch, free_run_timeout_s=5.0), context()))
+        settle_rows = rig.counters["syncs"]
     finally:
         rig.close()
-    assert [r[1] for r in rows] == ["ok", "ok", "ok", "ok"]
+    names = ["can layout", "can budget", "can rig answers SYNC", "can answer time"]
+    assert [r[0] for r in rows] == [*names, "can interlock"]
+    assert [r[1] for r in rows] == ["ok", "ok", "ok", "info", "ok"]
     assert "12/12 channels fresh" in rows[2][2]
+    assert rows[3][2].endswith(" ms (real-time deadline 45 ms)")  # 0.9 x 50 ms
     # default timeout: 3 x the longer of the status cycle (10 ms) and the period
     ms = f"{3 * max(0.010, PERIOD_NS * 1e-9) * 1e3:g}"
-    assert rows[3][:3] == ("can interlock", "ok", f"closed (HILRT_STATUS, timeout {ms} ms)")
-    assert opened[3][1:3] == ("fix", f"open (HILRT_STATUS, timeout {ms} ms)")
+    assert rows[4][:3] == ("can interlock", "ok", f"closed (HILRT_STATUS, timeout {ms} ms)")
+    assert opened[4][1:3] == ("fix", f"open (HILRT_STATUS, timeout {ms} ms)")
+    assert settle_rows == 2  # one SYNC per self-test
     assert not rig.enabled.any()  # the self-test never enables the amplifiers

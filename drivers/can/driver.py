@@ -43,6 +43,7 @@ kept in one class on purpose (the layout, budget, faults and bus helpers are sep
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
 from typing import Any, ClassVar
@@ -348,10 +349,17 @@ class CanDriver(DaqDriver):
     @classmethod
     def self_test(cls, config, context: DriverContext):
         """Rows for ``hilrt doctor --driver can``: DBC layout, bus budget, the bus opens,
-        and whether a SYNC is answered by the rig within the deadline."""
+        whether the rig answers a SYNC with every frame, and how long that took.
+
+        The SYNC is answered in lockstep, as in a free run: the driver waits up to
+        ``free_run_timeout_s`` for the whole answer, so "the rig answers" says whether it
+        is there and speaks the DBC, not whether this machine was idle. The answer time is
+        an ``info`` row beside the real-time deadline (``hilrt doctor``'s latency rows
+        are the verdict on timing)."""
         period_ns = context.period_ns
         with cls(config) as drv:
-            drv.configure(context)  # InputError for a bad DBC, budget or bus: the doctor says so
+            # InputError for a bad DBC, budget or bus: the doctor says so
+            drv.configure(dataclasses.replace(context, free_run=True))
             b = drv.budget
             yield (
                 "can layout",
@@ -369,6 +377,7 @@ class CanDriver(DaqDriver):
             )
             reading = Reading()
             drv.read(reading, 0, context.clock_ns())  # a SYNC; outputs stay off (inactive)
+            answer_ns = time.monotonic_ns() - reading.timestamp_ns
             drv._send_commands(zero=True)  # 0 A, amplifiers disabled
             got = int(reading.valid.sum())
             yield (
@@ -378,6 +387,14 @@ class CanDriver(DaqDriver):
                 f" ok, {drv.counters['missing_frames']} missing",
                 "" if reading.valid.all() else "check the rig node, wiring, termination, bitrate",
             )
+            if reading.valid.all():
+                yield (
+                    "can answer time",
+                    "info",
+                    f"{answer_ns * 1e-6:.1f} ms (real-time deadline "
+                    f"{drv._deadline_ns * 1e-6:g} ms)",
+                    "",
+                )
             if drv.layout.status is not None:
                 closed = reading.interlock_closed
                 seen = drv.counters["status_frames"] > 0
@@ -469,20 +486,20 @@ class CanDriver(DaqDriver):
             except Exception:
                 self.counters["decode_error"] += 1
                 continue
-            if decoded[COUNTER] != counter:
-                self.counters["stale_counter"] += 1
-                continue
-            if fresh[slot]:
-                self.counters["duplicate"] += 1
-                continue
             fields = self._sensor_fields[slot]
             bad = False
             for name, _, lo, hi in fields:
                 v = decoded[name]
                 if v < lo or v > hi:
                     bad = True
-            if bad:
+            if bad:  # bad content is a decode error whenever the frame arrives
                 self.counters["decode_error"] += 1
+                continue
+            if decoded[COUNTER] != counter:
+                self.counters["stale_counter"] += 1
+                continue
+            if fresh[slot]:
+                self.counters["duplicate"] += 1
                 continue
             for name, j, lo, hi in fields:
                 v = decoded[name]
