@@ -69,6 +69,7 @@ def run_config(folder: Path, mode: str, duration_s: float, amplitude_n: float) -
             "period_s": 4.0,
         },
         "log": {"path": f"id-{mode}.mcap"},
+        "live": {"enabled": False},  # no port shared with other runs
     }
     path = folder / f"id-{mode}.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
@@ -115,6 +116,7 @@ def can_run_config(folder: Path, duration_s: float, period_s: float, channel: st
         "period_s": period_s,
     }
     cfg["log"] = {"path": "id-can.mcap"}
+    cfg["live"] = {"enabled": False}  # no port shared with other runs
     path = folder / "id-can.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path

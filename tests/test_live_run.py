@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import re
 import signal
 import socket
@@ -30,6 +31,7 @@ from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
+from hilrt.rt.live.runtime import running
 from hilrt.tools.ops.ctl import CallFailedError, LiveClient
 
 pytestmark = pytest.mark.realtime
@@ -60,20 +62,26 @@ def _config(folder, changes=None):
 
 
 def _start(tmp_path, *extra, changes=None):
+    """The run, its log, its live port and its token (read from its runtime folder, a
+    private one: $XDG_RUNTIME_DIR, as a login session has)."""
     cfg = _config(tmp_path, changes)
     log = tmp_path / "run.mcap"
+    xdg = tmp_path / "xdg"
+    xdg.mkdir(mode=0o700)
     err = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - a file: a pipe could fill up
     proc = subprocess.Popen(
         hilrt_run_argv(str(cfg), "--log", str(log), "--quiet", *extra),
         stdout=subprocess.PIPE,
         stderr=err,
         text=True,
+        env=dict(os.environ, XDG_RUNTIME_DIR=str(xdg)),
     )
     deadline = time.monotonic() + 60
     while True:
         m = PORT_LINE.search((tmp_path / "stderr.txt").read_text())
         if m:
-            return proc, log, int(m.group(1))
+            (entry,) = (e for e in running(xdg / "hilrt") if e.pid == proc.pid)
+            return proc, log, int(m.group(1)), entry.token()
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             raise AssertionError((tmp_path / "stderr.txt").read_text())
@@ -107,13 +115,14 @@ def live_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("liverun")
     ctrl = tmp / CONTROLLER_5KHZ.name  # a copy: its margins are edited before a reload
     ctrl.write_text(CONTROLLER_5KHZ.read_text("utf-8"), "utf-8")
-    proc, log, port = _start(tmp, changes={"controller": str(ctrl)})
+    proc, log, port, token = _start(tmp, changes={"controller": str(ctrl)})
     url = f"ws://127.0.0.1:{port}"
     seen = {"ctrl": ctrl}
     try:
         # the stalled client's receive buffer fixed small: with the kernel's autotuning
         # (up to net.ipv4.tcp_rmem's max, 32 MB here) a 10 s stall may fit in it, lossless
-        a, b = LiveClient(url), LiveClient(url)
+        # a and b command with the run's token, as hilrt ctl would; slow only watches
+        a, b = LiveClient(url, token=token), LiveClient(url, token=token)
         slow = LiveClient(url, recv_buffer_bytes=64 * 1024)
         for c in (a, b):
             for topic in (TICK, ls.EVENTS_TOPIC, ls.SCOPE_TOPIC):
@@ -171,6 +180,13 @@ def live_run(tmp_path_factory):
         slow.paused.set()  # stops reading its socket for 10 s
         time.sleep(10.0)
         slow.paused.clear()
+        # it reads on until it has caught up with what a had read by then (its backlog, then
+        # the gap the server left in it), however slowly this host lets it read
+        caught_up = a.last_seq(TICK)
+        deadline = time.monotonic() + 60
+        while slow.last_seq(TICK) < caught_up:
+            assert time.monotonic() < deadline and not slow.closed, "stalled client never read on"
+            time.sleep(0.05)
         seen["disarm"] = b.call("disarm")["state"]
         _wait_state(a, "DISARMED")
         time.sleep(0.3)
@@ -254,7 +270,7 @@ def test_live_stats_as_the_logger_computes_them(live_run):
 
 def test_refused_commands_name_the_reason(live_run):
     r = live_run["refusals"]
-    assert "loop refused" in r[0] and "not supported" in r[0]
+    assert "is not this run's controller file" in r[0] and "/nonexistent/ctrl.yaml" in r[0]
     assert "above the maximum" in r[1]
     assert "above the maximum" in r[2]
 
@@ -291,7 +307,7 @@ def test_output_scale_arm_disarm_applied_in_the_log(live_run):
     assert any(
         re.fullmatch(r"client \d+", n) and "set output_scale = 0.5 (applied)" in m for n, m in texts
     ), texts
-    assert any("arm" in m and "applied" in m for _, m in texts)
+    assert any('): arm {"ok": true' in m for _, m in texts), texts
     assert any("disarm" in m for _, m in texts)
     assert any("reload_controller refused" in m for _, m in texts)
 
@@ -345,7 +361,7 @@ def test_a_stalled_client_costs_the_log_nothing(live_run):
     assert rows[addr["slow"]]["messages_dropped"] > 0
 
 
-def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):
+def test_port_in_use_exits_2_before_a_log_is_opened(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -357,10 +373,11 @@ def test_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):
             ),
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    warn = [ln for ln in r.stderr.splitlines() if "live view off" in ln]
-    assert len(warn) == 1 and "in use" in warn[0], r.stderr
-    assert len(read_log(tmp_path / "x.mcap").ticks) == 2501
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "live.port" in lines[0] and f"127.0.0.1:{port}" in lines[0], lines
+    assert str(tmp_path / "run.yaml") in lines[0]
+    assert not (tmp_path / "x.mcap").exists()
 
 
 def test_no_live_starts_no_server(tmp_path):

@@ -41,7 +41,7 @@ PERIOD_S = 2e-4
 def _cfg(folder: Path, changes: dict) -> RunConfig:
     """The bench demo with ``changes``, written to folder/run.yaml and loaded (its text is
     what the log embeds)."""
-    return load_run_config(write_config(folder, changes))
+    return load_run_config(write_config(folder, {"live": {"enabled": False}, **changes}))
 
 
 # ---------------------------------------------------------------- resonance reduction

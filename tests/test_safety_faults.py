@@ -23,7 +23,8 @@ from hilrt.rt.run.session import EXIT_SAFETY_STOP, execute, exit_status
 
 def _cfg(tmp_path: Path, changes: dict | None = None, duration_s: float = 0.2):
     log = tmp_path / "run.mcap"
-    cfg = load_run_config(write_config(tmp_path, {"log": {"path": str(log)}, **(changes or {})}))
+    base = {"log": {"path": str(log)}, "live": {"enabled": False}}  # no port shared with others
+    cfg = load_run_config(write_config(tmp_path, {**base, **(changes or {})}))
     cfg.free_run, cfg.duration_s = True, duration_s
     return cfg, log
 

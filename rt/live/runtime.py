@@ -93,10 +93,11 @@ def unregister(entry: RunEntry) -> None:
         (d / name).unlink(missing_ok=True)
 
 
-def running() -> list[RunEntry]:
-    """The registered runs whose process is alive, by pid."""
+def running(folder: Path | None = None) -> list[RunEntry]:
+    """The registered runs whose process is alive, by pid (in ``folder``, default the
+    runtime folder)."""
     try:
-        d = runtime_dir(create=False)
+        d = runtime_dir(create=False) if folder is None else folder
     except InputError:
         return []
     out = []

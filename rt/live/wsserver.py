@@ -29,6 +29,7 @@ import collections
 import contextlib
 import hmac
 import json
+import socket
 import ssl
 import struct
 import tempfile
@@ -49,6 +50,10 @@ OP_SERVICE_RESPONSE = 3
 STATUS_INFO, STATUS_WARNING, STATUS_ERROR = 0, 1, 2
 CLOSE_TIMEOUT_S = 2.0
 """How long a closing handshake may take before the socket is dropped."""
+SEND_BUFFER_BYTES = 128 * 1024
+"""Each client socket's kernel send buffer (SO_SNDBUF; the kernel doubles it). Fixed, not
+autotuned (up to tcp_wmem's max, megabytes): what a slow client cannot take waits in its
+counted queue, where the oldest is dropped, not unseen in the kernel for seconds."""
 
 
 @dataclass(frozen=True)
@@ -255,6 +260,9 @@ class FoxgloveServer:
         return None
 
     async def _handler(self, ws) -> None:
+        sock = ws.transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         req = ws.request
         token = presented_token(req.path, req.headers)
         with self._lock:

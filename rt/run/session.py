@@ -99,7 +99,7 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     from hilrt.rt.core.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
-    from hilrt.rt.log.output import check_output_file, check_writable_folder
+    from hilrt.rt.log.output import check_free_space, check_output_file, check_writable_folder
 
     if not cfg.log_enabled:
         return None
@@ -108,9 +108,12 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     plant_path = attachments.get("plant.yaml")
     inputs = [p for p in (cfg.source, cfg.controller_path, *attachments.values()) if p]
     if out.endswith("/") or cfg.log_rotate_s or cfg.log_rotate_bytes:
-        check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
+        folder = Path(out)
+        check_writable_folder(folder, "log.path")  # time-named files: never an old one
     else:
+        folder = Path(out).parent
         check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
+    check_free_space(folder, cfg.log_min_free_bytes, cfg.source, "log.min_free_mb")
     _remove_stale_segments()  # after the last check: bad input stays one line on stderr
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
@@ -231,8 +234,8 @@ def summary_lines(cfg, result) -> list[str]:
         )
         if s.get("discarded_disk_full"):
             lines.append(
-                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk ran low "
-                "(disk_policy stop_logging)"
+                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk "
+                + ("was full" if s.get("disk_full") else "ran low (disk_policy stop_logging)")
             )
         if not s.get("finished"):
             lines.append(f"log: NOT finished: {s.get('reason', '?')}; run hilrt recover on it")

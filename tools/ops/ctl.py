@@ -177,6 +177,10 @@ class LiveClient:
             self.lost[topic] = self.lost.get(topic, 0) + seq - last - 1
         self._seq[topic] = seq
 
+    def last_seq(self, topic: str) -> int:
+        """The ``seq`` of the newest message of ``topic`` read so far (0: none yet)."""
+        return self._seq.get(topic, 0)
+
     # ------------------------------------------------------------ requests
     def _id(self) -> int:
         with self._lock:
