@@ -81,6 +81,26 @@ def test_sensor_errors_are_gain_bias_and_linear_drift():
     assert np.all(np.abs(r.sensitivity - 1) <= 0.1)
 
 
+def test_fixed_bias_sensitivity_and_a_bias_step_are_what_was_given():
+    n, step_at = 100, 40
+    bias = [0.01 * (j + 1) for j in range(N_SENSED)]
+    rel = [0.02 * (j - 4) for j in range(N_SENSED)]
+    cfg = {
+        "accel_bias_mps2": bias,
+        "accel_sensitivity_rel": rel,
+        "accel_bias_step": {"channel": "leg2_accel", "at_s": step_at * T, "step_mps2": 0.098},
+    }
+    drv, got = _drive(cfg, np.zeros((n, 6)))
+    np.testing.assert_array_equal(drv.realism.sensitivity, 1.0 + np.array(rel))
+    expected = np.tile(bias, (n, 1))
+    expected[step_at + 1 :, 1] += 0.098  # the reading after tick step_at on
+    np.testing.assert_allclose(got[:, :N_SENSED], expected, atol=1e-12)
+    # the other draws of the seed are unchanged by fixing these (the same stream)
+    drawn = _drive({"accel_bias_mps2": 0.05, "force_constant_rel": 0.1}, np.zeros((2, 6)))
+    fixed = _drive({"accel_bias_mps2": bias, "force_constant_rel": 0.1}, np.zeros((2, 6)))
+    np.testing.assert_array_equal(drawn[0].realism.force_factor, fixed[0].realism.force_factor)
+
+
 def test_same_seed_same_draws_and_activate_restarts():
     cfg = {"accel_bias_mps2": 0.05, "force_constant_rel": 0.1, "actuation_latency_ticks": 0.3}
     currents = np.random.default_rng(5).uniform(-0.3, 0.3, (30, 6))
@@ -101,6 +121,13 @@ def test_same_seed_same_draws_and_activate_restarts():
         ({"force_constant_rel": 0.9}, "driver.realism.force_constant_rel"),
         ({"seed": "x"}, "driver.realism.seed"),
         ([1], "driver.realism"),
+        ({"accel_bias_mps2": [0.1] * 6}, "driver.realism.accel_bias_mps2"),
+        (
+            {"accel_sensitivity_rel": [0.0] * 8 + [0.7]},
+            r"driver.realism.accel_sensitivity_rel\[8\]",
+        ),
+        ({"accel_bias_step": {"channel": "leg9", "at_s": 0, "step_mps2": 1}}, "channel"),
+        ({"accel_bias_step": {"channel": "leg1_accel", "at_s": 1}}, "step_mps2"),
     ],
 )
 def test_bad_realism_names_the_field(cfg, field):

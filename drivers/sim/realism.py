@@ -5,9 +5,13 @@ simulator (``driver.rig.realism``), all optional (absent = the ideal plant)::
 
     realism:
       seed: 3                          # draws below (default: derived from the driver seed)
-      accel_bias_mps2: 0.05            # per measured channel: bias ~ N(0, this), fixed per run
+      accel_bias_mps2: 0.05            # per measured channel: bias ~ N(0, this), fixed per run;
+                                       # or 9 values (legs, payload x y z): those biases
       accel_drift_mps2_per_s: 1.0e-4   # per channel: linear drift rate ~ N(0, this)
-      accel_sensitivity_rel: 0.03      # per channel: gain 1 + U(-this, this)
+      accel_sensitivity_rel: 0.03      # per channel: gain 1 + U(-this, this); or 9 values:
+                                       # gains 1 + those
+      accel_bias_step: {channel: leg2_accel, at_s: 1.5, step_mps2: 0.098}
+                                       # that channel's bias steps by step_mps2 at at_s
       force_constant_rel: 0.1          # per leg: k_M factor 1 + U(-this, this)
       actuation_latency_ticks: 0.8     # the command lands this many periods late (fractional);
                                        # or 6 values, one per leg (the CAN rig's bus timing)
@@ -23,6 +27,8 @@ applied force. The latency is exact: a command u[j] applied from (j + d) T on gi
 at kT sees the force then in effect. With one latency per leg, each leg's column of
 ``B0`` and its ``m`` are its own. The anti-alias filter is folded into the continuous
 plant before discretisation (:mod:`hilrt.drivers.sim.antialias`), so it is exact too.
+A list of nine values for a bias or a sensitivity fixes those channels instead of drawing
+them (the draws are still made, so the other draws of a seed do not change).
 Everything is drawn once per run from the seeded stream, so the same config and seed
 give the same run; the per-tick path allocates nothing.
 """
@@ -39,7 +45,7 @@ from hilrt.drivers.sim.antialias import MAX_ORDER, with_anti_alias
 from hilrt.rt.core.sampled import FORCE_SLICE, delayed_zoh
 from hilrt.rt.driver.interface import N_READING
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import N_LEGS
+from hilrt.rt.formats.channels import N_LEGS, READING_CHANNELS
 from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.rt.validate import Fields, number
 
@@ -51,10 +57,14 @@ REALISM_KEYS = (
     "force_constant_rel",
     "actuation_latency_ticks",
     "anti_alias",
+    "accel_bias_step",
 )
 SCALAR_KEYS = REALISM_KEYS[1:5]
 """The keys holding one number each (bounds in :func:`parse_realism`)."""
+PER_CHANNEL_KEYS = ("accel_bias_mps2", "accel_sensitivity_rel")
+"""Of those, the keys that also take one value per measured channel (fixed, not drawn)."""
 ANTI_ALIAS_KEYS = ("cutoff_hz", "order")
+BIAS_STEP_KEYS = ("channel", "at_s", "step_mps2")
 N_SENSED = 9
 """Measured channels the errors apply to: 6 legs + 3 payload (READING order)."""
 MAX_LATENCY_TICKS = 10.0
@@ -68,24 +78,38 @@ class Realism:
         params: Mapping[str, Any],
         seed: int | np.random.SeedSequence,
         anti_alias: tuple[float, int] | None = None,
+        bias_step: tuple[int, float, float] | None = None,
     ):
         self.params = dict(params)
         self.anti_alias = anti_alias
         """(cutoff Hz, Butterworth order) of the ADC's anti-alias filter; None: none."""
+        self.bias_step = bias_step
+        """(measured channel, time s, step m/s^2) of a bias step; None: none."""
         rng = np.random.Generator(np.random.PCG64(seed))
-        self.bias_mps2 = rng.standard_normal(N_SENSED) * self.params["accel_bias_mps2"]
+        b = np.asarray(self.params["accel_bias_mps2"], float)
+        self.bias_mps2 = rng.standard_normal(N_SENSED) * (b if b.ndim == 0 else 0.0)
+        if b.ndim:
+            self.bias_mps2[:] = b
         self.drift_mps2_per_s = (
             rng.standard_normal(N_SENSED) * self.params["accel_drift_mps2_per_s"]
         )
-        s = self.params["accel_sensitivity_rel"]
-        self.sensitivity = 1.0 + rng.uniform(-s, s, N_SENSED)
+        s = np.asarray(self.params["accel_sensitivity_rel"], float)
+        s_draw = float(s) if s.ndim == 0 else 0.0
+        self.sensitivity = 1.0 + rng.uniform(-s_draw, s_draw, N_SENSED)
+        if s.ndim:
+            self.sensitivity[:] = 1.0 + s
         k = self.params["force_constant_rel"]
         self.force_factor = 1.0 + rng.uniform(-k, k, N_LEGS)
         self.latency_ticks = np.broadcast_to(
             np.asarray(self.params.get("actuation_latency_ticks", 0.0), float), (N_LEGS,)
         ).copy()
         """Extra actuation latency of each leg, periods (>= 0, fractional)."""
-        self.senses = bool(np.any(self.bias_mps2) or np.any(self.drift_mps2_per_s) or s > 0.0)
+        self.senses = bool(
+            np.any(self.bias_mps2)
+            or np.any(self.drift_mps2_per_s)
+            or np.any(self.sensitivity != 1.0)
+            or bias_step is not None
+        )
         self.spreads = k > 0.0
         self.delays = bool(np.any(self.latency_ticks > 0.0))
         # full-reading arrays (base channels: gain 1, offset 0), so sense() never slices
@@ -94,6 +118,9 @@ class Realism:
         self._offset = np.zeros(N_READING)
         self._drift_step = np.zeros(N_READING)
         self._scale = 1.0
+        self._step_tick = -1
+        self._step_value = 0.0
+        self._sensed = 0
         self._hist = np.zeros((0, N_LEGS))
         self._du = np.zeros(N_LEGS)
         self._dx = np.zeros(0)
@@ -114,6 +141,9 @@ class Realism:
         """Bind to a DiscretePlant stepped at ``period_s``; readings in ``units_per_mps2``."""
         self._scale = float(units_per_mps2)
         self._drift_step[:N_SENSED] = self.drift_mps2_per_s * period_s * self._scale
+        if self.bias_step is not None:
+            self._step_tick = round(self.bias_step[1] / period_s)
+            self._step_value = self.bias_step[2] * self._scale
         self.plant = plant
         if self.delays:
             f = plant.plant
@@ -138,6 +168,7 @@ class Realism:
     def reset(self) -> None:
         """Start of a run: offsets at their bias, no command history."""
         self._offset[:N_SENSED] = self.bias_mps2 * self._scale
+        self._sensed = 0
         self._hist[:] = 0.0
         self._k = 0
 
@@ -148,6 +179,9 @@ class Realism:
         }
         if self.anti_alias is not None:
             params["anti_alias"] = {"cutoff_hz": self.anti_alias[0], "order": self.anti_alias[1]}
+        if self.bias_step is not None:
+            ch, at, step = self.bias_step
+            params["accel_bias_step"] = {"channel": ch, "at_s": at, "step_mps2": step}
         return {
             "realism": params,
             "realism_bias_mps2": [float(v) for v in self.bias_mps2],
@@ -165,6 +199,9 @@ class Realism:
         np.multiply(values, self._gain, out=values)
         np.add(values, self._offset, out=values)
         np.add(self._offset, self._drift_step, out=self._offset)
+        if self._sensed == self._step_tick:  # the bias step: from the next reading on
+            self._offset[self.bias_step[0]] += self._step_value
+        self._sensed += 1
 
     def actuate(self, force_n: np.ndarray) -> None:
         """Apply this tick's commanded forces (N, in ``plant.force_n`` order) and step the plant.
@@ -211,7 +248,11 @@ def parse_realism(
     params: dict[str, Any] = {}
     for key in SCALAR_KEYS:
         hi = 0.5 if key.endswith("_rel") else math.inf
-        params[key] = f.number(key, 0.0, lo=0.0, hi=hi)
+        value = f.raw(key, 0.0)
+        if key in PER_CHANNEL_KEYS and isinstance(value, list | tuple):
+            params[key] = _per_channel(value, source, f.field(key), hi)
+        else:
+            params[key] = f.number(key, 0.0, lo=0.0, hi=hi)
     params["actuation_latency_ticks"] = parse_latency(
         f.raw("actuation_latency_ticks", 0.0), source, f.field("actuation_latency_ticks")
     )
@@ -220,12 +261,27 @@ def parse_realism(
         aa = f.sub("anti_alias", ANTI_ALIAS_KEYS)
         order = aa.number("order", 2, lo=1, hi=MAX_ORDER, integer=True)
         anti_alias = (aa.positive("cutoff_hz"), order)
+    bias_step = None
+    if f.raw("accel_bias_step", None) is not None:
+        st = f.sub("accel_bias_step", BIAS_STEP_KEYS)
+        names = [c.name for c in READING_CHANNELS[:N_SENSED]]
+        ch = st.raw("channel", None)
+        if ch not in names:
+            raise InputError(source, st.field("channel"), f"must be one of {names}, got {ch!r}")
+        bias_step = (names.index(ch), st.number("at_s", lo=0.0), st.number("step_mps2"))
     s = cfg.get("seed")
     if s is not None:
         if isinstance(s, bool) or not isinstance(s, int) or s < 0:
             raise InputError(source, f"{field}.seed", f"must be an integer >= 0, got {s!r}")
         seed = s
-    return Realism(params, seed, anti_alias)
+    return Realism(params, seed, anti_alias, bias_step)
+
+
+def _per_channel(value: list | tuple, source: str | None, field: str, hi: float) -> list[float]:
+    """One fixed value per measured channel (legs, then payload x, y, z)."""
+    if len(value) != N_SENSED:
+        raise InputError(source, field, f"must be one number or {N_SENSED}, got {len(value)}")
+    return [number(v, source, f"{field}[{i}]", lo=-hi, hi=hi) for i, v in enumerate(value)]
 
 
 def parse_latency(value: Any, source: str | None, field: str) -> float | list[float]:
