@@ -36,6 +36,25 @@ def check_writable_folder(folder: Path, field: str) -> None:
         raise InputError(folder, field, f"folder not writable: {exc.strerror}") from None
 
 
+def check_free_space(folder: Path, min_free_bytes: int, source, field: str) -> None:
+    """At least ``min_free_bytes`` free to unprivileged writers on ``folder``'s filesystem
+    (the disk guard's own measure), else InputError naming ``field`` and the free space."""
+    if min_free_bytes <= 0:
+        return
+    try:
+        sv = os.statvfs(folder)
+    except OSError as exc:
+        raise InputError(folder, field, f"cannot check free space: {exc.strerror}") from None
+    free = sv.f_bavail * sv.f_frsize
+    if free < min_free_bytes:
+        raise InputError(
+            source,
+            field,
+            f"{min_free_bytes / 1e6:g} MB must be free on the log's filesystem, "
+            f"{folder} has {free / 1e6:.1f} MB free: refused",
+        )
+
+
 def check_output_file(
     path: Path, field: str, *, overwrite: bool, inputs: Iterable[Path] = ()
 ) -> None:

@@ -19,6 +19,10 @@ statistics :mod:`hilrt.rt.log.stats`'. The logger process:
 - guards free disk space (``min_free_bytes``): policy ``stop_logging`` (finish the
   file, discard and count what follows) or ``stop_loop`` (set the loop-stop flag
   in the ring header, keep logging until the loop stops);
+- treats a full disk (a write fails with ENOSPC or EDQUOT) as a logged, counted stop
+  whatever the policy: a ``disk_low`` event, the loop-stop flag, the file finished
+  from what is in memory (in the room :class:`McapLogFile` keeps reserved), what
+  follows discarded and counted;
 - pets systemd's watchdog (:class:`hilrt.rt.core.sdnotify.HeartbeatWatchdog`) only while
   the loop's heartbeat counter advances, and logs a ``heartbeat_stall`` event when
   it stops for ``heartbeat_timeout_s``;
@@ -40,7 +44,7 @@ import traceback
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
@@ -64,6 +68,8 @@ from hilrt.rt.run.children import CHILD_IGNORED_SIGNALS
 """Signals the logger process ignores (inherited as "ignore" from its start on)."""
 
 T = TypeVar("T")
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+"""A write's errors that mean the log's filesystem is full (a stop, not a failure)."""
 MAX_SAME_NAME = 100
 """Time-named files of one second in one folder (``_01`` .. ``_99``) before a refusal."""
 
@@ -134,6 +140,9 @@ class LoggerProcess:
         self.ev_drops_reported = 0
         self.logging_enabled = True
         self.disk_low = False
+        self.disk_full = False
+        self.unfinished = False
+        """A file could not be finished (its summary did not fit on a full disk)."""
         self.reason = ""
         self.hb_last = ticks.heartbeat
         self.hb_mono = time.monotonic()
@@ -288,10 +297,22 @@ class LoggerProcess:
             return n
         log_times = st["t_ns"] + np.int64(self.offset_ns)
         np.maximum(log_times, 0, out=log_times)
-        self.file.write_ticks(raw, log_times.astype(np.uint64), ticks)
-        self.last_tick_log_time = int(log_times[-1])
-        self.messages[ls.TICK_TOPIC] += n
-        self.ticks_written += n
+        f, full = self.file, None
+        before = f.ticks
+        try:
+            f.write_ticks(raw, log_times.astype(np.uint64), ticks)
+        except OSError as exc:
+            if exc.errno not in DISK_FULL_ERRNOS:
+                raise
+            full = exc
+        written = f.ticks - before
+        if written:
+            self.last_tick_log_time = int(log_times[written - 1])
+        self.messages[ls.TICK_TOPIC] += written
+        self.ticks_written += written
+        self.discarded += n - written
+        if full is not None:
+            self.stop_disk_full(full)
         return n
 
     def log_now(self) -> int:
@@ -382,6 +403,44 @@ class LoggerProcess:
             self.close_file()
             self.logging_enabled = False
 
+    def flush_file(self) -> None:
+        """Make the file durable up to here; a full disk is :meth:`stop_disk_full`."""
+        if self.file is None:
+            return
+        try:
+            self.file.flush()
+        except OSError as exc:
+            if exc.errno not in DISK_FULL_ERRNOS:
+                raise
+            self.stop_disk_full(exc)
+
+    def stop_disk_full(self, exc: OSError) -> None:
+        """The disk is full: log it, ask the loop to stop (0 A), finish the file from
+        what is in memory and discard (count) every tick that follows."""
+        self.disk_low = self.disk_full = True
+        try:
+            sv = os.statvfs(Path(self.files[-1]).parent)
+            free = float(sv.f_bavail * sv.f_frsize)
+        except OSError:
+            free = 0.0
+        self.ticks_ring.request_loop_stop(LOOP_STOP_DISK_LOW)
+        self.log_event(
+            self.log_now(),
+            ls.EV_DISK_LOW,
+            0,
+            free,
+            text=f"disk full ({exc.strerror}): loop asked to stop, file finished, "
+            "further ticks discarded (counted)",
+        )
+        self.reason = "disk full"
+        self.write_stats()
+        try:
+            self.close_file()
+        except OSError as late:
+            self.unfinished = True
+            self.console(logging.ERROR, f"log file not finished on the full disk: {late}")
+        self.logging_enabled = False
+
     def maybe_rotate(self) -> None:
         f = self.file
         if f is None:
@@ -395,7 +454,13 @@ class LoggerProcess:
         self.reason = "rotation"
         self.close_file()
         self.reason = ""
-        self.open_file()
+        try:
+            self.open_file()
+        except OSError as exc:
+            if exc.errno not in DISK_FULL_ERRNOS:
+                raise
+            self.stop_disk_full(exc)
+            return
         nxt = -1 if self.stats.last_tick is None else self.stats.last_tick + 1
         self.log_event(self.log_now(), ls.EV_ROTATED, self.file_index - 1, float(nxt))
 
@@ -424,8 +489,7 @@ class LoggerProcess:
             if now >= next_flush:
                 self.check_drops()
                 self.check_heartbeat(stopping)
-                if self.file is not None:
-                    self.file.flush()
+                self.flush_file()
                 self.check_disk()
                 self.maybe_rotate()
                 next_flush = now + c.flush_interval_s
@@ -436,12 +500,13 @@ class LoggerProcess:
                 break
             if n == 0:
                 time.sleep(c.poll_interval_s)
-        self.reason = "parent died" if parent_dead else "stop requested"
+        if not self.disk_full:
+            self.reason = "parent died" if parent_dead else "stop requested"
         self.check_drops()
         self.log_event(self.log_now(), ls.EV_LOGGER_STOP, 0, 0.0, text=self.reason)
         self.write_stats()
         self.close_file()
-        return self.summary(finished=True)
+        return self.summary(finished=not self.unfinished)
 
     def summary(self, finished: bool, error: str = "") -> dict[str, Any]:
         return {
@@ -455,6 +520,7 @@ class LoggerProcess:
             "tick_gaps": self.stats.gaps_total,
             "discarded_disk_full": self.discarded,
             "disk_low": self.disk_low,
+            "disk_full": self.disk_full,
             "files": list(self.files),
             "mono_to_realtime_offset_ns": self.offset_ns,
             "watchdog_pings": 0 if self.watchdog is None else self.watchdog.pings,
@@ -483,19 +549,31 @@ def logger_main(
         with contextlib.suppress(OSError):
             conn.send(("input_error", (exc.filename, "output", "file exists (not overwritten)")))
         sys.exit(2)
-    except BaseException as exc:
-        ticks.set_consumer_state(CONSUMER_FAILED)
-        ticks.request_loop_stop(LOOP_STOP_LOGGER_FAILED)
-        err = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-        with contextlib.suppress(Exception):
-            logger.reason = "failed"
-            logger.close_file()
+    except OSError as exc:
+        if exc.errno not in DISK_FULL_ERRNOS or logger.files:
+            _failed(logger, ticks, conn, exc)
+        ticks.set_consumer_state(CONSUMER_FAILED)  # before the first file: nothing started
         with contextlib.suppress(OSError):
-            conn.send(("error", err))
-            conn.send(("summary", logger.summary(finished=False, error=err)))
-        traceback.print_exc()
-        sys.exit(1)
+            conn.send(("input_error", (cfg.output, "log.path", f"cannot start: {exc.strerror}")))
+        sys.exit(2)
+    except BaseException as exc:
+        _failed(logger, ticks, conn, exc)
     ticks.set_consumer_state(CONSUMER_FINISHED)
     with contextlib.suppress(OSError):
         conn.send(("summary", summary))
     conn.close()
+
+
+def _failed(logger: LoggerProcess, ticks: ShmRing, conn, exc: BaseException) -> NoReturn:
+    """The logger failed: the loop is asked to stop, the file finished if it can be; exit 1."""
+    ticks.set_consumer_state(CONSUMER_FAILED)
+    ticks.request_loop_stop(LOOP_STOP_LOGGER_FAILED)
+    err = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+    with contextlib.suppress(Exception):
+        logger.reason = "failed"
+        logger.close_file()
+    with contextlib.suppress(OSError):
+        conn.send(("error", err))
+        conn.send(("summary", logger.summary(finished=False, error=err)))
+    traceback.print_exc()
+    sys.exit(1)
