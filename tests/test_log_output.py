@@ -4,9 +4,6 @@ is refused unless --overwrite, a file the run reads always; an unwritable log fo
 
 from __future__ import annotations
 
-from pathlib import Path
-from types import SimpleNamespace
-
 import yaml
 from loop_support import CONTROLLER_5KHZ, run_hilrt, write_config
 
@@ -75,24 +72,30 @@ def test_embedded_run_config_is_the_effective_one(tmp_path):
     assert not (tmp_path / "somewhere").exists()
 
 
-def test_default_log_names_never_collide(tmp_path, monkeypatch):
+def test_default_log_name_taken_at_open_gives_the_next_free_name(tmp_path, monkeypatch):
+    """No --log: the default time-named file is created with O_EXCL, so a name taken
+    at the moment of opening (here: a dangling link, which "exists" only to open(2))
+    gives the next free name instead of a refusal."""
     import datetime as dt
+    import time
 
-    from hilrt.rt.run import session
+    from mcap.reader import make_reader
 
-    fixed = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
-
-    class FixedNow:
-        @staticmethod
-        def now(tz):
-            return fixed
-
-    clock = SimpleNamespace(UTC=dt.UTC, datetime=FixedNow)
-
-    monkeypatch.setattr(session, "default_log_dir", lambda: tmp_path)
-    monkeypatch.setattr(session, "_dt", clock)
-    first = Path(session._default_log_path())
-    assert first == tmp_path / "hilrt-20260102T030405Z.mcap"
-    first.write_bytes(b"a run")
-    second = Path(session._default_log_path())
-    assert second == tmp_path / "hilrt-20260102T030405Z_01.mcap"
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    now = time.time()
+    taken = []
+    for s in range(-5, 300):  # every name of the next minutes: held by someone else
+        stamp = dt.datetime.fromtimestamp(now + s, dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        link = logs / f"hilrt-{stamp}.mcap"
+        link.symlink_to(tmp_path / "elsewhere" / link.name)
+        taken.append(link)
+    monkeypatch.setenv("LOGS_DIRECTORY", str(logs))
+    done = run_hilrt(str(write_config(tmp_path)), *ARGS)
+    assert done.returncode == 0, done.stderr
+    made = [p for p in logs.iterdir() if not p.is_symlink()]
+    assert len(made) == 1 and made[0].name.endswith("_01.mcap"), made
+    assert made[0].with_name(made[0].name.replace("_01", "")) in taken
+    with open(made[0], "rb") as f:
+        assert make_reader(f).get_summary() is not None  # finished
+    assert all(p.is_symlink() for p in taken) and not (tmp_path / "elsewhere").exists()

@@ -10,7 +10,6 @@ run, summary printed, exit status). This module imports nothing heavy at import 
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
 import sys
 from pathlib import Path
@@ -31,18 +30,6 @@ def pin_math_threads() -> None:
     the libraries read these variables when they load."""
     for name in MATH_THREADS_ENV:
         os.environ.setdefault(name, "1")
-
-
-def _default_log_path() -> str:
-    """logs/hilrt-<UTC start>.mcap, with _01, _02 ... when a run in the same second has it
-    (an existing log is never replaced)."""
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    path = default_log_dir() / f"hilrt-{stamp}.mcap"
-    k = 0
-    while path.exists():
-        k += 1
-        path = path.with_name(f"hilrt-{stamp}_{k:02d}.mcap")
-    return str(path)
 
 
 def load_config(
@@ -103,7 +90,9 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
 
     if not cfg.log_enabled:
         return None
-    out = cfg.log_path or _default_log_path()
+    # by default, a time-named file in the default folder: the logger takes the first free
+    # name (hilrt-<UTC start>.mcap, _01, ...) atomically, so runs in one second never collide
+    out = cfg.log_path or f"{default_log_dir()}/"
     attachments = parts.driver.attachments()
     plant_path = attachments.get("plant.yaml")
     inputs = [p for p in (cfg.source, cfg.controller_path, *attachments.values()) if p]
