@@ -3,7 +3,7 @@ tick by tick in Python, with the same records to the bit.
 
 ``hilrt run --free-run --no-log`` (offline studies) runs here when :func:`refusal` finds
 nothing the kernel (rt/core/kernel.c, :mod:`hilrt.rt.core.kernel`) lacks. Between batches the loop's
-own Python tick (:meth:`hilrt.rt.core.loop.Loop._run_ticks`) runs every tick the kernel must
+own Python tick (:meth:`hilrt.rt.core.loop.Loop.run_ticks`) runs every tick the kernel must
 not: while the supervisor is not quiet (arming ramp, stopping, a fault or saturation
 being counted), at an injected fault, on a request (signal, reload, arm), and any tick
 with a non-finite reading or controller output. A batch ends at the driver's next block
@@ -184,13 +184,17 @@ def bind_fused(loop, step: kn.TickStep) -> None:
     step.bind_fused(view, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
 
 
+def next_norm_check(ticks: int) -> int:
+    """The tick count after which the state-norm watchdog next looks, with ``ticks`` done:
+    the first multiple of 16 above it."""
+    return (ticks // 16 + 1) * 16
+
+
 def run_batched(loop, n_ticks: int, status_every: int) -> int:
-    """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop._run_ticks` would, the
+    """Run up to ``n_ticks`` (-1: until stopped) as :meth:`Loop.run_ticks` would, the
     quiet stretches in the kernel. Returns the stop reason."""
     kernel = kn.load()
     assert kernel is not None
-    from hilrt.rt.core.loop import next_norm_check
-
     parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
     ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
     records = loop.batch_records
@@ -212,7 +216,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     counters = loop.counters
     comp, comp_mask = loop.compute_record, len(loop.compute_record) - 1
     mono = time.monotonic_ns
-    loop._init_record()
+    loop.init_record()
     k = loop.ticks
     end = -1 if n_ticks < 0 else k + n_ticks
     next_status = (k // status_every + 1) * status_every
@@ -223,7 +227,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         if records is not None:
             limit = 1
         k0 = k
-        loop._run_ticks(limit, status_every)
+        loop.run_ticks(limit, status_every)
         k = loop.ticks
         if records is not None and k > k0:
             records[k0] = rec.buf
@@ -251,7 +255,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         n = min(n, next_status - k)
         if end >= 0:
             n = min(n, end - k)
-        loop._init_record()  # the state, scale and mode a Python tick would record now
+        loop.init_record()  # the state, scale and mode a Python tick would record now
         p[kn.P.RECOUT] = 0 if records is None else records[k:].ctypes.data
         t0 = view.t0_ns + (tick - k) * period  # the driver counts its own ticks
         w[kn.W.I0], w[kn.W.K0], w[kn.W.T0] = i0, k, t0
@@ -279,7 +283,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             sup.event(k, STATE_NORM, float(np.sqrt(f[kn.F.NORM2])))
         if k >= next_status:
             next_status = k + status_every
-            loop._status_update(k, counters)
+            loop.status_update(k, counters)
         if reason in (kn.R.SENSOR, kn.R.OUTPUT):  # that tick is the Python tick's
             python_ticks(1)
     loop.ticks = k

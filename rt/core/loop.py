@@ -8,7 +8,7 @@ output guard + scale + amplifier are one C call each (:class:`hilrt.rt.core.kern
 :func:`hilrt.rt.core.batch.tick_refusal` says when not), with the same records to the bit; with
 the sim driver a quiet tick is one fused C call from the read to the log hand-off
 (``hilrt_tick_fused``, :func:`hilrt.rt.core.batch.fused_refusal`; docs/architecture.md).
-The per-tick body (:meth:`Loop._run_ticks`) touches only preallocated buffers: the tick record
+The per-tick body (:meth:`Loop.run_ticks`) touches only preallocated buffers: the tick record
 (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
 command, so handing a tick to the logger is one copy into shared memory. No logging call,
 no f-string, no lock, no thread in this process.
@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from hilrt.rt.core import batch
 from hilrt.rt.core import kernel as kn
 from hilrt.rt.core import supervisor as sv
 from hilrt.rt.core.amplifier_limits import SlewLimit, ThermalLimit
@@ -457,8 +458,10 @@ class Loop:
             self.stop_request = reason
 
     # ---------------------------------------------------------------- the hot path
-    def _run_ticks(self, n_ticks: int, status_every: int) -> int:
-        """Run up to n_ticks (-1: until stopped). Returns the stop reason."""
+    def run_ticks(self, n_ticks: int, status_every: int) -> int:
+        """Run up to n_ticks (-1: until stopped) tick by tick: the loop's own tick, the
+        real-time path and the batch path's ticks between batches
+        (:func:`hilrt.rt.core.batch.run_batched`). Returns the stop reason."""
         rec, reading, command = self.rec, self.reading, self.command
         driver, keeper, amp = self.parts.driver, self.keeper, self.parts.amplifier
         ctrl = self.parts.controller
@@ -518,7 +521,7 @@ class Loop:
         norm2_max = -1.0 if self.state_norm_max is None else self.state_norm_max**2
         # the watchdog looks after every 16th tick (k ticks done, k a multiple of 16;
         # absolute, so a run split into several calls, hilrt.rt.core.batch, checks the same ticks)
-        next_norm = -1 if norm2_max < 0 else next_norm_check(self.ticks)
+        next_norm = -1 if norm2_max < 0 else batch.next_norm_check(self.ticks)
         live_service = self.live_commands.service if self.live_commands is not None else None
         live_step = self.live_scale.step if self.live_scale is not None else None
         r_sup, r_scale = rec.supervisor_state, rec.output_scale
@@ -532,7 +535,7 @@ class Loop:
         r_lat, r_comp, r_over, r_t = rec.wake_latency_ns, rec.compute_ns, rec.overruns, rec.t_ns
         r_exc = rec.excitation_mps2
         # Fields that rarely change are written only when they do: the record keeps them.
-        self._init_record()
+        self.init_record()
         prev_state, prev_scale = sup.state, sup.scale
         prev_fault = 0
         prev_sat = self.last_sat
@@ -698,7 +701,7 @@ class Loop:
             if k >= next_status:
                 next_status = k + status_every
                 self.ticks = k
-                self._status_update(k, counters)
+                self.status_update(k, counters)
                 fast = False
             if k == next_norm:  # the divergence watchdog, every 16 ticks
                 next_norm = k + 16
@@ -744,8 +747,6 @@ class Loop:
         run (hilrt.rt.core.batch), else (and always in real time) the loop's tick, with the
         compiled per-tick step (and the sim driver's compiled read/write) where the kernel
         supports the run; says which on stderr."""
-        from hilrt.rt.core import batch
-
         why = batch.tick_refusal(self)
         self.tick_kernel = batch.tick_step(self) if why is None else None
         self.tick_line = (
@@ -765,7 +766,7 @@ class Loop:
             "%s; %s", self.tick_line, self.sleep_line
         )
         if not self.parts.config.free_run:
-            return self._run_ticks
+            return self.run_ticks
 
         why = batch.refusal(self)
         if why is None:
@@ -774,11 +775,12 @@ class Loop:
             return lambda n, every: batch.run_batched(self, n, every)
         self.kernel_line = f"free run: Python tick path ({why})"
         console_logger("hilrt run").info("%s", self.kernel_line)
-        return self._run_ticks
+        return self.run_ticks
 
-    def _init_record(self) -> None:
+    def init_record(self) -> None:
         """The record's rarely changing fields from the current state (the tick body
-        writes them only when they change)."""
+        writes them only when they change): a tick runner calls it before its first tick
+        (:meth:`run_ticks`, and the batch path before each batch)."""
         rec, sup = self.rec, self.supervisor
         rec.supervisor_state[0] = sup.state
         rec.output_scale[0] = sup.scale
@@ -788,9 +790,10 @@ class Loop:
         rec.valid_mask[0] = ALL_VALID
         rec.overruns[0] = self.keeper.overruns
 
-    def _status_update(self, k: int, counters: np.ndarray) -> None:
+    def status_update(self, k: int, counters: np.ndarray) -> None:
         """Every status interval, between ticks (k ticks done): the shared counters, the
-        status callback, and a safe stop when the logger asks or has died."""
+        status callback, and a safe stop when the logger asks or has died. Every tick
+        runner calls it (:meth:`run_ticks`, the batch path between batches)."""
         counters[0] = k
         counters[1] = self.keeper.overruns
         counters[2] = self.keeper.worst_latency_ns
@@ -900,12 +903,6 @@ class Loop:
         result.final_state = sv.STATE_NAMES[sup.state]
         result.fault_cause = sv.EVENT_NAMES[sup.cause] if sup.state == sv.FAULT else None
         return result
-
-
-def next_norm_check(ticks: int) -> int:
-    """The tick count after which the state-norm watchdog next looks, with ``ticks`` done:
-    the first multiple of 16 above it."""
-    return (ticks // 16 + 1) * 16
 
 
 def _stop_record_fields(

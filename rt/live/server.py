@@ -403,8 +403,8 @@ class LiveServer:
     def controller_reloaded(self) -> None:
         """The loop reloaded the controller file: publish that file's margins (read again
         here; unchanged, with a warning, when it no longer reads)."""
+        from hilrt.rt.formats.controller_meta import controller_metadata
         from hilrt.rt.formats.ssfile import load_controller
-        from hilrt.rt.run.session import controller_metadata
 
         path = self.cfg.controller_path
         if not path:

@@ -59,8 +59,8 @@ def live_config(cfg, controller_file=None) -> Any:
     metadata carries them (the same JSON text, ``controller_margins``); "" without. The
     loop's event codes and fault names go along, so the live events read as the log's."""
     from hilrt.rt.core.loop import COUNTER_NAMES, LOOP_EVENT_TYPES, LOOP_FAULT_NAMES
+    from hilrt.rt.formats.controller_meta import controller_metadata
     from hilrt.rt.live.config import LiveConfig
-    from hilrt.rt.run.session import controller_metadata
 
     sec = cfg.live
     tls = {}
