@@ -322,8 +322,10 @@ class LoggerProcess:
         return self.last_tick_log_time or time.time_ns()
 
     # ------------------------------------------------------------------ periodic
-    def write_stats(self) -> None:
-        """Close the stats interval: one :class:`Stats` to the file, console and systemd."""
+    def write_stats(self, final: bool = False) -> None:
+        """Close the stats interval: one :class:`Stats` to the file, console and systemd.
+        Not to the file before its first tick (unless ``final``): a stats message's log time
+        is the last tick's, so every one lies within the ticks' time span."""
         ring = self.ticks_ring
         stats = self.stats.take(
             cycles_total=self.ticks_written + self.discarded,
@@ -332,7 +334,7 @@ class LoggerProcess:
             ring_fill_max=ring.max_fill,
             counters={n: int(v) for n, v in zip(self.cfg.counter_names, ring.user, strict=False)},
         )
-        if self.file is not None:
+        if self.file is not None and (self.last_tick_log_time or final):
             self.file.write_json(self.file.stats_ch, self.log_now(), stats.message())
             self.messages[ls.STATS_TOPIC] += 1
         if self.cfg.status_line:
@@ -399,7 +401,7 @@ class LoggerProcess:
                 text="logging stopped, further ticks discarded (counted)",
             )
             self.reason = "disk low"
-            self.write_stats()
+            self.write_stats(final=True)
             self.close_file()
             self.logging_enabled = False
 
@@ -433,7 +435,7 @@ class LoggerProcess:
             "further ticks discarded (counted)",
         )
         self.reason = "disk full"
-        self.write_stats()
+        self.write_stats(final=True)
         try:
             self.close_file()
         except OSError as late:
@@ -504,7 +506,7 @@ class LoggerProcess:
             self.reason = "parent died" if parent_dead else "stop requested"
         self.check_drops()
         self.log_event(self.log_now(), ls.EV_LOGGER_STOP, 0, 0.0, text=self.reason)
-        self.write_stats()
+        self.write_stats(final=True)
         self.close_file()
         return self.summary(finished=not self.unfinished)
 
