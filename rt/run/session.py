@@ -10,8 +10,6 @@ run, summary printed, exit status). This module imports nothing heavy at import 
 
 from __future__ import annotations
 
-import datetime as _dt
-import math
 import os
 import sys
 from pathlib import Path
@@ -32,18 +30,6 @@ def pin_math_threads() -> None:
     the libraries read these variables when they load."""
     for name in MATH_THREADS_ENV:
         os.environ.setdefault(name, "1")
-
-
-def _default_log_path() -> str:
-    """logs/hilrt-<UTC start>.mcap, with _01, _02 ... when a run in the same second has it
-    (an existing log is never replaced)."""
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    path = default_log_dir() / f"hilrt-{stamp}.mcap"
-    k = 0
-    while path.exists():
-        k += 1
-        path = path.with_name(f"hilrt-{stamp}_{k:02d}.mcap")
-    return str(path)
 
 
 def load_config(
@@ -78,9 +64,7 @@ def load_config(
                 f"{cfg.rate_hz:g} Hz",
             )
     if duration_s is not None:
-        if not 0 < duration_s < math.inf:
-            raise InputError(None, "--duration", f"must be positive and finite, got {duration_s:g}")
-        cfg.duration_s = float(duration_s)
+        cfg.duration_s = number(duration_s, None, "--duration", lo=0.0, lo_open=True, unit="s")
     if free_run:
         cfg.free_run = True
     if not log_enabled:
@@ -103,18 +87,23 @@ def open_log(cfg, parts, status_line: bool = False, side_channel: bool = False):
     from hilrt.rt.formats.controller_meta import controller_metadata
     from hilrt.rt.log.config import LogConfig
     from hilrt.rt.log.handle import LogHandle
-    from hilrt.rt.log.output import check_output_file, check_writable_folder
+    from hilrt.rt.log.output import check_free_space, check_output_file, check_writable_folder
 
     if not cfg.log_enabled:
         return None
-    out = cfg.log_path or _default_log_path()
+    # by default, a time-named file in the default folder: the logger takes the first free
+    # name (hilrt-<UTC start>.mcap, _01, ...) atomically, so runs in one second never collide
+    out = cfg.log_path or f"{default_log_dir()}/"
     attachments = parts.driver.attachments()
     plant_path = attachments.get("plant.yaml")
     inputs = [p for p in (cfg.source, cfg.controller_path, *attachments.values()) if p]
     if out.endswith("/") or cfg.log_rotate_s or cfg.log_rotate_bytes:
-        check_writable_folder(Path(out), "log.path")  # time-named files: never an old one
+        folder = Path(out)
+        check_writable_folder(folder, "log.path")  # time-named files: never an old one
     else:
+        folder = Path(out).parent
         check_output_file(Path(out), "log.path", overwrite=cfg.log_overwrite, inputs=inputs)
+    check_free_space(folder, cfg.log_min_free_bytes, cfg.source, "log.min_free_mb")
     _remove_stale_segments()  # after the last check: bad input stays one line on stderr
     ctrl_text = parts.controller_file and Path(cfg.controller_path).read_text("utf-8")
     plant_text = plant_path.read_text("utf-8") if plant_path else None
@@ -210,8 +199,8 @@ def summary_lines(cfg, result) -> list[str]:
         )
         if s.get("discarded_disk_full"):
             lines.append(
-                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk ran low "
-                "(disk_policy stop_logging)"
+                f"log: {s['discarded_disk_full']} ticks NOT logged after the disk "
+                + ("was full" if s.get("disk_full") else "ran low (disk_policy stop_logging)")
             )
         if not s.get("finished"):
             lines.append(f"log: NOT finished: {s.get('reason', '?')}; run hilrt recover on it")
