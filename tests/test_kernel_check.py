@@ -64,6 +64,10 @@ def _wrong_source() -> str:
     return text.replace(SCALE, SCALE.replace("* inv_km", "* inv_km * 2.0")).replace(CLIP, "")
 
 
+FUSED_GATE = "current, f[F_GATE], f[F_INVKM]"
+"""The fused tick's own amplifier call (its output scale)."""
+
+
 def _run_amplifier():
     cf = load_controller(CONTROLLER)
     return cf, Amplifier(cf.saturation.force_constant_n_per_a, cf.saturation.current_limit_a)
@@ -94,6 +98,20 @@ def test_known_answer_passes_the_true_source_and_refuses_a_wrong_amplifier(tmp_p
     assert kernel_check.verify(cf, amp, PERIOD_NS) == why
     assert kernel.load() is None and "known-answer" in kernel.unavailable_reason
     kernel.load(kernel.module_path())  # this process's kernel back for later tests
+
+
+@needs_cc
+def test_a_fault_only_in_the_fused_tick_is_refused(tmp_path):
+    text = SOURCE.read_text()
+    assert text.count(FUSED_GATE) == 1  # the line this test changes
+    wrong = kernel.load(_build(tmp_path, text.replace(FUSED_GATE, "current, 1.0, f[F_INVKM]"), "w"))
+    assert wrong is not None, kernel.unavailable_reason
+    cf, amp = _run_amplifier()
+    why = kernel_check.known_answer(wrong, cf, amp, PERIOD_NS)
+    assert why is not None and why.startswith("fused tick"), why
+    reference = kernel_check.reference_controller(PERIOD_NS * 1e-9)
+    assert kernel_check.known_answer(wrong, *reference, PERIOD_NS) is not None
+    kernel.load(kernel.module_path())
 
 
 @needs_cc

@@ -6,7 +6,10 @@
 ``Amplifier.converter``), each on a fresh copy of the run's controller and amplifier, and
 compares them record for record: force (N), current (A), clipped-leg mask, controller state,
 saturation counts, to the bit. The inputs span 1e-3 to 1e9 m/s^2 so that legs clip and
-saturate; the last tick is a NaN reading (the output guard). :func:`verify_for_run` refuses
+saturate; the last tick is a NaN reading (the output guard). The fused tick
+(``hilrt_tick_fused``) runs the same readings through a pass-through plant view
+(:func:`pass_through_view`, no driver): the ticks it runs must match the Python tick's, the
+ones that clip or are not finite must be handed back unchanged. :func:`verify_for_run` refuses
 the kernel for the whole process on any difference (the run uses the Python tick and says
 why), and turns ``realtime.require_kernel: true`` without a verified kernel into an
 InputError.
@@ -19,6 +22,7 @@ import copy
 import numpy as np
 
 from hilrt.rt.core import kernel as kn
+from hilrt.rt.core.batch import PlantBatch
 from hilrt.rt.core.controller import Amplifier, DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
@@ -69,11 +73,110 @@ def _leg_checks(kernel: kn.Kernel) -> str | None:
     return None
 
 
+def _inputs(k: int) -> np.ndarray:
+    """Tick k's leg readings (m/s^2): 1e-3 to 1e9 so legs clip; the last tick NaN."""
+    if k == KNOWN_ANSWER_TICKS - 1:
+        return np.full(N_LEGS, np.nan)  # the output guard: a NaN force never reaches a leg
+    return np.random.default_rng(k).standard_normal(N_LEGS) * 10.0 ** (k % 13 - 3)
+
+
+def pass_through_view(rows: np.ndarray, period_ns: int, t0_ns: int) -> PlantBatch:
+    """A plant view whose reading of tick j is ``rows[j]`` (12 values, exactly: the read
+    matrix picks the exogenous input), with one state that steps to 0: the fused tick's own
+    code run on known readings, no driver involved."""
+    n_exo, n_read = rows.shape[1], len(rows[0])
+    size = 1 + n_exo + N_LEGS
+    read = np.zeros((n_read, size))
+    read[:, 1 : 1 + n_exo] = np.eye(n_read, n_exo)
+    return PlantBatch(
+        stacked=np.zeros(size),
+        n_states=1,
+        n_exogenous=n_exo,
+        read_matrix=read,
+        step_matrix=np.zeros((1, size)),
+        next_state=np.zeros(1),
+        exogenous_rows=np.ascontiguousarray(rows),
+        noise_rows=None,
+        quantization_step=0.0,
+        force_constant_n_per_a=1.0,
+        t0_ns=t0_ns,
+        period_ns=period_ns,
+        window=lambda: (0, 0, 0),
+        advance=lambda n: None,
+        counters=np.array([0, len(rows), 0], dtype=np.int64),
+    )
+
+
+def _fused_check(
+    kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
+) -> str | None:
+    """The fused tick (``hilrt_tick_fused``) against the Python tick on the same readings:
+    the ticks it runs give the same record (reading, force, current, tick, sample time,
+    excitation, wake-up latency) and state; a tick the Python tick clips or finds not
+    finite it hands back (FUSED.NOT_RUN) with nothing changed (then the Python tick's
+    result stands in for it, as in the loop)."""
+    ctrl_c, ctrl_p = DiscreteController(cf, period_ns), DiscreteController(cf, period_ns)
+    amp_c, amp_p = copy.deepcopy(amplifier), copy.deepcopy(amplifier)
+    rows = np.zeros((KNOWN_ANSWER_TICKS, 12))
+    for k in range(KNOWN_ANSWER_TICKS):
+        rows[k, :N_LEGS] = _inputs(k)
+    t0 = 1_000_000_007
+    view = pass_through_view(rows, period_ns, t0)
+    rec, leg, valid = ls.TickRecord(), np.zeros(N_LEGS), np.zeros(12, dtype=np.bool_)
+    off = ls.FIELD_OFFSETS
+    step = kn.TickStep(
+        kernel, leg, valid, rec.buf, off["force_cmd_n"], off["current_cmd_a"],
+        amp_c.saturations, amp_c.inv_km, amp_c.limit_a,
+    )  # fmt: skip
+    step.bind_controller(*ctrl_c.kernel_view(), ctrl_c.n_states)
+    step.bind_fused(view, np.zeros(64, dtype=np.int64), 0, ring_wait=False)
+    leg_p, force_p, current_p = np.zeros(N_LEGS), np.zeros(N_LEGS), np.zeros(N_LEGS)
+    ctrl_step, convert = ctrl_p.stepper(leg_p, force_p), amp_p.converter(force_p, current_p)
+    ran = 0
+    for k in range(KNOWN_ANSWER_TICKS):
+        scale = SCALES[k % len(SCALES)]
+        step.set_fused_mode(True, scale, None)
+        before = ctrl_c.state.copy()
+        leg_p[:] = rows[k, :N_LEGS]
+        ctrl_step()
+        np.multiply(force_p, scale, out=force_p)
+        runs = bool(np.isfinite(force_p).all()) and convert() == 0
+        row, tick = int(view.counters[kn.C.ROW]), int(view.counters[kn.C.TICK])
+        got = step.fused(step.ptr, 1000 + k, 0, 17 + k)
+        if not runs:
+            if got != kn.FUSED.NOT_RUN or view.counters[kn.C.ROW] != row:
+                return f"fused tick {k}: ran ({got}) a tick the Python tick clips or guards"
+            if ctrl_c.state.tobytes() != before.tobytes():
+                return f"fused tick {k}: handed back, but the state changed"
+            view.counters[kn.C.ROW], view.counters[kn.C.TICK] = row + 1, tick + 1
+            ctrl_c.reset(ctrl_p.state.copy())  # the tick the Python tick runs instead
+        else:
+            ran += 1
+            want = {
+                "leg_accel_mps2": rows[k, :N_LEGS], "force_cmd_n": force_p,
+                "current_cmd_a": current_p, "tick": [1000 + k],
+                "t_ns": [t0 + tick * period_ns], "excitation_mps2": [rows[k, 2]],
+                "wake_latency_ns": [17 + k],
+            }  # fmt: skip
+            if got < 0 or view.counters[kn.C.ROW] != row + 1:
+                return f"fused tick {k}: handed back ({got}) a tick the Python tick runs"
+            for name, value in want.items():
+                field = getattr(rec, name)[: len(value)]
+                if field.tobytes() != np.asarray(value, dtype=field.dtype).tobytes():
+                    return f"fused tick {k}: {name} {field.tolist()}, want {list(value)}"
+        if ctrl_c.state.tobytes() != ctrl_p.state.tobytes():
+            return f"fused tick {k}: state {ctrl_c.state.tolist()}, want {ctrl_p.state.tolist()}"
+    if step.fused_ticks != ran or ran == 0 or ran == KNOWN_ANSWER_TICKS:
+        return f"fused ticks counted {step.fused_ticks}, run {ran} of {KNOWN_ANSWER_TICKS}"
+    return None
+
+
 def known_answer(
     kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
 ) -> str | None:
-    """The first difference between the compiled and the Python tick (None: identical)."""
-    why = _leg_checks(kernel)
+    """The first difference between the compiled and the Python tick (None: identical):
+    the leg check, the per-tick step and the fused tick."""
+    why = _leg_checks(kernel) or _fused_check(kernel, cf, amplifier, period_ns)
     if why is not None:
         return why
     ctrl_c, ctrl_p = DiscreteController(cf, period_ns), DiscreteController(cf, period_ns)
@@ -89,13 +192,9 @@ def known_answer(
     step.bind_controller(*ctrl_c.kernel_view(), ctrl_c.n_states)
     leg_p, force_p, current_p = np.zeros(N_LEGS), np.zeros(N_LEGS), np.zeros(N_LEGS)
     ctrl_step, convert = ctrl_p.stepper(leg_p, force_p), amp_p.converter(force_p, current_p)
-    rng = np.random.default_rng(1)
     clipped = 0
     for k in range(KNOWN_ANSWER_TICKS):
-        if k == KNOWN_ANSWER_TICKS - 1:
-            y = np.full(N_LEGS, np.nan)  # the output guard: a NaN force never reaches a leg
-        else:
-            y = rng.standard_normal(N_LEGS) * 10.0 ** (k % 13 - 3)
+        y = _inputs(k)
         scale = SCALES[k % len(SCALES)]
         leg[:], leg_p[:] = y, y
         sat_c = step.tick(step.ptr, scale)
