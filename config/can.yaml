@@ -14,6 +14,8 @@ format: hilrt.run/1
 controller: controllers/hinf_1khz.yaml
 supervisor:                    # docs/supervisor.md
   start: disarmed              # 0 A until armed (SIGUSR1, hilrt ctl arm); also as a service
+  calibrate_s: 0.5             # on arm: 0.5 s at 0 A, leg accelerometer offsets measured and
+                               # subtracted (shaker off: the platform must be at rest)
   ramp_s: 1.0                  # soft start
   stop_ramp_s: 0.5             # category-1 stop on disarm
   on_fault: latch              # a fault (interlock open, sensors lost, ...) holds 0 A until reset

@@ -7,7 +7,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from hilrt.rt.core.sensor_offsets import OffsetAccumulator, check_offsets
+from hilrt.rt.core.sensor_offsets import MOVING_ADVICE, OffsetAccumulator, check_offsets
 
 NAMES = tuple(f"leg{i}_accel" for i in range(1, 7))
 
@@ -49,7 +49,12 @@ def test_check_names_the_channels_out_of_bounds():
     for row in _window():
         acc.add(row)
     problems = check_offsets(acc.finish(), max_offset_mps2=1.0, max_noise_rms_mps2=5e-3)
-    assert [p.split(":")[0] for p in problems] == ["leg3_accel", "leg6_accel", "leg6_accel"]
+    *channels, advice = problems
+    assert [p.split(":")[0] for p in channels] == ["leg3_accel", "leg6_accel", "leg6_accel"]
+    assert advice == MOVING_ADVICE  # noise out of bounds: what the operator should do
+    assert "stop the excitation" in advice
+    quiet = check_offsets(acc.finish(), max_offset_mps2=1e-3, max_noise_rms_mps2=100.0)
+    assert MOVING_ADVICE not in quiet  # an offset alone is not the platform moving
 
 
 def test_subtract_removes_the_offsets_in_place():

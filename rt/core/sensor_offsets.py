@@ -118,16 +118,27 @@ class OffsetAccumulator:
         np.subtract(values, self.offsets, out=values)
 
 
+MOVING_ADVICE = (
+    "the platform was not at rest (is the shaker running?): stop the excitation, arm again, "
+    "and start the excitation once the supervisor is ACTIVE"
+)
+"""Appended once when a channel's noise is out of bounds: what the operator should do."""
+
+
 def check_offsets(
     m: OffsetMeasurement, max_offset_mps2: float, max_noise_rms_mps2: float
 ) -> list[str]:
     """The channels out of bounds, each as 'name: what vs bound' (empty: all within)."""
     out = []
+    moving = False
     for name, off, rms in zip(m.channels, m.offset_mps2, m.noise_rms_mps2, strict=True):
         if not abs(off) <= max_offset_mps2:
             out.append(f"{name}: offset {off:+.4g} m/s^2 beyond +-{max_offset_mps2:g} m/s^2")
         if not rms <= max_noise_rms_mps2:
             out.append(f"{name}: noise {rms:.4g} m/s^2 RMS above {max_noise_rms_mps2:g} m/s^2")
+            moving = True
+    if moving:
+        out.append(MOVING_ADVICE)
     if m.invalid:
         out.append(f"{m.invalid} readings with non-finite values in the window")
     return out
