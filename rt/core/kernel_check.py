@@ -107,6 +107,32 @@ def pass_through_view(rows: np.ndarray, period_ns: int, t0_ns: int) -> PlantBatc
     )
 
 
+class _Pair:
+    """A fresh copy of the run's controller and amplifier for each side: the compiled step
+    (``step``, on ``rec``, ``leg`` and ``valid``) and the Python tick's calls (``ctrl_step``
+    from ``leg_p`` into ``force_p``, ``convert`` into ``current_p``)."""
+
+    def __init__(self, kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int):
+        self.ctrl_c, self.ctrl_p = (
+            DiscreteController(cf, period_ns),
+            DiscreteController(cf, period_ns),
+        )
+        self.amp_c, self.amp_p = copy.deepcopy(amplifier), copy.deepcopy(amplifier)
+        self.amp_c.saturations[:] = self.amp_p.saturations[:] = 0
+        self.rec, self.leg = ls.TickRecord(), np.zeros(N_LEGS)
+        self.valid = np.ones(12, dtype=np.bool_)
+        off, amp = ls.FIELD_OFFSETS, self.amp_c
+        self.step = kn.TickStep(
+            kernel, self.leg, self.valid, self.rec.buf, off["force_cmd_n"],
+            off["current_cmd_a"], amp.saturations, amp.inv_km, amp.limit_a,
+        )  # fmt: skip
+        self.step.bind_controller(*self.ctrl_c.kernel_view(), self.ctrl_c.n_states)
+        self.leg_p, self.force_p = np.zeros(N_LEGS), np.zeros(N_LEGS)
+        self.current_p = np.zeros(N_LEGS)
+        self.ctrl_step = self.ctrl_p.stepper(self.leg_p, self.force_p)
+        self.convert = self.amp_p.converter(self.force_p, self.current_p)
+
+
 def _fused_check(
     kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
 ) -> str | None:
@@ -115,23 +141,16 @@ def _fused_check(
     excitation, wake-up latency) and state; a tick the Python tick clips or finds not
     finite it hands back (FUSED.NOT_RUN) with nothing changed (then the Python tick's
     result stands in for it, as in the loop)."""
-    ctrl_c, ctrl_p = DiscreteController(cf, period_ns), DiscreteController(cf, period_ns)
-    amp_c, amp_p = copy.deepcopy(amplifier), copy.deepcopy(amplifier)
+    pair = _Pair(kernel, cf, amplifier, period_ns)
+    ctrl_c, ctrl_p, step, rec = pair.ctrl_c, pair.ctrl_p, pair.step, pair.rec
+    force_p, current_p, leg_p = pair.force_p, pair.current_p, pair.leg_p
+    ctrl_step, convert = pair.ctrl_step, pair.convert
     rows = np.zeros((KNOWN_ANSWER_TICKS, 12))
     for k in range(KNOWN_ANSWER_TICKS):
         rows[k, :N_LEGS] = _inputs(k)
     t0 = 1_000_000_007
     view = pass_through_view(rows, period_ns, t0)
-    rec, leg, valid = ls.TickRecord(), np.zeros(N_LEGS), np.zeros(12, dtype=np.bool_)
-    off = ls.FIELD_OFFSETS
-    step = kn.TickStep(
-        kernel, leg, valid, rec.buf, off["force_cmd_n"], off["current_cmd_a"],
-        amp_c.saturations, amp_c.inv_km, amp_c.limit_a,
-    )  # fmt: skip
-    step.bind_controller(*ctrl_c.kernel_view(), ctrl_c.n_states)
     step.bind_fused(view, np.zeros(64, dtype=np.int64), 0, ring_wait=False)
-    leg_p, force_p, current_p = np.zeros(N_LEGS), np.zeros(N_LEGS), np.zeros(N_LEGS)
-    ctrl_step, convert = ctrl_p.stepper(leg_p, force_p), amp_p.converter(force_p, current_p)
     ran = 0
     for k in range(KNOWN_ANSWER_TICKS):
         scale = SCALES[k % len(SCALES)]
@@ -179,19 +198,10 @@ def known_answer(
     why = _leg_checks(kernel) or _fused_check(kernel, cf, amplifier, period_ns)
     if why is not None:
         return why
-    ctrl_c, ctrl_p = DiscreteController(cf, period_ns), DiscreteController(cf, period_ns)
-    amp_c, amp_p = copy.deepcopy(amplifier), copy.deepcopy(amplifier)
-    amp_c.saturations[:] = amp_p.saturations[:] = 0
-    rec = ls.TickRecord()
-    leg, valid = np.zeros(N_LEGS), np.ones(12, dtype=np.bool_)
-    off = ls.FIELD_OFFSETS
-    step = kn.TickStep(
-        kernel, leg, valid, rec.buf, off["force_cmd_n"], off["current_cmd_a"],
-        amp_c.saturations, amp_c.inv_km, amp_c.limit_a,
-    )  # fmt: skip
-    step.bind_controller(*ctrl_c.kernel_view(), ctrl_c.n_states)
-    leg_p, force_p, current_p = np.zeros(N_LEGS), np.zeros(N_LEGS), np.zeros(N_LEGS)
-    ctrl_step, convert = ctrl_p.stepper(leg_p, force_p), amp_p.converter(force_p, current_p)
+    pair = _Pair(kernel, cf, amplifier, period_ns)
+    ctrl_c, ctrl_p, step, rec, leg = pair.ctrl_c, pair.ctrl_p, pair.step, pair.rec, pair.leg
+    amp_c, amp_p, force_p, current_p = pair.amp_c, pair.amp_p, pair.force_p, pair.current_p
+    leg_p, ctrl_step, convert = pair.leg_p, pair.ctrl_step, pair.convert
     clipped = 0
     for k in range(KNOWN_ANSWER_TICKS):
         y = _inputs(k)
