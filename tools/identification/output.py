@@ -424,7 +424,7 @@ def plots(result: Result, platform: Platform, out: Path) -> dict[str, Path]:
                         ax.tick_params(labelbottom=False)
                     ax.tick_params(labelsize=6)
             handles, labels = axes[0, 0].get_legend_handles_labels()
-            fig.legend(handles, labels, loc="outside upper center", ncol=3, fontsize=8)
+            fig.legend(handles, labels, loc="outside right lower", fontsize=8)
             fig.supxlabel("frequency (Hz)", fontsize=9)
             fig.supylabel(
                 f"magnitude (dB re 1 {unit})" if kind == "magnitude" else "phase (deg)",
