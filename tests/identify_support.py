@@ -97,6 +97,7 @@ def can_run_config(folder: Path, duration_s: float, period_s: float, channel: st
     ctrl = CONTROLLERS_DIR / "hinf_1khz.yaml"
     cfg["controller"] = str(ctrl)
     cfg["supervisor"]["start"] = "armed"
+    cfg["supervisor"]["calibrate_s"] = 0.0  # the rig's shaker runs from tick 0: no window
     cfg["loop"].update(duration_s=duration_s, free_run=True)
     cfg["realtime"] = {"priority": None, "lock_memory": False, "cpu_dma_latency_us": None}
     driver = cfg["driver"]
