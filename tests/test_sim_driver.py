@@ -681,3 +681,47 @@ def test_fixed_sine_on_the_stewart_plant():
     z = 2  # the vertical response dominates; the others are checked against its size
     np.testing.assert_allclose(measured, expected, rtol=0, atol=1e-4 * abs(expected[z]))
     assert abs(measured[z]) == pytest.approx(amp * abs(np.asarray(sub(1j * omega))[z, 0]), rel=1e-3)
+
+
+def test_k_m_from_the_key_else_the_plant_file_else_the_controller(tmp_path):
+    import dataclasses
+
+    stewart = load_plant(STEWART)
+    recorded = dataclasses.replace(
+        stewart, provenance=dict(stewart.provenance, force_constant_n_per_a=2.5)
+    )
+    save_plant(recorded, tmp_path / "built.yaml")
+    save_plant(dataclasses.replace(stewart, provenance={}), tmp_path / "bare.yaml")
+    ctx = DriverContext(
+        period_ns=PERIOD_NS, source="run.yaml", base_dir=tmp_path, force_constant_n_per_a=4.0
+    )
+    cases = [
+        ({"plant": "built.yaml"}, 2.5, "plant file"),
+        ({"plant": "built.yaml", "force_constant_n_per_a": 3.0}, 3.0, "driver."),
+        ({"plant": "bare.yaml"}, 4.0, "controller file"),
+    ]
+    for cfg, k_m, source in cases:
+        drv = SimDriver({**cfg, "excitation": {"type": "none"}})
+        drv.configure(ctx)
+        assert drv.describe()["force_constant_source"].startswith(source), cfg
+        drv.activate()
+        r, c = Reading(), Command()
+        c.enable = True
+        c.current_a[:] = 0.1
+        drv.read(r, 0, 0)
+        drv.write(c, 0, 0)
+        np.testing.assert_allclose(drv.plant.force_n, 0.1 * k_m)  # the held force: k_M i
+        drv.deactivate()
+        drv.close()
+
+
+def test_built_plants_record_the_k_m_their_force_inputs_assume():
+    from hilrt.rt.paths import PLATFORM_FILE
+    from hilrt.tools.design.platform import load_platform
+    from hilrt.tools.design.stewart import build_plant, for_controller_k_m
+
+    platform = load_platform(PLATFORM_FILE)
+    built = build_plant(platform, "undamped")
+    assert built.provenance["force_constant_n_per_a"] == platform.force_constant_n_per_a
+    _, seen, r = for_controller_k_m(platform, built, 2.0)  # inputs: forces at k_M 2 N/A
+    assert r != 1.0 and seen.provenance["force_constant_n_per_a"] == 2.0

@@ -62,7 +62,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS, READING_CHANNELS
 from hilrt.rt.formats.ssfile import PlantFile, dump_plant, file_sha256, load_plant
 from hilrt.rt.signals.excitation import Excitation, parse_excitation
-from hilrt.rt.validate import MAX_DURATION_S, Fields, finite_number
+from hilrt.rt.validate import MAX_DURATION_S, Fields, finite_number, number
 
 _copyto, _multiply = np.copyto, np.multiply
 C_ROW, C_EDGE, C_TICK = int(kn.C.ROW), int(kn.C.EDGE), int(kn.C.TICK)
@@ -165,6 +165,13 @@ class SimDriver(DaqDriver):
         self.force_constant_n_per_a = f.positive(
             "force_constant_n_per_a", ctx.force_constant_n_per_a
         )
+        self.force_constant_source = (
+            "driver.force_constant_n_per_a"
+            if "force_constant_n_per_a" in cfg
+            else "controller file"
+        )
+        """Where k_M came from: this key, the plant file's provenance (the k_M it was built
+        with, when it records one), else the controller file (the context)."""
         self.seed = f.number("seed", 0, lo=0, integer=True)
         exc_seed, noise_seed = np.random.SeedSequence(self.seed).spawn(2)
         self._exc_seed = exc_seed
@@ -260,6 +267,17 @@ class SimDriver(DaqDriver):
             plant = load_plant(self.plant_path)
             self.plant_sha256 = file_sha256(self.plant_path)
         self.plant_file = plant
+        if self.force_constant_source == "controller file":
+            recorded = plant.provenance.get("force_constant_n_per_a")
+            if recorded is not None:  # the k_M the plant file was built with
+                self.force_constant_n_per_a = number(
+                    recorded,
+                    self.plant_path or self.source,
+                    "provenance.force_constant_n_per_a",
+                    lo=0.0,
+                    lo_open=True,
+                )
+                self.force_constant_source = "plant file"
         rig_plant = plant if self.realism is None else self.realism.plant_file(plant)
         self.plant = DiscretePlant(rig_plant, self.period_s)  # + anti-alias filter if set
         self.excitation = parse_excitation(
@@ -413,6 +431,7 @@ class SimDriver(DaqDriver):
             "sensor_noise": self.sensors.describe(),
             "seed": self.seed,
             "force_constant_n_per_a": self.force_constant_n_per_a,
+            "force_constant_source": self.force_constant_source,
             "block_ticks": self.block_ticks,
             "faults": len(self._faults),
             **(self.realism.describe() if self.realism is not None else {}),

@@ -147,7 +147,12 @@ def build_plant(platform: Platform, damping: str, provenance: dict | None = None
         description=f"Linearized Stewart platform ({platform.name}), leg damping {c:g} N*s/m "
         f"('{damping}'), base translation + wrench + leg forces in; leg accels, payload accels, "
         "leg strokes out.",
-        provenance=dict(provenance or {}, damping=damping, leg_damping_n_s_per_m=c),
+        provenance=dict(
+            provenance or {},
+            damping=damping,
+            leg_damping_n_s_per_m=c,
+            force_constant_n_per_a=float(platform.force_constant_n_per_a),
+        ),
     )
 
 
@@ -186,6 +191,11 @@ def for_controller_k_m(
         dataclasses.replace(
             platform, actuator_gain=platform.actuator_gain * r, force_constant_n_per_a=k_m_n_per_a
         ),
-        dataclasses.replace(plant, B=B, D=D),
+        dataclasses.replace(
+            plant,
+            B=B,
+            D=D,
+            provenance=dict(plant.provenance, force_constant_n_per_a=float(k_m_n_per_a)),
+        ),
         r,
     )
