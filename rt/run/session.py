@@ -251,7 +251,9 @@ def execute(cfg, status: bool = True) -> Any:
             f"{cfg.rate_hz:g}",
             cfg.driver["name"],
             cfg.controller_path.name if cfg.controller_path else "none",
-            cfg.mode,
+            "not run: open-loop identification, the test force alone"
+            if parts.test_force is not None and parts.test_force.open_loop
+            else cfg.mode,
             ", ".join(log.files) if log is not None else "off",
             ", free-running" if cfg.free_run else "",
         )

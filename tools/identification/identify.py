@@ -38,6 +38,7 @@ import yaml
 
 from hilrt.rt.core.supervisor import ACTIVE
 from hilrt.rt.errors import InputError
+from hilrt.rt.formats.channels import LEG_ACCEL, PAYLOAD_ACCEL
 from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import parse_controller
 from hilrt.rt.signals.testsignal import (
@@ -240,6 +241,17 @@ def load_records(path: str | Path, settle_s: float = DEFAULT_SETTLE_S) -> list[R
     ]
 
 
+def dc_offset_note(records: list[Record]) -> str:
+    """The mean of each leg and payload accelerometer over the steady stretches, m/s^2: the
+    DC offset the identification saw (removed by the FRF estimate, which ignores DC)."""
+    n = sum(len(r.y) for r in records)
+    legs = sum(r.y.sum(axis=0) for r in records) / n
+    payload = sum(r.payload.sum(axis=0) for r in records) / n
+    names = [c.name for c in (*LEG_ACCEL, *PAYLOAD_ACCEL)]
+    values = ", ".join(f"{k} {v:+.3g}" for k, v in zip(names, [*legs, *payload], strict=True))
+    return f"DC offset per channel seen (mean over the steady stretches, m/s^2): {values}"
+
+
 def _nperseg(test: TestSignalConfig, rate_hz: float) -> int:
     return round((test.dwell_s if test.signal == "stepped_sine" else test.period_s) * rate_hz)
 
@@ -251,10 +263,22 @@ def _check_compatible(records: list[Record]) -> None:
             raise InputError(
                 r.path, "rate_hz", f"{r.rate_hz:g} Hz, but {first.path} ran at {first.rate_hz:g} Hz"
             )
-        if r.test.to_mapping() != first.test.to_mapping():
-            raise InputError(r.path, "identification", f"a different test signal than {first.path}")
+        mine, theirs = r.test.to_mapping(), first.test.to_mapping()
+        if mine != theirs:
+            key = next(k for k in sorted(set(mine) | set(theirs)) if mine.get(k) != theirs.get(k))
+            raise InputError(
+                r.path,
+                f"identification.{key}",
+                f"{mine.get(key)!r}, but {first.path} has {theirs.get(key)!r}: "
+                "logs of one identification share the test signal",
+            )
         if r.force_constant_n_per_a != first.force_constant_n_per_a:
-            raise InputError(r.path, "controller.yaml", "a different k_M than the first log")
+            raise InputError(
+                r.path,
+                "controller.yaml: saturation.force_constant_n_per_a",
+                f"{r.force_constant_n_per_a:g} N/A, but {first.path} has "
+                f"{first.force_constant_n_per_a:g} N/A",
+            )
 
 
 # ---------------------------------------------------------------- estimation
@@ -462,7 +486,7 @@ def identify(
         setattr(phys, name, subspace.fit_percent(est.G_payload[ok], predicted_bands(est, G)[ok]))
     z = points(est.f_band_hz[ok], est.period_s)
     bb, table = subspace.select_order(est.G_iv[ok], z, orders)
-    notes = []
+    notes = [dc_offset_note(records)]
     if phys.fixed_sensitivity:
         notes.append(
             "no base excitation in the logs: accelerometer sensitivities held at 1 "
