@@ -62,6 +62,31 @@ PAPER = {
 }
 PAPER_REDUCTION_DB = {"passive": (6.8, 9.8, 9.0), "hinf": (17.9, 15.2, 12.8)}
 """Reductions at the first resonance relative to the undamped case, as stated in §4.2.1."""
+PAPER_ERA_PREDICTED_REDUCTION_DB = 17.3
+"""The z reduction the model predicts for the paper-era design (`hilrt synth --weights
+paper`: 17.26 dB at 5 kHz, 17.27 dB at 1 kHz, docs/model.md), against the paper's measured
+12.8 dB: the model's known overestimate with the paper's own kind of controller."""
+MODEL_OVERESTIMATE_DB = PAPER_ERA_PREDICTED_REDUCTION_DB - PAPER_REDUCTION_DB["hinf"][2]
+
+
+def expectation_text() -> str:
+    """What a lab should expect on the rig, given the model's known overestimate."""
+    measured = PAPER_REDUCTION_DB["hinf"][2]
+    return (
+        f"expectation on the rig: the model overestimates the paper's measured H-inf z "
+        f"reduction by about {MODEL_OVERESTIMATE_DB:.1f} dB with the paper's own kind of "
+        f"controller (the paper-era design is predicted at {PAPER_ERA_PREDICTED_REDUCTION_DB:g} "
+        f"dB; the paper measured {measured:g} dB). Possible causes, none of them measured: "
+        "the H-inf rows are predicted from a model fitted only to the undamped and passive "
+        "rows (its damping is a fitted assumption), the paper's amplifiers at their "
+        f"{DEFAULT_CURRENT_LIMIT_A:g} A limit near the resonance (its Figure 12), unmodelled "
+        "dynamics (strut and joint modes, cables, amplifier bandwidth), and the real "
+        "latency, k_M and sensor sensitivities. Until a rig shows otherwise, expect the "
+        f"measured reduction about {MODEL_OVERESTIMATE_DB:.1f} dB below this run's predicted "
+        "figure (12-13 dB for the shipped designs), not the figure itself."
+    )
+
+
 PAPER_CURRENT_LIMIT_A = DEFAULT_CURRENT_LIMIT_A
 """The paper's amplifier saturation, which the shipped controllers and hilrt's default share."""
 PAPER_EXCITATION_MPS2 = 0.5
@@ -318,6 +343,7 @@ def report_text(kind: str, results: list[CaseResult], what: str, axis: str = "z"
         )
     elif kind == "sweep":
         lines.append("paper Tables 2-4 beside this run (reduction: relative to without damping)")
+        lines.append(expectation_text())
     else:
         lines.append("amplitude at the fixed frequency; paper columns are its sweep resonances")
     lines.append(text_table(COMPARISON_HEADER, comparison_rows(results, axis)))
