@@ -56,4 +56,4 @@ def test_ctl_commands(tmp_path):
         assert _ctl(url, "disarm")[0] == 0
         rc, out, _ = _ctl(url, "status")
         assert rc == 0 and out.splitlines()[0].split() == ["state", "DISARMED"]
-    assert _ctl("ws://127.0.0.1:1", "status")[0] == 3
+    assert _ctl("ws://127.0.0.1:1", "status")[0] == 4

@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 
 _PRIORITY = {
     logging.DEBUG: 7,
@@ -30,17 +31,23 @@ FOXGLOVE_TO_LOGGING = {
 """foxglove.Log levels (as used in /hilrt/events) to logging levels."""
 
 
+CLEAR_LINE = "\r\033[K"
+"""Carriage return and erase to the end of the line: on a terminal every message starts
+with it, so a status line left without a newline (``\r``-rewritten) never prefixes it."""
+
+
 class _Formatter(logging.Formatter):
-    def __init__(self, journal: bool):
+    def __init__(self, journal: bool, terminal: bool = False):
         super().__init__()
         self.journal = journal
+        self.prefix = CLEAR_LINE if terminal and not journal else ""
 
     def format(self, record: logging.LogRecord) -> str:
         text = " ".join(record.getMessage().split())
         if self.journal:
             return f"<{_PRIORITY.get(record.levelno, 6)}>{record.name}: {text}"
         level = record.levelname.lower()
-        return (
+        return self.prefix + (
             f"{record.name}: {text}"
             if record.levelno == logging.INFO
             else (f"{record.name}: {level}: {text}")
@@ -52,7 +59,9 @@ def logger(name: str = "hilrt") -> logging.Logger:
     log = logging.getLogger(name)
     if not getattr(log, "_hilrt_console", False):
         handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(_Formatter(bool(os.environ.get("JOURNAL_STREAM"))))
+        handler.setFormatter(
+            _Formatter(bool(os.environ.get("JOURNAL_STREAM")), terminal=sys.stderr.isatty())
+        )
         log.addHandler(handler)
         log.setLevel(logging.INFO)
         log.propagate = False
@@ -94,3 +103,42 @@ class RateLimited:
             self.log.log(level, "%s", message)
         else:
             self.suppressed += 1
+
+
+class HintThenCounts:
+    """The first message in full with ``hint()`` (called once) appended; after it only counts:
+    one line per ``window_s`` with how many more came and the total."""
+
+    def __init__(
+        self,
+        log: logging.Logger,
+        hint: Callable[[], str],
+        window_s: float = 10.0,
+        what: str = "messages",
+    ):
+        self.log = log
+        self.hint = hint
+        self.window_s = window_s
+        self.what = what
+        self.window_start = time.monotonic()
+        self.total = 0
+        self.pending = 0
+
+    def __call__(self, level: int, message: str) -> None:
+        now = time.monotonic()
+        self.total += 1
+        if self.total == 1:
+            self.log.log(level, "%s. %s", message, self.hint())
+            self.window_start = now
+            return
+        self.pending += 1
+        if now - self.window_start >= self.window_s:
+            self.log.log(
+                level,
+                "%d more %s in the last %.0f s (%d in all)",
+                self.pending,
+                self.what,
+                now - self.window_start,
+                self.total,
+            )
+            self.window_start, self.pending = now, 0

@@ -48,7 +48,7 @@ from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
-from hilrt.rt.core.console import FOXGLOVE_TO_LOGGING, RateLimited
+from hilrt.rt.core.console import FOXGLOVE_TO_LOGGING, HintThenCounts, RateLimited
 from hilrt.rt.core.console import logger as console_logger
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
@@ -105,6 +105,12 @@ def create_first_free(folder: Path, base: str, create: Callable[[Path], T]) -> t
     raise FileExistsError(errno.EEXIST, f"{MAX_SAME_NAME} files named {base}*", str(folder))
 
 
+def _overrun_hint() -> str:
+    from hilrt.rt.ops.doctor import overrun_hint  # at the first overrun, not at start-up
+
+    return overrun_hint()
+
+
 class LoggerProcess:
     """State of the logger process (one instance, in :func:`logger_main`)."""
 
@@ -150,9 +156,9 @@ class LoggerProcess:
         self.hb_ever = False
         self.attachments = file_attachments(cfg)
         self.console = RateLimited(console_logger("hilrt run"))
-        # overruns are routine on a non-RT kernel: one line per 10 s, the rest counted
-        self.console_overruns = RateLimited(
-            console_logger("hilrt run"), per_window=1, window_s=10.0, what="overruns"
+        # overruns are routine on a non-RT kernel: the first with its likely cause, then counts
+        self.console_overruns = HintThenCounts(
+            console_logger("hilrt run"), _overrun_hint, window_s=10.0, what="overruns"
         )
         self.watchdog = None
         self.notifier = None
@@ -222,8 +228,6 @@ class LoggerProcess:
         )
         if level >= ls.LEVEL_WARNING:  # faults and warnings for people (journald), rate-limited
             say = self.console_overruns if code == ls.EV_OVERRUN else self.console
-            if self.cfg.status_line:  # a message replaces the status line, which comes back
-                sys.stderr.write("\r\033[K")
             say(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
         if self.file is None:
             return
@@ -337,7 +341,7 @@ class LoggerProcess:
         if self.file is not None and (self.last_tick_log_time or final):
             self.file.write_json(self.file.stats_ch, self.log_now(), stats.message())
             self.messages[ls.STATS_TOPIC] += 1
-        if self.cfg.status_line:
+        if self.cfg.status_line and self.ticks_written + self.discarded:  # after start-up's lines
             sys.stderr.write("\r" + stats.status_line(self.cfg.period_ns))
             sys.stderr.flush()
         if self.notifier is not None:  # systemd STATUS=, from this process, not the loop's

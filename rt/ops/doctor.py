@@ -23,7 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.core.realtime import CAP_IPC_LOCK, CAP_NAMES, CAP_SYS_NICE, capability_mask
+from hilrt.rt.core.realtime import (
+    CAP_IPC_LOCK,
+    CAP_NAMES,
+    CAP_SYS_NICE,
+    ISOLATED_CPUS_PATH,
+    capability_mask,
+    parse_cpu_list,
+)
 from hilrt.rt.driver.interface import DaqDriver, DriverContext
 from hilrt.rt.errors import InputError
 
@@ -54,21 +61,6 @@ def _read(path: str) -> str | None:
         return Path(path).read_text(encoding="utf-8", errors="replace").strip()
     except OSError:
         return None
-
-
-def parse_cpu_list(text: str | None) -> set[int]:
-    """A kernel CPU list ('0-3,8,10-11') as a set; '' or None -> empty set."""
-    cpus: set[int] = set()
-    for part in (text or "").strip().split(","):
-        part = part.strip()
-        if not part:
-            continue
-        if "-" in part:
-            lo, hi = part.split("-", 1)
-            cpus.update(range(int(lo), int(hi.split(":")[0]) + 1))
-        else:
-            cpus.add(int(part))
-    return cpus
 
 
 # --------------------------------------------------------------------------- kernel
@@ -207,6 +199,18 @@ def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: st
     if loop_cpu is not None and loop_cpu not in isolated:
         return Check("isolated CPUs", FIX, value + f"; loop CPU {loop_cpu} not isolated", fix)
     return Check("isolated CPUs", OK, value)
+
+
+def overrun_hint() -> str:
+    """What a run says at its first overrun: the likely cause on this machine (the kernel and
+    CPU-isolation checks that want fixing) and where to look next."""
+    kernel = check_kernel()
+    isolated = _read("/sys/devices/system/cpu/isolated")
+    causes = [f"a kernel without PREEMPT_RT ({kernel.value})"] if kernel.status == FIX else []
+    if check_isolation(None, isolated, _read("/proc/cmdline") or "").status == FIX:
+        causes.append("no isolated CPU for the loop")
+    why = " and ".join(causes) if causes else "other work on the loop's CPU"
+    return f"Likely cause: {why}; run `hilrt doctor` for what to fix. Further overruns: counts only"
 
 
 def device_irqs_on(cpu: int, interrupts_text: str, affinity: Mapping[int, str]) -> list[str]:
@@ -401,7 +405,7 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
         check_capabilities(cap_eff),
         check_governor(),
         check_isolation(
-            loop_cpu, _read("/sys/devices/system/cpu/isolated"), _read("/proc/cmdline") or ""
+            loop_cpu, _read(ISOLATED_CPUS_PATH), _read("/proc/cmdline") or ""
         ),
         check_irq_affinity(loop_cpu, _read("/proc/interrupts"), _irq_affinities()),
         check_smt(_read("/sys/devices/system/cpu/smt/active")),

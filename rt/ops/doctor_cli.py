@@ -32,11 +32,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=3.0,
         help="latency measurement per tool (default 3; 0 skips it)",
     )
-    doc.add_argument("--driver", default=None, help="also run this DAQ driver's self-test")
+    doc.add_argument(
+        "--driver", default=None, help="also run this DAQ driver's self-test (default: none)"
+    )
     doc.add_argument(
         "--driver-config",
         default=None,
-        help="the driver's YAML mapping, or a run config (its driver: section is used)",
+        help="the driver's YAML mapping, or a run config (its driver: section is used; "
+        "default: the driver's defaults)",
     )
     doc.set_defaults(func=_doctor)
 
@@ -46,7 +49,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Write /etc/systemd/system/hilrt.service (ExecStart = this venv's hilrt), "
         "create the system user, copy the run config to /etc/hilrt/run.yaml.",
     )
-    inst.add_argument("--config", default=None, help="run config to copy to /etc/hilrt/run.yaml")
+    inst.add_argument(
+        "--config",
+        default=None,
+        help="run config to copy to /etc/hilrt/run.yaml (default: the shipped "
+        "config/bench.yaml when ROOT/etc/hilrt/run.yaml does not exist yet)",
+    )
     inst.add_argument("--root", default="/", help="install under this root (staging; default /)")
     inst.add_argument("--user", default="hilrt", help="service user (default hilrt)")
     inst.add_argument("--hilrt", default=None, help="hilrt executable (default: this venv's)")

@@ -17,10 +17,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         "cleanly (0 A, log finished).",
     )
     p.add_argument("config", nargs="?", default=str(BENCH_CONFIG), help="run config YAML")
-    p.add_argument("--duration", type=float, default=None, help="loop time to run, s")
-    p.add_argument("--rate", type=float, default=None, help="loop rate, Hz (overrides config)")
-    p.add_argument("--log", default=None, help="MCAP file, or folder/ for time-named files")
-    p.add_argument("--log-dir", default=None, help="folder for time-named, rotated files")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="loop time to run, s (default: the config's loop.duration_s, 60 in bench.yaml; "
+        "none: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        help="loop rate, Hz (default: the config's loop.rate_hz)",
+    )
+    p.add_argument(
+        "--log",
+        default=None,
+        help="MCAP file, or folder/ for time-named files (default: the config's log.path, "
+        "else time-named files in ./logs/)",
+    )
+    p.add_argument(
+        "--log-dir", default=None, help="folder for time-named, rotated files (default: as --log)"
+    )
     p.add_argument("--no-log", action="store_true", help="run without logging")
     p.add_argument(
         "--overwrite",
@@ -42,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="FILE.npz",
         help="after the run, save latency_ns, compute_ns (int64, ns; the last 65536 ticks), "
-        "ticks, wall_s, overruns to FILE.npz (benchmarks/bench_loop.py)",
+        "ticks, wall_s, overruns to FILE.npz (benchmarks/bench_loop.py; default: not saved)",
     )
     p.set_defaults(func=_run)
 

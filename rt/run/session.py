@@ -74,6 +74,8 @@ def load_config(
     if log_dir is not None:
         cfg.log_path = log_dir.rstrip("/") + "/"
     cfg.log_overwrite = bool(overwrite)
+    if not log_enabled and live is None:  # the live view reads the logger's rings: off too
+        live_enabled = False
     if live is not None or not live_enabled:
         from hilrt.rt.live.session import live_override
 
@@ -345,4 +347,14 @@ def run(
         print(line)
     if timing_out:
         save_timing(timing_out, result)
+    if result.log.get("files"):
+        print(next_step(result.log["files"]))
     return exit_status(result)
+
+
+def next_step(files: list[str]) -> str:
+    """The line that ends a logged run: the command that analyses its log."""
+    import shlex
+
+    out = Path(files[0]).with_suffix(".analysis")
+    return f"next: hilrt analyze {' '.join(map(shlex.quote, files))} --out {shlex.quote(str(out))}"

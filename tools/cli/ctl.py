@@ -3,7 +3,7 @@
 Sub-commands: list, status, arm, disarm, reset, get [NAME...], set NAME VALUE, capture [...],
 mark TEXT, watch FIELD. Without --url it addresses the one registered run (and presents
 its token); with several it refuses to guess (exit 2). A refusal prints its reason and
-exits 1; no server, exit 3.
+exits 1; no server to connect to, exit 4 (docs/commands.md).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ fixed-rate real-time loop, with the tools to design it, simulate it and analyse 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import importlib.util
 import sys
@@ -32,9 +33,58 @@ COMMANDS = (
 )
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it already states one (or it has
+    none to state: None, False)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        shown = "default" in text or action.default in (None, False, argparse.SUPPRESS)
+        if shown or not (action.option_strings or action.nargs in ("?", "*")):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kw):
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kw)
+
     def error(self, message: str) -> None:  # usage errors: one line, exit 2
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+    def _check_value(self, action: argparse.Action, value) -> None:
+        if action.choices is not None and value not in action.choices:
+            guess = _did_you_mean(str(value), [str(c) for c in action.choices])
+            if guess:
+                raise argparse.ArgumentError(action, f"invalid choice: {value!r}{guess}")
+        super()._check_value(action, value)
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            options = [o for p in _chosen(self, list(args or [])) for o in p._option_string_actions]
+            first = next((e for e in extra if e.startswith("-")), "")
+            guess = _did_you_mean(first.split("=", 1)[0], options) if first else ""
+            self.error(f"unrecognized arguments: {' '.join(extra)}{guess}")
+        return ns
+
+
+def _did_you_mean(word: str, candidates: list[str]) -> str:
+    """'; did you mean X?' for the closest candidate, or ''."""
+    close = difflib.get_close_matches(word, candidates, n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _chosen(parser: argparse.ArgumentParser, argv: list[str]) -> list[argparse.ArgumentParser]:
+    """The parser and the sub-command parsers ``argv`` names, outermost first."""
+    chain = [parser]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for i, word in enumerate(argv):
+                if word in action.choices:
+                    return chain + _chosen(action.choices[word], argv[i + 1 :])
+    return chain
 
 
 class _Version(argparse.Action):
@@ -69,7 +119,11 @@ def main(argv: list[str] | None = None) -> int:
 
         startup_signals.hold()
     try:
-        args = build_parser().parse_args(argv)
+        parser = build_parser()
+        if not argv:  # bare hilrt: the help
+            parser.print_help()
+            return 0
+        args = parser.parse_args(argv)
         try:
             return int(args.func(args) or 0)
         except InputError as exc:

@@ -267,7 +267,7 @@ class LiveClient:
 # ------------------------------------------------------------------ hilrt ctl
 EXIT_REFUSED = 1
 EXIT_USAGE = 2
-EXIT_NO_SERVER = 3
+EXIT_NO_SERVER = 4
 CLIENTS_TOPIC = "/hilrt/live/clients"
 
 
