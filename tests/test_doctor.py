@@ -343,3 +343,16 @@ def test_compiled_tick_row_says_built_verified_or_what_to_fix(tmp_path):
 def test_doctor_cli_has_the_compiled_tick_row():
     done = doctor()
     assert "compiled tick" in _status_column(done.stdout), done.stdout
+
+
+def test_doctor_table_fits_100_columns_with_every_word_kept():
+    done = doctor("--seconds", "0")
+    assert done.returncode in (0, 1), done.stderr
+    assert max(len(line) for line in done.stdout.splitlines()) <= 100
+    value, fix = " ".join(f"v{i}" for i in range(60)), " ".join(f"f{i}" for i in range(60))
+    table = format_table([Check("long row", FIX, value, fix)]).splitlines()
+    assert max(len(line) for line in table) <= 100 and len(table) > 4
+    words = " ".join(table[2:]).split()
+    assert words[:2] == ["long", "row"] and words[2] == "FIX"
+    assert [w for w in words if w.startswith("v")] == value.split()
+    assert [w for w in words if w.startswith("f")] == fix.split()

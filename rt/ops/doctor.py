@@ -205,7 +205,7 @@ def overrun_hint() -> str:
     """What a run says at its first overrun: the likely cause on this machine (the kernel and
     CPU-isolation checks that want fixing) and where to look next."""
     kernel = check_kernel()
-    isolated = _read("/sys/devices/system/cpu/isolated")
+    isolated = _read(ISOLATED_CPUS_PATH)
     causes = [f"a kernel without PREEMPT_RT ({kernel.value})"] if kernel.status == FIX else []
     if check_isolation(None, isolated, _read("/proc/cmdline") or "").status == FIX:
         causes.append("no isolated CPU for the loop")
@@ -404,9 +404,7 @@ def system_checks(priority: int, loop_cpu: int | None) -> list[Check]:
         check_memlock(cap_eff),
         check_capabilities(cap_eff),
         check_governor(),
-        check_isolation(
-            loop_cpu, _read(ISOLATED_CPUS_PATH), _read("/proc/cmdline") or ""
-        ),
+        check_isolation(loop_cpu, _read(ISOLATED_CPUS_PATH), _read("/proc/cmdline") or ""),
         check_irq_affinity(loop_cpu, _read("/proc/interrupts"), _irq_affinities()),
         check_smt(_read("/sys/devices/system/cpu/smt/active")),
         check_rt_throttling(_read("/proc/sys/kernel/sched_rt_runtime_us")),
@@ -430,18 +428,34 @@ def check_stale_shm() -> Check:
     return Check("stale shared memory", INFO, f"removed {len(names)} ({freed / 1e6:.1f} MB)")
 
 
-def format_table(rows: Iterable[Check]) -> str:
-    """The rows as an aligned text table (check, status, value, fix)."""
-    rows = list(rows)
+TABLE_WIDTH = 100
+"""The doctor's table fits this many columns: long cells wrap within their column."""
+
+
+def format_table(rows: Iterable[Check], width: int = TABLE_WIDTH) -> str:
+    """The rows as an aligned text table (check, status, value, fix) at most ``width``
+    columns wide: the value and fix columns wrap."""
+    import textwrap
+
     header = ("check", "status", "value", "fix")
     cells = [header] + [(r.name, r.status.upper(), r.value, r.fix) for r in rows]
-    widths = [max(len(c[i]) for c in cells) for i in range(3)]
+    name_w, status_w = (max(len(c[i]) for c in cells) for i in range(2))
+    room = width - name_w - status_w - 6
+    value_w = min(max(len(c[2]) for c in cells), max(room // 2, 10))
+    fix_w = max(room - value_w, 10)
     lines = []
     for c in cells:
-        lines.append(
-            f"{c[0]:<{widths[0]}}  {c[1]:<{widths[1]}}  {c[2]:<{widths[2]}}  {c[3]}".rstrip()
-        )
-    lines.insert(1, "-" * min(120, sum(widths) + 4 + len(header[3])))
+        value = textwrap.wrap(c[2], value_w) or [""]
+        fix = textwrap.wrap(c[3], fix_w) or [""]
+        for k in range(max(len(value), len(fix))):
+            first = k == 0
+            lines.append(
+                f"{c[0] if first else '':<{name_w}}  {c[1] if first else '':<{status_w}}  "
+                f"{value[k] if k < len(value) else '':<{value_w}}  "
+                f"{fix[k] if k < len(fix) else ''}".rstrip()
+            )
+        if c is header:
+            lines.append("-" * width)
     return "\n".join(lines)
 
 
