@@ -190,7 +190,9 @@ def test_install_service_into_a_staging_root(tmp_path, run_config):
     svc = read_unit(unit_text)["Service"]
     assert svc["ExecStart"].split()[0] == str(VENV_HILRT)
     _installed_resolves_to_source(root / "etc/hilrt/run.yaml", run_config)
-    assert ENABLE_STEP in done.stdout
+    # a staging root: enabled offline there, never `systemctl enable --now` on this machine
+    assert ENABLE_STEP not in done.stdout
+    assert done.stdout.splitlines()[-1].startswith(f"next: systemctl --root={root} enable hilrt")
     if IS_ROOT and shutil.which("useradd"):
         users = [line.split(":") for line in (root / "etc/passwd").read_text().splitlines()]
         hilrt = [u for u in users if u[0] == "hilrt"]
@@ -198,6 +200,41 @@ def test_install_service_into_a_staging_root(tmp_path, run_config):
     # A second run keeps everything (idempotent) and finds the user.
     again = hilrt_cli("install-service", "--root", str(root), "--config", str(run_config))
     assert again.returncode == 0 and (root / "etc/hilrt/run.yaml").exists()
+
+
+def test_install_service_refuses_a_unit_without_its_run_config(tmp_path):
+    root = staging_root(tmp_path)
+    before = tree(root)
+    done = hilrt_cli("install-service", "--root", str(root))
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert "--config" in done.stderr and str(root / "etc/hilrt/run.yaml") in done.stderr
+    assert tree(root) == before
+    target = root / "etc/hilrt/run.yaml"  # one already installed: kept, the unit written
+    target.parent.mkdir(parents=True)
+    target.write_text("format: hilrt.run/1\n# the lab's own\n")
+    done = hilrt_cli("install-service", "--root", str(root))
+    assert done.returncode == 0, done.stderr
+    assert (root / "etc/systemd/system/hilrt.service").is_file()
+    assert "the lab's own" in target.read_text()
+
+
+def test_install_service_says_each_warning_once(tmp_path, run_config):
+    """An executable and its interpreter behind one closed folder: one warning naming both."""
+    closed = tmp_path / "closed"
+    (closed / "bin").mkdir(parents=True)
+    python = closed / "bin" / "python"
+    python.write_text("")
+    exe = closed / "bin" / "hilrt"
+    exe.write_text(f"#!{python}\n")
+    closed.chmod(0o700)
+    root = staging_root(tmp_path)
+    args = ("install-service", "--root", str(root), "--config", str(run_config))
+    done = hilrt_cli(*args, "--hilrt", str(exe))
+    assert done.returncode == 0, done.stderr
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("warning: ")]
+    assert len(warnings) == len(set(warnings))
+    about = [w for w in warnings if str(exe) in w]
+    assert len(about) == 1 and str(python) in about[0] and "not searchable" in about[0]
 
 
 def test_install_service_dry_run_writes_nothing(tmp_path, run_config):

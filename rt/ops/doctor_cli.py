@@ -52,8 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     inst.add_argument(
         "--config",
         default=None,
-        help="run config to copy to /etc/hilrt/run.yaml (default: the shipped "
-        "config/bench.yaml when ROOT/etc/hilrt/run.yaml does not exist yet)",
+        help="run config to copy to /etc/hilrt/run.yaml (default: keep the one installed; "
+        "refused when there is none)",
     )
     inst.add_argument("--root", default="/", help="install under this root (staging; default /)")
     inst.add_argument("--user", default="hilrt", help="service user (default hilrt)")

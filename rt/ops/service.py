@@ -35,7 +35,7 @@ from pathlib import Path
 from hilrt.rt.core.realtime import has_capability
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.yamlio import atomic_write_bytes, atomic_write_text, load_yaml_mapping
-from hilrt.rt.paths import PROJECT_ROOT
+from hilrt.rt.paths import BENCH_CONFIG, PROJECT_ROOT
 
 CAP_SYS_RESOURCE = 24
 UNIT_TEMPLATE = PROJECT_ROOT / "systemd" / "hilrt.service"
@@ -301,6 +301,13 @@ def install_service(
     if not exe.is_absolute():
         raise InputError(None, "--hilrt", f"{exe} is not an absolute path")
     config_bytes: bytes | None = None
+    if run_config is None and not (root / CONFIG_DIR / RUN_CONFIG_NAME).is_file():
+        raise InputError(
+            None,
+            "--config",
+            f"{root / CONFIG_DIR / RUN_CONFIG_NAME} does not exist, and the unit reads it: name "
+            f"the run config to install (e.g. --config {BENCH_CONFIG}, the simulated bench)",
+        )
     if run_config is not None:
         installed = _installed_config(run_config)
         config_bytes = installed.data
@@ -326,21 +333,29 @@ def install_service(
     interpreter = _interpreter(exe)
     if interpreter is not None:
         needed.append(interpreter)
-    for path in needed:
-        for hidden in ("/home", "/root", "/run/user"):
-            if str(path).startswith(hidden + "/"):
-                plan.warnings.append(
-                    f"{path} is under {hidden}, which ProtectHome=yes hides from the service: "
-                    "install python and the venv elsewhere (e.g. /opt/hilrt) or set "
-                    "ProtectHome=read-only"
-                )
-    for path in needed:
-        blocked = _world_traversable(path)
-        if blocked:
+    for hidden in ("/home", "/root", "/run/user"):  # one warning per folder, naming its paths
+        under = [str(p) for p in needed if str(p).startswith(hidden + "/")]
+        if under:
             plan.warnings.append(
-                f"{blocked} is not searchable by other users: user {user} cannot reach {path}"
+                f"{', '.join(under)} under {hidden}, which ProtectHome=yes hides from the "
+                "service: install python and the venv elsewhere (e.g. /opt/hilrt) or set "
+                "ProtectHome=read-only"
             )
+    blocked: dict[str, list[str]] = {}
+    for path in needed:
+        folder = _world_traversable(path)
+        if folder:
+            blocked.setdefault(folder, []).append(str(path))
+    for folder, paths in blocked.items():
+        plan.warnings.append(
+            f"{folder} is not searchable by other users: user {user} cannot reach "
+            + ", ".join(paths)
+        )
 
+    if root.resolve() != Path("/"):  # a staging root: enable offline, start once booted
+        plan.next_step = (
+            f"systemctl --root={root} enable hilrt (then, booted: systemctl start hilrt)"
+        )
     plan.unit_path = root / UNIT_DIR / UNIT_NAME
     plan.actions.append(f"write {plan.unit_path} (ExecStart={exe} ...)")
     if not dry_run:
