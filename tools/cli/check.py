@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
+from hilrt.tools.cli.synth import add_sweep_arguments
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "provenance, else the platform file's synthesis.actuation_latency_ticks for its rate)",
     )
     p.add_argument("--no-robustness", action="store_true", help="skip the tolerance sweep")
+    add_sweep_arguments(p)
     p.set_defaults(func=_check)
 
 
@@ -55,4 +57,6 @@ def _check(args: argparse.Namespace) -> int:
         platform_path=args.platform,
         latency_ticks=args.latency_ticks,
         robustness=not args.no_robustness,
+        jobs=args.jobs,
+        dask=args.dask,
     )

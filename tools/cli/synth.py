@@ -19,6 +19,24 @@ def _synth(args: argparse.Namespace) -> int:
         weights=args.weights,
         robustness=not args.no_robustness,
         accept_failures=args.accept_failures,
+        jobs=args.jobs,
+        dask=args.dask,
+    )
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """--jobs and --dask: where a tolerance sweep runs (the same figures either way)."""
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="worker processes for the tolerance sweep (default: every core; 1: serial)",
+    )
+    p.add_argument(
+        "--dask",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="run the tolerance sweep on this Dask scheduler (needs the extra hilrt[dask])",
     )
 
 
@@ -47,4 +65,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="write the controller even if it misses a requirement (recorded in its provenance)",
     )
+    add_sweep_arguments(p)
     p.set_defaults(func=_synth)

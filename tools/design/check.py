@@ -20,6 +20,7 @@ from hilrt.rt.formats.ssfile import load_controller, load_plant, tick_cost
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import PLANTS_DIR, PLATFORM_FILE
 from hilrt.tools.design.margins import compute_margins, parse_requirements, parse_tolerances, table
+from hilrt.tools.design.parallel import Runner, check_jobs
 from hilrt.tools.design.platform import parse_platform
 from hilrt.tools.design.stewart import for_controller_k_m
 from hilrt.tools.design.synthesis import parse_settings
@@ -35,6 +36,19 @@ def nominal_latency(controller, settings, given: float | None) -> float:
     return float(settings.actuation_latency_ticks.get(round(1.0 / controller.sample_time_s), 0.0))
 
 
+def latency_window(controller, settings, nominal: float, given: float | None):
+    """--latency-ticks alone, else the controller's recorded window, else the platform's
+    declared window for its rate, else the nominal alone."""
+    if given is not None:
+        return (given, given)
+    recorded = (controller.provenance or {}).get("margins", {})
+    if isinstance(recorded, dict) and isinstance(recorded.get("latency_window_ticks"), list):
+        lo, hi = (float(x) for x in recorded["latency_window_ticks"])
+        return (lo, hi)
+    rate = float(round(1.0 / controller.sample_time_s))
+    return settings.actuation_latency_window_ticks.get(rate, (nominal, nominal))
+
+
 def check(
     controller_path: str | Path,
     *,
@@ -42,9 +56,12 @@ def check(
     platform_path: str | Path = PLATFORM_FILE,
     latency_ticks: float | None = None,
     robustness: bool = True,
+    jobs: int | None = None,
+    dask: str | None = None,
 ) -> int:
     """Print the margins table of one controller file; 0 when every requirement is met,
-    1 when one is missed (each named on stderr). Bad input: InputError."""
+    1 when one is missed (each named on stderr). Bad input: InputError. The tolerance
+    sweep runs on ``jobs`` processes (None: every core) or the Dask scheduler ``dask``."""
     t0 = time.monotonic()
     if latency_ticks is not None and not (math.isfinite(latency_ticks) and latency_ticks >= 0):
         raise InputError(None, "--latency-ticks", f"must be >= 0, got {latency_ticks}")
@@ -58,6 +75,7 @@ def check(
     requirements = parse_requirements(data, str(platform_path))
     tolerances = parse_tolerances(data, str(platform_path))
     latency = nominal_latency(controller, settings, latency_ticks)
+    window = latency_window(controller, settings, latency, latency_ticks)
     k_c = controller.saturation.force_constant_n_per_a
     platform, plant, ratio = for_controller_k_m(platform, plant, k_c)
     try:
@@ -67,8 +85,10 @@ def check(
             band_hz=settings.band_hz,
             requirements=requirements,
             nominal_latency_ticks=latency,
+            latency_window_ticks=window,
             platform=platform if robustness else None,
             tolerances=tolerances if robustness else None,
+            runner=Runner(check_jobs(jobs), dask, progress=True),
         )
     except np.linalg.LinAlgError as exc:  # e.g. gains so large the loop is singular
         raise InputError(

@@ -1,11 +1,15 @@
 """Robustness margins of a controller as design checks, on the exact sampled loop.
 
 Every figure is computed on :func:`hilrt.rt.core.sampled.closed_loop` (the loop's timing
-model, one definition) with its perturbation arguments, at the loop's nominal actuation
-latency ``nominal_latency_ticks`` (0 for the DAQ/sim loop; the CAN bus's landing time for
-the CAN loop):
+model, one definition) with its perturbation arguments. The margin requirements hold over
+the controller's declared actuation latency window [low, high] (periods; the platform
+file's ``synthesis.actuation_latency_window_ticks``, the nominal alone when none is
+declared): each margin is evaluated on :func:`latency_grid` (steps of at most
+LATENCY_GRID_TICKS, plus the left limit at each whole number of periods in the window),
+its worst grid point refined by a bounded scalar search between its neighbours, and the
+worst value is reported with the latency where it occurs:
 
-* **stable**: all closed-loop eigenvalues inside the unit circle.
+* **stable**: all closed-loop eigenvalues inside the unit circle, at every grid latency.
 * **uniform gain margin** up and down: the same gain g on all six applied leg forces
   (k_M, amplifier or accelerometer scale); the loop is stable for every g in
   [g_down, g_up]. The closed-loop matrix is a quadratic in g (g once in the force, once
@@ -16,24 +20,40 @@ the CAN loop):
 * **disk margin** (simultaneous, multivariable, at the plant input): the balanced
   (skew sigma = 0) disk margin alpha of the loop L = -K P_d broken at the commanded leg
   forces, alpha = min over frequency of 1 / mu(S - I/2), S = (I + L)^-1, mu over
-  independent complex perturbations of the six channels (python-control
-  ``disk_margins``, SLICOT AB13MD's upper bound on mu: alpha is a guaranteed lower bound).
-  All six legs may change gain and phase at once, each within the disk: gain in
-  [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)] and phase +-2 atan(alpha / 2).
+  independent complex perturbations of the six channels (SLICOT AB13MD's upper bound on
+  mu, as python-control's ``disk_margins``: alpha is a guaranteed lower bound). AB13MD
+  runs only where the largest singular value of S - I/2 (itself an upper bound on mu)
+  exceeds the largest mu found so far, so the minimum over the frequency grid is the
+  same as evaluating every frequency. All six legs may change gain and phase at once,
+  each within the disk: gain in [(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)] and
+  phase +-2 atan(alpha / 2).
 * **latency**: the largest D such that the loop is stable for every actuation latency
-  in [0, nominal + D] ticks (fractional delay, exact modified-z discretization), so the
-  loop must also survive commands landing earlier than nominal; scanned in
-  LATENCY_STEP_TICKS, refined by bisection.
+  in [0, high + D] ticks (fractional delay, exact modified-z discretization), so the
+  loop must also survive commands landing earlier than the window; scanned in
+  LATENCY_STEP_TICKS (with the left limits at whole periods), refined by bisection.
 * **sensor offset**: steady-state leg current (A, worst leg) when one accelerometer
-  reads ``offset_mps2`` too much (worst channel), u_ss = (I - K(1) P(1))^-1 K(1) n.
+  reads ``offset_mps2`` too much (worst channel), u_ss = (I - K(1) P(1))^-1 K(1) n,
+  at the nominal latency.
 * **z reduction**: peak |payload z / base z| over the band, open loop minus sampled
-  closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction").
+  closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction"), at the
+  nominal latency.
 * **robustness sweep** over the platform file's ``tolerances:``: every corner of the
   seven grouped tolerances (each group at its two bounds, 128 corners) plus ``samples``
   seeded Monte Carlo draws (uniform within the bounds, every leg independent): the
   stable fraction over all of them, the z reduction's 5th and 50th percentiles over the
   Monte Carlo draws (the corners are extremes, not a distribution) and its minimum over
-  all; each sample's reduction is against its own open-loop plant.
+  all; each sample's reduction is against its own open-loop plant. The peak leg current
+  in the paper's 0.5 m/s^2 vertical sweep (the commanded force over the controller's k_M:
+  the runtime keeps its nominal k_M whatever each leg's true one): its 95th percentile
+  over the Monte Carlo draws and its maximum over every sample. Nominally it must stay
+  below ``peak_current_nominal_fraction`` of the limit (the headroom for what the set
+  leaves out), its p95 below ``peak_current_p95_fraction`` of it.
+
+The left limit at a whole number of periods: a command landing just before a sample
+instant is seen by that sample through the accelerometers' direct response to the leg
+force (the model's D term); landing exactly at it, the sample still sees the old one. The
+loop is not continuous there, and the margins just below a whole period can be the
+window's worst (at 1 kHz on CAN, commands landing just before the next SYNC).
 
 Size: the requirements, the tolerance set, the perturbed plants and the margins share
 one loop (``rt.sampled.closed_loop``) and one table; split, each part would re-import
@@ -43,6 +63,7 @@ the others' types.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from collections.abc import Mapping
@@ -50,13 +71,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.optimize
 
 from hilrt.rt.core.sampled import closed_loop, loop_at_plant_input, sampled_plant
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS
 from hilrt.rt.formats.ssfile import ControllerFile, PlantFile
 from hilrt.rt.validate import finite_number
+from hilrt.tools.design.calibrate import EXCITATION_MPS2
 from hilrt.tools.design.freqresp import peak, peak_of, points
+from hilrt.tools.design.parallel import Runner
 from hilrt.tools.design.platform import Platform
 
 G_MPS2 = 9.80665
@@ -65,8 +89,16 @@ GAIN_SCAN_MAX_DB = 20.0
 GAIN_STEPS_DOWN = 50
 LATENCY_STEP_TICKS = 0.1
 LATENCY_SCAN_MAX_TICKS = 3.0
+LATENCY_GRID_TICKS = 0.05
+"""Largest step of the latency window's grid (periods)."""
+LEFT_LIMIT_TICKS = 1e-6
+"""A command landing this long (periods) before a sample instant: the left limit at a whole
+number of periods (see the module docstring)."""
+REFINE_TOL_TICKS = 1e-3
 DISK_POINTS = 600
 PEAK_POINTS = 600
+_LEG_FORCE_ROWS = tuple(range(len(PLANT_OUTPUTS), len(PLANT_OUTPUTS) + len(LEG_FORCE)))
+"""The closed loop's commanded leg force outputs (rt.sampled.closed_loop)."""
 _PAYLOAD_Z = PLANT_OUTPUTS.index(next(s for s in PLANT_OUTPUTS if s.name == "payload_accel_z"))
 _BASE_Z = 2  # plant input base_accel_z
 
@@ -87,6 +119,8 @@ class Requirements:
     z_reduction_p5_db: float = 12.8
     stable_fraction: float = 1.0
     disk_margin: float = 0.0
+    peak_current_nominal_fraction: float = 0.9
+    peak_current_p95_fraction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -129,7 +163,7 @@ def parse_requirements(data: Mapping[str, Any], src: str | None) -> Requirements
     vals = {}
     for k, v in raw.items():
         x = finite_number(v, src, f"requirements.{k}")
-        if x < 0 or (k in ("stable_fraction", "offset_current_fraction", "gain_down_to") and x > 1):
+        if x < 0 or (k.endswith(("_fraction", "gain_down_to")) and x > 1):
             raise InputError(src, f"requirements.{k}", f"out of range: {x:g}")
         vals[k] = x
     return Requirements(**vals)
@@ -267,31 +301,52 @@ def _first_unstable(stable, grid: np.ndarray, iters: int = 30) -> float | None:
     return None
 
 
+def sweep_figures(
+    plant: PlantFile, controller: ControllerFile, band_hz, delay_ticks: float = 0.0, **gains
+) -> tuple[float, float, float]:
+    """(z reduction in dB, closed-loop spectral radius, peak leg current in A) of one loop.
+
+    The z reduction is the open-loop minus the sampled closed-loop peak of |payload z /
+    base z| over the band; the current is the largest commanded leg force over the band in
+    the paper's EXCITATION_MPS2 vertical sweep, over the controller's k_M (the runtime's:
+    the current it sends, whatever force the leg then gives).
+    """
+    cl = closed_loop(plant, controller, delay_ticks=delay_ticks, **gains)
+    rho = _rho(cl.A)
+    if rho >= 1.0:
+        return -math.inf, rho, math.inf
+    (ol,) = _band_peaks(plant.A, plant.B, plant.C, plant.D, (_PAYLOAD_Z,), band_hz, 0.0)
+    z, *forces = _band_peaks(
+        cl.A, cl.B, cl.C, cl.D, (_PAYLOAD_Z, *_LEG_FORCE_ROWS), band_hz, controller.sample_time_s
+    )
+    k_m = controller.saturation.force_constant_n_per_a
+    return 20 * math.log10(ol / z), rho, max(forces) * EXCITATION_MPS2 / k_m
+
+
 def z_reduction_db(
     plant: PlantFile, controller: ControllerFile, band_hz, delay_ticks: float = 0.0, **gains
 ) -> tuple[float, float]:
     """(open-loop minus sampled closed-loop peak of |payload z / base z| in dB, closed rho)."""
-    cl = closed_loop(plant, controller, delay_ticks=delay_ticks, **gains)
-    rho = _rho(cl.A)
-    if rho >= 1.0:
-        return -math.inf, rho
-    ol = _peak_db(plant.A, plant.B, plant.C, plant.D, band_hz, 0.0)
-    return ol - _peak_db(cl.A, cl.B, cl.C, cl.D, band_hz, controller.sample_time_s), rho
+    red, rho, _ = sweep_figures(plant, controller, band_hz, delay_ticks, **gains)
+    return red, rho
 
 
-def _peak_db(A, B, C, D, band_hz, dt_s: float) -> float:
-    """Peak |payload z / base z| in dB over the band (modal form computed once)."""
-    b, c, d = B[:, _BASE_Z], C[_PAYLOAD_Z], D[_PAYLOAD_Z, _BASE_Z]
+def _band_peaks(A, B, C, D, rows, band_hz, dt_s: float) -> list[float]:
+    """Peak |output row / base z| over the band for each of ``rows`` (modal form once)."""
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:  # badly conditioned: the general evaluation
-        return peak(A, B, C, D, _PAYLOAD_Z, _BASE_Z, *band_hz, dt_s).db
-    bm, cm = np.linalg.solve(V, b), c @ V
+        return [peak(A, B, C, D, r, _BASE_Z, *band_hz, dt_s).gain for r in rows]
+    bm = np.linalg.solve(V, B[:, _BASE_Z])
+    out = []
+    for r in rows:
+        cm, d = C[r] @ V, D[r, _BASE_Z]
 
-    def gain(f):
-        s = points(f, dt_s)
-        return np.abs((cm * bm) @ (1.0 / (s[None, :] - lam[:, None])) + d)
+        def gain(f, cm=cm, d=d):
+            s = points(f, dt_s)
+            return np.abs((cm * bm) @ (1.0 / (s[None, :] - lam[:, None])) + d)
 
-    return peak_of(gain, *band_hz, n=PEAK_POINTS).db
+        out.append(peak_of(gain, *band_hz, n=PEAK_POINTS).gain)
+    return out
 
 
 @dataclass
@@ -305,25 +360,35 @@ class Robustness:
     z_reduction_p50_db: float
     z_reduction_min_db: float
     corner_stable_fraction: float
+    peak_current_p95_a: float = 0.0  # over the Monte Carlo draws
+    peak_current_max_a: float = 0.0  # over every sample, corners included
 
 
 @dataclass
 class Margins:
-    """All figures of one controller against one plant (see module docstring)."""
+    """All figures of one controller against one plant (see module docstring). The margins
+    are the worst over ``latency_window_ticks`` and each ``*_at_ticks`` says where."""
 
     nominal_latency_ticks: float
     stable: bool
-    spectral_radius: float
+    spectral_radius: float  # largest over the window's grid
     gain_up_db: float  # inf: stable up to GAIN_SCAN_MAX_DB
     gain_down_to: float  # lowest uniform gain factor down to which the loop is stable
     disk_margin: float
     disk_gain_db: float
     disk_phase_deg: float
-    latency_ticks: float  # stable for extra latency [0, latency_ticks]; inf beyond the scan
+    latency_ticks: float  # stable for latency [0, window high + latency_ticks]; inf: beyond
     offset_current_a: float
     offset_channel: int
     current_limit_a: float
     z_reduction_db: float
+    peak_current_a: float = 0.0  # nominal, the paper's sweep
+    latency_window_ticks: tuple[float, float] = (0.0, 0.0)
+    window_points: int = 1
+    spectral_radius_at_ticks: float = 0.0
+    gain_up_at_ticks: float = 0.0
+    gain_down_at_ticks: float = 0.0
+    disk_at_ticks: float = 0.0
     robustness: Robustness | None = None
     failures: list[str] = field(default_factory=list)
 
@@ -331,10 +396,44 @@ class Margins:
         """Plain values for the controller file's provenance and the log's metadata."""
         d = dataclasses.asdict(self)
         del d["current_limit_a"]  # the file's saturation section has it (one place)
+        d["latency_window_ticks"] = list(self.latency_window_ticks)
         for k, v in list(d.items()):
             if isinstance(v, float) and not math.isfinite(v):
                 d[k] = "inf" if v > 0 else "-inf"
         return d
+
+
+def latency_grid(low: float, high: float, step: float = LATENCY_GRID_TICKS) -> np.ndarray:
+    """Latencies (periods) covering [low, high] in steps of at most ``step``, plus the left
+    limit (LEFT_LIMIT_TICKS below) of every whole number of periods in (low, high]."""
+    n = max(1, math.ceil((high - low) / step - 1e-9)) + 1 if high > low else 1
+    grid = np.linspace(low, high, n)
+    whole = [
+        k - LEFT_LIMIT_TICKS
+        for k in range(math.floor(low) + 1, math.floor(high) + 1)
+        if k - LEFT_LIMIT_TICKS > low
+    ]
+    return np.unique(np.concatenate([grid, whole]))
+
+
+def worst_over(fn, grid: np.ndarray, values=None, *, highest: bool = False):
+    """(worst value, latency) of ``fn`` over ``grid`` (lowest, or highest): the worst grid
+    point, refined by a bounded scalar search between its two neighbours."""
+    sign = -1.0 if highest else 1.0
+    vals = np.array([fn(x) for x in grid] if values is None else values, dtype=float)
+    i = int(np.argmin(sign * vals))
+    best, at = float(vals[i]), float(grid[i])
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    if hi - lo > 2 * REFINE_TOL_TICKS and math.isfinite(best) and np.ptp(vals) > 0:
+        r = scipy.optimize.minimize_scalar(
+            lambda x: sign * fn(float(x)),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": REFINE_TOL_TICKS},
+        )
+        if sign * r.fun < sign * best:
+            best, at = float(sign * r.fun), float(r.x)
+    return best, at
 
 
 def _gain_margins(plant, controller, delay):
@@ -354,28 +453,42 @@ def _gain_margins(plant, controller, delay):
     return up_db, 0.0 if g_dn is None else g_dn
 
 
-def _disk_margin(plant, controller, delay) -> tuple[float, float, float]:
+def disk_margin(plant, controller, delay) -> tuple[float, float, float]:
+    """(alpha, disk gain margin dB, disk phase margin deg) at plant input, skew 0."""
     import control
+    import slycot
 
     L = loop_at_plant_input(plant, controller, delay)
     ts = controller.sample_time_s
     w = np.geomspace(2 * math.pi * 0.05, math.pi / ts * 0.999, DISK_POINTS)
-    alpha, dgm, dpm = control.disk_margins(L, w, skew=0.0)
-    return float(alpha), float(dgm), float(dpm)
+    eye = control.ss([], [], [], np.eye(L.ninputs), ts)
+    mag, phase, _ = (eye.feedback(L) - 0.5 * eye).frequency_response(w)
+    M = (mag * np.exp(1j * phase)).transpose(2, 0, 1)
+    sv = np.linalg.norm(M, ord=2, axis=(1, 2))
+    ones = np.ones(L.ninputs, dtype=int)
+    mu = 0.0
+    for i in np.argsort(-sv):  # mu <= the largest singular value: stop once it cannot win
+        if sv[i] <= mu:
+            break
+        mu = max(mu, float(slycot.ab13md(M[i], ones, 2 * ones)[0]))
+    alpha = 1.0 / mu
+    if alpha >= 2.0:
+        return alpha, math.inf, 90.0
+    return alpha, 20 * math.log10((2 + alpha) / (2 - alpha)), math.degrees(2 * math.atan(alpha / 2))
 
 
-def _latency_margin(plant, controller, nominal):
-    """Extra latency D beyond ``nominal`` such that every total latency in [0, nominal + D]
-    is stable (so a shorter-than-nominal latency must be stable too); negative if not."""
+def _latency_margin(plant, controller, top):
+    """Extra latency D beyond ``top`` such that every total latency in [0, top + D] is
+    stable (so a shorter latency must be stable too); negative if not."""
 
     def stable(d: float) -> bool:
         return _rho(closed_loop(plant, controller, delay_ticks=d).A) < 1.0
 
-    grid = np.arange(0.0, nominal + LATENCY_SCAN_MAX_TICKS + 1e-9, LATENCY_STEP_TICKS)
-    if nominal not in grid:
-        grid = np.sort(np.append(grid, nominal))
+    grid = np.unique(
+        np.append(latency_grid(0.0, top + LATENCY_SCAN_MAX_TICKS, LATENCY_STEP_TICKS), top)
+    )
     d = _first_unstable(stable, grid, iters=12)
-    return math.inf if d is None else d - nominal
+    return math.inf if d is None else d - top
 
 
 def offset_current(plant, controller, delay, offset_mps2: float, k_m: float):
@@ -392,29 +505,40 @@ def offset_current(plant, controller, delay, offset_mps2: float, k_m: float):
     return float(per_channel[j]), j
 
 
+def _sample_figures(platform, controller, band_hz, nominal: float, s: Sample):
+    """sweep_figures of one member of the tolerance set (a module-level function: the
+    parallel workers receive it pickled)."""
+    return sweep_figures(
+        perturbed_plant(platform, s),
+        controller,
+        band_hz,
+        max(0.0, nominal + s.latency_delta_ticks),
+        actuator_gain=s.force_constant,
+        sensor_gain=s.sensitivity,
+    )
+
+
 def robustness(
-    platform: Platform, controller: ControllerFile, band_hz, nominal: float, t: Tolerances
+    platform: Platform,
+    controller: ControllerFile,
+    band_hz,
+    nominal: float,
+    t: Tolerances,
+    runner: Runner | None = None,
 ) -> Robustness:
-    """The corner + Monte Carlo sweep (see module docstring)."""
+    """The corner + Monte Carlo sweep (see module docstring), run by ``runner`` (default:
+    serial); the same figures however it runs."""
     horiz = np.array([*platform.payload_com_m[:2], 0.0])
     direction = horiz / np.linalg.norm(horiz) if np.any(horiz) else np.array([1.0, 0.0, 0.0])
     corners, mc = corner_samples(t, direction), monte_carlo_samples(t)
-    red, stable = [], []
-    for s in [*corners, *mc]:
-        plant = perturbed_plant(platform, s)
-        r, rho = z_reduction_db(
-            plant,
-            controller,
-            band_hz,
-            max(0.0, nominal + s.latency_delta_ticks),
-            actuator_gain=s.force_constant,
-            sensor_gain=s.sensitivity,
-        )
-        red.append(r)
-        stable.append(rho < 1.0)
-    red_a, st = np.array(red), np.array(stable)
+    fn = functools.partial(_sample_figures, platform, controller, band_hz, nominal)
+    figures = (runner or Runner()).map(fn, [*corners, *mc], "tolerance sweep")
+    red_a = np.array([f[0] for f in figures])
+    st = np.array([f[1] < 1.0 for f in figures])
+    cur = np.array([f[2] for f in figures])
     nc = len(corners)
     mc_red = red_a[nc:] if len(mc) else red_a
+    mc_cur = cur[nc:] if len(mc) else cur
     return Robustness(
         corners=nc,
         monte_carlo=len(mc),
@@ -423,6 +547,8 @@ def robustness(
         z_reduction_p50_db=float(np.percentile(mc_red, 50, method="inverted_cdf")),
         z_reduction_min_db=float(np.min(red_a)),
         corner_stable_fraction=float(np.mean(st[:nc])),
+        peak_current_p95_a=float(np.percentile(mc_cur, 95, method="inverted_cdf")),
+        peak_current_max_a=float(np.max(cur)),
     )
 
 
@@ -433,50 +559,106 @@ def compute_margins(
     band_hz: tuple[float, float],
     requirements: Requirements,
     nominal_latency_ticks: float = 0.0,
+    latency_window_ticks: tuple[float, float] | None = None,
     platform: Platform | None = None,
     tolerances: Tolerances | None = None,
+    runner: Runner | None = None,
 ) -> Margins:
-    """Every margin of ``controller`` on ``plant``; the sweep only with a platform."""
+    """Every margin of ``controller`` on ``plant``, the worst over ``latency_window_ticks``
+    (default: the nominal alone); the sweep only with a platform, run by ``runner``."""
     if controller.saturation is None:
         raise ValueError("the controller file has no saturation (k_M, current limit)")
     k_m = controller.saturation.force_constant_n_per_a
     limit = controller.saturation.current_limit_a
     d0 = nominal_latency_ticks
-    rho = _rho(closed_loop(plant, controller, delay_ticks=d0).A)
-    stable = rho < 1.0
+    window = (d0, d0) if latency_window_ticks is None else tuple(map(float, latency_window_ticks))
+    grid = latency_grid(*window)
+    rhos = [_rho(closed_loop(plant, controller, delay_ticks=x).A) for x in grid]
+    i_rho = int(np.argmax(rhos))
+    stable = rhos[i_rho] < 1.0
+    at = dict.fromkeys(("gain_up", "gain_down", "disk"), float(grid[i_rho]))
     if stable:
-        up_db, down = _gain_margins(plant, controller, d0)
-        alpha, dgm, dpm = _disk_margin(plant, controller, d0)
-        lat = _latency_margin(plant, controller, d0)
-        red, _ = z_reduction_db(plant, controller, band_hz, d0)
+        gains = [_gain_margins(plant, controller, x) for x in grid]
+        up_db, at["gain_up"] = worst_over(
+            lambda x: _gain_margins(plant, controller, x)[0], grid, [g[0] for g in gains]
+        )
+        down, at["gain_down"] = worst_over(
+            lambda x: _gain_margins(plant, controller, x)[1],
+            grid,
+            [g[1] for g in gains],
+            highest=True,
+        )
+        alpha, at["disk"] = worst_over(lambda x: disk_margin(plant, controller, x)[0], grid)
+        _, dgm, dpm = disk_margin(plant, controller, at["disk"])
+        lat = _latency_margin(plant, controller, window[1])
+        red, _, current = sweep_figures(plant, controller, band_hz, d0)
     else:
         up_db, down, alpha, dgm, dpm, lat, red = 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -math.inf
+        current = math.inf
     i_off, ch = offset_current(plant, controller, d0, requirements.offset_mps2, k_m)
     rob = (
-        robustness(platform, controller, band_hz, d0, tolerances)
+        robustness(platform, controller, band_hz, d0, tolerances, runner)
         if stable and platform is not None and tolerances is not None
         else None
     )
-    m = Margins(d0, stable, rho, up_db, down, alpha, dgm, dpm, lat, i_off, ch, limit, red, rob)
+    m = Margins(
+        nominal_latency_ticks=d0,
+        stable=stable,
+        spectral_radius=float(rhos[i_rho]),
+        gain_up_db=up_db,
+        gain_down_to=down,
+        disk_margin=alpha,
+        disk_gain_db=dgm,
+        disk_phase_deg=dpm,
+        latency_ticks=lat,
+        offset_current_a=i_off,
+        offset_channel=ch,
+        current_limit_a=limit,
+        z_reduction_db=red,
+        peak_current_a=current,
+        latency_window_ticks=window,
+        window_points=len(grid),
+        spectral_radius_at_ticks=float(grid[i_rho]),
+        gain_up_at_ticks=at["gain_up"],
+        gain_down_at_ticks=at["gain_down"],
+        disk_at_ticks=at["disk"],
+        robustness=rob,
+    )
     m.failures = failures(m, requirements)
     return m
 
 
+def ticks_text(x: float) -> str:
+    """A latency for the reports: 'N-' for the left limit at N whole periods."""
+    k = round(x)
+    if 0 < k - x <= 2 * LEFT_LIMIT_TICKS:
+        return f"{k}-"
+    return f"{x:.3f}".rstrip("0").rstrip(".") if x else "0"
+
+
 def failures(m: Margins, r: Requirements) -> list[str]:
-    """The requirements ``m`` misses, each as 'name: value vs required'."""
+    """The requirements ``m`` misses, each as 'name: value vs required (where)'."""
     out = []
     if not m.stable:
         return [
-            f"stability: the sampled loop is unstable (spectral radius {m.spectral_radius:.6f})"
+            f"stability: the sampled loop is unstable at {ticks_text(m.spectral_radius_at_ticks)}"
+            f" ticks (spectral radius {m.spectral_radius:.6f})"
         ]
     if m.gain_up_db < r.gain_margin_up_db:
-        out.append(f"gain margin up: {m.gain_up_db:.2f} dB < {r.gain_margin_up_db:g} dB")
+        out.append(
+            f"gain margin up: {m.gain_up_db:.2f} dB < {r.gain_margin_up_db:g} dB at "
+            f"{ticks_text(m.gain_up_at_ticks)} ticks"
+        )
     if m.gain_down_to > r.gain_down_to + 1e-12:
         out.append(
-            f"gain margin down: unstable below x{m.gain_down_to:.3f} (need x{r.gain_down_to:g})"
+            f"gain margin down: unstable below x{m.gain_down_to:.3f} (need x{r.gain_down_to:g}) "
+            f"at {ticks_text(m.gain_down_at_ticks)} ticks"
         )
     if m.latency_ticks < r.latency_ticks:
-        out.append(f"latency: unstable at +{m.latency_ticks:.2f} ticks < {r.latency_ticks:g}")
+        out.append(
+            f"latency: unstable at +{m.latency_ticks:.2f} ticks beyond the window's "
+            f"{ticks_text(m.latency_window_ticks[1])} < {r.latency_ticks:g}"
+        )
     lim = r.offset_current_fraction * m.current_limit_a
     if m.offset_current_a > lim:
         out.append(
@@ -484,9 +666,18 @@ def failures(m: Margins, r: Requirements) -> list[str]:
             f"{m.offset_current_a:.3f} A > {lim:.3f} A"
         )
     if m.disk_margin < r.disk_margin:
-        out.append(f"disk margin: {m.disk_margin:.3f} < {r.disk_margin:g}")
+        out.append(
+            f"disk margin: {m.disk_margin:.3f} < {r.disk_margin:g} at "
+            f"{ticks_text(m.disk_at_ticks)} ticks"
+        )
     if m.z_reduction_db < r.z_reduction_db:
         out.append(f"z reduction: {m.z_reduction_db:.2f} dB < {r.z_reduction_db:g} dB")
+    lim_nom = r.peak_current_nominal_fraction * m.current_limit_a
+    if m.peak_current_a > lim_nom:
+        out.append(
+            f"peak current: {m.peak_current_a:.3f} A nominal > {lim_nom:.3f} A "
+            f"({r.peak_current_nominal_fraction:g} x the limit)"
+        )
     rb = m.robustness
     if rb is not None:
         if rb.stable_fraction < r.stable_fraction:
@@ -499,14 +690,21 @@ def failures(m: Margins, r: Requirements) -> list[str]:
                 f"robustness: z reduction p5 {rb.z_reduction_p5_db:.2f} dB < "
                 f"{r.z_reduction_p5_db:g} dB"
             )
+        lim95 = r.peak_current_p95_fraction * m.current_limit_a
+        if rb.peak_current_p95_a > lim95:
+            out.append(
+                f"robustness: peak current p95 {rb.peak_current_p95_a:.3f} A > {lim95:.3f} A "
+                f"(max {rb.peak_current_max_a:.3f} A)"
+            )
     return out
 
 
 def table(m: Margins, r: Requirements) -> list[str]:
-    """The margins as printed lines: figure, value, requirement, pass/FAIL."""
+    """The margins as printed lines: figure, value, requirement, pass/FAIL, worst latency."""
 
-    def row(name, value, req, ok):
-        return f"  {name:<34} {value:>16} {req:>16}  {'ok' if ok else 'FAIL'}"
+    def row(name, value, req, ok, where=None):
+        at = "" if where is None else f"  {ticks_text(where)}"
+        return f"  {name:<34} {value:>16} {req:>16}  {'ok' if ok else 'FAIL':<4}{at}"
 
     def fmt(x, unit, prec=2):
         return ("inf" if x > 0 else "-inf") if not math.isfinite(x) else f"{x:.{prec}f}{unit}"
@@ -515,27 +713,40 @@ def table(m: Margins, r: Requirements) -> list[str]:
         return f"> {scan_max:g} {unit} (scan)" if math.isinf(x) else fmt(x, f" {unit}")
 
     lim = r.offset_current_fraction * m.current_limit_a
+    lo, hi = m.latency_window_ticks
+    win = ticks_text(lo) if lo == hi else f"{ticks_text(lo)}-{ticks_text(hi)}"
+    nom = ticks_text(m.nominal_latency_ticks)
     lines = [
-        f"margins (sampled loop, nominal latency {m.nominal_latency_ticks:g} ticks):",
-        f"  {'figure':<34} {'value':>16} {'required':>16}",
-        row("stable", f"rho {m.spectral_radius:.6f}", "rho < 1", m.stable),
+        f"margins (sampled loop; worst over the latency window {win} ticks, {m.window_points} "
+        f"points <= {LATENCY_GRID_TICKS:g} apart, refined; nominal {nom}):",
+        f"  {'figure':<34} {'value':>16} {'required':>16}        worst at (ticks)",
+        row(
+            "stable",
+            f"rho {m.spectral_radius:.6f}",
+            "rho < 1",
+            m.stable,
+            m.spectral_radius_at_ticks,
+        ),
         row(
             "uniform gain margin up",
             scanned(m.gain_up_db, GAIN_SCAN_MAX_DB, "dB"),
             f">= {r.gain_margin_up_db:g} dB",
             m.gain_up_db >= r.gain_margin_up_db,
+            m.gain_up_at_ticks,
         ),
         row(
             "uniform gain margin down (stable to)",
             f"x{m.gain_down_to:.3f}",
             f"x{r.gain_down_to:g}",
             m.gain_down_to <= r.gain_down_to + 1e-12,
+            m.gain_down_at_ticks,
         ),
         row(
             "disk margin alpha (6 legs at once)",
             f"{m.disk_margin:.3f}",
             f">= {r.disk_margin:g}",
             m.disk_margin >= r.disk_margin,
+            m.disk_at_ticks,
         ),
         row(
             "  disk gain / phase margin",
@@ -544,7 +755,7 @@ def table(m: Margins, r: Requirements) -> list[str]:
             True,
         ),
         row(
-            "extra actuation latency",
+            f"extra latency beyond {ticks_text(hi)} ticks",
             scanned(m.latency_ticks, LATENCY_SCAN_MAX_TICKS, "ticks"),
             f">= {r.latency_ticks:g} ticks",
             m.latency_ticks >= r.latency_ticks,
@@ -556,10 +767,16 @@ def table(m: Margins, r: Requirements) -> list[str]:
             m.offset_current_a <= lim,
         ),
         row(
-            "z reduction vs undamped",
+            "z reduction vs undamped (nominal)",
             fmt(m.z_reduction_db, " dB"),
             f">= {r.z_reduction_db:g} dB",
             m.z_reduction_db >= r.z_reduction_db,
+        ),
+        row(
+            f"peak leg current, {EXCITATION_MPS2:g} m/s^2 sweep",
+            f"{m.peak_current_a:.3f} A",
+            f"<= {r.peak_current_nominal_fraction * m.current_limit_a:.3f} A",
+            m.peak_current_a <= r.peak_current_nominal_fraction * m.current_limit_a,
         ),
     ]
     rb = m.robustness
@@ -577,6 +794,12 @@ def table(m: Margins, r: Requirements) -> list[str]:
                 f"{rb.z_reduction_p5_db:.2f}/{rb.z_reduction_p50_db:.2f} dB",
                 f"p5 >= {r.z_reduction_p5_db:g} dB",
                 rb.z_reduction_p5_db >= r.z_reduction_p5_db,
+            ),
+            row(
+                "  peak leg current p95 / max",
+                f"{rb.peak_current_p95_a:.3f}/{rb.peak_current_max_a:.3f} A",
+                f"p95 <= {r.peak_current_p95_fraction * m.current_limit_a:.3f} A",
+                rb.peak_current_p95_a <= r.peak_current_p95_fraction * m.current_limit_a,
             ),
         ]
     return lines

@@ -40,6 +40,7 @@ from hilrt.tools.design.margins import (
     parse_requirements,
     parse_tolerances,
 )
+from hilrt.tools.design.parallel import Runner
 from hilrt.tools.design.platform import Platform, parse_platform
 from hilrt.tools.design.stewart import build_plant, modal_frequencies_hz
 from hilrt.tools.design.synthesis import (
@@ -61,8 +62,6 @@ from hilrt.tools.design.synthesis import (
     with_input_delay,
 )
 
-EXCITATION_MPS2 = 0.5
-"""The paper's sweep amplitude (base acceleration, vertical)."""
 STIFF_FACTOR = 100.0
 """Modes of the full-order K faster than this times the Nyquist rate (time constants below
 1 % of a period) are residualized before the full-order checks."""
@@ -149,6 +148,7 @@ def design(
     progress: Callable[[str], None] = lambda s: None,
     weights: str = "file",
     robustness: bool = True,
+    runner: Runner | None = None,
 ) -> Design:
     """Run model, synthesis, reduction, discretization and checks. Writes nothing.
 
@@ -247,8 +247,6 @@ def design(
     progress(f"  order {red.order} of {K.nstates} ({time.monotonic() - t1:.1f} s)")
 
     km = platform.force_constant_n_per_a
-    peak_force = max(p.gain for p in disc_fig.leg_force) * EXCITATION_MPS2
-    peak_current = peak_force / km
     figures = {}
     for k, p in plants.items():
         figures[k] = vertical_figures(p, None, settings.band_hz)
@@ -271,10 +269,13 @@ def design(
         band_hz=settings.band_hz,
         requirements=requirements,
         nominal_latency_ticks=settings.latency_ticks,
+        latency_window_ticks=settings.latency_window,
         platform=platform if robustness else None,
         tolerances=tolerances if robustness else None,
+        runner=runner,
     )
     progress(f"  ({time.monotonic() - t2:.1f} s)")
+    peak_current = margins.peak_current_a
 
     name = f"hinf_{settings.rate_hz / 1000:g}khz"
     if settings.weights_name != "file":

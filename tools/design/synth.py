@@ -11,7 +11,8 @@ from pathlib import Path
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
-from hilrt.tools.design.pipeline import EXCITATION_MPS2, PAPER_TABLES, design, write_design
+from hilrt.tools.design.calibrate import EXCITATION_MPS2
+from hilrt.tools.design.pipeline import PAPER_TABLES, design, write_design
 
 
 def _progress(msg: str) -> None:
@@ -29,13 +30,17 @@ def synth(
     weights: str = "file",
     robustness: bool = True,
     accept_failures: bool = False,
+    jobs: int | None = None,
+    dask: str | None = None,
 ) -> int:
     """`hilrt synth`: design from ``platform``, print the figures beside the paper's and
     write the controller (``output``, default config/controllers/NAME.yaml) and the plant
     files (``plants_dir``, default config/plants/, or beside ``output`` when given).
     ``weights``: 'file' or 'paper'; ``robustness``: run the tolerance sweep; exit 1 and
-    write nothing when a requirement is missed, unless ``accept_failures``."""
+    write nothing when a requirement is missed, unless ``accept_failures``. The tolerance
+    sweep runs on ``jobs`` processes (None: every core) or the Dask scheduler ``dask``."""
     from hilrt.tools.design.margins import table
+    from hilrt.tools.design.parallel import Runner, check_jobs
 
     if order is not None and order < 1:
         raise InputError(None, "--order", f"must be a positive integer, got {order}")
@@ -47,6 +52,7 @@ def synth(
         progress=_progress,
         weights=weights,
         robustness=robustness,
+        runner=Runner(check_jobs(jobs), dask, progress=True),
     )
     out = Path(output) if output else CONTROLLERS_DIR / f"{d.controller.name}.yaml"
     plants = Path(plants_dir) if plants_dir else (PLANTS_DIR if output is None else out.parent)
@@ -97,11 +103,16 @@ def synth(
     )
     limit = d.controller.saturation.current_limit_a
     km = d.controller.saturation.force_constant_n_per_a
-    low = 1.0 - d.tolerances.force_constant_rel
+    rb = d.margins.robustness
+    spread = (
+        f"; over the tolerance set (per-leg k_M and springs, runtime k_M nominal) p95 "
+        f"{rb.peak_current_p95_a:.3f} A, max {rb.peak_current_max_a:.3f} A"
+        if rb is not None
+        else ""
+    )
     print(
         f"peak leg current over the sweep: {d.peak_current_a:.3f} A at the nominal "
-        f"k_M = {km:g} N/A (an ASSUMPTION, not fitted), "
-        f"{d.peak_current_a / low:.3f} A at k_M x{low:g} (limit {limit:g} A)"
+        f"k_M = {km:g} N/A (an ASSUMPTION, not fitted){spread} (limit {limit:g} A)"
     )
     print()
     print("\n".join(table(d.margins, d.requirements)))

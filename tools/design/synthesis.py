@@ -94,6 +94,9 @@ class SynthesisSettings:
     controller (None: none). Removes the controller's DC gain from sensor offsets."""
     actuation_latency_ticks: dict[float, float] = field(default_factory=dict)
     """Nominal extra actuation latency (periods) of the loop, by loop rate in Hz (0 if absent)."""
+    actuation_latency_window_ticks: dict[float, tuple[float, float]] = field(default_factory=dict)
+    """Declared window [low, high] of the actuation latency (periods) by loop rate in Hz, the
+    nominal inside it; the margin requirements hold over all of it (absent: the nominal)."""
     disturbance: str = "wrench"
     """The generalized plant's disturbance w: 'wrench' (external wrench on the payload, the
     paper's eq. 24) or 'base_acceleration' (the shaker's, 3 axes; z1 weighs the payload's
@@ -114,6 +117,12 @@ class SynthesisSettings:
     def latency_ticks(self) -> float:
         """The nominal actuation latency at ``rate_hz`` (0 when not declared)."""
         return float(self.actuation_latency_ticks.get(float(self.rate_hz), 0.0))
+
+    @property
+    def latency_window(self) -> tuple[float, float]:
+        """The declared latency window at ``rate_hz`` (the nominal alone when not declared)."""
+        d = self.latency_ticks
+        return self.actuation_latency_window_ticks.get(float(self.rate_hz), (d, d))
 
     def with_weights(self, name: str, source: str | None) -> SynthesisSettings:
         """The settings with weight set ``name`` ('file' or 'paper') selected."""
@@ -192,6 +201,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     if hp is not None:
         hp = positive(hp, source, "synthesis.sensor_high_pass_hz")
     latency = _by_rate(sec, "actuation_latency_ticks", source, 0.0, 10.0)
+    window = _windows_by_rate(sec, latency, source)
     backoff = _by_rate(sec, "gain_backoff", source, 1.0, 100.0)
     band = sec.get("band_hz", [5.0, 100.0])
     if not isinstance(band, list) or len(band) != 2:
@@ -220,6 +230,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         sensor_high_pass_hz=hp,
         disturbance=dist,
         actuation_latency_ticks=latency,
+        actuation_latency_window_ticks=window,
         gain_backoff=backoff,
     )
 
@@ -237,6 +248,28 @@ def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[fl
         if rr <= 0 or not lo <= vv <= hi:
             raise InputError(source, where, f"needs rate > 0 and {lo:g} <= value <= {hi:g}")
         out[rr] = vv
+    return out
+
+
+def _windows_by_rate(sec, nominal: dict[float, float], source: str | None):
+    """``actuation_latency_window_ticks``: {rate_hz: [low, high]}, 0 <= low <= nominal <= high."""
+    key = "actuation_latency_window_ticks"
+    raw = sec.get(key, {})
+    if not isinstance(raw, Mapping):
+        raise InputError(source, f"synthesis.{key}", "must map rate_hz: [low, high]")
+    out = {}
+    for r, v in raw.items():
+        where = f"synthesis.{key}.{r}"
+        rr = finite_number(r, source, where, "a rate in Hz")
+        if rr <= 0 or not (isinstance(v, list) and len(v) == 2):
+            raise InputError(source, where, "needs rate > 0 and [low, high] in periods")
+        lo, hi = (finite_number(x, source, where, "a number") for x in v)
+        d = nominal.get(rr, 0.0)
+        if not 0.0 <= lo <= d <= hi <= 10.0:
+            raise InputError(
+                source, where, f"needs 0 <= low <= nominal ({d:g}) <= high <= 10, got {v!r}"
+            )
+        out[rr] = (float(lo), float(hi))
     return out
 
 
