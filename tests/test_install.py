@@ -172,3 +172,14 @@ def test_wheel_carries_the_compiled_tick_and_a_run_compiles_and_caches_nothing(
     assert "tick: compiled tick, driver read/write compiled" in done.stderr
     assert "free run: compiled batch kernel" in done.stderr
     assert os.listdir(home) == [] and os.listdir(cache) == [] and os.listdir(work) == []
+
+
+def test_the_documented_wheel_step_has_its_build_tool_in_the_dev_extra():
+    import tomllib
+
+    doc = (REPO / "docs" / "commands.md").read_text()
+    extra = re.search(r"pip install -e '\.\[(\w+)\]'.*\n.*python -m build --wheel", doc)
+    assert extra, "docs/commands.md names the extra before python -m build"
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    needs = project["optional-dependencies"][extra.group(1)]
+    assert any(re.match(r"build\b", req) for req in needs)
