@@ -178,7 +178,7 @@ def test_the_documented_wheel_step_has_its_build_tool_in_the_dev_extra():
     import tomllib
 
     doc = (REPO / "docs" / "commands.md").read_text()
-    extra = re.search(r"pip install -e '\.\[(\w+)\]'.*\n.*python -m build --wheel", doc)
+    extra = re.search(r"pip install -e '\.\[(\w+)\]'[^\n]*\s[^\n]*python -m build --wheel", doc)
     assert extra, "docs/commands.md names the extra before python -m build"
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     needs = project["optional-dependencies"][extra.group(1)]
