@@ -31,8 +31,9 @@ loop:
   sensor_stop_after: 500     # consecutive ticks of invalid/NaN leg data or faults -> safe stop
 realtime:
   priority: 80               # SCHED_FIFO priority (null: normal scheduling)
-  cpus: null                 # e.g. [1] to pin the loop (isolate it with isolcpus=1); the
-                             # logger process is then kept on the other CPUs
+  cpus: null                 # null: at SCHED_FIFO the loop picks its CPU (an isolated one,
+                             # else the last) and keeps the logger and live view off it;
+                             # e.g. [1] to choose it (isolcpus=1), [] never to pin
   lock_memory: true          # mlockall when permitted
   cpu_dma_latency_us: 0      # hold /dev/cpu_dma_latency (no deep C-states), as cyclictest does
 driver:

@@ -1,17 +1,25 @@
 """The loop's helper processes (logger, live server) off the loop's CPUs and at lower
-priority: hilrt.rt.core.realtime.place_helpers on a real child process, and a real run whose
-logger is read back from /proc while the loop ticks."""
+priority: hilrt.rt.core.realtime.place_helpers on a real child process, and real runs whose
+loop and helpers are read back from /proc while the loop ticks: pinned by the run config,
+the loop's own choice when the config names no CPU, unpinned with ``cpus: []``."""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 
 import pytest
-from loop_support import write_config
+from loop_support import start_logging_run, write_config
 
-from hilrt.rt.core.realtime import LIVE_NICE_OFFSET, place_helpers
+from hilrt.rt.core.realtime import (
+    CAP_SYS_NICE,
+    LIVE_NICE_OFFSET,
+    has_capability,
+    isolated_cpus,
+    place_helpers,
+)
 
 ALLOWED = sorted(os.sched_getaffinity(0))
 two_cpus = pytest.mark.skipif(len(ALLOWED) < 2, reason="needs two CPUs in this process's set")
@@ -84,8 +92,16 @@ def test_a_process_gone_is_skipped_without_error():
     assert placed.cpus is None and not placed.warnings
 
 
+@pytest.fixture
+def own_affinity():
+    """An in-process run pins this process: its CPUs back afterwards (later runs spawned
+    from here inherit them)."""
+    yield
+    os.sched_setaffinity(0, ALLOWED)
+
+
 @two_cpus
-def test_a_pinned_run_places_its_logger_before_the_first_tick(tmp_path):
+def test_a_pinned_run_places_its_logger_before_the_first_tick(tmp_path, own_affinity):
     from hilrt.rt.core.loop import Loop, prepare
     from hilrt.rt.run.session import load_config, open_log
 
@@ -113,3 +129,70 @@ def test_a_pinned_run_places_its_logger_before_the_first_tick(tmp_path):
         assert loop_cpu not in t["cpus"] and t["cpus"] == set(ALLOWED) - {loop_cpu}
         assert t["nice"] == 6 and t["policy"] == SCHED_BATCH
     assert loop.helper_placement.pids == {"logger": log.pid}
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid``."""
+    kids = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/children") as f:
+            kids += [int(c) for c in f.read().split()]
+    return kids
+
+
+def _run_and_read_placement(tmp_path, realtime: dict) -> tuple[dict, list[dict], str]:
+    """A real `hilrt run` (real time, logging, live view) with ``realtime`` merged into the
+    bench demo's; while it ticks, the loop thread's CPUs and policy and every thread of its
+    logger and live server (its children but multiprocessing's idle resource tracker, which
+    the loop leaves where it is), from /proc; then its stderr."""
+    proc, _cfg, _log = start_logging_run(tmp_path, {"realtime": realtime})
+    try:
+        loop = {
+            "cpus": os.sched_getaffinity(proc.pid),
+            "policy": os.sched_getscheduler(proc.pid),
+        }
+        helpers = [_proc(kid) for kid in _children(proc.pid) if not _is_tracker(kid)]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert len(helpers) == 2, err
+    return loop, [t for threads in helpers for t in threads], err
+
+
+def _is_tracker(pid: int) -> bool:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return b"resource_tracker" in f.read()
+
+
+@two_cpus
+@pytest.mark.skipif(not has_capability(CAP_SYS_NICE), reason="needs CAP_SYS_NICE (SCHED_FIFO)")
+def test_a_run_without_cpus_chooses_the_loop_cpu_and_moves_the_helpers_off_it(tmp_path):
+    loop, helpers, err = _run_and_read_placement(tmp_path, {"priority": 10})
+    if loop["policy"] != os.SCHED_FIFO:
+        pytest.skip(f"SCHED_FIFO refused here (a cgroup without real-time budget): {err}")
+    isolated = isolated_cpus()
+    want, why = (max(isolated), "isolated CPU") if isolated else (ALLOWED[-1], "last CPU")
+    if loop["cpus"] != {want} and isolated:
+        want, why = ALLOWED[-1], "last CPU; the isolated ones are not allowed"
+    assert loop["cpus"] == {want}, err
+    assert f"loop on CPU {want} (chosen: {why}; set realtime.cpus to choose)" in err
+    for t in helpers:
+        assert want not in t["cpus"] and t["cpus"], t
+        assert t["policy"] == SCHED_BATCH, t
+
+
+@two_cpus
+@pytest.mark.parametrize(
+    ("realtime", "line"),
+    [
+        ({"cpus": [], "priority": 10}, "loop not pinned (CPUs"),
+        ({"priority": None}, "no SCHED_FIFO"),
+    ],
+    ids=["cpus-empty", "no-fifo"],
+)
+def test_an_empty_cpu_list_or_normal_scheduling_leaves_the_loop_unpinned(tmp_path, realtime, line):
+    loop, helpers, err = _run_and_read_placement(tmp_path, realtime)
+    assert loop["cpus"] == set(ALLOWED)
+    assert line in err and "loop on CPU" not in err
+    assert helpers and all(t["cpus"] == set(ALLOWED) for t in helpers)

@@ -17,12 +17,15 @@ import time
 import pytest
 
 from hilrt.rt.core.realtime import (
+    AUTO_CPUS,
     AbsoluteSleeper,
     CompiledSleeper,
     GcGuard,
     RealtimeReport,
+    choose_loop_cpu,
     configure_realtime,
     gc_frozen,
+    isolated_cpus,
     monotonic_ns,
     sleep_until_ns,
 )
@@ -151,6 +154,7 @@ CHILD = textwrap.dedent(
     print(json.dumps({
         "applied": r.applied, "warnings": r.warnings, "ok": r.ok,
         "fifo": r.sched_fifo_priority, "locked": r.memory_locked, "cpus": r.cpus,
+        "pinned": r.pinned, "placement": r.placement,
         "policy": os.sched_getscheduler(0), "param": os.sched_getparam(0).sched_priority,
         "affinity": sorted(os.sched_getaffinity(0)), "vmlck_kb": int(vmlck),
     }))
@@ -206,6 +210,44 @@ def test_configure_realtime_warns_with_the_fix_when_not_permitted():
     # Nothing half-applied: still SCHED_OTHER, nothing locked.
     assert out["policy"] == os.SCHED_OTHER and out["fifo"] is None
     assert out["vmlck_kb"] == 0 and not out["locked"]
+
+
+def test_the_loop_cpu_is_the_last_isolated_one_else_the_last_allowed():
+    assert choose_loop_cpu([0, 1], []) == (1, "last CPU")
+    assert choose_loop_cpu([3, 0, 2], set()) == (3, "last CPU")
+    assert choose_loop_cpu([0, 1, 2, 3], [2, 3]) == (3, "isolated CPU")
+    assert choose_loop_cpu([0, 1], [2, 3]) == (3, "isolated CPU")  # isolated: not in the set
+    assert choose_loop_cpu([0], []) is None  # nowhere to move the helpers to
+    assert choose_loop_cpu([3], [3]) is None
+
+
+ALLOWED = sorted(os.sched_getaffinity(0))
+
+
+@pytest.mark.skipif(
+    not IS_ROOT or len(ALLOWED) < 2, reason="needs root (SCHED_FIFO) and two CPUs in the set"
+)
+def test_auto_cpus_pins_a_fifo_thread_to_the_cpu_it_chooses():
+    out = _run_child([], 10, AUTO_CPUS)
+    if out["fifo"] is None:
+        pytest.skip(f"SCHED_FIFO refused here: {out['warnings']}")
+    cpu, why = choose_loop_cpu(ALLOWED, isolated_cpus())
+    if out["affinity"] != [cpu] and why == "isolated CPU":  # outside this cpuset
+        cpu, why = ALLOWED[-1], "last CPU; the isolated ones are not allowed"
+    assert out["affinity"] == [cpu] and out["pinned"] == [cpu]
+    assert out["placement"] == f"loop on CPU {cpu} (chosen: {why}; set realtime.cpus to choose)"
+    assert out["ok"], out["warnings"]
+
+
+@pytest.mark.parametrize(
+    ("prio", "cpus", "says"),
+    [(None, AUTO_CPUS, "no SCHED_FIFO"), (None, [], "loop not pinned (CPUs")],
+    ids=["auto-without-fifo", "empty-list"],
+)
+def test_auto_cpus_at_normal_scheduling_and_an_empty_list_leave_the_affinity(prio, cpus, says):
+    out = _run_child([], prio, cpus)
+    assert out["affinity"] == ALLOWED and out["pinned"] is None
+    assert says in out["placement"] and not any("affinity" in w for w in out["warnings"])
 
 
 def test_report_lines_name_applied_and_warnings():

@@ -823,7 +823,7 @@ class Loop:
     # ---------------------------------------------------------------- lifecycle
     def run(self, duration_s: float | None) -> LoopResult:
         """Activate, run for ``duration_s`` of loop time (None: until stopped), deactivate."""
-        from hilrt.rt.core.realtime import GcGuard, configure_realtime
+        from hilrt.rt.core.realtime import AUTO_CPUS, GcGuard, configure_realtime
 
         cfg = self.parts.config
         driver = self.parts.driver
@@ -832,12 +832,15 @@ class Loop:
         result = LoopResult()
         rt_report = None
         if not cfg.free_run:
+            # no realtime.cpus: the loop chooses its CPU (realtime.configure_realtime)
+            cpus = AUTO_CPUS if cfg.cpus is None else cfg.cpus
             rt_report = configure_realtime(
-                cfg.priority, cfg.cpus, cfg.lock_memory, cfg.cpu_dma_latency_us
+                cfg.priority, cpus, cfg.lock_memory, cfg.cpu_dma_latency_us
             )
-            self._place_helpers(cfg.cpus, rt_report.sched_fifo_priority is not None)
-            result.realtime_warnings = list(rt_report.warnings)
             say = console_logger("hilrt run")
+            say.info("%s", rt_report.placement)
+            self._place_helpers(rt_report.pinned, rt_report.sched_fifo_priority is not None)
+            result.realtime_warnings = list(rt_report.warnings)
             for line in rt_report.warnings:  # before the first tick, not in the loop
                 say.warning("%s", line)
         gc_guard = GcGuard()

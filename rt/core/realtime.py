@@ -10,6 +10,8 @@ Modelled on openpilot's ``common/realtime.py``, for one process with one thread:
 - :func:`configure_realtime` applies CPU affinity, ``mlockall`` and SCHED_FIFO.
   Each step that is not permitted becomes a warning naming what is missing and
   how to fix it; nothing raises. The loop logs the returned :class:`RealtimeReport`.
+  With ``cpus=AUTO_CPUS`` a SCHED_FIFO loop on two or more CPUs pins itself to one it
+  chooses (:func:`choose_loop_cpu`: an isolated CPU, else the last allowed one).
 - :class:`GcGuard` freezes and disables the garbage collector after warm-up and
   restores it on exit.
 
@@ -42,6 +44,11 @@ CAP_SYS_NICE = 23
 CAP_NAMES = {CAP_IPC_LOCK: "CAP_IPC_LOCK", CAP_SYS_NICE: "CAP_SYS_NICE"}
 
 NS_PER_S = 1_000_000_000
+
+AUTO_CPUS = "auto"
+"""``configure_realtime(cpus=AUTO_CPUS)``: the loop chooses its CPU (:func:`choose_loop_cpu`)."""
+ISOLATED_CPUS_PATH = "/sys/devices/system/cpu/isolated"
+"""The CPUs the kernel keeps free of other work (``isolcpus=``), as a CPU list."""
 
 monotonic_ns = time.monotonic_ns
 """CLOCK_MONOTONIC in integer ns (the clock every deadline in hilrt is on)."""
@@ -172,6 +179,43 @@ def has_capability(cap: int, pid: int | str = "self") -> bool:
     return bool(capability_mask("CapEff", pid) >> cap & 1)
 
 
+def parse_cpu_list(text: str | None) -> set[int]:
+    """A kernel CPU list ('0-3,8,10-11') as a set; '' or None -> empty set."""
+    cpus: set[int] = set()
+    for part in (text or "").strip().split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            cpus.update(range(int(lo), int(hi.split(":")[0]) + 1))
+        else:
+            cpus.add(int(part))
+    return cpus
+
+
+def isolated_cpus() -> set[int]:
+    """The kernel's isolated CPUs (:data:`ISOLATED_CPUS_PATH`; empty when none or unreadable)."""
+    try:
+        with open(ISOLATED_CPUS_PATH, encoding="ascii") as f:
+            return parse_cpu_list(f.read())
+    except OSError:
+        return set()
+
+
+def choose_loop_cpu(allowed: Iterable[int], isolated: Iterable[int]) -> tuple[int, str] | None:
+    """The CPU a loop with no ``realtime.cpus`` pins itself to, and why: the last isolated
+    CPU when the kernel has any (a process is often not allowed them by default, but may
+    move there), else the last of the CPUs it may use. None with fewer than two allowed
+    CPUs (nowhere to move the helper processes to)."""
+    allowed, isolated = sorted(set(allowed)), sorted(set(isolated))
+    if isolated and (set(allowed) - {isolated[-1]}):
+        return isolated[-1], "isolated CPU"
+    if len(allowed) < 2:
+        return None
+    return allowed[-1], "last CPU"
+
+
 def _limit_text(value: int) -> str:
     return "unlimited" if value == resource.RLIM_INFINITY else str(value)
 
@@ -189,6 +233,10 @@ class RealtimeReport:
     """The SCHED_FIFO priority in force, or None (SCHED_OTHER)."""
     cpus: tuple[int, ...] | None = None
     """The CPU affinity in force after the call."""
+    pinned: tuple[int, ...] | None = None
+    """The CPUs the loop was pinned to (given or chosen), or None (not pinned)."""
+    placement: str = ""
+    """One start-up line: where the loop runs and why (``loop on CPU 1 (chosen: ...)``)."""
     memory_locked: bool = False
     cpu_dma_latency_fd: int | None = None
     """Open /dev/cpu_dma_latency (the request holds while it stays open)."""
@@ -213,20 +261,48 @@ class RealtimeReport:
 _FIX_SERVICE = "run it through systemd/hilrt.service (hilrt install-service)"
 
 
-def _apply_affinity(cpus: Iterable[int], report: RealtimeReport) -> None:
+def _apply_affinity(cpus: Iterable[int], report: RealtimeReport, warn: bool = True) -> bool:
     wanted = sorted({int(c) for c in cpus})
     try:
         allowed = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, wanted)
     except OSError as exc:
-        report.warnings.append(
-            f"CPU affinity {wanted} not applied ({errno.errorcode.get(exc.errno, exc.errno)}): "
-            f"this process may use CPUs {allowed} only (a cgroup cpuset or container limit); "
-            "choose CPUs from that set or widen the cpuset (CPUAffinity= in the unit)"
+        if warn:
+            report.warnings.append(
+                f"CPU affinity {wanted} not applied "
+                f"({errno.errorcode.get(exc.errno, exc.errno)}): this process may use CPUs "
+                f"{allowed} only (a cgroup cpuset or container limit); choose CPUs from that "
+                "set or widen the cpuset (CPUAffinity= in the unit)"
+            )
+        return False
+    report.cpus = report.pinned = tuple(sorted(os.sched_getaffinity(0)))
+    report.applied.append(f"CPU affinity {list(report.cpus)}")
+    return True
+
+
+_CHOOSE_HINT = "set realtime.cpus to choose"
+
+
+def _choose_affinity(report: RealtimeReport) -> None:
+    """``cpus=AUTO_CPUS``, after the scheduler step: pin a SCHED_FIFO loop to the CPU
+    :func:`choose_loop_cpu` picks (an isolated CPU it may not move to: the last allowed
+    one instead). A loop at normal scheduling stays unpinned: the kernel may then move it
+    off a busy CPU, which a pinned SCHED_OTHER thread would have to wait out."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if report.sched_fifo_priority is None:
+        report.placement = (
+            f"loop not pinned (no SCHED_FIFO, CPUs {allowed}; {_CHOOSE_HINT} to pin it)"
         )
         return
-    report.cpus = tuple(sorted(os.sched_getaffinity(0)))
-    report.applied.append(f"CPU affinity {list(report.cpus)}")
+    choice = choose_loop_cpu(allowed, isolated_cpus())
+    if choice is None:
+        report.placement = f"loop not pinned (one CPU: {allowed})"
+        return
+    cpu, why = choice
+    if not _apply_affinity([cpu], report, warn=False):  # an isolated CPU outside the cpuset
+        cpu, why = allowed[-1], "last CPU; the isolated ones are not allowed"
+        _apply_affinity([cpu], report)
+    report.placement = f"loop on CPU {cpu} (chosen: {why}; {_CHOOSE_HINT})"
 
 
 def _apply_mlockall(report: RealtimeReport) -> None:
@@ -316,16 +392,20 @@ def configure_realtime(
     """Make the calling thread real-time, as far as permitted; never raises for permissions.
 
     ``priority``: SCHED_FIFO priority 1..99 (None keeps SCHED_OTHER). ``cpus``: CPU
-    numbers to pin to (None keeps the affinity). ``lock_memory``: ``mlockall`` current
-    and future pages (only when RLIMIT_MEMLOCK is unlimited or CAP_IPC_LOCK is held).
-    ``cpu_dma_latency_us``: hold a PM QoS request (as cyclictest does) while the
-    report stays open. Order: affinity, memory, scheduler (so the FIFO thread never
-    runs on a CPU it should not, and faults in its pages before it competes).
+    numbers to pin to (None or ``[]`` keeps the affinity; :data:`AUTO_CPUS`: a SCHED_FIFO
+    thread on two or more CPUs pins itself to the one :func:`choose_loop_cpu` picks).
+    ``lock_memory``: ``mlockall`` current and future pages (only when RLIMIT_MEMLOCK is
+    unlimited or CAP_IPC_LOCK is held). ``cpu_dma_latency_us``: hold a PM QoS request (as
+    cyclictest does) while the report stays open. Order: affinity, memory, scheduler (so
+    the FIFO thread never runs on a CPU it should not, and faults in its pages before it
+    competes); a chosen CPU comes after the scheduler, whose outcome it depends on (still
+    before the first tick). ``report.placement`` says where the loop runs and why.
     """
     if priority is not None and not 1 <= int(priority) <= 99:
         raise ValueError(f"SCHED_FIFO priority must be 1..99, got {priority}")
     report = RealtimeReport(cpus=tuple(sorted(os.sched_getaffinity(0))))
-    if cpus is not None:
+    auto = cpus == AUTO_CPUS
+    if cpus and not auto:
         _apply_affinity(cpus, report)
     if lock_memory:
         _apply_mlockall(report)
@@ -333,7 +413,18 @@ def configure_realtime(
         _apply_dma_latency(cpu_dma_latency_us, report)
     if priority is not None:
         _apply_fifo(int(priority), report)
+    if auto:
+        _choose_affinity(report)
+    elif report.pinned is not None:
+        report.placement = f"loop on {_cpus_text(report.pinned)} (given: realtime.cpus)"
+    else:
+        report.placement = f"loop not pinned (CPUs {list(report.cpus)})"
     return report
+
+
+def _cpus_text(cpus: Iterable[int]) -> str:
+    cpus = sorted(cpus)
+    return f"CPU {cpus[0]}" if len(cpus) == 1 else f"CPUs {cpus}"
 
 
 # --------------------------------------------------------------------------- garbage collector
