@@ -267,6 +267,21 @@ EV_LOGGER_STOP = 107
 EV_LIVE = 108
 """A live-view event (a client's set or call, applied or refused; a scope capture), written
 by the logger from the live server's text; ``name`` is the client (``client N``)."""
+
+
+def json_value_schema(f: Field) -> dict:
+    """The JSON type of one value of tick field ``f`` (float NaN is written as null)."""
+    return {"type": ["number", "null"]} if f.ros_type == "float64" else {"type": "integer"}
+
+
+def scope_column_schema(f: Field) -> dict:
+    """A scope frame's column of ``f``: its values; for a vector field, ``count`` arrays."""
+    col = {"type": "array", "items": json_value_schema(f)}
+    if f.count == 1:
+        return col
+    return {"type": "array", "items": col, "minItems": f.count, "maxItems": f.count}
+
+
 SCOPE_TOPIC = "/hilrt/scope"
 SCOPE_SCHEMA_NAME = "hilrt.ScopeFrame"
 SCOPE_SCHEMA: dict = {
@@ -281,7 +296,11 @@ SCOPE_SCHEMA: dict = {
         "n": {"type": "integer"},
         "period_ns": {"type": "integer"},
         "settings": {"type": "object"},
-        "data": {"type": "object"},
+        "data": {
+            "type": "object",
+            "description": "one array per tick field; vector fields one array per element",
+            "properties": {f.name: scope_column_schema(f) for f in TICK_FIELDS},
+        },
     },
 }
 

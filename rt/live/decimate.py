@@ -29,6 +29,22 @@ DEFAULT_SIGNALS: tuple[str, ...] = (
     "compute_ns",
 )
 """Tick fields enveloped on the live channel (float64 or int64 fields, scalar or array)."""
+
+
+def envelope_schema(fields: tuple[str, ...] = DEFAULT_SIGNALS) -> dict:
+    """JSON schema of one ``min``/``max``/``last`` envelope: per field an array of its
+    elements (a scalar field too, ``[x]``), numbers (the envelope is float; NaN is null)."""
+    counts = {f.name: f.count for f in ls.TICK_FIELDS}
+    item = {"type": ["number", "null"]}
+    return {
+        "type": "object",
+        "properties": {
+            n: {"type": "array", "items": item, "minItems": counts[n], "maxItems": counts[n]}
+            for n in fields
+        },
+    }
+
+
 RATE_MIN_HZ = LIVE_RATE_MIN_HZ
 RATE_MAX_HZ = LIVE_RATE_MAX_HZ
 RATE_DEFAULT_HZ = LIVE_RATE_DEFAULT_HZ

@@ -39,6 +39,7 @@ import numpy as np
 
 from hilrt.rt.core import supervisor as sv
 from hilrt.rt.formats import logschema as ls
+from hilrt.rt.live import decimate
 from hilrt.rt.live import mailbox as mb
 from hilrt.rt.live import params as pr
 from hilrt.rt.live import scope as sc
@@ -70,9 +71,9 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
                 "seq": {"type": "integer"},
                 "tick": {"type": "integer"},
                 "n": {"type": "integer"},
-                "min": {"type": "object"},
-                "max": {"type": "object"},
-                "last": {"type": "object"},
+                "min": decimate.envelope_schema(),
+                "max": decimate.envelope_schema(),
+                "last": decimate.envelope_schema(),
                 "mode": {"type": "integer"},
                 "overruns": {"type": "integer"},
                 "fault_code": {"type": "integer"},
