@@ -1,7 +1,9 @@
-"""The compiled tick: rt/core/kernel.c built as the extension module hilrt.rt.core._kernel.
+"""The compiled tick: rt/core/kernel.c built as the extension module hilrt.rt.core._kernel, and
+the sim driver's plant in C (drivers/sim/plant_kernel.c, hilrt.drivers.sim._plant_kernel)
+that it calls through the driver's compiled read and write.
 
-Everything else about the package is declared in pyproject.toml. The extension is optional:
-where it cannot be built (no C compiler, no Python headers) the install still succeeds, says
+Everything else about the package is declared in pyproject.toml. The extensions are optional:
+where they cannot be built (no C compiler, no Python headers) the install still succeeds, says
 so on stderr, and every run uses the Python tick (slower) and says so at start-up.
 """
 
@@ -40,7 +42,8 @@ class OptionalBuildExt(build_ext):
         self._warned = True
         bar = "*" * 78
         print(
-            f"\n{bar}\nhilrt: WARNING: the compiled tick (rt/core/kernel.c) was NOT built:\n"
+            f"\n{bar}\nhilrt: WARNING: the compiled tick (rt/core/kernel.c,\n"
+            "  drivers/sim/plant_kernel.c) was NOT built:\n"
             f"  {exc}\n  hilrt runs the Python tick instead (about 4x slower per tick).\n"
             "  Fix: install a C compiler and the Python headers (Debian: apt install gcc\n"
             f"  python3-dev), then reinstall hilrt.\n{bar}\n",
@@ -56,7 +59,15 @@ setup(
             depends=["rt/core/kernel_args.h"],
             extra_compile_args=KERNEL_CFLAGS,
             libraries=["m"],
-        )
+        ),
+        Extension(
+            "hilrt.drivers.sim._plant_kernel",
+            sources=["drivers/sim/plant_kernel.c", "drivers/sim/_plant_kernel_module.c"],
+            include_dirs=["rt/core"],
+            depends=["drivers/sim/plant_args.h", "rt/core/kernel_args.h"],
+            extra_compile_args=KERNEL_CFLAGS,
+            libraries=["m"],
+        ),
     ],
     cmdclass={"build_ext": OptionalBuildExt},
 )

@@ -45,6 +45,9 @@ class Capture:
     def tick_pusher(self, buf, *, wait=False):  # LogHandle's per-tick hand-off
         return lambda: self.push_tick_buffer(buf)
 
+    def tick_ring_args(self, buf):  # LogHandle's ring for a push in C: none here
+        return None
+
     def push_tick(self, record) -> bool:
         return True
 
@@ -167,7 +170,7 @@ def test_the_kernel_refuses_what_it_lacks(tmp_path):
     cfg.driver["realism"] = {"force_constant_rel": 0.05}
     parts = prepare(cfg)
     try:
-        assert "no batch view" in batch.refusal(Loop(parts, None))
+        assert "no compiled I/O" in batch.refusal(Loop(parts, None))
         assert batch.refusal(Loop(parts, Capture(1))) == "logging on"
         cfg.free_run = False
         assert batch.refusal(Loop(parts, None)) == "paced run"

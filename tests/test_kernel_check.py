@@ -141,7 +141,7 @@ def test_a_wrong_kernel_never_commands_more_than_the_limit(tmp_path):
 @needs_cc
 @pytest.mark.parametrize(
     ("pair", "where"),
-    [("X(CM) X(CV)", "POINTERS slot 8 is CV"), ("X(LIMIT) X(LIMIT2)", "DOUBLES slot 3 is LIMIT2")],
+    [("X(CM) X(CV)", "POINTERS slot 5 is CV"), ("X(LIMIT) X(LIMIT2)", "DOUBLES slot 1 is LIMIT2")],
 )
 def test_a_kernel_built_with_two_slots_swapped_is_refused_at_load(tmp_path, pair, where):
     text = HEADER.read_text()

@@ -22,6 +22,7 @@ from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.rt.driver.interface import (
     N_READING,
     Command,
+    DaqDriver,
     DriverContext,
     DriverState,
     LifecycleError,
@@ -725,3 +726,61 @@ def test_built_plants_record_the_k_m_their_force_inputs_assume():
     assert built.provenance["force_constant_n_per_a"] == platform.force_constant_n_per_a
     _, seen, r = for_controller_k_m(platform, built, 2.0)  # inputs: forces at k_M 2 N/A
     assert r != 1.0 and seen.provenance["force_constant_n_per_a"] == 2.0
+
+
+def test_compiled_io_reads_and_writes_as_the_numpy_calls_to_the_bit():
+    """The driver's compiled I/O (drivers/sim/plant_kernel.c, declared on the driver
+    interface as ``compiled_io``): after it, ``read`` and ``write`` run one C call each and
+    give the numpy path's readings bit for bit, with noise, quantization and saturating
+    currents, across block edges; the functions the compiled tick calls are the same ones."""
+    from hilrt.drivers.sim import plant_kernel
+    from hilrt.rt.core import kernel
+
+    if plant_kernel.load() is None:
+        pytest.skip(f"compiled sim plant: {plant_kernel.unavailable_reason}")
+    cfg = dict(
+        sensor_noise={"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.001},
+        block_ticks=50,
+        t0_ns=10**12,
+    )
+    n = 180
+    currents = np.random.default_rng(7).normal(scale=0.3, size=(n, 6))
+    plain = make_driver(**cfg)
+    plain.configure(CONTEXT)
+    plain.activate()
+    want = run(plain, n, currents)
+    compiled = make_driver(**cfg)
+    compiled.configure(CONTEXT)
+    compiled.activate()
+    io = compiled.compiled_io(Reading())
+    assert io is not None and io.read == plant_kernel.load().io_read
+    assert io.counters.dtype == np.int64 and len(io.counters) == len(kernel.C)
+    got = run(compiled, n, currents)
+    assert compiled._kread is not None and compiled._kwrite is not None  # the C calls ran
+    for a, b in zip(want, got, strict=True):
+        assert a.tobytes() == b.tobytes()
+    assert int(io.counters[kernel.C.TICK]) == n
+
+
+def test_compiled_io_is_declared_on_the_interface_with_none_by_default():
+    class Bare(DaqDriver):
+        def on_configure(self):
+            pass
+
+        def on_activate(self):
+            pass
+
+        def on_deactivate(self):
+            pass
+
+        def read(self, reading, tick, t_ns):
+            pass
+
+        def write(self, command, tick, t_ns):
+            pass
+
+    assert Bare({}).compiled_io(Reading()) is None
+    realism = make_driver(realism={"force_constant_rel": 0.05})
+    realism.configure(CONTEXT)
+    realism.activate()
+    assert realism.compiled_io(Reading()) is None  # realism: the numpy read and write

@@ -1,5 +1,6 @@
 """The compiled per-tick step (rt/core/kernel.c hilrt_kernel_check / hilrt_kernel_tick, bound by
-hilrt.rt.core.kernel.TickStep; the sim driver's hilrt_kernel_read / _write) against the Python
+hilrt.rt.core.kernel.TickStep; the sim driver's compiled read / write, drivers/sim/plant_kernel.c)
+against the Python
 calls: two real ``hilrt run`` processes, ``HILRT_KERNEL=0`` and the default, logging every
 tick; the logs (read with hilrt.rt.formats.logread) hold the same tick records byte for
 byte apart from the two measured times, with sensor noise, quantization, NaN / stale /
@@ -139,6 +140,7 @@ def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
 def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
     from hilrt.rt.core.batch import tick_refusal
     from hilrt.rt.core.loop import Loop, prepare
+    from hilrt.rt.driver.interface import Reading
     from hilrt.rt.run.session import load_config
 
     cfg = load_config(_config(tmp_path, 0.5, faults=False), free_run=True, log_enabled=False)
@@ -146,6 +148,6 @@ def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
     parts = prepare(cfg)
     try:
         assert tick_refusal(Loop(parts, None)) is None
-        assert parts.driver.use_compiled_io() is False  # realism: the numpy read/write
+        assert parts.driver.compiled_io(Reading()) is None  # realism: the numpy read/write
     finally:
         parts.driver.close()

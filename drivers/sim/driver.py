@@ -43,18 +43,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from hilrt.drivers.sim import plant_kernel as pk
 from hilrt.drivers.sim.live_excitation import LiveExcitation
 from hilrt.drivers.sim.plant import DiscretePlant
 from hilrt.drivers.sim.realism import Realism, parse_realism
 from hilrt.drivers.sim.sensors import SensorModel, parse_sensor_noise
 from hilrt.rt.core import kernel as kn
-from hilrt.rt.core.batch import PlantBatch
 from hilrt.rt.core.sampled import N_EXOGENOUS
 from hilrt.rt.driver.interface import (
     BASE_SLICE,
     FAULT_NONE,
     N_READING,
     Command,
+    CompiledIO,
     DaqDriver,
     Reading,
 )
@@ -66,7 +67,7 @@ from hilrt.rt.validate import MAX_DURATION_S, Fields, finite_number, number
 
 _copyto, _multiply = np.copyto, np.multiply
 C_ROW, C_EDGE, C_TICK = int(kn.C.ROW), int(kn.C.EDGE), int(kn.C.TICK)
-"""The compiled read and write's counters (kernel_args.h), as plain ints: read per tick."""
+"""The compiled tick's driver counters (kernel_args.h), as plain ints: read per tick."""
 DEFAULT_BLOCK_TICKS = 128
 """Ticks per block of excitation and noise. A block is filled over several ticks
 (:meth:`SimDriver.between_ticks`, about seventeen steps for a sweep), so it bounds how soon a
@@ -134,7 +135,7 @@ class SimDriver(DaqDriver):
         self._counts = array("q", [0, 0, 0])
         """[next row ``read`` uses (0 .. 2 block_ticks), the row where the block being read
         ends (block_ticks or 2 block_ticks), the next tick]: int64 words that the compiled
-        fused tick (rt/core/kernel.c, :attr:`PlantBatch.counters`) advances as ``read`` does."""
+        tick (rt/core/kernel.c, :attr:`CompiledIO.counters`) advances as ``read`` does."""
         self.t0_ns = 0
         self.counters = {"sim_faults_injected": 0, "sim_blocks_finished_in_read": 0}
         """``sim_blocks_finished_in_read``: blocks whose fill ``read`` had to finish because
@@ -336,10 +337,10 @@ class SimDriver(DaqDriver):
         self._bound: np.ndarray | None = None
         self._next_edge = 0
         self._kernel = None
-        """The compiled read/write's arguments (:meth:`use_compiled_io`), or None."""
+        """The compiled read/write's arguments (:meth:`compiled_io`), or None."""
         self._kread = None
-        """``(read, pointer array address)`` of the compiled read (rt/core/kernel.c), bound to
-        the reading buffer (:meth:`_bind`), or None: the numpy calls."""
+        """``(read, context address)`` of the compiled read (drivers/sim/plant_kernel.c),
+        bound to the reading buffer (:meth:`_bind`), or None: the numpy calls."""
         self._kwrite = None
         """``(write, address, current_a)``: the compiled write bound to a command's current
         buffer, or None."""
@@ -352,31 +353,28 @@ class SimDriver(DaqDriver):
     _edge = _Counter(C_EDGE)
     """The row where the block being read ends (block_ticks or 2 block_ticks)."""
 
-    def use_compiled_io(self) -> bool:
-        """From the next tick, ``read`` and ``write`` as one C call each (rt/core/kernel.c; the
-        same arithmetic bit for bit) when the kernel supports this config; the loop asks
-        when its own tick is compiled. Returns whether they are."""
-        self._kernel = self._kernel_args()
-        self._bound, self._kread, self._kwrite = None, None, None  # rebound on the next tick
-        return self._kernel is not None
-
     def _kernel_args(self):
-        """The compiled read/write's argument arrays with the plant's buffers (the same
-        products as ``read``/``write``, bit for bit), or None: realism, a subclass's own
-        read or write, or the kernel not available (HILRT_KERNEL=0, no compiler)."""
-        k = kn.load() if self.batch_capable() else None
+        """The compiled read/write (drivers/sim/plant_kernel.c) and their context's arrays
+        with the plant's buffers (the same products as ``read``/``write``, bit for bit), or
+        None: realism, a subclass's own read or write, or the compiled tick not available
+        (HILRT_KERNEL=0, no compiler)."""
+        cls = type(self)
+        own_io = cls.read is SimDriver.read and cls.write is SimDriver.write
+        k = pk.load() if self.realism is None and own_io else None
         P = self.plant
         if k is None or P is None:
             return None
-        p, w, f = k.args()
-        p[kn.P.STACKED], p[kn.P.READM] = P.stacked.ctypes.data, self._M.ctypes.data
-        p[kn.P.STEPM], p[kn.P.XNEXT] = P.step_matrix.ctypes.data, P.next_state.ctypes.data
-        p[kn.P.EXO], p[kn.P.NOISE] = self._block.ctypes.data, self._noise.ctypes.data
-        w[kn.W.NS], w[kn.W.NP], w[kn.W.NE] = len(P.stacked), P.n_states, N_EXOGENOUS
-        w[kn.W.QUANT], w[kn.W.NOISY] = int(self.sensors.quantized), int(self.sensors.noisy)
-        f[kn.F.Q] = self.sensors.quantization_step_mps2 if self.sensors.quantized else 0.0
-        f[kn.F.KM] = self.force_constant_n_per_a
-        return k, p, w, f
+        p = np.zeros(len(pk.P), dtype=np.uintp)
+        w, f = np.zeros(len(pk.W), dtype=np.int64), np.zeros(len(pk.F))
+        p[pk.P.DGEMV], p[pk.P.WORDS], p[pk.P.DOUBLES] = k.dgemv, w.ctypes.data, f.ctypes.data
+        p[pk.P.STACKED], p[pk.P.READM] = P.stacked.ctypes.data, self._M.ctypes.data
+        p[pk.P.STEPM], p[pk.P.XNEXT] = P.step_matrix.ctypes.data, P.next_state.ctypes.data
+        p[pk.P.EXO], p[pk.P.NOISE] = self._block.ctypes.data, self._noise.ctypes.data
+        w[pk.W.NS], w[pk.W.NP], w[pk.W.NE] = len(P.stacked), P.n_states, N_EXOGENOUS
+        w[pk.W.QUANT], w[pk.W.NOISY] = int(self.sensors.quantized), int(self.sensors.noisy)
+        f[pk.F.Q] = self.sensors.quantization_step_mps2 if self.sensors.quantized else 0.0
+        f[pk.F.KM] = self.force_constant_n_per_a
+        return k, p, w, f, np.zeros(1)  # the last: the own read's excitation (unused)
 
     def _reset_run(self) -> None:
         assert self.plant is not None and self.excitation is not None
@@ -493,8 +491,9 @@ class SimDriver(DaqDriver):
         self._kread = None
         valid = reading.valid
         if self._kernel is not None and self._direct and valid.flags.c_contiguous:
-            k, p = self._kernel[0], self._kernel[1]
-            p[kn.P.VTMP], p[kn.P.VALID] = reading.values.ctypes.data, valid.ctypes.data
+            k, p, exc = self._kernel[0], self._kernel[1], self._kernel[4]
+            p[pk.P.OUT], p[pk.P.VALID] = reading.values.ctypes.data, valid.ctypes.data
+            p[pk.P.EXC] = exc.ctypes.data
             self._kread = (k.read, int(p.ctypes.data))
             self._kread_keep = (reading.values, valid)  # the buffers the pointers name
 
@@ -551,32 +550,25 @@ class SimDriver(DaqDriver):
 
         return post
 
-    def batch_capable(self) -> bool:
-        """True when :meth:`batch_view` can serve this run (no ``realism``; ``read`` and
-        ``write`` are this class's own)."""
-        cls = type(self)
-        return self.realism is None and cls.read is SimDriver.read and cls.write is SimDriver.write
-
-    def batch_view(self, reading: Reading) -> PlantBatch:
-        """The buffers for the batch kernel (hilrt.rt.core.batch), valid for this activation."""
-        P, sensors = self.plant, self.sensors
-        assert P is not None
-        return PlantBatch(
-            stacked=P.stacked,
-            n_states=P.n_states,
-            n_exogenous=N_EXOGENOUS,
-            read_matrix=self._M,
-            step_matrix=P.step_matrix,
-            next_state=P.next_state,
-            exogenous_rows=self._block,
-            noise_rows=self._noise if sensors.noisy else None,
-            quantization_step=sensors.quantization_step_mps2 if sensors.quantized else 0.0,
-            force_constant_n_per_a=self.force_constant_n_per_a,
+    def compiled_io(self, reading: Reading) -> CompiledIO | None:
+        """The plant's read and write in C (drivers/sim/plant_kernel.c, bit for bit the numpy
+        calls) for the compiled tick, valid for this activation; from the next tick on
+        ``read`` and ``write`` are one C call each too. None: realism, a subclass's own read
+        or write, or the compiled modules not available."""
+        self._kernel = self._kernel_args()
+        self._bound, self._kread, self._kwrite = None, None, None  # rebound on the next tick
+        if self._kernel is None:
+            return None
+        k, p = self._kernel[0], self._kernel[1]
+        return CompiledIO(
+            read=k.io_read,
+            write=k.io_write,
+            context=int(p.ctypes.data),
+            counters=np.frombuffer(self._counts, dtype=np.int64),
             t0_ns=self.t0_ns,
             period_ns=self._period_ns,
             window=lambda: self._batch_window(reading),
             advance=lambda done: self._batch_advance(done, reading),
-            counters=np.frombuffer(self._counts, dtype=np.int64),
             faults_scheduled=self._has_faults,
         )
 
@@ -642,7 +634,7 @@ class SimDriver(DaqDriver):
     def _bind_write(self, current_a: np.ndarray) -> None:
         """Point the compiled write at this command's current buffer (from the next tick)."""
         k, p = self._kernel[0], self._kernel[1]
-        p[kn.P.CURRENT] = current_a.ctypes.data
+        p[pk.P.CURRENT] = current_a.ctypes.data
         self._kwrite = (k.write, int(p.ctypes.data), current_a)
 
     def write(self, command: Command, tick: int, t_ns: int) -> None:

@@ -10,10 +10,11 @@ with a non-finite reading or controller output. A batch ends at the driver's nex
 refill or fault edge, at the status interval, after a saturated tick and when the
 state-norm watchdog trips (the supervisor hears of both on the next Python tick).
 
-Supported (else :func:`refusal` names what is not, and the Python path runs it all): the
-sim driver without ``realism`` (sensor noise, quantization, excitation, injected faults are
-fine), a :class:`~hilrt.rt.core.controller.DiscreteController`, no identification test force,
-no slew or thermal limit, no calibration window, no log, no live view.
+Supported (else :func:`refusal` names what is not, and the Python path runs it all): a
+driver with compiled I/O for the run (:meth:`hilrt.rt.driver.interface.DaqDriver.compiled_io`;
+the sim driver without ``realism``: sensor noise, quantization, excitation, injected faults
+are fine), a :class:`~hilrt.rt.core.controller.DiscreteController`, no identification test
+force, no slew or thermal limit, no calibration window, no log, no live view.
 
 :func:`tick_refusal` and :func:`tick_step` serve the loop's own tick (real time too): the
 same kernel's per-tick step, with wider support (calibration, live scale, slew and thermal
@@ -26,8 +27,6 @@ Records: per tick the kernel writes what the Python tick writes; ``wake_latency_
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,44 +38,6 @@ from hilrt.rt.formats import logschema as ls
 PYTHON_CHUNK = 16
 """Ticks the Python path runs at a time while the kernel may not (a tick at a time when
 records are kept)."""
-
-
-@dataclass
-class PlantBatch:
-    """A driver's view for the kernel (``driver.batch_view(reading)``): its buffers, and
-    how far the kernel may run from its next tick."""
-
-    stacked: np.ndarray
-    """[x; w; u_held] (float64, contiguous): the plant state, exogenous input, held force."""
-    n_states: int
-    n_exogenous: int
-    read_matrix: np.ndarray
-    """(12, len(stacked)): reading = read_matrix @ stacked (in ADC steps when quantized)."""
-    step_matrix: np.ndarray
-    """(n_states, len(stacked)): x[k+1] = step_matrix @ stacked."""
-    next_state: np.ndarray
-    exogenous_rows: np.ndarray
-    """(block, n_exogenous) rows of w, from ``block_index`` on; column 2 is the excitation."""
-    noise_rows: np.ndarray | None
-    """(block, 12) noise added to the reading, or None."""
-    quantization_step: float
-    """The ADC step the reading is rounded to (0: none)."""
-    force_constant_n_per_a: float
-    t0_ns: int
-    """The driver's tick 0 time; tick j's sample time is ``t0_ns + j * period_ns``."""
-    period_ns: int
-    window: Callable[[], tuple[int, int, int]]
-    """``window()``: (block index, driver tick, ticks the kernel may run from the next tick
-    on: to the block's end or the next fault edge; 0 while it may not)."""
-    advance: Callable[[int], None]
-    """``advance(n)``: the kernel ran the driver's next ``n`` ticks."""
-    counters: np.ndarray | None = None
-    """int64[3], the driver's own counters (hilrt.rt.core.kernel C_ROW, C_EDGE, C_TICK): the
-    next row of ``exogenous_rows``, the row where the block being read ends, the driver's
-    next tick; the fused tick (rt/core/kernel.c ``hilrt_tick_fused``) advances them as the
-    driver's read does. None: no fused tick for this driver."""
-    faults_scheduled: bool = False
-    """Injected faults change readings at scheduled ticks: no fused tick."""
 
 
 def _step_refusal(parts) -> str | None:
@@ -106,14 +67,13 @@ def refusal(loop) -> str | None:
         return "slew or thermal limit"
     if loop.offsets is not None:
         return "calibration window"
-    view = getattr(parts.driver, "batch_view", None)
-    if view is None or not parts.driver.batch_capable():
-        return f"driver {parts.driver.name!r} has no batch view for this config"
+    if kn.load() is None:
+        return f"the compiled tick is {kn.unavailable_reason}"
+    if loop.driver_io is None:
+        return f"driver {parts.driver.name!r} has no compiled I/O for this config"
     rec, reading = loop.rec, loop.reading
     if reading.values.ctypes.data != rec.buf.ctypes.data + ls.READING_OFFSET:
         return "the reading is not the record's"
-    if kn.load() is None:
-        return f"the compiled tick is {kn.unavailable_reason}"
     return None
 
 
@@ -155,22 +115,18 @@ def tick_step(loop) -> kn.TickStep:
 def fused_refusal(loop) -> str | None:
     """Why this run's quiet ticks cannot be one fused C call each (hilrt.rt.core.kernel
     ``TickStep.fused``; None: they can). Needs the compiled per-tick step
-    (:func:`tick_refusal`) and a driver whose view has counters and no fault schedule;
-    the slew and thermal limits are Python calls, so they keep every tick in Python."""
+    (:func:`tick_refusal`) and the driver's compiled I/O without a fault schedule; the slew
+    and thermal limits are Python calls, so they keep every tick in Python."""
     if loop.slew is not None or loop.thermal is not None:
         return "slew or thermal limit"
-    driver = loop.parts.driver
-    view = getattr(driver, "batch_view", None)
-    if view is None or not driver.batch_capable():
-        return f"driver {driver.name!r} has no batch view for this config"
+    io = loop.driver_io
+    if io is None:
+        return f"driver {loop.parts.driver.name!r} has no compiled I/O for this config"
     if loop.reading.values.ctypes.data != loop.rec.buf.ctypes.data + ls.READING_OFFSET:
         return "the reading is not the record's"
-    v = view(loop.reading)
-    if v.counters is None:
-        return f"driver {driver.name!r} keeps no counters for the fused tick"
-    if v.faults_scheduled:
+    if io.faults_scheduled:
         return "injected faults"
-    if loop.log is not None and getattr(loop.log, "tick_ring_args", None) is None:
+    if loop.log is not None and loop.log.tick_ring_args(loop.rec.buf) is None:
         return "the log has no ring for a push in C"
     return None
 
@@ -180,8 +136,7 @@ def bind_fused(loop, step: kn.TickStep) -> None:
     (after the driver's activation: its t0; see :func:`fused_refusal` first)."""
     log = loop.log
     ring = 0 if log is None else log.tick_ring_args(loop.rec.buf)
-    view = loop.parts.driver.batch_view(loop.reading)
-    step.bind_fused(view, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
+    step.bind_fused(loop.driver_io, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
 
 
 def next_norm_check(ticks: int) -> int:
@@ -196,7 +151,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     kernel = kn.load()
     assert kernel is not None
     parts, rec, reading, sup = loop.parts, loop.rec, loop.reading, loop.supervisor
-    ctrl, amp, driver, keeper = parts.controller, parts.amplifier, parts.driver, loop.keeper
+    ctrl, amp, keeper = parts.controller, parts.amplifier, loop.keeper
     records = loop.batch_records
     if records is not None and (n_ticks < 0 or loop.ticks + n_ticks > len(records)):
         raise ValueError("batch_records must have a row for every tick of the run")
@@ -207,6 +162,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
     p[kn.P.CM], p[kn.P.CV], p[kn.P.CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
     p[kn.P.PHASE], p[kn.P.REC] = phase_word.ctypes.data, rec.buf.ctypes.data
     p[kn.P.SATCOUNT], p[kn.P.VTMP] = amp.saturations.ctypes.data, vtmp.ctypes.data
+    p[kn.P.VALID] = reading.valid.ctypes.data
     w[kn.W.NC] = ctrl.n_states
     kn.set_record_offsets(w)
     f[kn.F.INVKM], f[kn.F.LIMIT] = amp.inv_km, amp.limit_a
@@ -233,9 +189,9 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             records[k0] = rec.buf
         next_status = (k // status_every + 1) * status_every
 
-    view = driver.batch_view(reading)
-    kn.set_plant_view(p, w, f, view)
-    period, exo, window = view.period_ns, view.exogenous_rows, view.window
+    io = loop.driver_io
+    kn.set_driver_io(p, w, io)
+    period, window = io.period_ns, io.window
     run = kernel.bind(p, w, f)
     while k != end and not loop.stop_request:
         left = PYTHON_CHUNK if end < 0 else min(PYTHON_CHUNK, end - k)
@@ -257,7 +213,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
             n = min(n, end - k)
         loop.init_record()  # the state, scale and mode a Python tick would record now
         p[kn.P.RECOUT] = 0 if records is None else records[k:].ctypes.data
-        t0 = view.t0_ns + (tick - k) * period  # the driver counts its own ticks
+        t0 = io.t0_ns + (tick - k) * period  # the driver counts its own ticks
         w[kn.W.I0], w[kn.W.K0], w[kn.W.T0] = i0, k, t0
         gate = sup.scale
         w[kn.W.ENABLE], f[kn.F.GATE] = int(gate != 0.0), gate
@@ -269,11 +225,11 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         dt = mono() - t
         phase[0] = int(phase_word[0])
         if done:
-            view.advance(done)
+            io.advance(done)
             keeper.advance_free(done)
             comp[np.arange(k, k + done) & comp_mask] = dt // done
             reading.timestamp_ns = t0 + (k + done - 1) * period
-            reading.excitation_mps2 = float(exo[i0 + done - 1, 2])
+            reading.excitation_mps2 = float(rec.excitation_mps2[0])
             loop.command.enable = gate != 0.0
             k += done
             loop.ticks = k

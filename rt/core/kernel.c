@@ -1,8 +1,9 @@
-/* The free-running batch kernel of hilrt (hilrt.rt.core.kernel, hilrt.rt.core.batch).
+/* The compiled tick of hilrt (hilrt.rt.core.kernel, hilrt.rt.core.batch).
  *
- * Runs up to n quiet ticks of the closed loop "sim plant -> controller -> amplifier clip ->
- * plant" with exactly the arithmetic of the Python tick (rt/core/loop.py, rt/core/controller.py,
- * drivers/sim/driver.py): every matrix-vector product and every dot product is the same BLAS
+ * hilrt_kernel_run runs up to n quiet ticks of the closed loop "driver read -> controller ->
+ * amplifier clip -> driver write" with exactly the arithmetic of the Python tick
+ * (rt/core/loop.py, rt/core/controller.py): every matrix-vector product and every dot product
+ * is the same BLAS
  * call numpy makes (the cblas_dgemv / cblas_ddot numpy itself is linked to, passed in as
  * function pointers), every elementwise step one IEEE operation in the same order (built
  * with -ffp-contract=off: no fused multiply-add). A tick the kernel cannot finish the way
@@ -10,12 +11,16 @@
  * persistent state changed, for the Python tick to run; a tick that saturates or trips the
  * state-norm watchdog is finished and ends the batch (the supervisor reacts next tick).
  *
- * The real-time tick (rt/core/loop.py, hilrt.rt.core.kernel.TickStep) calls the same controller and amplifier
- * steps one tick at a time: hilrt_kernel_check (the leg readings' NaN/inf and valid flags)
- * before the supervisor, hilrt_kernel_tick (controller, output guard, scale, amplifier)
- * after it; the sim driver (drivers/sim/driver.py) its read (hilrt_kernel_read) and
- * write (hilrt_kernel_write). A quiet real-time tick is all of these in one call,
- * hilrt_tick_fused, with the record's fields and the log ring's push.
+ * The driver's read and write are the driver's own C functions (kernel_args.h's
+ * hilrt_io_read / hilrt_io_write, P_IOREAD / P_IOWRITE with their context P_IOCTX;
+ * hilrt.rt.driver.interface.CompiledIO): this file knows no plant.
+ *
+ * The real-time tick (rt/core/loop.py, hilrt.rt.core.kernel.TickStep) calls the same
+ * controller and amplifier steps one tick at a time: hilrt_kernel_check (the leg readings'
+ * NaN/inf and valid flags) before the supervisor, hilrt_kernel_tick (controller, output
+ * guard, scale, amplifier) after it. A quiet real-time tick is the driver's read, these and
+ * the driver's write in one call, hilrt_tick_fused, with the record's fields and the log
+ * ring's push.
  *
  * Arguments: three arrays (pointers, int64 words, doubles) indexed by the slots declared
  * once in kernel_args.h (hilrt.rt.core.kernel reads the same file).
@@ -105,38 +110,6 @@ static int64_t amplifier(ddot_fn ddot, double *force, double *current, double ga
     return sat;
 }
 
-/* The sim driver's read: w = row i of the exogenous block, out = M [x; w; u] (in ADC
- * steps when quantized), + noise row i, then rint(.) * q. */
-static void plant_read(dgemv_fn dgemv, const int64_t *w, const double *f, void **p, int64_t i,
-                       double *out) {
-    const int64_t ns = w[W_NS], np_ = w[W_NP], ne = w[W_NE];
-    const double *noise = p[P_NOISE], *exo = p[P_EXO];
-    double *stacked = p[P_STACKED];
-    const double q = f[F_Q];
-    int c;
-    memcpy(stacked + np_, exo + i * ne, (size_t)ne * sizeof(double));
-    dgemv(ROW_MAJOR, NO_TRANS, N_READING, ns, 1.0, p[P_READM], ns, stacked, 1, 0.0, out, 1);
-    if (w[W_NOISY])
-        for (c = 0; c < N_READING; c++) out[c] = out[c] + noise[i * N_READING + c];
-    if (w[W_QUANT])
-        for (c = 0; c < N_READING; c++) out[c] = rint(out[c]) * q;
-}
-
-/* The sim driver's write: u_held = k_M current (0 when off), x[k+1] = [Ad Bd] [x; w; u]. */
-static void plant_write(dgemv_fn dgemv, const int64_t *w, const double *f, void **p,
-                        const double *current) {
-    const int64_t ns = w[W_NS], np_ = w[W_NP], ne = w[W_NE];
-    double *stacked = p[P_STACKED], *xnext = p[P_XNEXT], *u_held = stacked + np_ + ne;
-    const double km = f[F_KM];
-    int c;
-    if (current)
-        for (c = 0; c < N_LEGS; c++) u_held[c] = current[c] * km;
-    else
-        for (c = 0; c < N_LEGS; c++) u_held[c] = 0.0;
-    dgemv(ROW_MAJOR, NO_TRANS, np_, ns, 1.0, p[P_STEPM], ns, stacked, 1, 0.0, xnext, 1);
-    memcpy(stacked, xnext, (size_t)np_ * sizeof(double));
-}
-
 static void put_u64(uint8_t *rec, int64_t off, uint64_t v) { memcpy(rec + off, &v, 8); }
 static void put_i64(uint8_t *rec, int64_t off, int64_t v) { memcpy(rec + off, &v, 8); }
 static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v, 8); }
@@ -144,11 +117,15 @@ static void put_f64(uint8_t *rec, int64_t off, double v) { memcpy(rec + off, &v,
 int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
     ddot_fn ddot = (ddot_fn)p[P_DDOT];
-    const double *exo = p[P_EXO], *cm = p[P_CM];
+    const hilrt_io_read io_read = (hilrt_io_read)p[P_IOREAD];
+    const hilrt_io_write io_write = (hilrt_io_write)p[P_IOWRITE];
+    void *ctx = p[P_IOCTX];
+    const double *cm = p[P_CM];
     double *cv = p[P_CV], *cw = p[P_CW], *vtmp = p[P_VTMP];
+    uint8_t *valid = p[P_VALID];
     int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
     uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
-    const int64_t ne = w[W_NE], nc = w[W_NC];
+    const int64_t nc = w[W_NC];
     const int64_t i0 = w[W_I0], k0 = w[W_K0], t0 = w[W_T0], period = w[W_PERIOD];
     const int enable = (int)w[W_ENABLE];
     const int normon = (int)w[W_NORMON], running = (int)w[W_RUNNING];
@@ -161,10 +138,10 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     for (j = 0; j < n; j++) {
         const int64_t i = i0 + j, k = k0 + j;
         int64_t c;
-        /* driver read: exogenous row in, reading = M [x; w; u] (+ noise, quantization) */
-        plant_read(dgemv, w, f, p, i, vtmp);
-        for (c = 0; c < N_LEGS; c++)
-            if (!isfinite(vtmp[c])) { reason = R_SENSOR; goto out; }
+        double exc;
+        io_read(ctx, i, vtmp, valid, &exc);  /* the driver's read of block row i */
+        for (c = 0; c < N_READING; c++)
+            if (valid[c] != 1 || (c < N_LEGS && !isfinite(vtmp[c]))) { reason = R_SENSOR; goto out; }
         memcpy(v, vtmp, N_READING * sizeof(double));
         sat = 0;
         if (enable) {
@@ -175,14 +152,13 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
             phase[0] ^= 1;
             sat = amplifier(ddot, force, current, gate, inv_km, limit, limit2, satcount);
         }
-        /* driver write: held force k_M i (0 when off), plant step */
-        plant_write(dgemv, w, f, p, enable ? current : NULL);
+        io_write(ctx, enable ? current : NULL);  /* the driver's write (NULL: 0 A) */
         if (!enable)
             for (c = 0; c < N_LEGS; c++) force[c] = current[c] = 0.0;
         /* the record of tick k */
         put_u64(rec, w[W_OFF_TICK], (uint64_t)k);
         put_i64(rec, w[W_OFF_T], t0 + k * period);
-        put_f64(rec, w[W_OFF_EXC], exo[i * ne + 2]);
+        put_f64(rec, w[W_OFF_EXC], exc);
         put_u64(rec, w[W_OFF_SAT], (uint64_t)sat);
         put_i64(rec, w[W_OFF_LAT], 0);
         put_i64(rec, w[W_OFF_COMP], 0);
@@ -239,11 +215,19 @@ int64_t hilrt_kernel_tick(void **p, double scale) {
                      f[F_LIMIT2], p[P_SATCOUNT]);
 }
 
-/* The sim driver's read of block row i into P_VTMP (the reading's values); its 12 valid
- * flags (P_VALID) set. */
-void hilrt_kernel_read(void **p, int64_t i) {
-    plant_read((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, i, p[P_VTMP]);
-    memset(p[P_VALID], 1, N_READING);
+/* A replay of rows (hilrt_io_read, for the known-answer check: no driver): ctx the rows,
+ * 12 doubles each; the reading of row `row` is that row, all valid, its excitation column 2. */
+void hilrt_rows_read(void *ctx, int64_t row, double *values, uint8_t *valid, double *exc) {
+    const double *r = (const double *)ctx + row * N_READING;
+    memcpy(values, r, N_READING * sizeof(double));
+    memset(valid, 1, N_READING);
+    *exc = r[2];
+}
+
+/* The replay's write (hilrt_io_write): nothing to step. */
+void hilrt_rows_write(void *ctx, const double *current_a) {
+    (void)ctx;
+    (void)current_a;
 }
 
 /* CLOCK_MONOTONIC now, ns. */
@@ -295,25 +279,21 @@ static int64_t ring_put(void **p, int count_drop) {
 /* The ring push as a call of its own: 1, or 0 (full, a drop counted). */
 int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
 
-/* The sim driver's write: P_CURRENT (A) held as force when enable, else 0; plant step. */
-void hilrt_kernel_write(void **p, int64_t enable) {
-    plant_write((dgemv_fn)p[P_DGEMV], p[P_WORDS], p[P_DOUBLES], p, enable ? p[P_CURRENT] : NULL);
-}
-
-/* One whole quiet real-time tick k in one call, for the sim driver (rt/core/loop.py runs it
- * while nothing in the tick needs Python: the supervisor quiet and its scale steady, no
- * fault, no saturation, no limit, no test force; hilrt.rt.core.kernel.TickStep.bind_fused).
- * The same arithmetic as the tick's own calls, in their order: the driver's read of row
- * P_COUNTS[C_ROW] into the record (hilrt_kernel_read), the leg check (hilrt_kernel_check),
- * the measured offsets subtracted (P_OFFSETS, or NULL), then with W_ENABLE the controller,
- * output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else 0 N and 0 A; the
- * driver's write (hilrt_kernel_write) and its counters advanced; the record's tick, sample
+/* One whole quiet real-time tick k in one call, for a driver with compiled I/O
+ * (rt/core/loop.py runs it while nothing in the tick needs Python: the supervisor quiet and
+ * its scale steady, no fault, no saturation, no limit, no test force;
+ * hilrt.rt.core.kernel.TickStep.bind_fused). The same arithmetic as the tick's own calls, in
+ * their order: the driver's read (P_IOREAD) of row P_COUNTS[C_ROW] into the record, the leg
+ * check (hilrt_kernel_check), the measured offsets subtracted (P_OFFSETS, or NULL), then with
+ * W_ENABLE the controller, output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else
+ * 0 N and 0 A; the driver's write (P_IOWRITE) and its counters advanced; the record's tick, sample
  * time (W_T0 + driver tick * W_PERIOD), excitation, wake-up latency lat_ns and compute
  * time (now - t_start_ns, also into P_COMP[k & W_COMPMASK]); the record to the log ring
  * (P_RING, or NULL: no log). Returns the compute time (ns), or
  *   FUSED_NOT_RUN: nothing changed (no state, no counter; the record's fields are
  *     rewritten by the tick that runs instead): the block's edge (the driver refills), a
- *     leg reading not finite, a controller output not finite, a leg clipped - the
+ *     channel invalid, a leg reading not finite, a controller output not finite, a leg
+ *     clipped - the
  *     Python tick runs this tick, with its faults, events and counts;
  *   FUSED_NOT_PUSHED: the tick done but the ring full with W_RINGWAIT (a free run: the
  *     caller waits for room and pushes). */
@@ -325,13 +305,15 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
     const int64_t i = cnt[C_ROW], nc = w[W_NC];
     double *v = (double *)(rec + w[W_OFF_READ]);
     double *force = (double *)(rec + w[W_OFF_FORCE]), *current = (double *)(rec + w[W_OFF_CUR]);
-    const double *off = p[P_OFFSETS], *exo = p[P_EXO];
+    const double *off = p[P_OFFSETS];
+    const uint8_t *valid = p[P_VALID];
+    void *ctx = p[P_IOCTX];
+    double exc;
     int64_t c, dt;
     if (i == cnt[C_EDGE]) return FUSED_NOT_RUN;
-    plant_read(dgemv, w, f, p, i, v);
-    memset(p[P_VALID], 1, N_READING);
-    for (c = 0; c < N_LEGS; c++)
-        if (!isfinite(v[c])) return FUSED_NOT_RUN;
+    ((hilrt_io_read)p[P_IOREAD])(ctx, i, v, p[P_VALID], &exc);
+    for (c = 0; c < N_READING; c++)
+        if (valid[c] != 1 || (c < N_LEGS && !isfinite(v[c]))) return FUSED_NOT_RUN;
     if (off)
         for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];
     if (w[W_ENABLE]) {
@@ -343,15 +325,15 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
                       f[F_LIMIT2], scratch))
             return FUSED_NOT_RUN;
         memcpy(src, dst, (size_t)nc * sizeof(double));  /* x[k+1]: committed */
-        plant_write(dgemv, w, f, p, current);
+        ((hilrt_io_write)p[P_IOWRITE])(ctx, current);
     } else {
         memset(force, 0, N_LEGS * sizeof(double));
         memset(current, 0, N_LEGS * sizeof(double));
-        plant_write(dgemv, w, f, p, NULL);
+        ((hilrt_io_write)p[P_IOWRITE])(ctx, NULL);
     }
     put_u64(rec, w[W_OFF_TICK], (uint64_t)k);
     put_i64(rec, w[W_OFF_T], w[W_T0] + cnt[C_TICK] * w[W_PERIOD]);
-    put_f64(rec, w[W_OFF_EXC], exo[i * w[W_NE] + 2]);
+    put_f64(rec, w[W_OFF_EXC], exc);
     put_i64(rec, w[W_OFF_LAT], lat_ns);
     cnt[C_ROW] = i + 1;
     cnt[C_TICK] += 1;

@@ -1,13 +1,15 @@
 """The compiled tick (rt/core/kernel.c, built at install): find, validate, bind, self-check.
 
-One library, one copy of the arithmetic, three users: the free-running batch path
-(hilrt.rt.core.batch, ``run``), the tick loop (rt/core/loop.py, :class:`TickStep`: ``check`` and
-``tick``) and the sim driver's read and write (drivers/sim/driver.py: ``read``, ``write``).
-The real-time loop also hands its tick records to the logger's ring through it
+One library, one copy of the arithmetic, two users: the free-running batch path
+(hilrt.rt.core.batch, ``run``) and the tick loop (rt/core/loop.py, :class:`TickStep`: ``check``
+and ``tick``). The real-time loop also hands its tick records to the logger's ring through it
 (``ring_push``) and sleeps through it (``sleep_until``: the wake-up time is read in C
 right after the sleep, as cyclictest reads it; :class:`hilrt.rt.core.realtime.CompiledSleeper`).
-With the sim driver a quiet tick is one call, read to push (``fused``,
-:meth:`TickStep.bind_fused`).
+With a driver that offers compiled I/O (:class:`hilrt.rt.driver.interface.CompiledIO`: its
+read and write as C functions) a quiet tick is one call, read to push (``fused``,
+:meth:`TickStep.bind_fused`) and the batch path runs on it; the kernel knows no plant.
+:func:`open_extension` finds, validates and loads such a compiled module (this one, or a
+driver's own) the same way.
 
 The package's build (setup.py) compiles ``kernel.c`` into the extension module
 :data:`MODULE` (``-O2 -ffp-contract=off -fno-fast-math``: no fused multiply-add), installed
@@ -40,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hilrt.rt.driver.interface import CompiledIO
 from hilrt.rt.formats import logschema as ls
 
 MODULE = "hilrt.rt.core._kernel"
@@ -54,8 +57,8 @@ SYMBOLS = (
     "hilrt_kernel_run",
     "hilrt_kernel_check",
     "hilrt_kernel_tick",
-    "hilrt_kernel_read",
-    "hilrt_kernel_write",
+    "hilrt_rows_read",
+    "hilrt_rows_write",
     "hilrt_ring_push",
     "hilrt_sleep_until",
     "hilrt_tick_fused",
@@ -88,25 +91,29 @@ LAYOUT = read_layout()
 """This side's argument layout, from :data:`ARGS_HEADER`."""
 
 
-def _slots(name: str, of: str, first: int = 0, step: int = 1) -> type[IntEnum]:
-    """The entries of :data:`LAYOUT`'s list ``of`` as ints: ``first``, ``first + step``, ..."""
-    return IntEnum(name, [(n, first + step * i) for i, n in enumerate(LAYOUT[of])])
+def slots(
+    name: str, of: str, first: int = 0, step: int = 1, layout: dict | None = None
+) -> type[IntEnum]:
+    """The entries of ``layout``'s (default :data:`LAYOUT`) list ``of`` as ints: ``first``,
+    ``first + step``, ..."""
+    entries = (LAYOUT if layout is None else layout)[of]
+    return IntEnum(name, [(n, first + step * i) for i, n in enumerate(entries)])
 
 
-P = _slots("P", "POINTERS")
+P = slots("P", "POINTERS")
 """Pointer slots (``p[P.CM]``; kernel.c's ``P_CM``)."""
-W = _slots("W", "WORDS")
+W = slots("W", "WORDS")
 """int64 word slots (``w[W.NC]``; kernel.c's ``W_NC``)."""
-F = _slots("F", "DOUBLES")
+F = slots("F", "DOUBLES")
 """Double slots (``f[F.LIMIT]``; kernel.c's ``F_LIMIT``)."""
-R = _slots("R", "REASONS")
+R = slots("R", "REASONS")
 """Why a batch ended (``w[W.REASON]``): all ticks run; a non-finite leg reading or controller
 output (that tick left to Python); the state-norm watchdog tripped or a leg saturated (that
 tick done)."""
-C = _slots("C", "COUNTERS")
-"""The sim driver's counters (``p[P.COUNTS]``, int64): next block row, the block's edge row,
-the driver's tick."""
-FUSED = _slots("FUSED", "FUSED", -1, -1)
+C = slots("C", "COUNTERS")
+"""The driver's counters (``p[P.COUNTS]``, int64; :attr:`CompiledIO.counters`): next block
+row, the block's edge row, the driver's tick."""
+FUSED = slots("FUSED", "FUSED", -1, -1)
 """``hilrt_tick_fused``'s results besides a compute time: NOT_RUN, nothing done (the Python
 tick runs it); NOT_PUSHED, done but not pushed (a free run's full ring: push and wait)."""
 
@@ -139,12 +146,11 @@ class Kernel:
         not finite (see kernel.c)."""
         self.tick.argtypes = (ctypes.c_void_p, ctypes.c_double)
         self.tick.restype = ctypes.c_int64
-        self.read = lib.hilrt_kernel_read
-        """``read(p, i)``: the sim driver's reading from block row ``i`` (see kernel.c)."""
-        self.read.argtypes, self.read.restype = (ctypes.c_void_p, ctypes.c_int64), None
-        self.write = lib.hilrt_kernel_write
-        """``write(p, enable)``: the sim driver's held force and plant step."""
-        self.write.argtypes, self.write.restype = (ctypes.c_void_p, ctypes.c_int64), None
+        self.rows_read, self.rows_write = (
+            address(lib, "hilrt_rows_read"),
+            address(lib, "hilrt_rows_write"),
+        )
+        """A replay of rows as compiled I/O (no driver: the known-answer check's readings)."""
         self.ring_push = lib.hilrt_ring_push
         """``ring_push(p)`` -> 1, or 0 (full: a drop counted): the log ring's push in C
         (:meth:`hilrt.rt.log.ring.ShmRing.compiled_push` builds ``p``)."""
@@ -217,25 +223,25 @@ class TickStep:
 
     def bind_fused(
         self,
-        view,
+        io: CompiledIO,
         compute_record: np.ndarray,
         ring_args: int,
         ring_wait: bool,
     ) -> None:
-        """Set up :attr:`fused` (``hilrt_tick_fused``) on a driver's view
-        (:class:`hilrt.rt.core.batch.PlantBatch` with ``counters``), the record's field offsets,
-        the compute-time ring (int64, a power of two long) and the log ring's push arguments
-        (:meth:`hilrt.rt.log.handle.LogHandle.tick_ring_args`; 0: no log). ``ring_wait``
-        (free runs): a full ring returns FUSED.NOT_PUSHED instead of dropping."""
+        """Set up :attr:`fused` (``hilrt_tick_fused``) on a driver's compiled I/O, the record's
+        field offsets, the compute-time ring (int64, a power of two long) and the log ring's
+        push arguments (:meth:`hilrt.rt.log.handle.LogHandle.tick_ring_args`; 0: no log).
+        ``ring_wait`` (free runs): a full ring returns FUSED.NOT_PUSHED instead of dropping."""
         n = len(compute_record)
-        if compute_record.dtype != np.int64 or n & (n - 1) or view.counters is None:
+        counters = io.counters
+        if compute_record.dtype != np.int64 or n & (n - 1) or counters.dtype != np.int64:
             raise ValueError("the fused tick needs int64 counters and a 2**n compute ring")
-        p, w, f = self.p, self.w, self.f
-        self._fused_keep = (view, compute_record)
-        set_plant_view(p, w, f, view)
-        p[P.COUNTS], p[P.COMP] = view.counters.ctypes.data, compute_record.ctypes.data
+        p, w = self.p, self.w
+        self._fused_keep = (io, compute_record)
+        set_driver_io(p, w, io)
+        p[P.COUNTS], p[P.COMP] = counters.ctypes.data, compute_record.ctypes.data
         p[P.RING] = ring_args
-        w[W.T0], w[W.COMPMASK] = view.t0_ns, n - 1
+        w[W.T0], w[W.COMPMASK] = io.t0_ns, n - 1
         w[W.RINGWAIT] = int(ring_wait)
         set_record_offsets(w)
         self.fused = self._kernel.fused
@@ -265,17 +271,16 @@ class TickStep:
         self.w[W.NC] = n_states
 
 
-def set_plant_view(p: np.ndarray, w: np.ndarray, f: np.ndarray, view) -> None:
-    """A driver's plant buffers and shapes (hilrt.rt.core.batch.PlantBatch) into the arguments:
+def set_driver_io(p: np.ndarray, w: np.ndarray, io: CompiledIO) -> None:
+    """A driver's compiled read and write, their context and its period into the arguments:
     what the batch kernel and the fused tick read and step the plant with."""
-    p[P.STACKED], p[P.READM] = view.stacked.ctypes.data, view.read_matrix.ctypes.data
-    p[P.STEPM], p[P.XNEXT] = view.step_matrix.ctypes.data, view.next_state.ctypes.data
-    p[P.EXO] = view.exogenous_rows.ctypes.data
-    p[P.NOISE] = 0 if view.noise_rows is None else view.noise_rows.ctypes.data
-    w[W.NS], w[W.NP], w[W.NE] = len(view.stacked), view.n_states, view.n_exogenous
-    w[W.PERIOD], w[W.QUANT] = view.period_ns, int(view.quantization_step > 0)
-    w[W.NOISY] = int(view.noise_rows is not None)
-    f[F.Q], f[F.KM] = view.quantization_step, view.force_constant_n_per_a
+    p[P.IOREAD], p[P.IOWRITE], p[P.IOCTX] = io.read, io.write, io.context
+    w[W.PERIOD] = io.period_ns
+
+
+def address(lib: ctypes.CDLL, name: str) -> int:
+    """The address of ``lib``'s function ``name`` (for a pointer slot)."""
+    return int(ctypes.cast(lib[name], ctypes.c_void_p).value)
 
 
 def set_record_offsets(w: np.ndarray) -> None:
@@ -296,9 +301,9 @@ def set_record_offsets(w: np.ndarray) -> None:
     w[W.RECSIZE] = ls.RECORD_SIZE
 
 
-def module_path() -> Path | None:
-    """The installed kernel module's file (found without importing it), or None: not built."""
-    spec = importlib.util.find_spec(MODULE)
+def module_path(module: str = MODULE) -> Path | None:
+    """The installed compiled module's file (found without importing it), or None: not built."""
+    spec = importlib.util.find_spec(module)
     return None if spec is None or spec.origin is None else Path(spec.origin)
 
 
@@ -324,35 +329,38 @@ def check_file(path: Path) -> None:
 
 _PROBE = """import ctypes, sys
 lib = ctypes.CDLL(sys.argv[1])
-missing = [s for s in sys.argv[2:] if not hasattr(lib, s)]
+missing = [s for s in sys.argv[3:] if not hasattr(lib, s)]
 if missing:
-    sys.exit("not the hilrt kernel: no " + ", ".join(missing))
-lib.hilrt_kernel_layout.restype = ctypes.c_char_p
-print(lib.hilrt_kernel_layout().decode())
+    sys.exit("not the " + sys.argv[2] + ": no " + ", ".join(missing))
 """
 
 
-def check_layout(compiled: dict[str, tuple[str, ...]]) -> None:
-    """OSError unless the kernel was compiled with :data:`LAYOUT`: every list, every slot's
-    name at its index (two swapped slots would hand the kernel each other's values)."""
-    for name in sorted(LAYOUT.keys() | compiled.keys()):
-        ours, theirs = LAYOUT.get(name, ()), compiled.get(name, ())
+def check_layout(
+    compiled: dict[str, tuple[str, ...]],
+    layout: dict[str, tuple[str, ...]] = LAYOUT,
+    header: Path = ARGS_HEADER,
+) -> None:
+    """OSError unless the module was compiled with ``layout`` (read from ``header``): every
+    list, every slot's name at its index (two swapped slots would hand the kernel each
+    other's values)."""
+    for name in sorted(layout.keys() | compiled.keys()):
+        ours, theirs = layout.get(name, ()), compiled.get(name, ())
         for i in range(max(len(ours), len(theirs))):
             want = ours[i] if i < len(ours) else "nothing"
             got = theirs[i] if i < len(theirs) else "nothing"
             if want != got:
                 raise OSError(
                     f"compiled with another argument layout: {name} slot {i} is {got}, "
-                    f"{ARGS_HEADER.name} says {want}"
+                    f"{header.name} says {want}"
                 )
 
 
-def probe(path: Path) -> None:
-    """Load ``path`` in a child process first and look up :data:`SYMBOLS`: OSError when the
+def probe(path: Path, symbols: tuple[str, ...] = SYMBOLS, what: str = "hilrt kernel") -> None:
+    """Load ``path`` in a child process first and look up ``symbols``: OSError when the
     child fails or dies (a bad file kills the child, not this process)."""
     try:
         done = subprocess.run(
-            [sys.executable, "-I", "-S", "-c", _PROBE, str(path), *SYMBOLS],
+            [sys.executable, "-I", "-S", "-c", _PROBE, str(path), what, *symbols],
             capture_output=True,
             text=True,
             timeout=PROBE_TIMEOUT_S,
@@ -365,6 +373,26 @@ def probe(path: Path) -> None:
     if done.returncode != 0:
         lines = done.stderr.strip().splitlines() or ["no output"]
         raise OSError(f"{path}: cannot be loaded: {lines[-1]}")
+
+
+def open_extension(
+    path: Path,
+    symbols: tuple[str, ...],
+    layout_symbol: str,
+    header: Path,
+    what: str,
+) -> ctypes.CDLL:
+    """A compiled module's file, checked whole (:func:`check_file`), loaded first in a child
+    process (:func:`probe`: ``symbols``, ``what`` it should be), then here, and its compiled
+    layout (``layout_symbol()``'s text) compared with ``header``'s lists: OSError on any
+    failure. This kernel's :func:`load` and a driver's compiled I/O use it alike."""
+    check_file(path)
+    probe(path, symbols, what)
+    lib = ctypes.CDLL(str(path))
+    layout_fn = lib[layout_symbol]
+    layout_fn.restype = ctypes.c_char_p
+    check_layout(parse_layout(layout_fn().decode()), read_layout(header), header)
+    return lib
 
 
 def _numpy_blas() -> ctypes.CDLL:
@@ -415,15 +443,9 @@ def load(path: Path | None = None) -> Kernel | None:
         unavailable_reason = f"not built at install; fix: {FIX}"
         return None
     try:
-        check_file(path)
-        probe(path)
+        lib = open_extension(path, SYMBOLS, "hilrt_kernel_layout", ARGS_HEADER, "hilrt kernel")
         blas = _numpy_blas()
-        lib = ctypes.CDLL(str(path))
-        lib.hilrt_kernel_layout.restype = ctypes.c_char_p
-        check_layout(parse_layout(lib.hilrt_kernel_layout().decode()))
-        addr = ctypes.cast(getattr(blas, DGEMV), ctypes.c_void_p).value
-        daddr = ctypes.cast(getattr(blas, DDOT), ctypes.c_void_p).value
-        kernel = Kernel(lib, addr, daddr, path)
+        kernel = Kernel(lib, address(blas, DGEMV), address(blas, DDOT), path)
         _self_check(kernel, blas)
     except (OSError, ArithmeticError) as exc:
         unavailable_reason = f"unusable: {exc}"

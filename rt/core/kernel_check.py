@@ -7,8 +7,8 @@
 compares them record for record: force (N), current (A), clipped-leg mask, controller state,
 saturation counts, to the bit. The inputs span 1e-3 to 1e9 m/s^2 so that legs clip and
 saturate; the last tick is a NaN reading (the output guard). The fused tick
-(``hilrt_tick_fused``) runs the same readings through a pass-through plant view
-(:func:`pass_through_view`, no driver): the ticks it runs must match the Python tick's, the
+(``hilrt_tick_fused``) runs the same readings through a replay of rows as compiled I/O
+(:func:`replay_io`, no driver): the ticks it runs must match the Python tick's, the
 ones that clip or are not finite must be handed back unchanged. :func:`verify_for_run` refuses
 the kernel for the whole process on any difference (the run uses the Python tick and says
 why), and turns ``realtime.require_kernel: true`` without a verified kernel into an
@@ -22,8 +22,8 @@ import copy
 import numpy as np
 
 from hilrt.rt.core import kernel as kn
-from hilrt.rt.core.batch import PlantBatch
 from hilrt.rt.core.controller import Amplifier, DiscreteController
+from hilrt.rt.driver.interface import CompiledIO
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats import logschema as ls
 from hilrt.rt.formats.channels import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
@@ -80,30 +80,22 @@ def _inputs(k: int) -> np.ndarray:
     return np.random.default_rng(k).standard_normal(N_LEGS) * 10.0 ** (k % 13 - 3)
 
 
-def pass_through_view(rows: np.ndarray, period_ns: int, t0_ns: int) -> PlantBatch:
-    """A plant view whose reading of tick j is ``rows[j]`` (12 values, exactly: the read
-    matrix picks the exogenous input), with one state that steps to 0: the fused tick's own
-    code run on known readings, no driver involved."""
-    n_exo, n_read = rows.shape[1], len(rows[0])
-    size = 1 + n_exo + N_LEGS
-    read = np.zeros((n_read, size))
-    read[:, 1 : 1 + n_exo] = np.eye(n_read, n_exo)
-    return PlantBatch(
-        stacked=np.zeros(size),
-        n_states=1,
-        n_exogenous=n_exo,
-        read_matrix=read,
-        step_matrix=np.zeros((1, size)),
-        next_state=np.zeros(1),
-        exogenous_rows=np.ascontiguousarray(rows),
-        noise_rows=None,
-        quantization_step=0.0,
-        force_constant_n_per_a=1.0,
+def replay_io(kernel: kn.Kernel, rows: np.ndarray, period_ns: int, t0_ns: int) -> CompiledIO:
+    """Compiled I/O whose reading of row j is ``rows[j]`` (12 values, all valid; the
+    excitation its column 2) and whose write steps nothing (kernel.c ``hilrt_rows_read`` /
+    ``hilrt_rows_write``): the fused tick's own code run on known readings, no driver
+    involved. ``rows`` must stay alive while it is used."""
+    if rows.dtype != np.float64 or not rows.flags.c_contiguous or rows.shape[1] != 12:
+        raise ValueError("the replayed rows must be contiguous float64 (n, 12)")
+    return CompiledIO(
+        read=kernel.rows_read,
+        write=kernel.rows_write,
+        context=int(rows.ctypes.data),
+        counters=np.array([0, len(rows), 0], dtype=np.int64),
         t0_ns=t0_ns,
         period_ns=period_ns,
         window=lambda: (0, 0, 0),
         advance=lambda n: None,
-        counters=np.array([0, len(rows), 0], dtype=np.int64),
     )
 
 
@@ -149,7 +141,7 @@ def _fused_check(
     for k in range(KNOWN_ANSWER_TICKS):
         rows[k, :N_LEGS] = _inputs(k)
     t0 = 1_000_000_007
-    view = pass_through_view(rows, period_ns, t0)
+    view = replay_io(kernel, rows, period_ns, t0)
     step.bind_fused(view, np.zeros(64, dtype=np.int64), 0, ring_wait=False)
     ran = 0
     for k in range(KNOWN_ANSWER_TICKS):

@@ -260,6 +260,10 @@ class Loop:
         self.tick_kernel = None
         """The compiled per-tick step (hilrt.rt.core.kernel.TickStep), set by ``run`` when the
         kernel supports the run; None: the Python calls."""
+        self.driver_io = None
+        """The driver's compiled read and write for this run
+        (hilrt.rt.driver.interface.CompiledIO, asked by ``run`` when the tick is compiled), or
+        None."""
         from hilrt.rt.core.sdnotify import SdNotifier
 
         notifier = SdNotifier()
@@ -752,8 +756,8 @@ class Loop:
         self.tick_line = (
             "tick: compiled tick" if why is None else f"tick: Python tick (slower: {why})"
         )
-        compiled_io = getattr(self.parts.driver, "use_compiled_io", None)
-        if why is None and compiled_io is not None and compiled_io():
+        self.driver_io = None if why is not None else self.parts.driver.compiled_io(self.reading)
+        if self.driver_io is not None:
             self.tick_line += ", driver read/write compiled"
             fused_why = batch.fused_refusal(self)
             if fused_why is None:

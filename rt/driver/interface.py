@@ -26,6 +26,11 @@ naming file and field) and never touches an output. ``read`` and ``write`` are o
 real-time path: they fill preallocated buffers, never allocate arrays, never log, never
 raise for sensor or bus faults — they mark channels invalid or set ``reading.fault`` and
 count the event instead.
+
+Optional capabilities are declared here with their defaults, as hooks a driver may
+override: :attr:`DaqDriver.between_ticks` (default None: not called),
+:meth:`DaqDriver.set_live_parameter` (default: no online parameter) and
+:meth:`DaqDriver.compiled_io` (default None: the loop calls ``read`` and ``write``).
 """
 
 from __future__ import annotations
@@ -129,6 +134,7 @@ __all__ = [
     "N_READING",
     "PAYLOAD_SLICE",
     "Command",
+    "CompiledIO",
     "DaqDriver",
     "DriverContext",
     "DriverState",
@@ -182,6 +188,45 @@ class DriverContext:
     @property
     def period_s(self) -> float:
         return self.period_ns * 1e-9
+
+
+@dataclass(frozen=True)
+class CompiledIO:
+    """A driver's read and write as C functions, for the compiled tick to call
+    (:meth:`DaqDriver.compiled_io`; rt/core/kernel_args.h declares their types).
+
+    ``read(context, row, values, valid, excitation)`` (``hilrt_io_read``) fills the 12
+    reading values, their valid flags (1: valid) and the excitation for the driver's block
+    row ``row``, and may be repeated for the same row; ``write(context, current_a)``
+    (``hilrt_io_write``) holds the six currents (A; NULL: 0 A) over the period and steps.
+    The driver precomputes its inputs a block of rows at a time; :attr:`counters` are its
+    own int64 words (kernel_args.h's counters) that the compiled tick advances exactly as the
+    driver's ``read`` does, so ``read`` / ``write`` and the compiled tick can alternate tick
+    by tick. Everything the addresses name stays alive while the driver is active.
+    """
+
+    read: int
+    """Address of the ``hilrt_io_read`` function."""
+    write: int
+    """Address of the ``hilrt_io_write`` function."""
+    context: int
+    """The ``context`` pointer both are called with."""
+    counters: np.ndarray
+    """int64[3]: the next row ``read`` uses, the row where the block being read ends (the
+    compiled tick hands that tick back: ``read`` refills), the driver's next tick."""
+    t0_ns: int
+    """The driver's tick 0 time; tick j's sample time is ``t0_ns + j * period_ns``."""
+    period_ns: int
+    window: Callable[[], tuple[int, int, int]]
+    """``window()``: (next row, driver tick, ticks the compiled tick may run from the next
+    tick on without the driver's Python: to the block's end or the next fault edge; 0 while
+    it may not). Refills the block first when ``read`` would."""
+    advance: Callable[[int], None]
+    """``advance(n)``: the compiled tick ran the driver's next ``n`` ticks from
+    ``window()``'s row on (the counters and whatever else ``read`` keeps)."""
+    faults_scheduled: bool = False
+    """Readings change at scheduled ticks the compiled read does not know of (injected
+    faults): no tick-by-tick fused call, only ``window()``'s stretches."""
 
 
 SelfTestRow = tuple[str, str, str, str]
@@ -364,6 +409,17 @@ class DaqDriver(ABC):
     I/O the tick depends on: a driver must stay correct when it is not called (the batch
     path, a free run, a test calling read and write alone). None (the default): not
     called at all."""
+
+    def compiled_io(self, reading: Reading) -> CompiledIO | None:
+        """Optional: this driver's read and write as C functions (:class:`CompiledIO`), for
+        the compiled tick (rt/core/kernel.c) to call in place of :meth:`read` and
+        :meth:`write` on quiet ticks, bit for bit the same. The loop asks once per run, after
+        :meth:`activate` and only when its own tick is compiled, with the reading it reads
+        into; a driver may then also run its own ``read`` / ``write`` through the C
+        functions. Return None when this run's config is not served by them. Default: None
+        (the loop calls ``read`` and ``write``, the Python tick or the compiled per-tick
+        step around them)."""
+        return None
 
     def set_live_parameter(self, name: str, value: float) -> float:
         """Change one online parameter between two ticks (the loop's thread; the live view's
