@@ -26,14 +26,17 @@ def _env(xdg):
     return dict(os.environ, XDG_RUNTIME_DIR=str(xdg), OPENBLAS_NUM_THREADS="1")
 
 
-def _start(folder, xdg, live):
-    """A run until SIGINT in ``folder``; (process, log, port) once its live view is up."""
+def _start(folder, xdg, live, changes=None):
+    """A run in ``folder`` (until SIGINT unless ``changes`` set a duration); (process, log,
+    port) once its live view is up."""
     folder.mkdir()
     log = folder / "run.mcap"
     err = folder / "stderr.txt"
     with open(err, "w") as f:
         proc = subprocess.Popen(
-            hilrt_run_argv(str(_config(folder)), "--log", str(log), "--quiet", "--live", live),
+            hilrt_run_argv(
+                str(_config(folder, changes)), "--log", str(log), "--quiet", "--live", live
+            ),
             stdout=subprocess.DEVNULL,
             stderr=f,
             env=_env(xdg),
