@@ -291,6 +291,55 @@ def test_overrun_policy_skip_counts_and_keeps_going(tmp_path):
     assert np.median(result.compute_ns) >= 1_000_000  # the sleep is inside the body
 
 
+class SlowEvery(SlowSim):
+    """:class:`SlowSim` slow on every ``every``-th tick only (the rest on time)."""
+
+    name = "slow-every"
+
+    def __init__(self, inner: SimDriver, sleep_s: float, every: int):
+        super().__init__(inner, sleep_s)
+        self.every = every
+
+    def read(self, reading, tick, t_ns):
+        if tick % self.every == 0:
+            time.sleep(self.sleep_s)
+        self.inner.read(reading, tick, t_ns)
+
+
+def test_overrun_events_come_one_per_interval_and_the_records_count_every_one(tmp_path):
+    """A body made 1 ms slow (5 periods) on every 25th tick of a logged run: the overrun
+    events are one per status interval with overruns (never one per late tick), their
+    counts add up to every missed deadline, and each matches the tick record it was raised
+    on (whose cumulative count is exact tick by tick)."""
+    from hilrt.rt.run.session import open_log
+
+    drv = SlowEvery(_sim(), sleep_s=0.001, every=25)
+    drv.configure(SLOW_CONTEXT)
+    log_path = tmp_path / "run.mcap"
+    parts = _prepared(
+        tmp_path, drv, overrun_grace_s=0.0, status_interval_s=0.02, log_path=str(log_path)
+    )
+    log = open_log(parts.config, parts)
+    try:
+        result = Loop(parts, log).run(0.2)  # 1000 ticks, status every 100
+    finally:
+        log.stop()
+    assert result.ticks == 1000 and result.overrun_cycles >= 1000 // 25
+    data = read_mcap(log_path)
+    ticks, t_log = data["ticks"], data["tick_log_time_ns"]
+    events = [e for e in data["events"] if e["event"] == "overrun"]
+    assert 1 <= len(events) <= 1000 // 100 + 1 < result.overrun_cycles
+    counts = [e["iarg"] for e in events]
+    assert all(n > 0 for n in counts)
+    assert sum(counts) == result.overruns == int(ticks["overruns"][-1])
+    for e, total in zip(events, np.cumsum(counts), strict=True):
+        t = e["timestamp"]["sec"] * 1_000_000_000 + e["timestamp"]["nsec"]
+        (at,) = np.flatnonzero(t_log == t)[:1]
+        assert int(ticks["overruns"][at]) == total
+        assert f"overruns: {e['iarg']} deadlines missed" in e["message"]
+    assert max(e["farg"] for e in events) >= 0.001 - PERIOD_S  # a 1 ms body, one period
+
+
 # ---------------------------------------------------------------- stop requests, no log
 
 

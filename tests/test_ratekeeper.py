@@ -104,6 +104,31 @@ def test_grace_period_counts_separately_and_does_not_stop():
     assert keeper.overruns == 2 and keeper.must_stop and keeper.grace_overruns == 6
 
 
+def test_overruns_are_taken_per_interval_exactly_and_the_policy_still_trips():
+    """Crafted late entries (a fake clock): each interval's count and worst lateness come out
+    exact at the one call between intervals, and the stop policy counts per wait as before."""
+    keeper, clock = virtual_keeper(policy="stop", stop_after=5, grace_cycles=1)
+    clock.now_ns += 3 * P + 1  # in grace: misses 3, never reported
+    keeper.wait()
+    assert keeper.take_overruns() == (0, 0)
+    lateness = [P // 2, 2 * P + 7, 0, P + 3]  # entered this long past each deadline
+    missed = [1, 3, 0, 2]
+    for late in lateness:
+        clock.now_ns = keeper.deadline_ns + P + late  # the body ran to 1 + late/P periods
+        keeper.wait()
+    assert keeper.overruns == sum(missed) == 6 and keeper.overrun_cycles == 3
+    assert not keeper.must_stop  # the on-time wait ended the run of misses (4, then 2)
+    assert keeper.take_overruns() == (6, 2 * P + 7)
+    assert keeper.take_overruns() == (0, 0)  # nothing since
+    clock.now_ns = keeper.deadline_ns + P + 4 * P + 1  # one stall: 5 more missed
+    keeper.wait()
+    assert keeper.must_stop and keeper.consecutive_overruns == 2 + 5
+    assert keeper.take_overruns() == (5, 4 * P + 1)
+    assert keeper.overruns == 11 and keeper.worst_lateness_ns == 4 * P + 1
+    keeper.start()  # a new schedule starts a new first interval
+    assert keeper.take_overruns() == (0, 0)
+
+
 def test_grace_in_seconds_is_rounded_up_to_cycles():
     assert RateKeeper(200_000, grace_s=0.0011).grace_cycles == 6
     assert RateKeeper(200_000, grace_cycles=10, grace_s=0.001).grace_cycles == 10

@@ -551,8 +551,7 @@ class Loop:
         while k != end:
             lat = wait()
             t_start = keeper.woke_ns if slept else mono()
-            missed = keeper.last_missed
-            if missed:  # entered wait() after its deadline
+            if keeper.last_missed:  # entered wait() after its deadline: the record's count
                 r_over[0] = keeper.overruns
             c = fused(tk_ptr, k, t_start, lat) if fast and sup._quiet else NOT_RUN
             if c >= 0:  # the whole tick in one C call, the record pushed
@@ -691,14 +690,6 @@ class Loop:
                     if want != fused_mode:
                         fused_mode = want
                         tk.set_fused_mode(on, scale, offsets.offsets if want[2] else None)
-            if missed and push_event is not None and not keeper.in_grace:
-                # lateness = -slack (s), total overruns
-                push_event(
-                    reading.timestamp_ns,
-                    ls.EV_OVERRUN,
-                    keeper.overruns,
-                    keeper.last_slack_ns * -1e-9,
-                )
             if between is not None and lat + c < between_by:  # in the slack, not the body
                 between()
             k += 1
@@ -804,6 +795,7 @@ class Loop:
         counters[3] = self.sensor_fault_ticks
         counters[4] = self.driver_fault_ticks
         counters[5:11] = self.parts.amplifier.saturations
+        self._report_overruns()
         if self.status is not None:
             self.status(self)
         # the logger asks (disk low, write failure) or has died: nothing would be
@@ -812,6 +804,15 @@ class Loop:
         if log is not None and (log.loop_stop_requested or not log.alive):
             self.supervisor.event(k, sv.LOGGER_DEAD if not log.alive else sv.DISK_LOW)
             self.stop_request = self.stop_request or STOP_LOGGER
+
+    def _report_overruns(self) -> None:
+        """One ``overrun`` event for the deadlines missed since the last report (none when
+        none were), between ticks: every status interval and once at the end, so a late
+        tick costs its successor no event (each tick record still carries the count)."""
+        missed, worst_ns = self.keeper.take_overruns()
+        if missed and self.log is not None:
+            ts = int(self.reading.timestamp_ns)
+            self.log.push_event(ts, ls.EV_OVERRUN, missed, worst_ns * 1e-9)
 
     def _push_stop_record(self) -> None:
         """Log the stop record after ``driver.deactivate()``: tick index = ticks run (one
@@ -886,6 +887,7 @@ class Loop:
                 self.notifier.stopping(STOP_NAMES.get(self.stop_request, "stopping"))
             reason = self.stop_request
             if self.log is not None:
+                self._report_overruns()  # the last interval's
                 self._push_stop_record()  # run_stop on the stop record's time (the ticks' base)
                 t_stop = int(self.rec.t_ns[0])
                 self.log.push_event(t_stop, ls.EV_RUN_STOP, self.ticks, float(reason))

@@ -14,6 +14,11 @@ as ``skip``, and once ``consecutive_overruns`` (missed deadlines since the last
 met one) reaches ``stop_after``, ``must_stop`` becomes True — the loop then puts
 the amplifiers at 0 A and ends.
 
+Reporting in batch: :meth:`RateKeeper.take_overruns`, called between ticks (the loop: once
+per status interval), returns the missed deadlines since its last call and the furthest a
+body ran past its deadline among them, so a late tick costs its successor no report; every
+counter above stays exact per wait.
+
 Start-up grace: during the first ``grace_cycles`` waits (or ``grace_s`` seconds
 worth of cycles) missed deadlines go to ``grace_overruns`` only; they neither
 count as overruns nor trip ``must_stop``.
@@ -65,6 +70,7 @@ class RateKeeper:
     __slots__ = (
         "_clock",
         "_grace_left",
+        "_overruns_taken",
         "_record_n",
         "_sleep",
         "consecutive_overruns",
@@ -73,6 +79,7 @@ class RateKeeper:
         "free_running",
         "grace_cycles",
         "grace_overruns",
+        "interval_lateness_ns",
         "last_latency_ns",
         "last_missed",
         "last_slack_ns",
@@ -144,6 +151,9 @@ class RateKeeper:
         self.max_consecutive_overruns = 0
         self.worst_latency_ns = 0
         self.worst_lateness_ns = 0
+        self.interval_lateness_ns = 0
+        """The furthest a body ran past its deadline since the last :meth:`take_overruns`."""
+        self._overruns_taken = 0
         self.min_slack_ns = self.period_ns
         self.last_latency_ns = 0
         self.last_slack_ns = 0
@@ -187,8 +197,10 @@ class RateKeeper:
                 self.consecutive_overruns += missed
                 if self.consecutive_overruns > self.max_consecutive_overruns:
                     self.max_consecutive_overruns = self.consecutive_overruns
-                if -slack > self.worst_lateness_ns:
-                    self.worst_lateness_ns = -slack
+                if -slack > self.interval_lateness_ns:
+                    self.interval_lateness_ns = -slack
+                    if -slack > self.worst_lateness_ns:
+                        self.worst_lateness_ns = -slack
                 if self.stop_after and self.consecutive_overruns >= self.stop_after:
                     self.must_stop = True
         elif self._grace_left <= 0:
@@ -246,6 +258,15 @@ class RateKeeper:
         self.last_latency_ns = 0
         self.last_slack_ns = slack if n == 1 else period
         self.last_missed = 0
+
+    def take_overruns(self) -> tuple[int, int]:
+        """``(missed deadlines, worst lateness ns)`` since the last call (the first: since
+        start), for one report per interval between ticks; starts the next interval."""
+        n = self.overruns - self._overruns_taken
+        worst = self.interval_lateness_ns
+        self._overruns_taken = self.overruns
+        self.interval_lateness_ns = 0
+        return n, worst
 
     @property
     def in_grace(self) -> bool:

@@ -308,7 +308,11 @@ EVENT_TYPES: dict[int, EventType] = {
     EV_RUN_START: EventType("run_start", LEVEL_INFO, "run started (tick {i})"),
     EV_RUN_STOP: EventType("run_stop", LEVEL_INFO, "run stopped (tick {i}, reason code {f:g})"),
     EV_MODE: EventType("mode", LEVEL_INFO, "mode -> {mode}"),
-    EV_OVERRUN: EventType("overrun", LEVEL_WARNING, "overrun: {f:g} s late (total {i})"),
+    EV_OVERRUN: EventType(
+        "overrun",
+        LEVEL_WARNING,
+        "overruns: {i} deadlines missed since the last report, the worst tick {f:g} s late",
+    ),
     EV_FAULT: EventType("fault", LEVEL_ERROR, "fault {fault} (code {i}), amplifiers at 0 A"),
     EV_FAULT_CLEARED: EventType("fault_cleared", LEVEL_INFO, "fault cleared (was code {i})"),
     EV_WARNING: EventType("warning", LEVEL_WARNING, "warning code {i} (value {f:g})"),
