@@ -15,6 +15,9 @@ The load averages are printed with each section (the machine may be shared).
 * `hilrt run --free-run --no-log` for throughput (ticks per wall-clock second);
 * the share of ticks the loop ran as one fused C call (rt/core/kernel.c ``hilrt_tick_fused``,
   ``fused_ticks`` of ``--timing-out``);
+* `hilrt run config/bench-10khz.yaml` as shipped (no --cpu, no --spin-us: the loop places
+  itself, docs/realtime.md) beside cyclictest at its period and priority on the CPU the
+  loop chooses, its own section and target row (with the 10 kHz section);
 * the Python tick's stages (benchmarks/loop_stages.py, a child process on the objects
   ``hilrt.rt.core.loop.prepare()`` builds, logging on; what runs when a tick is not fused):
   median / p99 per stage, their sum beside the body median of the logging-on row.
@@ -63,6 +66,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hilrt.rt.core.realtime import choose_loop_cpu, isolated_cpus
 from hilrt.rt.formats.runconfig import load_run_config, with_absolute_paths
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.ops.latency import fifo_permitted, measure_cyclictest, summarize_ns
@@ -457,9 +461,7 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
             continue
         st = stats[name] = summarize_ns(a)
         if name == "cyclictest":
-            late = a[a > floor_at]
-            cost = np.ceil((late + body_med - period_ns) / period_ns)
-            counts[name] = (len(late), int(cost.sum()), len(a))
+            counts[name] = cyclictest_floor(a, body_med, period_ns)
         n_late, n_missed, n_ticks = counts[name]
         late100k[name] = 1e5 * n_late / n_ticks  # over every measured tick
         per100k[name] = 1e5 * n_missed / n_ticks
@@ -536,6 +538,71 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     return rows
 
 
+def cyclictest_floor(lat: np.ndarray, body_ns: float, period_ns: int) -> tuple[int, int, int]:
+    """cyclictest's ``(late wake-ups, missed deadlines, samples)`` for a loop whose body
+    takes ``body_ns``: wake-ups later than period - body, each costing
+    ceil((latency + body - period) / period) deadlines (the module docstring)."""
+    late = lat[lat > period_ns - body_ns]
+    cost = np.ceil((late + body_ns - period_ns) / period_ns)
+    return len(late), int(cost.sum()), len(lat)
+
+
+def as_shipped_rows(seconds: float, args) -> list[tuple]:
+    """`hilrt run config/bench-10khz.yaml` exactly as shipped (the run config untouched:
+    no --cpu, no --spin-us; only --duration, --log and --timing-out to measure) beside
+    cyclictest at the config's period and priority, on the CPU the loop chooses (none when
+    it is not pinned), alternated ``--repeat`` times: missed deadlines against the floor, as
+    in :func:`section`."""
+    global CONFIG, CPU, SPIN_US
+    if not TEN_KHZ_CONFIG.is_file():
+        print(f"\n== {TEN_KHZ_CONFIG.name} as shipped: not shipped, skipped")
+        return []
+    cfg = load_run_config(TEN_KHZ_CONFIG)
+    prio = cfg.priority if cfg.priority and fifo_permitted(cfg.priority) else None
+    choice = choose_loop_cpu(os.sched_getaffinity(0), isolated_cpus()) if prio else None
+    cpu = None if choice is None else choice[0]
+    print()
+    print(
+        f"== hilrt run {TEN_KHZ_CONFIG.name} as shipped: {cfg.rate_hz:g} Hz, {seconds:g} s per "
+        f"row (+{args.warmup:g} s warm-up dropped), "
+        f"{'SCHED_FIFO ' + str(prio) if prio else 'SCHED_OTHER (FIFO not permitted)'}, "
+        f"cyclictest on {'CPU ' + str(cpu) if cpu is not None else 'any CPU'}, {uptime()}"
+    )
+    saved = CONFIG, CPU, SPIN_US
+    CONFIG, CPU, SPIN_US = TEN_KHZ_CONFIG, None, 0.0  # _config(): the file itself
+    cyc, runs = [], []
+    try:
+        with tempfile.TemporaryDirectory(prefix="hilrt-bench-shipped-") as tmp:
+            for _ in range(args.repeat):
+                c = measure_cyclictest(
+                    cfg.period_ns, seconds, priority=prio, cpu=cpu, warmup_s=args.warmup
+                )
+                if c is not None:
+                    cyc.append(c)
+                runs.append(realtime_row(seconds, args.warmup, True, Path(tmp), cfg.rate_hz))
+    finally:
+        CONFIG, CPU, SPIN_US = saved
+    placed = re.search(r"loop (?:on|not pinned)[^\n]*", runs[0]["stderr"])
+    print(f"  start-up: {placed.group(0) if placed else 'no placement line'}")
+    body = float(np.median(np.concatenate([r["compute_ns"] for r in runs])))
+    ticks = sum(r["measured_ticks"] for r in runs)
+    missed = sum(int(r["overruns"]) for r in runs)
+    late = sum(int(r["overrun_cycles"]) for r in runs)
+    print(
+        f"  hilrt run: {ticks} ticks, late {late}, missed {missed} "
+        f"({1e5 * missed / ticks:.1f} /100k); body median {body / 1e3:.2f} us"
+    )
+    if not cyc:
+        print("  cyclictest: not available (apt-get install rt-tests)")
+        return []
+    c_late, c_missed, n = cyclictest_floor(np.concatenate(cyc), body, cfg.period_ns)
+    floor, mine = 1e5 * c_missed / n, 1e5 * missed / ticks
+    print(f"  cyclictest: {n} wake-ups, late {c_late}, floor {c_missed} ({floor:.1f} /100k)")
+    got = f"{mine / floor:.2f}" if floor > 0 else ("0 / 0" if mine == 0 else "> 0 / 0")
+    name = f"10 kHz as shipped ({TEN_KHZ_CONFIG.name}, no --cpu) missed deadlines / floor"
+    return [(name, got, "<= 2", mine <= 2 * floor)]
+
+
 def free_run_rows(seconds: float) -> list[tuple]:
     """`hilrt run --free-run --no-log` on --config, the Python tick path (HILRT_KERNEL=0)
     and the default (the batch kernel where built), one after the other: ticks per
@@ -598,6 +665,7 @@ def main(argv: list[str] | None = None) -> int:
             CONFIG = base
             cfg10, label = ten_khz_config(Path(tmp))
             rows += section(cfg10, label, args.seconds_10khz, args, short=True)
+            rows += as_shipped_rows(args.seconds_10khz, args)
     print()
     print(f"targets (issue 15 'Done when'), {uptime()}")
     w = max(len(r[0]) for r in rows)
