@@ -76,6 +76,7 @@ class LiveClient:
             subprotocols=list(SUBPROTOCOLS),
             open_timeout=timeout_s,
             max_size=None,
+            ping_interval=None,  # a busy host must not end a connection the protocol keeps
             additional_headers=_headers(token, origin),
         )
         self.server_info: dict = {}
