@@ -89,6 +89,20 @@ def test_overruns_one_hint_then_counts_only(caplog):
     assert hints == [1]
 
 
+def test_overrun_counts_add_up_what_each_event_stands_for(caplog):
+    """One overrun event per interval names how many deadlines it stands for: the counts
+    printed are deadlines, not events."""
+    log = logging.getLogger("test-console-count")
+    say = HintThenCounts(log, lambda: "see hilrt doctor", window_s=0.05, what="overruns")
+    with caplog.at_level(logging.WARNING, logger=log.name):
+        say(logging.WARNING, "7 overruns", 7)
+        say(logging.WARNING, "5 overruns", 5)
+        time.sleep(0.06)
+        say(logging.WARNING, "4 overruns", 4)
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == ["7 overruns. see hilrt doctor", "9 more overruns in the last 0 s (16 in all)"]
+
+
 def _render(raw: str) -> list[str]:
     """What a terminal shows: carriage returns rewrite the line, ESC[K erases its rest."""
     lines, cur, col, i = [], [], 0, 0

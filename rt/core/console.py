@@ -107,7 +107,8 @@ class RateLimited:
 
 class HintThenCounts:
     """The first message in full with ``hint()`` (called once) appended; after it only counts:
-    one line per ``window_s`` with how many more came and the total."""
+    one line per ``window_s`` with how many more came and the total. A message may stand for
+    several occurrences (``count``: e.g. one overrun event per interval names how many)."""
 
     def __init__(
         self,
@@ -124,14 +125,15 @@ class HintThenCounts:
         self.total = 0
         self.pending = 0
 
-    def __call__(self, level: int, message: str) -> None:
+    def __call__(self, level: int, message: str, count: int = 1) -> None:
         now = time.monotonic()
-        self.total += 1
-        if self.total == 1:
+        first = self.total == 0
+        self.total += count
+        if first:
             self.log.log(level, "%s. %s", message, self.hint())
             self.window_start = now
             return
-        self.pending += 1
+        self.pending += count
         if now - self.window_start >= self.window_s:
             self.log.log(
                 level,

@@ -227,8 +227,10 @@ class LoggerProcess:
             text=text,
         )
         if level >= ls.LEVEL_WARNING:  # faults and warnings for people (journald), rate-limited
-            say = self.console_overruns if code == ls.EV_OVERRUN else self.console
-            say(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
+            if code == ls.EV_OVERRUN:  # one event per interval: iarg deadlines missed in it
+                self.console_overruns(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg, iarg)
+            else:
+                self.console(FOXGLOVE_TO_LOGGING.get(level, logging.WARNING), msg)
         if self.file is None:
             return
         self.file.write_event(
