@@ -29,6 +29,8 @@ from hilrt.rt.core.realtime import (
     CAP_SYS_NICE,
     ISOLATED_CPUS_PATH,
     capability_mask,
+    choose_loop_cpu,
+    isolated_cpus,
     parse_cpu_list,
 )
 from hilrt.rt.driver.interface import DaqDriver, DriverContext
@@ -181,8 +183,12 @@ def check_governor(sysfs_glob: str = GOVERNOR_GLOB) -> Check:
 
 
 def _loop_cpu_or_last(loop_cpu: int | None) -> int:
-    """The loop's CPU, or (none given) the last CPU: where the fixes suggest putting it."""
-    return loop_cpu if loop_cpu is not None else (os.cpu_count() or 1) - 1
+    """The loop's CPU, or (none given) the one a run with no ``realtime.cpus`` pins itself
+    to (:func:`hilrt.rt.core.realtime.choose_loop_cpu`), else the last CPU."""
+    if loop_cpu is not None:
+        return loop_cpu
+    chosen = choose_loop_cpu(os.sched_getaffinity(0), isolated_cpus())
+    return chosen[0] if chosen else (os.cpu_count() or 1) - 1
 
 
 def check_isolation(loop_cpu: int | None, isolated_text: str | None, cmdline: str) -> Check:
