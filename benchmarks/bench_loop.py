@@ -1,5 +1,5 @@
 """The real-time loop side by side with cyclictest, in one run: wake-up latency, body time,
-missed deadlines against the operating system's floor, a per-stage breakdown of the body,
+missed deadlines against the operating system's floor,
 page faults and context switches, logging on/off, free-running throughput, each beside
 its target.
 
@@ -18,9 +18,6 @@ The load averages are printed with each section (the machine may be shared).
 * `hilrt run config/bench-10khz.yaml` as shipped (no --cpu, no --spin-us: the loop places
   itself, docs/realtime.md) beside cyclictest at its period and priority on the CPU the
   loop chooses, its own section and target row (with the 10 kHz section);
-* the Python tick's stages (benchmarks/loop_stages.py, a child process on the objects
-  ``hilrt.rt.core.loop.prepare()`` builds, logging on; what runs when a tick is not fused):
-  median / p99 per stage, their sum beside the body median of the logging-on row.
 
 Missed deadlines against the floor: a tick misses its deadline when wake-up latency plus
 body exceeds the period. The OS's share is cyclictest's wake-ups later than (period - the
@@ -72,11 +69,7 @@ from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.ops.latency import fifo_permitted, measure_cyclictest, summarize_ns
 from hilrt.rt.paths import BENCH_CONFIG
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loop_stages import STAGES  # benchmarks/ is not a package
-
 KEYS = ("p50", "p99", "p99.9", "max")
-STAGES_SCRIPT = Path(__file__).resolve().parent / "loop_stages.py"
 PROC_KEYS = ("minflt", "majflt", "voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")
 """The per-process counters sampled from /proc/PID/stat and /proc/PID/status."""
 
@@ -283,59 +276,8 @@ def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate
     return r
 
 
-def stage_row(seconds: float) -> dict[str, np.ndarray]:
-    """benchmarks/loop_stages.py as a child process (logging on): its arrays."""
-    with tempfile.TemporaryDirectory(prefix="hilrt-bench-stages-") as tmp:
-        npz = Path(tmp) / "s.npz"
-        argv = [sys.executable, str(STAGES_SCRIPT), str(_config(Path(tmp))), "--out", str(npz)]
-        argv += ["--seconds", repr(seconds)]
-        if RATE_HZ is not None:
-            argv += ["--rate", repr(RATE_HZ)]
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-        done = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
-        if done.returncode != 0:
-            raise RuntimeError(f"loop_stages failed ({done.returncode}): {done.stderr.strip()}")
-        d = np.load(npz)
-        return {k: d[k] for k in d.files}
-
-
 def fmt_us(v: float) -> str:
     return f"{v / 1e3:9.1f}"
-
-
-def print_stages(stages: list[dict], body_median_ns: float) -> None:
-    """Median / p99 per stage (us), their sum beside the measured body median."""
-    s = np.concatenate([r["stages_ns"] for r in stages])
-    body = np.concatenate([r["body_ns"] for r in stages])
-    clock = float(np.median([float(r["clock_ns"]) for r in stages]))
-    print()
-    print(
-        f"the Python tick (what runs when a tick is not fused) by stage, in-process on the "
-        f"loop's objects (logging on, {len(s)} ACTIVE ticks; each includes one clock read, "
-        f"{clock / 1e3:.3f} us), us"
-    )
-    print(f"  {'stage':<18} {'median':>7} {'p99':>7} {'p99.9':>7}")
-    for j, name in enumerate(STAGES):
-        col = s[:, j]
-        print(
-            f"  {name:<18} {np.median(col) / 1e3:7.2f} {np.percentile(col, 99) / 1e3:7.2f}"
-            f" {np.percentile(col, 99.9) / 1e3:7.2f}"
-        )
-    total = float(np.median(s, axis=0).sum())
-    print(
-        f"  sum of medians {total / 1e3:.2f} (stage copy's own body median "
-        f"{np.median(body) / 1e3:.2f}, p99 {np.percentile(body, 99) / 1e3:.2f}); "
-        f"hilrt run's body median {body_median_ns / 1e3:.2f}"
-    )
-    after = np.concatenate([r["between_ns"] for r in stages if "between_ns" in r])
-    if len(after):
-        busy = after[after > 1000]  # the steps that did fill work (> 1 us; idle: ~0.2 us)
-        print(
-            f"  after the body, the driver's between_ticks step (next excitation block): "
-            f"median {np.median(after) / 1e3:.2f}, p99 {np.percentile(after, 99) / 1e3:.2f}, "
-            f"max {after.max() / 1e3:.2f}; {len(busy) / len(after):.1%} of ticks did fill "
-            "work (> 1 us)"
-        )
 
 
 def print_proc(rows: dict[str, list[dict]]) -> None:
@@ -397,8 +339,7 @@ def _dropped(r: dict) -> int:
 
 def section(config: Path, label: str, seconds: float, args, *, short: bool) -> list[tuple]:
     """One rate's rows, measured in one run: cyclictest, the loop with logging (and, unless
-    ``short``, with --no-log and free-running), the stage breakdown; printed, and the
-    target rows returned."""
+    ``short``, with --no-log and free-running); printed, and the target rows returned."""
     global CONFIG
     CONFIG = config
     rate_hz = load_run_config(CONFIG).rate_hz
@@ -413,7 +354,7 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
         + ("" if CPU is None else f", loop and cyclictest on CPU {CPU}")
         + (f", loop spins the last {SPIN_US:g} us" if SPIN_US else "")
     )
-    cyc, on, off, stages = [], [], [], []
+    cyc, on, off = [], [], []
     with tempfile.TemporaryDirectory(prefix="hilrt-bench-logs-") as tmp:
         for _ in range(args.repeat):  # alternate so drifting load hits every row alike
             c = measure_cyclictest(period_ns, seconds, priority=prio, cpu=CPU, warmup_s=args.warmup)
@@ -422,7 +363,6 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
             on.append(realtime_row(seconds, args.warmup, True, Path(tmp), rate_hz))
             if not short:
                 off.append(realtime_row(seconds, args.warmup, False, Path(tmp), rate_hz))
-            stages.append(stage_row(min(seconds, 5.0)))
     lat = {"cyclictest": np.concatenate(cyc) if cyc else None}
     lat["hilrt run, logging on"] = np.concatenate([r["latency_ns"] for r in on])
     if off:
@@ -490,7 +430,7 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
             ticks = sum(int(r["ticks"]) for r in rows_)
             print(
                 f"  {name:<12} {fused / max(ticks, 1):.2%} of ticks fused (one C call, read to"
-                " hand-off); the rest ran the Python tick of the stage table below"
+                " hand-off); the rest ran the Python tick"
             )
     causes: dict[str, int] = {}
     for r in on:
@@ -503,7 +443,6 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
         )
     dropped = sum(_dropped(r) for r in on)
     print(f"tick records dropped by the logger (logging-on rows): {dropped}")
-    print_stages(stages, body_med)
     print_proc({"logging on": on, "--no-log": off} if off else {"logging on": on})
     tag = f"{rate_hz / 1e3:g} kHz"
     rows = []

@@ -164,16 +164,16 @@ def test_the_watchdog_latches_fault_at_the_first_check_past_the_bound(tmp_path):
 
 
 def test_the_kernel_refuses_what_it_lacks(tmp_path):
-    from hilrt.rt.core import batch
+    from hilrt.rt.core import tick_path
 
     cfg = _config(tmp_path, 0.1, amplitude=0.5, faults=False)
     cfg.driver["realism"] = {"force_constant_rel": 0.05}
     parts = prepare(cfg)
     try:
-        assert "no compiled I/O" in batch.refusal(Loop(parts, None))
-        assert batch.refusal(Loop(parts, Capture(1))) == "logging on"
+        assert "no compiled I/O" in tick_path.batch_refusal(Loop(parts, None))
+        assert tick_path.batch_refusal(Loop(parts, Capture(1))) == "logging on"
         cfg.free_run = False
-        assert batch.refusal(Loop(parts, None)) == "paced run"
+        assert tick_path.batch_refusal(Loop(parts, None)) == "paced run"
     finally:
         parts.driver.close()
 

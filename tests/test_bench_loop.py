@@ -1,5 +1,4 @@
-"""benchmarks/bench_loop.py's /proc sampling and late-tick causes; benchmarks/loop_stages.py's
-stage split."""
+"""benchmarks/bench_loop.py's /proc sampling and late-tick causes."""
 
 from __future__ import annotations
 
@@ -14,7 +13,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import bench_loop  # noqa: E402
-import loop_stages  # noqa: E402
 
 
 def test_proc_counters_agree_with_getrusage():
@@ -39,18 +37,6 @@ def test_proc_counters_of_a_gone_process_is_none():
         os._exit(0)
     os.waitpid(pid, 0)
     assert bench_loop.proc_counters(pid) is None
-
-
-def test_stages_cover_the_body_and_count_active_ticks(tmp_path):
-    """Free-running, no log: exactly the asked ACTIVE ticks, every stage timed, and the
-    stages tile the body (no gap, no overlap between the clock reads)."""
-    stages, body, after = loop_stages.measure(
-        str(ROOT / "config" / "bench.yaml"), 0.05, False, str(tmp_path), free_run=True
-    )
-    assert stages.shape == (250, len(loop_stages.STAGES))
-    assert np.all(stages[:, :6] > 0)  # read .. write each take time (hand-off: none here)
-    np.testing.assert_array_equal(stages.sum(axis=1), body)
-    assert after.shape == (250,) and np.all(after > 0)  # the driver's step, timed apart
 
 
 def test_ten_khz_stand_in_is_the_same_tustin_controller_at_half_the_period(tmp_path, monkeypatch):

@@ -13,6 +13,7 @@ import yaml
 from loop_support import CONTROLLER_5KHZ, write_config
 
 from hilrt.rt.core import loop as loop_mod
+from hilrt.rt.core import tick_path
 from hilrt.rt.core.controller import DiscreteController
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.logread import read_log
@@ -242,14 +243,14 @@ def test_nan_force_from_the_compiled_step_never_reaches_the_amplifiers(tmp_path,
     FAULT_OUTPUT that tick, and a latched FAULT, as on the Python path."""
     cfg, log = _cfg(tmp_path)
     holder: dict = {"driven": 0}
-    real_choose = loop_mod.Loop._choose_path
+    real_choose = tick_path.choose
 
-    def choose(self):
-        out = real_choose(self)
-        holder["tick_kernel"] = self.tick_kernel
+    def choose(loop):
+        out = real_choose(loop)
+        holder["tick_kernel"] = loop.tick_kernel
         return out
 
-    monkeypatch.setattr(loop_mod.Loop, "_choose_path", choose)
+    monkeypatch.setattr(tick_path, "choose", choose)
 
     def change(parts):
         ctrl = parts.controller

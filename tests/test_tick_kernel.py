@@ -138,8 +138,8 @@ def test_the_state_norm_watchdog_latches_fault_alike(tmp_path):
 
 @needs_kernel
 def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
-    from hilrt.rt.core.batch import tick_refusal
     from hilrt.rt.core.loop import Loop, prepare
+    from hilrt.rt.core.tick_path import tick_refusal
     from hilrt.rt.driver.interface import Reading
     from hilrt.rt.run.session import load_config
 

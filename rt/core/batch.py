@@ -1,24 +1,21 @@
 """The free-running batch path: quiet stretches of ticks in the compiled kernel, the rest
 tick by tick in Python, with the same records to the bit.
 
-``hilrt run --free-run --no-log`` (offline studies) runs here when :func:`refusal` finds
-nothing the kernel (rt/core/kernel.c, :mod:`hilrt.rt.core.kernel`) lacks. Between batches the loop's
-own Python tick (:meth:`hilrt.rt.core.loop.Loop.run_ticks`) runs every tick the kernel must
-not: while the supervisor is not quiet (arming ramp, stopping, a fault or saturation
-being counted), at an injected fault, on a request (signal, reload, arm), and any tick
-with a non-finite reading or controller output. A batch ends at the driver's next block
-refill or fault edge, at the status interval, after a saturated tick and when the
-state-norm watchdog trips (the supervisor hears of both on the next Python tick).
+``hilrt run --free-run --no-log`` (offline studies) runs here when
+:func:`hilrt.rt.core.tick_path.batch_refusal` finds nothing the kernel (rt/core/kernel.c,
+:mod:`hilrt.rt.core.kernel`) lacks. Between batches the loop's own Python tick
+(:meth:`hilrt.rt.core.loop.Loop.run_ticks`) runs every tick the kernel must not: while the
+supervisor is not quiet (arming ramp, stopping, a fault or saturation being counted), at an
+injected fault, on a request (signal, reload, arm), and any tick with a non-finite reading
+or controller output. A batch ends at the driver's next block refill or fault edge, at the
+status interval, after a saturated tick and when the state-norm watchdog trips (the
+supervisor hears of both on the next Python tick).
 
-Supported (else :func:`refusal` names what is not, and the Python path runs it all): a
+Supported (else ``batch_refusal`` names what is not, and the Python path runs it all): a
 driver with compiled I/O for the run (:meth:`hilrt.rt.driver.interface.DaqDriver.compiled_io`;
 the sim driver without ``realism``: sensor noise, quantization, excitation, injected faults
 are fine), a :class:`~hilrt.rt.core.controller.DiscreteController`, no identification test
 force, no slew or thermal limit, no calibration window, no log, no live view.
-
-:func:`tick_refusal` and :func:`tick_step` serve the loop's own tick (real time too): the
-same kernel's per-tick step, with wider support (calibration, live scale, slew and thermal
-limits, a log, realism all stay Python around it).
 
 Records: per tick the kernel writes what the Python tick writes; ``wake_latency_ns`` and
 ``compute_ns`` are 0 in batched ticks (the compute record gets each batch's mean).
@@ -31,112 +28,11 @@ import time
 import numpy as np
 
 from hilrt.rt.core import kernel as kn
-from hilrt.rt.core.controller import Amplifier, DiscreteController
 from hilrt.rt.core.supervisor import STATE_NORM
-from hilrt.rt.formats import logschema as ls
 
 PYTHON_CHUNK = 16
 """Ticks the Python path runs at a time while the kernel may not (a tick at a time when
 records are kept)."""
-
-
-def _step_refusal(parts) -> str | None:
-    """What both compiled paths lack in the run's parts (None: nothing)."""
-    if type(parts.controller) is not DiscreteController:
-        return "no controller, or not the plain DiscreteController"
-    if type(parts.amplifier) is not Amplifier:
-        return "not the plain Amplifier"
-    if parts.test_force is not None:
-        return "identification test force"
-    return None
-
-
-def refusal(loop) -> str | None:
-    """Why this run cannot use the batch kernel (None: it can)."""
-    parts = loop.parts
-    if not parts.config.free_run:
-        return "paced run"
-    if loop.log is not None:
-        return "logging on"
-    if loop.live_commands is not None or loop.live_scale is not None:
-        return "live view"
-    why = _step_refusal(parts)
-    if why is not None:
-        return why
-    if loop.slew is not None or loop.thermal is not None:
-        return "slew or thermal limit"
-    if loop.offsets is not None:
-        return "calibration window"
-    if kn.load() is None:
-        return f"the compiled tick is {kn.unavailable_reason}"
-    if loop.driver_io is None:
-        return f"driver {parts.driver.name!r} has no compiled I/O for this config"
-    rec, reading = loop.rec, loop.reading
-    if reading.values.ctypes.data != rec.buf.ctypes.data + ls.READING_OFFSET:
-        return "the reading is not the record's"
-    return None
-
-
-def tick_refusal(loop) -> str | None:
-    """Why this run's tick cannot use the compiled per-tick step (None: it can). The
-    calibration window, live scale, slew and thermal limits stay Python calls around it."""
-    rec, reading = loop.rec, loop.reading
-    why = _step_refusal(loop.parts)
-    if why is not None:
-        return why
-    for name, a in (("force_cmd_n", rec.force_cmd_n), ("current_cmd_a", rec.current_cmd_a)):
-        if a.ctypes.data != rec.buf.ctypes.data + ls.FIELD_OFFSETS[name]:
-            return f"the record's {name} is not in its buffer"
-    if not (reading.leg_accel_mps2.flags.c_contiguous and reading.valid.flags.c_contiguous):
-        return "the reading's buffers are not contiguous"
-    if kn.load() is None:
-        return f"the compiled tick is {kn.unavailable_reason}"
-    return None
-
-
-def tick_step(loop) -> kn.TickStep:
-    """The compiled per-tick step bound to this loop's reading, record and amplifier (the
-    controller is bound by the tick loop; see :func:`tick_refusal` first)."""
-    kernel, rec, amp = kn.load(), loop.rec, loop.parts.amplifier
-    assert kernel is not None
-    return kn.TickStep(
-        kernel,
-        loop.reading.leg_accel_mps2,
-        loop.reading.valid,
-        rec.buf,
-        ls.FIELD_OFFSETS["force_cmd_n"],
-        ls.FIELD_OFFSETS["current_cmd_a"],
-        amp.saturations,
-        amp.inv_km,
-        amp.limit_a,
-    )
-
-
-def fused_refusal(loop) -> str | None:
-    """Why this run's quiet ticks cannot be one fused C call each (hilrt.rt.core.kernel
-    ``TickStep.fused``; None: they can). Needs the compiled per-tick step
-    (:func:`tick_refusal`) and the driver's compiled I/O without a fault schedule; the slew
-    and thermal limits are Python calls, so they keep every tick in Python."""
-    if loop.slew is not None or loop.thermal is not None:
-        return "slew or thermal limit"
-    io = loop.driver_io
-    if io is None:
-        return f"driver {loop.parts.driver.name!r} has no compiled I/O for this config"
-    if loop.reading.values.ctypes.data != loop.rec.buf.ctypes.data + ls.READING_OFFSET:
-        return "the reading is not the record's"
-    if io.faults_scheduled:
-        return "injected faults"
-    if loop.log is not None and loop.log.tick_ring_args(loop.rec.buf) is None:
-        return "the log has no ring for a push in C"
-    return None
-
-
-def bind_fused(loop, step: kn.TickStep) -> None:
-    """Bind ``step``'s fused tick to this loop's driver, compute record and log ring
-    (after the driver's activation: its t0; see :func:`fused_refusal` first)."""
-    log = loop.log
-    ring = 0 if log is None else log.tick_ring_args(loop.rec.buf)
-    step.bind_fused(loop.driver_io, loop.compute_record, ring, ring_wait=loop.parts.config.free_run)
 
 
 def next_norm_check(ticks: int) -> int:

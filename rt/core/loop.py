@@ -4,10 +4,10 @@
 parts (nothing activated, no log file); :class:`Loop` runs them; free runs go in batches
 through :mod:`hilrt.rt.core.batch` where it supports the run. Where the compiled kernel is built
 (rt/core/kernel.c; ``HILRT_KERNEL=0`` turns it off) the tick's fault check and its controller +
-output guard + scale + amplifier are one C call each (:class:`hilrt.rt.core.kernel.TickStep`,
-:func:`hilrt.rt.core.batch.tick_refusal` says when not), with the same records to the bit; with
-the sim driver a quiet tick is one fused C call from the read to the log hand-off
-(``hilrt_tick_fused``, :func:`hilrt.rt.core.batch.fused_refusal`; docs/architecture.md).
+output guard + scale + amplifier are one C call each (:class:`hilrt.rt.core.kernel.TickStep`),
+with the same records to the bit; with a driver's compiled I/O a quiet tick is one fused C
+call from the read to the log hand-off (``hilrt_tick_fused``). Which of these runs is chosen
+once per run in :mod:`hilrt.rt.core.tick_path` (docs/architecture.md).
 The per-tick body (:meth:`Loop.run_ticks`) touches only preallocated buffers: the tick record
 (hilrt.rt.formats.logschema.TickRecord) *is* the reading, the controller output and the
 command, so handing a tick to the logger is one copy into shared memory. No logging call,
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from hilrt.rt.core import batch
+from hilrt.rt.core import batch, tick_path
 from hilrt.rt.core import kernel as kn
 from hilrt.rt.core import supervisor as sv
 from hilrt.rt.core.amplifier_limits import SlewLimit, ThermalLimit
@@ -737,41 +737,6 @@ class Loop:
         self.last_sat = prev_sat
         return self.stop_request
 
-    def _choose_path(self):
-        """The tick runner: a free run goes through the batch kernel when it supports the
-        run (hilrt.rt.core.batch), else (and always in real time) the loop's tick, with the
-        compiled per-tick step (and the sim driver's compiled read/write) where the kernel
-        supports the run; says which on stderr."""
-        why = batch.tick_refusal(self)
-        self.tick_kernel = batch.tick_step(self) if why is None else None
-        self.tick_line = (
-            "tick: compiled tick" if why is None else f"tick: Python tick (slower: {why})"
-        )
-        self.driver_io = None if why is not None else self.parts.driver.compiled_io(self.reading)
-        if self.driver_io is not None:
-            self.tick_line += ", driver read/write compiled"
-            fused_why = batch.fused_refusal(self)
-            if fused_why is None:
-                batch.bind_fused(self, self.tick_kernel)
-                self.tick_line += ", quiet ticks fused"
-            else:
-                self.tick_line += f", no fused tick ({fused_why})"
-        say = console_logger("hilrt run")
-        (say.info if kn.load() is not None else say.warning)(
-            "%s; %s", self.tick_line, self.sleep_line
-        )
-        if not self.parts.config.free_run:
-            return self.run_ticks
-
-        why = batch.refusal(self)
-        if why is None:
-            self.kernel_line = "free run: compiled batch kernel (hilrt.rt.core.batch)"
-            console_logger("hilrt run").info("%s", self.kernel_line)
-            return lambda n, every: batch.run_batched(self, n, every)
-        self.kernel_line = f"free run: Python tick path ({why})"
-        console_logger("hilrt run").info("%s", self.kernel_line)
-        return self.run_ticks
-
     def init_record(self) -> None:
         """The record's rarely changing fields from the current state (the tick body
         writes them only when they change): a tick runner calls it before its first tick
@@ -861,7 +826,7 @@ class Loop:
             if cfg.supervisor.start == "armed" and self.parts.controller is not None:
                 # soft start from the first tick, once its interlock level is read
                 self.supervisor.arm_on_next_step()
-            run = self._choose_path()
+            run = tick_path.choose(self)
             gc_guard.freeze()
             # prefault the per-tick records (np.zeros pages are mapped lazily on first write)
             self.compute_record.fill(0)
