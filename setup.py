@@ -62,8 +62,9 @@ setup(
         ),
         Extension(
             "hilrt.drivers.sim._plant_kernel",
-            sources=["drivers/sim/plant_kernel.c", "drivers/sim/_plant_kernel_module.c"],
+            sources=["drivers/sim/plant_kernel.c", "rt/core/_kernel_module.c"],
             include_dirs=["rt/core"],
+            define_macros=[("HILRT_MODULE", "_plant_kernel")],
             depends=["drivers/sim/plant_args.h", "rt/core/kernel_args.h"],
             extra_compile_args=KERNEL_CFLAGS,
             libraries=["m"],

@@ -745,13 +745,11 @@ def test_compiled_io_reads_and_writes_as_the_numpy_calls_to_the_bit():
     )
     n = 180
     currents = np.random.default_rng(7).normal(scale=0.3, size=(n, 6))
-    plain = make_driver(**cfg)
-    plain.configure(CONTEXT)
-    plain.activate()
+    plain, compiled = make_driver(**cfg), make_driver(**cfg)
+    for driver in (plain, compiled):
+        driver.configure(CONTEXT)
+        driver.activate()
     want = run(plain, n, currents)
-    compiled = make_driver(**cfg)
-    compiled.configure(CONTEXT)
-    compiled.activate()
     io = compiled.compiled_io(Reading())
     assert io is not None and io.read == plant_kernel.load().io_read
     assert io.counters.dtype == np.int64 and len(io.counters) == len(kernel.C)
@@ -763,24 +761,8 @@ def test_compiled_io_reads_and_writes_as_the_numpy_calls_to_the_bit():
 
 
 def test_compiled_io_is_declared_on_the_interface_with_none_by_default():
-    class Bare(DaqDriver):
-        def on_configure(self):
-            pass
-
-        def on_activate(self):
-            pass
-
-        def on_deactivate(self):
-            pass
-
-        def read(self, reading, tick, t_ns):
-            pass
-
-        def write(self, command, tick, t_ns):
-            pass
-
-    assert Bare({}).compiled_io(Reading()) is None
-    realism = make_driver(realism={"force_constant_rel": 0.05})
-    realism.configure(CONTEXT)
-    realism.activate()
-    assert realism.compiled_io(Reading()) is None  # realism: the numpy read and write
+    driver = make_driver(realism={"force_constant_rel": 0.05})
+    driver.configure(CONTEXT)
+    driver.activate()
+    assert DaqDriver.compiled_io(driver, Reading()) is None  # the interface's default
+    assert driver.compiled_io(Reading()) is None  # realism: the numpy read and write
