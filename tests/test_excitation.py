@@ -123,6 +123,42 @@ def test_blocks_join_seamlessly(cfg):
         np.testing.assert_allclose(exc.generate(n, block_ticks=b), whole, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        {"type": "sweep", "f0_hz": 5, "f1_hz": 100, "duration_s": 3},
+        {"type": "sweep", "law": "linear", "duration_s": 1, "end": "repeat"},
+        {"type": "sine", "frequency_hz": 33.3, "phase_rad": 0.4},
+        {"type": "random", "f0_hz": 5, "f1_hz": 100},
+    ],
+)
+def test_start_s_delays_the_same_samples_by_whole_ticks(cfg):
+    n, start_s = 12000, 0.61234  # not a whole tick: rounded to 3062 ticks
+    plain = make(cfg, seed=4).generate(n, block_ticks=n)
+    late = make({**cfg, "start_s": start_s}, seed=4)
+    s = late.start_tick
+    assert s == 3062 and late.start_s == pytest.approx(s * T, abs=1e-15)
+    for b in (n, 128, 997):  # a block before, one across and blocks after the start
+        out = late.generate(n, block_ticks=b)
+        np.testing.assert_array_equal(out[:s], 0.0)
+        np.testing.assert_array_equal(out[s:], plain[: n - s])
+    assert "starts at 0.6124 s" in late.describe()
+
+
+def test_start_s_frequency_and_phase_are_in_loop_time():
+    cfg = {"type": "sweep", "f0_hz": 5, "f1_hz": 100, "duration_s": 3}
+    plain, late = make(cfg), make({**cfg, "start_s": 2.0})
+    t = np.arange(0, 6, 0.01)
+    f = late.frequency_hz(t)
+    assert np.all(np.isnan(f[t < 2.0 - 1e-9]))
+    after = t >= 2.0 - 1e-9
+    np.testing.assert_allclose(f[after], plain.frequency_hz(t[after] - 2.0), rtol=1e-12)
+    np.testing.assert_allclose(late.phase(t[after]), plain.phase(t[after] - 2.0), atol=1e-9)
+    np.testing.assert_array_equal(late.phase(t[~after]), 0.0)
+    sine = make({"type": "sine", "frequency_hz": 12, "start_s": 1.0})
+    assert np.isnan(sine.frequency_hz(0.5)) and sine.frequency_hz(1.5) == 12.0
+
+
 def test_sine_and_ramp_against_formula():
     exc = make({"type": "sine", "frequency_hz": 12, "amplitude_mps2": 0.5, "phase_rad": 0.3})
     n = 3000
@@ -286,6 +322,9 @@ def test_replay_missing_file(tmp_path):
         ({"type": "sine", "frequency_hz": 10, "axis": [0, 0, 0]}, "axis"),
         ({"type": "sine", "frequency_hz": 10, "axis": [1, 2]}, "axis"),
         ({"type": "sine", "frequency_hz": 10, "ramp_s": -0.1}, "ramp_s"),
+        ({"type": "sine", "frequency_hz": 10, "start_s": -1}, "start_s"),
+        ({"type": "sweep", "start_s": float("nan")}, "start_s"),
+        ({"type": "random", "start_s": "later"}, "start_s"),
     ],
 )
 def test_bad_config_names_field(cfg, field):

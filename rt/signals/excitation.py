@@ -1,7 +1,7 @@
 """Base-acceleration excitation for the simulated driver, like a shaker controller.
 
 Every generator gives the base acceleration (x, y, z in m/s^2, base frame) at the
-tick times ``t = k * period_s`` (tick 0 at ``t = 0``) and fills *blocks* of
+tick times ``t = k * period_s`` (tick 0 at ``t = 0``, the loop's time) and fills *blocks* of
 consecutive ticks in one vectorised call (:meth:`Excitation.fill`), so the
 driver's per-tick path only indexes a preallocated array. Blocks must be filled
 in order (the random generator carries its filter state); any block length gives
@@ -19,14 +19,19 @@ Types (``excitation: {type: ...}`` in the driver config, see docs/sim-driver.md)
 * ``none``   - zero.
 
 Scalar types act along ``axis`` (``x``, ``y``, ``z`` or a 3-vector, normalised).
-All types start with a cosine ramp of ``ramp_s`` seconds (default
-:data:`DEFAULT_RAMP_S`): the output is multiplied by ``(1 - cos(pi t / ramp_s)) / 2``
-for ``t < ramp_s``, so the shaker never starts with a step.
+All types start at ``start_s`` seconds of loop time (default 0, rounded to a whole tick
+``S``; zero before it), as a lab starts its shaker once the platform is armed: tick ``k``
+carries the sample the undelayed excitation has at tick ``k - S``, so the sweep's law,
+the random stream and the replay all begin at ``S``. They start with a cosine ramp of
+``ramp_s`` seconds (default :data:`DEFAULT_RAMP_S`) from there: the output is multiplied
+by ``(1 - cos(pi t / ramp_s)) / 2`` for ``t < ramp_s`` (``t`` from the start), so the
+shaker never starts with a step. :meth:`Excitation.frequency_hz` and
+:meth:`SweepExcitation.phase` take loop time and honour the start.
 
 :func:`parse_excitation` validates a config mapping (``InputError`` naming the field).
 The run config stored in a log is enough to rebuild the exact excitation:
 ``parse_excitation(run["driver"]["excitation"], period_s=..., seed=...)`` and, for
-a sweep, ``exc.frequency_hz(t_s)``.
+a sweep, ``exc.frequency_hz(t_s)`` at the log's ``t_s = tick * period``.
 
 Size: five generators and their one parser share the closed-form sweep laws that analysis
 also uses; one module keeps a single definition of each law next to its validation.
@@ -174,15 +179,27 @@ class Excitation:
     (generators that yield between their numpy calls: see :meth:`fill_steps`).
 
     ``direction`` is the unit vector scalar excitations act along; ``period_s`` the
-    tick period; ``ramp_s`` the cosine start ramp (0 = none).
+    tick period; ``ramp_s`` the cosine start ramp (0 = none); ``start_s`` the loop time
+    the excitation begins at, rounded to the tick :attr:`start_tick` (zero before).
     """
 
     kind = "none"
 
-    def __init__(self, *, period_s: float, direction: Sequence[float], ramp_s: float):
+    def __init__(
+        self,
+        *,
+        period_s: float,
+        direction: Sequence[float],
+        ramp_s: float,
+        start_s: float = 0.0,
+    ):
         self.period_s = float(period_s)
         self.direction = np.array(direction, dtype=float)
         self.ramp_s = float(ramp_s)
+        self.start_tick = round(float(start_s) / self.period_s)
+        """The first tick of the excitation (its time 0)."""
+        self.start_s = self.start_tick * self.period_s
+        """Loop time of :attr:`start_tick`, s."""
         self._t = np.zeros(0)
         self._s = np.zeros(0)
         self._ticks = np.zeros(0)  # 0, 1, .. n - 1: a block's tick offsets
@@ -215,16 +232,24 @@ class Excitation:
             self._t = np.zeros(n)
             self._s = np.zeros(n)
             self._ticks = np.arange(n, dtype=float)
-        t = self._t
-        np.add(self._ticks, float(start_tick), out=t)
-        yield
-        t *= self.period_s
-        yield
-        yield from self._fill3(t, out)
-        if self.ramp_s > 0.0 and t[0] < self.ramp_s:
+        # ticks before the start are zero; the rest are the excitation from its tick 0
+        j0 = min(n, max(0, self.start_tick - start_tick))
+        if j0:
+            out[:j0] = 0.0
             yield
-            r = 0.5 * (1.0 - np.cos(np.pi * np.minimum(t, self.ramp_s) / self.ramp_s))
-            out *= r[:, None]
+        if j0 < n:
+            m = n - j0
+            t = self._t[:m]
+            np.add(self._ticks[:m], float(start_tick + j0 - self.start_tick), out=t)
+            yield
+            t *= self.period_s
+            yield
+            live = out[j0:]
+            yield from self._fill3(t, live)
+            if self.ramp_s > 0.0 and t[0] < self.ramp_s:
+                yield
+                r = 0.5 * (1.0 - np.cos(np.pi * np.minimum(t, self.ramp_s) / self.ramp_s))
+                live *= r[:, None]
         self._next_tick = start_tick + n
 
     def generate(self, n_ticks: int, block_ticks: int = 4096) -> np.ndarray:
@@ -238,14 +263,25 @@ class Excitation:
         return out
 
     def frequency_hz(self, t_s: float | np.ndarray) -> np.ndarray:
-        """Instantaneous excitation frequency in Hz (NaN where not defined)."""
-        return np.full(np.shape(t_s), np.nan)
+        """Instantaneous excitation frequency in Hz at loop time ``t_s`` (NaN where not
+        defined, and before the start)."""
+        te = self.excitation_time_s(t_s)
+        return np.where(te >= 0.0, self._frequency(te), np.nan)
+
+    def excitation_time_s(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Loop time ``t_s`` as the excitation's own time (0 at its start, negative before)."""
+        return np.asarray(t_s, dtype=float) - self.start_s
 
     def describe(self) -> str:
         """One line for logs and reports."""
-        return f"{self._what()}, ramp {self.ramp_s:g} s{self._where()}"
+        start = f", starts at {self.start_s:g} s" if self.start_tick else ""
+        return f"{self._what()}, ramp {self.ramp_s:g} s{start}{self._where()}"
 
     # -- subclass hooks
+    def _frequency(self, te: np.ndarray) -> np.ndarray:
+        """Frequency in Hz at the excitation's own time ``te`` (NaN: not defined)."""
+        return np.full(np.shape(te), np.nan)
+
     def _what(self) -> str:
         return "none"
 
@@ -254,7 +290,7 @@ class Excitation:
 
     def _fill3(self, t: np.ndarray, out: np.ndarray) -> Iterator[None]:
         """``out`` (n, 3) at times ``t``; a generator yielding between numpy calls."""
-        s = self._s
+        s = self._s[: t.shape[0]]
         yield from self._scalar(t, s)
         yield
         np.multiply(s[:, None], self.direction, out=out)
@@ -284,8 +320,8 @@ class SineExcitation(Excitation):
         self.amplitude_mps2 = float(amplitude_mps2)
         self.phase_rad = float(phase_rad)
 
-    def frequency_hz(self, t_s):
-        return np.full(np.shape(t_s), self.frequency_hz_)
+    def _frequency(self, te):
+        return np.full(np.shape(te), self.frequency_hz_)
 
     def _what(self) -> str:
         return (
@@ -325,12 +361,13 @@ class SweepExcitation(Excitation):
         self.duration_s = float(duration_s)
         self.phase_rad = float(phase_rad)
 
-    def frequency_hz(self, t_s):
-        return sweep_frequency_hz(t_s, self.f0_hz, self.f1_hz, self.duration_s, self.law, self.end)
+    def _frequency(self, te):
+        return sweep_frequency_hz(te, self.f0_hz, self.f1_hz, self.duration_s, self.law, self.end)
 
     def phase(self, t_s):
-        """Phase in rad at ``t_s`` (without ``phase_rad``)."""
-        return sweep_phase_rad(t_s, self.f0_hz, self.f1_hz, self.duration_s, self.law, self.end)
+        """Phase in rad at loop time ``t_s`` (without ``phase_rad``; 0 before the start)."""
+        te = np.maximum(self.excitation_time_s(t_s), 0.0)
+        return sweep_phase_rad(te, self.f0_hz, self.f1_hz, self.duration_s, self.law, self.end)
 
     def _what(self) -> str:
         return (
@@ -456,7 +493,7 @@ class ReplayExcitation(Excitation):
 # ---------------------------------------------------------------- config parsing
 
 
-_COMMON_KEYS = ("type", "axis", "ramp_s")
+_COMMON_KEYS = ("type", "axis", "ramp_s", "start_s")
 _KEYS = {
     "none": (),
     "sine": ("frequency_hz", "amplitude_mps2", "phase_rad"),
@@ -587,6 +624,7 @@ def parse_excitation(
         "period_s": period_s,
         "direction": parse_axis(cfg.get("axis", "z"), f),
         "ramp_s": f.number("ramp_s", DEFAULT_RAMP_S, lo=0.0),
+        "start_s": f.number("start_s", 0.0, lo=0.0),
     }
     if kind == "none":
         return NoExcitation(**kw)

@@ -91,6 +91,11 @@ def _reference(log, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ref, ok
 
 
+def _first_excited(log, exc) -> int:
+    """Index of the first record at or after the excitation's ``start_s`` (0 if unknown)."""
+    return 0 if exc is None else int(np.searchsorted(log.t_s, exc.start_s))
+
+
 def _payload_valid(log) -> np.ndarray:
     return np.column_stack([log.valid(PAYLOAD_CHANNEL0 + j) for j in range(3)])
 
@@ -114,8 +119,9 @@ def analyze_sweep(log, exc, *, cycles: float = 4.0, check_resolution: bool = Tru
     ref, ref_ok = _reference(log, direction)
     y = log.ticks["payload_accel_mps2"]
     if exc is not None and getattr(exc, "kind", "") == "sweep":
-        keep = t <= exc.duration_s if exc.end != "repeat" else t < exc.duration_s
-        keep &= t >= exc.ramp_s  # the start ramp is not at the nominal amplitude
+        te = exc.excitation_time_s(t)  # from the excitation's start_s
+        keep = te <= exc.duration_s if exc.end != "repeat" else te < exc.duration_s
+        keep &= te >= exc.ramp_s  # the start ramp is not at the nominal amplitude
         freq = np.where(keep, exc.frequency_hz(t), np.nan)
         phase = exc.phase(t) + exc.phase_rad
         amplitude = exc.amplitude_mps2
@@ -168,7 +174,8 @@ def analyze_sweep(log, exc, *, cycles: float = 4.0, check_resolution: bool = Tru
 
 def analyze_sine(log, exc, *, freq_hz: float | None = None, settle_fraction: float = 0.5):
     """Fixed-sine analysis: amplitude and phase (relative to the base) per payload axis,
-    fitted over whole periods of the last ``1 - settle_fraction`` of the run."""
+    fitted over whole periods of the last ``1 - settle_fraction`` of the run from the
+    excitation's start."""
     from hilrt.tools.analysis import fits as an
 
     log.require("a fixed-sine analysis")
@@ -181,7 +188,8 @@ def analyze_sine(log, exc, *, freq_hz: float | None = None, settle_fraction: flo
             freq_hz = exc.frequency_hz_
         else:
             freq_hz = an.dominant_frequency(t[ref_ok], ref[ref_ok])
-    start = int(settle_fraction * t.size)
+    k0 = _first_excited(log, exc)
+    start = k0 + int(settle_fraction * (t.size - k0))
     ts = t[start:]
     ref_fit = an.sine_fit(
         ts, ref[start:], freq_hz, valid=ref_ok[start:], source=log.path, field_name="base_accel"
@@ -225,6 +233,7 @@ def analyze_random(log, exc, *, nperseg: int | None = None) -> RunReport:
     ref, ref_ok = _reference(log, direction)
     y = log.ticks["payload_accel_mps2"]
     ok = ref_ok & np.all(_payload_valid(log), axis=1) & np.all(np.isfinite(y), axis=1)
+    ok[: _first_excited(log, exc)] = False  # before the excitation's start_s: no input
     start = int(np.argmax(ok))  # drop leading invalid samples; inner gaps are an error
     if not np.all(ok[start:]):
         raise InputError(log.path, "valid_mask", "H1 needs a gap-free record (invalid samples)")
