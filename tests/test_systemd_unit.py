@@ -33,7 +33,7 @@ VENV_HILRT = Path(sys.executable).parent / "hilrt"
 ANALYZE = shutil.which("systemd-analyze")
 CAP_IPC_LOCK, CAP_SYS_NICE = 14, 23
 TWO_CAPS = (1 << CAP_IPC_LOCK) | (1 << CAP_SYS_NICE)
-REALTIME_PY = PROJECT_ROOT / "rt" / "realtime.py"
+REALTIME_PY = PROJECT_ROOT / "rt" / "core" / "realtime.py"
 
 
 def read_unit(text: str) -> configparser.ConfigParser:
