@@ -50,7 +50,8 @@ run from (set `log.path` to change that).
 | `plants/*.yaml` | plant models (hilrt.plant/1) the simulated driver plays |
 | `controllers/*.yaml` | discrete controllers (hilrt.controller/1) the loop runs |
 | `can/stewart.dbc` | the CAN frame layout of the rig |
-| `foxglove/hilrt-layout.json`, `foxglove/hilrt-log-layout.json` | Foxglove layouts for the live view and for MCAP logs (Import layout) |
+| `foxglove/hilrt-layout.json` | a Foxglove layout for the live view (Import layout) |
+| `foxglove/hilrt-log-layout.json` | the same signals for an MCAP log opened in Foxglove |
 
 Run the bench demo (60 s real time; `--duration 2 --free-run` for a quick check):
 
