@@ -168,7 +168,7 @@ def test_the_layout_is_read_from_the_lists_of_the_header(tmp_path):
     assert {s.name: int(s) for s in kernel.P} == {
         n: i for i, n in enumerate(kernel.LAYOUT["POINTERS"])
     }
-    assert [int(r) for r in kernel.FUSED] == [-1, -2]
+    assert [int(r) for r in kernel.FUSED] == [-1, -2, -3]
     assert all(len(set(entries)) == len(entries) > 0 for entries in kernel.LAYOUT.values())
 
 

@@ -28,21 +28,22 @@ TIMING = ("wake_latency_ns", "compute_ns")
 """Record fields that are measurements, not results."""
 
 
-def _run(cfg, log, compiled: bool):
+def _run(cfg, log, compiled: bool, free_run: bool = True):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", HILRT_KERNEL="1" if compiled else "0")
     timing = log.with_suffix(".npz")
     argv = hilrt_run_argv(
-        str(cfg), "--free-run", "--log", str(log), "--quiet", "--no-live", "--timing-out", timing
-    )
+        str(cfg), *(["--free-run"] if free_run else []), "--log", str(log), "--quiet",
+        "--no-live", "--timing-out", timing,
+    )  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode in (0, 3), done.stderr  # 3: a supervisor fault stop is fine
     ticks = read_log(log).ticks.copy()
-    for name in TIMING:
+    for name in TIMING if free_run else (*TIMING, "overruns"):  # paced: as the machine ran
         ticks[name] = 0
     return done, ticks, int(np.load(timing)["fused_ticks"])
 
 
-def _config(tmp_path, amplitude, supervisor=None, faults=True):
+def _config(tmp_path, amplitude, supervisor=None, faults=True, free_run=True):
     driver = {
         "t0_ns": 10**12,
         "sensor_noise": {"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.0005},
@@ -57,7 +58,7 @@ def _config(tmp_path, amplitude, supervisor=None, faults=True):
         ]
     changes = {
         "mode": "<delete>",
-        "loop": {"duration_s": 2.0, "free_run": True},
+        "loop": {"duration_s": 2.0, "free_run": free_run},
         "realtime": {"priority": None},
         "driver": driver,
         "supervisor": {"start": "armed", "ramp_s": 0.05, **(supervisor or {})},
@@ -151,3 +152,20 @@ def test_realism_keeps_the_compiled_tick_but_the_python_driver_io(tmp_path):
         assert parts.driver.compiled_io(Reading()) is None  # realism: the numpy read/write
     finally:
         parts.driver.close()
+
+
+@needs_kernel
+@pytest.mark.realtime
+def test_paced_fused_ticks_sleep_in_their_call_and_give_the_same_records(tmp_path):
+    """Paced (not free-running), a quiet tick is one C call from its sleep to the push
+    (hilrt_tick_fused with a deadline: the wake-up time read in C right after
+    clock_nanosleep); the records are the Python path's bit for bit but for the measured
+    times and the overrun count (how late this machine ran)."""
+    cfg = _config(tmp_path, amplitude=2.0, faults=False, free_run=False)
+    _, py_ticks, _ = _run(cfg, tmp_path / "python.mcap", compiled=False, free_run=False)
+    c, c_ticks, fused = _run(cfg, tmp_path / "compiled.mcap", compiled=True, free_run=False)
+    assert "quiet ticks fused with their sleep" in c.stderr
+    assert "wake-up time read in C" in c.stderr
+    assert fused > 0
+    assert len(py_ticks) == len(c_ticks) > 1000
+    assert py_ticks.tobytes() == c_ticks.tobytes()

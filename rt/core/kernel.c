@@ -241,7 +241,7 @@ static int64_t now_ns(void) {
  * the wake-up time read at once, as cyclictest reads it (CLOCK_MONOTONIC, ns); a
  * negative error number when the sleep fails (-EINTR: interrupted, for the caller to run
  * its signal handlers and sleep on; -EINVAL: a bad deadline). */
-int64_t hilrt_sleep_until(int64_t deadline_ns) {
+static int64_t sleep_to(int64_t deadline_ns) {
     struct timespec ts;
     int rc;
     ts.tv_sec = (time_t)(deadline_ns / 1000000000);
@@ -250,6 +250,8 @@ int64_t hilrt_sleep_until(int64_t deadline_ns) {
     if (rc != 0) return -(int64_t)rc;
     return now_ns();
 }
+
+int64_t hilrt_sleep_until(int64_t deadline_ns) { return sleep_to(deadline_ns); }
 
 /* The logger ring's push (hilrt.rt.log.ring.ShmRing.push, the same protocol): p = [header
  * (uint64 words), slots, record, state]; state = [capacity, record_size, producer's last
@@ -279,11 +281,14 @@ static int64_t ring_put(void **p, int count_drop) {
 /* The ring push as a call of its own: 1, or 0 (full, a drop counted). */
 int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
 
-/* One whole quiet real-time tick k in one call, for a driver with compiled I/O
+/* One whole quiet real-time tick k in one call, from the wake-up on, for a driver with compiled I/O
  * (rt/core/loop.py runs it while nothing in the tick needs Python: the supervisor quiet and
  * its scale steady, no fault, no saturation, no limit, no test force;
- * hilrt.rt.core.kernel.TickStep.bind_fused). The same arithmetic as the tick's own calls, in
- * their order: the driver's read (P_IOREAD) of row P_COUNTS[C_ROW] into the record, the leg
+ * hilrt.rt.core.kernel.TickStep.bind_fused). With deadline_ns >= 0 it first sleeps to it
+ * (hilrt_sleep_until's clock_nanosleep, the wake-up time read right after it into W_WOKE,
+ * then t_start_ns = that time and lat_ns = it - deadline_ns), so a quiet tick is one call
+ * from the sleep to the push; -1: no sleep (a free run, or the caller slept). The same
+ * arithmetic as the tick's own calls, in their order: the driver's read (P_IOREAD) of row P_COUNTS[C_ROW] into the record, the leg
  * check (hilrt_kernel_check), the measured offsets subtracted (P_OFFSETS, or NULL), then with
  * W_ENABLE the controller, output guard, scale F_GATE and amplifier (hilrt_kernel_tick), else
  * 0 N and 0 A; the driver's write (P_IOWRITE) and its counters advanced; the record's tick, sample
@@ -296,8 +301,13 @@ int64_t hilrt_ring_push(void **p) { return ring_put(p, 1); }
  *     clipped - the
  *     Python tick runs this tick, with its faults, events and counts;
  *   FUSED_NOT_PUSHED: the tick done but the ring full with W_RINGWAIT (a free run: the
- *     caller waits for room and pushes). */
-int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns) {
+ *     caller waits for room and pushes);
+ *   FUSED_NOT_SLEPT: the sleep failed, -errno in W_WOKE (-EINTR: a signal; the caller
+ *     runs its handlers and sleeps on), nothing else done.
+ * After a sleep every result but FUSED_NOT_SLEPT leaves the wake-up time in W_WOKE (the
+ * Python tick runs a FUSED_NOT_RUN tick from it). */
+int64_t hilrt_tick_fused(void **p, int64_t k, int64_t deadline_ns, int64_t t_start_ns,
+                         int64_t lat_ns) {
     int64_t *w = p[P_WORDS], *cnt = p[P_COUNTS];
     const double *f = p[P_DOUBLES];
     dgemv_fn dgemv = (dgemv_fn)p[P_DGEMV];
@@ -310,6 +320,13 @@ int64_t hilrt_tick_fused(void **p, int64_t k, int64_t t_start_ns, int64_t lat_ns
     void *ctx = p[P_IOCTX];
     double exc;
     int64_t c, dt;
+    if (deadline_ns >= 0) {
+        const int64_t woke = sleep_to(deadline_ns);
+        w[W_WOKE] = woke;
+        if (woke < 0) return FUSED_NOT_SLEPT;
+        t_start_ns = woke;
+        lat_ns = woke - deadline_ns;
+    }
     if (i == cnt[C_EDGE]) return FUSED_NOT_RUN;
     ((hilrt_io_read)p[P_IOREAD])(ctx, i, v, p[P_VALID], &exc);
     for (c = 0; c < N_READING; c++)

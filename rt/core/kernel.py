@@ -6,8 +6,9 @@ and ``tick``). The real-time loop also hands its tick records to the logger's ri
 (``ring_push``) and sleeps through it (``sleep_until``: the wake-up time is read in C
 right after the sleep, as cyclictest reads it; :class:`hilrt.rt.core.realtime.CompiledSleeper`).
 With a driver that offers compiled I/O (:class:`hilrt.rt.driver.interface.CompiledIO`: its
-read and write as C functions) a quiet tick is one call, read to push (``fused``,
-:meth:`TickStep.bind_fused`) and the batch path runs on it; the kernel knows no plant.
+read and write as C functions) a quiet tick is one call from the sleep (or the wake-up) to
+the push (``fused``, :meth:`TickStep.bind_fused`) and the batch path runs on it; the kernel
+knows no plant.
 :func:`open_extension` finds, validates and loads such a compiled module (this one, or a
 driver's own) the same way.
 
@@ -31,6 +32,7 @@ mismatch).
 from __future__ import annotations
 
 import ctypes
+import functools
 import importlib.util
 import os
 import re
@@ -114,8 +116,9 @@ C = slots("C", "COUNTERS")
 """The driver's counters (``p[P.COUNTS]``, int64; :attr:`CompiledIO.counters`): next block
 row, the block's edge row, the driver's tick."""
 FUSED = slots("FUSED", "FUSED", -1, -1)
-"""``hilrt_tick_fused``'s results besides a compute time: NOT_RUN, nothing done (the Python
-tick runs it); NOT_PUSHED, done but not pushed (a free run's full ring: push and wait)."""
+"""``hilrt_tick_fused``'s results besides a compute time: NOT_RUN, nothing done but the
+sleep (the Python tick runs it); NOT_PUSHED, done but not pushed (a free run's full ring:
+push and wait); NOT_SLEPT, its sleep failed (``-errno`` in ``w[W.WOKE]``), nothing done."""
 
 unavailable_reason = ""
 """Why :func:`load` returned None (empty once it has loaded)."""
@@ -161,9 +164,11 @@ class Kernel:
         :class:`hilrt.rt.core.realtime.CompiledSleeper`)."""
         self.sleep_until.argtypes, self.sleep_until.restype = (ctypes.c_int64,), ctypes.c_int64
         self.fused = lib.hilrt_tick_fused
-        """``fused(p, k, t_start_ns, lat_ns)`` -> the compute time (ns), FUSED.NOT_RUN or
-        FUSED.NOT_PUSHED: one whole quiet tick (see kernel.c, :meth:`TickStep.bind_fused`)."""
-        self.fused.argtypes = (ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64)
+        """``fused(p, k, deadline_ns, t_start_ns, lat_ns)`` -> the compute time (ns) or a
+        :data:`FUSED` result: one whole quiet tick, after a sleep to ``deadline_ns`` unless it
+        is -1 (see kernel.c, :meth:`TickStep.bind_fused`)."""
+        i64 = ctypes.c_int64
+        self.fused.argtypes = (ctypes.c_void_p, i64, i64, i64, i64)
         self.fused.restype = ctypes.c_int64
 
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -218,7 +223,10 @@ class TickStep:
         self.check, self.tick = kernel.check, kernel.tick
         self._kernel = kernel
         self.fused = None
-        """``fused(ptr, k, t_start_ns, lat_ns)`` once :meth:`bind_fused` ran (else None)."""
+        """``fused(ptr, k, deadline_ns, t_start_ns, lat_ns)`` once :meth:`bind_fused` ran
+        (else None)."""
+        self.woke_ns = functools.partial(self.w.item, int(W.WOKE))
+        """``woke_ns()``: the wake-up time of the fused call's sleep (ns), as a Python int."""
         self._ctrl: tuple = ()
 
     def bind_fused(

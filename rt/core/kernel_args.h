@@ -40,7 +40,7 @@ typedef void (*hilrt_io_write)(void *ctx, const double *current_a);
 #define HILRT_WORDS(X) \
     X(NC) X(I0) X(K0) X(T0) X(PERIOD) X(RECSIZE) X(NEXTNORM) X(RUNNING) X(ENABLE) X(NORMON) \
     X(DONE) X(LASTSAT) X(REASON) X(OFF_TICK) X(OFF_T) X(OFF_READ) X(OFF_EXC) X(OFF_FORCE) \
-    X(OFF_CUR) X(OFF_SAT) X(OFF_LAT) X(OFF_COMP) X(COMPMASK) X(RINGWAIT) X(FUSED)
+    X(OFF_CUR) X(OFF_SAT) X(OFF_LAT) X(OFF_COMP) X(COMPMASK) X(RINGWAIT) X(FUSED) X(WOKE)
 
 /* doubles (F_) */
 #define HILRT_DOUBLES(X) \
@@ -57,6 +57,6 @@ typedef void (*hilrt_io_write)(void *ctx, const double *current_a);
 
 /* hilrt_tick_fused's results besides a compute time (FUSED_: -1, -2, ...) */
 #define HILRT_FUSED(X) \
-    X(NOT_RUN) X(NOT_PUSHED)
+    X(NOT_RUN) X(NOT_PUSHED) X(NOT_SLEPT)
 
 #endif

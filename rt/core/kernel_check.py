@@ -18,6 +18,7 @@ InputError.
 from __future__ import annotations
 
 import copy
+import time
 
 import numpy as np
 
@@ -153,7 +154,10 @@ def _fused_check(
         np.multiply(force_p, scale, out=force_p)
         runs = bool(np.isfinite(force_p).all()) and convert() == 0
         row, tick = int(view.counters[kn.C.ROW]), int(view.counters[kn.C.TICK])
-        got = step.fused(step.ptr, 1000 + k, 0, 17 + k)
+        # odd ticks through the call's own sleep (to a deadline already past: no wait)
+        deadline = time.monotonic_ns() - 1000 if k % 2 else -1
+        got = step.fused(step.ptr, 1000 + k, deadline, 0, 17 + k)
+        lat = 17 + k if deadline < 0 else step.woke_ns() - deadline
         if not runs:
             if got != kn.FUSED.NOT_RUN or view.counters[kn.C.ROW] != row:
                 return f"fused tick {k}: ran ({got}) a tick the Python tick clips or guards"
@@ -167,7 +171,7 @@ def _fused_check(
                 "leg_accel_mps2": rows[k, :N_LEGS], "force_cmd_n": force_p,
                 "current_cmd_a": current_p, "tick": [1000 + k],
                 "t_ns": [t0 + tick * period_ns], "excitation_mps2": [rows[k, 2]],
-                "wake_latency_ns": [17 + k],
+                "wake_latency_ns": [lat],
             }  # fmt: skip
             if got < 0 or view.counters[kn.C.ROW] != row + 1:
                 return f"fused tick {k}: handed back ({got}) a tick the Python tick runs"

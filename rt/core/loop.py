@@ -275,8 +275,10 @@ class Loop:
         and for ctypes ``clock_nanosleep`` where the kernel is not built; the spin-finish
         sleeper with ``realtime.spin_us``; else the compiled sleep, which reads the
         wake-up time in C as cyclictest does (rt/core/kernel.c, ``HILRT_KERNEL=0`` turns it
-        off). Sets :attr:`sleep_line`."""
+        off). Sets :attr:`sleep_line` and :attr:`sleep_in_c`."""
         cfg = self.parts.config
+        self.sleep_in_c = False
+        """True with the compiled sleep: a fused tick then sleeps inside its own C call."""
         if cfg.free_run or self.parts.driver.paces_loop:
             self.sleep_line = "sleep: none (free run or hardware-paced driver)"
             return None
@@ -288,6 +290,7 @@ class Loop:
             self.sleep_line = "sleep: clock_nanosleep via ctypes (no compiled tick)"
             return None
         self.sleep_line = "sleep: clock_nanosleep, wake-up time read in C (rt/core/kernel.c)"
+        self.sleep_in_c = True
         return CompiledSleeper(k.sleep_until).sleep_until
 
     def _place_helpers(self, loop_cpus, fifo: bool) -> None:
@@ -507,6 +510,12 @@ class Loop:
         fused = None if tk is None else tk.fused
         fast, fused_mode = False, None
         NOT_RUN, NOT_PUSHED = int(kn.FUSED.NOT_RUN), int(kn.FUSED.NOT_PUSHED)
+        NOT_SLEPT = int(kn.FUSED.NOT_SLEPT)
+        # with the compiled sleep a fused tick sleeps inside its call: one C call from the
+        # sleep to the push, the keeper's accounting before it and after it
+        fused_sleep = fused is not None and self.sleep_in_c
+        begin_wait, end_wait, keeper_sleep = keeper.begin_wait, keeper.end_wait, keeper.sleep
+        woke_ns = None if tk is None else tk.woke_ns
         t_item = rec.t_ns.item  # the record's sample time as a Python int
         live_scale = self.live_scale
         amp_convert = amp.converter(force, current)
@@ -549,11 +558,23 @@ class Loop:
         end = -1 if n_ticks < 0 else k + n_ticks
         next_status = (k // status_every + 1) * status_every
         while k != end:
-            lat = wait()
-            t_start = keeper.woke_ns if slept else mono()
-            if keeper.last_missed:  # entered wait() after its deadline: the record's count
-                r_over[0] = keeper.overruns
-            c = fused(tk_ptr, k, t_start, lat) if fast and sup._quiet else NOT_RUN
+            if fast and fused_sleep and sup._quiet:  # sleep to push: one C call
+                deadline = begin_wait()
+                if keeper.last_missed:  # entered after its deadline: the record's count
+                    r_over[0] = keeper.overruns
+                c = fused(tk_ptr, k, deadline, 0, 0)
+                if c == NOT_SLEPT:  # a signal (or a failed sleep): the keeper's own sleep
+                    lat = end_wait(keeper_sleep(deadline))
+                    c = NOT_RUN
+                else:
+                    lat = end_wait(woke_ns())
+                t_start = keeper.woke_ns
+            else:
+                lat = wait()
+                t_start = keeper.woke_ns if slept else mono()
+                if keeper.last_missed:  # entered wait() after its deadline: the record's count
+                    r_over[0] = keeper.overruns
+                c = fused(tk_ptr, k, -1, t_start, lat) if fast and sup._quiet else NOT_RUN
             if c >= 0:  # the whole tick in one C call, the record pushed
                 reading.timestamp_ns = t_item(0)
             elif c == NOT_PUSHED:  # a free run's full ring: wait for room

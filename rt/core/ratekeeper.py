@@ -174,7 +174,14 @@ class RateKeeper:
 
         On entry after the deadline, the missed deadlines are counted (see the module
         docstring) and the keeper sleeps to the first deadline not yet passed instead.
+        The three halves, for a caller that sleeps itself (the loop's fused tick sleeps
+        inside its one C call): :meth:`begin_wait`, :meth:`sleep`, :meth:`end_wait`.
         """
+        return self.end_wait(self.sleep(self.begin_wait()))
+
+    def begin_wait(self) -> int:
+        """:meth:`wait` up to its sleep (the overrun accounting, which does not depend on
+        the wake-up); returns the deadline to sleep to (CLOCK_MONOTONIC ns)."""
         if not self.started:
             self.start()
         period = self.period_ns
@@ -209,23 +216,29 @@ class RateKeeper:
                 self.min_slack_ns = slack
         # what does not depend on the wake-up is kept before the sleep: after it, only
         # the latency's own bookkeeping stands between the wake-up and the loop's body
-        cycle = self.cycles
-        self.cycles = cycle + 1
+        self.cycles += 1
         self.tick = tick
         self.deadline_ns = deadline
         self.last_slack_ns = slack
         self.last_missed = missed
-        woke = self._sleep(deadline)
-        if woke is None:
-            woke = self._clock()
+        return deadline
+
+    def sleep(self, deadline_ns: int) -> int:
+        """The keeper's own sleep to ``deadline_ns``; the wake-up time (ns)."""
+        woke = self._sleep(deadline_ns)
+        return self._clock() if woke is None else woke
+
+    def end_wait(self, woke: int) -> int:
+        """:meth:`wait` after its sleep, given the wake-up time ``woke`` (ns, the keeper's
+        clock): the latency's bookkeeping; returns the latency (ns)."""
         self.woke_ns = woke
-        latency = woke - deadline
+        latency = woke - self.deadline_ns
         if self._grace_left > 0:
             self._grace_left -= 1
         elif latency > self.worst_latency_ns:
             self.worst_latency_ns = latency
         if self._record_n:
-            self.latencies_ns[cycle % self._record_n] = latency
+            self.latencies_ns[(self.cycles - 1) % self._record_n] = latency
         self.last_latency_ns = latency
         return latency
 

@@ -142,6 +142,8 @@ def choose(loop) -> Callable[[int, int], int]:
         if fused_why is None:
             bind_fused(loop, loop.tick_kernel)
             loop.tick_line += ", quiet ticks fused"
+            if loop.sleep_in_c:
+                loop.tick_line += " with their sleep"
         else:
             loop.tick_line += f", no fused tick ({fused_why})"
     say = console_logger("hilrt run")
