@@ -1,4 +1,4 @@
-"""`hilrt identify` on a 60 s, 5 kHz identification log (issue 14: <= 30 s on this machine).
+"""`hilrt identify` on a 60 s, 5 kHz identification log (target: <= 30 s on a 2-core machine).
 
 Runs the round trip of tests/test_identify.py at the issue's full length: the simulated
 rig perturbed from platform.yaml (tests/identify_support.py: per-leg stiffness +-15 %,
@@ -12,7 +12,7 @@ includes the `hilrt check` identify runs on the shipped controller (its toleranc
 
 It also prints each group's largest |error| / 1-sigma (tools/identification/tolerances.py's
 SIGMA_ACTUAL_RATIO must cover them), and then closes the loop on the closed-loop log
-(issue 14's second "done when"): `hilrt synth` on the identified platform, `hilrt check`
+(the round trip's second half): `hilrt synth` on the identified platform, `hilrt check`
 of that controller against the TRUE perturbed rig (tests/identify_support.py
 write_true_platform: its per-leg values, the identified tolerance set), with the table.
 

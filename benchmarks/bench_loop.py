@@ -268,7 +268,7 @@ def realtime_row(seconds: float, warmup_s: float, log: bool, log_dir: Path, rate
     if log:
         r["late_causes"] = late_tick_causes(log_dir / "bench.mcap", round(1e9 / rate_hz), skip)
     # the timing arrays hold the last 65,536 ticks (the loop's rings): past that the
-    # warm-up is no longer in them
+    # warm-up is not in them
     kept = len(r["latency_ns"])
     drop = max(0, skip - (ticks - kept))
     r["latency_ns"] = r["latency_ns"][drop:]
@@ -606,7 +606,7 @@ def main(argv: list[str] | None = None) -> int:
             rows += section(cfg10, label, args.seconds_10khz, args, short=True)
             rows += as_shipped_rows(args.seconds_10khz, args)
     print()
-    print(f"targets (issue 15 'Done when'), {uptime()}")
+    print(f"targets, {uptime()}")
     w = max(len(r[0]) for r in rows)
     for name, got, target, ok in rows:
         print(f"  {name:<{w}}  {got:>12}  target {target:<11} {'met' if ok else 'NOT met'}")

@@ -1,5 +1,5 @@
 # hilrt run configuration (format hilrt.run/1, see docs/run-config.md): the rig over CAN, with the
-# CAN rig simulator playing a realistic rig (issue 11). As can.yaml, plus driver.rig.realism
+# CAN rig simulator playing a realistic rig. As can.yaml, plus driver.rig.realism
 # (drivers/sim/realism.py), read by the rig simulator only:
 #   command_timing (drivers/can/rigsim.py): the rig applies each current command frame on
 #     receipt. The time is modelled from the bus: SYNC, the three sensor frames and (worst

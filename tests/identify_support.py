@@ -1,5 +1,5 @@
-"""The simulated rig of the identification round trip: platform.yaml perturbed as issue 14
-says, and a free-running identification run on it (shared by the test and the benchmark)."""
+"""The simulated rig of the identification round trip: platform.yaml perturbed within its
+tolerances, and a free-running identification run on it (shared by the test and the benchmark)."""
 
 from __future__ import annotations
 

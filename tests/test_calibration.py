@@ -1,4 +1,4 @@
-"""Sensor offsets at arm time (issue 11 item 2, the supervisor's CALIBRATING state): a real
+"""Sensor offsets at arm time (the supervisor's CALIBRATING state): a real
 `hilrt run` on the simulated plant with biased leg accelerometers. The offsets the loop logs
 are the mean of the raw readings it logged over the 0 A window (computed here from the
 file), they are subtracted from every reading afterwards, and offsets beyond the bound refuse

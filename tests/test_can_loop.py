@@ -1,4 +1,4 @@
-"""The full loop over CAN (issue 5): `hilrt.rt.run.session.execute()` with the CAN driver on
+"""The full loop over CAN: `hilrt.rt.run.session.execute()` with the CAN driver on
 python-can's real virtual bus against the rig simulator (a thread of this process, as
 the virtual bus is in-process only), compared tick for tick with the same run on the
 simulated driver.

@@ -1,4 +1,4 @@
-"""What a killed logger or a killed process group leaves (issue 10, items 17, 18): the
+"""What a killed logger or a killed process group leaves: the
 summary counts the ticks on disk and says the logger died; the ring's max fill is the
 backlog, not the read size; shared memory is named by owner and removed once it is dead."""
 

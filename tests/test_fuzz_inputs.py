@@ -1,4 +1,4 @@
-"""Fuzzing every loader (issue 10): run config, controller, plant, platform, DBC, MCAP (the
+"""Fuzzing every loader: run config, controller, plant, platform, DBC, MCAP (the
 reader behind analyze and recover), raw YAML bytes and `hilrt run`'s flags. The one
 property: a loader returns a valid object or raises InputError with a one-line message,
 never any other exception. Bounded (examples and a per-example deadline) so the whole file

@@ -1,4 +1,4 @@
-"""`hilrt identify` round trip (issue 14): a simulated rig perturbed from platform.yaml
+"""`hilrt identify` round trip: a simulated rig perturbed from platform.yaml
 (tests/identify_support.py) is identified from a free-running loop with the test signal,
 open and closed loop; the recovered parameters are checked against the perturbation.
 
@@ -228,7 +228,7 @@ def test_redesign_on_the_identified_rig_predicts_the_true_rig(logs, tmp_path):
     """identify -> synth --platform identified -> hilrt check on the TRUE perturbed plant:
     the design's own margins (on the identified plant and tolerance set, in the controller's
     provenance) predict every figure `hilrt check` finds on the true rig, and with the
-    shipped synthesis weights every requirement is met on the true rig (issue 14; the
+    shipped synthesis weights every requirement is met on the true rig (the
     synth runs with --accept-failures so that a miss shows here, named, instead of as no
     controller)."""
     out = tmp_path / "out"

@@ -1,4 +1,4 @@
-"""Bounds on every number, the controller's tick cost, and the inputs that used to hang or
+"""Bounds on every number, the controller's tick cost, and the inputs that could hang or
 crash: each refused with one exit-2 line naming the file and the field, nothing written."""
 
 from __future__ import annotations

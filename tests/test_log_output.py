@@ -1,4 +1,4 @@
-"""A run never silently replaces data (issue 10, items 6, 7, 12, 19): an existing log file
+"""A run never silently replaces data: an existing log file
 is refused unless --overwrite, a file the run reads always; an unwritable log folder or
 --timing-out path is exit 2 before the run; the embedded run config is the effective one."""
 

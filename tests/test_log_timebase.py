@@ -1,5 +1,5 @@
 """The tick record carries the commanded excitation, and events and stats are stamped on
-the ticks' time base (issue 10, items 14, 15): a 3 s sim run, read back."""
+the ticks' time base: a 3 s sim run, read back."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Crafted MCAP inputs for hilrt recover / the reader (issue 10, item 10): a short chunk,
+"""Crafted MCAP inputs for hilrt recover / the reader: a short chunk,
 MCAP magic followed by garbage, a valid MCAP that is not a hilrt log -> exit 2, one line,
 nothing written; never a traceback or an empty "recovered" file."""
 

@@ -1,4 +1,4 @@
-"""Platform file typos and non-integers are one-line InputErrors (issue 10, items 9, 13)."""
+"""Platform file typos and non-integers are one-line InputErrors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Safety faults a fault campaign found (issue 10, items 1-4): a non-finite controller
+"""Safety faults: a non-finite controller
 output, a reload that raises something other than InputError, a driver that raises, and
 the reported output step of a reload that cannot be bumpless."""
 
