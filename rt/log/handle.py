@@ -170,6 +170,11 @@ class LogHandle:
         """Bump the heartbeat without pushing (e.g. while logging is paused)."""
         self._ticks.beat()
 
+    def loop_finished(self) -> None:
+        """The loop pushed its last record (its stop record): the logger stops watching
+        its heartbeat, so the rest of the shutdown (the live view's) is no stall."""
+        self._ticks.producer_finished()
+
     @property
     def loop_stop_requested(self) -> bool:
         """The logger asks the loop to stop safely (disk low, logger failure)."""

@@ -377,6 +377,7 @@ class LoggerProcess:
             self.hb_ever
             and not self.hb_stalled
             and not stopping
+            and not self.ticks_ring.producer_done
             and now - self.hb_mono > self.cfg.heartbeat_timeout_s
         ):
             self.hb_stalled = True

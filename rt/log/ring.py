@@ -4,7 +4,7 @@ Layout of the segment (all words little-endian uint64 unless noted)::
 
     header, 4 cache lines of 8 words (256 B):
       line 0  constants     magic, layout version, capacity, record_size, n_user
-      line 1  producer      write_index, dropped, heartbeat
+      line 1  producer      write_index, dropped, heartbeat, producer_done
       line 2  consumer      read_index, consumer_state, consumer_pid, max_fill
       line 3  control       stop_request (owner -> consumer),
                             loop_stop_request, loop_stop_reason (consumer -> loop)
@@ -13,7 +13,9 @@ Layout of the segment (all words little-endian uint64 unless noted)::
     capacity slots of record_size bytes
 
 The heartbeat the watchdog reads is ``beats + write_index + dropped``: every push, written
-or dropped, advances it, so the loop needs no separate per-tick bump.
+or dropped, advances it, so the loop needs no separate per-tick bump; a producer waiting
+for room (:meth:`ShmRing.push_waiting`) beats while it waits, and ``producer_done`` says it
+pushed its last record (nothing more to watch).
 
 ``write_index`` and ``read_index`` count records since creation (they never wrap;
 the slot of record k is ``k % capacity``). The ring is full when
@@ -58,7 +60,7 @@ HEADER_WORDS = 32
 
 # word indices
 _MAGIC, _VERSION, _CAPACITY, _RECSIZE, _NUSER = 0, 1, 2, 3, 4
-_WRITE, _DROPPED, _HEARTBEAT = 8, 9, 10
+_WRITE, _DROPPED, _HEARTBEAT, _PRODUCER_DONE = 8, 9, 10, 11
 _READ, _CSTATE, _CPID, _MAXFILL = 16, 17, 18, 19
 _STOP, _LOOP_STOP, _LOOP_STOP_REASON = 24, 25, 26
 
@@ -215,6 +217,7 @@ class ShmRing:
                 self._r_seen = int(self.header[_READ])
                 if w - self._r_seen < self.capacity or time.monotonic() >= deadline:
                     break
+                self.header[_HEARTBEAT] += 1  # alive: waiting on the consumer, not stalled
                 time.sleep(poll_s)
         return self.push(record)
 
@@ -225,6 +228,15 @@ class ShmRing:
     def request_stop(self) -> None:
         """Ask the consumer to drain and finish."""
         self.header[_STOP] = 1
+
+    def producer_finished(self) -> None:
+        """The producer pushed its last record: its heartbeat stops for good, not stalls."""
+        self.header[_PRODUCER_DONE] = 1
+
+    @property
+    def producer_done(self) -> bool:
+        """True once :meth:`producer_finished` was called."""
+        return bool(self.header[_PRODUCER_DONE])
 
     @property
     def loop_stop_requested(self) -> bool:

@@ -268,6 +268,8 @@ def execute(cfg, status: bool = True) -> Any:
             # Stop requests now come too late to matter; Ctrl-C must not cut the log short.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            if log is not None:
+                log.loop_finished()  # no more ticks: the shutdown below is no loop stall
             if live is not None:  # first: its last events reach the log
                 live_summary = live.stop()
             if log is not None:
