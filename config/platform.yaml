@@ -110,12 +110,29 @@ synthesis:
   # sends 6 command frames; the rig applies them on receipt, or at the next SYNC = 1.0): the
   # design uses the middle of that window, and the latency requirement covers all of it.
   actuation_latency_ticks: {5000: 0.0, 1000: 0.8}
+  # Declared window of that latency by rate (periods, [low, high]): every margin requirement
+  # holds at every latency in it (`hilrt check` prints the worst point and where it is).
+  # 1 kHz CAN: 0.6-1.0 ms after SYNC (above: legs 1-3 land at 0.72 ms, legs 4-6 at 0.855 ms
+  # at worst-case bit stuffing, an amplifier that latches at the next SYNC at 1.0).
+  # 5 and 10 kHz DAQ: `ao_timing: on_demand` (docs/nidaq-driver.md) writes the currents right
+  # after the controller ran, so they land after the sample by the compute time plus the
+  # analog output's update; no DAQ datasheet figure is in docs/, so the window is declared as
+  # 0-50 us, the realistic bench's PCIe AO update (config/bench-realistic.yaml, 0.25 periods
+  # at 5 kHz): 0-0.25 periods at 5 kHz, 0-0.5 at 10 kHz. `ao_timing: sample_clock` (exactly
+  # one period) is outside these windows: a controller for it needs its own design.
+  actuation_latency_window_ticks: {5000: [0.0, 0.25], 1000: [0.6, 1.0], 10000: [0.0, 0.5]}
   # Gain backoff by rate (hilrt.platform/2): the final controller's output is divided by this.
   # The gamma-optimal K leaves +5.7 dB (5 kHz), +2.5 dB (1 kHz with the CAN latency), +6.4 dB
   # (10 kHz) of uniform gain margin, set below the resonance (5-7 Hz), and draws 0.50 A (5
   # and 10 kHz) at 0.5 m/s^2. The backoff buys margin and leg current (the realistic bench
   # must stay within the 0.42 A limit with k_M spread) at a known price in z reduction.
-  gain_backoff: {5000: 1.55, 1000: 1.55, 10000: 1.55}
+  # 1 kHz: 2.2, not 1.55. Over the CAN window the 1.55 design's gain margin falls from 7.3 dB
+  # (0.6) to 3.17 dB just below 1.0 period (commands landing just before the next SYNC; the
+  # sample then sees them through the accelerometers' direct response); 2.2 (+3.0 dB of
+  # gain) is the round value that gives >= 6 dB there (6.2 dB), at 2.2 dB less nominal z
+  # reduction (16.7 -> 14.4 dB). Backoff moves the leg current little: it is set by the
+  # reduction itself (holding the payload against the springs' transmitted force).
+  gain_backoff: {5000: 1.55, 1000: 2.2, 10000: 1.55}
   band_hz: [5.0, 100.0]          # the isolation band (checks and reported peaks)
   rate_hz: 5000.0                # loop rate of the shipped controller
   discretization: tustin         # tustin (prewarped at prewarp_hz) or zoh
@@ -124,7 +141,8 @@ synthesis:
 
 # Design requirements (hilrt.platform/2): `hilrt synth` refuses a design that misses one (exit
 # 1, nothing written, unless --accept-failures), `hilrt check` reports them for any controller.
-# All on the exact sampled loop against the undamped plant, at the loop's nominal latency.
+# All on the exact sampled loop against the undamped plant; the margins (gain up/down, disk,
+# extra latency beyond the window) over the whole latency window, the rest at the nominal.
 requirements:
   gain_margin_up_db: 6.0          # uniform gain on all six legs (k_M, amplifier, sensor scale)
   gain_down_to: 0.0               # ... and stable all the way down to zero gain
@@ -135,18 +153,32 @@ requirements:
   z_reduction_p5_db: 12.8         # ... 5th percentile over the tolerance set (paper: 12.8 dB)
   stable_fraction: 1.0            # every member of the tolerance set stable
   disk_margin: 0.0                # reported (alpha); no requirement beyond the above
+  # Peak leg current in the paper's 0.5 m/s^2 vertical sweep (the commanded force over the
+  # runtime's nominal k_M, whatever each leg's true k_M): nominal at most this fraction of
+  # current_limit_a (0.9: 0.378 A, headroom for what the tolerance set leaves out: sensor
+  # offset transients at arming, noise, the shaker's harmonics) ...
+  peak_current_nominal_fraction: 0.9
+  peak_current_p95_fraction: 1.0  # ... and its p95 over the tolerance set within the limit
 
 # Tolerance set of the robustness sweep (hilrt.platform/2): 128 corners (each group at its
 # bounds) plus seeded Monte Carlo draws (uniform, every leg independent). Reasoning:
 tolerances:
   force_constant_rel: 0.2         # k_M is an assumption (above); VCM datasheets quote +-10 %,
                                   # amplifier transconductance another few %: +-20 % per leg
-  leg_stiffness_rel: 0.15         # diaphragm springs, per leg (issue 11: 15 % softer)
-  damping_factor: [0.8, 1.25]     # the leg damping is fitted to Table 4's measured undamped z
-                                  # peak (26.75 dB); the peak goes as 1/damping, so x0.8..x1.25
-                                  # is +-2 dB on that measured peak. (x0.5..x2 would be +-6 dB,
-                                  # a rig the paper did not measure, and the reduction "vs its
-                                  # own undamped plant" then moves with the reference itself.)
+  leg_stiffness_rel: 0.15         # diaphragm springs, per leg (a rig measured 15 % softer)
+  damping_factor: [0.67, 1.5]     # the leg damping is one number fitted to one measured peak
+                                  # (Table 4's undamped z, 26.75 dB at 0.5 m/s^2); the fit pins it
+                                  # only as well as that peak and the damping law are known. Not
+                                  # ruled out: (1) the reading: two accelerometers of +-5 %
+                                  # calibration put +-0.9 dB on the measured ratio, and a swept
+                                  # sine reads a light peak low, never high; (2) the law
+                                  # (ASSUMPTION): the diaphragm's damping is structural, fitted
+                                  # as viscous at 14.5 Hz and that test's ~11 m/s^2 response;
+                                  # under control the legs move 10-30x less, where friction-like
+                                  # damping grows, unmeasured: allowed +-2.6 dB more. The peak
+                                  # goes as 1/damping: x0.67..x1.5 is +-3.5 dB on the measured
+                                  # peak (log-uniform draws). Each sample's z reduction is
+                                  # against its own undamped plant, so the band lowers its p5.
   payload_mass_rel: 0.1           # payloads change; +-10 % (inertia scales with it)
   payload_com_m: 0.01             # +-10 mm per axis around the fitted CoM offset
   accel_sensitivity_rel: 0.05     # piezo accelerometer calibration +-5 % per channel

@@ -14,6 +14,7 @@ from hilrt.rt.errors import InputError
 from hilrt.rt.formats.ssfile import load_controller, load_plant
 from hilrt.rt.formats.yamlio import load_yaml_mapping
 from hilrt.rt.paths import CONTROLLERS_DIR, PLANTS_DIR, PLATFORM_FILE
+from hilrt.tools.design import parallel
 from hilrt.tools.design.margins import (
     Requirements,
     Robustness,
@@ -75,10 +76,11 @@ def test_progress_lines_without_a_terminal(sweep, capsys):
     assert all("s left" in ln for ln in lines)
 
 
-def test_bad_jobs_and_an_absent_scheduler_name_the_option():
+def test_bad_jobs_and_an_absent_scheduler_name_the_option(monkeypatch):
     with pytest.raises(InputError, match="--jobs"):
         check_jobs(0)
     pytest.importorskip("dask.distributed")
+    monkeypatch.setattr(parallel, "DASK_CONNECT_S", 1.0)
     with pytest.raises(InputError, match="--dask"):
         Runner(dask_address="tcp://127.0.0.1:9").map(abs, [1, 2], "test")
 
@@ -105,3 +107,27 @@ def test_current_requirements_judge_the_sweep():
     missed = [f for f in failures(high, r) if "current" in f]
     assert len(missed) == 2
     assert any("nominal" in f for f in missed) and any("p95" in f and "max" in f for f in missed)
+
+
+@pytest.mark.slow
+def test_check_with_two_jobs_prints_the_serial_table():
+    """`hilrt check` (the whole tolerance sweep) with --jobs 2 and --jobs 1: the same table."""
+    import subprocess
+    import sys
+
+    ctrl = str(CONTROLLERS_DIR / "hinf_5khz.yaml")
+
+    def table(jobs: int) -> list[str]:
+        out = subprocess.run(
+            [sys.executable, "-m", "hilrt.tools.cli.main", "check", ctrl, "--jobs", str(jobs)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        assert out.returncode in (0, 1), out.stderr
+        skip = ("done in", "tolerance sweep:")
+        return [ln for ln in out.stdout.splitlines() if not ln.startswith(skip)]
+
+    serial = table(1)
+    assert any("peak leg current p95" in ln for ln in serial)
+    assert table(2) == serial

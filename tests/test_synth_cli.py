@@ -266,9 +266,9 @@ def test_synth_paper_weights_at_1khz_is_refused_naming_the_margin(tmp_path):
         "-o", str(out / "k.yaml"), timeout=900,
     )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
-    assert "requirement missed: gain margin up: 0.4" in proc.stderr
-    assert "requirement missed: latency" in proc.stderr
-    assert "requirement missed: sensor offset" in proc.stderr
+    # over the CAN window (0.6-1.0 ticks) it is unstable or below the gain margin somewhere
+    assert re.search(r"requirement missed: (stability|gain margin up)", proc.stderr)
+    assert "requirement missed: latency" in proc.stderr or "unstable at" in proc.stderr
     assert "refused, nothing written" in proc.stderr
     assert list(out.iterdir()) == []
     assert "uniform gain margin up" in proc.stdout  # the table is printed
@@ -281,8 +281,8 @@ def test_check_passes_the_shipped_1khz_and_fails_a_hand_edited_one(tmp_path):
     shipped = CONTROLLERS_DIR / "hinf_1khz.yaml"
     ok = hilrt("check", str(shipped), "--no-robustness")
     assert ok.returncode == 0, ok.stdout + ok.stderr
-    assert "nominal latency 0.8 ticks" in ok.stdout
-    c = load_controller(shipped)  # three times the gain: beyond its +7 dB margin
+    assert "latency window 0.6-1 ticks" in ok.stdout and "nominal 0.8)" in ok.stdout
+    c = load_controller(shipped)  # three times the gain: beyond its +6 dB margin
     hot = tmp_path / "hot.yaml"
     save_controller(dataclasses.replace(c, C=c.C * 3.0, D=c.D * 3.0), hot)
     bad = hilrt("check", str(hot), "--no-robustness")

@@ -93,12 +93,12 @@ D:
 - [-0.02287451596540154, -0.022170321015019076, -0.07957643282650077, -0.03136141202603402, 0.06804754271149624, 0.0935527095667611]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-15T21:27:16+00:00'
+  created_utc: '2026-12-21T18:50:44+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
-  platform_sha256: 72a6405e1082b955e313bc1e55fada9c4d18514e3e6156c51e07bf1f66c761e3
+  platform_sha256: cc0b83b219354714b45460473417c1a80db0ad4af0d9f1e689e750599b5a1af6
   plant_file: stewart_undamped.yaml
-  plant_sha256: 5f14bc4fb5ef3d346639d8bd1452669f153a58b968c4417f256438076fb59332
+  plant_sha256: 6680a6abc2c0d76ab7d02b64ee4767cbddd2d78a3795f5f3fce361480ac01f45
   gamma: 5.258357753690031
   weights: {W1: (0.14s + 140)/(1s + 10) * I6, Wu: (0.8s^2 + 80s + 8)/(1s^2 + 500s + 50) * I6, Wn: (1s + 300)/(1s + 3000) * I6, Wd: 1 * I, disturbance: wrench, set: file}
   generalized_plant: 'eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n'
@@ -115,7 +115,7 @@ provenance:
   checks:
     peak_magnification_db_full: [-22.707713298550736, -19.66626521392728, 6.276819782859563]
     peak_magnification_db_discrete: [-22.91822054010348, -20.02354774589197, 8.989322107700753]
-    peak_leg_current_a_at_0p5_mps2: 0.35854862006641025
+    peak_leg_current_a_at_0p5_mps2: 0.35854862006641136
   margins:
     nominal_latency_ticks: 0.0
     stable: true
@@ -124,21 +124,29 @@ provenance:
     gain_down_to: 0.0
     disk_margin: 0.8158395267770886
     disk_gain_db: 7.523946810769033
-    disk_phase_deg: 44.383036519679784
+    disk_phase_deg: 44.38303651967978
     latency_ticks: inf
     offset_current_a: 1.8977917071023413e-13
     offset_channel: 1
     z_reduction_db: 17.15764983550531
-    robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 13.611880245533925, z_reduction_p50_db: 16.45210046713649, z_reduction_min_db: 12.150148946826505, corner_stable_fraction: 1.0}
-    failures: []
-  requirements: {gain_margin_up_db: 6.0, gain_down_to: 0.0, latency_ticks: 1.5, offset_mps2: 0.0980665, offset_current_fraction: 0.1, z_reduction_db: 14.0, z_reduction_p5_db: 12.8, stable_fraction: 1.0, disk_margin: 0.0}
+    peak_current_a: 0.35854862006641136
+    latency_window_ticks: [0.0, 0.5]
+    window_points: 11
+    spectral_radius_at_ticks: 0.0
+    gain_up_at_ticks: 0.0
+    gain_down_at_ticks: 0.0
+    disk_at_ticks: 0.0
+    robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 12.95185527340899, z_reduction_p50_db: 16.413821373463566, z_reduction_min_db: 11.119485230624901, corner_stable_fraction: 1.0, peak_current_p95_a: 0.4651924858304855, peak_current_max_a: 0.559400106172393}
+    failures: ['robustness: peak current p95 0.465 A > 0.420 A (max 0.559 A)']
+  requirements: {gain_margin_up_db: 6.0, gain_down_to: 0.0, latency_ticks: 1.5, offset_mps2: 0.0980665, offset_current_fraction: 0.1, z_reduction_db: 14.0, z_reduction_p5_db: 12.8, stable_fraction: 1.0, disk_margin: 0.0, peak_current_nominal_fraction: 0.9, peak_current_p95_fraction: 1.0}
   tolerances:
     force_constant_rel: 0.2
     leg_stiffness_rel: 0.15
-    damping_factor: [0.8, 1.25]
+    damping_factor: [0.67, 1.5]
     payload_mass_rel: 0.1
     payload_com_m: 0.01
     accel_sensitivity_rel: 0.05
     latency_spread_ticks: 0.2
     samples: 200
     seed: 11
+  requirements_overridden: ['robustness: peak current p95 0.465 A > 0.420 A (max 0.559 A)']

@@ -93,12 +93,12 @@ D:
 - [0.03458821361605391, 0.02472559684466899, -0.05777547548370568, -0.017616951095612506, -0.011128275646776058, 0.012443993740510627]
 provenance:
   generated_by: hilrt synth
-  created_utc: '2026-12-15T21:25:24+00:00'
+  created_utc: '2026-12-21T18:50:50+00:00'
   hilrt_version: 0.1.0
   platform_file: platform.yaml
-  platform_sha256: 72a6405e1082b955e313bc1e55fada9c4d18514e3e6156c51e07bf1f66c761e3
+  platform_sha256: cc0b83b219354714b45460473417c1a80db0ad4af0d9f1e689e750599b5a1af6
   plant_file: stewart_undamped.yaml
-  plant_sha256: 5f14bc4fb5ef3d346639d8bd1452669f153a58b968c4417f256438076fb59332
+  plant_sha256: 6680a6abc2c0d76ab7d02b64ee4767cbddd2d78a3795f5f3fce361480ac01f45
   gamma: 5.258689831977952
   weights: {W1: (0.14s + 140)/(1s + 10) * I6, Wu: (0.8s^2 + 80s + 8)/(1s^2 + 500s + 50) * I6, Wn: (1s + 300)/(1s + 3000) * I6, Wd: 1 * I, disturbance: wrench, set: file}
   generalized_plant: 'eq. 31: w = payload wrench (Wd), n = sensor noise (Wn), u = leg forces; z1 = W1 * payload task-space acceleration, z2 = Wu * u, y = H_p^T a + Wn n'
@@ -115,30 +115,38 @@ provenance:
   checks:
     peak_magnification_db_full: [-20.058660305870788, -16.72089072052917, 6.3373390591651235]
     peak_magnification_db_discrete: [-20.197296185793814, -16.936053578041697, 9.049051596569575]
-    peak_leg_current_a_at_0p5_mps2: 0.3636594212776554
+    peak_leg_current_a_at_0p5_mps2: 0.3636594212776572
   margins:
     nominal_latency_ticks: 0.0
     stable: true
-    spectral_radius: 0.9999803333770677
+    spectral_radius: 0.9999803333772165
     gain_up_db: 9.510321440434215
     gain_down_to: 0.0
     disk_margin: 0.7610973351915862
-    disk_gain_db: 6.960890594500438
-    disk_phase_deg: 41.668511436413496
+    disk_gain_db: 6.960890594500439
+    disk_phase_deg: 41.66851143641349
     latency_ticks: inf
     offset_current_a: 7.095450467635867e-14
     offset_channel: 1
     z_reduction_db: 17.09792034663629
-    robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 13.561493382325336, z_reduction_p50_db: 16.411141650714256, z_reduction_min_db: 12.079751499026889, corner_stable_fraction: 1.0}
-    failures: []
-  requirements: {gain_margin_up_db: 6.0, gain_down_to: 0.0, latency_ticks: 1.5, offset_mps2: 0.0980665, offset_current_fraction: 0.1, z_reduction_db: 14.0, z_reduction_p5_db: 12.8, stable_fraction: 1.0, disk_margin: 0.0}
+    peak_current_a: 0.3636594212776572
+    latency_window_ticks: [0.0, 0.25]
+    window_points: 6
+    spectral_radius_at_ticks: 0.25
+    gain_up_at_ticks: 0.0
+    gain_down_at_ticks: 0.0
+    disk_at_ticks: 0.0
+    robustness: {corners: 128, monte_carlo: 200, stable_fraction: 1.0, z_reduction_p5_db: 12.881856476504634, z_reduction_p50_db: 16.351779741242446, z_reduction_min_db: 11.053161316641603, corner_stable_fraction: 1.0, peak_current_p95_a: 0.47067110036403603, peak_current_max_a: 0.5674080782135064}
+    failures: ['robustness: peak current p95 0.471 A > 0.420 A (max 0.567 A)']
+  requirements: {gain_margin_up_db: 6.0, gain_down_to: 0.0, latency_ticks: 1.5, offset_mps2: 0.0980665, offset_current_fraction: 0.1, z_reduction_db: 14.0, z_reduction_p5_db: 12.8, stable_fraction: 1.0, disk_margin: 0.0, peak_current_nominal_fraction: 0.9, peak_current_p95_fraction: 1.0}
   tolerances:
     force_constant_rel: 0.2
     leg_stiffness_rel: 0.15
-    damping_factor: [0.8, 1.25]
+    damping_factor: [0.67, 1.5]
     payload_mass_rel: 0.1
     payload_com_m: 0.01
     accel_sensitivity_rel: 0.05
     latency_spread_ticks: 0.2
     samples: 200
     seed: 11
+  requirements_overridden: ['robustness: peak current p95 0.471 A > 0.420 A (max 0.567 A)']

@@ -20,6 +20,8 @@ from hilrt.rt.errors import InputError
 
 PROGRESS_EVERY = 0.1
 """Fraction of the samples between two plain progress lines."""
+DASK_CONNECT_S = 10.0
+"""How long to wait for the Dask scheduler before giving up."""
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ class Runner:
                 None, "--dask", "needs the optional extra dask: pip install 'hilrt[dask]'"
             ) from None
         try:
-            client = Client(self.dask_address, timeout=10)
+            client = Client(self.dask_address, timeout=DASK_CONNECT_S)
         except OSError as exc:
             raise InputError(
                 None, "--dask", f"no Dask scheduler at {self.dask_address} ({exc})"
