@@ -7,7 +7,11 @@ Two sections, each measured in one run, rows one after the other (never concurre
 the section's period and SCHED_FIFO priority (80 when permitted): 5 kHz (``--config``,
 config/bench.yaml) and 10 kHz (``--config-10khz``, config/bench-10khz.yaml; where that is
 not shipped, a stand-in: --config at 10 kHz with its controller re-discretised by Tustin).
-The load averages are printed with each section (the machine may be shared).
+The load averages are printed with each section (the machine may be shared). Then two
+more 10 kHz sections: ``hilrt run config/bench-10khz.yaml`` exactly as shipped (no --cpu)
+beside cyclictest, and the 10 kHz rows again beside a CPU-bound process pinned to the
+helpers' core (the logger's and live server's), cyclictest's floor measured under the
+same load (``--no-hog-section`` skips it).
 
 * cyclictest (rt-tests), via hilrt.rt.ops.latency.measure_cyclictest (as bench_latency.py);
 * `hilrt run CONFIG` in real time with logging on, and (5 kHz) with ``--no-log``
@@ -337,9 +341,12 @@ def _dropped(r: dict) -> int:
     return int(m.group(1)) if m else 0
 
 
-def section(config: Path, label: str, seconds: float, args, *, short: bool) -> list[tuple]:
+def section(
+    config: Path, label: str, seconds: float, args, *, short: bool, load: str = ""
+) -> list[tuple]:
     """One rate's rows, measured in one run: cyclictest, the loop with logging (and, unless
-    ``short``, with --no-log and free-running); printed, and the target rows returned."""
+    ``short``, with --no-log and free-running); printed, and the target rows returned
+    (their names end with ``load``, e.g. ", CPU hog on CPU 0")."""
     global CONFIG
     CONFIG = config
     rate_hz = load_run_config(CONFIG).rate_hz
@@ -444,7 +451,7 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     dropped = sum(_dropped(r) for r in on)
     print(f"tick records dropped by the logger (logging-on rows): {dropped}")
     print_proc({"logging on": on, "--no-log": off} if off else {"logging on": on})
-    tag = f"{rate_hz / 1e3:g} kHz"
+    tag = f"{rate_hz / 1e3:g} kHz{load}"
     rows = []
     c = stats.get("cyclictest")
     for name in ("logging on", "--no-log"):
@@ -475,6 +482,31 @@ def section(config: Path, label: str, seconds: float, args, *, short: bool) -> l
     rows.append((f"{tag} loop body p99 (logging on)", f"{p99:.2f} us", "<= 25 us", p99 <= 25))
     rows.append((f"{tag} dropped tick records (logging on)", f"{dropped}", "0", dropped == 0))
     return rows
+
+
+@contextlib.contextmanager
+def cpu_hog(cpu: int):
+    """A CPU-bound process pinned to ``cpu`` (a busy neighbour on the helpers' core) for
+    the duration of the block."""
+    hog = subprocess.Popen(
+        [sys.executable, "-c", f"import os; os.sched_setaffinity(0, {{{cpu}}})\nwhile True: pass"]
+    )
+    try:
+        yield hog
+    finally:
+        hog.kill()
+        hog.wait(timeout=10)
+
+
+def helpers_cpu() -> int | None:
+    """The CPU the logger and live server run on beside a pinned loop (the lowest CPU that
+    is not the loop's), None with one CPU."""
+    loop_cpu = CPU
+    if loop_cpu is None:
+        choice = choose_loop_cpu(os.sched_getaffinity(0), isolated_cpus())
+        loop_cpu = None if choice is None else choice[0]
+    others = sorted(set(os.sched_getaffinity(0)) - {loop_cpu})
+    return others[0] if others else None
 
 
 def cyclictest_floor(lat: np.ndarray, body_ns: float, period_ns: int) -> tuple[int, int, int]:
@@ -587,6 +619,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="one live client subscribed to every channel during each logging row",
     )
+    p.add_argument(
+        "--no-hog-section",
+        action="store_true",
+        help="skip the 10 kHz rows measured again beside a CPU-bound process on the helpers' core",
+    )
     args = p.parse_args(argv)
     global CPU, SPIN_US, TEN_KHZ_CONFIG, LIVE_CLIENT
     CPU, SPIN_US, TEN_KHZ_CONFIG = args.cpu, args.spin_us, args.config_10khz.resolve()
@@ -605,6 +642,13 @@ def main(argv: list[str] | None = None) -> int:
             cfg10, label = ten_khz_config(Path(tmp))
             rows += section(cfg10, label, args.seconds_10khz, args, short=True)
             rows += as_shipped_rows(args.seconds_10khz, args)
+            hog_cpu = None if args.no_hog_section else helpers_cpu()
+            if hog_cpu is not None:  # the same rows, the floor measured under the same load
+                load = f", CPU hog on CPU {hog_cpu}"
+                with cpu_hog(hog_cpu):
+                    rows += section(
+                        cfg10, label + load, args.seconds_10khz, args, short=True, load=load
+                    )
     print()
     print(f"targets, {uptime()}")
     w = max(len(r[0]) for r in rows)
