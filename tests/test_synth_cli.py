@@ -254,7 +254,7 @@ def test_calibrate_report_prints_the_files_values_and_writes_nothing(tmp_path, d
         assert a_model == pytest.approx(r.model_amplitude_mps2, abs=5e-4)
 
 
-# ---------------------------------------------------------------- requirements (issue 11)
+# ---------------------------------------------------------------- requirements
 
 
 def test_synth_paper_weights_at_1khz_is_refused_naming_the_margin(tmp_path):

@@ -131,3 +131,24 @@ def test_worst_over_refines_between_grid_points():
     assert at == pytest.approx(0.633, abs=2e-3) and value == pytest.approx(2.0, abs=1e-5)
     value, at = worst_over(lambda x: -((x - 0.21) ** 2), grid, highest=True)
     assert at == pytest.approx(0.21, abs=2e-3)
+
+
+@pytest.mark.parametrize(
+    "window",
+    [{1000: [0.9, 1.0]}, {1000: [0.6]}, {1000: "wide"}, {-5: [0.0, 1.0]}, {1000: [0.6, 11.0]}],
+)
+def test_a_bad_window_names_its_field(window):
+    """A window must be [low, high] around the rate's nominal (0.8 at 1 kHz), within 0..10."""
+    from hilrt.rt.errors import InputError
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
+    from hilrt.rt.paths import PLATFORM_FILE
+    from hilrt.tools.design.synthesis import parse_settings
+
+    data = load_yaml_mapping(PLATFORM_FILE)
+    data["synthesis"] = dict(data["synthesis"], actuation_latency_window_ticks=window)
+    with pytest.raises(InputError, match=r"synthesis\.actuation_latency_window_ticks"):
+        parse_settings(data, "p.yaml")
+    good = dict(data["synthesis"], actuation_latency_window_ticks={1000: [0.6, 1.0]})
+    assert parse_settings(dict(data, synthesis=good), "p.yaml").actuation_latency_window_ticks == {
+        1000.0: (0.6, 1.0)
+    }

@@ -108,7 +108,7 @@ _BASE_Z = 2  # plant input base_accel_z
 
 @dataclass(frozen=True)
 class Requirements:
-    """The platform file's ``requirements:`` (defaults: issue 11's acceptance figures)."""
+    """The platform file's ``requirements:`` (defaults: the shipped platform file's)."""
 
     gain_margin_up_db: float = 6.0
     gain_down_to: float = 0.0

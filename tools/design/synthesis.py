@@ -235,17 +235,26 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     )
 
 
-def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[float, float]:
-    """A ``{rate_hz: value}`` mapping of the synthesis section, each value in [lo, hi]."""
+def _rate_items(sec, key: str, source: str | None, what: str):
+    """(rate_hz > 0, value, field name) of each entry of the ``{rate_hz: value}`` mapping
+    ``synthesis.KEY``; ``what`` describes the value for the error."""
     raw = sec.get(key, {})
     if not isinstance(raw, Mapping):
-        raise InputError(source, f"synthesis.{key}", "must map rate_hz: value")
-    out = {}
+        raise InputError(source, f"synthesis.{key}", f"must map rate_hz: {what}")
     for r, v in raw.items():
         where = f"synthesis.{key}.{r}"
         rr = finite_number(r, source, where, "a rate in Hz")
+        if rr <= 0:
+            raise InputError(source, where, f"needs rate > 0 and {what}")
+        yield rr, v, where
+
+
+def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[float, float]:
+    """A ``{rate_hz: value}`` mapping of the synthesis section, each value in [lo, hi]."""
+    out = {}
+    for rr, v, where in _rate_items(sec, key, source, f"{lo:g} <= value <= {hi:g}"):
         vv = finite_number(v, source, where, "a number")
-        if rr <= 0 or not lo <= vv <= hi:
+        if not lo <= vv <= hi:
             raise InputError(source, where, f"needs rate > 0 and {lo:g} <= value <= {hi:g}")
         out[rr] = vv
     return out
@@ -253,15 +262,10 @@ def _by_rate(sec, key: str, source: str | None, lo: float, hi: float) -> dict[fl
 
 def _windows_by_rate(sec, nominal: dict[float, float], source: str | None):
     """``actuation_latency_window_ticks``: {rate_hz: [low, high]}, 0 <= low <= nominal <= high."""
-    key = "actuation_latency_window_ticks"
-    raw = sec.get(key, {})
-    if not isinstance(raw, Mapping):
-        raise InputError(source, f"synthesis.{key}", "must map rate_hz: [low, high]")
     out = {}
-    for r, v in raw.items():
-        where = f"synthesis.{key}.{r}"
-        rr = finite_number(r, source, where, "a rate in Hz")
-        if rr <= 0 or not (isinstance(v, list) and len(v) == 2):
+    key = "actuation_latency_window_ticks"
+    for rr, v, where in _rate_items(sec, key, source, "[low, high] in periods"):
+        if not (isinstance(v, list) and len(v) == 2):
             raise InputError(source, where, "needs rate > 0 and [low, high] in periods")
         lo, hi = (finite_number(x, source, where, "a number") for x in v)
         d = nominal.get(rr, 0.0)
