@@ -5,7 +5,10 @@
 # Paths are relative to this file.
 format: hilrt.run/1
 controller: controllers/hinf_10khz.yaml
-mode: active                 # active: controller drives the legs; off: 0 A
+supervisor:                  # arm as a lab does (docs/supervisor.md, "The arming sequence")
+  start: armed               # arm at tick 0: the controller drives the legs (disarmed: 0 A)
+  calibrate_s: 0.5           # leg accelerometer offsets measured at 0 A, the platform at rest
+  ramp_s: 1.0                # soft start; ACTIVE from 1.5 s
 loop:
   rate_hz: 10000             # must equal the controller's 1/sample_time_s
   duration_s: 60             # null: run until Ctrl-C / SIGTERM
@@ -33,8 +36,9 @@ driver:
     f1_hz: 100.0
     amplitude_mps2: 0.5
     law: log
-    duration_s: 60.0
+    duration_s: 58.0         # ends with the run (loop.duration_s)
     axis: z
+    start_s: 2.0             # the shaker starts 0.5 s after ACTIVE, as in a lab
 log:
   enabled: true
   # path: omitted: ./logs/hilrt-<UTC start>.mcap in the current directory ($LOGS_DIRECTORY

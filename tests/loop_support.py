@@ -30,11 +30,20 @@ LIVE_ANY = "127.0.0.1:0"
 """--live bind on a port the system picks (free)."""
 
 
-def bench_data() -> dict[str, Any]:
-    """config/bench.yaml as a mapping with its file paths made absolute."""
+FROM_TICK0 = {"supervisor": "<delete>", "driver": {"excitation": {"start_s": "<delete>"}}}
+"""Changes to the shipped bench that arm at tick 0 with the excitation from tick 0: no
+``supervisor:`` section (armed with no ramps, the loop stops on a fault) and no
+``excitation.start_s``, the base most loop tests need (one tick's command is that tick's)."""
+
+
+def bench_data(as_shipped: bool = False) -> dict[str, Any]:
+    """config/bench.yaml as a mapping with its file paths made absolute: with
+    :data:`FROM_TICK0` applied, or ``as_shipped`` (calibration window, soft start, the
+    excitation starting after ACTIVE)."""
     from hilrt.rt.formats.runconfig import with_absolute_paths
 
-    return with_absolute_paths(yaml.safe_load(BENCH.read_text()), BENCH.parent)
+    data = with_absolute_paths(yaml.safe_load(BENCH.read_text()), BENCH.parent)
+    return data if as_shipped else merge(data, FROM_TICK0)
 
 
 def merge(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:

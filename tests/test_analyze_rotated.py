@@ -9,17 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from loop_support import bench_data
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.runconfig import with_absolute_paths
-from hilrt.rt.formats.yamlio import load_yaml_mapping
-from hilrt.rt.paths import BENCH_CONFIG
 from hilrt.tools.analysis.report import analyze_log
 from hilrt.tools.analysis.runlog import load_run, load_runs
 
 
 def _run(tmp_path: Path, name: str, log: str, rotate_mb: float | None) -> None:
-    data = with_absolute_paths(load_yaml_mapping(BENCH_CONFIG), BENCH_CONFIG.parent)
+    data = bench_data()  # armed from tick 0, the sweep from tick 0
     data["driver"]["excitation"] = {
         "type": "sweep",
         "f0_hz": 8.0,

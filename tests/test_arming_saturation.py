@@ -6,7 +6,9 @@ arming sequence of the shipped rig configs (their `supervisor.calibrate_s` and `
 shaker running while the offsets are measured), read back from the MCAP log with hilrt's
 reader. Requirement: no leg saturates (saturated_mask 0, |current_cmd_a| below the
 controller's current limit) while arming, nor after a 10 mg step of one leg's offset while
-ACTIVE.
+ACTIVE. And the shipped sim configs (config/bench*.yaml) run as shipped arm that way,
+with their shaker starting after ACTIVE: the calibration window is accepted, ACTIVE is
+reached, no leg saturates.
 """
 
 from __future__ import annotations
@@ -131,3 +133,38 @@ def test_the_rig_configs_arm_through_calibration_and_a_soft_start():
     for name in ("can.yaml", "can-realistic.yaml"):
         sup = yaml.safe_load(Path(CONFIG_DIR / name).read_text())["supervisor"]
         assert sup["calibrate_s"] > 0 and sup["ramp_s"] > 0, name
+
+
+SIM_CONFIGS = sorted(CONFIG_DIR.glob("bench*.yaml"))
+"""The shipped sim configs, run as shipped (their supervisor and excitation sections)."""
+SETTLED_S = 1.0
+"""Loop time run after the shipped excitation starts: its ramp and the first sweep cycles."""
+
+
+@pytest.mark.parametrize("path", SIM_CONFIGS, ids=[p.stem for p in SIM_CONFIGS])
+def test_a_shipped_sim_config_arms_as_a_lab_and_saturates_no_leg(path, tmp_path):
+    cfg = yaml.safe_load(path.read_text())
+    sup, exc = cfg["supervisor"], cfg["driver"]["excitation"]
+    active_s = sup["calibrate_s"] + sup["ramp_s"]
+    assert sup["start"] == "armed" and sup["calibrate_s"] > 0 and sup["ramp_s"] > 0
+    assert exc["start_s"] > active_s  # the shaker starts once the supervisor is ACTIVE
+    log = tmp_path / "run.mcap"
+    seconds = repr(exc["start_s"] + SETTLED_S)
+    done = run_hilrt(
+        str(path), "--free-run", "--duration", seconds, "--log", str(log), "--quiet", "--no-live"
+    )
+    assert done.returncode == 0, done.stderr
+    data = read_log(log)
+    t = data.ticks[:-1]
+    rate_hz = 1e9 / int(data.run["period_ns"])
+    state = t["supervisor_state"]
+    calibrating = np.flatnonzero(state == CALIBRATING)
+    assert calibrating.size == round(sup["calibrate_s"] * rate_hz)  # the window was accepted
+    first_active = int(np.argmax(state == ACTIVE))
+    assert state[first_active] == ACTIVE and (state[first_active:] == ACTIVE).all()
+    assert first_active / rate_hz == pytest.approx(active_s, abs=2.0 / rate_hz)
+    k_start = round(exc["start_s"] * rate_hz)
+    assert not np.any(t["excitation_mps2"][:k_start]) and np.any(t["excitation_mps2"][k_start:])
+    limit_a = load_controller(CONFIG_DIR / cfg["controller"]).saturation.current_limit_a
+    peak_a, saturated = _peak(t, slice(None))
+    assert saturated == 0 and peak_a < limit_a, (path.name, peak_a, saturated)

@@ -145,7 +145,7 @@ def test_simulated_sweep_matches_exact_closed_loop(tmp_path):
         assert abs(20 * math.log10(got / exact_peak)) < 0.5, (axis, got, exact_peak)
     # and along the curve (after the start transient), the median error is small
     c = rep.curves
-    late = c.t_s > 2.0
+    late = c.t_s > 2.0 + experiment.excitation_start_s(base)
     exact = 0.5 * _exact_response(hinf, period, c.freq_hz[late])
     err_db = 20 * np.log10(c.amplitude_mps2[late] / exact)
     assert np.all(np.median(np.abs(err_db), axis=0) < 0.3)

@@ -37,8 +37,9 @@ RATE_HZ = 5000
 
 @pytest.fixture(scope="module")
 def free_run_log(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    out = tmp_path_factory.mktemp("free") / "x.mcap"
-    done = run_hilrt(str(BENCH), "--free-run", "--duration", "10", "--log", str(out))
+    folder = tmp_path_factory.mktemp("free")
+    out = folder / "x.mcap"
+    done = run_hilrt(str(write_config(folder)), "--free-run", "--duration", "10", "--log", str(out))
     assert done.returncode == 0, done.stderr
     return out, done
 
@@ -93,7 +94,8 @@ def test_free_run_forces_equal_dlsim_of_the_controller_file(free_run_log):
 
 def _rt_run(tmp_path: Path, *extra: str, new_session: bool = False):
     out = tmp_path / "rt.mcap"
-    proc = popen_hilrt(str(BENCH), "--log", str(out), "--quiet", *extra, new_session=new_session)
+    cfg = str(write_config(tmp_path))  # armed from tick 0
+    proc = popen_hilrt(cfg, "--log", str(out), "--quiet", *extra, new_session=new_session)
     try:
         wait_for_file(out)
     except AssertionError:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from loop_support import BENCH
+from loop_support import BENCH, write_config
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import SupervisorConfig, load_run_config, parse_run_config
@@ -16,8 +16,14 @@ def parse(extra, tmp_path, base=WITH_CTRL):
     return parse_run_config({**base, **extra}, "run.yaml", tmp_path).supervisor
 
 
-def test_shipped_bench_config_without_the_section_keeps_todays_behaviour():
-    cfg = load_run_config(BENCH)
+def test_shipped_bench_config_arms_through_calibration_and_a_soft_start():
+    s = load_run_config(BENCH).supervisor
+    assert s.from_section and s.start == "armed"
+    assert s.calibrate_s > 0 and s.ramp_s > 0 and s.on_fault == "latch"
+
+
+def test_a_config_without_the_section_keeps_todays_behaviour(tmp_path):
+    cfg = load_run_config(write_config(tmp_path))
     s = cfg.supervisor
     assert cfg.mode == "active" and not s.from_section
     assert (s.start, s.ramp_s, s.stop_ramp_s, s.on_fault) == ("armed", 0.0, 0.0, "stop")

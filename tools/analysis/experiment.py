@@ -141,22 +141,46 @@ def case_config(
     base_dir: Path = BENCH_CONFIG.parent,
 ) -> dict[str, Any]:
     """The run config of ``case``: ``base`` (config/bench.yaml) with the sim driver's
-    plant and excitation and the controller (or none) replaced; absolute paths."""
+    plant and excitation and the controller (or none) replaced; absolute paths.
+
+    The base's arming stays: its ``excitation.start_s`` (the shaker starts after arming)
+    is kept in the case's excitation, and a ``supervisor:`` section starts armed with a
+    controller, disarmed without (``mode`` agrees)."""
     cfg = with_absolute_paths(copy.deepcopy(dict(base)), base_dir)
     drv = dict(cfg.get("driver") or {})
     drv["name"] = "sim"
     drv["plant"] = str(case.plant.resolve())
     drv["excitation"] = dict(excitation)
+    base_exc = _base_excitation(base)
+    if "start_s" in base_exc:
+        drv["excitation"]["start_s"] = base_exc["start_s"]  # checked by the driver
     cfg["driver"] = drv
     cfg["controller"] = None if case.controller is None else str(case.controller.resolve())
     cfg["mode"] = "off" if case.controller is None else "active"
+    if isinstance(cfg.get("supervisor"), Mapping):
+        cfg["supervisor"] = dict(cfg["supervisor"])
+        cfg["supervisor"]["start"] = "disarmed" if case.controller is None else "armed"
     return cfg
 
 
+def excitation_start_s(base: Mapping[str, Any]) -> float:
+    """A run config's ``driver.excitation.start_s``, s (0 without a number): the loop time
+    before the excitation starts, run before an experiment's ``duration_s``."""
+    start = _base_excitation(base).get("start_s", 0.0)
+    return float(start) if isinstance(start, int | float) and not isinstance(start, bool) else 0.0
+
+
+def _base_excitation(base: Mapping[str, Any]) -> Mapping[str, Any]:
+    drv = base.get("driver")
+    exc = drv.get("excitation") if isinstance(drv, Mapping) else None
+    return exc if isinstance(exc, Mapping) else {}
+
+
 def run_loop(config: Mapping[str, Any], log_path: Path, duration_s: float) -> None:
-    """Run the loop free-running for ``duration_s`` of simulated time, logging to
-    ``log_path``: ``hilrt run CONFIG --free-run --duration S --log PATH`` in a
-    subprocess (a real process, like on the bench). InputError if it fails."""
+    """Run the loop free-running for ``duration_s`` of simulated time after the config's
+    excitation starts (its ``start_s``), logging to ``log_path``: ``hilrt run CONFIG
+    --free-run --duration S --log PATH`` in a subprocess (a real process, like on the
+    bench). InputError if it fails."""
     with tempfile.NamedTemporaryFile(
         "w", suffix=".yaml", prefix="hilrt-experiment-", dir=log_path.parent, delete=False
     ) as f:
@@ -171,7 +195,7 @@ def run_loop(config: Mapping[str, Any], log_path: Path, duration_s: float) -> No
             cfg_path,
             "--free-run",
             "--duration",
-            repr(float(duration_s)),
+            repr(excitation_start_s(config) + float(duration_s)),
             "--log",
             str(log_path),
         ]
