@@ -104,15 +104,16 @@ def test_sweep_amplitude_and_hold():
     assert np.all(np.abs(1 / np.diff(tc[tc > 4.05]) - 100.0) < 1e-3)
 
 
-@pytest.mark.parametrize(
-    "cfg",
-    [
-        {"type": "sweep", "f0_hz": 5, "f1_hz": 100, "duration_s": 3},
-        {"type": "sweep", "law": "linear", "duration_s": 2, "end": "repeat"},
-        {"type": "sine", "frequency_hz": 33.3, "phase_rad": 0.4},
-        {"type": "random", "f0_hz": 5, "f1_hz": 100},
-    ],
-)
+BLOCK_CASES = [
+    {"type": "sweep", "f0_hz": 5, "f1_hz": 100, "duration_s": 3},
+    {"type": "sweep", "law": "linear", "duration_s": 2, "end": "repeat"},
+    {"type": "sine", "frequency_hz": 33.3, "phase_rad": 0.4},
+    {"type": "random", "f0_hz": 5, "f1_hz": 100},
+]
+"""One of each generated type (the repeating sweep restarts within a test's samples)."""
+
+
+@pytest.mark.parametrize("cfg", BLOCK_CASES)
 def test_blocks_join_seamlessly(cfg):
     exc = make(cfg)
     n = 20000
@@ -123,15 +124,7 @@ def test_blocks_join_seamlessly(cfg):
         np.testing.assert_allclose(exc.generate(n, block_ticks=b), whole, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize(
-    "cfg",
-    [
-        {"type": "sweep", "f0_hz": 5, "f1_hz": 100, "duration_s": 3},
-        {"type": "sweep", "law": "linear", "duration_s": 1, "end": "repeat"},
-        {"type": "sine", "frequency_hz": 33.3, "phase_rad": 0.4},
-        {"type": "random", "f0_hz": 5, "f1_hz": 100},
-    ],
-)
+@pytest.mark.parametrize("cfg", BLOCK_CASES)
 def test_start_s_delays_the_same_samples_by_whole_ticks(cfg):
     n, start_s = 12000, 0.61234  # not a whole tick: rounded to 3062 ticks
     plain = make(cfg, seed=4).generate(n, block_ticks=n)
