@@ -48,7 +48,7 @@ def demo_log(tmp_path_factory) -> Path:
     """One simulated second of the shipped bench demo, logged by the real loop."""
     path = tmp_path_factory.mktemp("demo") / "demo.mcap"
     cmd = [sys.executable, "-m", "hilrt.tools.cli.main", "run", str(BENCH_CONFIG)]
-    cmd += ["--free-run", "--duration", "1", "--log", str(path), "--quiet"]
+    cmd += ["--free-run", "--duration", "1", "--log", str(path), "--quiet", "--no-live"]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     return path
