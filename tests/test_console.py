@@ -160,7 +160,7 @@ def test_a_run_on_a_terminal_reads_in_order_and_ends_with_the_next_step(tmp_path
     # every message stands on its own line: nothing glued behind a status line
     assert all(line.startswith(("hilrt run:", "t=")) for line in screen[: max(status) + 1]), screen
     assert sum("hilrt doctor" in line for line in screen) == (
-        1 if any("overrun:" in line for line in screen) else 0
+        1 if any("overruns:" in line for line in screen) else 0
     )
     next_step = shlex.split(screen[-1].removeprefix("next: "))
     assert screen[-1].startswith("next: hilrt analyze ") and next_step[2] == str(log), screen

@@ -72,13 +72,23 @@ def test_shipped_rig_config_starts_disarmed_and_installs_unchanged(tmp_path):
 def test_a_config_without_the_section_is_installed_disarmed(tmp_path):
     """``mode: active`` without a supervisor section would arm at every (re)start at full
     output: installed, it starts DISARMED with the section's soft start."""
-    for name, src in (("lab", _lab(tmp_path, "mode: active\n")), ("bench", SHIPPED / "bench.yaml")):
-        assert load_run_config(src).supervisor.start == "armed"  # as a plain `hilrt run`
-        plan, installed = _install(tmp_path / name, src)
-        assert installed.supervisor.start == "disarmed", name
-        assert installed.supervisor.from_section and installed.supervisor.ramp_s > 0
-        assert any("no supervisor: section" in n for n in plan.notes)
-        assert not plan.warnings or all("armed" not in w for w in plan.warnings)
+    src = _lab(tmp_path, "mode: active\n")
+    assert load_run_config(src).supervisor.start == "armed"  # as a plain `hilrt run`
+    plan, installed = _install(tmp_path / "lab", src)
+    assert installed.supervisor.start == "disarmed"
+    assert installed.supervisor.from_section and installed.supervisor.ramp_s > 0
+    assert any("no supervisor: section" in n for n in plan.notes)
+    assert not plan.warnings or all("armed" not in w for w in plan.warnings)
+
+
+def test_the_shipped_bench_says_armed_and_is_warned_about(tmp_path):
+    """The bench demo arms as a lab would (calibration, soft start) and says so in its
+    supervisor: section: installed as a service it is kept, with the warning."""
+    src = SHIPPED / "bench.yaml"
+    assert load_run_config(src).supervisor.from_section
+    plan, installed = _install(tmp_path / "bench", src)
+    assert installed.supervisor.start == "armed" and installed.supervisor.calibrate_s > 0
+    assert any("arms the rig at every start" in w for w in plan.warnings)
 
 
 def test_a_config_that_says_armed_is_kept_and_warned_about(tmp_path):
