@@ -1,5 +1,5 @@
 # hilrt run configuration (format hilrt.run/1, see docs/run-config.md): the bench demo with a
-# realistic rig (issue 11). Same loop, controller and sweep as bench.yaml; the simulated plant
+# realistic rig. Same loop, controller and sweep as bench.yaml; the simulated plant
 # gets what a real rig adds (drivers/sim/realism.py, docs/sim-driver.md), drawn once from the
 # seed, so a controller that only works on the ideal model shows it here. Values and reasoning:
 #   accel_bias_mps2 0.05 (1 sigma, ~5 mg): IEPE accelerometers have no DC output, but the signal
