@@ -15,10 +15,14 @@ from hilrt.tools.analysis.experiment import (
 
 
 def test_the_overestimate_is_the_paper_era_prediction_minus_the_paper_measurement():
-    text = (PROJECT_ROOT / "docs" / "model.md").read_text()
-    row = next(ln for ln in text.splitlines() if ln.startswith("| z reduction, nominal |"))
-    cells = row.split("|")[2:-1]
-    paper_era = [float(re.match(r"\s*\**([\d.]+) dB", cells[i]).group(1)) for i in (0, 3)]
+    text = " ".join((PROJECT_ROOT / "docs" / "model.md").read_text().split())
+    m = re.search(
+        r"paper-era design's nominal z reduction is predicted at ([\d.]+) dB \(5 kHz\) and "
+        r"([\d.]+) dB \(1 kHz\)",
+        text,
+    )
+    assert m, "docs/model.md states the paper-era design's predicted z reduction"
+    paper_era = [float(m.group(1)), float(m.group(2))]
     assert all(abs(v - PAPER_ERA_PREDICTED_REDUCTION_DB) < 0.05 for v in paper_era), paper_era
     assert 4.0 < MODEL_OVERESTIMATE_DB < 5.0
 
