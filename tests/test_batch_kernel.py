@@ -55,13 +55,15 @@ class Capture:
         return True
 
 
-def _config(tmp_path, seconds, amplitude, norm_max=None, ramp_s=0.05, faults=True):
+def _config(tmp_path, seconds, amplitude, norm_max=None, ramp_s=0.05, faults=True, calibrate_s=0.0):
     limits = {} if norm_max is None else {"state_norm_max": norm_max}
     driver = {
         "t0_ns": 10**12,
         "sensor_noise": {"legs_rms_mps2": 0.01, "quantization_step_mps2": 0.0005},
         "excitation": {"amplitude_mps2": amplitude, "duration_s": seconds},
     }
+    if calibrate_s:  # the shaker starts once the rig is ACTIVE, as a lab arms
+        driver["excitation"]["start_s"] = 2 * (calibrate_s + ramp_s)
     if faults:
         driver["faults"] = [
             {"at_s": 0.3, "channel": 2, "kind": "nan", "duration_s": 0.01},
@@ -73,7 +75,12 @@ def _config(tmp_path, seconds, amplitude, norm_max=None, ramp_s=0.05, faults=Tru
         "loop": {"duration_s": seconds, "free_run": True},
         "log": {"enabled": False},
         "driver": driver,
-        "supervisor": {"start": "armed", "ramp_s": ramp_s, "limits": limits},
+        "supervisor": {
+            "start": "armed",
+            "ramp_s": ramp_s,
+            "calibrate_s": calibrate_s,
+            "limits": limits,
+        },
     }
     return load_config(write_config(tmp_path, changes), free_run=True, log_enabled=False)
 
@@ -145,6 +152,19 @@ def test_a_long_quiet_run_matches_bit_for_bit(tmp_path):
     res, ticks = _same_run(tmp_path, cfg)
     assert res.final_state == "ACTIVE" and not any(res.saturations)
     assert np.all(np.isfinite(ticks["force_cmd_n"])) and np.abs(ticks["force_cmd_n"]).max() > 0
+
+
+@needs_kernel
+def test_batches_after_a_calibration_window_subtract_its_offsets_bit_for_bit(tmp_path):
+    """The shipped configs arm through a calibration window: it runs tick by tick, and the
+    batches after it subtract the offsets it measured exactly as the Python tick does."""
+    cfg = _config(tmp_path, 2.0, amplitude=0.5, faults=False, ramp_s=0.1, calibrate_s=0.2)
+    res, ticks = _same_run(tmp_path, cfg)
+    assert res.final_state == "ACTIVE" and res.state_ticks["CALIBRATING"] == 1000
+    measured = [r for r in res.supervisor_records if r.event == sv.CALIBRATION_OK]
+    assert measured  # the window's offsets were accepted, and subtracted from then on
+    active = ticks["mode"] != 0
+    assert np.abs(ticks["force_cmd_n"][active]).max() > 0
 
 
 def test_the_watchdog_latches_fault_at_the_first_check_past_the_bound(tmp_path):

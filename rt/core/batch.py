@@ -15,7 +15,8 @@ Supported (else ``batch_refusal`` names what is not, and the Python path runs it
 driver with compiled I/O for the run (:meth:`hilrt.rt.driver.interface.DaqDriver.compiled_io`;
 the sim driver without ``realism``: sensor noise, quantization, excitation, injected faults
 are fine), a :class:`~hilrt.rt.core.controller.DiscreteController`, no identification test
-force, no slew or thermal limit, no calibration window, no log, no live view.
+force, no slew or thermal limit, no log, no live view. A calibration window runs in
+Python (the supervisor is not quiet in it); the batches after it subtract its offsets.
 
 Records: per tick the kernel writes what the Python tick writes; ``wake_latency_ns`` and
 ``compute_ns`` are 0 in batched ticks (the compute record gets each batch's mean).
@@ -113,6 +114,8 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         w[kn.W.I0], w[kn.W.K0], w[kn.W.T0] = i0, k, t0
         gate = sup.scale
         w[kn.W.ENABLE], f[kn.F.GATE] = int(gate != 0.0), gate
+        offs = loop.offsets  # subtracted once the calibration window's were accepted
+        p[kn.P.OFFSETS] = offs.offsets.ctypes.data if offs is not None and offs.measured else 0
         w[kn.W.RUNNING] = int(sup.running)
         w[kn.W.NEXTNORM] = next_norm_check(k)
         phase_word[0] = phase[0]

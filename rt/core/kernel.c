@@ -125,6 +125,7 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
     uint8_t *valid = p[P_VALID];
     int64_t *phase = p[P_PHASE], *satcount = p[P_SATCOUNT];
     uint8_t *rec = p[P_REC], *recout = p[P_RECOUT];
+    const double *off = p[P_OFFSETS];
     const int64_t nc = w[W_NC];
     const int64_t i0 = w[W_I0], k0 = w[W_K0], t0 = w[W_T0], period = w[W_PERIOD];
     const int enable = (int)w[W_ENABLE];
@@ -143,6 +144,8 @@ int64_t hilrt_kernel_run(void **p, int64_t *w, double *f, int64_t n) {
         for (c = 0; c < N_READING; c++)
             if (valid[c] != 1 || (c < N_LEGS && !isfinite(vtmp[c]))) { reason = R_SENSOR; goto out; }
         memcpy(v, vtmp, N_READING * sizeof(double));
+        if (off)  /* the offsets measured in the calibration window, as the Python tick */
+            for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];
         sat = 0;
         if (enable) {
             /* controller: [x'; u] = M [x; y] into the other buffer */

@@ -55,8 +55,6 @@ def batch_refusal(loop) -> str | None:
         return why
     if loop.slew is not None or loop.thermal is not None:
         return "slew or thermal limit"
-    if loop.offsets is not None:
-        return "calibration window"
     if kn.load() is None:
         return f"the compiled tick is {kn.unavailable_reason}"
     if loop.driver_io is None:
