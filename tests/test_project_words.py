@@ -1,6 +1,7 @@
 """The project speaks of the product, not of its own making: no tracked file (code, docs,
 configs, tests, benchmark output) refers to issue numbers or to the development history
-("this session", "the previous code", "(fixed)"). A lab user reads these files."""
+(which session measured what, what an earlier version did, what was fixed). A lab user
+reads these files."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 HISTORY = re.compile(
     r"\bissues? ?#?\d+"
     r"|\bitems? \d+(?:[-–,] ?\d+)*\b"
-    r"|\b(?:this|earlier|previous|last|next|the lead's) session\b"
+    r"|\b(?:this|earlier|previous|last|next|other) sessions?\b"
     r"|\bprevious code\b"
     r"|\bfault campaign\b"
     r"|\((?:now )?fixed\)"
@@ -41,10 +42,12 @@ def find_history_words(text: str) -> list[str]:
 
 
 def test_the_pattern_catches_what_it_is_for():
-    caught = find_history_words(
-        "as issue 14 says; items 6, 7 of it; measured this session; a bug (fixed)"
-    )
-    assert caught == ["issue 14", "items 6, 7", "this session", "(fixed)"]
+    # the phrases are split in the source, so that this file does not speak of them itself
+    issue, session, code = "issue" + " 14", "this" + " session", "previous" + " code"
+    others = "other" + " sessions"
+    text = f"as {issue} says; items 6, 7 of it; measured {session}; a bug (fixed); {others};"
+    caught = find_history_words(text + f" the {code}")
+    assert caught == [issue, "items 6, 7", session, "(fixed)", others, code]
     assert find_history_words("the run session; an issue of the log; 6 items per row") == []
 
 
