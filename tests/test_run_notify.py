@@ -106,9 +106,11 @@ def test_a_stalled_loop_stops_the_watchdog_pings(tmp_path):
     assert proc.returncode == 0, err
     assert ready_at is not None and stop_at is not None and cont_at is not None
     before = [t for t in pings if ready_at < t < stop_at]
-    # at most one ping (half the watchdog interval) may follow the last heartbeat
-    stalled = [t for t in pings if stop_at + 0.25 < t < cont_at]
+    # the logger pings only when the heartbeat advanced since its last ping, so at most one
+    # ping (for the last advance it saw, however late it looked) follows the stall's start;
+    # a watchdog that ignored the heartbeat would ping every 0.1 s through the 2 s stall
+    stalled = [t for t in pings if stop_at < t < cont_at]
     after = [t for t in pings if t > cont_at + 0.3]
     assert len(before) >= 3, pings
-    assert stalled == [], (stalled, stop_at, cont_at)
+    assert len(stalled) <= 1, (stalled, stop_at, cont_at)
     assert len(after) >= 3, pings
