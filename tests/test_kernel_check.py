@@ -114,6 +114,36 @@ def test_a_fault_only_in_the_fused_tick_is_refused(tmp_path):
     kernel.load(kernel.module_path())
 
 
+BATCH_OFFSETS = (
+    "as the Python tick */\n            for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];"
+)
+"""The batch kernel's subtraction of the calibration window's offsets."""
+BATCH_SAT_STOP = "if (sat) { reason = R_SATURATED; j++; goto out; }"
+"""The batch kernel's stop after a clipped tick (the supervisor must hear of it)."""
+
+
+@needs_cc
+@pytest.mark.parametrize(
+    ("line", "wrong_line"),
+    [
+        (BATCH_OFFSETS, BATCH_OFFSETS.replace("- off", "+ off")),
+        (BATCH_SAT_STOP, "(void)sat;"),
+    ],
+    ids=["offsets-added", "no-stop-at-saturation"],
+)
+def test_a_fault_only_in_the_batch_kernel_is_refused(tmp_path, line, wrong_line):
+    text = SOURCE.read_text()
+    assert text.count(line) == 1  # the line this test changes
+    wrong = kernel.load(_build(tmp_path, text.replace(line, wrong_line), "b"))
+    assert wrong is not None, kernel.unavailable_reason
+    cf, amp = _run_amplifier()
+    why = kernel_check.known_answer(wrong, cf, amp, PERIOD_NS)
+    assert why is not None and why.startswith("batch"), why
+    reference = kernel_check.reference_controller(PERIOD_NS * 1e-9)
+    assert kernel_check.known_answer(wrong, *reference, PERIOD_NS) is not None
+    kernel.load(kernel.module_path())
+
+
 @needs_cc
 def test_a_wrong_kernel_never_commands_more_than_the_limit(tmp_path):
     wrong = _build(tmp_path, _wrong_source(), "wrong")

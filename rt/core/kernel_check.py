@@ -9,7 +9,9 @@ saturation counts, to the bit. The inputs span 1e-3 to 1e9 m/s^2 so that legs cl
 saturate; the last tick is a NaN reading (the output guard). The fused tick
 (``hilrt_tick_fused``) runs the same readings through a replay of rows as compiled I/O
 (:func:`replay_io`, no driver): the ticks it runs must match the Python tick's, the
-ones that clip or are not finite must be handed back unchanged. :func:`verify_for_run` refuses
+ones that clip or are not finite must be handed back unchanged. The batch kernel of free runs
+(``hilrt_kernel_run``) runs them too, less calibration offsets, each call to the first clipped
+tick or the NaN row (:func:`_batch_check`). :func:`verify_for_run` refuses
 the kernel for the whole process on any difference (the run uses the Python tick and says
 why), and turns ``realtime.require_kernel: true`` without a verified kernel into an
 InputError.
@@ -186,12 +188,108 @@ def _fused_check(
     return None
 
 
+BATCH_OFFSETS_MPS2 = np.array([0.01, -0.02, 0.0, 0.5, -1e-3, 2.0])
+"""Calibration offsets the batch check subtracts (m/s^2), as a run after its window."""
+
+
+def _batch_check(
+    kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
+) -> str | None:
+    """The batch kernel (``hilrt_kernel_run``, free runs) against the Python tick on the
+    same replayed readings, less :data:`BATCH_OFFSETS_MPS2`: the first call with the output
+    off (0 A, the controller not stepped), then calls at the cycled scales, each to the
+    first saturated tick (where the kernel must stop) or the NaN row (where it must hand
+    back). Every record it writes (reading, force, current, clipped legs, tick, time,
+    excitation) and the state, to the bit."""
+    pair = _Pair(kernel, cf, amplifier, period_ns)
+    ctrl_c, ctrl_p, amp_c = pair.ctrl_c, pair.ctrl_p, pair.amp_c
+    force_p, current_p, leg_p = pair.force_p, pair.current_p, pair.leg_p
+    ctrl_step, convert, rec = pair.ctrl_step, pair.convert, pair.rec
+    n_rows = KNOWN_ANSWER_TICKS
+    rows = np.zeros((n_rows, 12))
+    for k in range(n_rows):
+        rows[k, :N_LEGS] = _inputs(k)
+    t0, k0 = 1_000_000_007, 5000
+    view = replay_io(kernel, rows, period_ns, t0)
+    out = np.zeros((n_rows, ls.RECORD_SIZE), dtype=np.uint8)
+    M, cv, cw, phase = ctrl_c.kernel_view()
+    phase_word, vtmp = np.zeros(1, dtype=np.int64), np.zeros(12)
+    offsets = BATCH_OFFSETS_MPS2.copy()
+    p, w, f = kernel.args()
+    p[kn.P.CM], p[kn.P.CV], p[kn.P.CW] = M.ctypes.data, cv.ctypes.data, cw.ctypes.data
+    p[kn.P.PHASE], p[kn.P.REC] = phase_word.ctypes.data, rec.buf.ctypes.data
+    p[kn.P.SATCOUNT], p[kn.P.VTMP] = amp_c.saturations.ctypes.data, vtmp.ctypes.data
+    p[kn.P.VALID], p[kn.P.OFFSETS] = pair.valid.ctypes.data, offsets.ctypes.data
+    p[kn.P.RECOUT] = out.ctypes.data
+    w[kn.W.NC], w[kn.W.NORMON] = ctrl_c.n_states, 0
+    kn.set_record_offsets(w)
+    kn.set_driver_io(p, w, view)
+    f[kn.F.INVKM], f[kn.F.LIMIT] = amplifier.inv_km, amplifier.limit_a
+    f[kn.F.LIMIT2] = amplifier.limit_a * amplifier.limit_a
+    run = kernel.bind(p, w, f)
+    records = ls.TickRecord()
+    k, call, clipped = 0, 0, 0
+    while k < n_rows:
+        enable = call > 0
+        gate = SCALES[call % len(SCALES)] if enable else 0.0
+        n = 3 if call == 0 else n_rows - k
+        w[kn.W.I0], w[kn.W.K0], w[kn.W.T0] = k, k0 + k, t0 - k0 * period_ns
+        w[kn.W.ENABLE], f[kn.F.GATE], w[kn.W.RUNNING] = int(enable), gate, 1
+        phase_word[0] = phase[0]
+        done = run(n)
+        phase[0] = int(phase_word[0])
+        reason = int(w[kn.W.REASON])
+        for j in range(k, k + done):
+            np.subtract(rows[j, :N_LEGS], offsets, out=leg_p)
+            sat_p = 0
+            if enable:
+                ctrl_step()
+                if gate != 1.0:
+                    np.multiply(force_p, gate, out=force_p)
+                sat_p = convert()
+            else:
+                force_p[:] = current_p[:] = 0.0
+            records.buf[:] = out[j - k]
+            want = {
+                "leg_accel_mps2": leg_p, "force_cmd_n": force_p, "current_cmd_a": current_p,
+                "saturated_mask": [sat_p], "tick": [k0 + j], "t_ns": [t0 + j * period_ns],
+                "excitation_mps2": [rows[j, 2]], "wake_latency_ns": [0],
+            }  # fmt: skip
+            for name, value in want.items():
+                field = getattr(records, name)[: len(value)]
+                if field.tobytes() != np.asarray(value, dtype=field.dtype).tobytes():
+                    return f"batch tick {j}: {name} {field.tolist()}, want {list(value)}"
+            clipped += sat_p != 0
+            if sat_p and j != k + done - 1:
+                return f"batch tick {j}: clipped, but the batch went on"
+        if ctrl_c.state.tobytes() != ctrl_p.state.tobytes():
+            return f"batch call {call}: state {ctrl_c.state.tolist()}, want {ctrl_p.state.tolist()}"
+        k += done
+        if reason == kn.R.SENSOR:  # handed back unrun: only the NaN row may be
+            break
+        want_reason = kn.R.ALL if done == n else kn.R.SATURATED
+        if done == 0 or reason != want_reason or (done < n and not sat_p):
+            return f"batch call {call}: stopped after {done} of {n} ticks (reason {reason})"
+        call += 1
+    if k != n_rows - 1:
+        return f"batch: handed back at tick {k}, the NaN reading is tick {n_rows - 1}"
+    if not np.array_equal(amp_c.saturations, pair.amp_p.saturations):
+        return f"batch saturation counts {amp_c.saturations}, want {pair.amp_p.saturations}"
+    if clipped == 0 and amplifier.limit_a > 0:
+        return "no batch tick clipped: the check did not reach the amplifier's clip"
+    return None
+
+
 def known_answer(
     kernel: kn.Kernel, cf: ControllerFile, amplifier: Amplifier, period_ns: int
 ) -> str | None:
     """The first difference between the compiled and the Python tick (None: identical):
-    the leg check, the per-tick step and the fused tick."""
-    why = _leg_checks(kernel) or _fused_check(kernel, cf, amplifier, period_ns)
+    the leg check, the per-tick step, the fused tick and the batch kernel."""
+    why = (
+        _leg_checks(kernel)
+        or _fused_check(kernel, cf, amplifier, period_ns)
+        or _batch_check(kernel, cf, amplifier, period_ns)
+    )
     if why is not None:
         return why
     pair = _Pair(kernel, cf, amplifier, period_ns)
