@@ -13,11 +13,14 @@ import os
 import re
 import signal
 import socket
+import subprocess
+import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
-from loop_support import hilrt_run_argv, read_mcap, write_config
+from loop_support import REPO, hilrt_run_argv, read_mcap, write_config
 from mcap.reader import make_reader
 
 from hilrt.rt.formats import logschema as ls
@@ -52,12 +55,9 @@ class _Run:
     """A real `hilrt run` (free-running until stopped) under a fake NOTIFY_SOCKET."""
 
     def __init__(self, tmp_path: Path, start: str):
-        import subprocess
-
         cfg = write_config(
             tmp_path,
             {
-                "mode": "<delete>",
                 "loop": {"duration_s": 600, "free_run": True},
                 "supervisor": {"start": start, "ramp_s": 0.01},
             },
@@ -201,3 +201,36 @@ def test_a_held_signal_during_start_up_is_acted_on_once_the_loop_runs(tmp_path, 
     else:  # the reload is an event of the log
         messages = [e["message"] for e in read_mcap(run.log)["events"]]
         assert [m for m in messages if "reloaded (SIGHUP)" in m], messages
+
+
+SPY_ON_HOLD = """import sys
+from hilrt.rt.run import startup_signals
+
+hold = startup_signals.hold
+
+
+def spy():
+    took = hold()
+    print("held with", sorted(m for m in ("argparse", "numpy", "hilrt.tools.cli.main")
+                              if m in sys.modules), took, flush=True)
+    return took
+
+
+startup_signals.hold = spy
+sys.argv = ["hilrt", "run", "--help"]
+from hilrt.tools.cli.entry import main
+
+sys.exit(main())
+"""
+
+
+def test_the_console_script_holds_signals_before_importing_the_command_line():
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["hilrt"] == "hilrt.tools.cli.entry:main"
+    out = subprocess.run(
+        [sys.executable, "-c", SPY_ON_HOLD], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "held with [] True", lines[:2]  # before argparse, numpy, the parser
+    assert "usage: hilrt run" in out.stdout  # then the command line ran as usual
