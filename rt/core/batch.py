@@ -94,7 +94,7 @@ def run_batched(loop, n_ticks: int, status_every: int) -> int:
         left = PYTHON_CHUNK if end < 0 else min(PYTHON_CHUNK, end - k)
         n = 0
         if (
-            sup._quiet  # the supervisor's fast path: nothing to evaluate per tick
+            sup.quiet  # the supervisor's fast path: nothing to evaluate per tick
             and loop.last_sat == 0
             and not loop.reload_request
             and loop.arm_request < 0

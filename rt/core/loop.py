@@ -558,7 +558,7 @@ class Loop:
         end = -1 if n_ticks < 0 else k + n_ticks
         next_status = (k // status_every + 1) * status_every
         while k != end:
-            if fast and fused_sleep and sup._quiet:  # sleep to push: one C call
+            if fast and fused_sleep and sup.quiet:  # sleep to push: one C call
                 deadline = begin_wait()
                 if keeper.last_missed:  # entered after its deadline: the record's count
                     r_over[0] = keeper.overruns
@@ -574,7 +574,7 @@ class Loop:
                 t_start = keeper.woke_ns if slept else mono()
                 if keeper.last_missed:  # entered wait() after its deadline: the record's count
                     r_over[0] = keeper.overruns
-                c = fused(tk_ptr, k, -1, t_start, lat) if fast and sup._quiet else NOT_RUN
+                c = fused(tk_ptr, k, -1, t_start, lat) if fast and sup.quiet else NOT_RUN
             if c >= 0:  # the whole tick in one C call, the record pushed
                 reading.timestamp_ns = t_item(0)
             elif c == NOT_PUSHED:  # a free run's full ring: wait for room
@@ -700,7 +700,7 @@ class Loop:
                 # quiet state is checked per tick; anything between ticks clears this)
                 fast = (
                     fused is not None
-                    and sup._quiet  # else the next tick's supervisor step has work
+                    and sup.quiet  # else the next tick's supervisor step has work
                     and fault == 0
                     and sat == 0
                     and all_valid

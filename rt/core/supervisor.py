@@ -173,7 +173,6 @@ class Supervisor:
         "_inv_ramp",
         "_inv_stop",
         "_k0",
-        "_quiet",
         "_s0",
         "_sat_run",
         "calibrate_ticks",
@@ -185,6 +184,7 @@ class Supervisor:
         "last_reason",
         "notify",
         "on_start",
+        "quiet",
         "ramp_ticks",
         "saturation_ticks",
         "scale",
@@ -238,19 +238,21 @@ class Supervisor:
         self._bad_run = 0
         self._sat_run = 0
         self._arm_pending = False
-        self._quiet = True
+        self.quiet = True
+        """Nothing to evaluate per tick (a quiet state, no fault or saturation being counted,
+        no request pending): the loop's compiled paths may run the tick. Set only here."""
 
     def arm_on_next_step(self) -> None:
         """ARM at the next :meth:`step`, once its interlock level is known (``start:
         armed``): refused and recorded, never a FAULT, when the interlock is open then."""
         self._arm_pending = True
-        self._quiet = False
+        self.quiet = False
 
     # ------------------------------------------------------------------ hot path
     def step(self, k: int, closed: bool, fault: int, sat: int) -> float:
         """Evaluate tick ``k``: interlock level, this tick's fault code, the saturation
         mask (the latest known); returns the output scale for this tick."""
-        if self._quiet and closed and not fault and not sat:
+        if self.quiet and closed and not fault and not sat:
             return self.scale
         return self._slow(k, closed, fault, sat)
 
@@ -289,7 +291,7 @@ class Supervisor:
                 self.event(k, STOP_DONE)
             else:
                 self.scale = s
-        self._quiet = self._is_quiet()
+        self.quiet = self._is_quiet()
         return self.scale
 
     def _is_quiet(self) -> bool:
@@ -338,7 +340,7 @@ class Supervisor:
             self._s0 = self.scale
         elif new == ACTIVE:
             self.scale = 1.0
-        self._quiet = self._is_quiet()
+        self.quiet = self._is_quiet()
         self._record(k, st, new, ev, TRANSITION, reason, value)
         self.last_reason = reason
         if new == CALIBRATING:
