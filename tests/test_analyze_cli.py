@@ -155,6 +155,60 @@ def test_compare_overlays_runs(sweep_log, tmp_path, capsys):
     assert "reduction" in text and (out / "compare.png").is_file()
 
 
+def _hilrt(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hilrt.tools.cli.main", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+
+def _listed(stdout: str, folder: Path) -> list[Path]:
+    """The files a command says it wrote into ``folder``: the lines after its
+    'wrote N files into FOLDER/:' line, N checked."""
+    lines = stdout.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("wrote "))
+    n = int(lines[head].split()[1])
+    assert lines[head] == f"wrote {n} files into {folder}/:", lines[head]
+    listed = [Path(line.strip()) for line in lines[head + 1 :]]
+    assert len(listed) == n and all(line.startswith("  ") for line in lines[head + 1 :])
+    return listed
+
+
+def _notes(stdout: str) -> list[str]:
+    return [line for line in stdout.splitlines() if " note (" in f" {line}"]
+
+
+def test_analyze_lists_every_file_it_wrote(sweep_log, tmp_path):
+    out = tmp_path / "out"
+    done = _hilrt("analyze", str(sweep_log), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    listed = _listed(done.stdout, out)
+    assert sorted(listed) == sorted(out.iterdir())  # every file, and only those
+    assert {p.suffix for p in listed} == {".csv", ".md", ".png"}
+
+
+def test_compare_warns_of_a_maximum_at_the_range_edge_as_analyze_does(sweep_log, tmp_path):
+    """A run swept from 20 Hz, above its 15 Hz z resonance: its z maximum is at the range's
+    lower end. compare prints, per run, the very note lines analyze prints for it."""
+    high = _sweep_log(tmp_path / "high.mcap", sweep={**SWEEP, "f0_hz": 20.0})
+    analyzed = {}
+    for log in (sweep_log, high):
+        done = _hilrt("analyze", str(log), "--out", str(tmp_path / log.stem), "--no-progress")
+        assert done.returncode == 0, done.stderr
+        analyzed[log.stem] = _notes(done.stdout)
+    assert any(n.startswith("note (z): maximum at the end") for n in analyzed["high"])
+    assert not any(n.startswith("note (z)") for n in analyzed["sweep"])  # z peak inside
+    out = tmp_path / "cmp"
+    done = _hilrt("compare", str(sweep_log), str(high), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    expected = [f"{stem}: {n}" for stem, notes in analyzed.items() for n in notes]
+    assert _notes(done.stdout) == expected
+    assert sorted(_listed(done.stdout, out)) == sorted(out.iterdir())
+
+
 def test_export_csv_reads_back(sweep_log, tmp_path):
     out = tmp_path / "e.csv"
     assert (

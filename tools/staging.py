@@ -31,3 +31,12 @@ def staged_output(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
                 os.replace(p, out / p.name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def wrote_text(folder: str | os.PathLike[str], names: list[str]) -> str:
+    """What a command prints at the end about its output folder: every file it wrote into
+    ``folder``, one path a line (in the order given)."""
+    out = Path(folder)
+    lines = [f"wrote {len(names)} file{'s' if len(names) != 1 else ''} into {out}/:"]
+    lines += [f"  {out / name}" for name in names]
+    return "\n".join(lines) + "\n"

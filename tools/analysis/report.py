@@ -356,7 +356,11 @@ def summary_text(report: RunReport) -> str:
     if sup is not None:
         per = ", ".join(f"{name} {n}" for name, n in sup.ticks.items() if n)
         lines.append(f"supervisor ticks: {per}; {sup.transitions} transitions")
-    for r in report.rows:
-        lines += [f"note ({r.axis}): {n}" for n in r.notes]
-    lines += [f"note: {n}" for n in report.notes]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + note_lines(report)) + "\n"
+
+
+def note_lines(report: RunReport) -> list[str]:
+    """The notes of a report as `hilrt analyze` and `hilrt compare` print them: per axis
+    (e.g. the maximum at an end of the swept range: no resonance inside it), then the run's."""
+    lines = [f"note ({r.axis}): {n}" for r in report.rows for n in r.notes]
+    return lines + [f"note: {n}" for n in report.notes]

@@ -24,10 +24,11 @@ from hilrt.tools.analysis.report import (
     RunReport,
     analyze_log,
     check_kind,
+    note_lines,
     summary_text,
     table_rows,
 )
-from hilrt.tools.staging import staged_output
+from hilrt.tools.staging import staged_output, wrote_text
 from hilrt.tools.tables import csv_text, fmt, markdown_table, text_table
 
 
@@ -190,8 +191,8 @@ def analyze(
     report = analyze_log(log, kind=kind, freq_hz=freq_hz, **kw)
     folder = Path(out) if out else default_out_dir(logs[0])
     with staged_output(folder) as tmp:
-        write_report(report, log, tmp)
-    return summary_text(report) + f"wrote {folder}/\n"
+        written = write_report(report, log, tmp)
+    return summary_text(report) + wrote_text(folder, [p.name for p in written])
 
 
 def compare(logs: Sequence[str], out: str, *, progress: bool | None = None) -> str:
@@ -225,24 +226,27 @@ def compare(logs: Sequence[str], out: str, *, progress: bool | None = None) -> s
         for rep in reports
     ]
     folder = Path(out)
+    names = ["compare.png", "compare.csv", "compare.md"]
     with staged_output(folder) as tmp:
         plots.overlay_curves(
             curves,
-            tmp / "compare.png",
+            tmp / names[0],
             title="payload acceleration re excitation amplitude: "
             + ", ".join(c[0] for c in curves),
         )
-        (tmp / "compare.csv").write_text(csv_text(header, rows))
-        (tmp / "compare.md").write_text(
+        (tmp / names[1]).write_text(csv_text(header, rows))
+        (tmp / names[2]).write_text(
             markdown_table(header, rows)
             + "\nReduction relative to the first run:\n\n"
             + markdown_table(red_header, red_rows)
         )
+    notes = [f"{Path(rep.path).stem}: {line}" for rep in reports for line in note_lines(rep)]
     return (
         text_table(header, rows)
         + "reduction relative to "
         + Path(base.path).stem
         + ":\n"
         + text_table(red_header, red_rows)
-        + f"wrote {folder}/\n"
+        + "".join(line + "\n" for line in notes)
+        + wrote_text(folder, names)
     )
