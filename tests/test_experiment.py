@@ -10,6 +10,9 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -393,3 +396,57 @@ def test_experiment_fixed_horizontal_base_motion_is_predicted_and_exact(tmp_path
             exact = 0.5 * _exact_response(by_case[r["configuration"]], period, np.array([f_hz]), 0)
             got = float(r["run_mps2"])
             assert abs(20 * math.log10(got / exact[0, 0])) < 0.2, (r, exact)
+
+
+def _experiment(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hilrt.tools.cli.main", "experiment", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+
+
+# A short sweep with no resonance inside it (every maximum at an end of the range): quick,
+# and nothing for the analysis to resolve.
+QUICK_SWEEP = ("sweep", "--f0", "60", "--f1", "90", "--sweep-duration", "1.5", "--tail", "0.2")
+PROGRESS = re.compile(r"^experiment sweep: (\d+)/3 samples, \d+ s elapsed, about \d+ s left$")
+
+
+@needs_loop
+def test_experiment_sweep_writes_into_the_current_folder_and_jobs_agree(tmp_path):
+    """No --out: experiment-sweep/ in the current folder (none in the checkout), every file
+    written listed at the end; progress lines with the time left; the cases on two worker
+    processes give byte for byte the files of one after the other."""
+    from hilrt.rt.paths import PROJECT_ROOT
+
+    outs = {}
+    for jobs in ("1", "2"):
+        cwd = tmp_path / f"jobs{jobs}"
+        cwd.mkdir()
+        done = _experiment(cwd, *QUICK_SWEEP, "--jobs", jobs)
+        assert done.returncode == 0, done.stderr
+        lines = done.stdout.splitlines()
+        assert f"on {jobs} process" in lines[0] and lines[0].startswith("running 3 cases")
+        steps = [int(m.group(1)) for line in lines if (m := PROGRESS.match(line))]
+        assert steps == [1, 2, 3], done.stdout
+        folder = cwd / "experiment-sweep"
+        assert [p.name for p in cwd.iterdir()] == ["experiment-sweep"]
+        head = lines.index(next(line for line in lines if line.startswith("wrote ")))
+        listed = [cwd / line.strip() for line in lines[head + 1 :]]
+        assert lines[head] == f"wrote {len(listed)} files into experiment-sweep/:"
+        assert sorted(listed) == sorted(folder.iterdir())  # every file, and only those
+        assert {"comparison.csv", "currents.csv", "hinf_results.csv"} <= {p.name for p in listed}
+        outs[jobs] = {p.name: p.read_bytes() for p in listed if p.suffix in (".csv", ".md")}
+    assert not (PROJECT_ROOT / "experiment-sweep").exists()
+    assert outs["1"] == outs["2"]
+
+
+def test_experiment_jobs_must_be_positive(tmp_path):
+    done = _experiment(tmp_path, *QUICK_SWEEP, "--jobs", "0")
+    assert done.returncode == 2 and done.stdout == ""
+    (line,) = done.stderr.strip().splitlines()
+    assert "--jobs: must be a positive integer" in line
+    assert list(tmp_path.iterdir()) == []

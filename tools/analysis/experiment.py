@@ -145,7 +145,8 @@ def case_config(
 
     The base's arming stays: its ``excitation.start_s`` (the shaker starts after arming)
     is kept in the case's excitation, and a ``supervisor:`` section starts armed with a
-    controller, disarmed without (``mode`` agrees)."""
+    controller, disarmed without (without the section the loop arms exactly when there is
+    a controller)."""
     cfg = with_absolute_paths(copy.deepcopy(dict(base)), base_dir)
     drv = dict(cfg.get("driver") or {})
     drv["name"] = "sim"
@@ -156,7 +157,6 @@ def case_config(
         drv["excitation"]["start_s"] = base_exc["start_s"]  # checked by the driver
     cfg["driver"] = drv
     cfg["controller"] = None if case.controller is None else str(case.controller.resolve())
-    cfg["mode"] = "off" if case.controller is None else "active"
     if isinstance(cfg.get("supervisor"), Mapping):
         cfg["supervisor"] = dict(cfg["supervisor"])
         cfg["supervisor"]["start"] = "disarmed" if case.controller is None else "armed"
@@ -231,30 +231,51 @@ def run_cases(
     base_config: Mapping[str, Any] | None = None,
     base_dir: Path = BENCH_CONFIG.parent,
     progress: bool = False,
+    jobs: int | None = 1,
 ) -> list[CaseResult]:
     """Run and analyse every case; logs in ``out_dir/NAME.mcap`` (``out_dir`` exists).
     ``base_config`` (default config/bench.yaml) is the run config every case starts from,
-    its relative paths resolved against ``base_dir``."""
+    its relative paths resolved against ``base_dir``. The cases run on ``jobs`` worker
+    processes (None: every core, 1: one after the other) through
+    :class:`hilrt.tools.design.parallel.Runner`; each case is its own seeded run, so the
+    results are the same however many run at once. ``progress``: a line before and the
+    Runner's progress lines (time elapsed, estimate of the time left)."""
     from hilrt.rt.formats.yamlio import load_yaml_mapping
-    from hilrt.tools.analysis.report import analyze_log
-    from hilrt.tools.analysis.runlog import load_run
+    from hilrt.tools.design.parallel import Runner, check_jobs
 
     cs = cs or cases()
     missing = missing_files(cs)
     if missing:
         raise InputError(missing[0], None, "needed by the experiment but not found")
+    jobs = check_jobs(jobs)
     base = base_config if base_config is not None else load_yaml_mapping(BENCH_CONFIG)
-    results = []
-    for case in cs:
-        if progress:
-            print(f"running {case.name} ({duration_s:g} s simulated)...", file=sys.stderr)
-        log_path = out_dir / f"{case.name}.mcap"
-        run_loop(case_config(base, case, excitation, base_dir), log_path, duration_s)
-        log = load_run(log_path, progress=False)
-        mask = np.asarray(log.ticks["saturated_mask"], dtype=np.uint64)
-        any_sat = int(np.count_nonzero(mask))
-        results.append(CaseResult(case, log_path, analyze_log(log, kind=kind), any_sat, len(mask)))
-    return results
+    work = [
+        (kind, case, case_config(base, case, excitation, base_dir), out_dir, duration_s)
+        for case in cs
+    ]
+    if progress:
+        procs = "every core" if jobs is None else f"{jobs} process{'es' if jobs > 1 else ''}"
+        print(
+            f"running {len(cs)} cases ({', '.join(c.name for c in cs)}), {duration_s:g} s "
+            f"simulated each, on {procs}",
+            flush=True,
+        )
+    return Runner(jobs, progress=progress).map(_run_case, work, f"experiment {kind}")
+
+
+def _run_case(work: tuple[str, Case, dict[str, Any], Path, float]) -> CaseResult:
+    """One case of :func:`run_cases`: run its loop, load and analyse its log (in a worker
+    process when the cases run in parallel)."""
+    from hilrt.tools.analysis.report import analyze_log
+    from hilrt.tools.analysis.runlog import load_run
+
+    kind, case, config, out_dir, duration_s = work
+    log_path = out_dir / f"{case.name}.mcap"
+    run_loop(config, log_path, duration_s)
+    log = load_run(log_path, progress=False)
+    mask = np.asarray(log.ticks["saturated_mask"], dtype=np.uint64)
+    any_sat = int(np.count_nonzero(mask))
+    return CaseResult(case, log_path, analyze_log(log, kind=kind), any_sat, len(mask))
 
 
 def _f(v: float, spec: str = ".3f") -> str:
@@ -424,11 +445,13 @@ def sweep(
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
     axis: str = "z",
+    jobs: int | None = None,
 ) -> str:
     """``hilrt experiment sweep`` (paper §4.2.1, Tables 2-4): the three cases under a
     sweep of the base along ``axis`` (z: vertical, the paper's; x or y: horizontal base
     motion), run for the sweep plus ``tail_s``, on the run config ``config`` (default
-    config/bench.yaml); returns the printed report."""
+    config/bench.yaml), on ``jobs`` processes (default every core); returns the printed
+    report."""
     from hilrt.rt.signals.excitation import parse_excitation
 
     exc = sweep_excitation(f0_hz, f1_hz, law, amplitude_mps2, rate, sweep_duration_s, axis)
@@ -442,6 +465,7 @@ def sweep(
         keep_logs=keep_logs,
         config=config,
         axis=axis,
+        jobs=jobs,
     )
 
 
@@ -454,16 +478,25 @@ def fixed(
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
     axis: str = "z",
+    jobs: int | None = None,
 ) -> str:
     """``hilrt experiment fixed`` (paper §4.2.2, Figure 12): the three cases under a sine
     of the base along ``axis`` of ``freq_hz`` for ``duration_s`` on the run config
-    ``config``; returns the printed report."""
+    ``config``, on ``jobs`` processes (default every core); returns the printed report."""
     from hilrt.rt.signals.excitation import parse_excitation
 
     exc = {"type": "sine", "frequency_hz": freq_hz, "amplitude_mps2": amplitude_mps2, "axis": axis}
     gen = parse_excitation(exc, period_s=2e-4, source="hilrt experiment", field="--freq")
     return run_experiment(
-        "fixed", exc, duration_s, gen.describe(), out, keep_logs=keep_logs, config=config, axis=axis
+        "fixed",
+        exc,
+        duration_s,
+        gen.describe(),
+        out,
+        keep_logs=keep_logs,
+        config=config,
+        axis=axis,
+        jobs=jobs,
     )
 
 
@@ -477,27 +510,41 @@ def run_experiment(
     keep_logs: bool = False,
     config: str | os.PathLike[str] | None = None,
     axis: str = "z",
+    jobs: int | None = None,
 ) -> str:
     """Run, analyse and compare the three cases under ``exc`` (``mode`` sweep or fixed;
-    base motion along ``axis``) on the run config ``config`` (default config/bench.yaml);
-    write comparison.txt/.csv/.md, every case's results and plots into ``out`` (default
-    ``./experiment-MODE``, all or nothing); returns the comparison text and where."""
+    base motion along ``axis``) on the run config ``config`` (default config/bench.yaml),
+    on ``jobs`` worker processes (None: every core); write comparison.txt/.csv/.md, every
+    case's results and plots into ``out`` (default ``experiment-MODE`` in the current
+    directory, all or nothing); returns the comparison text and the files written."""
+    from hilrt.rt.formats.runconfig import load_run_config
     from hilrt.rt.formats.yamlio import load_yaml_mapping
     from hilrt.tools.analysis import plots
     from hilrt.tools.analysis.results import write_report
     from hilrt.tools.analysis.runlog import load_run
-    from hilrt.tools.staging import staged_output
+    from hilrt.tools.design.parallel import check_jobs
+    from hilrt.tools.staging import staged_output, wrote_text
     from hilrt.tools.tables import csv_text, markdown_table
 
     kind = "sweep" if mode == "sweep" else "sine"
     folder = Path(out or f"experiment-{mode}")
     cfg_path = Path(config) if config is not None else BENCH_CONFIG
+    load_run_config(cfg_path)  # bad input names the user's file, before any case runs
+    check_jobs(jobs)
     base = load_yaml_mapping(cfg_path)
     base_dir = cfg_path.resolve().parent
     cs = cases_for(base, base_dir)
     with staged_output(folder) as tmp:
         results = run_cases(
-            kind, exc, duration_s, tmp, cs=cs, base_config=base, base_dir=base_dir, progress=True
+            kind,
+            exc,
+            duration_s,
+            tmp,
+            cs=cs,
+            base_config=base,
+            base_dir=base_dir,
+            progress=True,
+            jobs=jobs,
         )
         text = report_text(mode, results, f"{what}; run config {cfg_path}", axis)
         rows = comparison_rows(results, axis)
@@ -524,4 +571,5 @@ def run_experiment(
                 if axis == "z"
                 else None,
             )
-    return text + f"\nwrote {folder}/\n"
+        names = sorted(p.name for p in tmp.iterdir())
+    return text + "\n" + wrote_text(folder, names)

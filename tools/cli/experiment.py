@@ -19,7 +19,13 @@ def _given(args: argparse.Namespace, names: dict[str, str]) -> dict[str, Any]:
     return {p: getattr(args, a) for a, p in names.items() if getattr(args, a) is not None}
 
 
-_COMMON = {"amplitude": "amplitude_mps2", "out": "out", "config": "config", "axis": "axis"}
+_COMMON = {
+    "amplitude": "amplitude_mps2",
+    "out": "out",
+    "config": "config",
+    "axis": "axis",
+    "jobs": "jobs",
+}
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -75,7 +81,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         q.add_argument(
             "--amplitude", type=float, help="excitation amplitude, m/s^2 (default 0.5, the paper's)"
         )
-        q.add_argument("--out", metavar="DIR", help="output folder (default ./experiment-MODE)")
+        q.add_argument(
+            "--out",
+            metavar="DIR",
+            help="output folder (default experiment-MODE in the current directory); the "
+            "files written are listed at the end",
+        )
+        q.add_argument(
+            "--jobs",
+            type=int,
+            metavar="N",
+            help="worker processes for the three cases (default: every core; 1: one after "
+            "the other); the results are the same either way",
+        )
         q.add_argument("--keep-logs", action="store_true", help="keep the three MCAP logs")
         q.add_argument(
             "--axis",
