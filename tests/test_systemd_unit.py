@@ -218,6 +218,18 @@ def test_install_service_refuses_a_unit_without_its_run_config(tmp_path):
     assert "the lab's own" in target.read_text()
 
 
+def test_install_service_refuses_a_run_config_that_does_not_exist(tmp_path):
+    """--config naming no file: exit 2, one line naming it, nothing installed or printed."""
+    root = staging_root(tmp_path)
+    before = tree(root)
+    missing = tmp_path / "lab" / "can.yaml"
+    done = hilrt_cli("install-service", "--root", str(root), "--config", str(missing))
+    assert done.returncode == 2, done.stdout + done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert str(missing) in line and line.startswith("hilrt install-service: error: ")
+    assert done.stdout == "" and tree(root) == before
+
+
 def test_install_service_says_each_warning_once(tmp_path, run_config):
     """An executable and its interpreter behind one closed folder: one warning naming both."""
     closed = tmp_path / "closed"
