@@ -50,7 +50,6 @@ def run_config(folder: Path, mode: str, duration_s: float, amplitude_n: float) -
     cfg = {
         "format": "hilrt.run/1",
         "controller": str(CONTROLLERS_DIR / "hinf_5khz.yaml"),
-        "mode": "active",
         "loop": {"rate_hz": 5000, "duration_s": duration_s, "free_run": True},
         "realtime": {"priority": None, "lock_memory": False, "cpu_dma_latency_us": None},
         "driver": {

@@ -54,7 +54,6 @@ def runs(tmp_path_factory) -> dict[str, dict]:
             folder,
             {
                 "controller": str(path),
-                "mode": "<delete>",
                 "loop": {
                     "rate_hz": round(1.0 / ctrl.sample_time_s),
                     "duration_s": step_at_s + AFTER_STEP_S,

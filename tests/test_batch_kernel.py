@@ -71,7 +71,6 @@ def _config(tmp_path, seconds, amplitude, norm_max=None, ramp_s=0.05, faults=Tru
             {"at_s": 0.7, "channel": "payload_accel_z", "kind": "nan", "duration_s": 0.002},
         ]
     changes = {
-        "mode": "<delete>",
         "loop": {"duration_s": seconds, "free_run": True},
         "log": {"enabled": False},
         "driver": driver,

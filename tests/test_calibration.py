@@ -17,7 +17,6 @@ RATE_HZ = 5000
 def _run(run_config, tmp_path, read_log, max_offset_mps2: float):
     cfg = run_config(
         {
-            "mode": "<delete>",
             "loop": {"duration_s": 0.6, "free_run": True},
             "realtime": {"priority": None},
             "supervisor": {

@@ -57,7 +57,6 @@ def runs(tmp_path_factory):
         tmp_path_factory.mktemp("late"),
         {
             **common,
-            "mode": "<delete>",
             "supervisor": {"start": "armed", "calibrate_s": CALIBRATE_S, "ramp_s": RAMP_S},
             "loop": {"duration_s": START_S + SWEEP["duration_s"] + TAIL_S, "free_run": True},
             "driver": {"excitation": {**SWEEP, "start_s": START_S}, "sensor_noise": NOISE},

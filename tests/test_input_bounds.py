@@ -47,8 +47,6 @@ RUN_FIELDS = [
 def test_huge_finite_numbers_in_the_run_config_are_refused_naming_the_field(
     tmp_path, changes, field
 ):
-    if "supervisor" in changes:  # the bench config's mode: active
-        changes = {"supervisor": {"start": "armed", **changes["supervisor"]}}
     with pytest.raises(InputError) as err:
         load_run_config(write_config(tmp_path, changes))
     assert err.value.field == field and "\n" not in str(err.value)

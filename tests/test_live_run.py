@@ -47,7 +47,6 @@ def _config(folder, changes=None):
         bench_data(),
         merge(
             {
-                "mode": "<delete>",
                 "loop": {"duration_s": None},
                 "realtime": {"priority": None, "cpu_dma_latency_us": None},
                 "supervisor": {"start": "disarmed", "ramp_s": 0.2, "stop_ramp_s": 0.1},

@@ -91,7 +91,11 @@ def test_hinf_reduces_the_z_resonance_by_14_db(tmp_path):
         log = tmp_path / f"{mode}.mcap"
         cfg = _cfg(
             tmp_path,
-            {"mode": mode, "driver": {"excitation": sweep}, "log": {"path": str(log)}},
+            {
+                "supervisor": {"start": "disarmed"} if mode == "off" else "<delete>",
+                "driver": {"excitation": sweep},
+                "log": {"path": str(log)},
+            },
         )
         cfg.free_run, cfg.duration_s = True, 35.0
         result = execute(cfg, status=False)
@@ -241,7 +245,6 @@ def _prepared(tmp_path, driver: DaqDriver, **cfg_fields) -> Prepared:
         text="",
         rate_hz=5000.0,
         controller_path=CONTROLLER_5KHZ,
-        mode="active",
         driver={"name": driver.name},
         priority=None,
         lock_memory=False,

@@ -25,7 +25,8 @@ pytestmark = pytest.mark.realtime
 
 def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
     sine = {"type": "sine", "frequency_hz": 15.0, "amplitude_mps2": 0.5}
-    proc, cfg, log = start_logging_run(tmp_path, {"mode": "off"}, excitation=sine)
+    disarmed = {"supervisor": {"start": "disarmed", "ramp_s": 0, "stop_ramp_s": 0}}
+    proc, cfg, log = start_logging_run(tmp_path, disarmed, excitation=sine)
     try:
         time.sleep(1.0)
         proc.send_signal(signal.SIGUSR1)
@@ -57,7 +58,7 @@ def test_signals_switch_mode_and_activation_resets_the_filter(tmp_path):
 def test_signals_without_a_controller_do_not_kill_the_run(tmp_path):
     """SIGHUP/SIGUSR1 by default end a process without 0 A: with no controller they are
     handled too (nothing to reload, nothing to activate) and the run stops only on SIGTERM."""
-    proc, _, log = start_logging_run(tmp_path, {"controller": None, "mode": "off"})
+    proc, _, log = start_logging_run(tmp_path, {"controller": None})
     try:
         for sig in (signal.SIGUSR1, signal.SIGHUP, signal.SIGUSR2):
             proc.send_signal(sig)

@@ -214,7 +214,6 @@ def test_unmeetable_rate_stops_on_overruns_exit_3(tmp_path):
         tmp_path,
         {
             "controller": None,
-            "mode": "off",
             "loop": {
                 "rate_hz": 100000,
                 "overrun": {"policy": "stop", "stop_after": 3, "grace_s": 0},
@@ -287,7 +286,7 @@ RUN_CASES = [
     ),
     ("cpus", {"realtime": {"cpus": "1"}}, "run.yaml: realtime.cpus: must be a list"),
     ("lock_str", {"realtime": {"lock_memory": "yes"}}, "run.yaml: realtime.lock_memory: must be"),
-    ("mode", {"mode": "on"}, "run.yaml: mode: must be one of"),
+    ("mode", {"mode": "active"}, "run.yaml: mode: not a run-config key: supervisor.start"),
     ("top_typo", {"controler": "x.yaml"}, "run.yaml: controler: unknown key"),
     ("sim_key", {"driver": {"sede": 1}}, "run.yaml: driver.sede: unknown key"),
     ("disk_policy", {"log": {"disk_policy": "x"}}, "run.yaml: log.disk_policy: must be one of"),
@@ -360,7 +359,7 @@ def test_bad_command_line(tmp_path, capsys, logdir, args, expected):
 
 def test_rate_override_rechecks_spin_us(tmp_path, capsys, logdir):
     """spin_us 60 us fits the file's 5 kHz (half period 100 us), not --rate 10000 (50 us)."""
-    cfg = write_config(tmp_path, {"controller": None, "mode": "off", "realtime": {"spin_us": 60}})
+    cfg = write_config(tmp_path, {"controller": None, "realtime": {"spin_us": 60}})
     argv = ["run", str(cfg), "--log", f"{logdir}/x.mcap", "--rate", "10000"]
     _check_bad(tmp_path, capsys, argv, "run.yaml: realtime.spin_us: must be in [0, half", logdir)
 
@@ -396,7 +395,6 @@ def test_bad_input_never_activates_the_daq(tmp_path, capsys, logdir):
                 },
                 "loop": {"rate_hz": 1000},
                 "controller": None,
-                "mode": "off",
             },
         )
         blocker = tmp_path / "file"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED
+from loop_support import BENCH, CONTROLLER_5KHZ, PLANT_UNDAMPED, run_hilrt, write_config
 
 from hilrt.rt.errors import InputError
 from hilrt.rt.formats.runconfig import load_run_config, parse_run_config
@@ -20,7 +20,7 @@ MINIMAL = {"format": "hilrt.run/1", "driver": {"name": "sim", "plant": "p.yaml"}
 def test_bench_config_values():
     cfg = load_run_config(BENCH)
     assert cfg.rate_hz == 5000.0 and cfg.period_ns == 200_000
-    assert cfg.controller_path == CONTROLLER_5KHZ.resolve() and cfg.mode == "active"
+    assert cfg.controller_path == CONTROLLER_5KHZ.resolve() and cfg.supervisor.start == "armed"
     assert cfg.duration_s == 60.0 and cfg.free_run is False
     assert (cfg.overrun_policy, cfg.overrun_stop_after, cfg.overrun_grace_s) == ("skip", 10, 0.5)
     assert cfg.sensor_stop_after == 500
@@ -34,7 +34,8 @@ def test_bench_config_values():
 
 def test_defaults_of_a_minimal_config(tmp_path):
     cfg = parse_run_config(MINIMAL, "run.yaml", tmp_path)
-    assert cfg.rate_hz == 5000.0 and cfg.controller_path is None and cfg.mode == "off"
+    assert cfg.rate_hz == 5000.0 and cfg.controller_path is None
+    assert cfg.supervisor.start == "disarmed"
     assert cfg.duration_s is None and cfg.free_run is False
     assert (cfg.overrun_policy, cfg.overrun_stop_after, cfg.overrun_grace_s) == ("skip", 10, 0.5)
     assert cfg.sensor_stop_after == 500 and cfg.priority == 80 and cfg.lock_memory
@@ -46,7 +47,7 @@ def test_paths_are_relative_to_the_config_folder(tmp_path):
     data = dict(MINIMAL, controller="k/ctrl.yaml", log={"path": "out/run.mcap", "rotate_mb": 2})
     cfg = parse_run_config(data, str(tmp_path / "run.yaml"), tmp_path)
     assert cfg.controller_path == (tmp_path / "k" / "ctrl.yaml").resolve()
-    assert cfg.mode == "active"  # default with a controller
+    assert cfg.supervisor.start == "armed"  # no supervisor section: armed with a controller
     assert cfg.log_path == str(tmp_path / "out/run.mcap") and cfg.log_rotate_bytes == 2_000_000
 
 
@@ -54,7 +55,7 @@ def test_paths_are_relative_to_the_config_folder(tmp_path):
     ("changes", "field"),
     [
         ({"format": "hilrt.run/2"}, "format"),
-        ({"mode": "active"}, "mode"),  # no controller
+        ({"mode": "active"}, "mode"),  # not a key: supervisor.start says it
         ({"controller": 5}, "controller"),
         ({"driver": {"plant": "p.yaml"}}, "driver.name"),
         ({"driver": "sim"}, "driver"),
@@ -86,6 +87,22 @@ def test_bad_fields_name_the_field(tmp_path, changes, field):
     with pytest.raises(InputError) as e:
         parse_run_config(data, "run.yaml", tmp_path)
     assert e.value.source == "run.yaml" and e.value.field == field, str(e.value)
+
+
+@pytest.mark.parametrize("mode", ["active", "off"])
+def test_hilrt_run_refuses_a_mode_key_naming_file_field_and_the_supervisor_spelling(tmp_path, mode):
+    """Whether the outputs are armed at start is supervisor.start alone: `hilrt run` on a
+    file that says it with ``mode`` exits 2 with one line naming the file, the field and
+    the spelling to use, before anything runs or is logged."""
+    cfg = write_config(tmp_path, {"mode": mode, "supervisor": {"start": "disarmed"}})
+    done = run_hilrt(str(cfg), "--log", str(tmp_path / "x.mcap"), "--duration", "1")
+    assert done.returncode == 2, done.stdout + done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"hilrt run: error: {cfg}: mode: not a run-config key: "), line
+    assert "supervisor: {start: armed}" in line and "supervisor: {start: disarmed}" in line
+    assert done.stdout == "" and not (tmp_path / "x.mcap").exists()
+    spelled = write_config(tmp_path, {"supervisor": {"start": "disarmed"}}, name="ok.yaml")
+    assert load_run_config(spelled).supervisor.start == "disarmed"  # the spelling it names
 
 
 def _args(*argv: str):

@@ -70,9 +70,9 @@ def test_shipped_rig_config_starts_disarmed_and_installs_unchanged(tmp_path):
 
 
 def test_a_config_without_the_section_is_installed_disarmed(tmp_path):
-    """``mode: active`` without a supervisor section would arm at every (re)start at full
-    output: installed, it starts DISARMED with the section's soft start."""
-    src = _lab(tmp_path, "mode: active\n")
+    """A config with a controller and no supervisor section would arm at every (re)start
+    at full output: installed, it starts DISARMED with the section's soft start."""
+    src = _lab(tmp_path, "")
     assert load_run_config(src).supervisor.start == "armed"  # as a plain `hilrt run`
     plan, installed = _install(tmp_path / "lab", src)
     assert installed.supervisor.start == "disarmed"
@@ -109,7 +109,6 @@ def test_sigusr1_to_every_process_of_the_run_arms_it_and_the_logger_survives(
     data = merge(
         bench_data(),
         {
-            "mode": "<delete>",
             "loop": {"duration_s": None},
             "supervisor": {"start": "disarmed", "ramp_s": 0.1, "stop_ramp_s": 0.1},
         },

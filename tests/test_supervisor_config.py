@@ -25,14 +25,14 @@ def test_shipped_bench_config_arms_through_calibration_and_a_soft_start():
 def test_a_config_without_the_section_keeps_todays_behaviour(tmp_path):
     cfg = load_run_config(write_config(tmp_path))
     s = cfg.supervisor
-    assert cfg.mode == "active" and not s.from_section
+    assert cfg.controller_path is not None and not s.from_section
     assert (s.start, s.ramp_s, s.stop_ramp_s, s.on_fault) == ("armed", 0.0, 0.0, "stop")
     assert s.sensor_loss_s == cfg.sensor_stop_after / cfg.rate_hz
     assert s.saturation_s is None and s.state_norm_max is None
 
 
-def test_mode_off_maps_to_disarmed(tmp_path):
-    assert parse({"mode": "off"}, tmp_path).start == "disarmed"
+def test_without_the_section_a_controller_arms_and_none_disarms(tmp_path):
+    assert parse({}, tmp_path).start == "armed"
     assert parse({}, tmp_path, base=BASE).start == "disarmed"
 
 
@@ -101,11 +101,24 @@ def test_bad_values_name_the_field(tmp_path, section, field, words):
     assert msg.startswith(f"run.yaml: {field}: ") and words in msg, msg
 
 
-def test_armed_needs_a_controller_and_mode_must_agree(tmp_path):
+def test_armed_needs_a_controller(tmp_path):
     with pytest.raises(InputError, match=r"supervisor\.start: start 'armed' needs a controller"):
         parse({"supervisor": {"start": "armed"}}, tmp_path, base=BASE)
-    with pytest.raises(InputError, match=r"supervisor\.start: 'armed' contradicts mode 'off'"):
-        parse({"mode": "off", "supervisor": {"start": "armed"}}, tmp_path)
-    with pytest.raises(InputError, match="contradicts mode 'active'"):
-        parse({"mode": "active", "supervisor": {}}, tmp_path)
-    assert parse({"mode": "active", "supervisor": {"start": "armed"}}, tmp_path).start == "armed"
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {"mode": "active"},
+        {"mode": "off"},
+        {"mode": "active", "supervisor": {"start": "armed"}},
+        {"mode": "off", "supervisor": {"start": "disarmed"}},
+    ],
+)
+def test_a_top_level_mode_is_refused_with_the_supervisor_spelling(tmp_path, extra):
+    """supervisor.start alone says whether the outputs are armed at start: a ``mode`` key,
+    agreeing with it or not, is refused naming the field and how to write it."""
+    with pytest.raises(InputError) as e:
+        parse(extra, tmp_path)
+    assert (e.value.source, e.value.field) == ("run.yaml", "mode")
+    assert "supervisor: {start: armed}" in str(e.value) and "\n" not in str(e.value)

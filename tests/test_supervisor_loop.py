@@ -21,7 +21,6 @@ def test_interlock_opening_mid_run_latches_fault_at_that_tick(tmp_path):
     cfg = write_config(
         tmp_path,
         {
-            "mode": "<delete>",
             "loop": {"duration_s": 0.8, "free_run": True},
             "supervisor": {"start": "armed", "ramp_s": 0.05, "stop_ramp_s": 0.05},
             "driver": {"faults": [{"kind": "interlock_open", "at_s": at_s, "duration_s": 0.1}]},
@@ -94,7 +93,6 @@ def test_start_armed_with_the_interlock_open_from_tick_0_refuses_arming(tmp_path
     cfg = write_config(
         tmp_path,
         {
-            "mode": "<delete>",
             "loop": {"duration_s": 0.3, "free_run": True},
             "supervisor": {"start": "armed", "ramp_s": 0.05, "calibrate_s": 0.02},
             "driver": {"faults": [{"kind": "interlock_open", "at_s": 0.0, "duration_s": 0.1}]},
@@ -122,7 +120,6 @@ def test_the_stop_record_after_a_safety_stop_carries_the_fault_state(tmp_path):
     cfg = write_config(
         tmp_path,
         {
-            "mode": "<delete>",
             "loop": {"duration_s": 0.5, "free_run": True},
             "supervisor": {
                 "start": "armed",

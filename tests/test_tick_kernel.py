@@ -57,7 +57,6 @@ def _config(tmp_path, amplitude, supervisor=None, faults=True, free_run=True):
             {"at_s": 0.9, "kind": "interlock_open", "duration_s": 0.001},
         ]
     changes = {
-        "mode": "<delete>",
         "loop": {"duration_s": 2.0, "free_run": free_run},
         "realtime": {"priority": None},
         "driver": driver,

@@ -21,14 +21,12 @@ RUN_FORMAT = "hilrt.run/1"
 MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 100_000.0
 """Loop rates a run may ask for, Hz (inclusive)."""
-MODES = ("active", "off")
 OVERRUN_POLICIES = ("skip", "stop")
 DISK_POLICIES = ("stop_logging", "stop_loop")
 TOP_KEYS = (
     "format",
     "description",
     "controller",
-    "mode",
     "loop",
     "realtime",
     "driver",
@@ -77,6 +75,12 @@ SUPERVISOR_LIMIT_KEYS = (
     "rms_window_s",
 )
 SUPERVISOR_STARTS = ("disarmed", "armed")
+MODE_REFUSED = (
+    "not a run-config key: supervisor.start says whether the outputs are armed at start; "
+    "write mode: active as supervisor: {start: armed}, mode: off as supervisor: "
+    "{start: disarmed}"
+)
+"""Why a top-level ``mode`` is refused, and how to say it."""
 ON_FAULT = ("latch", "stop")
 
 
@@ -112,22 +116,21 @@ class SupervisorConfig:
 def parse_supervisor(
     data: Mapping[str, Any], source: str | None, *, rate_hz: float, sensor_stop_after: int
 ) -> SupervisorConfig:
-    """The ``supervisor:`` section of a run-config mapping, validated.
+    """The ``supervisor:`` section of a run-config mapping, validated: ``start`` is the one
+    field that says whether the outputs are armed when the run starts.
 
-    Without the section, the file keeps its meaning: ``mode: active`` starts armed
-    with no ramps, ``off`` disarmed; ``loop.sensor_stop_after`` bad ticks end the run
-    (on_fault: stop); no saturation or state-norm watchdog. With it, a top-level
-    ``mode`` must agree with ``start``.
+    Without the section the loop is the bare simulation loop: armed from tick 0 when the
+    file names a controller (disarmed without), no ramps, ``loop.sensor_stop_after`` bad
+    ticks end the run (on_fault: stop), no saturation or state-norm watchdog.
     """
     from hilrt.rt.validate import Fields
 
     top = Fields(data, source)
     ctrl = data.get("controller")
-    mode = data.get("mode", "active" if ctrl else "off")
     loss_s = sensor_stop_after / rate_hz
     if data.get("supervisor") is None:
         return SupervisorConfig(
-            start="armed" if mode == "active" else "disarmed",
+            start="armed" if ctrl else "disarmed",
             ramp_s=0.0,
             stop_ramp_s=0.0,
             on_fault="stop",
@@ -141,8 +144,6 @@ def parse_supervisor(
     start = sec.choice("start", SUPERVISOR_STARTS, "disarmed")
     if start == "armed" and ctrl is None:
         raise sec.error("start", "start 'armed' needs a controller file")
-    if "mode" in data and (mode == "active") != (start == "armed"):
-        raise sec.error("start", f"{start!r} contradicts mode {mode!r}; give one of them")
     nonneg = {"lo": 0.0}
     rms = lim.number("rms_limit_a", None, lo=0.0, lo_open=True)
     return SupervisorConfig(
@@ -273,7 +274,6 @@ class RunConfig:
     text: str
     rate_hz: float
     controller_path: Path | None
-    mode: str
     driver: dict[str, Any]
     duration_s: float | None = None
     free_run: bool = False
@@ -338,15 +338,14 @@ def parse_run_config(
     top = Fields(data, source)
     if data.get("format") != RUN_FORMAT:
         raise top.error("format", f"expected '{RUN_FORMAT}', got {data.get('format')!r}")
+    if "mode" in data:
+        raise top.error("mode", MODE_REFUSED)
     top.only(TOP_KEYS)
     loop = top.sub("loop", LOOP_KEYS)
     rate = loop.number("rate_hz", 5000.0, lo=MIN_RATE_HZ, hi=MAX_RATE_HZ)
     ctrl = data.get("controller")
     if ctrl is not None and not isinstance(ctrl, str):
         raise top.error("controller", "must be a path to a hilrt.controller/1 file or null")
-    mode = top.choice("mode", MODES, "active" if ctrl else "off")
-    if mode == "active" and ctrl is None:
-        raise top.error("mode", "mode 'active' needs a controller file")
     driver = dict(top.sub("driver").section)
     if not isinstance(driver.get("name"), str):
         raise top.error("driver.name", "missing driver name")
@@ -371,7 +370,6 @@ def parse_run_config(
         text=text,
         rate_hz=rate,
         controller_path=None if ctrl is None else (base_dir / ctrl).resolve(),
-        mode=mode,
         driver=driver,
         duration_s=loop.positive("duration_s", None),
         free_run=loop.flag("free_run", False),

@@ -8,10 +8,10 @@ creates the unprivileged system user if missing, and copies the run config to
 The service starts DISARMED (0 A, amplifiers off) unless the run config says otherwise
 in its ``supervisor:`` section (``start: armed``, warned about: with
 ``Restart=on-failure`` the rig then arms itself after every crash). A config without the
-section (``mode: active`` meant "armed, full output from the first tick") is installed
-with ``supervisor: {start: disarmed}`` in place of ``mode``: soft start and controlled
-stop at their defaults. A lab arms it with :data:`ARM_STEP` (or ``hilrt ctl arm``
-through the live view, when the run config enables it).
+section (the bare loop: armed from tick 0 at full output when it names a controller) is
+installed with ``supervisor: {start: disarmed}`` added: soft start and controlled stop at
+their defaults. A lab arms it with :data:`ARM_STEP` (or ``hilrt ctl arm`` through the
+live view, when the run config enables it).
 
 ``unit_launch_argv`` turns the unit's user, capability, limit and affinity
 settings into a ``prlimit … setpriv … taskset …`` command line (util-linux), so
@@ -262,8 +262,7 @@ def _installed_config(run_config: str | os.PathLike[str]) -> InstalledConfig:
     load_run_config(src)
     data = with_absolute_paths(load_yaml_mapping(src), src.resolve().parent)
     added = data.get("supervisor") is None
-    if added:  # mode: active would arm at every (re)start, at full output
-        data.pop("mode", None)
+    if added:  # the bare loop would arm at every (re)start, at full output
         data["supervisor"] = {"start": "disarmed"}
     cfg = parse_run_config(data, str(src), src.resolve().parent)
     header = f"# Installed by `hilrt install-service` from {src.resolve()}; paths made absolute"
@@ -314,8 +313,8 @@ def install_service(
         if installed.added_section:
             plan.notes.append(
                 f"{run_config} has no supervisor: section: installed with "
-                "supervisor: {start: disarmed} in place of mode (soft start and stop ramps "
-                "at their defaults, docs/supervisor.md)"
+                "supervisor: {start: disarmed} added (soft start and stop ramps at their "
+                "defaults, docs/supervisor.md)"
             )
         if installed.start == "armed":
             plan.warnings.append(

@@ -255,7 +255,7 @@ def execute(cfg, status: bool = True) -> Any:
             cfg.controller_path.name if cfg.controller_path else "none",
             "not run: open-loop identification, the test force alone"
             if parts.test_force is not None and parts.test_force.open_loop
-            else cfg.mode,
+            else f"{cfg.supervisor.start} at start",
             ", ".join(log.files) if log is not None else "off",
             ", free-running" if cfg.free_run else "",
         )
