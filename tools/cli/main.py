@@ -30,6 +30,7 @@ COMMANDS = (
     "hilrt.tools.cli.ctl",  # hilrt ctl
     "hilrt.tools.cli.init",  # hilrt init
     "hilrt.tools.cli.identify",  # hilrt identify
+    "hilrt.tools.cli.bringup",  # hilrt bringup
 )
 
 
