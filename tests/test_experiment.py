@@ -7,10 +7,12 @@ not in the checkout.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import importlib.util
 import math
 import re
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -419,27 +421,35 @@ PROGRESS = re.compile(r"^experiment sweep: (\d+)/3 samples, \d+ s elapsed, about
 def test_experiment_sweep_writes_into_the_current_folder_and_jobs_agree(tmp_path):
     """No --out: experiment-sweep/ in the current folder (none in the checkout), every file
     written listed at the end; progress lines with the time left; the cases on two worker
-    processes give byte for byte the files of one after the other."""
+    processes give byte for byte the files of one after the other. The live view's default
+    port is held meanwhile (by this test, or another run): the cases, side by side, need none."""
+    from hilrt.rt.formats.runconfig import LIVE_DEFAULT_HOST, LIVE_DEFAULT_PORT
     from hilrt.rt.paths import PROJECT_ROOT
 
+    holder = socket.socket()
+    with contextlib.suppress(OSError):  # taken already: held by someone else, as well
+        holder.bind((LIVE_DEFAULT_HOST, LIVE_DEFAULT_PORT))
+        holder.listen()
     outs = {}
-    for jobs in ("1", "2"):
-        cwd = tmp_path / f"jobs{jobs}"
-        cwd.mkdir()
-        done = _experiment(cwd, *QUICK_SWEEP, "--jobs", jobs)
-        assert done.returncode == 0, done.stderr
-        lines = done.stdout.splitlines()
-        assert f"on {jobs} process" in lines[0] and lines[0].startswith("running 3 cases")
-        steps = [int(m.group(1)) for line in lines if (m := PROGRESS.match(line))]
-        assert steps == [1, 2, 3], done.stdout
-        folder = cwd / "experiment-sweep"
-        assert [p.name for p in cwd.iterdir()] == ["experiment-sweep"]
-        head = lines.index(next(line for line in lines if line.startswith("wrote ")))
-        listed = [cwd / line.strip() for line in lines[head + 1 :]]
-        assert lines[head] == f"wrote {len(listed)} files into experiment-sweep/:"
-        assert sorted(listed) == sorted(folder.iterdir())  # every file, and only those
-        assert {"comparison.csv", "currents.csv", "hinf_results.csv"} <= {p.name for p in listed}
-        outs[jobs] = {p.name: p.read_bytes() for p in listed if p.suffix in (".csv", ".md")}
+    with holder:
+        for jobs in ("1", "2"):
+            cwd = tmp_path / f"jobs{jobs}"
+            cwd.mkdir()
+            done = _experiment(cwd, *QUICK_SWEEP, "--jobs", jobs)
+            assert done.returncode == 0, done.stderr
+            lines = done.stdout.splitlines()
+            assert f"on {jobs} process" in lines[0] and lines[0].startswith("running 3 cases")
+            steps = [int(m.group(1)) for line in lines if (m := PROGRESS.match(line))]
+            assert steps == [1, 2, 3], done.stdout
+            folder = cwd / "experiment-sweep"
+            assert [p.name for p in cwd.iterdir()] == ["experiment-sweep"]
+            head = lines.index(next(line for line in lines if line.startswith("wrote ")))
+            listed = [cwd / line.strip() for line in lines[head + 1 :]]
+            assert lines[head] == f"wrote {len(listed)} files into experiment-sweep/:"
+            assert sorted(listed) == sorted(folder.iterdir())  # every file, and only those
+            names = {p.name for p in listed}
+            assert {"comparison.csv", "currents.csv", "hinf_results.csv"} <= names
+            outs[jobs] = {p.name: p.read_bytes() for p in listed if p.suffix in (".csv", ".md")}
     assert not (PROJECT_ROOT / "experiment-sweep").exists()
     assert outs["1"] == outs["2"]
 

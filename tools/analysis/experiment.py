@@ -146,7 +146,7 @@ def case_config(
     The base's arming stays: its ``excitation.start_s`` (the shaker starts after arming)
     is kept in the case's excitation, and a ``supervisor:`` section starts armed with a
     controller, disarmed without (without the section the loop arms exactly when there is
-    a controller)."""
+    a controller). The live view is off: the cases run side by side, unwatched."""
     cfg = with_absolute_paths(copy.deepcopy(dict(base)), base_dir)
     drv = dict(cfg.get("driver") or {})
     drv["name"] = "sim"
@@ -157,6 +157,7 @@ def case_config(
         drv["excitation"]["start_s"] = base_exc["start_s"]  # checked by the driver
     cfg["driver"] = drv
     cfg["controller"] = None if case.controller is None else str(case.controller.resolve())
+    cfg["live"] = {"enabled": False}  # a batch run: no port for cases side by side to share
     if isinstance(cfg.get("supervisor"), Mapping):
         cfg["supervisor"] = dict(cfg["supervisor"])
         cfg["supervisor"]["start"] = "disarmed" if case.controller is None else "armed"
