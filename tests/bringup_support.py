@@ -42,7 +42,9 @@ def write_rig(folder: Path, *, driver: dict[str, Any] | None = None, **top) -> P
     """The rig's plant and run config in ``folder``; the run config's path. ``driver``
     keys replace the sim driver's (faults, sensor_noise, ...), ``top`` the config's."""
     platform, rig = truth()
-    save_plant(rig_plant(platform, rig, "bringup_rig", {"test": "hilrt bringup"}), folder / "rig.yaml")
+    save_plant(
+        rig_plant(platform, rig, "bringup_rig", {"test": "hilrt bringup"}), folder / "rig.yaml"
+    )
     cfg = {
         "format": "hilrt.run/1",
         "controller": str(CONTROLLERS_DIR / "hinf_5khz.yaml"),

@@ -6,7 +6,8 @@ At each step the controller's output is scaled (a copy of the controller file wi
 output rows times the scale: the force the supervisor's output scale would give), the loop
 arms through the calibration window and the soft start, and the simulated shaker drives
 band-limited random base acceleration once ACTIVE. The measured transmissibility from
-base z to payload z (H1, :func:`hilrt.tools.analysis.report.analyze_log`) is compared,
+base z to payload z (H1 over ``SEGMENT_S`` Hann segments,
+:func:`hilrt.tools.analysis.fits.h1_estimate`, fine enough for the resonance) is compared,
 where its coherence is high, with the prediction: the sampled closed loop
 (:func:`hilrt.rt.core.sampled.closed_loop`) of the identified rig and the scaled
 controller. The step stops (the run already at 0 A) on
@@ -32,7 +33,10 @@ from hilrt.tools.bringup.state import EXIT_SAFETY, StopError
 
 SHAKER_DELAY_S = 0.2
 """The shaker starts this long after ACTIVE."""
-MIN_COHERENCE = 0.95
+MIN_COHERENCE = 0.9
+SEGMENT_S = 4.0
+"""H1 segment length, s: 0.25 Hz resolution, a third of the undamped resonance's half-power
+bandwidth (coarser segments smear the peak and read it low)."""
 GROWTH_FACTOR = 2.0
 PAYLOAD_Z = 8
 """Plant output payload_accel_z (rt.formats.channels.PLANT_OUTPUTS)."""
@@ -103,7 +107,7 @@ def _growth(log, start_s: float) -> float:
 def test_at(ctx, s: Settings, controller_file, plant, band_hz, latency: float, scale: float):
     from hilrt.rt.formats.ssfile import dump_controller
     from hilrt.rt.formats.yamlio import atomic_write_text
-    from hilrt.tools.analysis.report import analyze_log
+    from hilrt.tools.analysis.fits import h1_estimate
     from hilrt.tools.analysis.runlog import load_run
 
     ctrl = scaled(controller_file, scale)
@@ -126,8 +130,10 @@ def test_at(ctx, s: Settings, controller_file, plant, band_hz, latency: float, s
     )
     run = runs.run(ctx.out, f"arm_x{scale:g}", cfg, start + s.test_s)
     log = load_run(run.log, progress=False)
-    rep = analyze_log(log, kind="random")
-    est = rep.curves
+    keep = log.t_s >= start + 0.5  # the shaker's start transient left out
+    base_z, payload_z = log.ticks["base_accel_mps2"][keep, 2], log.ticks["payload_accel_mps2"][keep]
+    fs = 1.0 / log.period_s
+    est = h1_estimate(base_z, payload_z, fs, nperseg=round(SEGMENT_S * fs), source=str(run.log))
     f = est.freq_hz
     band = (f >= lo) & (f <= hi)
     meas = 20 * np.log10(np.abs(est.h[:, 2]) + 1e-300)
@@ -228,7 +234,8 @@ def _plot(ctx, tests: list[StepTest]) -> Path:
     ax = fig.add_subplot()
     for i, t in enumerate(tests):
         colour = f"C{i}"
-        band = (t.f_hz > 0) & (t.f_hz <= 2 * t.f_hz[t.used].max() if t.used.any() else True)
+        lo, hi = (t.f_hz[t.used].min(), t.f_hz[t.used].max()) if t.used.any() else (1, 1e3)
+        band = (t.f_hz >= 0.5 * lo) & (t.f_hz <= 1.5 * hi)
         ax.semilogx(
             t.f_hz[band],
             t.measured_db[band],

@@ -22,15 +22,15 @@ ID_MIN_PRIOR_FIT_PERCENT = 40.0
 (a swapped cable, a leg's sign, a wrong payload): stop before fitting a model to it."""
 # step 6, arming
 ARM_SCALES = (0.25, 0.5, 1.0)
-ARM_TEST_S = 6.0
-"""Closed-loop test time at each output scale, after ACTIVE, s."""
+ARM_TEST_S = 16.0
+"""Closed-loop test time at each output scale, after ACTIVE, s: seven 4 s H1 segments."""
 ARM_TOLERANCE_DB = 2.0
 ARM_SHAKER_RMS_MPS2 = 0.2
 # step 7, verification
-VERIFY_SWEEP_S = 210.0
-"""Sweep duration, s: 5-100 Hz, log, 1.2 octaves/min (the paper's 1 octave/min takes 259 s;
-150 s is too fast for the undamped rig's sharpest resonance, y at 16 Hz with 0.65 Hz of
-half-power bandwidth: the sweep analysis refuses it)."""
+VERIFY_SWEEP_S = 150.0
+"""Sweep duration, s: 5-100 Hz, log, 1.7 octaves/min (the paper's 1 octave/min takes 259 s).
+The undamped rig's vertical resonance (0.85 Hz of half-power bandwidth at 14.5 Hz) needs at
+least 110 s; the sweep analysis refuses a faster sweep."""
 VERIFY_AMPLITUDE_MPS2 = 0.5
 """The paper's sweep amplitude, which the current requirements are stated for."""
 VERIFY_TOLERANCE_DB = 1.0

@@ -11,6 +11,7 @@ from pathlib import Path
 
 
 def design_step(ctx, jobs: int | None) -> None:
+    from hilrt.rt.errors import InputError
     from hilrt.rt.formats.yamlio import atomic_write_text
     from hilrt.tools.bringup.state import StopError
     from hilrt.tools.design.margins import table
@@ -18,12 +19,18 @@ def design_step(ctx, jobs: int | None) -> None:
     from hilrt.tools.design.pipeline import design, write_design
 
     platform = ctx.state.artifact("fit", "platform")
-    d = design(
-        platform,
-        rate_hz=ctx.base.rate_hz,
-        progress=lambda msg: ctx.say(msg.strip()),
-        runner=Runner(check_jobs(jobs), None, progress=False),
-    )
+    runner = Runner(check_jobs(jobs), None, progress=False)
+    try:
+        d = design(
+            platform, rate_hz=ctx.base.rate_hz, progress=lambda m: ctx.say(m.strip()), runner=runner
+        )
+    except InputError as exc:  # the synthesis found no controller for this platform
+        ctx.lines.append(f"The synthesis failed: {exc}")
+        raise StopError(
+            f"no controller: {exc}",
+            "nothing armed; change the synthesis weights in the platform file, then resume "
+            "with --from fit (the identified platform is written from it)",
+        ) from None
     folder = ctx.out / "design"
     folder.mkdir(parents=True, exist_ok=True)
     lines = table(d.margins, d.requirements)

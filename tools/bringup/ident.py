@@ -37,6 +37,9 @@ class Settings:
     min_coherence: float = df.ID_MIN_COHERENCE
     min_prior_fit_percent: float = df.ID_MIN_PRIOR_FIT_PERCENT
     damping: str = DAMPING
+    mode: str = "open_loop"
+    """open_loop (the controller not run) or closed_loop (the run config's controller on,
+    the test force added to its output: docs/identification.md)."""
 
 
 def amplifier(controller: Path):
@@ -65,7 +68,7 @@ def run_identification(ctx, s: Settings) -> tuple[runs.Run, float]:
     start = runs.active_from_s(cfg)
     cfg["identification"] = {
         "signal": "multisine",
-        "mode": "open_loop",
+        "mode": s.mode,
         "amplitude_n": float(amplitude_n),
         "f0_hz": F0_HZ,
         "f1_hz": min(F1_HZ, 0.4 * ctx.base.rate_hz),
@@ -86,7 +89,8 @@ def run_identification(ctx, s: Settings) -> tuple[runs.Run, float]:
         else None,
     )
     ctx.say(
-        f"identification: open-loop multisine {F0_HZ:g}-{cfg['identification']['f1_hz']:g} Hz, "
+        f"identification: {s.mode.replace('_', '-')} multisine {F0_HZ:g}-"
+        f"{cfg['identification']['f1_hz']:g} Hz, "
         f"{amplitude_n:.3g} N peak per leg = {s.current_fraction:g} x {limit:g} A at "
         f"k_M {k_m:g} N/A, {s.duration_s:g} s"
         + ("" if shaker else "; start the shaker (random, ~0.2 m/s^2 RMS) when ACTIVE")
@@ -97,43 +101,43 @@ def run_identification(ctx, s: Settings) -> tuple[runs.Run, float]:
 def identify_step(ctx, s: Settings) -> None:
     """Step 3 (module docstring)."""
     from hilrt.tools.design.platform import load_platform
-    from hilrt.tools.identification.identify import identify
+    from hilrt.tools.identification.identify import (
+        DEFAULT_SETTLE_S,
+        estimate,
+        identify,
+        load_records,
+    )
 
     run, amplitude_n = run_identification(ctx, s)
     ctx.lines += [f"Run: {run.describe()}.", ""]
     r = run.result
+    fault = f"; FAULT latched ({r.fault_cause}), 0 A from then on" if r.fault_cause else ""
+    if run.saturated_legs:
+        legs = ", ".join(f"leg {i}" for i in run.saturated_legs)
+        raise StopError(
+            f"saturation during identification: {legs} clipped "
+            f"({', '.join(str(n) for n in r.saturations)} ticks per leg){fault}",
+            f"lower --id-fraction (now {s.current_fraction:g})"
+            + (" or the base excitation (--id-base-rms)" if s.mode == "closed_loop" else "")
+            + "; the current must stay below the amplifier limit",
+            EXIT_SAFETY,
+        )
     if r.final_state == "FAULT":
         raise StopError(
             f"the identification run faulted ({r.fault_cause}); 0 A from that tick",
             "see the log's events; fix the cause and resume with --from identify",
             EXIT_SAFETY,
         )
-    if run.saturated_legs:
-        legs = ", ".join(f"leg {i}" for i in run.saturated_legs)
-        raise StopError(
-            f"saturation during identification: {legs} clipped "
-            f"({', '.join(str(n) for n in r.saturations)} ticks per leg)",
-            f"lower --id-fraction (now {s.current_fraction:g}); the test current must stay "
-            "below the amplifier limit",
-            EXIT_SAFETY,
-        )
-    platform = load_platform(ctx.platform)
-    result = identify(
-        [str(run.log)], platform, platform.damping_n_s_per_m[s.damping], min_coherence=0.0
-    )
-    coh = result.estimate.coherence
+    est = estimate(load_records(run.log, DEFAULT_SETTLE_S))
+    coh = est.coherence
     med = float(np.median(coh))
     worst = int(np.argmin(np.median(coh, axis=0))) + 1
-    ctx.figures["coherence_median"] = med
-    ctx.figures["prior_fit_percent"] = float(result.physical.prior_fit_percent)
-    ctx.figures["amplitude_n"] = float(amplitude_n)
+    ctx.figures.update(coherence_median=med, amplitude_n=float(amplitude_n))
     ctx.lines += [
         f"Test force {amplitude_n:.3g} N peak per leg ({s.current_fraction:g} x the current "
         f"limit); no tick saturated.",
         f"Multiple coherence: median {med:.3f} (5th percentile {np.percentile(coh, 5):.3f}; "
         f"lowest leg {worst}), required median >= {s.min_coherence:g}.",
-        f"Prior model's fit to the measured FRF: {result.physical.prior_fit_percent:.1f} % "
-        f"(required >= {s.min_prior_fit_percent:g} %).",
     ]
     if not med >= s.min_coherence:
         more = min(1.0, 2 * s.current_fraction)
@@ -144,11 +148,20 @@ def identify_step(ctx, s: Settings) -> None:
             f"(--id-duration {2 * s.duration_s:g}); look for noise, a loose sensor or "
             "rattling joints on that leg",
         )
-    if not result.physical.prior_fit_percent >= s.min_prior_fit_percent:
+    platform = load_platform(ctx.platform)
+    result = identify(
+        [str(run.log)], platform, platform.damping_n_s_per_m[s.damping], min_coherence=0.0
+    )
+    prior_fit = float(result.physical.prior_fit_percent)
+    ctx.figures["prior_fit_percent"] = prior_fit
+    ctx.lines.append(
+        f"Prior model's fit to the measured FRF: {prior_fit:.1f} % "
+        f"(required >= {s.min_prior_fit_percent:g} %)."
+    )
+    if not prior_fit >= s.min_prior_fit_percent:
         raise StopError(
             f"the rig's response is far from the prior model: the prior platform fits the "
-            f"measured FRF to {result.physical.prior_fit_percent:.1f} % < "
-            f"{s.min_prior_fit_percent:g} %",
+            f"measured FRF to {prior_fit:.1f} % < {s.min_prior_fit_percent:g} %",
             "check the wiring (leg order, signs), the payload and the platform file before "
             "identifying again",
         )

@@ -72,13 +72,9 @@ def section_lines(checked: list[tuple[Check, bool]], simulated: bool) -> list[st
     lines = ["```", format_table([r for r, _ in checked]), "```", ""]
     warned = [r for r, stops in checked if not stops and r.status == FIX]
     if warned:
-        why = (
-            "a simulated rig runs free (no deadline)"
-            if simulated
-            else "not needed by this run config"
-        )
+        why = "a simulated rig runs free, with no deadline" if simulated else "this run needs none"
         lines.append(
-            "Not blocking here (" + why + "): " + "; ".join(f"{r.name} ({r.fix})" for r in warned)
+            f"Not blocking here, as {why}: " + "; ".join(f"{r.name}: {r.fix}" for r in warned)
         )
     return lines
 

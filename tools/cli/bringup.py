@@ -33,6 +33,7 @@ def _bringup(args: argparse.Namespace) -> int:
             base_rms_mps2=args.id_base_rms,
             min_coherence=args.min_coherence,
             min_prior_fit_percent=args.min_prior_fit,
+            mode=args.id_mode,
         ),
         arm=arming.Settings(
             scales=args.scales, test_s=args.arm_test_s, tolerance_db=args.arm_tolerance_db
@@ -65,6 +66,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=df.ID_CURRENT_FRACTION,
         help="peak test current of the identification, as a fraction of the limit",
+    )
+    p.add_argument(
+        "--id-mode",
+        choices=("open_loop", "closed_loop"),
+        default="open_loop",
+        help="identification with the controller off, or with the run config's controller on",
     )
     p.add_argument("--id-duration", type=float, default=df.ID_DURATION_S, help="test time, s")
     p.add_argument(
