@@ -77,14 +77,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     f.add_argument("--freq", type=float, help="frequency, Hz (default 15)")
     f.add_argument("--duration", type=float, help="run length, s (default 10)")
     f.set_defaults(func=_fixed)
-    for q in (s, f):
+    for mode, q in (("sweep", s), ("fixed", f)):
         q.add_argument(
             "--amplitude", type=float, help="excitation amplitude, m/s^2 (default 0.5, the paper's)"
         )
         q.add_argument(
             "--out",
             metavar="DIR",
-            help="output folder (default experiment-MODE in the current directory); the "
+            help=f"output folder (default experiment-{mode} in the current directory); the "
             "files written are listed at the end",
         )
         q.add_argument(
