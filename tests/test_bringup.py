@@ -9,6 +9,7 @@ are at the shipped 5 kHz."""
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 import subprocess
@@ -151,10 +152,14 @@ def test_saturation_during_identification_stops_at_0_a(tmp_path):
     assert first_fault > 0 and np.all(ticks["current_cmd_a"][first_fault:] == 0.0)
 
 
+@pytest.mark.slow
 def test_a_failing_check_stops_before_anything_is_armed(tmp_path):
     config = rig.write_rig(tmp_path)
     data = yaml.safe_load(PLATFORM_FILE.read_text())
     data["requirements"]["gain_margin_up_db"] = 30.0  # beyond the 20 dB the margin scan reaches
+    # the paper's weights: a smaller generalized plant, a faster synthesis; fewer draws
+    data["synthesis"]["weights"] = copy.deepcopy(data["synthesis"]["paper_weights"])
+    data["tolerances"]["samples"] = 8
     platform = tmp_path / "platform.yaml"
     platform.write_text(yaml.safe_dump(data, sort_keys=False))
     out = tmp_path / "out"
@@ -213,6 +218,24 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path):
     done = bringup(config, out, "--from", "arm")
     assert done.returncode == 2 and not out.exists()
     assert "bringup.json" in done.stderr
+    asked = subprocess.run(  # no terminal to ask and no --yes
+        [*CLI, "bringup", str(config), "--out", str(out)],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert asked.returncode == 2 and "--yes" in asked.stderr and not out.exists()
+
+
+def test_help_loads_no_heavy_module():
+    code = (
+        "import sys\nfrom hilrt.tools.cli.main import main\n"
+        "try:\n    main(['bringup', '--help'])\nexcept SystemExit:\n    pass\n"
+        "print('heavy' if {'numpy', 'scipy'} & set(sys.modules) else 'light')"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip().endswith("light") and "--from" in done.stdout
 
 
 @pytest.fixture(scope="module")
@@ -223,6 +246,7 @@ def brought_up(tmp_path_factory):
     return folder, out, bringup(config, out, "--jobs", "2", "--sweep-s", str(SWEEP_S))
 
 
+@pytest.mark.slow
 def test_bringup_arms_a_controller_whose_measured_reduction_is_its_prediction(brought_up):
     from hilrt.tools.design.margins import sweep_figures
     from hilrt.tools.design.platform import load_platform

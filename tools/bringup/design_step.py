@@ -9,6 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+SYNTHESIS_FAILURES = ("synthesis.weights", "synthesis.order")
+"""Fields of the InputErrors by which the design says it found no controller (the
+full-order loop unstable, no reduced order passing): a stop, not bad input."""
+
 
 def design_step(ctx, jobs: int | None) -> None:
     from hilrt.rt.errors import InputError
@@ -24,7 +28,9 @@ def design_step(ctx, jobs: int | None) -> None:
         d = design(
             platform, rate_hz=ctx.base.rate_hz, progress=lambda m: ctx.say(m.strip()), runner=runner
         )
-    except InputError as exc:  # the synthesis found no controller for this platform
+    except InputError as exc:
+        if exc.field not in SYNTHESIS_FAILURES:
+            raise
         ctx.lines.append(f"The synthesis failed: {exc}")
         raise StopError(
             f"no controller: {exc}",

@@ -130,6 +130,19 @@ def check_options(o: Options) -> None:
         raise InputError(o.platform, None, "platform file not found")
 
 
+def check_platform(path: Path) -> None:
+    """The prior platform file parses as the design reads it: platform, synthesis settings,
+    requirements and tolerances (InputError naming the file and field)."""
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
+    from hilrt.tools.design.margins import parse_requirements, parse_tolerances
+    from hilrt.tools.design.platform import parse_platform
+    from hilrt.tools.design.synthesis import parse_settings
+
+    data = load_yaml_mapping(path)
+    for parse in (parse_platform, parse_settings, parse_requirements, parse_tolerances):
+        parse(data, str(path))
+
+
 def bringup(
     run_config: str | Path,
     out: str | Path,
@@ -142,7 +155,6 @@ def bringup(
     stopped (the report says why), InputError for bad input (nothing run or written)."""
     from hilrt.tools.bringup.report import write_report, write_section
     from hilrt.tools.bringup.runs import load_base
-    from hilrt.tools.design.platform import load_platform
 
     if from_step is not None and from_step not in STEP_NAMES:
         raise InputError(
@@ -153,7 +165,7 @@ def bringup(
     if interactive and not sys.stdin.isatty():
         raise InputError(None, "--yes", "needed when stdin is not a terminal (no one to ask)")
     base = load_base(run_config)
-    load_platform(o.platform)
+    check_platform(o.platform)
     out = Path(out).resolve()
     state = load_state(out, str(base.path)) if (out / "bringup.json").is_file() else None
     first = STEP_NAMES.index(from_step) if from_step else 0
