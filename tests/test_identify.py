@@ -122,6 +122,18 @@ def test_round_trip_recovers_the_perturbed_rig(logs, mode, tmp_path):
         assert (out / f"{name}.png").stat().st_size > 10_000
 
 
+def test_no_check_skips_the_controller_check(logs, tmp_path):
+    """--no-check: the identification as without it, the report says the check was skipped."""
+    out = tmp_path / "out"
+    done = identify_cli(str(logs["open_loop"]), "--out", str(out), "--no-check")
+    assert done.returncode == 0, done.stderr
+    report = (out / "report.md").read_text()
+    assert "skipped (--no-check)" in report and "skipped (--no-check)" in done.stdout
+    assert "(the identified plant and tolerance set)" not in report
+    assert "sampled closed loop" not in report
+    assert load_platform(out / "identified_platform.yaml").leg_stiffnesses.shape == (6,)
+
+
 def dc_compliance(plant) -> np.ndarray:
     """Static leg stroke per commanded leg force (6x6, m/N) of a continuous plant."""
     from hilrt.rt.core.sampled import FORCE_SLICE

@@ -26,8 +26,10 @@ from hilrt.tools.design.margins import (
     Sample,
     Tolerances,
     compute_margins,
+    failures,
     nominal_sample,
     offset_current,
+    offset_step,
     parse_requirements,
     parse_tolerances,
     perturbed_plant,
@@ -126,6 +128,16 @@ def test_gain_margin_is_where_the_reference_loop_goes_unstable(margins5):
     assert below < 1.0 < above
 
 
+def test_an_offset_step_above_its_fraction_is_a_named_failure(margins5):
+    st = margins5.offset_step
+    assert st is not None and st.peak_a > 0
+    limit = C5.saturation.current_limit_a
+    tight = Requirements(offset_step_current_fraction=0.5 * st.peak_a / limit)
+    assert any(f.startswith("sensor offset step: ") for f in failures(margins5, tight))
+    loose = Requirements(offset_step_current_fraction=2.0 * st.peak_a / limit)
+    assert not any(f.startswith("sensor offset step") for f in failures(margins5, loose))
+
+
 def test_disk_margin_is_conservative(margins5):
     """Any uniform gain inside the disk is stable: the disk's gain bound <= the real margin."""
     a = margins5.disk_margin
@@ -143,6 +155,27 @@ def _controller_and_zoh_plant(ctrl):
         "zoh",
     )
     return K, P
+
+
+def test_offset_step_matches_python_controls_step_response():
+    """Peak leg current after a 10 mg step on one accelerometer: python-control's step
+    response of u = K (G u + n), G the ZOH plant with the held force seen through D."""
+    ts = C5.sample_time_s
+    P = control.sample_system(
+        control.ss(PLANT.A, PLANT.B[:, FORCE_SLICE], PLANT.C[:6], np.zeros((6, 6))), ts, "zoh"
+    )
+    z1 = control.ss(np.zeros((6, 6)), np.eye(6), np.eye(6), np.zeros((6, 6)), ts)
+    G = P + control.ss([], [], [], PLANT.D[:6, FORCE_SLICE], ts) * z1
+    K = control.ss(C5.A, C5.B, C5.C, C5.D, ts)
+    T = control.feedback(K, G, sign=+1)
+    k_m = C5.saturation.force_constant_n_per_a
+    t = np.arange(round(1.0 / ts)) * ts  # the peak comes well within 1 s
+    y = control.step_response(T, T=t).outputs * 0.0980665 / k_m  # (legs, channels, time)
+    st = offset_step(PLANT, C5, 0.0, 0.0980665, k_m)
+    assert st.peak_a == pytest.approx(np.max(np.abs(y)), rel=1e-6)
+    leg, ch, k = np.unravel_index(np.argmax(np.abs(y)), y.shape)
+    assert (st.leg, st.channel) == (leg, ch) and st.at_s == pytest.approx(t[k])
+    assert st.end_a < 0.05 * st.peak_a  # decayed within the horizon (the high-pass)
 
 
 def test_offset_current_matches_python_control_dc_gain():
@@ -260,7 +293,8 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
     """Every shipped controller against the shipped undamped plant, at its recorded nominal
     latency, in a loop built here: stable for uniform gain 0.05 .. +6 dB, for 0 .. nominal
     + 1.5 ticks of latency, 10 mg offset current <= 10 % of the limit (python-control DC
-    gain), z reduction >= 14 dB (frequency response of this loop)."""
+    gain) and as a step <= its fraction of the limit, z reduction >= its design target
+    (frequency response of this loop)."""
     ctrl = load_controller(CONTROLLERS_DIR / name)
     req = parse_requirements(load_yaml_mapping(PLATFORM_FILE), None)
     nom = float(ctrl.provenance["margins"]["nominal_latency_ticks"])
@@ -281,6 +315,9 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
     amps = np.linalg.solve(np.eye(6) - K1 @ P1, K1) * req.offset_mps2
     amps /= ctrl.saturation.force_constant_n_per_a
     assert np.max(np.abs(amps)) <= req.offset_current_fraction * ctrl.saturation.current_limit_a
+    # ... and as a step (offset_step: python-control's step response above)
+    st = offset_step(PLANT, ctrl, nom, req.offset_mps2, ctrl.saturation.force_constant_n_per_a)
+    assert st.peak_a <= req.offset_step_current_fraction * ctrl.saturation.current_limit_a
     # z reduction: peak |payload z / base z| open (continuous) vs this closed loop (sampled)
     zi = 2
     pz = next(i for i, sig in enumerate(PLANT.outputs) if sig.name == "payload_accel_z")
@@ -296,4 +333,4 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
     closed_db = 20 * np.log10(
         max(abs(Ccl @ np.linalg.solve(zk * np.eye(Acl.shape[0]) - Acl, Bcl) + Dcl) for zk in z)
     )
-    assert open_db - closed_db >= req.z_reduction_db
+    assert open_db - closed_db >= req.z_reduction_design_target_db

@@ -9,6 +9,7 @@ import dataclasses
 import re
 import subprocess
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -127,6 +128,35 @@ def test_synth_refuses_missing_and_malformed_files(tmp_path):
     line = _assert_refused(hilrt("synth", str(broken), "-o", str(out / "c.yaml")), "synth")
     assert str(broken) in line and "malformed YAML" in line
     assert list(out.iterdir()) == []
+
+
+def test_synth_plant_only_writes_the_plant_files_of_the_platform(tmp_path, data):
+    """--plant-only: the two plant files of the given platform in seconds, no controller;
+    the leg-force -> stroke DC gain is E6 / k of the edited springs (python-control)."""
+    k = 5.2e4
+    platform = tmp_path / "platform.yaml"
+    platform.write_text(yaml.safe_dump(edited(data, "legs.stiffness_n_per_m", k)))
+    plants = tmp_path / "plants"
+    plants.mkdir()
+    t0 = time.monotonic()
+    proc = hilrt("synth", str(platform), "--plant-only", "--plants-dir", str(plants))
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - t0 < 60
+    assert sorted(p.name for p in plants.iterdir()) == [
+        "stewart_passive.yaml",
+        "stewart_undamped.yaml",
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plants", "platform.yaml"]
+    assert "H-infinity" not in proc.stdout and "no controller" in proc.stdout
+    for name in ("stewart_undamped.yaml", "stewart_passive.yaml"):
+        sys_ = to_statespace(plants / name)
+        names = [sys_.input_labels, sys_.output_labels]
+        forces = [i for i, n in enumerate(names[0]) if n.startswith("leg") and "force" in n]
+        strokes = [i for i, n in enumerate(names[1]) if n.startswith("leg") and "stroke" in n]
+        dc = np.asarray(sys_.dcgain())[np.ix_(strokes, forces)]
+        np.testing.assert_allclose(dc, np.eye(6) / k, atol=1e-12)
+    both = hilrt("synth", str(platform), "--plant-only", "-o", str(tmp_path / "k.yaml"))
+    _assert_refused(both, "synth", "--output: ")
 
 
 # ---------------------------------------------------------------- hilrt calibrate

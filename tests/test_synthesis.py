@@ -371,3 +371,22 @@ def test_synth_prints_gamma_and_hsvs(synth_run):
     np.testing.assert_allclose(hsv, written["hankel_singular_values"], rtol=5e-3)
     m = re.search(r"^peak leg current over the sweep: (\S+) A", proc.stdout, re.MULTILINE)
     assert float(m.group(1)) <= 0.42
+
+
+def test_weights_by_rate_replace_the_named_weights_at_that_rate_only():
+    import copy
+    from dataclasses import replace
+
+    data = copy.deepcopy(load_yaml_mapping(PLATFORM_FILE))
+    own = {"num": [1.0, 200.0], "den": [1.0, 2000.0]}
+    data["synthesis"]["weights_by_rate"] = {1000: {"Wu": own}}
+    s = parse_settings(data, "p.yaml")
+    at_1k = replace(s, rate_hz=1000.0).at_rate()
+    assert at_1k.weights["Wu"].num == (1.0, 200.0) and at_1k.weights["Wu"].den == (1.0, 2000.0)
+    assert at_1k.weights["W1"] == s.weights["W1"] and at_1k.weights["Wn"] == s.weights["Wn"]
+    assert replace(s, rate_hz=5000.0).at_rate().weights == s.weights
+    assert replace(s, rate_hz=1000.0).with_weights("paper", "p.yaml").weights_by_rate == {}
+    for bad in ({1000: {"Wx": own}}, {1000: {"Wu": {"num": [1.0], "den": [1.0, -2.0]}}}):
+        data["synthesis"]["weights_by_rate"] = bad
+        with pytest.raises(InputError, match=r"synthesis\.weights_by_rate\.1000"):
+            parse_settings(data, "p.yaml")

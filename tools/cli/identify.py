@@ -19,6 +19,7 @@ def _identify(args: argparse.Namespace) -> int:
         args.controller,
         args.settle,
         args.min_coherence,
+        check=not args.no_check,
     )
 
 
@@ -49,5 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--settle", type=float, default=1.0, help="seconds skipped after the ramp")
     p.add_argument(
         "--min-coherence", type=float, default=0.5, help="refuse below this median coherence"
+    )
+    p.add_argument(
+        "--no-check",
+        action="store_true",
+        help="skip the controller check on the identified rig (its tolerance sweep): the "
+        "report says it was skipped",
     )
     p.set_defaults(func=_identify)

@@ -21,6 +21,7 @@ def _synth(args: argparse.Namespace) -> int:
         accept_failures=args.accept_failures,
         jobs=args.jobs,
         dask=args.dask,
+        plant_only=args.plant_only,
     )
 
 
@@ -60,6 +61,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="weight set: the file's synthesis.weights (default) or synthesis.paper_weights",
     )
     p.add_argument("--no-robustness", action="store_true", help="skip the tolerance sweep (faster)")
+    p.add_argument(
+        "--plant-only",
+        action="store_true",
+        help="write only the plant files (the model of the platform, seconds), no H-infinity "
+        "design: into --plants-dir (default config/plants/)",
+    )
     p.add_argument(
         "--accept-failures",
         action="store_true",

@@ -37,8 +37,10 @@ from hilrt.tools.design.margins import (
     Requirements,
     Tolerances,
     compute_margins,
+    offset_step,
     parse_requirements,
     parse_tolerances,
+    sweep_figures,
 )
 from hilrt.tools.design.parallel import Runner
 from hilrt.tools.design.platform import Platform, parse_platform
@@ -65,6 +67,10 @@ from hilrt.tools.design.synthesis import (
 STIFF_FACTOR = 100.0
 """Modes of the full-order K faster than this times the Nyquist rate (time constants below
 1 % of a period) are residualized before the full-order checks."""
+CURRENT_SEARCH_ORDERS = 3
+"""Orders above the first that passes the structural checks tried for the leg-current
+requirements (sweep peak, offset step) before that first one is taken (and the margins
+then name the requirement it misses)."""
 MAX_PEAK_DEVIATION_DB = 1.0
 """Reduced vs full-order controller: peak magnification per axis may differ by at most this."""
 
@@ -97,8 +103,69 @@ class Design:
     tolerances: Tolerances
 
 
+def _plants(platform: Platform, src: str, platform_sha: str):
+    """The undamped and passive plant files of ``platform`` and their texts."""
+    prov = {
+        "platform_file": Path(src).name,
+        "platform_sha256": platform_sha,
+        "hilrt_version": hilrt_version(),
+    }
+    plants = {k: build_plant(platform, k, prov) for k in ("undamped", "passive")}
+    return plants, {k: dump_plant(p) for k, p in plants.items()}
+
+
+def plant_design(platform_path: str | Path) -> dict[str, str]:
+    """The plant files' texts of a platform file ({'undamped': ..., 'passive': ...}), no
+    synthesis: the model of :func:`design` alone. Writes nothing."""
+    src = str(platform_path)
+    platform = parse_platform(load_yaml_mapping(platform_path), src)
+    return _plants(platform, src, file_sha256(platform_path))[1]
+
+
+def write_plants(plant_texts: dict[str, str], plants_dir: str | Path) -> list[Path]:
+    """Write the plant files (stewart_<damping>.yaml), each atomically."""
+    written = []
+    for k, text in plant_texts.items():
+        path = Path(plants_dir) / f"stewart_{k}.yaml"
+        atomic_write_text(path, text)
+        written.append(path)
+    return written
+
+
 def _hash_text(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _final(matrices, sens, ts: float, platform: Platform) -> ControllerFile:
+    """The controller file of discrete (A, B, C, D) for calibrated readings: each reading
+    divided by its accelerometer sensitivity, the platform's saturation."""
+    Ad, Bd, Cd, Dd = matrices
+    return ControllerFile(
+        Ad,
+        Bd / sens,
+        Cd,
+        Dd / sens,
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        sample_time_s=ts,
+        saturation=Saturation(platform.current_limit_a, platform.force_constant_n_per_a),
+    )
+
+
+def _current_miss(plant, ctrl, settings, req: Requirements, km: float) -> str | None:
+    """The leg-current requirements one reduced order can be judged on at once, at the
+    nominal latency: the sweep's nominal peak and a sensor offset step. The reason it
+    misses one, or None."""
+    limit = ctrl.saturation.current_limit_a
+    _, rho, current = sweep_figures(plant, ctrl, settings.band_hz, settings.latency_ticks)
+    if rho >= 1.0:
+        return "the sampled loop is unstable"
+    if current > req.peak_current_nominal_fraction * limit:
+        return f"peak leg current {current:.3f} A in the sweep"
+    step = offset_step(plant, ctrl, settings.latency_ticks, req.offset_mps2, km)
+    if step.peak_a > req.offset_step_current_fraction * limit:
+        return f"sensor offset step {step.peak_a:.3f} A"
+    return None
 
 
 def _check_reduced(plant, design_plant, red: Reduction, ts, settings, full: LoopFigures):
@@ -170,15 +237,10 @@ def design(
         check_rate(settings.rate_hz, settings.band_hz, src, "synthesis.rate_hz")
     if order is not None:
         settings = replace(settings, order=order)
+    settings = settings.at_rate()
     ts = 1.0 / settings.rate_hz
     platform_sha = file_sha256(platform_path)
-    prov = {
-        "platform_file": Path(src).name,
-        "platform_sha256": platform_sha,
-        "hilrt_version": hilrt_version(),
-    }
-    plants = {k: build_plant(platform, k, prov) for k in ("undamped", "passive")}
-    plant_texts = {k: dump_plant(p) for k, p in plants.items()}
+    plants, plant_texts = _plants(platform, src, platform_sha)
     undamped = plants["undamped"]
     # platform/3 accelerometer sensitivities are a calibration: the controller divides each
     # reading by s_i, so the synthesis and its checks before that see calibrated readings.
@@ -224,7 +286,11 @@ def design(
     t1 = time.monotonic()
     progress("Order reduction (Hankel singular values, balanced truncation) and checks ...")
     reasons = {}
+    km = platform.force_constant_n_per_a
+    chosen = None  # (red, result) of the order taken
     for r in candidates:
+        if chosen is not None and r > chosen[0].order + CURRENT_SEARCH_ORDERS:
+            break
         try:
             red = reduce_controller(K, r, fast_limit)
         except (ValueError, ArithmeticError) as exc:
@@ -234,8 +300,18 @@ def design(
         if isinstance(result, str):
             reasons[r] = result
             continue
-        (Ad, Bd, Cd, Dd), red_fig, disc_fig = result
-        break
+        miss = _current_miss(
+            undamped, _final(result[0], sens, ts, platform), settings, requirements, km
+        )
+        if chosen is None:
+            chosen = (red, result)
+        if miss is None:
+            chosen = (red, result)
+            break
+        reasons[r] = miss
+        progress(f"  order {r}: {miss}")
+    if chosen is not None:
+        red, ((Ad, Bd, Cd, Dd), red_fig, disc_fig) = chosen
     else:
         last = max(reasons) if reasons else None
         where = "--order" if order is not None else "synthesis.order"
@@ -246,23 +322,13 @@ def design(
         )
     progress(f"  order {red.order} of {K.nstates} ({time.monotonic() - t1:.1f} s)")
 
-    km = platform.force_constant_n_per_a
     figures = {}
     for k, p in plants.items():
         figures[k] = vertical_figures(p, None, settings.band_hz)
     figures.update(hinf_full=full_fig, hinf=red_fig, hinf_discrete=disc_fig)
     t2 = time.monotonic()
     progress("Margins on the sampled loop" + (" and tolerance sweep ..." if robustness else " ..."))
-    final = ControllerFile(
-        Ad,
-        Bd / sens,
-        Cd,
-        Dd / sens,
-        CONTROLLER_INPUTS,
-        CONTROLLER_OUTPUTS,
-        sample_time_s=ts,
-        saturation=Saturation(platform.current_limit_a, km),
-    )
+    final = _final((Ad, Bd, Cd, Dd), sens, ts, platform)
     margins = compute_margins(
         undamped,
         final,
@@ -365,11 +431,7 @@ def write_design(
         prov = dict(d.controller.provenance, requirements_overridden=list(d.margins.failures))
         d.controller = dataclasses.replace(d.controller, provenance=prov)
         d.controller_text = dump_controller(d.controller)
-    written = []
-    for k, text in d.plant_texts.items():
-        path = Path(plants_dir) / f"stewart_{k}.yaml"
-        atomic_write_text(path, text)
-        written.append(path)
+    written = write_plants(d.plant_texts, plants_dir)
     atomic_write_text(controller_path, d.controller_text)
     written.append(Path(controller_path))
     return written

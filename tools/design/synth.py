@@ -20,6 +20,19 @@ def _progress(msg: str) -> None:
     print(msg, flush=True)
 
 
+def _plants_only(platform, plants_dir, output, t0: float) -> int:
+    """`hilrt synth --plant-only`: the plant files of ``platform``, nothing else."""
+    from hilrt.tools.design.pipeline import plant_design, write_plants
+
+    if output is not None:
+        raise InputError(None, "--output", "writes a controller: not with --plant-only")
+    texts = plant_design(platform)
+    for path in write_plants(texts, Path(plants_dir) if plants_dir else PLANTS_DIR):
+        print(f"wrote {path}")
+    print(f"done in {time.monotonic() - t0:.1f} s (plant files only, no controller)")
+    return 0
+
+
 def synth(
     platform: str | Path = PLATFORM_FILE,
     *,
@@ -32,19 +45,24 @@ def synth(
     accept_failures: bool = False,
     jobs: int | None = None,
     dask: str | None = None,
+    plant_only: bool = False,
 ) -> int:
     """`hilrt synth`: design from ``platform``, print the figures beside the paper's and
     write the controller (``output``, default config/controllers/NAME.yaml) and the plant
     files (``plants_dir``, default config/plants/, or beside ``output`` when given).
     ``weights``: 'file' or 'paper'; ``robustness``: run the tolerance sweep; exit 1 and
     write nothing when a requirement is missed, unless ``accept_failures``. The tolerance
-    sweep runs on ``jobs`` processes (None: every core) or the Dask scheduler ``dask``."""
+    sweep runs on ``jobs`` processes (None: every core) or the Dask scheduler ``dask``.
+    ``plant_only``: write just the plant files (``plants_dir``, default config/plants/),
+    no synthesis."""
     from hilrt.tools.design.margins import table
     from hilrt.tools.design.parallel import Runner, check_jobs
 
     if order is not None and order < 1:
         raise InputError(None, "--order", f"must be a positive integer, got {order}")
     t0 = time.monotonic()
+    if plant_only:
+        return _plants_only(platform, plants_dir, output, t0)
     d = design(
         platform,
         rate_hz=rate_hz,

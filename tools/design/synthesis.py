@@ -107,6 +107,14 @@ class SynthesisSettings:
     gain_backoff: dict[float, float] = field(default_factory=dict)
     """Divisor of the final controller's output, by loop rate in Hz (1 if absent): trades
     z reduction for gain, latency and disk margin at a known, uniform rate."""
+    weights_by_rate: dict[float, dict[str, Weight]] = field(default_factory=dict)
+    """Weights that replace those of ``weights`` at one loop rate (Hz), by name."""
+
+    def at_rate(self) -> SynthesisSettings:
+        """The settings with ``weights_by_rate`` of ``rate_hz`` in ``weights`` (the file's
+        set only; the paper's set has none)."""
+        own = self.weights_by_rate.get(float(self.rate_hz))
+        return replace(self, weights={**self.weights, **own}) if own else self
 
     @property
     def backoff(self) -> float:
@@ -143,6 +151,7 @@ class SynthesisSettings:
             disturbance="wrench",
             sensor_high_pass_hz=None,
             gain_backoff={},
+            weights_by_rate={},
             design_for_latency=False,
         )
 
@@ -154,33 +163,46 @@ class SynthesisSettings:
         return w
 
 
+def _parse_weight(w, source: str | None, at: str) -> Weight:
+    """One SISO weight {num, den}: finite, stable, biproper with a non-zero HF gain."""
+    if not isinstance(w, Mapping):
+        raise InputError(source, at, "needs {num: [...], den: [...]}")
+    try:
+        num = tuple(float(v) for v in w.get("num"))
+        den = tuple(float(v) for v in w.get("den"))
+    except (TypeError, ValueError):
+        raise InputError(source, at, "num and den must be lists of numbers") from None
+    if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
+        raise InputError(source, at, "num/den must be finite with a non-zero leading den")
+    if len(num) > len(den):
+        raise InputError(source, at, "must be proper (num degree <= den degree)")
+    if np.any(np.roots(den).real >= 0):
+        raise InputError(source, at, "weight must be stable (den roots in the left half)")
+    if len(num) != len(den) or num[0] == 0:
+        raise InputError(
+            source, at, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
+        )
+    return Weight(num, den)
+
+
 def _parse_weights(wsec, source: str | None, where: str) -> tuple[dict[str, Weight], float]:
     """W1, Wu, Wn (SISO rational, times I6) and the scalar Wd of one weight set."""
     if not isinstance(wsec, Mapping):
         raise InputError(source, where, "missing mapping of W1, Wu, Wn, Wd")
-    weights = {}
-    for name in WEIGHT_NAMES:
-        at = f"{where}.{name}"
-        w = wsec.get(name)
-        if not isinstance(w, Mapping):
-            raise InputError(source, at, "needs {num: [...], den: [...]}")
-        try:
-            num = tuple(float(v) for v in w.get("num"))
-            den = tuple(float(v) for v in w.get("den"))
-        except (TypeError, ValueError):
-            raise InputError(source, at, "num and den must be lists of numbers") from None
-        if not num or not den or not all(map(math.isfinite, num + den)) or den[0] == 0:
-            raise InputError(source, at, "num/den must be finite with a non-zero leading den")
-        if len(num) > len(den):
-            raise InputError(source, at, "must be proper (num degree <= den degree)")
-        if np.any(np.roots(den).real >= 0):
-            raise InputError(source, at, "weight must be stable (den roots in the left half)")
-        if len(num) != len(den) or num[0] == 0:
-            raise InputError(
-                source, at, "needs a non-zero high-frequency gain (hinfsyn's rank conditions)"
-            )
-        weights[name] = Weight(num, den)
+    weights = {
+        name: _parse_weight(wsec.get(name), source, f"{where}.{name}") for name in WEIGHT_NAMES
+    }
     return weights, positive(wsec.get("Wd", 1.0), source, f"{where}.Wd")
+
+
+def _weights_by_rate(sec, source: str | None) -> dict[float, dict[str, Weight]]:
+    """``weights_by_rate``: {rate_hz: {W1 | Wu | Wn: {num, den}, ...}}."""
+    out = {}
+    for rr, v, where in _rate_items(sec, "weights_by_rate", source, "a mapping of W1, Wu, Wn"):
+        if not isinstance(v, Mapping) or not v or not set(v) <= set(WEIGHT_NAMES):
+            raise InputError(source, where, f"needs rate > 0 and some of {', '.join(WEIGHT_NAMES)}")
+        out[rr] = {k: _parse_weight(w, source, f"{where}.{k}") for k, w in v.items()}
+    return out
 
 
 def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> SynthesisSettings:
@@ -203,6 +225,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
     latency = _by_rate(sec, "actuation_latency_ticks", source, 0.0, 10.0)
     window = _windows_by_rate(sec, latency, source)
     backoff = _by_rate(sec, "gain_backoff", source, 1.0, 100.0)
+    by_rate = _weights_by_rate(sec, source)
     band = sec.get("band_hz", [5.0, 100.0])
     if not isinstance(band, list) or len(band) != 2:
         raise InputError(source, "synthesis.band_hz", f"must be [low, high] in Hz, got {band!r}")
@@ -232,6 +255,7 @@ def parse_settings(platform_data: Mapping[str, Any], source: str | None) -> Synt
         actuation_latency_ticks=latency,
         actuation_latency_window_ticks=window,
         gain_backoff=backoff,
+        weights_by_rate=by_rate,
     )
 
 

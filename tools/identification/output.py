@@ -593,8 +593,11 @@ def run(
     controller: str | Path | None,
     settle_s: float,
     min_coherence: float,
+    check: bool = True,
 ) -> int:
-    """`hilrt identify`: estimate, fit, write everything into ``out``; print the summary."""
+    """`hilrt identify`: estimate, fit, write everything into ``out``; print the summary.
+    ``check``: run the controller check on the identified rig (else the report says it was
+    skipped)."""
     from hilrt.tools.identification.identify import identify
 
     if damping not in DAMPING_CONFIGS:
@@ -616,13 +619,14 @@ def run(
     entries = tolerance_entries(result, load_yaml_mapping(platform_path), platform_path, damping)
     paths = write_outputs(result, platform, platform_path, damping, out, entries)
     ctrl = Path(controller) if controller else Path(result.records[0].controller_path)
-    check = (
-        controller_check(ctrl, paths)
-        if ctrl.is_file()
-        else [f"controller file {ctrl} not found: no check"]
-    )
+    if not check:
+        lines = [f"controller check of `{ctrl.name}` skipped (--no-check)"]
+    elif ctrl.is_file():
+        lines = controller_check(ctrl, paths)
+    else:
+        lines = [f"controller file {ctrl} not found: no check"]
     paths["report"] = out / "report.md"
-    atomic_write_text(paths["report"], report_md(result, paths, check, entries))
+    atomic_write_text(paths["report"], report_md(result, paths, lines, entries))
     ph = result.physical
     p, s = ph.params, ph.std
     km, km_std = k_m_per_leg(result)
@@ -645,7 +649,7 @@ def run(
         f"fit: physical {ph.fit_percent:.1f} % (prior {ph.prior_fit_percent:.1f} %), "
         f"black box order {result.blackbox.order} {result.blackbox.fit_percent:.1f} %"
     )
-    for line in check:
+    for line in lines:
         print(line)
     print(f"report: {paths['report']}")
     return 0
