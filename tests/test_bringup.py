@@ -279,3 +279,45 @@ def test_bringup_arms_a_controller_whose_measured_reduction_is_its_prediction(br
     assert_logs_end_at_0_a(out)
     for png in ("arm/transmissibility.png", "verify/sweeps.png"):
         assert (out / png).stat().st_size > 10_000
+
+
+def test_sensor_verdicts_name_stuck_saturated_and_out_of_spec_channels():
+    from hilrt.rt.formats.logschema import ALL_VALID_MASK
+    from hilrt.tools.bringup.sensors import Spec, channel_stats, judge
+
+    rng = np.random.default_rng(0)
+    n = 2000
+    ticks = np.zeros(
+        n,
+        dtype=[
+            ("leg_accel_mps2", "f8", 6),
+            ("payload_accel_mps2", "f8", 3),
+            ("base_accel_mps2", "f8", 3),
+            ("valid_mask", "u8"),
+        ],
+    )
+    for name, k in (("leg_accel_mps2", 6), ("payload_accel_mps2", 3), ("base_accel_mps2", 3)):
+        ticks[name] = rng.normal(0.0, 0.002, (n, k))
+    ticks["valid_mask"] = ALL_VALID_MASK
+    ticks["leg_accel_mps2"][:, 1] = 0.0123  # stuck: never changes
+    ticks["leg_accel_mps2"][100:110, 3] = 60.0  # beyond the full scale
+    ticks["leg_accel_mps2"][:, 5] += 0.8  # offset beyond the calibration bound
+    ticks["valid_mask"][5] &= ~np.uint64(1 << 0)  # leg 1: one invalid sample
+    spec = Spec(max_offset_mps2=0.5, max_noise_rms_mps2=0.05, full_scale_mps2=49.0)
+    chans = judge(channel_stats(ticks), spec)
+    problems = {c.label: " ".join(c.problems) for c in chans if c.problems}
+    assert set(problems) == {"leg 1", "leg 2", "leg 4", "leg 6"}
+    assert problems["leg 1"].startswith("dead: 1 samples")
+    assert problems["leg 2"].startswith("stuck")
+    assert "saturated" in problems["leg 4"] and "noise" in problems["leg 4"]
+    assert problems["leg 6"].startswith("offset +0.8")
+    assert chans[5].offset_mps2 == pytest.approx(np.mean(ticks["leg_accel_mps2"][:, 5]))
+    assert chans[0].noise_rms_mps2 == pytest.approx(
+        np.std(np.delete(ticks["leg_accel_mps2"][:, 0], 5))
+    )
+    # with no channel moving (a noise-free simulation) nothing is called stuck
+    quiet = ticks.copy()
+    quiet["valid_mask"] = ALL_VALID_MASK
+    for name in ("leg_accel_mps2", "payload_accel_mps2", "base_accel_mps2"):
+        quiet[name] = 0.0
+    assert not any(c.problems for c in judge(channel_stats(quiet), spec))

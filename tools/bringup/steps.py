@@ -201,7 +201,11 @@ def bringup(
             stop, fix = exc, exc.fix
         except BaseException as exc:
             rec = StepRecord(
-                "stopped", time.monotonic() - t0, ctx.artifacts, ctx.figures, f"error: {exc}"
+                "stopped",
+                time.monotonic() - t0,
+                ctx.artifacts,
+                ctx.figures,
+                f"error: {type(exc).__name__}: {exc}",
             )
             state.steps[step.name] = rec
             write_section(out, number, step.name, step.title, rec, ctx.lines, "")
