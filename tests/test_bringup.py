@@ -321,3 +321,29 @@ def test_sensor_verdicts_name_stuck_saturated_and_out_of_spec_channels():
     for name in ("leg_accel_mps2", "payload_accel_mps2", "base_accel_mps2"):
         quiet[name] = 0.0
     assert not any(c.problems for c in judge(channel_stats(quiet), spec))
+
+
+def test_on_a_terminal_it_asks_before_driving_the_legs(tmp_path):
+    import os
+    import pty
+
+    config = rig_1khz(tmp_path)
+    out = tmp_path / "out"
+    master, slave = pty.openpty()
+    try:
+        os.write(master, b"n\n")  # the answer to the first question: no
+        done = subprocess.run(
+            [*CLI, "bringup", str(config), "--out", str(out)],
+            stdin=slave,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "drives the legs" in done.stdout and "Go on? [y/N]" in done.stdout
+    assert_stopped(done, out, "identify", 1, "declined at the prompt")
+    st = state(out)["steps"]
+    assert st["readiness"]["status"] == st["sensors"]["status"] == "done"  # asked nothing
+    assert [p.name for p in assert_logs_end_at_0_a(out)] == ["sensors.mcap"]
