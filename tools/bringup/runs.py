@@ -104,12 +104,17 @@ def set_shaker(cfg: dict[str, Any], excitation: Mapping[str, Any] | None) -> boo
 
 
 def step_config(base: Base, controller: Path | None) -> dict[str, Any]:
-    """A copy of the base config for one step: its controller, no live view, no
-    identification unless the step adds one; a simulated rig free-running."""
+    """A copy of the base config for one step: its controller, no live view, one log file,
+    no identification unless the step adds one; a simulated rig free-running."""
     cfg = copy.deepcopy(base.data)
     cfg["controller"] = str(controller) if controller is not None else None
     cfg.pop("identification", None)
     cfg["live"] = {"enabled": False}
+    log = cfg.get("log") or {}  # one file per run: no rotation; the disk guard stays
+    cfg["log"] = {
+        "enabled": True,
+        **{k: log[k] for k in ("min_free_mb", "disk_policy") if k in log},
+    }
     loop = dict(cfg.get("loop") or {})
     if base.simulated:
         loop["free_run"] = True
