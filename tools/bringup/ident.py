@@ -217,7 +217,9 @@ def change_table(rows) -> list[str]:
         "|---|---:|---:|---:|---:|---|",
     ]
     for name, prior, ident, std, unit in rows:
-        if prior != 0:
+        if unit == "m":  # a position: its shift
+            change = f"{1e3 * (ident - prior):+.2f} mm"
+        elif prior != 0:
             change = f"{100 * (ident / prior - 1):+.1f} %"
         else:
             change = f"{ident - prior:+.3g} {unit}"
