@@ -20,7 +20,7 @@ from hilrt.rt.formats.logread import read_log
 from hilrt.rt.formats.ssfile import load_controller
 from hilrt.rt.paths import CONTROLLERS_DIR, PLATFORM_FILE
 from hilrt.rt.signals import testsignal
-from hilrt.tools.design.margins import parse_tolerances
+from hilrt.tools.design.margins import parse_requirements, parse_tolerances
 from hilrt.tools.design.platform import load_platform
 from hilrt.tools.identification.tolerances import ROUND_TRIP_BOUND
 
@@ -267,7 +267,13 @@ def test_redesign_on_the_identified_rig_predicts_the_true_rig(logs, tmp_path):
         for ln in check.stderr.splitlines()
         if "requirement missed" in ln
     }
-    near = any(abs(a - b) < tol_db for a, b in ((z, 14.0), (p5, 12.8), (gm, 6.0)))
+    req = parse_requirements(yaml.safe_load(PLATFORM_FILE.read_text()), "prior")
+    targets = (
+        (z, req.z_reduction_design_target_db),
+        (p5, req.z_reduction_p5_design_target_db),
+        (gm, req.gain_margin_up_db),
+    )
+    near = any(abs(a - b) < tol_db for a, b in targets)
     if not near:  # same verdict per requirement, predicted and found
         assert missed == {f.split(":")[0] for f in predicted["failures"]}, check.stderr
     assert check.returncode == (1 if missed else 0)
