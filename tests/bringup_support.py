@@ -26,22 +26,25 @@ BIAS_MPS2 = [0.03, -0.02, 0.05, -0.04, 0.01, 0.02, 0.0, 0.0, 0.0]
 NOISE = {"legs_rms_mps2": 0.002, "payload_rms_mps2": 0.002, "base_rms_mps2": 0.002}
 
 
-def truth():
+def truth(k_m_factors=K_M_FACTORS):
     """(prior platform, the rig's true RigParameters)."""
     platform = load_platform(PLATFORM_FILE)
     return platform, RigParameters(
         platform.leg_stiffness_n_per_m * STIFFNESS_FACTORS,
         platform.damping_n_s_per_m["undamped"],
         np.array(platform.payload_com_m) + COM_SHIFT_M,
-        K_M_FACTORS.copy(),
+        np.array(k_m_factors, dtype=float),
         SENSITIVITY.copy(),
     )
 
 
-def write_rig(folder: Path, *, driver: dict[str, Any] | None = None, **top) -> Path:
+def write_rig(
+    folder: Path, *, driver: dict[str, Any] | None = None, k_m_factors=K_M_FACTORS, **top
+) -> Path:
     """The rig's plant and run config in ``folder``; the run config's path. ``driver``
-    keys replace the sim driver's (faults, sensor_noise, ...), ``top`` the config's."""
-    platform, rig = truth()
+    keys replace the sim driver's (faults, sensor_noise, ...), ``top`` the config's;
+    ``k_m_factors`` each leg's applied force over the platform file's k_M."""
+    platform, rig = truth(k_m_factors)
     save_plant(
         rig_plant(platform, rig, "bringup_rig", {"test": "hilrt bringup"}), folder / "rig.yaml"
     )

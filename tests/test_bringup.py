@@ -36,6 +36,7 @@ def rig_1khz(folder: Path, driver: dict | None = None, **top) -> Path:
     realism = {"accel_bias_mps2": rig.BIAS_MPS2, "actuation_latency_ticks": 0.8}
     return rig.write_rig(
         folder,
+        **({"k_m_factors": top.pop("k_m_factors")} if "k_m_factors" in top else {}),
         controller=str(CONTROLLER_1KHZ),
         loop={"rate_hz": 1000, "duration_s": None, "free_run": True},
         driver={"realism": realism, **(driver or {})},
@@ -129,6 +130,21 @@ def test_low_coherence_stops_and_says_what_to_change(tmp_path):
     assert not (out / "identify" / "result.pickle").exists()
     med = state(out)["steps"]["identify"]["figures"]["coherence_median"]
     assert med < 0.5
+    assert_logs_end_at_0_a(out)
+
+
+def test_a_rig_far_from_the_prior_model_stops_before_the_fit(tmp_path):
+    flipped = rig.K_M_FACTORS * np.array([1, -1, 1, 1, 1, 1])  # leg 2's coil wired backwards
+    config = rig_1khz(tmp_path, k_m_factors=flipped)
+    out = tmp_path / "out"
+    prepared(out, config, {"readiness": {}, "sensors": {}})
+    done = bringup(config, out, "--from", "identify")
+    report = assert_stopped(done, out, "identify", 1, "far from the prior model")
+    assert "wiring" in report
+    figures = state(out)["steps"]["identify"]["figures"]
+    assert figures["coherence_median"] >= 0.5  # well measured, just not the platform file's
+    assert figures["prior_fit_percent"] < 40.0
+    assert not (out / "identify" / "result.pickle").exists()
     assert_logs_end_at_0_a(out)
 
 
