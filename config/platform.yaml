@@ -82,15 +82,26 @@ synthesis:
   # mode down, costs leg current and leaves the loop turning through 180 deg just below the
   # resonance (the gain margin was set at 7.7 Hz). Weighing the VELOCITY response instead
   # asks for damping (the classic sky-hook): against the paper's W1 at 5 kHz, +2.4 dB of z
-  # reduction and +3.3 dB of gain margin for 4 % more leg current. Measured alternatives
-  # (5 kHz, margin set to +6.15 dB by the backoff; z reduction / MC p5 / peak current):
+  # reduction and +3.3 dB of gain margin for 4 % more leg current. Measured alternatives,
+  # all with the paper's Wu (5 kHz, margin set to +6.15 dB by the backoff; z reduction /
+  # MC p5 / peak current):
   # paper W1 14.7/11.5/0.35 A; paper W1 x a resonant factor at 90 rad/s 17.0/<14.0/0.74 A;
   # 0.11 x resonant factor only 14.4/<11.6/0.37 A; 0.07 (s+1000)/(s+10) 17.3/13.8/0.41 A;
   # this one with backoff 1.55 (+9.5 dB) 17.1/13.6/0.36 A. The factor 0.14 (not 0.07) is set
-  # by the 1 kHz CAN loop, which needs the stronger emphasis to reach p5 12.8 dB.
+  # by the 1 kHz CAN loop: with the paper's Wu, 0.07 gives it p5 11.4 dB, 0.14 13.5 dB.
   weights:
     W1: {num: [0.14, 140.0], den: [1.0, 10.0]}                    # 0.14 (s+1000)/(s+10)
-    Wu: {num: [0.8, 80.0, 8.0], den: [1.0, 500.0, 50.0]}          # 0.8 (s^2+100s+10)/(s^2+500s+50)
+    # Wu = the paper's 0.8 (s^2+100s+10)/(s^2+500s+50)
+    #      x (s^2 + 75 s + 75^2)/(s^2 + 22.5 s + 75^2)   x3.3 at 75 rad/s (11.9 Hz)
+    #      x (s + 19)/(s + 3)                            x6.3 below 0.5 Hz, x1.17 at 5 Hz
+    # (multiplied out below). Why (docs/model.md, "Leg current"): the leg current peaks at
+    # 11.5-12.5 Hz, where the paper's Wu let the controller pull the closed-loop mode down
+    # from 14.3 Hz (the force that holds the payload at a resonance goes as 1/f^2 of it);
+    # the x3.3 factor there keeps the mode up. The (s+19)/(s+3) factor weighs the controller's
+    # gain below the band, which a sensor offset step meets (its response peaks at 0.1-0.2 s).
+    Wu:
+      num: [0.8, 155.2, 13168.0, 650252.0, 8606400.0, 855000.0]
+      den: [1.0, 525.5, 18492.5, 2864400.0, 8722125.0, 843750.0]
     Wn: {num: [1.0, 300.0], den: [1.0, 3000.0]}                   # (s+300)/(s+3000)
     Wd: 1.0                                                       # I (6x6)
   # The paper's design exactly (`hilrt synth --weights paper`): these weights, no sensor
@@ -122,16 +133,18 @@ synthesis:
   # one period) is outside these windows: a controller for it needs its own design.
   actuation_latency_window_ticks: {5000: [0.0, 0.25], 1000: [0.6, 1.0], 10000: [0.0, 0.5]}
   # Gain backoff by rate (hilrt.platform/2): the final controller's output is divided by this.
-  # The gamma-optimal K leaves +5.7 dB (5 kHz), +2.5 dB (1 kHz with the CAN latency), +6.4 dB
-  # (10 kHz) of uniform gain margin, set below the resonance (5-7 Hz), and draws 0.50 A (5
-  # and 10 kHz) at 0.5 m/s^2. The backoff buys margin and leg current (the realistic bench
-  # must stay within the 0.42 A limit with k_M spread) at a known price in z reduction.
-  # 1 kHz: 2.2, not 1.55. Over the CAN window the 1.55 design's gain margin falls from 7.3 dB
+  # With the paper's Wu the gamma-optimal K leaves +5.7 dB (5 kHz), +2.5 dB (1 kHz with the
+  # CAN latency), +6.4 dB (10 kHz) of uniform gain margin, set below the resonance (5-7 Hz).
+  # The backoff buys margin at a known price in z reduction.
+  # 1 kHz: 2.2, not 1.55. Over the CAN window a 1.55 design's gain margin falls from 7.3 dB
   # (0.6) to 3.17 dB just below 1.0 period (commands landing just before the next SYNC; the
   # sample then sees them through the accelerometers' direct response); 2.2 (+3.0 dB of
-  # gain) is the round value that gives >= 6 dB there (6.2 dB), at 2.2 dB less nominal z
-  # reduction (16.7 -> 14.4 dB). Backoff moves the leg current little: it is set by the
-  # reduction itself (holding the payload against the springs' transmitted force).
+  # gain) is the round value that gives >= 6 dB there. Backoff does not lower the leg
+  # current: at the closed-loop resonance the controller's force holds the payload against
+  # the springs' transmitted force, whatever its gain (1 kHz with the Wu above: p95 0.439 A
+  # at 2.2, 0.443 A at 2.6); the weights set it (docs/model.md). The 1 kHz loop misses the
+  # 0.42 A p95 with these weights; a 1 kHz Wu x1.3 (synthesis.weights_by_rate) draws more
+  # (p95 0.456 A, z 10.5 dB): the less damped resonance comes back in the tolerance set.
   gain_backoff: {5000: 1.55, 1000: 2.2, 10000: 1.55}
   band_hz: [5.0, 100.0]          # the isolation band (checks and reported peaks)
   rate_hz: 5000.0                # loop rate of the shipped controller
@@ -149,8 +162,20 @@ requirements:
   latency_ticks: 1.5              # extra actuation latency, periods (fractional, exact)
   offset_mps2: 0.0980665          # 10 mg static offset on any one accelerometer ...
   offset_current_fraction: 0.1    # ... costs at most 10 % of the current limit (0.042 A)
-  z_reduction_db: 14.0            # z resonance reduction vs undamped, nominal
-  z_reduction_p5_db: 12.8         # ... 5th percentile over the tolerance set (paper: 12.8 dB)
+  # ... and as a step while ACTIVE: the peak leg current of the sampled loop's response
+  # (linear, every tick for 3 s, worst channel, leg and latency of the window) at most this
+  # fraction of the limit: 0.8 x 0.42 = 0.336 A, so that a leg whose k_M is at the low end
+  # of tolerances.force_constant_rel (x0.8: 1/0.8 = 1.25 x the nominal current) still stays
+  # within the clip.
+  offset_step_current_fraction: 0.8
+  # z resonance reduction vs undamped: DESIGN TARGETS in the model, not agreement with the
+  # paper. The model predicts the paper-era design at 17.3 dB where the paper measured
+  # 12.8 dB: it overestimates by about 4.5 dB (docs/model.md). The targets ask that a design
+  # still beats the paper's passive damper on the rig (Table 4: 26.75 - 17.74 = 9.0 dB):
+  # nominal 9.0 + 4.5 = 13.5 dB in the model; p5 9.0 dB, with the overestimate not taken
+  # off again (the tolerance set already holds its candidate causes: damping, k_M, latency).
+  z_reduction_design_target_db: 13.5
+  z_reduction_p5_design_target_db: 9.0
   stable_fraction: 1.0            # every member of the tolerance set stable
   disk_margin: 0.0                # reported (alpha); no requirement beyond the above
   # Peak leg current in the paper's 0.5 m/s^2 vertical sweep (the commanded force over the

@@ -112,12 +112,6 @@ def test_arming_onto_random_offsets_saturates_no_leg(runs, name):
     assert np.isin(state[arming], (CALIBRATING, ARMING, ACTIVE)).all()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the shipped controllers demand 0.6-0.85 A for a 10 mg sensor offset step (their "
-    "sensitivity to a sensor step peaks at 1-3 Hz, below the band); a runtime high-pass of "
-    "the leg readings cannot remove it without costing isolation: docs/supervisor.md",
-)
 @pytest.mark.parametrize("name", [p.stem for p in CONTROLLERS])
 def test_an_offset_step_while_active_saturates_no_leg(runs, name):
     r = runs[name]

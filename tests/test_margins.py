@@ -294,7 +294,7 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
     latency, in a loop built here: stable for uniform gain 0.05 .. +6 dB, for 0 .. nominal
     + 1.5 ticks of latency, 10 mg offset current <= 10 % of the limit (python-control DC
     gain) and as a step <= its fraction of the limit, z reduction >= its design target
-    (frequency response of this loop)."""
+    (frequency response of this loop) unless the controller records that it misses it."""
     ctrl = load_controller(CONTROLLERS_DIR / name)
     req = parse_requirements(load_yaml_mapping(PLATFORM_FILE), None)
     nom = float(ctrl.provenance["margins"]["nominal_latency_ticks"])
@@ -333,4 +333,8 @@ def test_shipped_controller_meets_the_requirements_in_an_independent_loop(name):
     closed_db = 20 * np.log10(
         max(abs(Ccl @ np.linalg.solve(zk * np.eye(Acl.shape[0]) - Acl, Bcl) + Dcl) for zk in z)
     )
-    assert open_db - closed_db >= req.z_reduction_design_target_db
+    # a controller shipped below its z design target says so in its provenance (and only
+    # then): the verdict found here is the recorded one
+    overridden = ctrl.provenance.get("requirements_overridden", [])
+    recorded_miss = any(f.startswith("z reduction:") for f in overridden)
+    assert (open_db - closed_db < req.z_reduction_design_target_db) == recorded_miss

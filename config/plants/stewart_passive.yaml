@@ -96,4 +96,4 @@ D:
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-provenance: {platform_file: platform.yaml, platform_sha256: cc0b83b219354714b45460473417c1a80db0ad4af0d9f1e689e750599b5a1af6, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7, force_constant_n_per_a: 4.95}
+provenance: {platform_file: platform.yaml, platform_sha256: ef732280ab2a34ee2586e5f7566fea3bead045967d7f3817f33c025623876243, hilrt_version: 0.1.0, damping: passive, leg_damping_n_s_per_m: 56.7, force_constant_n_per_a: 4.95}

@@ -34,9 +34,14 @@ worst value is reported with the latency where it occurs:
 * **sensor offset**: steady-state leg current (A, worst leg) when one accelerometer
   reads ``offset_mps2`` too much (worst channel), u_ss = (I - K(1) P(1))^-1 K(1) n,
   at the nominal latency.
+* **sensor offset step**: the same offset as a step while the loop runs: the peak leg
+  current (A) of the sampled loop's linear response, every tick for OFFSET_STEP_HORIZON_S,
+  worst channel and leg, the worst over the latency window's grid (no refinement); at
+  most ``offset_step_current_fraction`` of the current limit.
 * **z reduction**: peak |payload z / base z| over the band, open loop minus sampled
   closed loop, in dB (the same figure as `hilrt synth`'s "H-inf reduction"), at the
-  nominal latency.
+  nominal latency; at least ``z_reduction_design_target_db`` (a design target in the
+  model, not agreement with the paper; its p5 below: ``z_reduction_p5_design_target_db``).
 * **robustness sweep** over the platform file's ``tolerances:``: every corner of the
   seven grouped tolerances (each group at its two bounds, 128 corners) plus ``samples``
   seeded Monte Carlo draws (uniform within the bounds, every leg independent): the
