@@ -414,7 +414,7 @@ def _experiment(cwd: Path, *args: str) -> subprocess.CompletedProcess:
 # A short sweep with no resonance inside it (every maximum at an end of the range): quick,
 # and nothing for the analysis to resolve.
 QUICK_SWEEP = ("sweep", "--f0", "60", "--f1", "90", "--sweep-duration", "1.5", "--tail", "0.2")
-PROGRESS = re.compile(r"^experiment sweep: (\d+)/3 samples, \d+ s elapsed, about \d+ s left$")
+PROGRESS = re.compile(r"^experiment sweep: (\d+)/3 cases, \d+ s elapsed, about \d+ s left$")
 
 
 @needs_loop

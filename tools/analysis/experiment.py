@@ -261,7 +261,7 @@ def run_cases(
             f"simulated each, on {procs}",
             flush=True,
         )
-    return Runner(jobs, progress=progress).map(_run_case, work, f"experiment {kind}")
+    return Runner(jobs, progress=progress).map(_run_case, work, f"experiment {kind}", "cases")
 
 
 def _run_case(work: tuple[str, Case, dict[str, Any], Path, float]) -> CaseResult:

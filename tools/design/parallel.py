@@ -33,9 +33,11 @@ class Runner:
     dask_address: str | None = None
     progress: bool = False
 
-    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], label: str) -> list[Any]:
-        """[fn(x) for x in items], run as this Runner says."""
-        report = _Progress(label, len(items)) if self.progress else None
+    def map(
+        self, fn: Callable[[Any], Any], items: Sequence[Any], label: str, unit: str = "samples"
+    ) -> list[Any]:
+        """[fn(x) for x in items], run as this Runner says; progress lines count ``unit``."""
+        report = _Progress(label, len(items), unit) if self.progress else None
         if self.dask_address:
             return self._on_dask(fn, items, report)
         if self.jobs == 1 or len(items) < 2:
@@ -81,8 +83,8 @@ def _collect(results, report: _Progress | None) -> list[Any]:
 
 
 class _Progress:
-    def __init__(self, label: str, total: int):
-        self.label, self.total = label, total
+    def __init__(self, label: str, total: int, unit: str):
+        self.label, self.total, self.unit = label, total, unit
         self.t0 = time.monotonic()
         self.tty = sys.stdout.isatty()
         self.next_line = max(1, round(PROGRESS_EVERY * total))
@@ -94,7 +96,7 @@ class _Progress:
         elapsed = time.monotonic() - self.t0
         left = elapsed / done * (self.total - done)
         text = (
-            f"{self.label}: {done}/{self.total} samples, {elapsed:.0f} s elapsed, "
+            f"{self.label}: {done}/{self.total} {self.unit}, {elapsed:.0f} s elapsed, "
             f"about {left:.0f} s left"
         )
         end = "\n" if not self.tty or done == self.total else ""
