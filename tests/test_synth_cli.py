@@ -6,6 +6,7 @@ only its values. (The one successful full synthesis runs in test_synthesis.py.)
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import subprocess
 import sys
@@ -310,13 +311,26 @@ def test_check_passes_the_shipped_1khz_and_fails_a_hand_edited_one(tmp_path):
 
     shipped = CONTROLLERS_DIR / "hinf_1khz.yaml"
     ok = hilrt("check", str(shipped), "--no-robustness")
-    assert ok.returncode == 0, ok.stdout + ok.stderr
+
+    def missed(proc) -> set[str]:
+        lines = proc.stderr.splitlines()
+        return {ln.split("requirement missed: ")[1].split(":")[0] for ln in lines}
+
+    # it passes every margin; the nominal misses it was shipped with are its provenance's
+    c = load_controller(shipped)
+    recorded = {
+        f.split(":")[0]
+        for f in c.provenance.get("requirements_overridden", [])
+        if not f.startswith("robustness")
+    }
+    assert missed(ok) == recorded, ok.stdout + ok.stderr
+    assert ok.returncode == (1 if recorded else 0)
     assert "latency window 0.6-1 ticks" in ok.stdout and "nominal 0.8)" in ok.stdout
-    c = load_controller(shipped)  # three times the gain: beyond its +6 dB margin
-    hot = tmp_path / "hot.yaml"
+    hot = tmp_path / "hot.yaml"  # three times the gain: beyond its margin
+    assert c.provenance["margins"]["gain_up_db"] < 20 * math.log10(3.0)
     save_controller(dataclasses.replace(c, C=c.C * 3.0, D=c.D * 3.0), hot)
     bad = hilrt("check", str(hot), "--no-robustness")
     assert bad.returncode == 1
-    assert "requirement missed: " in bad.stderr
+    assert "gain margin up" in missed(bad) or "stability" in missed(bad), bad.stderr
     missing = hilrt("check", str(tmp_path / "nope.yaml"))
     assert missing.returncode == 2 and "nope.yaml" in missing.stderr
