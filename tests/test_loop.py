@@ -71,7 +71,7 @@ def _exact_z_peak(controller) -> tuple[float, float]:
     return float(h.max()), float(f[h.argmax()])
 
 
-def test_hinf_reduces_the_z_resonance_by_14_db(tmp_path):
+def test_hinf_reduces_the_z_resonance_by_its_design_target(tmp_path):
     """Log sweep 11-18 Hz over 35 s (0.2 Hz/s at the 14.3 Hz mode, below the 0.6 B^2 of
     docs/analysis.md) at 0.5 m/s^2, on the undamped plant: mode off vs the H-inf loop."""
     from hilrt.tools.analysis.report import analyze_log
@@ -115,7 +115,12 @@ def test_hinf_reduces_the_z_resonance_by_14_db(tmp_path):
     reduction = 20 * math.log10(peaks["off"] / peaks["active"])
     exact_reduction = 20 * math.log10(exact_off / exact_on)
     print(f"z peaks {peaks}, reduction {reduction:.2f} dB (exact {exact_reduction:.2f} dB)")
-    assert reduction >= 14.0, (reduction, peaks)  # the design requirement (platform.yaml)
+    from hilrt.rt.formats.yamlio import load_yaml_mapping
+    from hilrt.rt.paths import PLATFORM_FILE
+    from hilrt.tools.design.margins import parse_requirements
+
+    target = parse_requirements(load_yaml_mapping(PLATFORM_FILE), None)
+    assert reduction >= target.z_reduction_design_target_db, (reduction, peaks)
     assert abs(reduction - exact_reduction) < 0.7, (reduction, exact_reduction)
     for mode, exact in (("off", exact_off), ("active", exact_on)):
         assert abs(20 * math.log10(peaks[mode] / (0.5 * exact))) < 0.5, (mode, peaks[mode])
