@@ -590,7 +590,11 @@ def free_run_rows(seconds: float) -> list[tuple]:
     best = tps["default"]
     ratio = best / tps["Python tick path"]
     print(f"  default / Python tick path: {ratio:.1f}x")
-    return [("free-running ticks/s (default path)", f"{best:,.0f}", ">= 200,000", best >= 2e5)]
+    slow = tps["Python tick path"]
+    return [
+        ("free-running ticks/s (default path)", f"{best:,.0f}", ">= 500,000", best >= 5e5),
+        ("free-running ticks/s (Python tick path)", f"{slow:,.0f}", ">= 50,000", slow >= 5e4),
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
