@@ -127,7 +127,7 @@ def test_low_coherence_stops_and_says_what_to_change(tmp_path):
     done = bringup(config, out, "--from", "identify")
     report = assert_stopped(done, out, "identify", 1, "coherence too low")
     assert "--id-fraction 1" in report and "--id-duration" in report
-    assert not (out / "identify" / "result.pickle").exists()
+    assert state(out)["steps"]["identify"]["status"] != "done"  # --from fit is refused
     med = state(out)["steps"]["identify"]["figures"]["coherence_median"]
     assert med < 0.5
     assert_logs_end_at_0_a(out)
@@ -144,7 +144,7 @@ def test_a_rig_far_from_the_prior_model_stops_before_the_fit(tmp_path):
     figures = state(out)["steps"]["identify"]["figures"]
     assert figures["coherence_median"] >= 0.5  # well measured, just not the platform file's
     assert figures["prior_fit_percent"] < 40.0
-    assert not (out / "identify" / "result.pickle").exists()
+    assert state(out)["steps"]["identify"]["status"] != "done"  # --from fit is refused
     assert_logs_end_at_0_a(out)
 
 

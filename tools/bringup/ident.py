@@ -15,7 +15,6 @@ report) and one table of what changed against the prior platform.
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,11 +99,9 @@ def run_identification(ctx, s: Settings) -> tuple[runs.Run, float]:
 
 def identify_step(ctx, s: Settings) -> None:
     """Step 3 (module docstring)."""
-    from hilrt.tools.design.platform import load_platform
     from hilrt.tools.identification.identify import (
         DEFAULT_SETTLE_S,
         estimate,
-        identify,
         load_records,
     )
 
@@ -148,10 +145,7 @@ def identify_step(ctx, s: Settings) -> None:
             f"(--id-duration {2 * s.duration_s:g}); look for noise, a loose sensor or "
             "rattling joints on that leg",
         )
-    platform = load_platform(ctx.platform)
-    result = identify(
-        [str(run.log)], platform, platform.damping_n_s_per_m[s.damping], min_coherence=0.0
-    )
+    result = _identify(run.log, ctx.platform, s.damping)
     prior_fit = float(result.physical.prior_fit_percent)
     ctx.figures["prior_fit_percent"] = prior_fit
     ctx.lines.append(
@@ -165,10 +159,17 @@ def identify_step(ctx, s: Settings) -> None:
             "check the wiring (leg order, signs), the payload and the platform file before "
             "identifying again",
         )
-    cache = ctx.out / "identify" / "result.pickle"
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_bytes(pickle.dumps(result))
-    ctx.artifacts.update(log=str(run.log), result=str(cache))
+    ctx.artifacts.update(log=str(run.log))
+
+
+def _identify(log: Path, platform_path, damping: str):
+    """``hilrt identify``'s result for one identification log against the prior platform
+    (``damping`` the passive set it assumes), whatever its coherence (step 3 judges it)."""
+    from hilrt.tools.design.platform import load_platform
+    from hilrt.tools.identification.identify import identify
+
+    platform = load_platform(platform_path)
+    return identify([str(log)], platform, platform.damping_n_s_per_m[damping], min_coherence=0.0)
 
 
 def fit_step(ctx, s: Settings) -> None:
@@ -177,7 +178,9 @@ def fit_step(ctx, s: Settings) -> None:
     from hilrt.tools.design.platform import load_platform
     from hilrt.tools.identification import output
 
-    result = pickle.loads(ctx.state.artifact("identify", "result").read_bytes())
+    # the identification again from step 3's log (deterministic: the same result), so that
+    # nothing but the log is carried between the steps
+    result = _identify(ctx.state.artifact("identify", "log"), ctx.platform, s.damping)
     prior = Path(ctx.platform)
     platform = load_platform(prior)
     out = ctx.out / "identified"
