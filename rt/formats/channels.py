@@ -42,6 +42,11 @@ PLANT_OUTPUTS = (*LEG_ACCEL, *PAYLOAD_ACCEL, *LEG_STROKE)
 CONTROLLER_INPUTS = LEG_ACCEL
 CONTROLLER_OUTPUTS = LEG_FORCE
 
+PLANT_BASE_Z = PLANT_INPUTS.index(BASE_ACCEL[AXES.index("z")])
+"""Index of the plant input base_accel_z (the vertical shaker)."""
+PLANT_PAYLOAD_Z = PLANT_OUTPUTS.index(PAYLOAD_ACCEL[AXES.index("z")])
+"""Index of the plant output payload_accel_z (what the vertical reduction measures)."""
+
 # Reading channel order (see hilrt.rt.driver.interface.Reading): legs, payload, base.
 READING_CHANNELS = (*LEG_ACCEL, *PAYLOAD_ACCEL, *BASE_ACCEL)
 

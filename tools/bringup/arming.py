@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hilrt.rt.formats.channels import PLANT_BASE_Z, PLANT_PAYLOAD_Z
 from hilrt.tools.bringup import defaults as df
 from hilrt.tools.bringup import runs
 from hilrt.tools.bringup.state import EXIT_SAFETY, StopError
@@ -38,10 +39,6 @@ SEGMENT_S = 4.0
 """H1 segment length, s: 0.25 Hz resolution, a third of the undamped resonance's half-power
 bandwidth (coarser segments smear the peak and read it low)."""
 GROWTH_FACTOR = 2.0
-PAYLOAD_Z = 8
-"""Plant output payload_accel_z (rt.formats.channels.PLANT_OUTPUTS)."""
-BASE_Z = 2
-"""Plant input base_accel_z."""
 
 
 @dataclass(frozen=True)
@@ -71,9 +68,9 @@ def predicted_transmissibility(plant, controller, f_hz, latency_ticks: float) ->
     cl = closed_loop(plant, controller, delay_ticks=latency_ticks)
     H = response(
         cl.A,
-        cl.B[:, [BASE_Z]],
-        cl.C[[PAYLOAD_Z]],
-        cl.D[[PAYLOAD_Z]][:, [BASE_Z]],
+        cl.B[:, [PLANT_BASE_Z]],
+        cl.C[[PLANT_PAYLOAD_Z]],
+        cl.D[[PLANT_PAYLOAD_Z]][:, [PLANT_BASE_Z]],
         points(f_hz, controller.sample_time_s),
     )
     return H[0, 0]

@@ -80,7 +80,7 @@ import scipy.optimize
 
 from hilrt.rt.core.sampled import closed_loop, loop_at_plant_input, sampled_plant
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import LEG_FORCE, PLANT_OUTPUTS
+from hilrt.rt.formats.channels import LEG_FORCE, PLANT_BASE_Z, PLANT_OUTPUTS, PLANT_PAYLOAD_Z
 from hilrt.rt.formats.ssfile import ControllerFile, PlantFile
 from hilrt.rt.validate import finite_number
 from hilrt.tools.design.calibrate import EXCITATION_MPS2
@@ -107,8 +107,6 @@ DISK_POINTS = 600
 PEAK_POINTS = 600
 _LEG_FORCE_ROWS = tuple(range(len(PLANT_OUTPUTS), len(PLANT_OUTPUTS) + len(LEG_FORCE)))
 """The closed loop's commanded leg force outputs (rt.sampled.closed_loop)."""
-_PAYLOAD_Z = PLANT_OUTPUTS.index(next(s for s in PLANT_OUTPUTS if s.name == "payload_accel_z"))
-_BASE_Z = 2  # plant input base_accel_z
 
 
 # ---------------------------------------------------------------- requirements, tolerances
@@ -324,9 +322,15 @@ def sweep_figures(
     rho = _rho(cl.A)
     if rho >= 1.0:
         return -math.inf, rho, math.inf
-    (ol,) = _band_peaks(plant.A, plant.B, plant.C, plant.D, (_PAYLOAD_Z,), band_hz, 0.0)
+    (ol,) = _band_peaks(plant.A, plant.B, plant.C, plant.D, (PLANT_PAYLOAD_Z,), band_hz, 0.0)
     z, *forces = _band_peaks(
-        cl.A, cl.B, cl.C, cl.D, (_PAYLOAD_Z, *_LEG_FORCE_ROWS), band_hz, controller.sample_time_s
+        cl.A,
+        cl.B,
+        cl.C,
+        cl.D,
+        (PLANT_PAYLOAD_Z, *_LEG_FORCE_ROWS),
+        band_hz,
+        controller.sample_time_s,
     )
     k_m = controller.saturation.force_constant_n_per_a
     return 20 * math.log10(ol / z), rho, max(forces) * EXCITATION_MPS2 / k_m
@@ -344,11 +348,11 @@ def _band_peaks(A, B, C, D, rows, band_hz, dt_s: float) -> list[float]:
     """Peak |output row / base z| over the band for each of ``rows`` (modal form once)."""
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:  # badly conditioned: the general evaluation
-        return [peak(A, B, C, D, r, _BASE_Z, *band_hz, dt_s).gain for r in rows]
-    bm = np.linalg.solve(V, B[:, _BASE_Z])
+        return [peak(A, B, C, D, r, PLANT_BASE_Z, *band_hz, dt_s).gain for r in rows]
+    bm = np.linalg.solve(V, B[:, PLANT_BASE_Z])
     out = []
     for r in rows:
-        cm, d = C[r] @ V, D[r, _BASE_Z]
+        cm, d = C[r] @ V, D[r, PLANT_BASE_Z]
 
         def gain(f, cm=cm, d=d):
             s = points(f, dt_s)

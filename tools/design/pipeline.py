@@ -410,10 +410,10 @@ def design(
 def _vertical_mode_hz(plant: PlantFile) -> float:
     """The mode that dominates the payload z response to base z (its peak frequency)."""
     freqs = modal_frequencies_hz(plant.A)
+    from hilrt.rt.formats.channels import PLANT_BASE_Z, PLANT_PAYLOAD_Z
     from hilrt.tools.design.freqresp import peak
-    from hilrt.tools.design.synthesis import BASE_Z, PAYLOAD
 
-    pk = peak(plant.A, plant.B, plant.C, plant.D, PAYLOAD.start + 2, BASE_Z, 1.0, 200.0)
+    pk = peak(plant.A, plant.B, plant.C, plant.D, PLANT_PAYLOAD_Z, PLANT_BASE_Z, 1.0, 200.0)
     return float(freqs[np.argmin(np.abs(freqs - pk.frequency_hz))])
 
 

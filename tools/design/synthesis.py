@@ -32,7 +32,13 @@ import numpy as np
 import scipy.linalg
 
 from hilrt.rt.errors import InputError
-from hilrt.rt.formats.channels import AXES, LEG_FORCE, PLANT_INPUTS, PLANT_OUTPUTS, index_of
+from hilrt.rt.formats.channels import (
+    AXES,
+    LEG_FORCE,
+    PLANT_BASE_Z,
+    PLANT_OUTPUTS,
+    index_of,
+)
 from hilrt.rt.formats.ssfile import PlantFile
 from hilrt.rt.validate import finite_number, number, positive
 from hilrt.tools.design.freqresp import Peak, peak, peak_of, points, response
@@ -41,7 +47,7 @@ from hilrt.tools.design.stewart import jacobian
 
 WEIGHT_NAMES = ("W1", "Wu", "Wn")
 DISCRETIZATIONS = ("tustin", "zoh")
-BASE_Z = PLANT_INPUTS.index(next(s for s in PLANT_INPUTS if s.name == "base_accel_z"))
+BASE_Z = PLANT_BASE_Z
 PAYLOAD = index_of(PLANT_OUTPUTS, tuple(s for s in PLANT_OUTPUTS if s.name.startswith("payload")))
 BASE = slice(0, 3)
 WRENCH = slice(3, 9)
