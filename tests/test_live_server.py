@@ -216,6 +216,12 @@ def test_invalid_sets_and_calls_are_refused_with_a_reason_and_change_nothing(tmp
             "state",
         ]
         before = c.get_parameters(names)
+        for _ in range(600):  # the state arrives on its own ring, after the first ticks
+            if before["state"] != "unknown":
+                break
+            c.next_json(TICK, 10)
+            before = c.get_parameters(names)
+        assert before["state"] != "unknown", "the live server never heard the loop's state"
         refusals = _collect_refusals(c)
         assert len(refusals) >= 15
         for service, req, why, reason in refusals:

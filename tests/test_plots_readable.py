@@ -207,6 +207,7 @@ def test_experiment_plots(saved, tmp_path, monkeypatch):
     monkeypatch.setattr(experiment, "run_loop", fake_run_loop)
     out = tmp_path / "exp"
     args = ["experiment", "sweep", "--f0", "5", "--f1", "40", "--sweep-duration", "20"]
+    args += ["--jobs", "1"]  # in this process: the replaced loop is this process's
     assert main([*args, "--out", str(out)]) == 0
     _assert_readable(
         saved,
