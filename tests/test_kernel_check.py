@@ -100,20 +100,6 @@ def test_known_answer_passes_the_true_source_and_refuses_a_wrong_amplifier(tmp_p
     kernel.load(kernel.module_path())  # this process's kernel back for later tests
 
 
-@needs_cc
-def test_a_fault_only_in_the_fused_tick_is_refused(tmp_path):
-    text = SOURCE.read_text()
-    assert text.count(FUSED_GATE) == 1  # the line this test changes
-    wrong = kernel.load(_build(tmp_path, text.replace(FUSED_GATE, "current, 1.0, f[F_INVKM]"), "w"))
-    assert wrong is not None, kernel.unavailable_reason
-    cf, amp = _run_amplifier()
-    why = kernel_check.known_answer(wrong, cf, amp, PERIOD_NS)
-    assert why is not None and why.startswith("fused tick"), why
-    reference = kernel_check.reference_controller(PERIOD_NS * 1e-9)
-    assert kernel_check.known_answer(wrong, *reference, PERIOD_NS) is not None
-    kernel.load(kernel.module_path())
-
-
 BATCH_OFFSETS = (
     "as the Python tick */\n            for (c = 0; c < N_LEGS; c++) v[c] = v[c] - off[c];"
 )
@@ -124,21 +110,22 @@ BATCH_SAT_STOP = "if (sat) { reason = R_SATURATED; j++; goto out; }"
 
 @needs_cc
 @pytest.mark.parametrize(
-    ("line", "wrong_line"),
+    ("line", "wrong_line", "path"),
     [
-        (BATCH_OFFSETS, BATCH_OFFSETS.replace("- off", "+ off")),
-        (BATCH_SAT_STOP, "(void)sat;"),
+        (FUSED_GATE, "current, 1.0, f[F_INVKM]", "fused tick"),
+        (BATCH_OFFSETS, BATCH_OFFSETS.replace("- off", "+ off"), "batch"),
+        (BATCH_SAT_STOP, "(void)sat;", "batch"),
     ],
-    ids=["offsets-added", "no-stop-at-saturation"],
+    ids=["fused-scale-ignored", "batch-offsets-added", "batch-no-stop-at-saturation"],
 )
-def test_a_fault_only_in_the_batch_kernel_is_refused(tmp_path, line, wrong_line):
+def test_a_fault_only_in_one_compiled_path_is_refused(tmp_path, line, wrong_line, path):
     text = SOURCE.read_text()
     assert text.count(line) == 1  # the line this test changes
     wrong = kernel.load(_build(tmp_path, text.replace(line, wrong_line), "b"))
     assert wrong is not None, kernel.unavailable_reason
     cf, amp = _run_amplifier()
     why = kernel_check.known_answer(wrong, cf, amp, PERIOD_NS)
-    assert why is not None and why.startswith("batch"), why
+    assert why is not None and why.startswith(path), why
     reference = kernel_check.reference_controller(PERIOD_NS * 1e-9)
     assert kernel_check.known_answer(wrong, *reference, PERIOD_NS) is not None
     kernel.load(kernel.module_path())
